@@ -1,0 +1,25 @@
+"""SEARL's default controller: every slot draws its operator uniformly at random."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+
+class UniformMutationPolicy:
+    """Uniform-random operator per slot, from its own seeded generator (SEARL's default).
+
+    :param action_space: the meta-env's ``MultiDiscrete`` action space.
+    :param seed: seed of the policy's own ``numpy.random.Generator``.
+    """
+
+    def __init__(self, action_space: spaces.MultiDiscrete, seed: int | None = None) -> None:
+        if not isinstance(action_space, spaces.MultiDiscrete):
+            raise TypeError(f"action_space must be a gymnasium MultiDiscrete space, got {action_space!r}")
+        self.nvec = np.asarray(action_space.nvec, dtype=np.int64)
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
+        return self.rng.integers(0, self.nvec)

@@ -1,0 +1,35 @@
+"""autorl-gym: SEARL (Sample-Efficient Automated Deep RL) as a Gymnasium meta-environment.
+
+``import autorl_gym`` registers ``autorl_gym/SEARL-v0``::
+
+    import gymnasium as gym
+    import autorl_gym  # noqa: F401
+
+    env = gym.make("autorl_gym/SEARL-v0", task="Pendulum-v1", population_size=4, budget=20_000)
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from autorl_gym.config import MutationConfig, PopulationConfig, RunConfig, SEARLConfig, TD3Config
+from autorl_gym.env import SEARLEnv
+from autorl_gym.mutation import OPERATOR_CODES, OPERATORS
+from autorl_gym.searl import SEARL
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "OPERATORS",
+    "OPERATOR_CODES",
+    "MutationConfig",
+    "PopulationConfig",
+    "RunConfig",
+    "SEARL",
+    "SEARLConfig",
+    "SEARLEnv",
+    "TD3Config",
+]
+
+if "autorl_gym/SEARL-v0" not in registry:
+    # The env enforces its own contract (action checks, reset-before-step); the
+    # passive checker would only repeat it and warn about our float32 Dict rows.
+    register(id="autorl_gym/SEARL-v0", entry_point="autorl_gym.env:SEARLEnv", disable_env_checker=True)

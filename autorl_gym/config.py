@@ -1,0 +1,338 @@
+"""Typed settings for a SEARL run, one dataclass per concern.
+
+``SEARLConfig`` groups four sections:
+
+* :class:`RunConfig` - the task, the interaction budget and the loop's schedule;
+* :class:`PopulationConfig` - population size, selection and the start individual;
+* :class:`MutationConfig` - the mutation operators and their constants;
+* :class:`TD3Config` - the inner off-policy algorithm.
+
+Every field name is unique across the sections, so a flat keyword
+(``SEARLConfig.from_kwargs(task="Hopper-v5", population_size=10)``) names
+exactly one field. Defaults are the paper's TD3 configuration (appendix F).
+All validation lives in :meth:`SEARLConfig.validate`, so every bad value gets
+one clear ``ValueError``/``TypeError`` naming the field, the value and what is
+allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import numbers
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+ACTIVATIONS: tuple[str, ...] = ("relu", "elu", "tanh")
+REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
+TRAINERS: tuple[str, ...] = ("sequential",)
+NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
+
+
+@dataclass
+class RunConfig:
+    """The task, the interaction budget and the schedule of one generation."""
+
+    task: str = "Pendulum-v1"
+    """Gymnasium id of the inner task (continuous actions for TD3), e.g. ``"HalfCheetah-v5"``."""
+    budget: int = 2_000_000
+    """Total environment interactions of the whole run (all members counted); the meta-episode terminates once it is spent."""
+    min_eval_steps: int = 250
+    """Each member acts for at least this many steps and at least one full episode per evaluation."""
+    exploration_noise: float = 0.1
+    """Std of the Gaussian action noise during evaluation, relative to half the action range."""
+    random_warmup: bool = False
+    """Act uniformly at random in the first evaluation (fills the replay with random data; gen-0 fitness is then meaningless)."""
+    train_fraction: float = 0.5
+    """j: each member trains ``max(min_train_steps, j * frames the whole population collected this generation)`` steps."""
+    min_train_steps: int = 250
+    """Lower bound on a member's gradient steps per training phase."""
+    replay_capacity: int = 1_000_000
+    """Capacity (transitions) of the shared replay memory."""
+    trainer: str = "sequential"
+    """Training backend: ``"sequential"`` (the reference, one member after another)."""
+    reward: str = "improvement"
+    """Meta-reward: ``"improvement"`` (change of the best fitness), ``"best"`` (best fitness), ``"mean_improvement"`` (change of the mean fitness)."""
+    fitness_history: int = 4
+    """How many past fitness values of each slot's lineage the observation shows."""
+    device: str = "cpu"
+    """Torch device for networks and training (``"cpu"``, ``"cuda"``, ``"cuda:1"``...)."""
+
+
+@dataclass
+class PopulationConfig:
+    """Population size, selection, and the individual every member starts as."""
+
+    population_size: int = 20
+    """N: number of members (slots); at least 2."""
+    tournament_size: int | None = None
+    """k: members drawn (with replacement) per tournament, at most ``population_size``; ``None`` means 3 (the paper), or the population size if that is smaller."""
+    mutate_elite: bool = True
+    """Whether slot 0 (the elite) is mutated too (SEARL: yes). If not, the action for slot 0 is ignored and recorded as ``noop``."""
+    hidden_sizes: tuple[int, ...] = (128,)
+    """Start architecture: hidden layer sizes of actor and critics."""
+    activation: str = "relu"
+    """Start hidden activation, one of relu, elu, tanh."""
+    layer_norm: bool = True
+    """LayerNorm after each hidden linear layer (as the original code)."""
+    actor_lr: float = 1e-3
+    """Start Adam learning rate of the actor."""
+    critic_lr: float = 1e-3
+    """Start Adam learning rate of the critics."""
+    max_layers: int = 3
+    """Cap on the number of hidden layers."""
+    max_units: int = 500
+    """Cap on the units of one hidden layer."""
+
+
+    @property
+    def tournament_k(self) -> int:
+        """The tournament size in force (``tournament_size``, or its default)."""
+        return self.tournament_size if self.tournament_size is not None else min(3, self.population_size)
+
+
+@dataclass
+class MutationConfig:
+    """The mutation operators' constants (paper appendix A, ERL Algorithm 3)."""
+
+    new_layer_prob: float = 0.2
+    """Architecture operator: probability of adding a layer (else nodes are added)."""
+    new_node_choices: tuple[int, ...] = (16, 32, 64)
+    """Architecture operator: how many nodes may be added to a layer (drawn uniformly)."""
+    new_layer_init: str = "fresh"
+    """A new layer is ``"fresh"``ly initialised (paper) or ``"identity"`` (Net2Net: the function is kept for relu without LayerNorm)."""
+    new_weight_scale: float = 0.01
+    """Std of the init of weights that connect to newly added nodes (small, so the function changes little)."""
+    gaussian_std: float = 0.1
+    """Gaussian operator: noise std relative to each picked weight's magnitude."""
+    gaussian_fraction: float = 0.1
+    """Gaussian operator: at most this fraction of a picked weight matrix's entries is perturbed."""
+    super_mutation_prob: float = 0.05
+    """Gaussian operator: probability that a picked entry gets a super mutation (std 10 x |w|)."""
+    super_mutation_std: float = 10.0
+    """Gaussian operator: relative std of a super mutation."""
+    reset_prob: float = 0.05
+    """Gaussian operator: probability that a picked entry is reset to a fresh N(0, 1) value."""
+    weight_clip: float = 1e6
+    """Gaussian operator: mutated weights are clipped to +- this value."""
+    lr_factors: tuple[float, ...] = (0.8, 1.2)
+    """Hyperparameter operator: the learning rate is multiplied by one of these (drawn uniformly)."""
+    lr_min: float = 1e-5
+    """Lower clip of mutated learning rates."""
+    lr_max: float = 5e-3
+    """Upper clip of mutated learning rates."""
+
+
+@dataclass
+class TD3Config:
+    """TD3 (Fujimoto et al. 2018) as configured in the paper's appendix F."""
+
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak factor of the soft target update."""
+    policy_noise: float = 0.2
+    """Std of the target policy smoothing noise (relative to half the action range)."""
+    noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise (relative to half the action range)."""
+    policy_delay: int = 2
+    """The actor and the targets are updated every ``policy_delay`` critic updates."""
+    batch_size: int = 100
+    """Transitions per gradient step, sampled uniformly from the shared replay."""
+
+
+SECTIONS: dict[str, type] = {
+    "run": RunConfig,
+    "population": PopulationConfig,
+    "mutation": MutationConfig,
+    "td3": TD3Config,
+}
+
+
+@dataclass
+class SEARLConfig:
+    """All settings of one SEARL run."""
+
+    run: RunConfig = field(default_factory=RunConfig)
+    population: PopulationConfig = field(default_factory=PopulationConfig)
+    mutation: MutationConfig = field(default_factory=MutationConfig)
+    td3: TD3Config = field(default_factory=TD3Config)
+
+    # ------------------------------------------------------------------ build
+    @classmethod
+    def field_sections(cls) -> dict[str, str]:
+        """Map every flat field name to the section that holds it."""
+        return {f.name: section for section, klass in SECTIONS.items() for f in dataclasses.fields(klass)}
+
+    @classmethod
+    def from_kwargs(cls, config: "SEARLConfig | dict | None" = None, **kwargs: Any) -> "SEARLConfig":
+        """Build a validated config from an optional base and flat keyword overrides.
+
+        :param config: a ``SEARLConfig``, a nested dict (as :meth:`to_dict` writes) or ``None`` for defaults.
+        :param kwargs: flat field names (``task=``, ``population_size=``...), each overriding the base.
+        :raises TypeError: an unknown keyword (the nearest valid one is suggested) or a value of the wrong type.
+        :raises ValueError: a value out of its allowed range.
+        """
+        if config is None:
+            cfg = cls()
+        elif isinstance(config, SEARLConfig):
+            cfg = cls.from_dict(config.to_dict())
+        elif isinstance(config, dict):
+            cfg = cls.from_dict(config)
+        else:
+            raise TypeError(f"config must be a SEARLConfig, a dict or None, got {type(config).__name__}")
+        sections = cls.field_sections()
+        for key, value in kwargs.items():
+            if key not in sections:
+                raise TypeError(f"unknown setting {key!r}{_suggest(key, sections)}")
+            setattr(getattr(cfg, sections[key]), key, _coerce(SECTIONS[sections[key]], key, value))
+        cfg.validate()
+        return cfg
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "SEARLConfig":
+        """Build from a nested dict ``{"run": {...}, "population": {...}, ...}``; unknown keys are rejected."""
+        if not isinstance(data, dict):
+            raise TypeError(f"config must be a mapping of sections, got {type(data).__name__}")
+        cfg = cls()
+        for section, values in data.items():
+            if section not in SECTIONS:
+                raise TypeError(f"unknown config section {section!r}{_suggest(section, SECTIONS)}")
+            if not isinstance(values, dict):
+                raise TypeError(f"config section {section!r} must be a mapping, got {type(values).__name__}")
+            klass = SECTIONS[section]
+            names = {f.name for f in dataclasses.fields(klass)}
+            for key, value in values.items():
+                if key not in names:
+                    raise TypeError(f"unknown setting {section}.{key}{_suggest(key, names)}")
+                setattr(getattr(cfg, section), key, _coerce(klass, key, value))
+        cfg.validate()
+        return cfg
+
+    def to_dict(self) -> dict:
+        """Nested plain-Python dict (tuples become lists), suitable for YAML/JSON."""
+
+        def plain(v: Any) -> Any:
+            return list(v) if isinstance(v, tuple) else v
+
+        return {s: {k: plain(v) for k, v in dataclasses.asdict(getattr(self, s)).items()} for s in SECTIONS}
+
+    # --------------------------------------------------------------- validate
+    def validate(self) -> None:
+        """Check every range; raise one clear error naming the field and value."""
+        r, p, m, t = self.run, self.population, self.mutation, self.td3
+        _check(isinstance(r.task, str) and r.task != "", "task", r.task, "a non-empty Gymnasium id")
+        _check(r.budget > 0, "budget", r.budget, "a positive number of interactions")
+        _check(r.min_eval_steps >= 1, "min_eval_steps", r.min_eval_steps, ">= 1")
+        _check(r.exploration_noise >= 0, "exploration_noise", r.exploration_noise, ">= 0")
+        _check(r.train_fraction >= 0, "train_fraction", r.train_fraction, ">= 0")
+        _check(r.min_train_steps >= 0, "min_train_steps", r.min_train_steps, ">= 0")
+        _check(r.replay_capacity >= t.batch_size, "replay_capacity", r.replay_capacity, f">= batch_size ({t.batch_size})")
+        _check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
+        _check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
+        _check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
+        _check(p.population_size >= 2, "population_size", p.population_size, ">= 2")
+        _check(
+            p.tournament_size is None or 1 <= p.tournament_size <= p.population_size,
+            "tournament_size",
+            p.tournament_size,
+            f"None or between 1 and population_size ({p.population_size})",
+        )
+        _check(p.activation in ACTIVATIONS, "activation", p.activation, f"one of {ACTIVATIONS}")
+        _check(p.max_layers >= 1, "max_layers", p.max_layers, ">= 1")
+        _check(p.max_units >= 1, "max_units", p.max_units, ">= 1")
+        _check(
+            1 <= len(p.hidden_sizes) <= p.max_layers and all(1 <= h <= p.max_units for h in p.hidden_sizes),
+            "hidden_sizes",
+            p.hidden_sizes,
+            f"1 to max_layers ({p.max_layers}) layers of 1 to max_units ({p.max_units}) units",
+        )
+        _check(m.lr_min > 0 and m.lr_min < m.lr_max, "lr_min", m.lr_min, f"> 0 and < lr_max ({m.lr_max})")
+        for name in ("actor_lr", "critic_lr"):
+            lr = getattr(p, name)
+            _check(m.lr_min <= lr <= m.lr_max, name, lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
+        for name in ("new_layer_prob", "super_mutation_prob", "reset_prob", "gaussian_fraction"):
+            _check(0 <= getattr(m, name) <= 1, name, getattr(m, name), "a probability in [0, 1]")
+        _check(
+            m.super_mutation_prob + m.reset_prob <= 1,
+            "reset_prob",
+            m.reset_prob,
+            f"<= 1 - super_mutation_prob ({1 - m.super_mutation_prob})",
+        )
+        _check(
+            len(m.new_node_choices) > 0 and all(n >= 1 for n in m.new_node_choices),
+            "new_node_choices",
+            m.new_node_choices,
+            "a non-empty list of positive node counts",
+        )
+        _check(m.new_layer_init in NEW_LAYER_INITS, "new_layer_init", m.new_layer_init, f"one of {NEW_LAYER_INITS}")
+        _check(m.new_weight_scale >= 0, "new_weight_scale", m.new_weight_scale, ">= 0")
+        _check(m.gaussian_std >= 0, "gaussian_std", m.gaussian_std, ">= 0")
+        _check(m.super_mutation_std >= 0, "super_mutation_std", m.super_mutation_std, ">= 0")
+        _check(m.weight_clip > 0, "weight_clip", m.weight_clip, "> 0")
+        _check(len(m.lr_factors) > 0 and all(f > 0 for f in m.lr_factors), "lr_factors", m.lr_factors, "positive factors")
+        _check(0 <= t.gamma <= 1, "gamma", t.gamma, "in [0, 1]")
+        _check(0 < t.tau <= 1, "tau", t.tau, "in (0, 1]")
+        _check(t.policy_noise >= 0, "policy_noise", t.policy_noise, ">= 0")
+        _check(t.noise_clip >= 0, "noise_clip", t.noise_clip, ">= 0")
+        _check(t.policy_delay >= 1, "policy_delay", t.policy_delay, ">= 1")
+        _check(t.batch_size >= 1, "batch_size", t.batch_size, ">= 1")
+        min_generation = p.population_size * r.min_eval_steps
+        _check(
+            r.budget >= min_generation,
+            "budget",
+            r.budget,
+            f">= one generation, population_size x min_eval_steps = {min_generation} interactions",
+        )
+
+
+def _check(ok: bool, name: str, value: Any, allowed: str) -> None:
+    if not ok:
+        raise ValueError(f"invalid {name}={value!r}: must be {allowed}")
+
+
+def _suggest(key: str, valid: Any) -> str:
+    close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
+    return f"; did you mean {close[0]!r}?" if close else f"; valid names: {', '.join(sorted(valid))}"
+
+
+def _coerce(klass: type, name: str, value: Any) -> Any:
+    """Check ``value`` against the field's annotation; accept lists for tuples and ints for floats."""
+    hint = typing.get_type_hints(klass)[name]
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        (item_type, _ellipsis) = typing.get_args(hint)
+        if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+            raise TypeError(f"invalid {name}={value!r}: must be a list of {item_type.__name__}")
+        return tuple(_coerce_scalar(name, v, item_type) for v in value)
+    if origin in (typing.Union, types.UnionType):
+        (kind,) = [a for a in typing.get_args(hint) if a is not type(None)]  # only Optional[X] is used
+        return None if value is None else _coerce_scalar(name, value, kind)
+    return _coerce_scalar(name, value, hint)
+
+
+def _coerce_scalar(name: str, value: Any, kind: type) -> Any:
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise TypeError(f"invalid {name}={value!r}: must be true or false")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise TypeError(f"invalid {name}={value!r}: must be an integer")
+        return int(value)
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(f"invalid {name}={value!r}: must be a number")
+        if not math.isfinite(value):
+            raise ValueError(f"invalid {name}={value!r}: must be finite")
+        return float(value)
+    if kind is str:
+        if not isinstance(value, str):
+            raise TypeError(f"invalid {name}={value!r}: must be a string")
+        return value
+    raise AssertionError(f"unsupported field type {kind} for {name}")  # pragma: no cover

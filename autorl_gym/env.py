@@ -1,0 +1,282 @@
+"""SEARLEnv: SEARL as a Gymnasium meta-environment (one step = one generation)."""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from autorl_gym.config import ACTIVATIONS, SEARLConfig
+from autorl_gym.evaluation import make_task
+from autorl_gym.mutation import OPERATORS
+from autorl_gym.networks import ACTIVATION_IDS
+from autorl_gym.searl import SEARL, GenerationResult
+
+logger = logging.getLogger(__name__)
+
+FITNESS_CLIP = 20.0
+AGE_CLIP = 1000.0
+GENERATION_CLIP = 1e6
+
+
+def symlog(x: np.ndarray) -> np.ndarray:
+    """``sign(x) * log(1 + |x|)``: a task-scale-free squashing of returns."""
+    return np.sign(x) * np.log1p(np.abs(x))
+
+
+class SEARLEnv(gym.Env):
+    """SEARL (Franke et al., ICLR 2021) as a meta-environment over a population of TD3 agents.
+
+    ## Description
+
+    A population of ``population_size`` TD3 agents shares one replay memory and
+    learns an inner Gymnasium task (``task``, any continuous-action task, e.g.
+    ``Pendulum-v1`` or ``HalfCheetah-v5``). One ``step()`` is one SEARL
+    generation: **mutate** every slot with the operator the action names ->
+    **train** every member for ``max(min_train_steps, train_fraction * frames
+    the whole population collected in the previous evaluation)`` TD3 updates
+    from the shared replay -> **evaluate** every member (at least one full
+    episode and ``min_eval_steps`` steps, Gaussian exploration noise; every
+    transition goes into the replay) -> **select** the next population
+    (tournament of ``tournament_size`` with elitism: slot 0 is the best
+    member). Selected members are clones with new ids. Uniform-random actions
+    reproduce SEARL exactly (``agents.UniformMutationPolicy``).
+
+    ## Action Space
+
+    ``MultiDiscrete([5] * population_size)``: the operator for each slot.
+
+    | code | operator         | what it does                                                                   |
+    |------|------------------|--------------------------------------------------------------------------------|
+    | 0    | `noop`           | nothing: the member trains on with its current settings                        |
+    | 1    | `gaussian`       | Gaussian noise on a subset of the actor's weights (ERL Algorithm 3)            |
+    | 2    | `activation`     | actor and each critic switch to another of relu/elu/tanh                       |
+    | 3    | `architecture`   | p=0.2 a new hidden layer, else +16/32/64 nodes in one layer (actor and critics) |
+    | 4    | `hyperparameter` | actor or critic learning rate x0.8 or x1.2, clipped to [1e-5, 5e-3]            |
+
+    With ``mutate_elite=False`` the action for slot 0 is ignored (recorded as ``noop``).
+
+    ## Observation Space
+
+    A ``Dict`` of float32 ``Box`` es; ``N = population_size``,
+    ``L = max_layers``, ``H = fitness_history``. Rows describe the selected
+    population that the next action mutates.
+
+    | key             | shape    | bounds                       | meaning                                                       |
+    |-----------------|----------|------------------------------|---------------------------------------------------------------|
+    | `fitness`       | (N, H)   | [-20, 20]                    | symlog of the lineage's last H fitness values, newest first (padded with the oldest) |
+    | `fitness_rank`  | (N,)     | [0, 1]                       | rank of the slot's fitness in the population (1 = best)       |
+    | `actor_lr`      | (N,)     | [log10 lr_min, log10 lr_max] | log10 of the actor learning rate                              |
+    | `critic_lr`     | (N,)     | [log10 lr_min, log10 lr_max] | log10 of the critic learning rate                             |
+    | `num_layers`    | (N,)     | [1, L]                       | hidden layers                                                 |
+    | `layer_sizes`   | (N, L)   | [0, max_units]               | units per hidden layer, 0-padded (actor and critics share it) |
+    | `activation`    | (N, 3)   | [0, 2]                       | activation id of actor, critic 1, critic 2 (0 relu, 1 elu, 2 tanh) |
+    | `age`           | (N,)     | [0, 1000]                    | training phases the slot's weights went through (clipped)     |
+    | `last_operator` | (N,)     | [-1, 4]                      | operator applied in the previous generation (-1: none yet)    |
+    | `generation`    | (1,)     | [0, 1e6]                     | generations done                                              |
+    | `budget_spent`  | (1,)     | [0, 1]                       | fraction of the interaction budget spent (clipped)            |
+    | `replay_fill`   | (1,)     | [0, 1]                       | fraction of the replay capacity filled                        |
+
+    ``gymnasium.wrappers.FlattenObservation`` turns it into one vector.
+
+    ## Rewards
+
+    ``reward="improvement"`` (default): best fitness of this generation's
+    evaluation minus that of the previous one, so a meta-episode's return is
+    the final best fitness minus the initial one. ``"best"``: the best
+    fitness itself. ``"mean_improvement"``: change of the population's mean
+    fitness. A non-finite difference (all members diverged) gives 0.
+
+    ## Starting State
+
+    ``reset(seed=...)`` builds ``population_size`` identical-shape agents
+    (``hidden_sizes``, ``activation``, lr ``actor_lr``/``critic_lr``, fresh
+    weights), an empty replay, evaluates them once and selects. Every internal
+    RNG (initial weights, evaluation seeds and noise, selection, mutation,
+    replay sampling, TD3 noise) is spawned from ``self.np_random``, so the
+    same seed and the same actions give the same trajectory.
+
+    ## Episode End
+
+    ``terminated`` once ``budget`` environment interactions (all members,
+    all evaluations) are spent; a generation always completes, so the last one
+    may overshoot. ``truncated`` is always False (wrap with ``TimeLimit`` to
+    cap generations). Stepping a terminated episode raises; call ``reset()``.
+
+    ## Info
+
+    ``interactions`` (int), ``best_fitness`` (float, raw), ``generation``
+    (int), ``records`` (one dict per slot for the members just evaluated:
+    ``slot``, ``id``, ``parent_id``, ``operator``, ``code``, ``argument``,
+    ``fitness``, ``parent_fitness``, ``hidden_sizes``, ``activation``,
+    ``actor_lr``, ``critic_lr``, and after a step ``train_steps``,
+    ``diverged``, ``critic_loss``), ``selected`` (for each new slot, the slot
+    index of the record it was copied from). Wall-clock time of each phase is
+    in ``env.unwrapped.last_timings`` and the ``autorl_gym`` logs, not in info.
+
+    ## Arguments
+
+    ``SEARLEnv(config=None, **kwargs)``: ``config`` is a
+    :class:`~autorl_gym.config.SEARLConfig` or a nested dict; every field of
+    it can be given as a flat keyword, e.g. ``task``, ``budget``,
+    ``population_size``, ``min_eval_steps``, ``train_fraction``,
+    ``tournament_size``, ``hidden_sizes``, ``reward``, ``mutate_elite``
+    (see ``autorl_gym.config`` for all of them and their defaults).
+    ``gymnasium.make("autorl_gym/SEARL-v0", **kwargs)`` takes the same.
+
+    ## Version History
+
+    * v0: SEARL with TD3, five operators, Dict observation.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: SEARLConfig | dict | None = None, **kwargs: Any) -> None:
+        super().__init__()
+        self.config = SEARLConfig.from_kwargs(config, **kwargs)
+        make_task(self.config.run.task).close()  # fail now, clearly, on a bad task
+        p, m, r = self.config.population, self.config.mutation, self.config.run
+        n, layers, history = p.population_size, p.max_layers, r.fitness_history
+        self.n_ops = len(OPERATORS)
+        self.action_space = spaces.MultiDiscrete([self.n_ops] * n)
+
+        def box(low: float, high: float, shape: tuple[int, ...]) -> spaces.Box:
+            return spaces.Box(low=np.float32(low), high=np.float32(high), shape=shape, dtype=np.float32)
+
+        lr_low, lr_high = math.log10(m.lr_min), math.log10(m.lr_max)
+        self.observation_space = spaces.Dict(
+            {
+                "fitness": box(-FITNESS_CLIP, FITNESS_CLIP, (n, history)),
+                "fitness_rank": box(0.0, 1.0, (n,)),
+                "actor_lr": box(lr_low, lr_high, (n,)),
+                "critic_lr": box(lr_low, lr_high, (n,)),
+                "num_layers": box(1, layers, (n,)),
+                "layer_sizes": box(0, p.max_units, (n, layers)),
+                "activation": box(0, len(ACTIVATIONS) - 1, (n, 3)),
+                "age": box(0, AGE_CLIP, (n,)),
+                "last_operator": box(-1, self.n_ops - 1, (n,)),
+                "generation": box(0, GENERATION_CLIP, (1,)),
+                "budget_spent": box(0, 1, (1,)),
+                "replay_fill": box(0, 1, (1,)),
+            }
+        )
+        self.searl: SEARL | None = None
+        self.last_timings: dict[str, float] = {}
+        self._best: float = float("nan")
+        self._mean: float = float("nan")
+        self._terminated = False
+
+    # ------------------------------------------------------------------ API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if self.searl is not None:
+            self.searl.close()
+        self.searl = SEARL(self.config, seed=int(self.np_random.integers(2**63 - 1)))
+        result = self.searl.start()
+        self._terminated = False
+        self._best, self._mean = self._best_and_mean(result)
+        return self._observation(), self._info(result)
+
+    def step(self, action):
+        if self.searl is None:
+            raise RuntimeError("call reset() before step()")
+        if self._terminated:
+            raise RuntimeError("the interaction budget is spent (terminated=True); call reset() to start a new run")
+        codes = self._check_action(action)
+        result = self.searl.generation(codes)
+        best, mean = self._best_and_mean(result)
+        reward = self._reward(best, mean)
+        self._best, self._mean = best, mean
+        self._terminated = self.searl.interactions >= self.config.run.budget
+        return self._observation(), reward, self._terminated, False, self._info(result)
+
+    def close(self) -> None:
+        if self.searl is not None:
+            self.searl.close()
+            self.searl = None
+
+    # -------------------------------------------------------------- helpers
+    def _check_action(self, action) -> np.ndarray:
+        n = self.config.population.population_size
+        arr = np.asarray(action)
+        if arr.shape != (n,):
+            raise ValueError(f"invalid action shape {arr.shape} for {action!r}: must be ({n},), one operator code per slot")
+        if not (np.issubdtype(arr.dtype, np.integer) or (np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr)))):
+            raise ValueError(f"invalid action {action!r} of dtype {arr.dtype}: operator codes must be integers")
+        arr = arr.astype(np.int64)
+        bad = arr[(arr < 0) | (arr >= self.n_ops)]
+        if bad.size:
+            raise ValueError(
+                f"invalid operator code(s) {bad.tolist()} in action {arr.tolist()}: each must be in 0..{self.n_ops - 1} "
+                f"({', '.join(f'{i} {name}' for i, name in enumerate(OPERATORS))})"
+            )
+        return arr
+
+    @staticmethod
+    def _best_and_mean(result: GenerationResult) -> tuple[float, float]:
+        fit = np.array([r["fitness"] for r in result.records], dtype=np.float64)
+        finite = fit[np.isfinite(fit)]
+        best = float(np.max(fit)) if fit.size else float("nan")
+        mean = float(np.mean(finite)) if finite.size else float("-inf")
+        return best, mean
+
+    def _reward(self, best: float, mean: float) -> float:
+        kind = self.config.run.reward
+        if kind == "best":
+            value = best
+        elif kind == "mean_improvement":
+            value = mean - self._mean
+        else:
+            value = best - self._best
+        return float(value) if math.isfinite(value) else 0.0
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        searl = self.searl
+        assert searl is not None
+        p, r = self.config.population, self.config.run
+        n, layers, history = p.population_size, p.max_layers, r.fitness_history
+        fitness = np.zeros((n, history), dtype=np.float64)
+        for slot, member in enumerate(searl.population):
+            past = member.fitness_history[::-1][:history]
+            past = past + [past[-1]] * (history - len(past))
+            fitness[slot] = past
+        fitness = np.nan_to_num(fitness, nan=-np.inf)
+        current = fitness[:, 0]
+        order = np.argsort(np.argsort(current, kind="stable"), kind="stable")
+        rank = order / max(n - 1, 1)
+        sizes = np.zeros((n, layers), dtype=np.float32)
+        for slot, member in enumerate(searl.population):
+            hs = member.agent.hidden_sizes
+            sizes[slot, : len(hs)] = hs
+        agents = [m.agent for m in searl.population]
+        obs = {
+            "fitness": np.clip(symlog(fitness), -FITNESS_CLIP, FITNESS_CLIP),
+            "fitness_rank": rank,
+            "actor_lr": np.log10([a.actor_lr for a in agents]),
+            "critic_lr": np.log10([a.critic_lr for a in agents]),
+            "num_layers": np.array([len(a.hidden_sizes) for a in agents]),
+            "layer_sizes": sizes,
+            "activation": np.array([[ACTIVATION_IDS[net.activation] for net in a.networks.values()] for a in agents]),
+            "age": np.clip([m.age for m in searl.population], 0, AGE_CLIP),
+            "last_operator": np.array([m.last_operator for m in searl.population]),
+            "generation": np.array([min(searl.generation_count, GENERATION_CLIP)]),
+            "budget_spent": np.array([min(searl.interactions / r.budget, 1.0)]),
+            "replay_fill": np.array([len(searl.replay) / searl.replay.capacity]),
+        }
+        return {k: np.asarray(v, dtype=np.float32) for k, v in obs.items()}
+
+    def _info(self, result: GenerationResult) -> dict[str, Any]:
+        searl = self.searl
+        assert searl is not None
+        self.last_timings = dict(result.timings)
+        return {
+            "interactions": int(searl.interactions),
+            "best_fitness": float(self._best),
+            "generation": int(searl.generation_count),
+            "records": result.records,
+            "selected": list(result.selected),
+        }

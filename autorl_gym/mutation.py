@@ -1,0 +1,134 @@
+"""SEARL's mutation operators (paper appendix A); each returns a record of what it did.
+
+Operator codes are the meta-environment's action values and never change:
+0 ``noop``, 1 ``gaussian``, 2 ``activation``, 3 ``architecture``,
+4 ``hyperparameter``. A record is a JSON-friendly dict
+``{"operator": name, "code": int, "argument": {...}}``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.config import ACTIVATIONS, MutationConfig
+
+OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", "hyperparameter")
+OPERATOR_CODES: dict[str, int] = {name: code for code, name in enumerate(OPERATORS)}
+
+
+def _record(operator: str, /, **argument: Any) -> dict[str, Any]:
+    return {"operator": operator, "code": OPERATOR_CODES[operator], "argument": argument}
+
+
+def _torch_generator(rng: np.random.Generator) -> torch.Generator:
+    return torch.Generator().manual_seed(int(rng.integers(2**62)))
+
+
+def mutate_noop(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+    """Change nothing: the member just trains longer with its current settings."""
+    return _record("noop")
+
+
+def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+    """Perturb a subset of the ACTOR's weight matrices (ERL, Khadka & Tumer 2018, Algorithm 3).
+
+    Each weight matrix (not biases, not LayerNorm) is picked with probability
+    ``min(1, 2u)``, u ~ U(0, 1). In a picked matrix, up to
+    ``ceil(gaussian_fraction * size)`` distinct entries are drawn; each gets,
+    with ``super_mutation_prob``, noise of std ``super_mutation_std * |w|``,
+    with ``reset_prob`` a fresh N(0, 1) value, otherwise noise of std
+    ``gaussian_std * |w|``; results are clipped to +-``weight_clip``.
+    """
+    actor = agent.actor
+    matrices = [layer.weight for layer in actor.hidden] + [actor.out.weight]
+    picked = entries = 0
+    with torch.no_grad():
+        for weight in matrices:
+            if rng.random() >= min(1.0, 2.0 * rng.random()):
+                continue
+            flat = weight.detach().cpu().numpy().reshape(-1).copy()
+            count = int(rng.integers(0, math.ceil(cfg.gaussian_fraction * flat.size) + 1))
+            idx = rng.choice(flat.size, size=count, replace=False)
+            kind = rng.random(count)
+            normal = rng.standard_normal(count)
+            w = flat[idx]
+            super_mut = kind < cfg.super_mutation_prob
+            reset = (~super_mut) & (kind < cfg.super_mutation_prob + cfg.reset_prob)
+            regular = ~(super_mut | reset)
+            w = np.where(super_mut, w + normal * cfg.super_mutation_std * np.abs(w), w)
+            w = np.where(reset, normal, w)
+            w = np.where(regular, w + normal * cfg.gaussian_std * np.abs(w), w)
+            flat[idx] = np.clip(w, -cfg.weight_clip, cfg.weight_clip)
+            weight.copy_(torch.from_numpy(flat.reshape(weight.shape)).to(weight.device, weight.dtype))
+            picked += 1
+            entries += count
+    return _record("gaussian", matrices=picked, entries=entries)
+
+
+def mutate_activation(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+    """Each network (actor, critic_1, critic_2) independently switches to a different activation."""
+    changes = {}
+    for name, net in agent.networks.items():
+        choices = [a for a in ACTIVATIONS if a != net.activation]
+        new = choices[int(rng.integers(len(choices)))]
+        net.set_activation(new)
+        changes[name] = new
+    return _record("activation", **changes)
+
+
+def mutate_architecture(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+    """Grow actor and critics the same way: a new layer (p=``new_layer_prob``) or more nodes.
+
+    A new layer copies the last hidden layer's size and is appended after it.
+    Otherwise a hidden layer with room under the cap gains 16, 32 or 64 nodes
+    (``new_node_choices``; fewer if the cap is closer). At the layer cap, nodes
+    are added instead; at every cap the record says ``change: "none"``.
+    """
+    nets = list(agent.networks.values())
+    actor = agent.actor
+    generator = _torch_generator(rng)
+    want_layer = rng.random() < cfg.new_layer_prob
+    with_room = [i for i in range(len(actor.hidden)) if actor.room(i) > 0]
+    if actor.can_add_layer() and (want_layer or not with_room):
+        for net in nets:
+            net.add_layer(init=cfg.new_layer_init, generator=generator)
+        return _record("architecture", change="add_layer", layer=len(actor.hidden) - 1, size=actor.hidden_sizes[-1])
+    if not with_room:
+        return _record("architecture", change="none", reason="at max_layers and max_units")
+    layer = with_room[int(rng.integers(len(with_room)))]
+    nodes = min(int(cfg.new_node_choices[int(rng.integers(len(cfg.new_node_choices)))]), actor.room(layer))
+    for net in nets:
+        net.add_nodes(layer, nodes, scale=cfg.new_weight_scale, generator=generator)
+    return _record("architecture", change="add_nodes", layer=layer, nodes=nodes)
+
+
+def mutate_hyperparameter(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+    """Multiply the actor or the critic learning rate (50/50) by 0.8 or 1.2, clipped to [lr_min, lr_max]."""
+    name = ("actor_lr", "critic_lr")[int(rng.integers(2))]
+    factor = float(cfg.lr_factors[int(rng.integers(len(cfg.lr_factors)))])
+    old = getattr(agent, name)
+    new = float(np.clip(old * factor, cfg.lr_min, cfg.lr_max))
+    setattr(agent, name, new)
+    return _record("hyperparameter", name=name, factor=factor, old=old, new=new)
+
+
+MUTATIONS: tuple[Callable[[TD3Agent, np.random.Generator, MutationConfig], dict[str, Any]], ...] = (
+    mutate_noop,
+    mutate_gaussian,
+    mutate_activation,
+    mutate_architecture,
+    mutate_hyperparameter,
+)
+
+
+def mutate(agent: TD3Agent, code: int, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+    """Apply the operator with action value ``code`` to ``agent`` in place and return its record."""
+    if not 0 <= int(code) < len(MUTATIONS):
+        raise ValueError(f"invalid operator code {code!r}: must be 0..{len(MUTATIONS) - 1} ({', '.join(OPERATORS)})")
+    return MUTATIONS[int(code)](agent, rng, cfg)

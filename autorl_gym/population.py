@@ -1,0 +1,58 @@
+"""An individual: an agent, its hyperparameters and its lineage."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from autorl_gym.algorithms.td3 import TD3Agent
+
+
+@dataclass
+class Individual:
+    """One population member.
+
+    :param id: unique id within a run (selected copies get new ids).
+    :param parent_id: id this individual was copied from (``None`` for the start population).
+    :param generation: generation in which this copy was made.
+    :param agent: the TD3 agent (networks and learning rates).
+    :param fitness: fitness of the latest evaluation (``None`` before the first).
+    :param fitness_history: fitness of this lineage, oldest first (inherited by copies).
+    :param age: generations this lineage's weights have been trained (inherited, +1 per training phase).
+    :param last_operator: operator code applied in the latest mutation (-1 for none).
+    :param last_mutation: the record of the latest mutation.
+    """
+
+    id: int
+    parent_id: int | None
+    generation: int
+    agent: TD3Agent
+    fitness: float | None = None
+    fitness_history: list[float] = field(default_factory=list)
+    age: int = 0
+    last_operator: int = -1
+    last_mutation: dict[str, Any] = field(default_factory=dict)
+
+    def clone(self, new_id: int, generation: int) -> "Individual":
+        """An independent copy with a new id whose parent is this individual."""
+        return Individual(
+            id=new_id,
+            parent_id=self.id,
+            generation=generation,
+            agent=self.agent.clone(),
+            fitness=self.fitness,
+            fitness_history=list(self.fitness_history),
+            age=self.age,
+            last_operator=self.last_operator,
+            last_mutation=dict(self.last_mutation),
+        )
+
+    def hyperparameters(self) -> dict[str, Any]:
+        """The evolving hyperparameters, as plain values."""
+        a = self.agent
+        return {
+            "hidden_sizes": a.hidden_sizes,
+            "activation": {name: net.activation for name, net in a.networks.items()},
+            "actor_lr": a.actor_lr,
+            "critic_lr": a.critic_lr,
+        }

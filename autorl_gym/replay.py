@@ -1,0 +1,74 @@
+"""The replay memory that the whole population shares."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class SharedReplay:
+    """Preallocated ring buffer of transitions ``(obs, action, reward, next_obs, terminated)``.
+
+    ``terminated`` is the true end of an episode; a time-limit truncation is
+    stored as ``terminated=False`` so TD3 still bootstraps from ``next_obs``.
+    Once full, the oldest transitions are overwritten.
+
+    :param capacity: number of transitions kept.
+    :param obs_shape: shape of one observation.
+    :param action_shape: shape of one action.
+    """
+
+    def __init__(self, capacity: int, obs_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> None:
+        if capacity < 1:
+            raise ValueError(f"invalid capacity={capacity}: must be >= 1")
+        self.capacity = int(capacity)
+        self.obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
+        self.next_obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
+        self.actions = np.zeros((capacity, *action_shape), dtype=np.float32)
+        self.rewards = np.zeros(capacity, dtype=np.float32)
+        self.terminated = np.zeros(capacity, dtype=np.float32)
+        self.pos = 0  # next slot to write
+        self.size = 0  # number of valid transitions
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, obs, action, reward, next_obs, terminated) -> None:
+        """Store a batch of transitions (leading axis = batch) or a single one."""
+        obs = np.asarray(obs, dtype=np.float32)
+        single = obs.ndim == self.obs.ndim - 1
+        arrays = [obs, action, reward, next_obs, terminated]
+        if single:
+            arrays = [np.asarray(a)[None] for a in arrays]
+        obs, action, reward, next_obs, terminated = (np.asarray(a) for a in arrays)
+        n = len(obs)
+        if n > self.capacity:  # only the newest `capacity` survive anyway
+            obs, action, reward, next_obs, terminated = (a[-self.capacity :] for a in (obs, action, reward, next_obs, terminated))
+            n = self.capacity
+        idx = (self.pos + np.arange(n)) % self.capacity
+        self.obs[idx] = obs
+        self.actions[idx] = action
+        self.rewards[idx] = reward
+        self.next_obs[idx] = next_obs
+        self.terminated[idx] = terminated
+        self.pos = int((self.pos + n) % self.capacity)
+        self.size = int(min(self.size + n, self.capacity))
+
+    def sample_indices(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+        """Uniform indices (with replacement) into the valid part of the buffer."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay memory")
+        return rng.integers(0, self.size, size=batch_size)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """A uniform batch as a dict of float32 arrays."""
+        return self.gather(self.sample_indices(batch_size, rng))
+
+    def gather(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """Transitions at ``idx`` (any shape of integer indices)."""
+        return {
+            "obs": self.obs[idx],
+            "actions": self.actions[idx],
+            "rewards": self.rewards[idx],
+            "next_obs": self.next_obs[idx],
+            "terminated": self.terminated[idx],
+        }

@@ -1,0 +1,244 @@
+"""One SEARL generation, usable without Gymnasium.
+
+:class:`SEARL` owns the population, the shared replay, one copy of the task
+per slot and every RNG of a run. ``start()`` evaluates and selects the start
+population; each ``generation(operator_codes)`` then mutates -> trains ->
+evaluates -> selects. The meta-environment (:mod:`autorl_gym.env`) is a thin
+layer over this class; a script can drive it directly::
+
+    searl = SEARL(SEARLConfig.from_kwargs(task="Pendulum-v1", population_size=4), seed=0)
+    searl.start()
+    while searl.interactions < searl.cfg.run.budget:
+        searl.generation(rng.integers(0, 5, size=4))
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.config import SEARLConfig
+from autorl_gym.evaluation import make_task, rollout, store
+from autorl_gym.mutation import OPERATORS, mutate
+from autorl_gym.population import Individual
+from autorl_gym.replay import SharedReplay
+from autorl_gym.selection import tournament_select
+from autorl_gym.training import make_trainer
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class GenerationResult:
+    """What one generation (or the start) did."""
+
+    records: list[dict[str, Any]]
+    """One dict per slot for the members that were just evaluated (before selection)."""
+    selected: list[int]
+    """For each new slot, the index (0..N-1) of the evaluated member it was copied from."""
+    frames: int
+    """Environment steps of this generation's evaluation."""
+    timings: dict[str, float] = field(default_factory=dict)
+    """Wall time (s) of each phase."""
+
+
+class SEARL:
+    """Population, shared replay, tasks and RNGs of one SEARL run.
+
+    :param cfg: the run's settings (validated).
+    :param seed: the root seed; every RNG of the run is spawned from it.
+    """
+
+    def __init__(self, cfg: SEARLConfig, seed: int) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        root = np.random.default_rng(seed)
+        self.init_rng, self.eval_rng, self.select_rng, self.mutate_rng, self.train_rng = root.spawn(5)
+        n = cfg.population.population_size
+        self.envs = [make_task(cfg.run.task) for _ in range(n)]
+        space = self.envs[0].action_space
+        self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))
+        self.action_low = space.low.astype(np.float32).reshape(-1)
+        self.action_high = space.high.astype(np.float32).reshape(-1)
+        self.replay = SharedReplay(cfg.run.replay_capacity, (self.obs_dim,), (self.action_low.size,))
+        self.trainer = make_trainer(cfg.run.trainer, cfg.td3)
+        self.generation_count = 0
+        self.interactions = 0
+        self.next_id = 0
+        self.population: list[Individual] = [self._new_individual() for _ in range(n)]
+        self.started = False
+
+    # -------------------------------------------------------------- helpers
+    def _new_individual(self) -> Individual:
+        p = self.cfg.population
+        generator = torch.Generator().manual_seed(int(self.init_rng.integers(2**62)))
+        agent = TD3Agent(
+            self.obs_dim,
+            self.action_low,
+            self.action_high,
+            hidden_sizes=p.hidden_sizes,
+            activation=p.activation,
+            layer_norm=p.layer_norm,
+            actor_lr=p.actor_lr,
+            critic_lr=p.critic_lr,
+            max_layers=p.max_layers,
+            max_units=p.max_units,
+            generator=generator,
+            device=self.cfg.run.device,
+        )
+        ind = Individual(id=self.next_id, parent_id=None, generation=0, agent=agent)
+        self.next_id += 1
+        return ind
+
+    @property
+    def fitness(self) -> np.ndarray:
+        """Fitness of each slot's latest evaluation (``nan`` before the first)."""
+        return np.array([np.nan if m.fitness is None else m.fitness for m in self.population], dtype=np.float64)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+    # --------------------------------------------------------------- phases
+    def evaluate(self, random_actions: bool = False) -> int:
+        """Every member acts in its own task copy; fitness = mean return; transitions -> replay.
+
+        A member whose weights are not finite is not run: its fitness is ``-inf``.
+        Returns the number of environment steps taken.
+        """
+        run = self.cfg.run
+        frames = 0
+        for slot, member in enumerate(self.population):
+            if not member.agent.parameters_finite():
+                member.fitness = float("-inf")
+            else:
+                result = rollout(
+                    member.agent, self.envs[slot], self.eval_rng, run.min_eval_steps, run.exploration_noise, random_actions
+                )
+                store(self.replay, result)
+                member.fitness = result.fitness
+                frames += result.steps
+            member.fitness_history.append(member.fitness)
+        self.interactions += frames
+        return frames
+
+    def select(self) -> list[int]:
+        """Tournament selection with elitism; the new population is made of fresh clones with new ids."""
+        chosen = tournament_select(self.fitness, self.cfg.population.tournament_k, self.select_rng, elitism=True)
+        new_population = []
+        for index in chosen:
+            new_population.append(self.population[int(index)].clone(self.next_id, self.generation_count))
+            self.next_id += 1
+        self.population = new_population
+        return [int(i) for i in chosen]
+
+    def mutate(self, operator_codes: Sequence[int]) -> list[dict[str, Any]]:
+        """Apply operator ``operator_codes[slot]`` to each slot; returns one record per slot."""
+        records = []
+        for slot, (member, code) in enumerate(zip(self.population, operator_codes)):
+            if slot == 0 and not self.cfg.population.mutate_elite:
+                record = mutate(member.agent, 0, self.mutate_rng, self.cfg.mutation)
+                record["argument"] = {"reason": "elite is not mutated (mutate_elite=False)"}
+            else:
+                record = mutate(member.agent, int(code), self.mutate_rng, self.cfg.mutation)
+            member.last_operator = record["code"]
+            member.last_mutation = record
+            records.append(record)
+        return records
+
+    def train_steps(self, frames: int) -> int:
+        """Gradient steps per member: ``max(min_train_steps, train_fraction * frames)``."""
+        run = self.cfg.run
+        return max(run.min_train_steps, int(run.train_fraction * frames))
+
+    def train(self, steps: int) -> list:
+        """Train every member for ``steps`` TD3 updates from the shared replay (per-member seeds)."""
+        seeds = [int(s) for s in self.train_rng.integers(2**62, size=len(self.population))]
+        stats = self.trainer.train([m.agent for m in self.population], self.replay, steps, seeds)
+        for member in self.population:
+            member.age += 1
+        return stats
+
+    # ----------------------------------------------------------- generation
+    def start(self) -> GenerationResult:
+        """Evaluate the start population and select; call once before :meth:`generation`."""
+        if self.started:
+            raise RuntimeError("SEARL.start() was already called for this run")
+        t0 = time.perf_counter()
+        frames = self.evaluate(random_actions=self.cfg.run.random_warmup)
+        t1 = time.perf_counter()
+        records = [self._record(slot, m, {"operator": "init", "code": -1, "argument": {}}, None) for slot, m in enumerate(self.population)]
+        selected = self.select()
+        t2 = time.perf_counter()
+        self.started = True
+        self.last_frames = frames
+        timings = {"mutate": 0.0, "train": 0.0, "evaluate": t1 - t0, "select": t2 - t1}
+        self._log(timings)
+        return GenerationResult(records=records, selected=selected, frames=frames, timings=timings)
+
+    def generation(self, operator_codes: Sequence[int]) -> GenerationResult:
+        """mutate (per ``operator_codes``) -> train -> evaluate -> select."""
+        if not self.started:
+            raise RuntimeError("call SEARL.start() before SEARL.generation()")
+        n = len(self.population)
+        codes = np.asarray(operator_codes)
+        if codes.shape != (n,) or not np.issubdtype(codes.dtype, np.integer):
+            raise ValueError(f"invalid operator codes {operator_codes!r}: must be {n} integers, one per slot")
+        if codes.min() < 0 or codes.max() >= len(OPERATORS):
+            raise ValueError(f"invalid operator codes {codes.tolist()}: each must be in 0..{len(OPERATORS) - 1}")
+        parent_fitness = [m.fitness for m in self.population]
+        t0 = time.perf_counter()
+        mutations = self.mutate(codes)
+        t1 = time.perf_counter()
+        steps = self.train_steps(self.last_frames)
+        stats = self.train(steps)
+        t2 = time.perf_counter()
+        for member, stat in zip(self.population, stats):
+            if stat.diverged:
+                logger.warning("member %d diverged during training; its fitness is -inf", member.id)
+        frames = self.evaluate()
+        t3 = time.perf_counter()
+        self.generation_count += 1
+        records = []
+        for slot, member in enumerate(self.population):
+            record = self._record(slot, member, mutations[slot], parent_fitness[slot])
+            record["train_steps"] = steps
+            record["diverged"] = bool(stats[slot].diverged)
+            record["critic_loss"] = float(stats[slot].critic_loss)
+            records.append(record)
+        selected = self.select()
+        t4 = time.perf_counter()
+        self.last_frames = frames
+        timings = {"mutate": t1 - t0, "train": t2 - t1, "evaluate": t3 - t2, "select": t4 - t3}
+        self._log(timings)
+        return GenerationResult(records=records, selected=selected, frames=frames, timings=timings)
+
+    def _record(self, slot: int, member: Individual, mutation: dict, parent_fitness: float | None) -> dict:
+        return {
+            "slot": slot,
+            "id": member.id,
+            "parent_id": member.parent_id,
+            "operator": mutation["operator"],
+            "code": mutation["code"],
+            "argument": mutation["argument"],
+            "fitness": float(member.fitness),
+            "parent_fitness": None if parent_fitness is None else float(parent_fitness),
+            **member.hyperparameters(),
+        }
+
+    def _log(self, timings: dict[str, float]) -> None:
+        fit = self.fitness
+        logger.info(
+            "generation %d: interactions %d, best fitness %.2f, timings %s",
+            self.generation_count,
+            self.interactions,
+            float(np.nanmax(fit)) if np.isfinite(fit).any() else float("nan"),
+            {k: round(v, 3) for k, v in timings.items()},
+        )
