@@ -60,6 +60,8 @@ class RunConfig:
     """How many past fitness values of each slot's lineage the observation shows."""
     device: str = "cpu"
     """Torch device for networks and training (``"cpu"``, ``"cuda"``, ``"cuda:1"``...)."""
+    torch_threads: int | None = None
+    """If set, ``torch.set_num_threads(torch_threads)`` when a run starts (process-wide); ``None`` leaves torch's setting."""
 
 
 @dataclass
@@ -233,6 +235,7 @@ class SEARLConfig:
         _check(r.replay_capacity >= t.batch_size, "replay_capacity", r.replay_capacity, f">= batch_size ({t.batch_size})")
         _check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
         _check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
+        _check(r.torch_threads is None or r.torch_threads >= 1, "torch_threads", r.torch_threads, "None or >= 1")
         _check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
         _check(p.population_size >= 2, "population_size", p.population_size, ">= 2")
         _check(

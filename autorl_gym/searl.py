@@ -59,6 +59,8 @@ class SEARL:
     def __init__(self, cfg: SEARLConfig, seed: int) -> None:
         cfg.validate()
         self.cfg = cfg
+        if cfg.run.torch_threads is not None:
+            torch.set_num_threads(cfg.run.torch_threads)
         root = np.random.default_rng(seed)
         self.init_rng, self.eval_rng, self.select_rng, self.mutate_rng, self.train_rng = root.spawn(5)
         n = cfg.population.population_size
@@ -115,13 +117,14 @@ class SEARL:
         """
         run = self.cfg.run
         frames = 0
+        # One generator per member, so a lockstep (batched) evaluation can draw exactly the same numbers.
+        seeds = self.eval_rng.integers(2**63 - 1, size=len(self.population))
         for slot, member in enumerate(self.population):
             if not member.agent.parameters_finite():
                 member.fitness = float("-inf")
             else:
-                result = rollout(
-                    member.agent, self.envs[slot], self.eval_rng, run.min_eval_steps, run.exploration_noise, random_actions
-                )
+                rng = np.random.default_rng(int(seeds[slot]))
+                result = rollout(member.agent, self.envs[slot], rng, run.min_eval_steps, run.exploration_noise, random_actions)
                 store(self.replay, result)
                 member.fitness = result.fitness
                 frames += result.steps
