@@ -28,7 +28,7 @@ from typing import Any
 
 ACTIVATIONS: tuple[str, ...] = ("relu", "elu", "tanh")
 REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
-TRAINERS: tuple[str, ...] = ("sequential",)
+TRAINERS: tuple[str, ...] = ("batched", "sequential")
 NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
 
 

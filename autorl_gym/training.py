@@ -3,7 +3,9 @@
 A backend takes the members' agents, the shared replay, the number of
 gradient steps and one seed per member, and trains every agent in place. The
 seed fixes the member's batches and noise, so a backend changes speed, never
-results. ``SequentialTrainer`` is the readable reference.
+results (up to float rounding). ``SequentialTrainer`` is the readable
+reference; ``BatchedTrainer`` (:mod:`autorl_gym.batched`) stacks the members
+into one computation.
 """
 
 from __future__ import annotations
@@ -40,4 +42,8 @@ def make_trainer(name: str, cfg: TD3Config) -> Trainer:
     """The backend called ``name`` (see ``RunConfig.trainer``)."""
     if name == "sequential":
         return SequentialTrainer(cfg)
-    raise ValueError(f"invalid trainer={name!r}: must be one of ('sequential',)")
+    if name == "batched":
+        from autorl_gym.batched import BatchedTrainer
+
+        return BatchedTrainer(cfg)
+    raise ValueError(f"invalid trainer={name!r}: must be one of ('batched', 'sequential')")

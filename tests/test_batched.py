@@ -1,0 +1,162 @@
+"""The batched trainer backend must compute what the sequential reference computes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.batched import BatchedAdam, BatchedTrainer, StackedMLP
+from autorl_gym.config import TD3Config
+from autorl_gym.networks import EvolvableMLP
+from autorl_gym.replay import SharedReplay
+from autorl_gym.training import SequentialTrainer, make_trainer
+
+LOW, HIGH = np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 3.0], dtype=np.float32)
+
+# Mixed depths, widths, activations (actor and critics differ) and learning rates.
+SPECS = [
+    ([32], "relu", "tanh", 1e-3, 2e-3),
+    ([48], "tanh", "relu", 5e-4, 1e-3),
+    ([24], "elu", "elu", 3e-3, 1e-4),
+    ([32, 16], "elu", "relu", 1e-3, 1e-3),
+    ([16, 40], "relu", "tanh", 2e-4, 4e-3),
+]
+
+
+def make_replay(n: int = 2000, seed: int = 0) -> SharedReplay:
+    rng = np.random.default_rng(seed)
+    replay = SharedReplay(4000, (3,), (2,))
+    replay.add(
+        rng.normal(size=(n, 3)),
+        rng.uniform(LOW, HIGH, size=(n, 2)),
+        rng.normal(size=n),
+        rng.normal(size=(n, 3)),
+        (rng.random(n) < 0.1).astype(np.float32),
+    )
+    return replay
+
+
+def make_agents(layer_norm: bool = True) -> list[TD3Agent]:
+    g = torch.Generator().manual_seed(0)
+    agents = []
+    for hidden, actor_act, critic_act, actor_lr, critic_lr in SPECS:
+        agent = TD3Agent(
+            3, LOW, HIGH, hidden, activation=actor_act, layer_norm=layer_norm,
+            actor_lr=actor_lr, critic_lr=critic_lr, generator=g,
+        )
+        agent.critic_1.set_activation(critic_act)
+        agents.append(agent)
+    return agents
+
+
+def max_weight_diff(a: TD3Agent, b: TD3Agent) -> float:
+    return max(
+        (p - q).abs().max().item()
+        for name in a.networks
+        for p, q in zip(a.networks[name].parameters(), b.networks[name].parameters())
+    )
+
+
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_batched_matches_sequential(layer_norm):
+    replay = make_replay()
+    agents = make_agents(layer_norm)
+    seq = [a.clone() for a in agents]
+    bat = [a.clone() for a in agents]
+    seeds = [101, 102, 103, 104, 105]
+    cfg = TD3Config(batch_size=32)
+    seq_stats = SequentialTrainer(cfg).train(seq, replay, 12, seeds)
+    bat_stats = BatchedTrainer(cfg).train(bat, replay, 12, seeds)
+    for s, b, original in zip(seq, bat, agents):
+        assert max_weight_diff(s, original) > 1e-4  # training really changed the weights
+        assert max_weight_diff(s, b) < 1e-5
+        assert s.hidden_sizes == b.hidden_sizes
+    for s, b in zip(seq_stats, bat_stats):
+        assert s.critic_loss == pytest.approx(b.critic_loss, rel=1e-4)
+        assert s.actor_loss == pytest.approx(b.actor_loss, rel=1e-4, abs=1e-6)
+        assert not b.diverged
+
+
+def test_stacked_forward_matches_modules():
+    g = torch.Generator().manual_seed(1)
+    nets = [
+        EvolvableMLP(5, 2, [16, 8], activation="relu", generator=g),
+        EvolvableMLP(5, 2, [24, 8], activation="tanh", generator=g),
+        EvolvableMLP(5, 2, [8, 12], activation="elu", generator=g),
+    ]
+    stack = StackedMLP(nets, torch.device("cpu"))
+    x = torch.randn(3, 7, 5, generator=g)
+    out = stack.forward(stack.params, x)
+    for i, net in enumerate(nets):
+        torch.testing.assert_close(out[i], net(x[i]), atol=1e-6, rtol=1e-5)
+    # A member slice forwards just those members.
+    torch.testing.assert_close(stack.forward(stack.params, x[1:], slice(1, 3)), out[1:], atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_padded_units_stay_zero_through_training(layer_norm):
+    g = torch.Generator().manual_seed(2)
+    nets = [EvolvableMLP(4, 1, [8, 6], layer_norm=layer_norm, generator=g),
+            EvolvableMLP(4, 1, [20, 10], layer_norm=layer_norm, generator=g)]
+    stack = StackedMLP(nets, torch.device("cpu"))
+    opt = BatchedAdam(stack.params, torch.tensor([1e-2, 1e-2]))
+    x = torch.randn(2, 16, 4, generator=g)
+    y = torch.randn(2, 16, 1, generator=g)
+    for _ in range(25):
+        loss = ((stack.forward(stack.params, x) - y) ** 2).mean(dim=(1, 2)).sum()
+        opt.step(torch.autograd.grad(loss, stack.params))
+    params = iter(stack.params)
+    for layer, (small, big) in enumerate([(8, 20), (6, 10)]):
+        weight, bias = next(params), next(params)
+        assert torch.all(weight[0, small:, :] == 0) and torch.all(bias[0, small:] == 0)
+        if layer == 1:  # the padded inputs of the second layer (from layer 0's padded units)
+            assert torch.all(weight[0, :, 8:] == 0)
+        if layer_norm:
+            gain, shift = next(params), next(params)
+            assert torch.all(gain[0, small:] == 0) and torch.all(shift[0, small:] == 0)
+    out_weight = next(params)
+    assert torch.all(out_weight[0, :, 6:] == 0)
+    assert out_weight[0, :, :6].abs().sum() > 0  # the real part did train
+
+
+def test_batched_adam_matches_torch_adam():
+    g = torch.Generator().manual_seed(3)
+    init = torch.randn(3, 4, 5, generator=g)
+    lrs = [1e-3, 5e-3, 1e-4]
+    stacked = init.clone().requires_grad_(True)
+    opt = BatchedAdam([stacked], torch.tensor(lrs))
+    singles = [init[i].clone().requires_grad_(True) for i in range(3)]
+    torch_opts = [torch.optim.Adam([p], lr=lr) for p, lr in zip(singles, lrs)]
+    for _ in range(10):
+        grads = torch.randn(3, 4, 5, generator=g)
+        opt.step([grads])
+        for i, (p, o) in enumerate(zip(singles, torch_opts)):
+            p.grad = grads[i].clone()
+            o.step()
+    for i in range(3):
+        torch.testing.assert_close(stacked[i].detach(), singles[i].detach(), atol=1e-7, rtol=1e-6)
+
+
+def test_growth_after_batched_phase_keeps_weights():
+    replay = make_replay()
+    agents = make_agents()
+    BatchedTrainer(TD3Config(batch_size=16)).train(agents, replay, 6, [1, 2, 3, 4, 5])
+    agent = agents[0]
+    before = agent.actor.hidden[0].weight.detach().clone()
+    out_before = agent.actor.out.weight.detach().clone()
+    agent.actor.add_nodes(0, 8, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(agent.actor.hidden[0].weight[:32], before)
+    assert torch.equal(agent.actor.out.weight[:, :32], out_before)
+    # And the grown agent trains batched again next to the others.
+    stats = BatchedTrainer(TD3Config(batch_size=16)).train(agents, replay, 4, [6, 7, 8, 9, 10])
+    assert not any(s.diverged for s in stats)
+
+
+def test_make_trainer_names():
+    cfg = TD3Config()
+    assert isinstance(make_trainer("batched", cfg), BatchedTrainer)
+    assert isinstance(make_trainer("sequential", cfg), SequentialTrainer)
+    with pytest.raises(ValueError, match="'fast'"):
+        make_trainer("fast", cfg)
