@@ -29,6 +29,7 @@ from typing import Any
 ACTIVATIONS: tuple[str, ...] = ("relu", "elu", "tanh")
 REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
 TRAINERS: tuple[str, ...] = ("batched", "sequential")
+EVALUATORS: tuple[str, ...] = ("batched", "sequential")
 NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
 
 
@@ -52,8 +53,10 @@ class RunConfig:
     """Lower bound on a member's gradient steps per training phase."""
     replay_capacity: int = 1_000_000
     """Capacity (transitions) of the shared replay memory."""
-    trainer: str = "sequential"
-    """Training backend: ``"sequential"`` (the reference, one member after another)."""
+    trainer: str = "batched"
+    """Training backend: ``"batched"`` (all members in one stacked computation) or ``"sequential"`` (the reference, one member after another); same results up to float rounding."""
+    evaluator: str = "batched"
+    """Evaluation backend: ``"batched"`` (members step their tasks in lockstep, one stacked actor pass per step) or ``"sequential"`` (member by member)."""
     reward: str = "improvement"
     """Meta-reward: ``"improvement"`` (change of the best fitness), ``"best"`` (best fitness), ``"mean_improvement"`` (change of the mean fitness)."""
     fitness_history: int = 4
@@ -234,6 +237,7 @@ class SEARLConfig:
         _check(r.min_train_steps >= 0, "min_train_steps", r.min_train_steps, ">= 0")
         _check(r.replay_capacity >= t.batch_size, "replay_capacity", r.replay_capacity, f">= batch_size ({t.batch_size})")
         _check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
+        _check(r.evaluator in EVALUATORS, "evaluator", r.evaluator, f"one of {EVALUATORS}")
         _check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
         _check(r.torch_threads is None or r.torch_threads >= 1, "torch_threads", r.torch_threads, "None or >= 1")
         _check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")

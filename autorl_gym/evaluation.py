@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent, add_exploration_noise
 from autorl_gym.replay import SharedReplay
@@ -66,39 +68,108 @@ def rollout(
     ``env.reset(seed=...)`` with a seed from ``rng``. ``terminated`` is stored
     as the true end of the episode; a truncation (time limit) is not terminal.
     """
-    low, high = env.action_space.low.astype(np.float32), env.action_space.high.astype(np.float32)
-    obs_buf, act_buf, rew_buf, next_buf, term_buf = [], [], [], [], []
-    returns: list[float] = []
-    steps = 0
-    while len(returns) < min_episodes or steps < min_steps:
-        obs, _ = env.reset(seed=int(rng.integers(2**31)))
-        obs = np.asarray(obs, dtype=np.float32).reshape(-1)
-        episode_return, done = 0.0, False
-        while not done:
-            if random_actions:
-                action = rng.uniform(low, high).astype(np.float32)
+    episode = _Episode(env, rng, min_steps, min_episodes)
+    while episode.active:
+        if random_actions:
+            action = rng.uniform(episode.low, episode.high).astype(np.float32)
+        else:
+            action = agent.act(episode.obs[None], noise, rng)[0]
+        episode.step(action)
+    return episode.result()
+
+
+class _Episode:
+    """One member's evaluation in progress: episodes, buffers and the stopping rule."""
+
+    def __init__(self, env: gym.Env, rng: np.random.Generator, min_steps: int, min_episodes: int) -> None:
+        self.env, self.rng = env, rng
+        self.min_steps, self.min_episodes = min_steps, min_episodes
+        self.low = env.action_space.low.astype(np.float32).reshape(-1)
+        self.high = env.action_space.high.astype(np.float32).reshape(-1)
+        self.buffers: dict[str, list] = {k: [] for k in ("obs", "actions", "rewards", "next_obs", "terminated")}
+        self.returns: list[float] = []
+        self.steps = 0
+        self.active = True
+        self._start_episode()
+
+    def _start_episode(self) -> None:
+        obs, _ = self.env.reset(seed=int(self.rng.integers(2**31)))
+        self.obs = np.asarray(obs, dtype=np.float32).reshape(-1)
+        self.episode_return = 0.0
+
+    def step(self, action: np.ndarray) -> None:
+        next_obs, reward, terminated, truncated, _ = self.env.step(action.reshape(self.env.action_space.shape))
+        next_obs = np.asarray(next_obs, dtype=np.float32).reshape(-1)
+        for key, value in zip(self.buffers, (self.obs, action.reshape(-1), float(reward), next_obs, float(terminated))):
+            self.buffers[key].append(value)
+        self.episode_return += float(reward)
+        self.steps += 1
+        self.obs = next_obs
+        if terminated or truncated:
+            self.returns.append(self.episode_return)
+            if len(self.returns) >= self.min_episodes and self.steps >= self.min_steps:
+                self.active = False
             else:
-                action = agent.act(obs[None], noise, rng)[0]
-            next_obs, reward, terminated, truncated, _ = env.step(action.reshape(env.action_space.shape))
-            next_obs = np.asarray(next_obs, dtype=np.float32).reshape(-1)
-            obs_buf.append(obs)
-            act_buf.append(action.reshape(-1))
-            rew_buf.append(float(reward))
-            next_buf.append(next_obs)
-            term_buf.append(float(terminated))
-            episode_return += float(reward)
-            steps += 1
-            obs = next_obs
-            done = terminated or truncated
-        returns.append(episode_return)
-    transitions = {
-        "obs": np.stack(obs_buf),
-        "actions": np.stack(act_buf),
-        "rewards": np.asarray(rew_buf, dtype=np.float32),
-        "next_obs": np.stack(next_buf),
-        "terminated": np.asarray(term_buf, dtype=np.float32),
-    }
-    return Rollout(returns=returns, steps=steps, transitions=transitions)
+                self._start_episode()
+
+    def result(self) -> Rollout:
+        b = self.buffers
+        transitions = {
+            "obs": np.stack(b["obs"]),
+            "actions": np.stack(b["actions"]),
+            "rewards": np.asarray(b["rewards"], dtype=np.float32),
+            "next_obs": np.stack(b["next_obs"]),
+            "terminated": np.asarray(b["terminated"], dtype=np.float32),
+        }
+        return Rollout(returns=self.returns, steps=self.steps, transitions=transitions)
+
+
+def rollout_lockstep(
+    agents: Sequence[TD3Agent],
+    envs: Sequence[gym.Env],
+    rngs: Sequence[np.random.Generator],
+    min_steps: int,
+    noise: float,
+    random_actions: bool = False,
+) -> list[Rollout]:
+    """:func:`rollout` for many members at once: their tasks step in lockstep and
+    each step's actions come from one stacked forward pass per depth group.
+
+    Each member draws from its own generator in the same order as
+    :func:`rollout`, so the results equal a member-by-member evaluation up to
+    float rounding in the actor's forward pass.
+    """
+    from autorl_gym.batched import StackedMLP  # the stacked forward pass lives with the batched trainer
+
+    episodes = [_Episode(env, rng, min_steps, 1) for env, rng in zip(envs, rngs)]
+    groups: dict[int, list[int]] = {}
+    for i, agent in enumerate(agents):
+        groups.setdefault(len(agent.hidden_sizes), []).append(i)
+    stacks = {}
+    if not random_actions:
+        stacks = {depth: StackedMLP([agents[i].actor for i in members], agents[members[0]].device) for depth, members in groups.items()}
+    while any(e.active for e in episodes):
+        actions: dict[int, np.ndarray] = {}
+        for depth, members in groups.items():
+            live = [i for i in members if episodes[i].active]
+            if not live:
+                continue
+            if random_actions:
+                for i in live:
+                    actions[i] = episodes[i].rng.uniform(episodes[i].low, episodes[i].high).astype(np.float32)
+                continue
+            agent = agents[live[0]]
+            obs = torch.as_tensor(np.stack([episodes[i].obs for i in members]), device=agent.device)[:, None, :]
+            with torch.no_grad():
+                raw = stacks[depth].forward(stacks[depth].params, obs)[:, 0, :] * agent.action_scale + agent.action_bias
+            raw = raw.cpu().numpy()
+            for row, i in enumerate(members):
+                if episodes[i].active:
+                    e = episodes[i]
+                    actions[i] = add_exploration_noise(raw[row][None], noise, e.rng, e.low, e.high)[0]
+        for i, action in actions.items():
+            episodes[i].step(action)
+    return [e.result() for e in episodes]
 
 
 def store(replay: SharedReplay, result: Rollout) -> None:
@@ -112,4 +183,4 @@ def noise_free_return(agent: TD3Agent, env: gym.Env, episodes: int, rng: np.rand
     return result.fitness
 
 
-__all__ = ["Rollout", "add_exploration_noise", "make_task", "rollout", "noise_free_return", "store"]
+__all__ = ["Rollout", "add_exploration_noise", "make_task", "noise_free_return", "rollout", "rollout_lockstep", "store"]

@@ -25,7 +25,7 @@ import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import SEARLConfig
-from autorl_gym.evaluation import make_task, rollout, store
+from autorl_gym.evaluation import make_task, rollout, rollout_lockstep, store
 from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.population import Individual
 from autorl_gym.replay import SharedReplay
@@ -116,15 +116,26 @@ class SEARL:
         Returns the number of environment steps taken.
         """
         run = self.cfg.run
-        frames = 0
-        # One generator per member, so a lockstep (batched) evaluation can draw exactly the same numbers.
+        # One generator per member, so both evaluators draw exactly the same numbers.
         seeds = self.eval_rng.integers(2**63 - 1, size=len(self.population))
+        runnable = [slot for slot, m in enumerate(self.population) if m.agent.parameters_finite()]
+        agents = [self.population[s].agent for s in runnable]
+        envs = [self.envs[s] for s in runnable]
+        rngs = [np.random.default_rng(int(seeds[s])) for s in runnable]
+        if run.evaluator == "batched" and runnable:
+            results = rollout_lockstep(agents, envs, rngs, run.min_eval_steps, run.exploration_noise, random_actions)
+        else:
+            results = [
+                rollout(a, e, r, run.min_eval_steps, run.exploration_noise, random_actions)
+                for a, e, r in zip(agents, envs, rngs)
+            ]
+        by_slot = dict(zip(runnable, results))
+        frames = 0
         for slot, member in enumerate(self.population):
-            if not member.agent.parameters_finite():
+            result = by_slot.get(slot)
+            if result is None:
                 member.fitness = float("-inf")
             else:
-                rng = np.random.default_rng(int(seeds[slot]))
-                result = rollout(member.agent, self.envs[slot], rng, run.min_eval_steps, run.exploration_noise, random_actions)
                 store(self.replay, result)
                 member.fitness = result.fitness
                 frames += result.steps
