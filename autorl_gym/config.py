@@ -39,6 +39,8 @@ class RunConfig:
 
     task: str = "Pendulum-v1"
     """Gymnasium id of the inner task (continuous actions for TD3), e.g. ``"HalfCheetah-v5"``."""
+    task_pool: tuple[str, ...] = ()
+    """If non-empty, every ``reset()`` draws its inner task uniformly from these ids (meta-training across tasks); ``reset(options={"task": id})`` overrides both."""
     budget: int = 2_000_000
     """Total environment interactions of the whole run (all members counted); the meta-episode terminates once it is spent."""
     min_eval_steps: int = 250

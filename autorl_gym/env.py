@@ -93,12 +93,15 @@ class SEARLEnv(gym.Env):
 
     ## Starting State
 
-    ``reset(seed=...)`` builds ``population_size`` identical-shape agents
+    ``reset(seed=..., options=None)`` builds ``population_size`` identical-shape agents
     (``hidden_sizes``, ``activation``, lr ``actor_lr``/``critic_lr``, fresh
     weights), an empty replay, evaluates them once and selects. Every internal
     RNG (initial weights, evaluation seeds and noise, selection, mutation,
     replay sampling, TD3 noise) is spawned from ``self.np_random``, so the
-    same seed and the same actions give the same trajectory.
+    same seed and the same actions give the same trajectory. The inner task
+    is ``task``; with ``task_pool`` set, each reset draws one of those ids;
+    ``options={"task": id}`` picks one for this meta-episode (the spaces do
+    not depend on the task). ``env.unwrapped.task`` is the current one.
 
     ## Episode End
 
@@ -138,7 +141,8 @@ class SEARLEnv(gym.Env):
     def __init__(self, config: SEARLConfig | dict | None = None, **kwargs: Any) -> None:
         super().__init__()
         self.config = SEARLConfig.from_kwargs(config, **kwargs)
-        make_task(self.config.run.task).close()  # fail now, clearly, on a bad task
+        for task in (self.config.run.task, *self.config.run.task_pool):
+            make_task(task).close()  # fail now, clearly, on a bad task
         p, m, r = self.config.population, self.config.mutation, self.config.run
         n, layers, history = p.population_size, p.max_layers, r.fitness_history
         self.n_ops = len(OPERATORS)
@@ -173,13 +177,30 @@ class SEARLEnv(gym.Env):
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"task"}
+        if unknown:
+            raise ValueError(f"invalid reset options {sorted(unknown)}: the only option is 'task'")
+        pool = self.config.run.task_pool
+        task = self.config.run.task
+        if pool:
+            task = pool[int(self.np_random.integers(len(pool)))]
+        task = options.get("task", task)
+        run_seed = int(self.np_random.integers(2**63 - 1))
         if self.searl is not None:
             self.searl.close()
-        self.searl = SEARL(self.config, seed=int(self.np_random.integers(2**63 - 1)))
+            self.searl = None
+        cfg = self.config if task == self.config.run.task else SEARLConfig.from_kwargs(self.config, task=task)
+        self.searl = SEARL(cfg, seed=run_seed)
         result = self.searl.start()
         self._terminated = False
         self._best, self._mean = self._best_and_mean(result)
         return self._observation(), self._info(result)
+
+    @property
+    def task(self) -> str:
+        """The inner task of the current meta-episode (``config.run.task`` before the first reset)."""
+        return self.searl.cfg.run.task if self.searl is not None else self.config.run.task
 
     def step(self, action):
         if self.searl is None:
