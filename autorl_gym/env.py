@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from autorl_gym.checkpoint import load_checkpoint, save_checkpoint
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
 from autorl_gym.evaluation import make_task
 from autorl_gym.mutation import OPERATORS
@@ -173,6 +176,7 @@ class SEARLEnv(gym.Env):
         self._best: float = float("nan")
         self._mean: float = float("nan")
         self._terminated = False
+        self.checkpoint_extra: dict | None = None
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -214,6 +218,61 @@ class SEARLEnv(gym.Env):
         self._best, self._mean = best, mean
         self._terminated = self.searl.interactions >= self.config.run.budget
         return self._observation(), reward, self._terminated, False, self._info(result)
+
+    # --------------------------------------------------------- checkpoints
+    def save(self, path: str | os.PathLike, include_replay: bool = True, extra: dict | None = None) -> Path:
+        """Write a checkpoint of the whole run to ``path`` (atomically; safe to load).
+
+        It holds the config, every member (weights, shapes, activations,
+        learning rates, lineage, fitness history), the generation and
+        interaction counters, every RNG state (this env's ``np_random`` and
+        the run's generators), and, unless ``include_replay=False``, the
+        filled part of the shared replay. ``extra`` (plain data, e.g. a
+        controller's state) is stored alongside and comes back as
+        ``env.checkpoint_extra`` after :meth:`load`.
+        """
+        payload = {
+            "config": self.config.to_dict(),
+            "np_random": self.np_random.bit_generator.state,
+            "best": self._best,
+            "mean": self._mean,
+            "terminated": self._terminated,
+            "searl": None if self.searl is None else self.searl.state(include_replay),
+            "task": self.task,
+            "extra": extra,
+        }
+        return save_checkpoint(path, payload)
+
+    #: settings that may differ between a checkpoint and the run that continues it
+    RESUMABLE_OVERRIDES = ("budget", "device", "torch_threads", "trainer", "evaluator")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, **overrides: Any) -> "SEARLEnv":
+        """Rebuild the env saved by :meth:`save`; stepping it continues the same run.
+
+        ``overrides`` may change only :attr:`RESUMABLE_OVERRIDES` (e.g. a larger
+        ``budget`` to run longer); any other setting must match the checkpoint.
+
+        :raises CheckpointError: the file is missing, corrupted, unsafe or not a checkpoint.
+        :raises ValueError: an override that would change the run.
+        """
+        data = load_checkpoint(path)
+        bad = sorted(set(overrides) - set(cls.RESUMABLE_OVERRIDES))
+        if bad:
+            raise ValueError(
+                f"cannot change {bad} when resuming a checkpoint (the run would no longer be the same run); "
+                f"allowed overrides: {list(cls.RESUMABLE_OVERRIDES)}"
+            )
+        env = cls(SEARLConfig.from_dict(data["config"]), **overrides)
+        env.np_random.bit_generator.state = data["np_random"]
+        env._best, env._mean, env._terminated = data["best"], data["mean"], data["terminated"]
+        if data["searl"] is not None:
+            cfg = env.config if data["task"] == env.config.run.task else SEARLConfig.from_kwargs(env.config, task=data["task"])
+            env.searl = SEARL(cfg, seed=0)  # every RNG is overwritten from the checkpoint
+            env.searl.load_state(data["searl"])
+            env._terminated = env.searl.interactions >= env.config.run.budget
+        env.checkpoint_extra = data["extra"]
+        return env
 
     def close(self) -> None:
         if self.searl is not None:

@@ -47,6 +47,25 @@ class Individual:
             last_mutation=dict(self.last_mutation),
         )
 
+    def state(self) -> dict[str, Any]:
+        """Plain data and tensors that rebuild this individual exactly (see :meth:`from_state`)."""
+        return {
+            "id": self.id,
+            "parent_id": self.parent_id,
+            "generation": self.generation,
+            "fitness": self.fitness,
+            "fitness_history": list(self.fitness_history),
+            "age": self.age,
+            "last_operator": self.last_operator,
+            "last_mutation": self.last_mutation,
+            "agent": self.agent.state(),
+        }
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any], device: str = "cpu") -> "Individual":
+        fields = {k: v for k, v in state.items() if k != "agent"}
+        return cls(agent=TD3Agent.from_state(state["agent"], device), **fields)
+
     def hyperparameters(self) -> dict[str, Any]:
         """The evolving hyperparameters, as plain values."""
         a = self.agent

@@ -53,6 +53,26 @@ class SharedReplay:
         self.pos = int((self.pos + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
 
+    FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated")
+
+    def state(self) -> dict:
+        """The filled part only (compact), plus the write position."""
+        return {"pos": self.pos, "size": self.size, "capacity": self.capacity,
+                **{name: getattr(self, name)[: self.size].copy() for name in self.FIELDS}}
+
+    def load_state(self, state: dict) -> None:
+        """Restore a state written by :meth:`state` into a buffer of the same capacity and shapes."""
+        if state["capacity"] != self.capacity:
+            raise ValueError(f"replay capacity mismatch: checkpoint has {state['capacity']}, this buffer {self.capacity}")
+        size = int(state["size"])
+        for name in self.FIELDS:
+            data = np.asarray(state[name])
+            target = getattr(self, name)
+            if data.shape[1:] != target.shape[1:] or len(data) != size:
+                raise ValueError(f"replay field {name!r} has shape {data.shape}, expected ({size}, *{target.shape[1:]})")
+            target[:size] = data
+        self.pos, self.size = int(state["pos"]), size
+
     def sample_indices(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
         """Uniform indices (with replacement) into the valid part of the buffer."""
         if self.size == 0:

@@ -180,6 +180,45 @@ class SEARL:
             member.age += 1
         return stats
 
+    # ---------------------------------------------------------- checkpoints
+    RNG_NAMES = ("init_rng", "eval_rng", "select_rng", "mutate_rng", "train_rng")
+
+    def state(self, include_replay: bool = True) -> dict[str, Any]:
+        """Everything needed to continue this run exactly: population, counters, RNG states, replay.
+
+        Optimiser and target networks are not saved: SEARL re-creates them at
+        the start of every training phase. The inner tasks have no state to
+        save either: every episode starts from ``reset(seed=...)`` with a seed
+        from the evaluation RNG, and evaluations always end with an episode.
+        """
+        replay = None
+        if include_replay:
+            replay = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in self.replay.state().items()}
+        return {
+            "generation": self.generation_count,
+            "interactions": self.interactions,
+            "next_id": self.next_id,
+            "started": self.started,
+            "last_frames": getattr(self, "last_frames", 0),
+            "rngs": {name: getattr(self, name).bit_generator.state for name in self.RNG_NAMES},
+            "population": [m.state() for m in self.population],
+            "replay": replay,
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore a state written by :meth:`state` into a run built with the same config."""
+        self.generation_count = int(state["generation"])
+        self.interactions = int(state["interactions"])
+        self.next_id = int(state["next_id"])
+        self.started = bool(state["started"])
+        self.last_frames = int(state["last_frames"])
+        for name in self.RNG_NAMES:
+            getattr(self, name).bit_generator.state = state["rngs"][name]
+        self.population = [Individual.from_state(m, self.cfg.run.device) for m in state["population"]]
+        if state["replay"] is not None:
+            replay = {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in state["replay"].items()}
+            self.replay.load_state(replay)
+
     # ----------------------------------------------------------- generation
     def start(self) -> GenerationResult:
         """Evaluate the start population and select; call once before :meth:`generation`."""

@@ -81,6 +81,37 @@ class TD3Agent:
     def hidden_sizes(self) -> list[int]:
         return self.actor.hidden_sizes
 
+    def state(self) -> dict:
+        """Plain data (shapes, activations, learning rates) and CPU tensors that rebuild this agent exactly."""
+        return {
+            "arch": {name: net.arch() for name, net in self.networks.items()},
+            "actor_lr": self.actor_lr,
+            "critic_lr": self.critic_lr,
+            "action_low": self.action_low.cpu().tolist(),
+            "action_high": self.action_high.cpu().tolist(),
+            "weights": {
+                name: {k: v.detach().cpu().clone() for k, v in net.state_dict().items()} for name, net in self.networks.items()
+            },
+        }
+
+    @classmethod
+    def from_state(cls, state: dict, device: str | torch.device = "cpu") -> "TD3Agent":
+        """Rebuild an agent written by :meth:`state`."""
+        arch = state["arch"]
+        agent = cls(
+            arch["actor"]["in_dim"],
+            np.asarray(state["action_low"], dtype=np.float32),
+            np.asarray(state["action_high"], dtype=np.float32),
+            arch["actor"]["hidden_sizes"],
+            actor_lr=state["actor_lr"],
+            critic_lr=state["critic_lr"],
+        )
+        for name in ("actor", "critic_1", "critic_2"):
+            net = EvolvableMLP(**arch[name])
+            net.load_state_dict(state["weights"][name])
+            setattr(agent, name, net)
+        return agent.to(device)
+
     def parameters_finite(self) -> bool:
         """Whether every weight of every network is finite."""
         return all(bool(torch.isfinite(p).all()) for net in self.networks.values() for p in net.parameters())

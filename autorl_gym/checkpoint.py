@@ -1,0 +1,83 @@
+"""Checkpoint files: atomic writes, and loading that never executes code.
+
+A checkpoint is one file written by ``torch.save`` holding only plain data:
+dicts, lists, strings, numbers and tensors. It is read back with
+``torch.load(weights_only=True)``, which refuses any pickled object that
+could run code. Writes go to a temporary file in the same folder, are
+fsync'ed, and then renamed over the target, so a crash leaves either the old
+file or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import torch
+
+FORMAT = "autorl-gym-checkpoint"
+VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used: missing, corrupted, truncated, unsafe or of another format."""
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:
+    """Write ``path`` via ``write(file)`` into a temp file + fsync + rename; the folder is created if needed."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    try:  # make the rename itself durable
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:  # pragma: no cover - folders cannot be fsync'ed on some platforms
+        pass
+    return path
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
+    """Atomically write ``payload`` (plain data and tensors only) as a checkpoint file."""
+    data = {"format": FORMAT, "version": VERSION, **payload}
+    return atomic_write(path, lambda f: torch.save(data, f))
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save_checkpoint`.
+
+    :raises CheckpointError: the file is missing, truncated or corrupted,
+        contains objects other than plain data (e.g. a pickle that would run
+        code), or is not an autorl-gym checkpoint of a known version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint file at {str(path)!r}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(
+            f"refusing to load {str(path)!r}: it holds objects that are not plain data "
+            f"(loaded with weights_only=True, so no code is run): {exc}"
+        ) from exc
+    except Exception as exc:  # zip/EOF/runtime errors from a truncated or damaged file
+        raise CheckpointError(f"checkpoint {str(path)!r} is corrupted or truncated: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CheckpointError(f"{str(path)!r} is not an autorl-gym checkpoint")
+    if data.get("version") != VERSION:
+        raise CheckpointError(f"checkpoint {str(path)!r} has version {data.get('version')!r}; this autorl-gym reads {VERSION}")
+    return data
