@@ -1,11 +1,12 @@
 """Typed settings for a SEARL run, one dataclass per concern.
 
-``SEARLConfig`` groups four sections:
+``SEARLConfig`` groups five sections:
 
 * :class:`RunConfig` - the task, the interaction budget and the loop's schedule;
 * :class:`PopulationConfig` - population size, selection and the start individual;
 * :class:`MutationConfig` - the mutation operators and their constants;
-* :class:`TD3Config` - the inner off-policy algorithm.
+* :class:`TD3Config` - the inner off-policy algorithm;
+* :class:`ExperimentConfig` - seed, controller and run directory of a whole run (CLI).
 
 Every field name is unique across the sections, so a flat keyword
 (``SEARLConfig.from_kwargs(task="Hopper-v5", population_size=10)``) names
@@ -27,6 +28,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 ACTIVATIONS: tuple[str, ...] = ("relu", "elu", "tanh")
+OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", "hyperparameter")
+"""Mutation operator names; the index is the meta-env's action value."""
 REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
 TRAINERS: tuple[str, ...] = ("batched", "sequential")
 EVALUATORS: tuple[str, ...] = ("batched", "sequential")
@@ -151,11 +154,39 @@ class TD3Config:
     """Transitions per gradient step, sampled uniformly from the shared replay."""
 
 
+VERBOSITIES: tuple[str, ...] = ("quiet", "normal", "verbose")
+
+
+@dataclass
+class ExperimentConfig:
+    """How a whole run is driven and recorded (used by ``autorl-gym run``; the meta-env ignores it)."""
+
+    seed: int = 0
+    """Seed of the run: the meta-env's ``reset(seed=...)`` and the controller's generator."""
+    controller: str = "uniform"
+    """Mutation controller: ``"uniform"`` (SEARL) or an operator name (noop, gaussian, activation, architecture, hyperparameter) applied to every slot."""
+    out: str | None = None
+    """Run directory (config, CSV, lineage, checkpoints); ``None`` writes nothing."""
+    checkpoint_every: int = 1
+    """Write a checkpoint every this many generations (0: never)."""
+    keep_checkpoints: int = 3
+    """How many of the newest checkpoints to keep."""
+    save_replay: bool = True
+    """Store the shared replay in checkpoints (needed for an exact resume)."""
+    test_episodes: int = 1
+    """Noise-free episodes of the elite per generation for the CSV's ``elite_test_return`` (not counted as interactions; 0: off)."""
+    tensorboard: bool = False
+    """Also write TensorBoard scalars under ``out/tensorboard`` (needs the ``tensorboard`` package)."""
+    verbosity: str = "normal"
+    """``quiet`` (no progress bar), ``normal`` (progress bar), ``verbose`` (progress bar and a log line per generation)."""
+
+
 SECTIONS: dict[str, type] = {
     "run": RunConfig,
     "population": PopulationConfig,
     "mutation": MutationConfig,
     "td3": TD3Config,
+    "experiment": ExperimentConfig,
 }
 
 
@@ -167,6 +198,7 @@ class SEARLConfig:
     population: PopulationConfig = field(default_factory=PopulationConfig)
     mutation: MutationConfig = field(default_factory=MutationConfig)
     td3: TD3Config = field(default_factory=TD3Config)
+    experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
 
     # ------------------------------------------------------------------ build
     @classmethod
@@ -226,6 +258,36 @@ class SEARLConfig:
             return list(v) if isinstance(v, tuple) else v
 
         return {s: {k: plain(v) for k, v in dataclasses.asdict(getattr(self, s)).items()} for s in SECTIONS}
+
+    def to_yaml(self, path: str | None = None) -> str:
+        """The config as YAML text (written to ``path`` if given); :meth:`from_yaml` reads it back exactly."""
+        import yaml
+
+        text = yaml.safe_dump(self.to_dict(), sort_keys=False)
+        if path is not None:
+            from autorl_gym.checkpoint import atomic_write
+
+            atomic_write(path, lambda f: f.write(text.encode()))
+        return text
+
+    @classmethod
+    def from_yaml(cls, source: str) -> "SEARLConfig":
+        """Read a config from a YAML file path, or from YAML text if ``source`` contains a newline."""
+        import yaml
+
+        if "\n" in source:
+            text = source
+        else:
+            try:
+                with open(source, encoding="utf-8") as f:
+                    text = f.read()
+            except OSError as exc:
+                raise ValueError(f"cannot read config file {source!r}: {exc}") from exc
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"config {source!r} is not valid YAML: {exc}") from exc
+        return cls.from_dict(data or {})
 
     # --------------------------------------------------------------- validate
     def validate(self) -> None:
@@ -289,6 +351,13 @@ class SEARLConfig:
         _check(t.noise_clip >= 0, "noise_clip", t.noise_clip, ">= 0")
         _check(t.policy_delay >= 1, "policy_delay", t.policy_delay, ">= 1")
         _check(t.batch_size >= 1, "batch_size", t.batch_size, ">= 1")
+        e = self.experiment
+        _check(e.checkpoint_every >= 0, "checkpoint_every", e.checkpoint_every, ">= 0")
+        _check(e.keep_checkpoints >= 1, "keep_checkpoints", e.keep_checkpoints, ">= 1")
+        _check(e.test_episodes >= 0, "test_episodes", e.test_episodes, ">= 0")
+        _check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
+        controllers = ("uniform", *OPERATORS)
+        _check(e.controller in controllers, "controller", e.controller, f"one of {controllers}")
         min_generation = p.population_size * r.min_eval_steps
         _check(
             r.budget >= min_generation,

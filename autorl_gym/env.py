@@ -202,6 +202,17 @@ class SEARLEnv(gym.Env):
         return self._observation(), self._info(result)
 
     @property
+    def budget_spent(self) -> bool:
+        """Whether this meta-episode has terminated (its interaction budget is spent)."""
+        return self._terminated
+
+    def current_observation(self) -> dict[str, np.ndarray]:
+        """The observation of the current population (what the last reset/step returned)."""
+        if self.searl is None:
+            raise RuntimeError("call reset() first")
+        return self._observation()
+
+    @property
     def task(self) -> str:
         """The inner task of the current meta-episode (``config.run.task`` before the first reset)."""
         return self.searl.cfg.run.task if self.searl is not None else self.config.run.task

@@ -16,9 +16,8 @@ import numpy as np
 import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.config import ACTIVATIONS, MutationConfig
+from autorl_gym.config import ACTIVATIONS, OPERATORS, MutationConfig
 
-OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", "hyperparameter")
 OPERATOR_CODES: dict[str, int] = {name: code for code, name in enumerate(OPERATORS)}
 
 

@@ -247,6 +247,7 @@ class SEARL:
         if codes.min() < 0 or codes.max() >= len(OPERATORS):
             raise ValueError(f"invalid operator codes {codes.tolist()}: each must be in 0..{len(OPERATORS) - 1}")
         parent_fitness = [m.fitness for m in self.population]
+        before = [m.hyperparameters() for m in self.population]
         t0 = time.perf_counter()
         mutations = self.mutate(codes)
         t1 = time.perf_counter()
@@ -262,6 +263,7 @@ class SEARL:
         records = []
         for slot, member in enumerate(self.population):
             record = self._record(slot, member, mutations[slot], parent_fitness[slot])
+            record["before"] = before[slot]
             record["train_steps"] = steps
             record["diverged"] = bool(stats[slot].diverged)
             record["critic_loss"] = float(stats[slot].critic_loss)

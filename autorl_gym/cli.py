@@ -1,0 +1,272 @@
+"""The ``autorl-gym`` command line: run, resume, plot, show, evaluate.
+
+Every config field is an option of ``run`` (``population_size`` ->
+``--population-size``), generated from the dataclasses in
+:mod:`autorl_gym.config`, so the CLI never falls out of step with them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import sys
+import typing
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from autorl_gym.config import SECTIONS, SEARLConfig
+
+
+def _field_help(klass: type) -> dict[str, str]:
+    """Field docstrings (the string literal after each field) from the class source."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(klass))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())  # type: ignore[union-attr]
+    return docs
+
+
+def config_fields() -> list[tuple[str, str, Any, Any, str]]:
+    """``(section, name, annotation, default, help)`` for every config field."""
+    out = []
+    for section, klass in SECTIONS.items():
+        hints = typing.get_type_hints(klass)
+        docs = _field_help(klass)
+        for f in dataclasses.fields(klass):
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            out.append((section, f.name, hints[f.name], default, docs.get(f.name, "")))
+    return out
+
+
+class _ListType(click.ParamType):
+    """A comma-separated list, e.g. ``400,300``."""
+
+    name = "LIST"
+
+    def __init__(self, item: type) -> None:
+        self.item = item
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, (list, tuple)):
+            return tuple(value)
+        text = str(value).strip()
+        if text in ("", "[]"):
+            return ()
+        try:
+            return tuple(self.item(v.strip()) for v in text.strip("[]").split(","))
+        except ValueError:
+            self.fail(f"{value!r} is not a comma-separated list of {self.item.__name__}", param, ctx)
+
+
+NONE = "__none__"  # an explicit "none" on the command line, told apart from "option not given"
+
+
+class _OptionalInt(click.ParamType):
+    name = "INT|none"
+
+    def convert(self, value, param, ctx):
+        if str(value).lower() in ("none", "null", NONE):
+            return NONE
+        try:
+            return int(value)
+        except ValueError:
+            self.fail(f"{value!r} is not an integer or 'none'", param, ctx)
+
+
+class _OptionalStr(click.ParamType):
+    name = "TEXT|none"
+
+    def convert(self, value, param, ctx):
+        return NONE if str(value).lower() in ("none", "null", NONE) else str(value)
+
+
+def _option_for(name: str, hint: Any, default: Any, doc: str):
+    flag = "--" + name.replace("_", "-")
+    help_text = f"{doc} [default: {default!r}]"
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        return click.option(f"{flag}/--no-{flag[2:]}", name, default=None, help=help_text)
+    if origin is tuple:
+        return click.option(flag, name, type=_ListType(typing.get_args(hint)[0]), default=None, help=help_text)
+    if origin is not None:  # Optional[...]
+        inner = [a for a in typing.get_args(hint) if a is not type(None)][0]
+        kind = _OptionalInt() if inner is int else _OptionalStr()
+        return click.option(flag, name, type=kind, default=None, help=help_text)
+    kind = {int: click.INT, float: click.FLOAT, str: click.STRING}[hint]
+    return click.option(flag, name, type=kind, default=None, help=help_text)
+
+
+def _config_options(func):
+    for _section, name, hint, default, doc in reversed(config_fields()):
+        func = _option_for(name, hint, default, doc)(func)
+    return func
+
+
+def _setup_logging(verbosity: str) -> None:
+    level = {"quiet": logging.WARNING, "normal": logging.WARNING, "verbose": logging.INFO}[verbosity]
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def _fail(exc: Exception) -> None:
+    raise click.ClickException(f"{type(exc).__name__}: {exc}")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 120})
+def main() -> None:
+    """autorl-gym: SEARL as a Gymnasium meta-environment. Start with `autorl-gym run --help`."""
+
+
+@main.command()
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False), help="YAML config file; options override it.")
+@_config_options
+def run(config_file: str | None, **overrides: Any) -> None:
+    """Run SEARL until the interaction budget is spent.
+
+    Example: autorl-gym run --task HalfCheetah-v5 --population-size 20 --budget 2000000 --out runs/cheetah
+    """
+    given = {k: (None if v == NONE else v) for k, v in overrides.items() if v is not None}
+    try:
+        base = SEARLConfig.from_yaml(config_file) if config_file else None
+        cfg = SEARLConfig.from_kwargs(base, **given)
+    except (TypeError, ValueError) as exc:
+        _fail(exc)
+    _setup_logging(cfg.experiment.verbosity)
+    from autorl_gym.runner import run_experiment
+
+    try:
+        result = run_experiment(cfg)
+    except (FileExistsError, ValueError) as exc:
+        _fail(exc)
+    _report(result)
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--budget", type=int, default=None, help="Raise the interaction budget to run longer than planned.")
+@click.option("--verbosity", type=click.Choice(["quiet", "normal", "verbose"]), default=None)
+def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
+    """Continue the run in RUN_DIR from its newest usable checkpoint."""
+    from autorl_gym.checkpoint import CheckpointError
+    from autorl_gym.runner import RunDirectory, run_experiment
+
+    rd = RunDirectory(run_dir)
+    try:
+        cfg = SEARLConfig.from_yaml(str(rd.config))
+        changes = {"out": run_dir}
+        if verbosity:
+            changes["verbosity"] = verbosity
+        cfg = SEARLConfig.from_kwargs(cfg, **changes)
+        _setup_logging(cfg.experiment.verbosity)
+        result = run_experiment(cfg, resume=True, **({"budget": budget} if budget else {}))
+    except (CheckpointError, TypeError, ValueError) as exc:
+        _fail(exc)
+    _report(result)
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--out-dir", type=click.Path(file_okay=False), default=None, help="Where to write the PNGs [default: RUN_DIR/plots].")
+def plot(run_dir: str, out_dir: str | None) -> None:
+    """Write PNG plots of RUN_DIR: elite return, hyperparameter schedules, operator usage, lineage."""
+    from autorl_gym.plots import plot_run
+
+    for path in plot_run(run_dir, out_dir):
+        click.echo(str(path))
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
+def show(run_dir: str, as_json: bool) -> None:
+    """Show the elite of RUN_DIR's newest checkpoint: hyperparameters, architecture and lineage."""
+    from autorl_gym.checkpoint import CheckpointError
+    from autorl_gym.runner import RunDirectory, load_latest
+
+    rd = RunDirectory(run_dir)
+    try:
+        env, path = load_latest(rd)
+    except CheckpointError as exc:
+        _fail(exc)
+    searl = env.searl
+    elite = searl.population[0]
+    lineage = _ancestry(rd, elite.parent_id) if rd.lineage.exists() else []
+    summary = {
+        "checkpoint": str(path),
+        "task": env.task,
+        "generation": searl.generation_count,
+        "interactions": searl.interactions,
+        "elite": {"id": elite.id, "parent_id": elite.parent_id, "fitness": elite.fitness, "age": elite.age, **elite.hyperparameters()},
+        "lineage": lineage,
+    }
+    env.close()
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+        return
+    e = summary["elite"]
+    click.echo(f"{summary['task']}: generation {summary['generation']}, {summary['interactions']:,} interactions ({path.name})")
+    click.echo(f"elite id {e['id']} (copy of {e['parent_id']}), fitness {e['fitness']:.2f}, trained {e['age']} phases")
+    click.echo(f"  hidden sizes {e['hidden_sizes']}, activations {e['activation']}")
+    click.echo(f"  actor lr {e['actor_lr']:.3g}, critic lr {e['critic_lr']:.3g}")
+    click.echo("lineage (newest first):")
+    for step in lineage:
+        click.echo(
+            f"  gen {step['generation']:4d}  id {step['id']:5d}  {step['operator']:<14} {json.dumps(step['argument'])}"
+            f"  fitness {step['fitness']:.2f}"
+        )
+
+
+def _ancestry(rd, member_id: int | None) -> list[dict[str, Any]]:
+    """Walk parent links from ``member_id`` back to generation 0 through lineage.jsonl."""
+    by_id = {r["id"]: r for r in rd.read_lineage()}
+    chain = []
+    while member_id is not None and member_id in by_id:
+        r = by_id[member_id]
+        chain.append({k: r.get(k) for k in ("generation", "id", "parent_id", "operator", "argument", "fitness")})
+        member_id = r["parent_id"]
+    return chain
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+def evaluate(run_dir: str, episodes: int, seed: int) -> None:
+    """Test RUN_DIR's elite without exploration noise; print mean and std of the returns."""
+    from autorl_gym.checkpoint import CheckpointError
+    from autorl_gym.evaluation import make_task, rollout
+    from autorl_gym.runner import RunDirectory, load_latest
+
+    try:
+        env, path = load_latest(RunDirectory(run_dir))
+    except CheckpointError as exc:
+        _fail(exc)
+    elite = env.searl.population[0]
+    task = make_task(env.task)
+    result = rollout(elite.agent, task, np.random.default_rng(seed), min_steps=0, noise=0.0, min_episodes=episodes)
+    returns = np.array(result.returns)
+    click.echo(
+        f"{env.task}: elite id {elite.id} from {path.name}: return {returns.mean():.2f} +- {returns.std():.2f} "
+        f"over {episodes} noise-free episodes (min {returns.min():.2f}, max {returns.max():.2f})"
+    )
+    task.close()
+    env.close()
+
+
+def _report(result) -> None:
+    click.echo(
+        f"done: {result.generations} generations, {result.interactions:,} interactions, best fitness {result.best_fitness:.2f}, "
+        f"elite test return {result.elite_test_return:.2f}" + (f"; run directory {result.out}" if result.out else "")
+    )
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

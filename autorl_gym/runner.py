@@ -1,0 +1,291 @@
+"""Drive a whole SEARL run: controller, run directory, checkpoints, logs and progress.
+
+:func:`run_experiment` is what ``autorl-gym run`` and ``autorl-gym resume``
+call. A run directory holds::
+
+    config.yaml        the resolved config (round-trips exactly)
+    progress.csv       one row per generation (interactions, fitness stats, elite test return, phase times)
+    lineage.jsonl      one line per member per generation (id, parent, operator + argument, hyperparameters, fitness)
+    checkpoints/       gen_000012.pt ... the newest ``keep_checkpoints`` (atomic, weights_only-safe)
+    tensorboard/       scalars, if ``tensorboard`` is on
+
+A generation is logged first and checkpointed second; a resume starts from
+the newest checkpoint that loads and drops log lines of later generations, so
+a run killed at any moment continues as the same run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autorl_gym.checkpoint import CheckpointError
+from autorl_gym.config import OPERATORS, SEARLConfig
+from autorl_gym.env import SEARLEnv
+from autorl_gym.evaluation import make_task, noise_free_return
+
+logger = logging.getLogger(__name__)
+
+CSV_FIELDS = (
+    "generation",
+    "interactions",
+    "best_fitness",
+    "mean_fitness",
+    "median_fitness",
+    "elite_id",
+    "elite_test_return",
+    "time_mutate",
+    "time_train",
+    "time_evaluate",
+    "time_select",
+    "time_test",
+    "wall_time",
+)
+
+
+@dataclass
+class RunResult:
+    """Summary of a finished run."""
+
+    generations: int
+    interactions: int
+    best_fitness: float
+    elite_test_return: float
+    out: Path | None
+
+
+def make_controller(name: str, action_space, seed: int):
+    """The controller called ``name``: ``"uniform"`` (SEARL) or one operator name for every slot."""
+    from agents import UniformMutationPolicy  # the application layer; autorl_gym's parts never need agents
+
+    if name == "uniform":
+        return UniformMutationPolicy(action_space, seed=seed)
+    if name in OPERATORS:
+        from agents import FixedOperatorPolicy
+
+        return FixedOperatorPolicy(action_space, name)
+    raise ValueError(f"invalid controller={name!r}: must be 'uniform' or one of {OPERATORS}")
+
+
+def controller_state(policy: Any) -> Any:
+    """Plain-data state of a controller: its ``state_dict()``, else its ``rng`` Generator state, else None."""
+    if hasattr(policy, "state_dict"):
+        return policy.state_dict()
+    rng = getattr(policy, "rng", None)
+    if isinstance(rng, np.random.Generator):
+        return {"rng": rng.bit_generator.state}
+    return None
+
+
+def load_controller_state(policy: Any, state: Any) -> None:
+    if state is None:
+        return
+    if hasattr(policy, "load_state_dict"):
+        policy.load_state_dict(state)
+    elif "rng" in state:
+        policy.rng.bit_generator.state = state["rng"]
+
+
+class RunDirectory:
+    """The files of one run directory (see the module docstring)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.config = self.path / "config.yaml"
+        self.progress = self.path / "progress.csv"
+        self.lineage = self.path / "lineage.jsonl"
+        self.checkpoints = self.path / "checkpoints"
+
+    def checkpoint_path(self, generation: int) -> Path:
+        return self.checkpoints / f"gen_{generation:06d}.pt"
+
+    def checkpoint_files(self) -> list[Path]:
+        """Checkpoints, newest first."""
+        return sorted(self.checkpoints.glob("gen_*.pt"), reverse=True)
+
+    def has_run(self) -> bool:
+        return self.config.exists() or bool(self.checkpoint_files())
+
+    def prune(self, keep: int) -> None:
+        for old in self.checkpoint_files()[keep:]:
+            old.unlink(missing_ok=True)
+
+    def append_progress(self, row: dict[str, Any]) -> None:
+        new = not self.progress.exists()
+        with open(self.progress, "a", newline="", encoding="utf-8") as f:
+            writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+
+    def append_lineage(self, generation: int, records: list[dict[str, Any]]) -> None:
+        with open(self.lineage, "a", encoding="utf-8") as f:
+            for record in records:
+                f.write(json.dumps({"generation": generation, **record}, allow_nan=True) + "\n")
+
+    def truncate_logs(self, generation: int) -> None:
+        """Drop log lines of generations after ``generation`` (written before a crash, not checkpointed)."""
+        if self.progress.exists():
+            with open(self.progress, newline="", encoding="utf-8") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["generation"]) <= generation]
+            with open(self.progress, "w", newline="", encoding="utf-8") as f:
+                writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+                writer.writeheader()
+                writer.writerows(rows)
+        if self.lineage.exists():
+            with open(self.lineage, encoding="utf-8") as f:
+                lines = [line for line in f if line.strip() and json.loads(line)["generation"] <= generation]
+            with open(self.lineage, "w", encoding="utf-8") as f:
+                f.writelines(lines)
+
+    def read_progress(self) -> list[dict[str, float]]:
+        with open(self.progress, newline="", encoding="utf-8") as f:
+            return [{k: float(v) if v not in ("", None) else math.nan for k, v in row.items()} for row in csv.DictReader(f)]
+
+    def read_lineage(self) -> list[dict[str, Any]]:
+        with open(self.lineage, encoding="utf-8") as f:
+            return [json.loads(line) for line in f if line.strip()]
+
+
+def load_latest(run_dir: RunDirectory, **overrides: Any) -> tuple[SEARLEnv, Path]:
+    """The newest checkpoint of ``run_dir`` that loads; damaged ones are skipped with a warning."""
+    errors = []
+    for path in run_dir.checkpoint_files():
+        try:
+            return SEARLEnv.load(path, **overrides), path
+        except CheckpointError as exc:
+            logger.warning("skipping checkpoint %s: %s", path, exc)
+            errors.append(f"{path.name}: {exc}")
+    detail = "; ".join(errors) if errors else "there are none"
+    raise CheckpointError(f"no usable checkpoint in {str(run_dir.checkpoints)!r}: {detail}")
+
+
+def _stats(info: dict[str, Any]) -> tuple[float, float, float]:
+    fit = np.array([r["fitness"] for r in info["records"]], dtype=np.float64)
+    finite = fit[np.isfinite(fit)]
+    if not finite.size:
+        return float(np.max(fit)), math.nan, math.nan
+    return float(np.max(fit)), float(np.mean(finite)), float(np.median(finite))
+
+
+def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: Any) -> RunResult:
+    """Run (or, with ``resume``, continue) the experiment ``cfg`` describes until its budget is spent.
+
+    :param cfg: the whole run's config; ``cfg.experiment.out`` is the run directory (or None).
+    :param resume: continue from the newest usable checkpoint in ``cfg.experiment.out``.
+    :param resume_overrides: settings a resume may change (``SEARLEnv.RESUMABLE_OVERRIDES``, e.g. a larger budget).
+    """
+    exp = cfg.experiment
+    run_dir = RunDirectory(exp.out) if exp.out is not None else None
+    start = time.perf_counter()
+    if resume:
+        if run_dir is None:
+            raise ValueError("resume needs a run directory (experiment.out)")
+        env, path = load_latest(run_dir, **resume_overrides)
+        extra = env.checkpoint_extra or {}
+        policy = make_controller(exp.controller, env.action_space, exp.seed)
+        load_controller_state(policy, extra.get("controller"))
+        obs, info = env.current_observation(), extra["info"]
+        run_dir.truncate_logs(info["generation"])
+        wall_offset = float(extra.get("wall_time", 0.0))
+        logger.info("resumed %s at generation %d (%d interactions)", path, info["generation"], info["interactions"])
+    else:
+        if run_dir is not None:
+            if run_dir.has_run():
+                raise FileExistsError(
+                    f"run directory {str(run_dir.path)!r} already holds a run; resume it or choose another out"
+                )
+            run_dir.path.mkdir(parents=True, exist_ok=True)
+            cfg.to_yaml(run_dir.config)
+        env = SEARLEnv(cfg)
+        policy = make_controller(exp.controller, env.action_space, exp.seed)
+        obs, info = env.reset(seed=exp.seed)
+        wall_offset = 0.0
+    test_env = make_task(env.task) if exp.test_episodes > 0 else None
+    writer = _tensorboard(run_dir) if (exp.tensorboard and run_dir is not None) else None
+    bar = _progress_bar(cfg, info["interactions"], disable=exp.verbosity == "quiet")
+    last_test = math.nan
+
+    def record(info: dict[str, Any]) -> None:
+        nonlocal last_test
+        generation = info["generation"]
+        t0 = time.perf_counter()
+        elite = env.searl.population[0]
+        if test_env is not None:
+            rng = np.random.default_rng([exp.seed, generation])  # apart from the run's own RNGs
+            last_test = noise_free_return(elite.agent, test_env, exp.test_episodes, rng)
+        best, mean, median = _stats(info)
+        timings = env.last_timings
+        row = {
+            "generation": generation,
+            "interactions": info["interactions"],
+            "best_fitness": best,
+            "mean_fitness": mean,
+            "median_fitness": median,
+            "elite_id": elite.id,
+            "elite_test_return": last_test,
+            **{f"time_{k}": round(timings.get(k, 0.0), 4) for k in ("mutate", "train", "evaluate", "select")},
+            "time_test": round(time.perf_counter() - t0, 4),
+            "wall_time": round(wall_offset + time.perf_counter() - start, 3),
+        }
+        if run_dir is not None:
+            run_dir.append_progress(row)
+            run_dir.append_lineage(generation, info["records"])
+            every = exp.checkpoint_every
+            if every and (generation % every == 0 or env.budget_spent):
+                extra = {"controller": controller_state(policy), "info": info, "wall_time": row["wall_time"]}
+                env.save(run_dir.checkpoint_path(generation), include_replay=exp.save_replay, extra=extra)
+                run_dir.prune(exp.keep_checkpoints)
+        if writer is not None:
+            for key in ("best_fitness", "mean_fitness", "elite_test_return"):
+                writer.add_scalar(key, row[key], info["interactions"])
+        if exp.verbosity == "verbose":
+            logger.info("generation %d: %s", generation, {k: row[k] for k in ("interactions", "best_fitness", "elite_test_return")})
+        bar.update(info["interactions"] - bar.n)
+        bar.set_postfix(gen=generation, best=f"{best:.1f}", test=f"{last_test:.1f}")
+
+    if not resume:
+        record(info)
+    terminated = env.budget_spent
+    try:
+        while not terminated:
+            obs, _, terminated, _, info = env.step(policy(obs, info))
+            record(info)
+    finally:
+        bar.close()
+        if writer is not None:
+            writer.close()
+        if test_env is not None:
+            test_env.close()
+    best, _, _ = _stats(info)
+    result = RunResult(
+        generations=info["generation"],
+        interactions=info["interactions"],
+        best_fitness=best,
+        elite_test_return=last_test,
+        out=run_dir.path if run_dir else None,
+    )
+    env.close()
+    return result
+
+
+def _progress_bar(cfg: SEARLConfig, initial: int, disable: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=cfg.run.budget, initial=initial, unit="step", desc=f"SEARL {cfg.run.task}", disable=disable, dynamic_ncols=True)
+
+
+def _tensorboard(run_dir: RunDirectory):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as exc:  # pragma: no cover - depends on the optional extra
+        raise ImportError("tensorboard=True needs the tensorboard package: pip install 'autorl-gym[tensorboard]'") from exc
+    return SummaryWriter(str(run_dir.path / "tensorboard"))
