@@ -197,6 +197,13 @@ class SEARLEnv(gym.Env):
         cfg = self.config if task == self.config.run.task else SEARLConfig.from_kwargs(self.config, task=task)
         self.searl = SEARL(cfg, seed=run_seed)
         result = self.searl.start()
+        if self.searl.interactions >= cfg.run.budget:
+            spent = self.searl.interactions
+            self.close()
+            raise ValueError(
+                f"invalid budget={cfg.run.budget}: the first evaluation alone spent {spent} interactions "
+                f"(every member plays at least one full episode of {cfg.run.task}); the budget must exceed one generation"
+            )
         self._terminated = False
         self._best, self._mean = self._best_and_mean(result)
         return self._observation(), self._info(result)

@@ -46,10 +46,14 @@ class Rollout:
     returns: list[float]
     steps: int
     transitions: dict[str, np.ndarray] = field(repr=False)
+    error: str | None = None
+    """Set when the task raised: the exception, as ``"Type: message"``; the evaluation stopped there."""
 
     @property
     def fitness(self) -> float:
-        """Mean return of the completed episodes."""
+        """Mean return of the completed episodes (``-inf`` if the task raised or no episode ended)."""
+        if self.error is not None or not self.returns:
+            return float("-inf")
         return float(np.mean(self.returns))
 
 
@@ -90,15 +94,29 @@ class _Episode:
         self.returns: list[float] = []
         self.steps = 0
         self.active = True
+        self.error: str | None = None
         self._start_episode()
 
     def _start_episode(self) -> None:
-        obs, _ = self.env.reset(seed=int(self.rng.integers(2**31)))
+        try:
+            obs, _ = self.env.reset(seed=int(self.rng.integers(2**31)))
+        except Exception as exc:  # a broken task must not end the run: record it, stop this member
+            self._fail(exc)
+            return
         self.obs = np.asarray(obs, dtype=np.float32).reshape(-1)
         self.episode_return = 0.0
 
+    def _fail(self, exc: Exception) -> None:
+        self.error = f"{type(exc).__name__}: {exc}"
+        self.active = False
+
     def step(self, action: np.ndarray) -> None:
-        next_obs, reward, terminated, truncated, _ = self.env.step(action.reshape(self.env.action_space.shape))
+        try:
+            next_obs, reward, terminated, truncated, _ = self.env.step(action.reshape(self.env.action_space.shape))
+        except Exception as exc:
+            self.steps += 1  # the interaction was spent even though it failed
+            self._fail(exc)
+            return
         next_obs = np.asarray(next_obs, dtype=np.float32).reshape(-1)
         for key, value in zip(self.buffers, (self.obs, action.reshape(-1), float(reward), next_obs, float(terminated))):
             self.buffers[key].append(value)
@@ -114,14 +132,15 @@ class _Episode:
 
     def result(self) -> Rollout:
         b = self.buffers
+        obs_dim, act_dim = self.env.observation_space.shape, self.low.shape
         transitions = {
-            "obs": np.stack(b["obs"]),
-            "actions": np.stack(b["actions"]),
+            "obs": np.asarray(b["obs"], dtype=np.float32).reshape(-1, int(np.prod(obs_dim))),
+            "actions": np.asarray(b["actions"], dtype=np.float32).reshape(-1, *act_dim),
             "rewards": np.asarray(b["rewards"], dtype=np.float32),
-            "next_obs": np.stack(b["next_obs"]),
+            "next_obs": np.asarray(b["next_obs"], dtype=np.float32).reshape(-1, int(np.prod(obs_dim))),
             "terminated": np.asarray(b["terminated"], dtype=np.float32),
         }
-        return Rollout(returns=self.returns, steps=self.steps, transitions=transitions)
+        return Rollout(returns=self.returns, steps=self.steps, transitions=transitions, error=self.error)
 
 
 def rollout_lockstep(

@@ -109,16 +109,17 @@ class SEARL:
             env.close()
 
     # --------------------------------------------------------------- phases
-    def evaluate(self, random_actions: bool = False) -> int:
+    def evaluate(self, random_actions: bool = False, skip: frozenset[int] = frozenset()) -> int:
         """Every member acts in its own task copy; fitness = mean return; transitions -> replay.
 
-        A member whose weights are not finite is not run: its fitness is ``-inf``.
-        Returns the number of environment steps taken.
+        A member in ``skip`` (diverged in training) or whose weights are not
+        finite is not run: its fitness is ``-inf``. So is a member whose task
+        raised; its task copy is replaced. Returns the environment steps taken.
         """
         run = self.cfg.run
         # One generator per member, so both evaluators draw exactly the same numbers.
         seeds = self.eval_rng.integers(2**63 - 1, size=len(self.population))
-        runnable = [slot for slot, m in enumerate(self.population) if m.agent.parameters_finite()]
+        runnable = [s for s, m in enumerate(self.population) if s not in skip and m.agent.parameters_finite()]
         agents = [self.population[s].agent for s in runnable]
         envs = [self.envs[s] for s in runnable]
         rngs = [np.random.default_rng(int(seeds[s])) for s in runnable]
@@ -131,17 +132,31 @@ class SEARL:
             ]
         by_slot = dict(zip(runnable, results))
         frames = 0
+        self.eval_errors = {}
         for slot, member in enumerate(self.population):
             result = by_slot.get(slot)
             if result is None:
                 member.fitness = float("-inf")
             else:
-                store(self.replay, result)
+                if len(result.transitions["rewards"]):
+                    store(self.replay, result)
                 member.fitness = result.fitness
                 frames += result.steps
+                if result.error is not None:
+                    logger.warning("member %d: the task raised during evaluation (%s); fitness -inf", member.id, result.error)
+                    self.eval_errors[slot] = result.error
+                    self._replace_env(slot)
             member.fitness_history.append(member.fitness)
         self.interactions += frames
         return frames
+
+    def _replace_env(self, slot: int) -> None:
+        """A fresh copy of the task for ``slot`` after its old one raised."""
+        try:
+            self.envs[slot].close()
+        except Exception:  # noqa: BLE001 - the broken env may not even close
+            pass
+        self.envs[slot] = make_task(self.cfg.run.task)
 
     def select(self) -> list[int]:
         """Tournament selection with elitism; the new population is made of fresh clones with new ids."""
@@ -254,10 +269,10 @@ class SEARL:
         steps = self.train_steps(self.last_frames)
         stats = self.train(steps)
         t2 = time.perf_counter()
-        for member, stat in zip(self.population, stats):
-            if stat.diverged:
-                logger.warning("member %d diverged during training; its fitness is -inf", member.id)
-        frames = self.evaluate()
+        diverged = frozenset(slot for slot, stat in enumerate(stats) if stat.diverged)
+        for slot in sorted(diverged):
+            logger.warning("member %d diverged during training; its fitness is -inf", self.population[slot].id)
+        frames = self.evaluate(skip=diverged)
         t3 = time.perf_counter()
         self.generation_count += 1
         records = []
@@ -266,6 +281,7 @@ class SEARL:
             record["before"] = before[slot]
             record["train_steps"] = steps
             record["diverged"] = bool(stats[slot].diverged)
+            record["error"] = self.eval_errors.get(slot)
             record["critic_loss"] = float(stats[slot].critic_loss)
             records.append(record)
         selected = self.select()

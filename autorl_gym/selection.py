@@ -28,9 +28,8 @@ def tournament_select(
         raise ValueError("cannot select from an empty population")
     if not 1 <= tournament_size <= n:
         raise ValueError(f"invalid tournament_size={tournament_size}: must be between 1 and the population size {n}")
-    # Rank once: nan -> lowest. A stable argsort keeps the first index on ties.
-    keyed = np.where(np.isnan(fitness), -np.inf, fitness)
-    order = np.argsort(-keyed, kind="stable")
+    # Rank once. numpy sorts nan last, so nan ranks below -inf; the stable sort keeps the first index on ties.
+    order = np.argsort(-fitness, kind="stable")
     rank = np.empty(n, dtype=np.int64)
     rank[order] = np.arange(n)  # 0 = best
     selected = np.empty(n, dtype=np.int64)
