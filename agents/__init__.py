@@ -1,6 +1,39 @@
-"""Controllers that act on the SEARL meta-environment (mutation policies)."""
+"""Controllers that act on the SEARL meta-environment (mutation policies).
 
+Every controller is called as ``policy(observation, info) -> action`` (see
+:class:`MutationPolicy`) and draws any randomness from its own seeded generator.
+
+* :class:`UniformMutationPolicy` - SEARL's default, a uniform-random operator per slot;
+* :class:`FixedOperatorPolicy` - one operator everywhere (``"noop"``: a plain TD3 population with shared replay);
+* :class:`BanditMutationPolicy` - adaptive operator selection (UCB1 or softmax) credited with offspring fitness gains;
+* :class:`LearnedMutationPolicy` - an MLP policy trained with REINFORCE across meta-episodes.
+
+:mod:`agents.presets` holds cheap meta-episode settings and the train/held-out task split;
+:mod:`agents.experiments` builds controllers by name, runs meta-episodes and trains a learned controller.
+"""
+
+from agents.bandit import BanditMutationPolicy
 from agents.base import MutationPolicy
+from agents.experiments import CONTROLLERS, make_controller, run_meta_episode, train_learned_controller, trained_tasks
+from agents.fixed import FixedOperatorPolicy
+from agents.learned import LearnedMutationPolicy
+from agents.presets import CHEAP_META_EPISODE, HELD_OUT_TASKS, TRAIN_TASKS
+from agents.reinforce import train_reinforce
 from agents.uniform import UniformMutationPolicy
 
-__all__ = ["MutationPolicy", "UniformMutationPolicy"]
+__all__ = [
+    "CHEAP_META_EPISODE",
+    "CONTROLLERS",
+    "HELD_OUT_TASKS",
+    "TRAIN_TASKS",
+    "BanditMutationPolicy",
+    "FixedOperatorPolicy",
+    "LearnedMutationPolicy",
+    "MutationPolicy",
+    "UniformMutationPolicy",
+    "make_controller",
+    "run_meta_episode",
+    "train_learned_controller",
+    "trained_tasks",
+    "train_reinforce",
+]

@@ -12,15 +12,29 @@ class MutationPolicy(Protocol):
     """A controller: called with the meta-observation and info, it returns the action.
 
     The action is one operator code per population slot (see
-    ``autorl_gym.OPERATORS``). A controller may learn from what it sees; it
-    must not touch the environment. Example::
+    ``autorl_gym.OPERATORS``: 0 noop, 1 gaussian, 2 activation, 3 architecture,
+    4 hyperparameter). ``info`` is the one the environment returned with
+    ``observation``; after a ``step`` its ``records`` describe the offspring
+    that the *previous* action produced (``operator``, ``fitness``,
+    ``parent_fitness``), which is what an adaptive controller learns from. A
+    controller may keep state (then give it a ``reset()``); it must not touch
+    the environment, and any randomness comes from its own seeded generator.
+    Example, a ten-line controller that grows the weakest half and keeps the rest::
 
-        class AlwaysGrow:
+        import numpy as np
+        from autorl_gym import OPERATOR_CODES
+
+        class GrowTheWeak:
             def __init__(self, action_space):
                 self.n = len(action_space.nvec)
 
             def __call__(self, observation, info):
-                return np.full(self.n, autorl_gym.OPERATOR_CODES["architecture"])
+                weak = observation["fitness_rank"] < 0.5  # rank 1 = best
+                return np.where(weak, OPERATOR_CODES["architecture"], OPERATOR_CODES["noop"])
+
+        policy = GrowTheWeak(env.action_space)
+        obs, info = env.reset(seed=0)
+        obs, reward, terminated, truncated, info = env.step(policy(obs, info))
     """
 
     def __call__(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray: ...

@@ -13,6 +13,7 @@ from gymnasium.envs.registration import register, registry
 from autorl_gym.config import MutationConfig, PopulationConfig, RunConfig, SEARLConfig, TD3Config
 from autorl_gym.env import SEARLEnv
 from autorl_gym.mutation import OPERATOR_CODES, OPERATORS
+from autorl_gym.parallel_env import SEARLParallelEnv
 from autorl_gym.searl import SEARL
 
 __version__ = "0.1.0"
@@ -26,6 +27,7 @@ __all__ = [
     "SEARL",
     "SEARLConfig",
     "SEARLEnv",
+    "SEARLParallelEnv",
     "TD3Config",
 ]
 

@@ -51,9 +51,27 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) ->
     return path
 
 
+PLAIN = (str, int, float, bool, type(None), torch.Tensor)
+
+
+def check_plain(value: Any, where: str = "payload") -> None:
+    """Raise ``TypeError`` naming the first value that ``torch.load(weights_only=True)`` would refuse."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, (str, int)):
+                raise TypeError(f"checkpoint key {key!r} at {where} is not a str or int")
+            check_plain(item, f"{where}[{key!r}]")
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            check_plain(item, f"{where}[{i}]")
+    elif not isinstance(value, PLAIN):
+        raise TypeError(f"checkpoint value at {where} is a {type(value).__name__}; only plain data and tensors can be saved")
+
+
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
-    """Atomically write ``payload`` (plain data and tensors only) as a checkpoint file."""
+    """Atomically write ``payload`` (plain data and tensors only; checked first) as a checkpoint file."""
     data = {"format": FORMAT, "version": VERSION, **payload}
+    check_plain(data)
     return atomic_write(path, lambda f: torch.save(data, f))
 
 

@@ -318,7 +318,7 @@ class SEARLConfig:
         _check(
             1 <= len(p.hidden_sizes) <= p.max_layers and all(1 <= h <= p.max_units for h in p.hidden_sizes),
             "hidden_sizes",
-            p.hidden_sizes,
+            list(p.hidden_sizes),
             f"1 to max_layers ({p.max_layers}) layers of 1 to max_units ({p.max_units}) units",
         )
         _check(m.lr_min > 0 and m.lr_min < m.lr_max, "lr_min", m.lr_min, f"> 0 and < lr_max ({m.lr_max})")

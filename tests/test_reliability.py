@@ -1,0 +1,333 @@
+"""Reliability: exact resume, kill -9 and resume, divergence, broken tasks, bad input, safe loading."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import autorl_gym
+from autorl_gym import SEARLEnv
+from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from autorl_gym.config import SEARLConfig
+from autorl_gym.runner import RunDirectory, load_latest
+
+TINY = dict(
+    task="Pendulum-v1", population_size=3, budget=50_000, min_eval_steps=50,
+    hidden_sizes=[8], min_train_steps=20, train_fraction=0.05, torch_threads=1,
+)
+ACTIONS = np.random.default_rng(0).integers(0, 5, size=(5, 3))
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def weights(env: SEARLEnv) -> list[torch.Tensor]:
+    return [p.detach().clone() for m in env.unwrapped.searl.population for net in m.agent.networks.values() for p in net.parameters()]
+
+
+# --------------------------------------------------------------------- resume
+def test_exact_resume_in_a_fresh_process(tmp_path):
+    straight = SEARLEnv(**TINY)
+    straight.reset(seed=7)
+    steps = [straight.step(a) for a in ACTIONS]
+
+    partial = SEARLEnv(**TINY)
+    partial.reset(seed=7)
+    for a in ACTIONS[:2]:
+        partial.step(a)
+    ckpt = partial.save(tmp_path / "run.pt")
+
+    script = textwrap.dedent(
+        f"""
+        import json, sys, numpy as np, torch
+        from autorl_gym import SEARLEnv
+        env = SEARLEnv.load({str(ckpt)!r})
+        out = []
+        for a in {ACTIONS[2:].tolist()!r}:
+            obs, reward, term, trunc, info = env.step(np.array(a))
+            out.append({{"obs": {{k: v.tolist() for k, v in obs.items()}}, "reward": reward, "info": info}})
+        env.save({str(tmp_path / "final.pt")!r})
+        json.dump(out, open({str(tmp_path / "steps.json")!r}, "w"))
+        """
+    )
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=240)
+    resumed = json.loads((tmp_path / "steps.json").read_text())
+    for (obs, reward, _, _, info), other in zip(steps[2:], resumed):
+        assert reward == other["reward"]
+        for key, value in obs.items():
+            np.testing.assert_array_equal(value, np.asarray(other["obs"][key], dtype=np.float32))
+        assert info["interactions"] == other["info"]["interactions"]
+        assert [r["fitness"] for r in info["records"]] == [r["fitness"] for r in other["info"]["records"]]
+    final = SEARLEnv.load(tmp_path / "final.pt")
+    for a, b in zip(weights(straight), weights(final)):
+        assert torch.equal(a, b)
+
+
+def test_resume_keeps_replay_and_rngs(tmp_path):
+    env = SEARLEnv(**TINY)
+    env.reset(seed=3)
+    env.step(ACTIONS[0])
+    path = env.save(tmp_path / "c.pt")
+    loaded = SEARLEnv.load(path)
+    assert len(loaded.searl.replay) == len(env.searl.replay)
+    np.testing.assert_array_equal(loaded.searl.replay.obs[: len(env.searl.replay)], env.searl.replay.obs[: len(env.searl.replay)])
+    assert loaded.searl.select_rng.bit_generator.state == env.searl.select_rng.bit_generator.state
+    assert loaded.np_random.bit_generator.state == env.np_random.bit_generator.state
+    # The hyperparameters come back too (the complaint about Ray's PBT restore).
+    env.searl.population[1].agent.actor_lr = 2.5e-4
+    loaded = SEARLEnv.load(env.save(tmp_path / "d.pt"))
+    assert loaded.searl.population[1].agent.actor_lr == 2.5e-4
+    assert [m.id for m in loaded.searl.population] == [m.id for m in env.searl.population]
+
+
+def test_resume_without_replay_is_smaller(tmp_path):
+    env = SEARLEnv(**TINY)
+    env.reset(seed=3)
+    with_replay = env.save(tmp_path / "a.pt")
+    without = env.save(tmp_path / "b.pt", include_replay=False)
+    assert without.stat().st_size < with_replay.stat().st_size
+    assert len(SEARLEnv.load(without).searl.replay) == 0
+
+
+# ---------------------------------------------------------------- kill -9
+CLI_ARGS = [
+    "--task", "Pendulum-v1", "--population-size", "2", "--budget", "2800", "--min-eval-steps", "50",
+    "--hidden-sizes", "8", "--min-train-steps", "150", "--torch-threads", "1", "--verbosity", "quiet", "--seed", "5",
+]
+
+
+def cli(*args: str, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "autorl_gym.cli", *args], capture_output=True, text=True, timeout=300, **kwargs)
+
+
+def progress_rows(run_dir: Path) -> list[dict]:
+    with open(run_dir / "progress.csv", newline="") as f:
+        return [{k: v for k, v in row.items() if not k.startswith("time_") and k != "wall_time"} for row in csv.DictReader(f)]
+
+
+def test_kill_9_mid_generation_then_resume_gives_the_same_run(tmp_path):
+    reference = tmp_path / "reference"
+    done = cli("run", *CLI_ARGS, "--out", str(reference))
+    assert done.returncode == 0, done.stderr
+
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "autorl_gym.cli", "run", *CLI_ARGS, "--out", str(killed)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline:  # wait for two finished generations, then kill during the next one
+        if (killed / "progress.csv").exists() and len(progress_rows(killed)) >= 3:
+            break
+        if proc.poll() is not None:
+            pytest.fail("the run ended before it could be killed")
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    rows_at_kill = len(progress_rows(killed))
+    assert rows_at_kill < len(progress_rows(reference))
+
+    resumed = cli("resume", str(killed))
+    assert resumed.returncode == 0, resumed.stderr
+    assert progress_rows(killed) == progress_rows(reference)
+    lineage = lambda d: [json.loads(line) for line in open(d / "lineage.jsonl")]  # noqa: E731
+    assert lineage(killed) == lineage(reference)
+    a, _ = load_latest(RunDirectory(reference))
+    b, _ = load_latest(RunDirectory(killed))
+    for x, y in zip(weights(a), weights(b)):
+        assert torch.equal(x, y)
+
+
+def test_corrupted_newest_checkpoint_falls_back_to_the_previous(tmp_path):
+    out = tmp_path / "run"
+    assert cli("run", *CLI_ARGS, "--budget", "1000", "--out", str(out)).returncode == 0
+    rd = RunDirectory(out)
+    newest, previous = rd.checkpoint_files()[:2]
+    newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])  # truncated
+    with pytest.raises(CheckpointError, match="corrupted or truncated"):
+        load_checkpoint(newest)
+    env, used = load_latest(rd)
+    assert used == previous
+
+
+# -------------------------------------------------------------- divergence
+def test_planted_nan_member_is_penalised_and_replaced():
+    env = SEARLEnv(**TINY)
+    env.reset(seed=1)
+    with torch.no_grad():
+        env.searl.population[1].agent.actor.out.weight.fill_(float("nan"))
+    obs, reward, terminated, truncated, info = env.step(np.zeros(3, dtype=np.int64))
+    rec = info["records"][1]
+    assert rec["diverged"] is True and rec["fitness"] == float("-inf")
+    # It is not the elite, and it only survives a tournament in which it was every entrant.
+    assert info["selected"][0] != 1
+    assert env.searl.population[0].agent.parameters_finite()
+    assert info["selected"].count(1) < 2
+    assert np.isfinite(reward) and env.observation_space.contains(obs)
+
+
+def test_absurd_learning_rate_diverges_without_crashing():
+    env = SEARLEnv(**{**TINY, "min_train_steps": 200})
+    env.reset(seed=2)
+    agent = env.searl.population[2].agent
+    agent.actor_lr = agent.critic_lr = 1e12  # a test hook: bypasses the operators' clipping
+    obs, reward, *_ , info = env.step(np.zeros(3, dtype=np.int64))
+    rec = info["records"][2]
+    assert rec["diverged"] is True and rec["fitness"] == float("-inf")
+    assert info["selected"][0] != 2
+    obs, reward, *_ , info = env.step(np.zeros(3, dtype=np.int64))  # the run goes on
+    assert np.isfinite(info["best_fitness"])
+
+
+class ExplodingPendulum(gym.Wrapper):
+    def __init__(self, env, after: int = 30):
+        super().__init__(env)
+        self.count, self.after = 0, after
+
+    def step(self, action):
+        self.count += 1
+        if self.count == self.after:
+            raise RuntimeError("simulator exploded")
+        return self.env.step(action)
+
+
+@pytest.mark.parametrize("evaluator", ["batched", "sequential"])
+def test_task_that_raises_penalises_only_that_member(evaluator):
+    env = SEARLEnv(**{**TINY, "evaluator": evaluator})
+    env.reset(seed=4)
+    env.searl.envs[0] = ExplodingPendulum(env.searl.envs[0])
+    before = env.searl.interactions
+    obs, reward, *_, info = env.step(np.zeros(3, dtype=np.int64))
+    rec = info["records"][0]
+    assert rec["fitness"] == float("-inf") and "simulator exploded" in rec["error"]
+    assert all(r["error"] is None for r in info["records"][1:])
+    assert info["selected"][0] != 0
+    assert not isinstance(env.searl.envs[0], ExplodingPendulum)  # the broken copy was replaced
+    assert info["interactions"] - before >= 30 + 2 * 200  # the failed member's steps are counted too
+
+
+# ------------------------------------------------------------ safe loading
+class RunsCode:
+    def __reduce__(self):
+        return (os.system, ("touch PWNED_MARKER",))
+
+
+def test_checkpoint_with_code_is_refused(tmp_path):
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "autorl-gym-checkpoint", "version": 1, "payload": RunsCode()}, path)
+    with pytest.raises(CheckpointError, match="not plain data"):
+        load_checkpoint(path)
+    with pytest.raises(CheckpointError):
+        SEARLEnv.load(path)
+    assert not Path("PWNED_MARKER").exists() and not (tmp_path / "PWNED_MARKER").exists()
+
+
+def test_save_is_atomic_and_leaves_no_temp_files(tmp_path):
+    path = tmp_path / "ckpt.pt"
+    save_checkpoint(path, {"x": torch.ones(3)})
+    with pytest.raises(TypeError, match=r"\['x'\]"):
+        save_checkpoint(path, {"x": object()})  # refused before writing: the old file stays, no temp left
+    assert torch.equal(load_checkpoint(path)["x"], torch.ones(3))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.pt"]
+
+
+def test_non_checkpoint_files_are_refused(tmp_path):
+    other = tmp_path / "weights.pt"
+    torch.save({"state_dict": {}}, other)
+    with pytest.raises(CheckpointError, match="not an autorl-gym checkpoint"):
+        load_checkpoint(other)
+    with pytest.raises(CheckpointError, match="no checkpoint file"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+# --------------------------------------------------------------- bad input
+def make(**kw):
+    return SEARLEnv(**{**TINY, **kw})
+
+
+def stepped(action):
+    env = make()
+    env.reset(seed=0)
+    return env.step(action)
+
+
+def resumed_with(tmp_path, **overrides):
+    env = make()
+    env.reset(seed=0)
+    return SEARLEnv.load(env.save(tmp_path / "r.pt"), **overrides)
+
+
+BAD_INPUTS = [
+    # (id, callable, exception, text the message must contain)
+    ("unknown task", lambda p: make(task="NoSuchTask-v9"), ValueError, "NoSuchTask-v9"),
+    ("discrete task for TD3", lambda p: make(task="CartPole-v1"), ValueError, "CartPole-v1"),
+    ("unknown task in pool", lambda p: make(task_pool=["Pendulum-v1", "Nope-v0"]), ValueError, "Nope-v0"),
+    ("unknown key", lambda p: make(populaton_size=4), TypeError, "population_size"),
+    ("population 1", lambda p: make(population_size=1), ValueError, "population_size=1"),
+    ("tournament > population", lambda p: make(tournament_size=5), ValueError, "tournament_size=5"),
+    ("negative budget", lambda p: make(budget=-10), ValueError, "budget=-10"),
+    ("budget below one generation", lambda p: make(budget=100), ValueError, "budget=100"),
+    ("budget spent by the first evaluation", lambda p: make(budget=300).reset(seed=0), ValueError, "budget=300"),
+    ("string for int", lambda p: make(min_eval_steps="many"), TypeError, "many"),
+    ("bool for int", lambda p: make(min_eval_steps=True), TypeError, "True"),
+    ("nan learning rate", lambda p: make(actor_lr=float("nan")), ValueError, "nan"),
+    ("lr out of clip range", lambda p: make(actor_lr=0.5), ValueError, "actor_lr=0.5"),
+    ("unknown activation", lambda p: make(activation="gelu"), ValueError, "gelu"),
+    ("hidden sizes over the cap", lambda p: make(hidden_sizes=[600]), ValueError, "600"),
+    ("too many layers", lambda p: make(hidden_sizes=[8, 8, 8, 8]), ValueError, "[8, 8, 8, 8]"),
+    ("hidden sizes not a list", lambda p: make(hidden_sizes="128"), TypeError, "128"),
+    ("unknown trainer", lambda p: make(trainer="gpu"), ValueError, "gpu"),
+    ("unknown reward", lambda p: make(reward="sharpe"), ValueError, "sharpe"),
+    ("probability > 1", lambda p: make(new_layer_prob=1.5), ValueError, "1.5"),
+    ("gamma > 1", lambda p: make(gamma=1.2), ValueError, "gamma=1.2"),
+    ("zero batch", lambda p: make(batch_size=0), ValueError, "batch_size=0"),
+    ("unknown controller", lambda p: make(controller="ppo"), ValueError, "ppo"),
+    ("unknown section", lambda p: SEARLConfig.from_dict({"runn": {}}), TypeError, "runn"),
+    ("action too short", lambda p: stepped(np.array([0, 1])), ValueError, "(2,)"),
+    ("operator code 5", lambda p: stepped(np.array([0, 5, 1])), ValueError, "[5]"),
+    ("operator code -1", lambda p: stepped(np.array([-1, 0, 1])), ValueError, "[-1]"),
+    ("float action", lambda p: stepped(np.array([0.5, 1, 2])), ValueError, "0.5"),
+    ("unknown reset option", lambda p: make().reset(seed=0, options={"tsk": "x"}), ValueError, "tsk"),
+    ("resume changing the population", lambda p: resumed_with(p, population_size=5), ValueError, "population_size"),
+    ("yaml file missing", lambda p: SEARLConfig.from_yaml(str(p / "nope.yaml")), ValueError, "nope.yaml"),
+]
+
+
+@pytest.mark.parametrize("case", BAD_INPUTS, ids=[c[0] for c in BAD_INPUTS])
+def test_bad_input_gives_one_clear_error(case, tmp_path):
+    _, call, error, text = case
+    with pytest.raises(error) as info:
+        call(tmp_path)
+    assert text in str(info.value)
+
+
+def test_step_before_reset_and_after_termination():
+    env = make(budget=1300)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(3, dtype=np.int64))
+    env.reset(seed=0)
+    terminated = False
+    while not terminated:
+        *_, terminated, _, _ = env.step(np.zeros(3, dtype=np.int64))
+    with pytest.raises(RuntimeError, match="terminated"):
+        env.step(np.zeros(3, dtype=np.int64))
+
+
+def test_registered_id():
+    assert "autorl_gym/SEARL-v0" in gym.registry
+    assert autorl_gym.SEARLEnv is SEARLEnv
