@@ -1,0 +1,185 @@
+"""Trainer and evaluator throughput: sequential reference vs batched backend.
+
+Prints member-updates/s (one member-update = one TD3 gradient step of one
+member) for N = 5, 10, 20 members and several architectures, with torch
+threads 1 and 2, the median of ``--repeats`` runs, next to the machine's
+FP32 matmul GFLOP/s; then evaluation steps/s of 20 members, lockstep vs
+member by member. A plain CleanRL-style TD3 update is timed too, as the
+reference point for "a TD3 update on this machine".
+
+    python benchmarks/trainer_speed.py              # full table (~15 min on 2 cores)
+    python benchmarks/trainer_speed.py --quick      # one configuration per backend
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.batched import BatchedTrainer
+from autorl_gym.config import TD3Config
+from autorl_gym.evaluation import make_task, rollout, rollout_lockstep
+from autorl_gym.replay import SharedReplay
+from autorl_gym.training import SequentialTrainer
+
+OBS_DIM, ACT_DIM = 17, 6  # HalfCheetah-sized transitions
+
+
+def architectures(n: int) -> dict[str, list[list[int]]]:
+    return {
+        "[128]": [[128]] * n,
+        "[128] mixed widths": [[128 + 16 * (i % 5)] for i in range(n)],
+        "[256,256]": [[256, 256]] * n,
+        "[400,300]": [[400, 300]] * n,
+        "mixed depths": [[[128], [160, 64], [128, 128, 64], [192]][i % 4] for i in range(n)],
+    }
+
+
+def make_replay(rng: np.random.Generator) -> SharedReplay:
+    replay = SharedReplay(20_000, (OBS_DIM,), (ACT_DIM,))
+    n = 20_000
+    replay.add(rng.normal(size=(n, OBS_DIM)), rng.uniform(-1, 1, (n, ACT_DIM)), rng.normal(size=n),
+               rng.normal(size=(n, OBS_DIM)), (rng.random(n) < 0.01).astype(np.float32))
+    return replay
+
+
+def make_agents(hidden: list[list[int]], seed: int = 0) -> list[TD3Agent]:
+    g = torch.Generator().manual_seed(seed)
+    low, high = -np.ones(ACT_DIM, np.float32), np.ones(ACT_DIM, np.float32)
+    acts = ("relu", "elu", "tanh")
+    return [TD3Agent(OBS_DIM, low, high, h, activation=acts[i % 3] if len(set(map(tuple, hidden))) > 1 else "relu",
+                     generator=g) for i, h in enumerate(hidden)]
+
+
+def member_updates_per_s(trainer, agents, replay, steps: int, repeats: int) -> float:
+    rates = []
+    trainer.train([a.clone() for a in agents], replay, 5, list(range(len(agents))))  # warm-up
+    for r in range(repeats):
+        batch = [a.clone() for a in agents]
+        t0 = time.perf_counter()
+        trainer.train(batch, replay, steps, [100 * r + i for i in range(len(agents))])
+        rates.append(len(agents) * steps / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def matmul_gflops(repeats: int) -> float:
+    a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
+    for _ in range(3):
+        a @ b
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(10):
+            a @ b
+        rates.append(10 * 2 * 1024**3 / (time.perf_counter() - t0) / 1e9)
+    return statistics.median(rates)
+
+
+def plain_td3_updates_per_s(hidden: int, steps: int, repeats: int) -> float:
+    """A CleanRL-style TD3 update with nn.Sequential networks (no LayerNorm), the machine's reference point."""
+
+    def mlp(i, o):
+        return nn.Sequential(nn.Linear(i, hidden), nn.ReLU(), nn.Linear(hidden, o))
+
+    actor, q1, q2 = mlp(OBS_DIM, ACT_DIM), mlp(OBS_DIM + ACT_DIM, 1), mlp(OBS_DIM + ACT_DIM, 1)
+    actor_t, q1_t, q2_t = (copy.deepcopy(m) for m in (actor, q1, q2))
+    actor_opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
+    q_opt = torch.optim.Adam([*q1.parameters(), *q2.parameters()], lr=1e-3)
+    n = 20_000
+    obs, act, rew = torch.randn(n, OBS_DIM), torch.rand(n, ACT_DIM) * 2 - 1, torch.randn(n)
+    nxt, done = torch.randn(n, OBS_DIM), torch.zeros(n)
+    online = [*actor.parameters(), *q1.parameters(), *q2.parameters()]
+    target = [*actor_t.parameters(), *q1_t.parameters(), *q2_t.parameters()]
+
+    def step(i):
+        idx = torch.randint(0, n, (100,))
+        o, a, r, no, d = obs[idx], act[idx], rew[idx], nxt[idx], done[idx]
+        with torch.no_grad():
+            noise = (torch.randn_like(a) * 0.2).clamp(-0.5, 0.5)
+            na = (torch.tanh(actor_t(no)) + noise).clamp(-1, 1)
+            nin = torch.cat([no, na], 1)
+            tq = r + 0.99 * (1 - d) * torch.min(q1_t(nin), q2_t(nin)).view(-1)
+        qin = torch.cat([o, a], 1)
+        loss = nn.functional.mse_loss(q1(qin).view(-1), tq) + nn.functional.mse_loss(q2(qin).view(-1), tq)
+        q_opt.zero_grad()
+        loss.backward()
+        q_opt.step()
+        if i % 2 == 0:
+            actor_loss = -q1(torch.cat([o, torch.tanh(actor(o))], 1)).mean()
+            actor_opt.zero_grad()
+            actor_loss.backward()
+            actor_opt.step()
+            with torch.no_grad():
+                for p, tp in zip(online, target):
+                    tp.lerp_(p, 0.005)
+
+    for i in range(20):
+        step(i)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for i in range(steps):
+            step(i)
+        rates.append(steps / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def evaluation_steps_per_s(n: int, hidden: list[int], repeats: int) -> tuple[float, float]:
+    env0 = gym.make("Pendulum-v1")
+    g = torch.Generator().manual_seed(0)
+    agents = [TD3Agent(3, env0.action_space.low, env0.action_space.high, [hidden[0] + 16 * (i % 3)], generator=g) for i in range(n)]
+    envs = [make_task("Pendulum-v1") for _ in range(n)]
+    seq, lock = [], []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        steps = sum(rollout(a, e, np.random.default_rng(r * n + i), 250, 0.1).steps for i, (a, e) in enumerate(zip(agents, envs)))
+        seq.append(steps / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        results = rollout_lockstep(agents, envs, [np.random.default_rng(r * n + i) for i in range(n)], 250, 0.1)
+        lock.append(sum(x.steps for x in results) / (time.perf_counter() - t0))
+    return statistics.median(seq), statistics.median(lock)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seq-steps", type=int, default=40, help="updates per member per timed sequential run")
+    parser.add_argument("--batched-steps", type=int, default=150, help="updates per member per timed batched run")
+    parser.add_argument("--quick", action="store_true", help="N=20, [128] mixed widths, 2 threads only")
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    replay = make_replay(rng)
+    cfg = TD3Config()
+    thread_counts = [2] if args.quick else [1, 2]
+    ns = [20] if args.quick else [5, 10, 20]
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads available by default")
+    for threads in thread_counts:
+        torch.set_num_threads(threads)
+        gflops = matmul_gflops(args.repeats)
+        plain = plain_td3_updates_per_s(128, 300, args.repeats)
+        print(f"\n## torch threads = {threads}: FP32 matmul {gflops:.1f} GFLOP/s; plain CleanRL-style TD3 [128] update: {plain:.0f} updates/s\n")
+        print("| N | architecture | sequential (member-updates/s) | batched (member-updates/s) | speed-up |")
+        print("|---|---|---|---|---|")
+        for n in ns:
+            for name, hidden in architectures(n).items():
+                if args.quick and name != "[128] mixed widths":
+                    continue
+                agents = make_agents(hidden)
+                seq = member_updates_per_s(SequentialTrainer(cfg), agents, replay, args.seq_steps, args.repeats)
+                bat = member_updates_per_s(BatchedTrainer(cfg), agents, replay, args.batched_steps, args.repeats)
+                print(f"| {n} | {name} | {seq:,.0f} | {bat:,.0f} | {bat / seq:.1f}x |", flush=True)
+        seq_eval, lock_eval = evaluation_steps_per_s(20, [128], args.repeats)
+        print(f"\nevaluation, 20 members on Pendulum-v1 ([128]-[160] actors): member by member {seq_eval:,.0f} steps/s, "
+              f"lockstep {lock_eval:,.0f} steps/s ({lock_eval / seq_eval:.1f}x)")
+
+
+if __name__ == "__main__":
+    main()
