@@ -106,6 +106,26 @@ class BanditMutationPolicy:
         self._last_key: tuple | None = None
         self._parent_fitness_by_id: dict[int, float] = {}
 
+    def state_dict(self) -> dict[str, Any]:
+        """Plain-data statistics and RNG state (checkpointed by ``autorl-gym run`` so a resume is exact)."""
+        return {
+            "rng": self.rng.bit_generator.state,
+            "counts": self.counts.tolist(),
+            "sums": self.sums.tolist(),
+            "credits": [self._credits_n, self._credits_mean, self._credits_m2],
+            "last_key": None if self._last_key is None else [self._last_key[0], list(self._last_key[1])],
+            "parent_fitness_by_id": {int(k): v for k, v in self._parent_fitness_by_id.items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.counts = np.asarray(state["counts"], dtype=np.float64)
+        self.sums = np.asarray(state["sums"], dtype=np.float64)
+        self._credits_n, self._credits_mean, self._credits_m2 = state["credits"]
+        key = state["last_key"]
+        self._last_key = None if key is None else (key[0], tuple(key[1]))
+        self._parent_fitness_by_id = {int(k): float(v) for k, v in state["parent_fitness_by_id"].items()}
+
     @property
     def means(self) -> np.ndarray:
         """Mean credit per (slot row, operator); 0 where an operator has no credit yet."""

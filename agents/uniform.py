@@ -21,5 +21,12 @@ class UniformMutationPolicy:
         self.nvec = np.asarray(action_space.nvec, dtype=np.int64)
         self.rng = np.random.default_rng(seed)
 
+    def state_dict(self) -> dict[str, Any]:
+        """The generator's state (checkpointed so a resumed run draws the same operators)."""
+        return {"rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+
     def __call__(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
         return self.rng.integers(0, self.nvec)

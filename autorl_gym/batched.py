@@ -30,6 +30,7 @@ from autorl_gym.networks import ACTIVATION_FNS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
 
 LN_EPS = 1e-5  # nn.LayerNorm's default
+ACTIVATION_ORDER = {name: i for i, name in enumerate(ACTIVATION_FNS)}
 
 
 class StackedMLP:
@@ -38,20 +39,35 @@ class StackedMLP:
     ``params`` is a flat list of leaf tensors, per hidden layer
     ``[W (M, out, in), b (M, out)]`` (+ ``[gain, shift] (M, out)`` with
     LayerNorm), then ``[W_out, b_out]``. :meth:`forward` accepts any list
-    of that layout (targets, detached copies) and an optional member slice.
+    of that layout (targets, detached copies).
+
+    Inside the stack the members are sorted by activation, so each
+    activation runs once on a contiguous slice instead of masking three
+    full passes; ``order[i]`` is the position in ``nets`` of stack member
+    ``i``. ``blocks`` (``(start, stop)`` ranges of ``nets``) stay contiguous,
+    so :meth:`forward` can run one block alone (e.g. critic 1 of a twin stack).
+    Inputs and outputs of :meth:`forward` are in the caller's (``nets``) order.
     """
 
-    def __init__(self, nets: Sequence[EvolvableMLP], device: torch.device) -> None:
+    def __init__(
+        self, nets: Sequence[EvolvableMLP], device: torch.device, blocks: Sequence[tuple[int, int]] | None = None
+    ) -> None:
         first = nets[0]
         self.depth = len(first.hidden)
         if any(len(net.hidden) != self.depth for net in nets):
             raise ValueError("StackedMLP needs networks of one depth")
+        m = len(nets)
+        self.blocks = list(blocks) if blocks is not None else [(0, m)]
+        order = []
+        for lo, hi in self.blocks:
+            order += sorted(range(lo, hi), key=lambda i: ACTIVATION_ORDER[nets[i].activation])
+        self.order = order
+        nets = [nets[i] for i in order]  # from here on, stack order
         self.layer_norm = first.layer_norm
         self.output_tanh = first.output_activation == "tanh"
         self.widths = [max(net.hidden[l].out_features for net in nets) for l in range(self.depth)]
         dims_in = [first.in_dim, *self.widths]
         dims_out = [*self.widths, first.out_dim]
-        m = len(nets)
         self.params: list[torch.Tensor] = []
         self.masks: list[torch.Tensor] = []
         self.counts: list[torch.Tensor] = []
@@ -82,14 +98,33 @@ class StackedMLP:
                     self.params += [gain, shift]
         for p in self.params:
             p.requires_grad_(True)
-        names = [net.activation for net in nets]
-        self.activations = sorted(set(names))
-        self.act_masks = {
-            name: torch.tensor([float(a == name) for a in names], device=device)[:, None, None] for name in self.activations
-        }
+        # Per block (and for the whole stack): the permutation into stack order, its inverse,
+        # and the activation segments [(start, stop, name)] relative to the block's start.
+        self._views = {}
+        for lo, hi in [(0, m), *self.blocks]:
+            local = [order[i] - lo for i in range(lo, hi)]
+            segments: list[tuple[int, int, str]] = []
+            for i in range(lo, hi):
+                name = nets[i].activation
+                if segments and segments[-1][2] == name:
+                    segments[-1] = (segments[-1][0], i - lo + 1, name)
+                else:
+                    segments.append((i - lo, i - lo + 1, name))
+            identity = local == list(range(hi - lo))
+            perm = torch.tensor(local, device=device)
+            self._views[(lo, hi)] = (identity, perm, torch.argsort(perm), segments)
 
-    def forward(self, params: Sequence[torch.Tensor], x: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
-        """``x``: ``(M', B, in)`` for the members ``members`` of the stack -> ``(M', B, out)``."""
+    def permute(self, values: torch.Tensor) -> torch.Tensor:
+        """Per-member values (first axis in ``nets`` order) in stack order, e.g. learning rates."""
+        return values[torch.tensor(self.order, device=values.device)]
+
+    def forward(self, params: Sequence[torch.Tensor], x: torch.Tensor, block: int | None = None) -> torch.Tensor:
+        """``x``: ``(M', B, in)`` for all members, or for block ``block`` only -> ``(M', B, out)``."""
+        lo, hi = (0, len(self.order)) if block is None else self.blocks[block]
+        identity, perm, inverse, segments = self._views[(lo, hi)]
+        members = slice(lo, hi)
+        if not identity:
+            x = x.index_select(0, perm)
         i = 0
         for l in range(self.depth):
             weight, bias = params[i][members], params[i + 1][members]
@@ -98,10 +133,12 @@ class StackedMLP:
             if self.layer_norm:
                 h = self._layer_norm(h, l, params[i][members], params[i + 1][members], members)
                 i += 2
-            x = self._activate(h, members)
+            x = self._activate(h, segments)
         weight, bias = params[i][members], params[i + 1][members]
         y = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
-        return torch.tanh(y) if self.output_tanh else y
+        if self.output_tanh:
+            y = torch.tanh(y)
+        return y if identity else y.index_select(0, inverse)
 
     def _layer_norm(self, h, l, gain, shift, members) -> torch.Tensor:
         if not self.padded[l]:
@@ -121,15 +158,17 @@ class StackedMLP:
         normed = centered * torch.rsqrt(var + LN_EPS)
         return torch.addcmul(shift.unsqueeze(1), normed, gain.unsqueeze(1))
 
-    def _activate(self, h: torch.Tensor, members: slice) -> torch.Tensor:
-        if len(self.activations) == 1:
-            return ACTIVATION_FNS[self.activations[0]](h)
-        return sum(self.act_masks[name][members] * ACTIVATION_FNS[name](h) for name in self.activations)
+    @staticmethod
+    def _activate(h: torch.Tensor, segments: list[tuple[int, int, str]]) -> torch.Tensor:
+        if len(segments) == 1:
+            return ACTIVATION_FNS[segments[0][2]](h)
+        return torch.cat([ACTIVATION_FNS[name](h[lo:hi]) for lo, hi, name in segments])
 
     @torch.no_grad()
     def write_back(self, nets: Sequence[EvolvableMLP]) -> None:
-        """Copy each member's (unpadded) trained weights into its own module."""
-        for i, net in enumerate(nets):
+        """Copy each member's (unpadded) trained weights into its own module (``nets`` in the caller's order)."""
+        for i, position in enumerate(self.order):
+            net = nets[position]
             k = 0
             for l in range(self.depth + 1):
                 layer = net.hidden[l] if l < self.depth else net.out
@@ -157,15 +196,21 @@ class BatchedAdam:
 
     @torch.no_grad()
     def step(self, grads: Sequence[torch.Tensor]) -> None:
+        """``p -= lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)``, for all tensors in a few foreach calls."""
         self.step_count += 1
         bias_correction1 = 1 - self.beta1**self.step_count
         bias_correction2_sqrt = math.sqrt(1 - self.beta2**self.step_count)
-        for p, g, m, v in zip(self.params, grads, self.exp_avg, self.exp_avg_sq):
-            m.lerp_(g, 1 - self.beta1)
-            v.mul_(self.beta2).addcmul_(g, g, value=1 - self.beta2)
-            denom = (v.sqrt() / bias_correction2_sqrt).add_(self.eps)
-            step_size = (self.lr / bias_correction1).reshape(-1, *([1] * (p.dim() - 1)))
-            p.sub_(step_size * m / denom)
+        grads = list(grads)
+        torch._foreach_lerp_(self.exp_avg, grads, 1 - self.beta1)
+        torch._foreach_mul_(self.exp_avg_sq, self.beta2)
+        torch._foreach_addcmul_(self.exp_avg_sq, grads, grads, value=1 - self.beta2)
+        denom = torch._foreach_sqrt(self.exp_avg_sq)
+        torch._foreach_div_(denom, bias_correction2_sqrt)
+        torch._foreach_add_(denom, self.eps)
+        update = torch._foreach_div(self.exp_avg, denom)
+        step_size = self.lr / bias_correction1
+        torch._foreach_mul_(update, [step_size.reshape(-1, *([1] * (p.dim() - 1))) for p in self.params])
+        torch._foreach_sub_(self.params, update)
 
 
 def train_td3_batched(
@@ -177,13 +222,13 @@ def train_td3_batched(
     first = agents[0]
     scale, bias, low, high = first.action_scale, first.action_bias, first.action_low, first.action_high
     actor = StackedMLP([a.actor for a in agents], device)
-    critic = StackedMLP([a.critic_1 for a in agents] + [a.critic_2 for a in agents], device)
+    critic = StackedMLP([a.critic_1 for a in agents] + [a.critic_2 for a in agents], device, blocks=[(0, m), (m, 2 * m)])
     actor_target = [p.detach().clone() for p in actor.params]
     critic_target = [p.detach().clone() for p in critic.params]
     actor_lr = torch.tensor([a.actor_lr for a in agents], device=device)
     critic_lr = torch.tensor([a.critic_lr for a in agents], device=device)
-    actor_opt = BatchedAdam(actor.params, actor_lr)
-    critic_opt = BatchedAdam(critic.params, torch.cat([critic_lr, critic_lr]))
+    actor_opt = BatchedAdam(actor.params, actor.permute(actor_lr))
+    critic_opt = BatchedAdam(critic.params, critic.permute(torch.cat([critic_lr, critic_lr])))
     rngs = [np.random.default_rng(s) for s in seeds]
     generators = [torch.Generator(device=device).manual_seed(int(s)) for s in seeds]
     action_dim = scale.numel()
@@ -214,7 +259,7 @@ def train_td3_batched(
         if (step + 1) % cfg.policy_delay == 0:
             critic_1 = [p.detach() for p in critic.params]
             pi = actor.forward(actor.params, obs) * scale + bias
-            actor_losses = -critic.forward(critic_1, torch.cat([obs, pi], dim=-1), slice(0, m)).mean(dim=(1, 2))
+            actor_losses = -critic.forward(critic_1, torch.cat([obs, pi], dim=-1), block=0).mean(dim=(1, 2))
             actor_opt.step(torch.autograd.grad(actor_losses.sum(), actor.params))
             actor_sum += actor_losses.detach()
             actor_updates += 1
@@ -241,20 +286,41 @@ def train_td3_batched(
 
 
 class BatchedTrainer:
-    """Trains members of equal depth together (one :func:`train_td3_batched` call per depth group)."""
+    """Trains members of equal depth together, in chunks whose activations fit in the CPU cache.
 
-    def __init__(self, cfg: TD3Config) -> None:
+    :param cfg: TD3 settings.
+    :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
+        activation size) per chunk. Element-wise kernels slow down several-fold once their tensors
+        leave the cache, so more, smaller stacks beat one huge stack; ``None``: no cap.
+    """
+
+    def __init__(self, cfg: TD3Config, chunk_floats: int | None = 2**19) -> None:
         self.cfg = cfg
+        self.chunk_floats = chunk_floats
+
+    def chunks(self, agents: Sequence[TD3Agent]) -> list[list[int]]:
+        """Member indices trained together: same depth, at most ``chunk_floats`` of critic activations."""
+        groups: dict[int, list[int]] = defaultdict(list)
+        for i, agent in enumerate(agents):
+            groups[len(agent.hidden_sizes)].append(i)
+        chunks = []
+        for members in groups.values():
+            if self.chunk_floats is None:
+                chunks.append(members)
+                continue
+            width = max(max(agents[i].hidden_sizes) for i in members)
+            size = max(1, self.chunk_floats // (2 * self.cfg.batch_size * width))
+            n_chunks = math.ceil(len(members) / size)
+            per = math.ceil(len(members) / n_chunks)  # balanced chunks
+            chunks += [members[k : k + per] for k in range(0, len(members), per)]
+        return chunks
 
     def train(
         self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
     ) -> list[TrainStats]:
-        groups: dict[int, list[int]] = defaultdict(list)
-        for i, agent in enumerate(agents):
-            groups[len(agent.hidden_sizes)].append(i)
         stats: list[TrainStats | None] = [None] * len(agents)
-        for members in groups.values():
-            group_stats = train_td3_batched([agents[i] for i in members], replay, steps, self.cfg, [seeds[i] for i in members])
-            for i, s in zip(members, group_stats):
+        for members in self.chunks(agents):
+            chunk_stats = train_td3_batched([agents[i] for i in members], replay, steps, self.cfg, [seeds[i] for i in members])
+            for i, s in zip(members, chunk_stats):
                 stats[i] = s
         return stats  # type: ignore[return-value]

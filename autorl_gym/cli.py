@@ -111,6 +111,31 @@ def _config_options(func):
     return func
 
 
+def _type_name(hint: Any) -> str:
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        return f"list of {typing.get_args(hint)[0].__name__}"
+    if origin is not None:
+        inner = [a for a in typing.get_args(hint) if a is not type(None)][0]
+        return f"{inner.__name__} or null"
+    return hint.__name__
+
+
+def config_reference() -> str:
+    """The configuration reference as Markdown, generated from the dataclasses (the README embeds it)."""
+    lines = []
+    current = None
+    for section, name, hint, default, doc in config_fields():
+        if section != current:
+            current = section
+            klass = SECTIONS[section]
+            lines += ["", f"**`{section}`** ({klass.__name__}): {klass.__doc__.strip()}", ""]
+            lines += ["| field | type | default | meaning |", "|---|---|---|---|"]
+        shown = list(default) if isinstance(default, tuple) else default
+        lines.append(f"| `{name}` | {_type_name(hint)} | `{json.dumps(shown)}` | {doc.replace('|', '/')} |")
+    return "\n".join(lines).strip() + "\n"
+
+
 def _setup_logging(verbosity: str) -> None:
     level = {"quiet": logging.WARNING, "normal": logging.WARNING, "verbose": logging.INFO}[verbosity]
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -259,6 +284,23 @@ def evaluate(run_dir: str, episodes: int, seed: int) -> None:
     )
     task.close()
     env.close()
+
+
+@main.command()
+@click.option("--reference", is_flag=True, help="Print the Markdown reference of every field instead.")
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False), help="Start from this YAML file.")
+@_config_options
+def config(reference: bool, config_file: str | None, **overrides: Any) -> None:
+    """Print a complete YAML config (defaults + overrides) to start a config file from."""
+    if reference:
+        click.echo(config_reference(), nl=False)
+        return
+    given = {k: (None if v == NONE else v) for k, v in overrides.items() if v is not None}
+    try:
+        cfg = SEARLConfig.from_kwargs(SEARLConfig.from_yaml(config_file) if config_file else None, **given)
+    except (TypeError, ValueError) as exc:
+        _fail(exc)
+    click.echo(cfg.to_yaml(), nl=False)
 
 
 def _report(result) -> None:

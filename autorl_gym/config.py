@@ -164,7 +164,7 @@ class ExperimentConfig:
     seed: int = 0
     """Seed of the run: the meta-env's ``reset(seed=...)`` and the controller's generator."""
     controller: str = "uniform"
-    """Mutation controller: ``"uniform"`` (SEARL) or an operator name (noop, gaussian, activation, architecture, hyperparameter) applied to every slot."""
+    """Mutation controller: ``"uniform"`` (SEARL), ``"bandit"`` (UCB1 over operators), ``"bandit-softmax"``, ``"bandit-slot"`` (UCB1 per slot), or an operator name (noop, gaussian, activation, architecture, hyperparameter) for every slot."""
     out: str | None = None
     """Run directory (config, CSV, lineage, checkpoints); ``None`` writes nothing."""
     checkpoint_every: int = 1
@@ -356,7 +356,7 @@ class SEARLConfig:
         _check(e.keep_checkpoints >= 1, "keep_checkpoints", e.keep_checkpoints, ">= 1")
         _check(e.test_episodes >= 0, "test_episodes", e.test_episodes, ">= 0")
         _check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
-        controllers = ("uniform", *OPERATORS)
+        controllers = ("uniform", "bandit", "bandit-softmax", "bandit-slot", *OPERATORS)
         _check(e.controller in controllers, "controller", e.controller, f"one of {controllers}")
         min_generation = p.population_size * r.min_eval_steps
         _check(

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from autorl_gym.checkpoint import CheckpointError
-from autorl_gym.config import OPERATORS, SEARLConfig
+from autorl_gym.config import SEARLConfig
 from autorl_gym.env import SEARLEnv
 from autorl_gym.evaluation import make_task, noise_free_return
 
@@ -62,36 +62,21 @@ class RunResult:
     out: Path | None
 
 
-def make_controller(name: str, action_space, seed: int):
-    """The controller called ``name``: ``"uniform"`` (SEARL) or one operator name for every slot."""
-    from agents import UniformMutationPolicy  # the application layer; autorl_gym's parts never need agents
+def make_controller(name: str, env: SEARLEnv, seed: int):
+    """The controller called ``name`` (see ``ExperimentConfig.controller``), built by :func:`agents.make_controller`."""
+    from agents import make_controller as build  # the application layer; autorl_gym's parts never need agents
 
-    if name == "uniform":
-        return UniformMutationPolicy(action_space, seed=seed)
-    if name in OPERATORS:
-        from agents import FixedOperatorPolicy
-
-        return FixedOperatorPolicy(action_space, name)
-    raise ValueError(f"invalid controller={name!r}: must be 'uniform' or one of {OPERATORS}")
+    return build(name, env, seed=seed)
 
 
 def controller_state(policy: Any) -> Any:
-    """Plain-data state of a controller: its ``state_dict()``, else its ``rng`` Generator state, else None."""
-    if hasattr(policy, "state_dict"):
-        return policy.state_dict()
-    rng = getattr(policy, "rng", None)
-    if isinstance(rng, np.random.Generator):
-        return {"rng": rng.bit_generator.state}
-    return None
+    """A controller's ``state_dict()`` (plain data), or None for a stateless one."""
+    return policy.state_dict() if hasattr(policy, "state_dict") else None
 
 
 def load_controller_state(policy: Any, state: Any) -> None:
-    if state is None:
-        return
-    if hasattr(policy, "load_state_dict"):
+    if state is not None and hasattr(policy, "load_state_dict"):
         policy.load_state_dict(state)
-    elif "rng" in state:
-        policy.rng.bit_generator.state = state["rng"]
 
 
 class RunDirectory:
@@ -191,7 +176,7 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
             raise ValueError("resume needs a run directory (experiment.out)")
         env, path = load_latest(run_dir, **resume_overrides)
         extra = env.checkpoint_extra or {}
-        policy = make_controller(exp.controller, env.action_space, exp.seed)
+        policy = make_controller(exp.controller, env, exp.seed)
         load_controller_state(policy, extra.get("controller"))
         obs, info = env.current_observation(), extra["info"]
         run_dir.truncate_logs(info["generation"])
@@ -206,7 +191,7 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
             run_dir.path.mkdir(parents=True, exist_ok=True)
             cfg.to_yaml(run_dir.config)
         env = SEARLEnv(cfg)
-        policy = make_controller(exp.controller, env.action_space, exp.seed)
+        policy = make_controller(exp.controller, env, exp.seed)
         obs, info = env.reset(seed=exp.seed)
         wall_offset = 0.0
     test_env = make_task(env.task) if exp.test_episodes > 0 else None

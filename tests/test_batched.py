@@ -86,13 +86,16 @@ def test_stacked_forward_matches_modules():
         EvolvableMLP(5, 2, [24, 8], activation="tanh", generator=g),
         EvolvableMLP(5, 2, [8, 12], activation="elu", generator=g),
     ]
-    stack = StackedMLP(nets, torch.device("cpu"))
-    x = torch.randn(3, 7, 5, generator=g)
+    nets.append(EvolvableMLP(5, 2, [20, 4], activation="relu", generator=g))
+    stack = StackedMLP(nets, torch.device("cpu"), blocks=[(0, 2), (2, 4)])
+    assert stack.order == [0, 1, 3, 2]  # sorted by activation within each block
+    x = torch.randn(4, 7, 5, generator=g)
     out = stack.forward(stack.params, x)
     for i, net in enumerate(nets):
         torch.testing.assert_close(out[i], net(x[i]), atol=1e-6, rtol=1e-5)
-    # A member slice forwards just those members.
-    torch.testing.assert_close(stack.forward(stack.params, x[1:], slice(1, 3)), out[1:], atol=1e-6, rtol=1e-5)
+    # One block forwards just its members, inputs and outputs in the caller's order.
+    torch.testing.assert_close(stack.forward(stack.params, x[2:], block=1), out[2:], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(stack.forward(stack.params, x[:2], block=0), out[:2], atol=1e-6, rtol=1e-5)
 
 
 @pytest.mark.parametrize("layer_norm", [True, False])

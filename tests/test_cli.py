@@ -1,0 +1,156 @@
+"""The autorl-gym command line, the run directory it writes, and the README's config reference."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from autorl_gym.cli import config_reference, main
+from autorl_gym.config import SEARLConfig
+from autorl_gym.runner import RunDirectory
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+TINY = [
+    "--task", "Pendulum-v1", "--population-size", "2", "--min-eval-steps", "50", "--hidden-sizes", "8",
+    "--min-train-steps", "30", "--train-fraction", "0.05", "--torch-threads", "1", "--verbosity", "quiet",
+]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+def invoke(*args: str):
+    result = CliRunner().invoke(main, list(args), catch_exceptions=False)
+    return result
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("cli")
+    config = root / "tiny.yaml"
+    config.write_text(SEARLConfig.from_kwargs(task="Pendulum-v1", population_size=2, budget=1200).to_yaml())
+    out = root / "run"
+    result = invoke("run", "--config", str(config), *TINY, "--out", str(out), "--checkpoint-every", "1",
+                    "--keep-checkpoints", "2")
+    assert result.exit_code == 0, result.output
+    assert "done:" in result.output
+    return out
+
+
+@pytest.mark.parametrize("command", [[], ["run"], ["resume"], ["plot"], ["show"], ["evaluate"], ["config"]])
+def test_help_of_every_command(command):
+    result = invoke(*command, "--help")
+    assert result.exit_code == 0
+    assert "Usage:" in result.output
+
+
+def test_every_config_field_is_a_run_option():
+    help_text = invoke("run", "--help").output
+    for section in SEARLConfig().to_dict().values():
+        for name in section:
+            assert "--" + name.replace("_", "-") in help_text
+
+
+def test_run_writes_every_output(run_dir):
+    rd = RunDirectory(run_dir)
+    assert rd.config.exists() and rd.progress.exists() and rd.lineage.exists()
+    cfg = SEARLConfig.from_yaml(str(rd.config))
+    assert cfg.population.population_size == 2 and cfg.run.budget == 1200 and cfg.population.hidden_sizes == (8,)
+    assert cfg.experiment.out == str(run_dir)
+    rows = list(csv.DictReader(open(rd.progress)))
+    assert [int(r["generation"]) for r in rows] == list(range(len(rows)))
+    assert int(rows[-1]["interactions"]) >= 1200
+    for column in ("best_fitness", "mean_fitness", "median_fitness", "elite_test_return", "time_train", "wall_time"):
+        assert rows[-1][column] != ""
+    lineage = [json.loads(line) for line in open(rd.lineage)]
+    assert len(lineage) == 2 * len(rows)
+    later = [r for r in lineage if r["generation"] > 0]
+    assert {"id", "parent_id", "operator", "argument", "before", "actor_lr", "hidden_sizes", "fitness"} <= set(later[0])
+    checkpoints = rd.checkpoint_files()
+    assert len(checkpoints) == 2  # keep-checkpoints
+    assert checkpoints[0].name == f"gen_{len(rows) - 1:06d}.pt"
+
+
+def test_resume_continues_a_finished_run_with_a_larger_budget(run_dir, tmp_path):
+    import shutil
+
+    copy = tmp_path / "continued"
+    shutil.copytree(run_dir, copy)
+    before = len(list(csv.DictReader(open(copy / "progress.csv"))))
+    result = invoke("resume", str(copy), "--budget", "1800", "--verbosity", "quiet")
+    assert result.exit_code == 0, result.output
+    rows = list(csv.DictReader(open(copy / "progress.csv")))
+    assert len(rows) > before and int(rows[-1]["interactions"]) >= 1800
+
+
+def test_resumed_bandit_run_equals_an_uninterrupted_one(tmp_path):
+    args = [*TINY, "--controller", "bandit", "--seed", "3"]
+    assert invoke("run", *args, "--budget", "2000", "--out", str(tmp_path / "straight")).exit_code == 0
+    assert invoke("run", *args, "--budget", "1000", "--out", str(tmp_path / "split")).exit_code == 0
+    assert invoke("resume", str(tmp_path / "split"), "--budget", "2000").exit_code == 0
+
+    def rows(d):
+        return [{k: v for k, v in r.items() if not k.startswith("time_") and k != "wall_time"}
+                for r in csv.DictReader(open(d / "progress.csv"))]
+
+    assert rows(tmp_path / "split") == rows(tmp_path / "straight")
+
+
+def test_run_refuses_an_existing_run_directory(run_dir):
+    result = CliRunner().invoke(main, ["run", *TINY, "--budget", "1200", "--out", str(run_dir)])
+    assert result.exit_code != 0 and "already holds a run" in result.output
+
+
+def test_bad_options_are_clear():
+    result = CliRunner().invoke(main, ["run", "--popsize", "3"])
+    assert result.exit_code != 0 and "--population-size" in result.output
+    result = CliRunner().invoke(main, ["run", "--population-size", "1"])
+    assert result.exit_code != 0 and "population_size=1" in result.output
+    result = CliRunner().invoke(main, ["run", "--hidden-sizes", "a,b"])
+    assert result.exit_code != 0 and "a,b" in result.output
+
+
+def test_plot_writes_pngs(run_dir, tmp_path):
+    result = invoke("plot", str(run_dir), "--out-dir", str(tmp_path / "plots"))
+    assert result.exit_code == 0, result.output
+    paths = [Path(line) for line in result.output.split()]
+    assert len(paths) == 4
+    for path in paths:
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 1000
+
+
+def test_show_and_evaluate(run_dir):
+    result = invoke("show", str(run_dir), "--json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert summary["task"] == "Pendulum-v1" and summary["elite"]["hidden_sizes"]
+    assert summary["lineage"][-1]["generation"] == 0  # the ancestry reaches the start population
+    text = invoke("show", str(run_dir)).output
+    assert "elite id" in text and "lineage" in text
+    result = invoke("evaluate", str(run_dir), "--episodes", "2")
+    assert result.exit_code == 0 and "over 2 noise-free episodes" in result.output
+
+
+def test_config_command_round_trips():
+    text = invoke("config", "--task", "Hopper-v5", "--population-size", "6").output
+    cfg = SEARLConfig.from_yaml(text)
+    assert cfg.run.task == "Hopper-v5" and cfg.population.population_size == 6
+
+
+def test_readme_config_reference_matches_the_dataclasses():
+    text = README.read_text()
+    match = re.search(r"<!-- config-reference:start -->\n(.*?)<!-- config-reference:end -->", text, re.S)
+    assert match, "README.md lacks the config-reference markers"
+    assert match.group(1).strip() == config_reference().strip(), (
+        "README's configuration reference is out of date: paste the output of `autorl-gym config --reference`"
+    )
