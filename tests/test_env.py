@@ -386,7 +386,7 @@ def test_a_diverged_member_does_not_crash_the_run():
         (dict(tournament_size=3), ValueError, "tournament_size=3"),  # > population_size 2
         (dict(budget=-100), ValueError, "budget=-100"),
         (dict(budget=300), ValueError, "budget=300"),  # one generation is >= 2 x 200
-        (dict(hidden_sizes=[16, 16, 16, 16]), ValueError, "(16, 16, 16, 16)"),
+        (dict(hidden_sizes=[16, 16, 16, 16]), ValueError, "[16, 16, 16, 16]"),
         (dict(populaton_size=2), TypeError, "populaton_size"),
         (dict(budget="6000"), TypeError, "'6000'"),
     ],
