@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, TrainStats
+from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, train_td3
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_FNS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
@@ -292,18 +292,30 @@ class BatchedTrainer:
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
         activation size) per chunk. Element-wise kernels slow down several-fold once their tensors
         leave the cache, so more, smaller stacks beat one huge stack; ``None``: no cap.
+    :param max_width: on the CPU, members with a hidden layer wider than this train alone
+        (compute-bound, so stacking does not pay there); ``None``: always stack.
     """
 
-    def __init__(self, cfg: TD3Config, chunk_floats: int | None = 2**19) -> None:
+    def __init__(self, cfg: TD3Config, chunk_floats: int | None = 2**19, max_width: int | None = 256) -> None:
         self.cfg = cfg
         self.chunk_floats = chunk_floats
+        self.max_width = max_width
 
     def chunks(self, agents: Sequence[TD3Agent]) -> list[list[int]]:
-        """Member indices trained together: same depth, at most ``chunk_floats`` of critic activations."""
+        """Member indices trained together: same depth, at most ``chunk_floats`` of critic activations.
+
+        Members wider than ``max_width`` train alone (with the reference
+        update): their matmuls are large enough that stacking no longer pays
+        on a CPU (see benchmarks/README.md).
+        """
         groups: dict[int, list[int]] = defaultdict(list)
-        for i, agent in enumerate(agents):
-            groups[len(agent.hidden_sizes)].append(i)
         chunks = []
+        for i, agent in enumerate(agents):
+            wide = self.max_width is not None and max(agent.hidden_sizes) > self.max_width
+            if wide and agent.device.type == "cpu":
+                chunks.append([i])
+            else:
+                groups[len(agent.hidden_sizes)].append(i)
         for members in groups.values():
             if self.chunk_floats is None:
                 chunks.append(members)
@@ -320,6 +332,9 @@ class BatchedTrainer:
     ) -> list[TrainStats]:
         stats: list[TrainStats | None] = [None] * len(agents)
         for members in self.chunks(agents):
+            if len(members) == 1:  # nothing to stack: the reference update is the fastest
+                stats[members[0]] = train_td3(agents[members[0]], replay, steps, self.cfg, seeds[members[0]])
+                continue
             chunk_stats = train_td3_batched([agents[i] for i in members], replay, steps, self.cfg, [seeds[i] for i in members])
             for i, s in zip(members, chunk_stats):
                 stats[i] = s

@@ -163,3 +163,17 @@ def test_make_trainer_names():
     assert isinstance(make_trainer("sequential", cfg), SequentialTrainer)
     with pytest.raises(ValueError, match="'fast'"):
         make_trainer("fast", cfg)
+
+
+def test_chunks_group_by_depth_cap_size_and_keep_wide_members_alone():
+    g = torch.Generator().manual_seed(5)
+    hidden = [[64], [64], [64, 32], [300], [64], [32, 32]]
+    agents = [TD3Agent(3, LOW, HIGH, h, generator=g) for h in hidden]
+    trainer = BatchedTrainer(TD3Config(batch_size=100), chunk_floats=2 * 100 * 64 * 2)  # two [64] members per chunk
+    chunks = trainer.chunks(agents)
+    assert sorted(i for c in chunks for i in c) == list(range(6))
+    assert [3] in chunks  # wider than max_width: alone
+    for chunk in chunks:
+        assert len({len(agents[i].hidden_sizes) for i in chunk}) == 1 and len(chunk) <= 2
+    stats = trainer.train(agents, make_replay(), 3, list(range(6)))
+    assert all(not s.diverged and s.steps == 3 for s in stats)
