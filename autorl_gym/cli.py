@@ -12,7 +12,6 @@ import json
 import logging
 import sys
 import typing
-from pathlib import Path
 from typing import Any
 
 import click

@@ -28,8 +28,6 @@ from agents.bandit import offspring_gain
 from agents.reinforce import ReturnBaseline, returns_to_go
 from autorl_gym import OPERATOR_CODES, SEARLEnv
 
-torch.set_num_threads(1)
-
 # Tiny meta-episodes: 2 members, 200-step Pendulum episodes -> about 2 generations.
 TINY = dict(
     task="Pendulum-v1",

@@ -8,7 +8,6 @@ import re
 from pathlib import Path
 
 import pytest
-import torch
 from click.testing import CliRunner
 
 from autorl_gym.cli import config_reference, main
@@ -20,13 +19,6 @@ TINY = [
     "--task", "Pendulum-v1", "--population-size", "2", "--min-eval-steps", "50", "--hidden-sizes", "8",
     "--min-train-steps", "30", "--train-fraction", "0.05", "--torch-threads", "1", "--verbosity", "quiet",
 ]
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
 
 
 def invoke(*args: str):

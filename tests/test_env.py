@@ -21,15 +21,6 @@ FAST = dict(TINY, min_train_steps=20, train_fraction=0.05)
 PENDULUM_EPISODE = 200
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Fixed threads (the spec's determinism condition) and no oversubscription on 2 cores."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def make_env(**overrides) -> SEARLEnv:
     return SEARLEnv(**{**FAST, **overrides})
 

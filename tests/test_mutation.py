@@ -27,15 +27,6 @@ LOW, HIGH = np.array([-2.0, 0.0]), np.array([2.0, 1.0])
 CFG = MutationConfig()
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Fixed threads (the spec's determinism condition) and no oversubscription on 2 cores."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def make_agent(hidden=(16,), seed=0, **kwargs) -> TD3Agent:
     return TD3Agent(OBS_DIM, LOW, HIGH, list(hidden), generator=torch.Generator().manual_seed(seed), **kwargs)
 

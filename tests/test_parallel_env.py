@@ -7,14 +7,11 @@ import warnings
 
 import numpy as np
 import pytest
-import torch
 from gymnasium import spaces
 from pettingzoo.test import parallel_api_test
 
 import autorl_gym
 from autorl_gym import SEARLEnv, SEARLParallelEnv
-
-torch.set_num_threads(1)
 
 # 2 members, 200-step Pendulum episodes: the start evaluation and 2 generations.
 TINY = dict(

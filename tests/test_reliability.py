@@ -30,14 +30,6 @@ TINY = dict(
 ACTIONS = np.random.default_rng(0).integers(0, 5, size=(5, 3))
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def weights(env: SEARLEnv) -> list[torch.Tensor]:
     return [p.detach().clone() for m in env.unwrapped.searl.population for net in m.agent.networks.values() for p in net.parameters()]
 
