@@ -26,6 +26,7 @@ def main() -> None:
     parser.add_argument("--hidden-sizes", type=int, nargs="+", default=[128], help="start architecture")
     parser.add_argument("--min-eval-steps", type=int, default=250)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--torch-threads", type=int, default=1, help="small networks train fastest on one thread")
     parser.add_argument("--test-episodes", type=int, default=5, help="noise-free episodes to test the final elite")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -37,6 +38,7 @@ def main() -> None:
         budget=args.budget,
         hidden_sizes=args.hidden_sizes,
         min_eval_steps=args.min_eval_steps,
+        torch_threads=args.torch_threads,
     )
     policy = UniformMutationPolicy(env.action_space, seed=args.seed)
     start = time.perf_counter()
