@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from agents.base import action_nvec
+
 METHODS: tuple[str, ...] = ("ucb", "softmax")
 
 
@@ -76,11 +78,7 @@ class BanditMutationPolicy:
         discount: float = 1.0,
         seed: int | None = None,
     ) -> None:
-        if not isinstance(action_space, spaces.MultiDiscrete):
-            raise TypeError(f"action_space must be a gymnasium MultiDiscrete space, got {action_space!r}")
-        nvec = np.asarray(action_space.nvec, dtype=np.int64).reshape(-1)
-        if np.any(nvec != nvec[0]):
-            raise ValueError(f"every slot must offer the same operators, got nvec {nvec.tolist()}")
+        nvec = action_nvec(action_space, same_operators=True)
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}: must be one of {METHODS}")
         if exploration < 0:

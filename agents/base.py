@@ -5,6 +5,22 @@ from __future__ import annotations
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from gymnasium import spaces
+
+
+def action_nvec(action_space: Any, same_operators: bool = False) -> np.ndarray:
+    """The operator counts per slot of a meta-env action space, after checking it is a ``MultiDiscrete``.
+
+    :param same_operators: also require every slot to offer the same operators.
+    :raises TypeError: not a ``MultiDiscrete`` space.
+    :raises ValueError: slots with different operator counts when ``same_operators``.
+    """
+    if not isinstance(action_space, spaces.MultiDiscrete):
+        raise TypeError(f"action_space must be a gymnasium MultiDiscrete space, got {action_space!r}")
+    nvec = np.asarray(action_space.nvec, dtype=np.int64).reshape(-1)
+    if same_operators and np.any(nvec != nvec[0]):
+        raise ValueError(f"every slot must offer the same operators, got nvec {nvec.tolist()}")
+    return nvec
 
 
 @runtime_checkable

@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from agents.base import action_nvec
+
 from autorl_gym import OPERATOR_CODES, OPERATORS
 
 
@@ -42,11 +44,9 @@ class FixedOperatorPolicy:
     """
 
     def __init__(self, action_space: spaces.MultiDiscrete, operator: str | int) -> None:
-        if not isinstance(action_space, spaces.MultiDiscrete):
-            raise TypeError(f"action_space must be a gymnasium MultiDiscrete space, got {action_space!r}")
+        nvec = action_nvec(action_space)
         self.code = operator_code(operator)
         self.operator = OPERATORS[self.code]
-        nvec = np.asarray(action_space.nvec, dtype=np.int64)
         if np.any(self.code >= nvec):
             raise ValueError(f"operator {self.operator!r} (code {self.code}) is outside the action space {action_space}")
         self._action = np.full(nvec.shape, self.code, dtype=np.int64)

@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium import spaces
+
+from agents.base import action_nvec
 from torch import nn
 
 from agents.reinforce import ReturnBaseline, train_reinforce
@@ -96,11 +98,7 @@ class LearnedMutationPolicy:
         greedy: bool = False,
         seed: int | None = None,
     ) -> None:
-        if not isinstance(action_space, spaces.MultiDiscrete):
-            raise TypeError(f"action_space must be a gymnasium MultiDiscrete space, got {action_space!r}")
-        nvec = np.asarray(action_space.nvec, dtype=np.int64).reshape(-1)
-        if np.any(nvec != nvec[0]):
-            raise ValueError(f"every slot must offer the same operators, got nvec {nvec.tolist()}")
+        nvec = action_nvec(action_space, same_operators=True)
         if isinstance(observation_space, spaces.Dict):
             if not all(isinstance(s, spaces.Box) for s in observation_space.spaces.values()):
                 raise TypeError("a Dict observation space must hold only Box spaces")

@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from agents.base import action_nvec
+
 
 class UniformMutationPolicy:
     """Uniform-random operator per slot, from its own seeded generator (SEARL's default).
@@ -16,9 +18,7 @@ class UniformMutationPolicy:
     """
 
     def __init__(self, action_space: spaces.MultiDiscrete, seed: int | None = None) -> None:
-        if not isinstance(action_space, spaces.MultiDiscrete):
-            raise TypeError(f"action_space must be a gymnasium MultiDiscrete space, got {action_space!r}")
-        self.nvec = np.asarray(action_space.nvec, dtype=np.int64)
+        self.nvec = action_nvec(action_space)
         self.rng = np.random.default_rng(seed)
 
     def state_dict(self) -> dict[str, Any]:
