@@ -162,7 +162,9 @@ class StackedMLP:
     def _activate(h: torch.Tensor, segments: list[tuple[int, int, str]]) -> torch.Tensor:
         if len(segments) == 1:
             return ACTIVATION_FNS[segments[0][2]](h)
-        return torch.cat([ACTIVATION_FNS[name](h[lo:hi]) for lo, hi, name in segments])
+        # split/cat rather than slicing: their backward passes are cat/split, no zero-filled buffers.
+        parts = torch.split(h, [hi - lo for lo, hi, _ in segments])
+        return torch.cat([ACTIVATION_FNS[name](part) for part, (_, _, name) in zip(parts, segments)])
 
     @torch.no_grad()
     def write_back(self, nets: Sequence[EvolvableMLP]) -> None:
