@@ -144,6 +144,16 @@ def _fail(exc: Exception) -> None:
     raise click.ClickException(f"{type(exc).__name__}: {exc}")
 
 
+def _resolve_config(config_file: str | None, overrides: dict[str, Any]) -> SEARLConfig:
+    """The YAML file (if any) with the options that were given on top; one clear error otherwise."""
+    given = {k: (None if v == NONE else v) for k, v in overrides.items() if v is not None}
+    try:
+        return SEARLConfig.from_kwargs(SEARLConfig.from_yaml(config_file) if config_file else None, **given)
+    except (TypeError, ValueError) as exc:
+        _fail(exc)
+        raise  # unreachable: _fail raises
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 120})
 def main() -> None:
     """autorl-gym: SEARL as a Gymnasium meta-environment. Start with `autorl-gym run --help`."""
@@ -157,12 +167,7 @@ def run(config_file: str | None, **overrides: Any) -> None:
 
     Example: autorl-gym run --task HalfCheetah-v5 --population-size 20 --budget 2000000 --out runs/cheetah
     """
-    given = {k: (None if v == NONE else v) for k, v in overrides.items() if v is not None}
-    try:
-        base = SEARLConfig.from_yaml(config_file) if config_file else None
-        cfg = SEARLConfig.from_kwargs(base, **given)
-    except (TypeError, ValueError) as exc:
-        _fail(exc)
+    cfg = _resolve_config(config_file, overrides)
     _setup_logging(cfg.experiment.verbosity)
     from autorl_gym.runner import run_experiment
 
@@ -294,12 +299,7 @@ def config(reference: bool, config_file: str | None, **overrides: Any) -> None:
     if reference:
         click.echo(config_reference(), nl=False)
         return
-    given = {k: (None if v == NONE else v) for k, v in overrides.items() if v is not None}
-    try:
-        cfg = SEARLConfig.from_kwargs(SEARLConfig.from_yaml(config_file) if config_file else None, **given)
-    except (TypeError, ValueError) as exc:
-        _fail(exc)
-    click.echo(cfg.to_yaml(), nl=False)
+    click.echo(_resolve_config(config_file, overrides).to_yaml(), nl=False)
 
 
 def _report(result) -> None:

@@ -17,7 +17,7 @@ from autorl_gym.config import ACTIVATIONS, SEARLConfig
 from autorl_gym.evaluation import make_task
 from autorl_gym.mutation import OPERATORS
 from autorl_gym.networks import ACTIVATION_IDS
-from autorl_gym.searl import SEARL, GenerationResult
+from autorl_gym.searl import SEARL, GenerationResult, fitness_summary
 
 logger = logging.getLogger(__name__)
 
@@ -194,7 +194,7 @@ class SEARLEnv(gym.Env):
         if self.searl is not None:
             self.searl.close()
             self.searl = None
-        cfg = self.config if task == self.config.run.task else SEARLConfig.from_kwargs(self.config, task=task)
+        cfg = self._config_for(task)
         self.searl = SEARL(cfg, seed=run_seed)
         result = self.searl.start()
         if self.searl.interactions >= cfg.run.budget:
@@ -207,6 +207,10 @@ class SEARLEnv(gym.Env):
         self._terminated = False
         self._best, self._mean = self._best_and_mean(result)
         return self._observation(), self._info(result)
+
+    def _config_for(self, task: str) -> SEARLConfig:
+        """This env's config with ``task`` as the inner task (the same object when it already is)."""
+        return self.config if task == self.config.run.task else SEARLConfig.from_kwargs(self.config, task=task)
 
     @property
     def budget_spent(self) -> bool:
@@ -285,8 +289,7 @@ class SEARLEnv(gym.Env):
         env.np_random.bit_generator.state = data["np_random"]
         env._best, env._mean, env._terminated = data["best"], data["mean"], data["terminated"]
         if data["searl"] is not None:
-            cfg = env.config if data["task"] == env.config.run.task else SEARLConfig.from_kwargs(env.config, task=data["task"])
-            env.searl = SEARL(cfg, seed=0)  # every RNG is overwritten from the checkpoint
+            env.searl = SEARL(env._config_for(data["task"]), seed=0)  # every RNG is overwritten from the checkpoint
             env.searl.load_state(data["searl"])
             env._terminated = env.searl.interactions >= env.config.run.budget
         env.checkpoint_extra = data["extra"]
@@ -316,10 +319,7 @@ class SEARLEnv(gym.Env):
 
     @staticmethod
     def _best_and_mean(result: GenerationResult) -> tuple[float, float]:
-        fit = np.array([r["fitness"] for r in result.records], dtype=np.float64)
-        finite = fit[np.isfinite(fit)]
-        best = float(np.max(fit)) if fit.size else float("nan")
-        mean = float(np.mean(finite)) if finite.size else float("-inf")
+        best, mean, _median = fitness_summary(result.records)
         return best, mean
 
     def _reward(self, best: float, mean: float) -> float:

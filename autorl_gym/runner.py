@@ -31,6 +31,7 @@ from autorl_gym.checkpoint import CheckpointError
 from autorl_gym.config import SEARLConfig
 from autorl_gym.env import SEARLEnv
 from autorl_gym.evaluation import make_task, noise_free_return
+from autorl_gym.searl import fitness_summary
 
 logger = logging.getLogger(__name__)
 
@@ -153,14 +154,6 @@ def load_latest(run_dir: RunDirectory, **overrides: Any) -> tuple[SEARLEnv, Path
     raise CheckpointError(f"no usable checkpoint in {str(run_dir.checkpoints)!r}: {detail}")
 
 
-def _stats(info: dict[str, Any]) -> tuple[float, float, float]:
-    fit = np.array([r["fitness"] for r in info["records"]], dtype=np.float64)
-    finite = fit[np.isfinite(fit)]
-    if not finite.size:
-        return float(np.max(fit)), math.nan, math.nan
-    return float(np.max(fit)), float(np.mean(finite)), float(np.median(finite))
-
-
 def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: Any) -> RunResult:
     """Run (or, with ``resume``, continue) the experiment ``cfg`` describes until its budget is spent.
 
@@ -207,7 +200,7 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
         if test_env is not None:
             rng = np.random.default_rng([exp.seed, generation])  # apart from the run's own RNGs
             last_test = noise_free_return(elite.agent, test_env, exp.test_episodes, rng)
-        best, mean, median = _stats(info)
+        best, mean, median = fitness_summary(info["records"])
         timings = env.last_timings
         row = {
             "generation": generation,
@@ -250,7 +243,7 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
             writer.close()
         if test_env is not None:
             test_env.close()
-    best, _, _ = _stats(info)
+    best, _, _ = fitness_summary(info["records"])
     result = RunResult(
         generations=info["generation"],
         interactions=info["interactions"],

@@ -15,6 +15,7 @@ layer over this class; a script can drive it directly::
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -49,6 +50,16 @@ class GenerationResult:
     """Wall time (s) of each phase."""
 
 
+def fitness_summary(records: list[dict[str, Any]]) -> tuple[float, float, float]:
+    """Best fitness (``-inf``/``nan`` count as they rank), and mean and median of the finite ones (``nan`` if none)."""
+    fit = np.array([r["fitness"] for r in records], dtype=np.float64)
+    finite = fit[np.isfinite(fit)]
+    best = float(np.max(fit)) if fit.size else math.nan
+    if not finite.size:
+        return best, math.nan, math.nan
+    return best, float(np.mean(finite)), float(np.median(finite))
+
+
 class SEARL:
     """Population, shared replay, tasks and RNGs of one SEARL run.
 
@@ -73,6 +84,8 @@ class SEARL:
         self.trainer = make_trainer(cfg.run.trainer, cfg.td3)
         self.generation_count = 0
         self.interactions = 0
+        self.last_frames = 0  # frames of the latest evaluation: the next training phase's size
+        self.eval_errors: dict[int, str] = {}  # slot -> exception text of the latest evaluation
         self.next_id = 0
         self.population: list[Individual] = [self._new_individual() for _ in range(n)]
         self.started = False
@@ -214,7 +227,7 @@ class SEARL:
             "interactions": self.interactions,
             "next_id": self.next_id,
             "started": self.started,
-            "last_frames": getattr(self, "last_frames", 0),
+            "last_frames": self.last_frames,
             "rngs": {name: getattr(self, name).bit_generator.state for name in self.RNG_NAMES},
             "population": [m.state() for m in self.population],
             "replay": replay,
