@@ -75,7 +75,7 @@ def rollout(
     episode = _Episode(env, rng, min_steps, min_episodes)
     while episode.active:
         if random_actions:
-            action = rng.uniform(episode.low, episode.high).astype(np.float32)
+            action = episode.random_action()
         else:
             action = agent.act(episode.obs[None], noise, rng)[0]
         episode.step(action)
@@ -105,6 +105,10 @@ class _Episode:
             return
         self.obs = np.asarray(obs, dtype=np.float32).reshape(-1)
         self.episode_return = 0.0
+
+    def random_action(self) -> np.ndarray:
+        """A uniform action within the bounds, from this member's generator (the warm-up)."""
+        return self.rng.uniform(self.low, self.high).astype(np.float32)
 
     def _fail(self, exc: Exception) -> None:
         self.error = f"{type(exc).__name__}: {exc}"
@@ -175,7 +179,7 @@ def rollout_lockstep(
                 continue
             if random_actions:
                 for i in live:
-                    actions[i] = episodes[i].rng.uniform(episodes[i].low, episodes[i].high).astype(np.float32)
+                    actions[i] = episodes[i].random_action()
                 continue
             agent = agents[live[0]]
             obs = torch.as_tensor(np.stack([episodes[i].obs for i in members]), device=agent.device)[:, None, :]
