@@ -13,24 +13,128 @@ Each member keeps its own learning rates, activations, batches and noise
 uses), so the batched backend computes the same numbers as the sequential one,
 up to float rounding. After the phase the trained weights are written back
 into each member's own modules.
+
+The TD3 losses and the Adam step are pure functions of tensors
+(:func:`critic_losses`, :func:`actor_losses`, :func:`adam_update`). The eager
+backend calls them as they are; ``compile=True`` hands the same functions to
+``torch.compile`` (dynamic shapes), which fuses each masked LayerNorm and
+activation, forward and backward, into a few loops. The compiled graphs see
+each activation segment's size only as a tensor's shape, so they depend on a
+stack's depth and on which activations it holds, not on how many members have
+each (:meth:`StackedMLP.tensors`).
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
+import logging
 import math
+import os
+import shutil
+import sys
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, train_td3
 from autorl_gym.config import TD3Config
-from autorl_gym.networks import ACTIVATION_FNS, EvolvableMLP
+from autorl_gym.networks import ACTIVATION_FNS, ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
 
+logger = logging.getLogger(__name__)
+
 LN_EPS = 1e-5  # nn.LayerNorm's default
-ACTIVATION_ORDER = {name: i for i, name in enumerate(ACTIVATION_FNS)}
+
+
+def stacked_forward(
+    params: Sequence[torch.Tensor],
+    x: torch.Tensor,
+    masks: Sequence[torch.Tensor],
+    counts: Sequence[torch.Tensor],
+    activate: Callable[[torch.Tensor], torch.Tensor],
+    layer_norm: bool,
+    output_tanh: bool,
+    padded: Sequence[bool],
+) -> torch.Tensor:
+    """The forward pass of a stack of MLPs, as a pure function of its tensors.
+
+    ``params``: per hidden layer ``W (M, out, in), b (M, out)`` (+ ``gain, shift (M, out)``
+    with LayerNorm), then the output layer's ``W, b``; ``x``: ``(M, B, in)``;
+    ``masks[l]`` ``(M, 1, out)`` / ``counts[l]`` ``(M, 1, 1)``: each member's real units
+    of hidden layer ``l``; ``activate``: the hidden activation, applied to ``(M, B, out)``;
+    ``padded[l]``: whether any member of layer ``l`` is padded (else plain LayerNorm).
+    """
+    i = 0
+    for l in range(len(masks)):
+        h = _linear(params[i], params[i + 1], x)
+        i += 2
+        if layer_norm:
+            h = _layer_norm(h, masks[l], counts[l], params[i], params[i + 1], padded[l])
+            i += 2
+        x = activate(h)
+    y = _linear(params[i], params[i + 1], x)
+    return torch.tanh(y) if output_tanh else y
+
+
+def _linear(weight: torch.Tensor, bias: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    # bmm, then the bias: compiled, the add fuses into the next loop (baddbmm would first copy the bias out).
+    return torch.bmm(x, weight.transpose(1, 2)) + bias.unsqueeze(1)
+
+
+def _layer_norm(h, mask, count, gain, shift, padded: bool) -> torch.Tensor:
+    if not padded:
+        h = torch.nn.functional.layer_norm(h, h.shape[-1:], eps=LN_EPS)
+        return torch.addcmul(shift.unsqueeze(1), h, gain.unsqueeze(1))
+    # Statistics over the real units only. A padded unit's pre-activation is
+    # exactly 0 (the mask only cuts its gradient path into the statistics),
+    # so it adds 0 to the sum and mean^2 to the centred sum of squares,
+    # which is subtracted again. Its gain and shift are 0, so its output is
+    # 0 without another mask pass.
+    pad = h.shape[-1] - count
+    h = h * mask
+    mean = h.sum(-1, keepdim=True) / count
+    centered = h - mean
+    var = ((centered * centered).sum(-1, keepdim=True) - pad * mean * mean) / count
+    normed = centered * torch.rsqrt(var + LN_EPS)
+    return torch.addcmul(shift.unsqueeze(1), normed, gain.unsqueeze(1))
+
+
+def segments_forward(
+    params: Sequence[torch.Tensor],
+    x: torch.Tensor,
+    masks: Sequence[torch.Tensor],
+    counts: Sequence[torch.Tensor],
+    segments: Sequence[tuple[int, str]],
+    layer_norm: bool,
+    output_tanh: bool,
+    padded: Sequence[bool],
+) -> torch.Tensor:
+    """:func:`stacked_forward` of a stack sorted by activation: ``segments`` = ``[(size, activation name)]`` in order.
+
+    Each segment runs the whole network on its own slice, so every hidden layer
+    applies one activation to a contiguous tensor (no per-layer split and
+    concatenation of activations); only the outputs are concatenated.
+    """
+    if len(segments) == 1:
+        activate = ACTIVATION_FNS[segments[0][1]]
+        return stacked_forward(params, x, masks, counts, activate, layer_norm, output_tanh, padded)
+    sizes = [size for size, _ in segments]
+    # split rather than slicing: the backward of split is one cat, no zero-filled gradient buffers.
+    parts = [torch.split(t, sizes) for t in [*params, x, *masks, *counts]]
+    n, depth = len(params), len(masks)
+    outputs = []
+    for k, (_, name) in enumerate(segments):
+        seg = [part[k] for part in parts]
+        outputs.append(
+            stacked_forward(
+                seg[:n], seg[n], seg[n + 1 : n + 1 + depth], seg[n + 1 + depth :], ACTIVATION_FNS[name],
+                layer_norm, output_tanh, padded,
+            )
+        )
+    return torch.cat(outputs)
 
 
 class StackedMLP:
@@ -44,13 +148,17 @@ class StackedMLP:
     Inside the stack the members are sorted by activation, so each
     activation runs once on a contiguous slice instead of masking three
     full passes; ``order[i]`` is the position in ``nets`` of stack member
-    ``i``. ``blocks`` (``(start, stop)`` ranges of ``nets``) stay contiguous,
+    ``i``. :meth:`tensors` hands out the same structure as tensors only (the
+    compiled path). ``blocks`` (``(start, stop)`` ranges of ``nets``) stay contiguous,
     so :meth:`forward` can run one block alone (e.g. critic 1 of a twin stack).
     Inputs and outputs of :meth:`forward` are in the caller's (``nets``) order.
     """
 
     def __init__(
-        self, nets: Sequence[EvolvableMLP], device: torch.device, blocks: Sequence[tuple[int, int]] | None = None
+        self,
+        nets: Sequence[EvolvableMLP],
+        device: torch.device,
+        blocks: Sequence[tuple[int, int]] | None = None,
     ) -> None:
         first = nets[0]
         self.depth = len(first.hidden)
@@ -60,7 +168,7 @@ class StackedMLP:
         self.blocks = list(blocks) if blocks is not None else [(0, m)]
         order = []
         for lo, hi in self.blocks:
-            order += sorted(range(lo, hi), key=lambda i: ACTIVATION_ORDER[nets[i].activation])
+            order += sorted(range(lo, hi), key=lambda i: ACTIVATION_IDS[nets[i].activation])
         self.order = order
         nets = [nets[i] for i in order]  # from here on, stack order
         self.layer_norm = first.layer_norm
@@ -125,46 +233,32 @@ class StackedMLP:
         members = slice(lo, hi)
         if not identity:
             x = x.index_select(0, perm)
-        i = 0
-        for l in range(self.depth):
-            weight, bias = params[i][members], params[i + 1][members]
-            i += 2
-            h = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
-            if self.layer_norm:
-                h = self._layer_norm(h, l, params[i][members], params[i + 1][members], members)
-                i += 2
-            x = self._activate(h, segments)
-        weight, bias = params[i][members], params[i + 1][members]
-        y = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
-        if self.output_tanh:
-            y = torch.tanh(y)
+        y = segments_forward(
+            [p[members] for p in params],
+            x,
+            [mask[members] for mask in self.masks],
+            [count[members] for count in self.counts],
+            [(stop - start, name) for start, stop, name in segments],
+            self.layer_norm,
+            self.output_tanh,
+            self.padded,
+        )
         return y if identity else y.index_select(0, inverse)
 
-    def _layer_norm(self, h, l, gain, shift, members) -> torch.Tensor:
-        if not self.padded[l]:
-            h = torch.nn.functional.layer_norm(h, h.shape[-1:], eps=LN_EPS)
-            return torch.addcmul(shift.unsqueeze(1), h, gain.unsqueeze(1))
-        # Statistics over the real units only. A padded unit's pre-activation is
-        # exactly 0 (the mask only cuts its gradient path into the statistics),
-        # so it adds 0 to the sum and mean^2 to the centred sum of squares,
-        # which is subtracted again. Its gain and shift are 0, so its output is
-        # 0 without another mask pass.
-        count = self.counts[l][members]
-        pad = h.shape[-1] - count
-        h = h * self.masks[l][members]
-        mean = h.sum(-1, keepdim=True) / count
-        centered = h - mean
-        var = ((centered * centered).sum(-1, keepdim=True) - pad * mean * mean) / count
-        normed = centered * torch.rsqrt(var + LN_EPS)
-        return torch.addcmul(shift.unsqueeze(1), normed, gain.unsqueeze(1))
+    def tensors(self, block: int | None = None) -> tuple:
+        """The stack's structure for :func:`segmented_forward`: ``(masks, counts, padded, perm, inverse, sizes, names)``.
 
-    @staticmethod
-    def _activate(h: torch.Tensor, segments: list[tuple[int, int, str]]) -> torch.Tensor:
-        if len(segments) == 1:
-            return ACTIVATION_FNS[segments[0][2]](h)
-        # split/cat rather than slicing: their backward passes are cat/split, no zero-filled buffers.
-        parts = torch.split(h, [hi - lo for lo, hi, _ in segments])
-        return torch.cat([ACTIVATION_FNS[name](part) for part, (_, _, name) in zip(parts, segments)])
+        ``sizes`` are empty tensors whose first dimension is each activation
+        segment's size, so a compiled caller treats the sizes as dynamic shapes
+        instead of recompiling whenever members change activation.
+        """
+        lo, hi = (0, len(self.order)) if block is None else self.blocks[block]
+        _, perm, inverse, segments = self._views[(lo, hi)]
+        sizes = [torch.empty(stop - start, 0, device=perm.device) for start, stop, _ in segments]
+        names = tuple(name for _, _, name in segments)
+        masks = [m[lo:hi] for m in self.masks]
+        counts = [c[lo:hi] for c in self.counts]
+        return masks, counts, tuple(self.padded), perm, inverse, sizes, names
 
     @torch.no_grad()
     def write_back(self, nets: Sequence[EvolvableMLP]) -> None:
@@ -184,10 +278,43 @@ class StackedMLP:
                     k += 2
 
 
-class BatchedAdam:
-    """Adam (as ``torch.optim.Adam``, default betas/eps) over stacked tensors with a learning rate per member."""
+def adam_update(
+    params: list[torch.Tensor],
+    grads: list[torch.Tensor],
+    exp_avg: list[torch.Tensor],
+    exp_avg_sq: list[torch.Tensor],
+    step_sizes: list[torch.Tensor],
+    bias_correction2_sqrt: torch.Tensor,
+    beta1: float,
+    beta2: float,
+    eps: float,
+) -> None:
+    """In place: ``p -= step_size * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)``, as ``torch.optim.Adam``.
 
-    def __init__(self, params: Sequence[torch.Tensor], lr: torch.Tensor, betas=(0.9, 0.999), eps: float = 1e-8) -> None:
+    ``step_sizes[k]`` is ``lr / (1 - beta1^t)`` per member, shaped to broadcast
+    over ``params[k]``; the bias correction is a tensor, so a compiled version
+    of this function serves every step.
+    """
+    torch._foreach_lerp_(exp_avg, grads, 1 - beta1)
+    torch._foreach_mul_(exp_avg_sq, beta2)
+    torch._foreach_addcmul_(exp_avg_sq, grads, grads, value=1 - beta2)
+    denom = torch._foreach_sqrt(exp_avg_sq)
+    torch._foreach_div_(denom, bias_correction2_sqrt)
+    torch._foreach_add_(denom, eps)
+    update = torch._foreach_div(exp_avg, denom)
+    torch._foreach_mul_(update, step_sizes)
+    torch._foreach_sub_(params, update)
+
+
+class BatchedAdam:
+    """Adam (as ``torch.optim.Adam``, default betas/eps) over stacked tensors with a learning rate per member.
+
+    :param update: :func:`adam_update` or a compiled version of it.
+    """
+
+    def __init__(
+        self, params: Sequence[torch.Tensor], lr: torch.Tensor, betas=(0.9, 0.999), eps: float = 1e-8, update=None
+    ) -> None:
         self.params = list(params)
         self.lr = lr
         self.beta1, self.beta2 = betas
@@ -195,75 +322,184 @@ class BatchedAdam:
         self.step_count = 0
         self.exp_avg = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+        self.update = adam_update if update is None else update
 
     @torch.no_grad()
     def step(self, grads: Sequence[torch.Tensor]) -> None:
-        """``p -= lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)``, for all tensors in a few foreach calls."""
+        """One Adam step for every member, in a few foreach calls."""
         self.step_count += 1
         bias_correction1 = 1 - self.beta1**self.step_count
-        bias_correction2_sqrt = math.sqrt(1 - self.beta2**self.step_count)
-        grads = list(grads)
-        torch._foreach_lerp_(self.exp_avg, grads, 1 - self.beta1)
-        torch._foreach_mul_(self.exp_avg_sq, self.beta2)
-        torch._foreach_addcmul_(self.exp_avg_sq, grads, grads, value=1 - self.beta2)
-        denom = torch._foreach_sqrt(self.exp_avg_sq)
-        torch._foreach_div_(denom, bias_correction2_sqrt)
-        torch._foreach_add_(denom, self.eps)
-        update = torch._foreach_div(self.exp_avg, denom)
+        bias_correction2_sqrt = torch.tensor(math.sqrt(1 - self.beta2**self.step_count), device=self.lr.device)
         step_size = self.lr / bias_correction1
-        torch._foreach_mul_(update, [step_size.reshape(-1, *([1] * (p.dim() - 1))) for p in self.params])
-        torch._foreach_sub_(self.params, update)
+        step_sizes = [step_size.reshape(-1, *([1] * (p.dim() - 1))) for p in self.params]
+        self.update(
+            self.params, list(grads), self.exp_avg, self.exp_avg_sq, step_sizes, bias_correction2_sqrt,
+            self.beta1, self.beta2, self.eps,
+        )
+
+
+Forward = Callable[..., torch.Tensor]  # (params, x) -> output, or (params, x, block) for a critic stack
+
+
+def critic_losses(
+    actor_forward: Forward,
+    critic_forward: Forward,
+    critic_params: list[torch.Tensor],
+    critic_target: list[torch.Tensor],
+    actor_target: list[torch.Tensor],
+    batch: dict[str, torch.Tensor],
+    noise: torch.Tensor,
+    bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+    noise_and_gamma: tuple[float, float, float],
+) -> torch.Tensor:
+    """Per-critic TD3 regression losses ``(2M,)`` (critics 1, then critics 2) for ``M`` members.
+
+    The same computation as :func:`~autorl_gym.algorithms.td3.td3_update`'s critic
+    step: clipped double-Q targets with target-policy smoothing. ``noise`` is the
+    members' raw ``N(0, 1)`` draws ``(M, B, act)``; ``bounds`` = (scale, bias, low, high);
+    ``noise_and_gamma`` = (policy_noise, noise_clip, gamma) of the :class:`TD3Config`.
+    """
+    scale, bias, low, high = bounds
+    policy_noise, noise_clip, gamma = noise_and_gamma
+    obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
+    next_obs, terminated = batch["next_obs"], batch["terminated"]
+    m = obs.shape[0]
+    with torch.no_grad():
+        noise = (noise * policy_noise).clamp(-noise_clip, noise_clip) * scale
+        next_actions = actor_forward(actor_target, next_obs) * scale + bias
+        next_actions = (next_actions + noise).clamp(low, high)
+        next_in = torch.cat([next_obs, next_actions], dim=-1)
+        next_q = critic_forward(critic_target, torch.cat([next_in, next_in])).squeeze(-1)
+        target_q = rewards + gamma * (1.0 - terminated) * torch.min(next_q[:m], next_q[m:])
+    q_in = torch.cat([obs, actions], dim=-1)
+    q = critic_forward(critic_params, torch.cat([q_in, q_in])).squeeze(-1)
+    return ((q - torch.cat([target_q, target_q])) ** 2).mean(dim=1)
+
+
+def actor_losses(
+    actor_forward: Forward,
+    critic_forward: Forward,
+    actor_params: list[torch.Tensor],
+    critic_params: list[torch.Tensor],
+    obs: torch.Tensor,
+    scale: torch.Tensor,
+    bias: torch.Tensor,
+) -> torch.Tensor:
+    """Per-member deterministic policy-gradient losses ``(M,)`` through critic 1 (block 0), its weights held fixed."""
+    critic_1 = [p.detach() for p in critic_params]
+    pi = actor_forward(actor_params, obs) * scale + bias
+    return -critic_forward(critic_1, torch.cat([obs, pi], dim=-1), 0).mean(dim=(1, 2))
+
+
+def segmented_forward(structure, layer_norm: bool, output_tanh: bool) -> Forward:
+    """:meth:`StackedMLP.forward` rebuilt from :meth:`StackedMLP.tensors` (for the whole stack and for block 0)."""
+
+    def forward(params, x, block=None):
+        masks, counts, _, perm, inverse, sizes, names = structure[0 if block is None else 1]
+        padded = [True] * len(masks)  # the masked LayerNorm serves both cases: one graph fewer
+        lo, hi = 0, perm.shape[0]
+        segments = [(size.shape[0], name) for size, name in zip(sizes, names)]
+        y = segments_forward(
+            [p[lo:hi] for p in params], x.index_select(0, perm), masks, counts, segments, layer_norm, output_tanh, padded
+        )
+        return y.index_select(0, inverse)
+
+    return forward
+
+
+def _compiled_critic_losses(actor_structure, critic_structure, layer_norm, *args):
+    actor_forward = segmented_forward(actor_structure, layer_norm, True)
+    return critic_losses(actor_forward, segmented_forward(critic_structure, layer_norm, False), *args)
+
+
+def _compiled_actor_losses(actor_structure, critic_structure, layer_norm, *args):
+    actor_forward = segmented_forward(actor_structure, layer_norm, True)
+    return actor_losses(actor_forward, segmented_forward(critic_structure, layer_norm, False), *args)
+
+
+@functools.cache
+def compiled_functions() -> tuple[Callable, Callable, Callable]:
+    """``torch.compile`` d (dynamic shapes) critic losses, actor losses and Adam step, built once per process.
+
+    A graph depends on the stacks' depth and on which activations they hold
+    (and on whether a segment has exactly one member); each new combination
+    compiles once, ~1-2.5 min on a 2-core CPU (benchmarks/README.md). Torch's
+    on-disk cache makes a later process start much faster. Sizes are never
+    unified ("duck shaping" off), so a member switching activation or growing
+    does not trigger a compile.
+    """
+    import torch.fx.experimental._config as fx_config
+
+    config = torch._dynamo.config
+    limit = "recompile_limit" if hasattr(config, "recompile_limit") else "cache_size_limit"
+    setattr(config, limit, max(getattr(config, limit), 64))
+
+    def compiled(fn):
+        fn = torch.compile(fn, dynamic=True)
+
+        @functools.wraps(fn)
+        def call(*args):
+            with fx_config.patch(use_duck_shape=False):
+                return fn(*args)
+
+        return call
+
+    return compiled(_compiled_critic_losses), compiled(_compiled_actor_losses), compiled(adam_update)
 
 
 def train_td3_batched(
-    agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, cfg: TD3Config, seeds: Sequence[int]
+    agents: Sequence[TD3Agent],
+    replay: SharedReplay,
+    steps: int,
+    cfg: TD3Config,
+    seeds: Sequence[int],
+    compile: bool = False,
 ) -> list[TrainStats]:
-    """One training phase for same-depth ``agents`` at once; same numbers as ``train_td3`` per member."""
+    """One training phase for same-depth ``agents`` at once; same numbers as ``train_td3`` per member.
+
+    ``compile=True`` runs the losses and Adam compiled (see :func:`compiled_functions`).
+    """
     m = len(agents)
     device = agents[0].device
     first = agents[0]
-    scale, bias, low, high = first.action_scale, first.action_bias, first.action_low, first.action_high
+    bounds = (first.action_scale, first.action_bias, first.action_low, first.action_high)
+    scale, bias = bounds[0], bounds[1]
     actor = StackedMLP([a.actor for a in agents], device)
     critic = StackedMLP([a.critic_1 for a in agents] + [a.critic_2 for a in agents], device, blocks=[(0, m), (m, 2 * m)])
     actor_target = [p.detach().clone() for p in actor.params]
     critic_target = [p.detach().clone() for p in critic.params]
     actor_lr = torch.tensor([a.actor_lr for a in agents], device=device)
     critic_lr = torch.tensor([a.critic_lr for a in agents], device=device)
-    actor_opt = BatchedAdam(actor.params, actor.permute(actor_lr))
-    critic_opt = BatchedAdam(critic.params, critic.permute(torch.cat([critic_lr, critic_lr])))
+    if compile:
+        compiled_critic, compiled_actor, update = compiled_functions()
+        tensors = ((actor.tensors(),), (critic.tensors(), critic.tensors(block=0)), actor.layer_norm)
+        critic_loss_fn = functools.partial(compiled_critic, *tensors)
+        actor_loss_fn = functools.partial(compiled_actor, *tensors)
+    else:
+        update = adam_update
+        critic_loss_fn = functools.partial(critic_losses, actor.forward, critic.forward)
+        actor_loss_fn = functools.partial(actor_losses, actor.forward, critic.forward)
+    actor_opt = BatchedAdam(actor.params, actor.permute(actor_lr), update=update)
+    critic_opt = BatchedAdam(critic.params, critic.permute(torch.cat([critic_lr, critic_lr])), update=update)
     rngs = [np.random.default_rng(s) for s in seeds]
     generators = [torch.Generator(device=device).manual_seed(int(s)) for s in seeds]
     action_dim = scale.numel()
+    noise_and_gamma = (cfg.policy_noise, cfg.noise_clip, cfg.gamma)
     critic_sum = torch.zeros(m, device=device)
     actor_sum = torch.zeros(m, device=device)
     actor_updates = 0
     for step in range(steps):
         idx = np.stack([replay.sample_indices(cfg.batch_size, rng) for rng in rngs])
         batch = {k: torch.from_numpy(v).to(device) for k, v in replay.gather(idx).items()}
-        obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
-        next_obs, terminated = batch["next_obs"], batch["terminated"]
         noise = torch.stack([torch.randn((cfg.batch_size, action_dim), generator=g, device=device) for g in generators])
-
-        with torch.no_grad():
-            noise = (noise * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip) * scale
-            next_actions = actor.forward(actor_target, next_obs) * scale + bias
-            next_actions = (next_actions + noise).clamp(low, high)
-            next_in = torch.cat([next_obs, next_actions], dim=-1)
-            next_q = critic.forward(critic_target, torch.cat([next_in, next_in])).squeeze(-1)
-            target_q = rewards + cfg.gamma * (1.0 - terminated) * torch.min(next_q[:m], next_q[m:])
-
-        q_in = torch.cat([obs, actions], dim=-1)
-        q = critic.forward(critic.params, torch.cat([q_in, q_in])).squeeze(-1)
-        critic_losses = ((q - torch.cat([target_q, target_q])) ** 2).mean(dim=1)
-        critic_opt.step(torch.autograd.grad(critic_losses.sum(), critic.params))
-        critic_sum += (critic_losses[:m] + critic_losses[m:]).detach()
+        losses = critic_loss_fn(critic.params, critic_target, actor_target, batch, noise, bounds, noise_and_gamma)
+        critic_opt.step(torch.autograd.grad(losses.sum(), critic.params))
+        critic_sum += (losses[:m] + losses[m:]).detach()
 
         if (step + 1) % cfg.policy_delay == 0:
-            critic_1 = [p.detach() for p in critic.params]
-            pi = actor.forward(actor.params, obs) * scale + bias
-            actor_losses = -critic.forward(critic_1, torch.cat([obs, pi], dim=-1), block=0).mean(dim=(1, 2))
-            actor_opt.step(torch.autograd.grad(actor_losses.sum(), actor.params))
-            actor_sum += actor_losses.detach()
+            losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias)
+            actor_opt.step(torch.autograd.grad(losses.sum(), actor.params))
+            actor_sum += losses.detach()
             actor_updates += 1
             with torch.no_grad():
                 torch._foreach_lerp_(actor_target, [p.detach() for p in actor.params], cfg.tau)
@@ -287,10 +523,44 @@ def train_td3_batched(
     return stats
 
 
+def keep_freed_memory() -> bool:
+    """Ask glibc's allocator to keep freed blocks of up to 32 MB in the heap instead of returning them.
+
+    The batched update allocates many tensors of 0.1-10 MB per step. By default
+    glibc serves each from fresh pages (``mmap``) and gives them back on free, so
+    every step pays hundreds of thousands of page faults: measured, 830k minor
+    faults and 1.7 s of kernel time in a 3,000 member-update phase, about a
+    quarter of its time (benchmarks/README.md). Process-wide and only on glibc
+    Linux; set ``AUTORL_GYM_MALLOPT=0`` to leave the allocator alone. Returns
+    whether the settings were applied.
+    """
+    if os.environ.get("AUTORL_GYM_MALLOPT", "1") == "0" or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
+    # Both, or neither: setting one turns off glibc's adaptive threshold.
+    ok = libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024) == 1 and libc.mallopt(m_trim_threshold, 512 * 1024 * 1024) == 1
+    logger.debug("mallopt(M_MMAP_THRESHOLD=32 MB, M_TRIM_THRESHOLD=512 MB): %s", ok)
+    return ok
+
+
+def find_cxx_compiler() -> str | None:
+    """The C++ compiler ``torch.compile``'s CPU backend would use (``$CXX``, g++, c++, clang++), or None."""
+    for name in (os.environ.get("CXX"), "g++", "c++", "clang++"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
 class BatchedTrainer:
     """Trains members of equal depth together, in chunks whose activations fit in the CPU cache.
 
     :param cfg: TD3 settings.
+    :param compile: run the stacked losses and Adam through ``torch.compile``
+        (see :func:`compiled_functions`); on the CPU that needs a C++ compiler.
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
         activation size) per chunk. Element-wise kernels slow down several-fold once their tensors
         leave the cache, so more, smaller stacks beat one huge stack; ``None``: no cap.
@@ -298,10 +568,19 @@ class BatchedTrainer:
         (compute-bound, so stacking does not pay there); ``None``: always stack.
     """
 
-    def __init__(self, cfg: TD3Config, chunk_floats: int | None = 2**19, max_width: int | None = 256) -> None:
+    def __init__(
+        self, cfg: TD3Config, chunk_floats: int | None = 2**19, max_width: int | None = 256, compile: bool = False
+    ) -> None:
+        if compile and find_cxx_compiler() is None:
+            raise RuntimeError(
+                "trainer='compiled' needs a C++ compiler for torch.compile's CPU backend, and none was found "
+                "($CXX, g++, c++, clang++); install one (e.g. apt install g++) or use trainer='batched'"
+            )
         self.cfg = cfg
         self.chunk_floats = chunk_floats
         self.max_width = max_width
+        self.compile = compile
+        keep_freed_memory()
 
     def chunks(self, agents: Sequence[TD3Agent]) -> list[list[int]]:
         """Member indices trained together: same depth, at most ``chunk_floats`` of critic activations.
@@ -337,7 +616,9 @@ class BatchedTrainer:
             if len(members) == 1:  # nothing to stack: the reference update is the fastest
                 stats[members[0]] = train_td3(agents[members[0]], replay, steps, self.cfg, seeds[members[0]])
                 continue
-            chunk_stats = train_td3_batched([agents[i] for i in members], replay, steps, self.cfg, [seeds[i] for i in members])
+            chunk_stats = train_td3_batched(
+                [agents[i] for i in members], replay, steps, self.cfg, [seeds[i] for i in members], compile=self.compile
+            )
             for i, s in zip(members, chunk_stats):
                 stats[i] = s
         return stats  # type: ignore[return-value]

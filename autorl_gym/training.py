@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from typing import Protocol
 
 from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, train_td3
-from autorl_gym.config import TD3Config
+from autorl_gym.config import TRAINERS, TD3Config
 from autorl_gym.replay import SharedReplay
 
 
@@ -42,8 +42,8 @@ def make_trainer(name: str, cfg: TD3Config) -> Trainer:
     """The backend called ``name`` (see ``RunConfig.trainer``)."""
     if name == "sequential":
         return SequentialTrainer(cfg)
-    if name == "batched":
+    if name in ("batched", "compiled"):
         from autorl_gym.batched import BatchedTrainer
 
-        return BatchedTrainer(cfg)
-    raise ValueError(f"invalid trainer={name!r}: must be one of ('batched', 'sequential')")
+        return BatchedTrainer(cfg, compile=name == "compiled")
+    raise ValueError(f"invalid trainer={name!r}: must be one of {TRAINERS}")

@@ -1,14 +1,16 @@
-"""Trainer and evaluator throughput: sequential reference vs batched backend.
+"""Trainer and evaluator throughput: sequential reference vs batched and compiled backends.
 
 Prints member-updates/s (one member-update = one TD3 gradient step of one
 member) for N = 5, 10, 20 members and several architectures, with torch
 threads 1 and 2, the median of ``--repeats`` runs, next to the machine's
 FP32 matmul GFLOP/s; then evaluation steps/s of 20 members, lockstep vs
 member by member. A plain CleanRL-style TD3 update is timed too, as the
-reference point for "a TD3 update on this machine".
+reference point for "a TD3 update on this machine". For ``trainer="compiled"``
+the first (compiling) call is timed apart and printed as "compile s"; it is
+not part of the rate.
 
-    python benchmarks/trainer_speed.py              # full table (~15 min on 2 cores)
-    python benchmarks/trainer_speed.py --quick      # one configuration per backend
+    python benchmarks/trainer_speed.py              # full table (~45 min on 2 cores, compiles included)
+    python benchmarks/trainer_speed.py --quick      # N=20, [128] mixed widths, 1 thread
 """
 
 from __future__ import annotations
@@ -33,13 +35,20 @@ from autorl_gym.training import SequentialTrainer
 OBS_DIM, ACT_DIM = 17, 6  # HalfCheetah-sized transitions
 
 
-def architectures(n: int) -> dict[str, list[list[int]]]:
+ACTIVATIONS = ("relu", "elu", "tanh")
+
+
+def architectures(n: int) -> dict[str, tuple[list[list[int]], list[str]]]:
+    """name -> (hidden sizes, activation) per member."""
+    relu = ["relu"] * n
+    mixed = [ACTIVATIONS[i % 3] for i in range(n)]
     return {
-        "[128]": [[128]] * n,
-        "[128] mixed widths": [[128 + 16 * (i % 5)] for i in range(n)],
-        "[256,256]": [[256, 256]] * n,
-        "[400,300]": [[400, 300]] * n,
-        "mixed depths": [[[128], [160, 64], [128, 128, 64], [192]][i % 4] for i in range(n)],
+        "[128]": ([[128]] * n, relu),
+        "[128] mixed widths": ([[128 + 16 * (i % 5)] for i in range(n)], relu),
+        "[128] mixed widths + activations": ([[128 + 16 * (i % 5)] for i in range(n)], mixed),
+        "[256,256]": ([[256, 256]] * n, relu),
+        "[400,300]": ([[400, 300]] * n, relu),
+        "mixed depths + activations": ([[[128], [160, 64], [128, 128, 64], [192]][i % 4] for i in range(n)], mixed),
     }
 
 
@@ -51,17 +60,22 @@ def make_replay(rng: np.random.Generator) -> SharedReplay:
     return replay
 
 
-def make_agents(hidden: list[list[int]], seed: int = 0) -> list[TD3Agent]:
+def make_agents(hidden: list[list[int]], activations: list[str], seed: int = 0) -> list[TD3Agent]:
     g = torch.Generator().manual_seed(seed)
     low, high = -np.ones(ACT_DIM, np.float32), np.ones(ACT_DIM, np.float32)
-    acts = ("relu", "elu", "tanh")
-    return [TD3Agent(OBS_DIM, low, high, h, activation=acts[i % 3] if len(set(map(tuple, hidden))) > 1 else "relu",
-                     generator=g) for i, h in enumerate(hidden)]
+    return [TD3Agent(OBS_DIM, low, high, h, activation=a, generator=g) for h, a in zip(hidden, activations)]
+
+
+def first_call_s(trainer, agents, replay) -> float:
+    """Seconds of a 5-update warm-up phase (for the compiled backend: the compiles)."""
+    t0 = time.perf_counter()
+    trainer.train([a.clone() for a in agents], replay, 5, list(range(len(agents))))
+    return time.perf_counter() - t0
 
 
 def member_updates_per_s(trainer, agents, replay, steps: int, repeats: int) -> float:
     rates = []
-    trainer.train([a.clone() for a in agents], replay, 5, list(range(len(agents))))  # warm-up
+    first_call_s(trainer, agents, replay)  # warm-up
     for r in range(repeats):
         batch = [a.clone() for a in agents]
         t0 = time.perf_counter()
@@ -153,29 +167,40 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seq-steps", type=int, default=40, help="updates per member per timed sequential run")
     parser.add_argument("--batched-steps", type=int, default=150, help="updates per member per timed batched run")
-    parser.add_argument("--quick", action="store_true", help="N=20, [128] mixed widths, 2 threads only")
+    parser.add_argument("--quick", action="store_true", help="N=20, [128] mixed widths, 1 thread only")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--ns", type=int, nargs="+", default=[5, 10, 20])
+    parser.add_argument("--no-compiled", action="store_true", help="skip the compiled backend")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     replay = make_replay(rng)
     cfg = TD3Config()
-    thread_counts = [2] if args.quick else [1, 2]
-    ns = [20] if args.quick else [5, 10, 20]
+    thread_counts = [1] if args.quick else args.threads
+    ns = [20] if args.quick else args.ns
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads available by default")
     for threads in thread_counts:
         torch.set_num_threads(threads)
         gflops = matmul_gflops(args.repeats)
         plain = plain_td3_updates_per_s(128, 300, args.repeats)
         print(f"\n## torch threads = {threads}: FP32 matmul {gflops:.1f} GFLOP/s; plain CleanRL-style TD3 [128] update: {plain:.0f} updates/s\n")
-        print("| N | architecture | sequential (member-updates/s) | batched (member-updates/s) | speed-up |")
-        print("|---|---|---|---|---|")
+        print("| N | architecture | sequential | batched | speed-up | compiled | speed-up | compile s |")
+        print("|---|---|---|---|---|---|---|---|")
         for n in ns:
-            for name, hidden in architectures(n).items():
+            for name, (hidden, activations) in architectures(n).items():
                 if args.quick and name != "[128] mixed widths":
                     continue
-                agents = make_agents(hidden)
+                agents = make_agents(hidden, activations)
                 seq = member_updates_per_s(SequentialTrainer(cfg), agents, replay, args.seq_steps, args.repeats)
                 bat = member_updates_per_s(BatchedTrainer(cfg), agents, replay, args.batched_steps, args.repeats)
-                print(f"| {n} | {name} | {seq:,.0f} | {bat:,.0f} | {bat / seq:.1f}x |", flush=True)
+                row = f"| {n} | {name} | {seq:,.0f} | {bat:,.0f} | {bat / seq:.1f}x |"
+                if args.no_compiled:
+                    row += " - | - | - |"
+                else:
+                    compiled = BatchedTrainer(cfg, compile=True)
+                    compile_s = first_call_s(compiled, agents, replay)
+                    com = member_updates_per_s(compiled, agents, replay, args.batched_steps, args.repeats)
+                    row += f" {com:,.0f} | {com / seq:.1f}x | {compile_s:.0f} |"
+                print(row, flush=True)
         seq_eval, lock_eval = evaluation_steps_per_s(20, [128], args.repeats)
         print(f"\nevaluation, 20 members on Pendulum-v1 ([128]-[160] actors): member by member {seq_eval:,.0f} steps/s, "
               f"lockstep {lock_eval:,.0f} steps/s ({lock_eval / seq_eval:.1f}x)")

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import platform
+import shutil
+import sys
+
 import numpy as np
 import pytest
 import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.batched import BatchedAdam, BatchedTrainer, StackedMLP
+from autorl_gym.batched import BatchedAdam, BatchedTrainer, StackedMLP, find_cxx_compiler, keep_freed_memory
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import EvolvableMLP
 from autorl_gym.replay import SharedReplay
@@ -161,8 +165,58 @@ def test_make_trainer_names():
     cfg = TD3Config()
     assert isinstance(make_trainer("batched", cfg), BatchedTrainer)
     assert isinstance(make_trainer("sequential", cfg), SequentialTrainer)
+    compiled = make_trainer("compiled", cfg)
+    assert isinstance(compiled, BatchedTrainer) and compiled.compile
     with pytest.raises(ValueError, match="'fast'"):
         make_trainer("fast", cfg)
+
+
+def test_compiled_trainer_needs_a_cxx_compiler(monkeypatch):
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    with pytest.raises(RuntimeError, match="C\\+\\+ compiler"):
+        BatchedTrainer(TD3Config(), compile=True)
+
+
+def test_allocator_keeps_freed_memory_unless_told_not_to(monkeypatch):
+    if sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc":
+        assert keep_freed_memory()
+    monkeypatch.setenv("AUTORL_GYM_MALLOPT", "0")
+    assert not keep_freed_memory()
+
+
+def compiled_population(widths, activations, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    lrs = [1e-3, 3e-3, 5e-4, 2e-3, 1e-3]
+    return [
+        TD3Agent(3, LOW, HIGH, [w], activation=a, actor_lr=lr, critic_lr=2 * lr, generator=g)
+        for w, a, lr in zip(widths, activations, lrs)
+    ]
+
+
+@pytest.mark.skipif(find_cxx_compiler() is None, reason="torch.compile on CPU needs a C++ compiler")
+@pytest.mark.timeout(900)
+def test_compiled_trainer_matches_sequential_and_does_not_recompile_for_new_sizes():
+    """The fast path against the reference: mixed widths, activations and learning rates (one depth: one compile)."""
+    replay = make_replay()
+    cfg = TD3Config(batch_size=32)
+    agents = compiled_population([24, 32, 16, 40], ["relu", "tanh", "relu", "tanh"])
+    seq = [a.clone() for a in agents]
+    com = [a.clone() for a in agents]
+    seeds = [11, 12, 13, 14]
+    seq_stats = SequentialTrainer(cfg).train(seq, replay, 12, seeds)
+    com_stats = BatchedTrainer(cfg, compile=True).train(com, replay, 12, seeds)
+    for s, c, original in zip(seq, com, agents):
+        assert max_weight_diff(s, original) > 1e-4
+        assert max_weight_diff(s, c) < 1e-5
+    for s, c in zip(seq_stats, com_stats):
+        assert s.critic_loss == pytest.approx(c.critic_loss, rel=1e-4)
+        assert s.actor_loss == pytest.approx(c.actor_loss, rel=1e-4, abs=1e-6)
+    # Other widths, another member count and other activation counts: the same graphs serve.
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    more = compiled_population([8, 20, 12, 36, 28], ["tanh", "relu", "relu", "tanh", "relu"], seed=1)
+    stats = BatchedTrainer(cfg, compile=True).train(more, replay, 4, [1, 2, 3, 4, 5])
+    assert not any(s.diverged for s in stats)
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs
 
 
 def test_chunks_group_by_depth_cap_size_and_keep_wide_members_alone():
