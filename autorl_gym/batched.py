@@ -246,7 +246,7 @@ class StackedMLP:
         return y if identity else y.index_select(0, inverse)
 
     def tensors(self, block: int | None = None) -> tuple:
-        """The stack's structure for :func:`segmented_forward`: ``(masks, counts, padded, perm, inverse, sizes, names)``.
+        """The stack's structure for :func:`segmented_forward`: ``(masks, counts, perm, inverse, sizes, names)``.
 
         ``sizes`` are empty tensors whose first dimension is each activation
         segment's size, so a compiled caller treats the sizes as dynamic shapes
@@ -258,7 +258,7 @@ class StackedMLP:
         names = tuple(name for _, _, name in segments)
         masks = [m[lo:hi] for m in self.masks]
         counts = [c[lo:hi] for c in self.counts]
-        return masks, counts, tuple(self.padded), perm, inverse, sizes, names
+        return masks, counts, perm, inverse, sizes, names
 
     @torch.no_grad()
     def write_back(self, nets: Sequence[EvolvableMLP]) -> None:
@@ -395,12 +395,12 @@ def segmented_forward(structure, layer_norm: bool, output_tanh: bool) -> Forward
     """:meth:`StackedMLP.forward` rebuilt from :meth:`StackedMLP.tensors` (for the whole stack and for block 0)."""
 
     def forward(params, x, block=None):
-        masks, counts, _, perm, inverse, sizes, names = structure[0 if block is None else 1]
+        masks, counts, perm, inverse, sizes, names = structure[0 if block is None else 1]
         padded = [True] * len(masks)  # the masked LayerNorm serves both cases: one graph fewer
-        lo, hi = 0, perm.shape[0]
         segments = [(size.shape[0], name) for size, name in zip(sizes, names)]
+        members = perm.shape[0]  # block 0 is the first `members` of the stack
         y = segments_forward(
-            [p[lo:hi] for p in params], x.index_select(0, perm), masks, counts, segments, layer_norm, output_tanh, padded
+            [p[:members] for p in params], x.index_select(0, perm), masks, counts, segments, layer_norm, output_tanh, padded
         )
         return y.index_select(0, inverse)
 
@@ -562,8 +562,10 @@ class BatchedTrainer:
     :param compile: run the stacked losses and Adam through ``torch.compile``
         (see :func:`compiled_functions`); on the CPU that needs a C++ compiler.
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
-        activation size) per chunk. Element-wise kernels slow down several-fold once their tensors
-        leave the cache, so more, smaller stacks beat one huge stack; ``None``: no cap.
+        activation size) per chunk; ``None``: no cap. The cap was chosen when big element-wise
+        kernels measured several-fold slower, mostly page faults that :func:`keep_freed_memory`
+        now avoids; since then one stack per depth measured about even eagerly and faster
+        compiled (1,156 vs 902 member-updates/s, N=20), see benchmarks/README.md.
     :param max_width: on the CPU, members with a hidden layer wider than this train alone
         (compute-bound, so stacking does not pay there); ``None``: always stack.
     """

@@ -59,7 +59,7 @@ class RunConfig:
     replay_capacity: int = 1_000_000
     """Capacity (transitions) of the shared replay memory."""
     trainer: str = "batched"
-    """Training backend: ``"batched"`` (all members in one stacked computation), ``"compiled"`` (the same through ``torch.compile``: fastest for long runs, but each network depth first compiles for ~10-60 s; needs a C++ compiler on CPU) or ``"sequential"`` (the reference, one member after another); same results up to float rounding."""
+    """Training backend: ``"batched"`` (all members in one stacked computation), ``"compiled"`` (the same through ``torch.compile``: fastest for long runs, but each new combination of depth and activations first compiles, about 1-2 min on a 2-core CPU; needs a C++ compiler on CPU) or ``"sequential"`` (the reference, one member after another); same results up to float rounding."""
     evaluator: str = "batched"
     """Evaluation backend: ``"batched"`` (members step their tasks in lockstep, one stacked actor pass per step) or ``"sequential"`` (member by member)."""
     reward: str = "improvement"
