@@ -564,8 +564,8 @@ class BatchedTrainer:
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
         activation size) per chunk; ``None``: no cap. The cap was chosen when big element-wise
         kernels measured several-fold slower, mostly page faults that :func:`keep_freed_memory`
-        now avoids; since then one stack per depth measured about even eagerly and faster
-        compiled (1,156 vs 902 member-updates/s, N=20), see benchmarks/README.md.
+        now avoids. Since then one stack per depth measured about even eagerly, and faster in
+        three of four compiled comparisons (benchmarks/README.md).
     :param max_width: on the CPU, members with a hidden layer wider than this train alone
         (compute-bound, so stacking does not pay there); ``None``: always stack.
     """

@@ -162,6 +162,21 @@ def evaluation_steps_per_s(n: int, hidden: list[int], repeats: int) -> tuple[flo
     return statistics.median(seq), statistics.median(lock)
 
 
+def compare_chunk_cap(args) -> None:
+    """Compiled trainer, N=20, one thread: the default chunk cap against one stack per depth, in one process."""
+    torch.set_num_threads(1)
+    replay = make_replay(np.random.default_rng(0))
+    cfg = TD3Config()
+    for name in ("[128] mixed widths", "[128] mixed widths + activations"):
+        agents = make_agents(*architectures(20)[name])
+        for chunk_floats in (BatchedTrainer(cfg).chunk_floats, None):
+            trainer = BatchedTrainer(cfg, compile=True, chunk_floats=chunk_floats)
+            compile_s = first_call_s(trainer, agents, replay)
+            rate = member_updates_per_s(trainer, agents, replay, args.batched_steps, args.repeats)
+            print(f"{name}, chunk_floats={chunk_floats}: {rate:,.0f} member-updates/s (first call {compile_s:.0f} s)",
+                  flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=3)
@@ -171,7 +186,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--ns", type=int, nargs="+", default=[5, 10, 20])
     parser.add_argument("--no-compiled", action="store_true", help="skip the compiled backend")
+    parser.add_argument("--chunks", action="store_true",
+                        help="only compare the compiled trainer with and without the chunk cap (N=20, 1 thread)")
     args = parser.parse_args()
+    if args.chunks:
+        compare_chunk_cap(args)
+        return
     rng = np.random.default_rng(0)
     replay = make_replay(rng)
     cfg = TD3Config()
