@@ -27,17 +27,7 @@ from agents import (
 from agents.bandit import offspring_gain
 from agents.reinforce import ReturnBaseline, returns_to_go
 from autorl_gym import OPERATOR_CODES, SEARLEnv
-
-# Tiny meta-episodes: 2 members, 200-step Pendulum episodes -> about 2 generations.
-TINY = dict(
-    task="Pendulum-v1",
-    population_size=2,
-    hidden_sizes=[8],
-    min_eval_steps=50,
-    budget=1200,
-    train_fraction=0.05,
-    min_train_steps=20,
-)
+from tiny import TINY_META_EPISODE as TINY
 
 
 @pytest.fixture(scope="module")

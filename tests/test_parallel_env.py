@@ -12,17 +12,7 @@ from pettingzoo.test import parallel_api_test
 
 import autorl_gym
 from autorl_gym import SEARLEnv, SEARLParallelEnv
-
-# 2 members, 200-step Pendulum episodes: the start evaluation and 2 generations.
-TINY = dict(
-    task="Pendulum-v1",
-    population_size=2,
-    hidden_sizes=[8],
-    min_eval_steps=50,
-    budget=1200,
-    train_fraction=0.05,
-    min_train_steps=20,
-)
+from tiny import TINY_META_EPISODE as TINY
 
 
 def test_parallel_api_test_passes():
