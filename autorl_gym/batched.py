@@ -39,7 +39,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, train_td3
+from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, draw_block, phase_blocks, train_td3
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_FNS, ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
@@ -488,22 +488,24 @@ def train_td3_batched(
     critic_sum = torch.zeros(m, device=device)
     actor_sum = torch.zeros(m, device=device)
     actor_updates = 0
-    for step in range(steps):
-        idx = np.stack([replay.sample_indices(cfg.batch_size, rng) for rng in rngs])
-        batch = {k: torch.from_numpy(v).to(device) for k, v in replay.gather(idx).items()}
-        noise = torch.stack([torch.randn((cfg.batch_size, action_dim), generator=g, device=device) for g in generators])
-        losses = critic_loss_fn(critic.params, critic_target, actor_target, batch, noise, bounds, noise_and_gamma)
-        critic_opt.step(torch.autograd.grad(losses.sum(), critic.params))
-        critic_sum += (losses[:m] + losses[m:]).detach()
+    for start, n in phase_blocks(steps):
+        draws = [draw_block(replay, rng, g, n, cfg.batch_size, action_dim) for rng, g in zip(rngs, generators)]
+        indices = np.stack([idx for idx, _ in draws], axis=1)  # (n, M, B)
+        noises = torch.stack([noise for _, noise in draws], dim=1)  # (n, M, B, act)
+        for k in range(n):
+            batch = {key: torch.from_numpy(v).to(device) for key, v in replay.gather(indices[k]).items()}
+            losses = critic_loss_fn(critic.params, critic_target, actor_target, batch, noises[k], bounds, noise_and_gamma)
+            critic_opt.step(torch.autograd.grad(losses.sum(), critic.params))
+            critic_sum += (losses[:m] + losses[m:]).detach()
 
-        if (step + 1) % cfg.policy_delay == 0:
-            losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias)
-            actor_opt.step(torch.autograd.grad(losses.sum(), actor.params))
-            actor_sum += losses.detach()
-            actor_updates += 1
-            with torch.no_grad():
-                torch._foreach_lerp_(actor_target, [p.detach() for p in actor.params], cfg.tau)
-                torch._foreach_lerp_(critic_target, [p.detach() for p in critic.params], cfg.tau)
+            if (start + k + 1) % cfg.policy_delay == 0:
+                losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias)
+                actor_opt.step(torch.autograd.grad(losses.sum(), actor.params))
+                actor_sum += losses.detach()
+                actor_updates += 1
+                with torch.no_grad():
+                    torch._foreach_lerp_(actor_target, [p.detach() for p in actor.params], cfg.tau)
+                    torch._foreach_lerp_(critic_target, [p.detach() for p in critic.params], cfg.tau)
 
     actor.write_back([a.actor for a in agents])
     critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
@@ -556,22 +558,21 @@ def find_cxx_compiler() -> str | None:
 
 
 class BatchedTrainer:
-    """Trains members of equal depth together, in chunks whose activations fit in the CPU cache.
+    """Trains members of equal depth together: one stack per depth, or chunks of a capped size.
 
     :param cfg: TD3 settings.
     :param compile: run the stacked losses and Adam through ``torch.compile``
         (see :func:`compiled_functions`); on the CPU that needs a C++ compiler.
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
-        activation size) per chunk; ``None``: no cap. The cap was chosen when big element-wise
-        kernels measured several-fold slower, mostly page faults that :func:`keep_freed_memory`
-        now avoids. Since then one stack per depth measured about even eagerly, and faster in
-        three of four compiled comparisons (benchmarks/README.md).
+        activation size) per chunk; ``None`` (default): one stack per depth. At N=20, [128] mixed
+        widths, a cap of 2^19 floats (two chunks) measured even eagerly and slower compiled
+        (median of 5 interleaved runs: 3.6x vs 3.9x sequential; benchmarks/README.md).
     :param max_width: on the CPU, members with a hidden layer wider than this train alone
         (compute-bound, so stacking does not pay there); ``None``: always stack.
     """
 
     def __init__(
-        self, cfg: TD3Config, chunk_floats: int | None = 2**19, max_width: int | None = 256, compile: bool = False
+        self, cfg: TD3Config, chunk_floats: int | None = None, max_width: int | None = 256, compile: bool = False
     ) -> None:
         if compile and find_cxx_compiler() is None:
             raise RuntimeError(

@@ -163,18 +163,34 @@ def evaluation_steps_per_s(n: int, hidden: list[int], repeats: int) -> tuple[flo
 
 
 def compare_chunk_cap(args) -> None:
-    """Compiled trainer, N=20, one thread: the default chunk cap against one stack per depth, in one process."""
+    """N=20, [128] mixed widths, one thread: a chunk cap of 2^19 floats (two chunks) vs one stack per depth.
+
+    Sequential, eager and compiled, with and without the cap, run in turn in
+    each of ``--repeats`` rounds (interleaved, so a drift of the VM's speed
+    hits all alike); prints every round and the medians.
+    """
     torch.set_num_threads(1)
     replay = make_replay(np.random.default_rng(0))
     cfg = TD3Config()
-    for name in ("[128] mixed widths", "[128] mixed widths + activations"):
-        agents = make_agents(*architectures(20)[name])
-        for chunk_floats in (BatchedTrainer(cfg).chunk_floats, None):
-            trainer = BatchedTrainer(cfg, compile=True, chunk_floats=chunk_floats)
-            compile_s = first_call_s(trainer, agents, replay)
-            rate = member_updates_per_s(trainer, agents, replay, args.batched_steps, args.repeats)
-            print(f"{name}, chunk_floats={chunk_floats}: {rate:,.0f} member-updates/s (first call {compile_s:.0f} s)",
-                  flush=True)
+    agents = make_agents(*architectures(20)["[128] mixed widths"])
+    trainers = {"sequential": (SequentialTrainer(cfg), args.seq_steps)}
+    for compile in (False, True):
+        for cap in (2**19, None):
+            name = f"{'compiled' if compile else 'batched'}, chunk_floats={cap}"
+            trainers[name] = (BatchedTrainer(cfg, compile=compile, chunk_floats=cap), args.batched_steps)
+    for name, (trainer, _) in trainers.items():
+        print(f"{name}: first call {first_call_s(trainer, agents, replay):.0f} s", flush=True)
+    rates: dict[str, list[float]] = {name: [] for name in trainers}
+    for r in range(args.repeats):
+        for name, (trainer, steps) in trainers.items():
+            batch = [a.clone() for a in agents]
+            t0 = time.perf_counter()
+            trainer.train(batch, replay, steps, [100 * r + i for i in range(len(agents))])
+            rates[name].append(len(agents) * steps / (time.perf_counter() - t0))
+        print(f"round {r + 1}: " + ", ".join(f"{name} {v[-1]:,.0f}" for name, v in rates.items()), flush=True)
+    seq = statistics.median(rates["sequential"])
+    for name, v in rates.items():
+        print(f"median {name}: {statistics.median(v):,.0f} member-updates/s ({statistics.median(v) / seq:.2f}x sequential)")
 
 
 def main() -> None:
@@ -187,7 +203,7 @@ def main() -> None:
     parser.add_argument("--ns", type=int, nargs="+", default=[5, 10, 20])
     parser.add_argument("--no-compiled", action="store_true", help="skip the compiled backend")
     parser.add_argument("--chunks", action="store_true",
-                        help="only compare the compiled trainer with and without the chunk cap (N=20, 1 thread)")
+                        help="only compare chunk cap vs one stack per depth, eager and compiled (N=20, 1 thread)")
     args = parser.parse_args()
     if args.chunks:
         compare_chunk_cap(args)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from autorl_gym.algorithms import td3
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.batched import BatchedAdam, BatchedTrainer, StackedMLP, find_cxx_compiler, keep_freed_memory
 from autorl_gym.config import TD3Config
@@ -63,8 +64,10 @@ def max_weight_diff(a: TD3Agent, b: TD3Agent) -> float:
     )
 
 
-@pytest.mark.parametrize("layer_norm", [True, False])
-def test_batched_matches_sequential(layer_norm):
+@pytest.mark.parametrize("layer_norm, block", [(True, 100), (False, 100), (True, 5)])
+def test_batched_matches_sequential(layer_norm, block, monkeypatch):
+    # block=5: the 12 updates' batches and noise come in draws of 5, 5 and 2 (policy delay across draws)
+    monkeypatch.setattr(td3, "DRAW_BLOCK", block)
     replay = make_replay()
     agents = make_agents(layer_norm)
     seq = [a.clone() for a in agents]

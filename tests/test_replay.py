@@ -116,6 +116,18 @@ def test_sampling_only_returns_filled_indices():
     assert set(batch["obs"][:, 0].tolist()) <= {1.0, 2.0, 3.0}  # never an empty (zero) slot
 
 
+def test_indices_of_any_shape_gather_whole_transitions():
+    replay = SharedReplay(100, OBS_SHAPE, ACT_SHAPE)
+    add_values(replay, [1, 2, 3, 4])
+    idx = replay.sample_indices((5, 7), np.random.default_rng(1))
+    assert idx.shape == (5, 7)
+    batch = replay.gather(idx)
+    for name in SharedReplay.FIELDS:
+        field = getattr(replay, name)
+        assert batch[name].shape == (5, 7, *field.shape[1:])
+        np.testing.assert_array_equal(batch[name], field[idx])
+
+
 def test_sample_batch_fields_match_and_are_float32():
     replay = SharedReplay(10, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, range(10))

@@ -178,15 +178,21 @@ def td3_update(
     cfg: TD3Config,
     update_actor: bool,
     generator: torch.Generator | None,
+    noise: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """One TD3 gradient step on ``batch``; returns (critic loss, actor loss or None)."""
+    """One TD3 gradient step on ``batch``; returns (critic loss, actor loss or None).
+
+    ``noise``: the raw ``N(0, 1)`` draws for target-policy smoothing, shaped like
+    the batch's actions; drawn from ``generator`` when None.
+    """
     agent = learner.agent
     obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
     next_obs, terminated = batch["next_obs"], batch["terminated"]
 
     # Target: clipped double-Q with target policy smoothing.
     with torch.no_grad():
-        noise = torch.randn(actions.shape, generator=generator, device=actions.device)
+        if noise is None:
+            noise = torch.randn(actions.shape, generator=generator, device=actions.device)
         noise = (noise * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip) * agent.action_scale
         next_actions = learner.actor_target(next_obs) * agent.action_scale + agent.action_bias
         next_actions = (next_actions + noise).clamp(agent.action_low, agent.action_high)
@@ -220,28 +226,53 @@ def batch_to_torch(batch: dict[str, np.ndarray], device: torch.device) -> dict[s
     return {k: torch.from_numpy(v).to(device, non_blocking=True) for k, v in batch.items()}
 
 
+DRAW_BLOCK = 100  # updates whose batch indices and noise are drawn in one call
+
+
+def draw_block(
+    replay: SharedReplay, rng: np.random.Generator, generator: torch.Generator, n: int, batch_size: int, action_dim: int
+) -> tuple[np.ndarray, torch.Tensor]:
+    """Batch indices ``(n, batch_size)`` and raw target-policy noise ``(n, batch_size, action_dim)`` for ``n`` updates."""
+    idx = replay.sample_indices((n, batch_size), rng)
+    noise = torch.randn((n, batch_size, action_dim), generator=generator, device=generator.device)
+    return idx, noise
+
+
+def phase_blocks(steps: int):
+    """``(first update, number of updates)`` of each :func:`draw_block` call in a phase of ``steps`` updates.
+
+    Every trainer backend draws in these blocks from the member's seed, so a
+    member's batches and noise do not depend on the backend.
+    """
+    return [(start, min(DRAW_BLOCK, steps - start)) for start in range(0, steps, DRAW_BLOCK)]
+
+
 def train_td3(
     agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config, seed: int
 ) -> TrainStats:
     """One SEARL training phase of ``steps`` TD3 updates with batches from ``replay``.
 
-    ``seed`` fixes the batch indices and the target-policy noise, so the result
-    does not depend on which trainer backend ran it.
+    ``seed`` fixes the batch indices and the target-policy noise (drawn in
+    blocks, see :func:`phase_blocks`), so the result does not depend on which
+    trainer backend ran it.
     """
     learner = TD3Learner(agent)
     rng = np.random.default_rng(seed)
     generator = torch.Generator(device=agent.device).manual_seed(int(seed))
+    action_dim = agent.action_scale.numel()
     critic_sum = torch.zeros((), device=agent.device)
     actor_sum = torch.zeros((), device=agent.device)
     actor_updates = 0
-    for step in range(steps):
-        batch = batch_to_torch(replay.sample(cfg.batch_size, rng), agent.device)
-        update_actor = (step + 1) % cfg.policy_delay == 0
-        critic_loss, actor_loss = td3_update(learner, batch, cfg, update_actor, generator)
-        critic_sum += critic_loss
-        if actor_loss is not None:
-            actor_sum += actor_loss
-            actor_updates += 1
+    for start, n in phase_blocks(steps):
+        indices, noises = draw_block(replay, rng, generator, n, cfg.batch_size, action_dim)
+        for k in range(n):
+            batch = batch_to_torch(replay.gather(indices[k]), agent.device)
+            update_actor = (start + k + 1) % cfg.policy_delay == 0
+            critic_loss, actor_loss = td3_update(learner, batch, cfg, update_actor, generator, noise=noises[k])
+            critic_sum += critic_loss
+            if actor_loss is not None:
+                actor_sum += actor_loss
+                actor_updates += 1
     critic_mean = float(critic_sum) / max(steps, 1)
     actor_mean = float(actor_sum) / max(actor_updates, 1)
     finite = np.isfinite(critic_mean) and np.isfinite(actor_mean)
