@@ -558,27 +558,38 @@ def find_cxx_compiler() -> str | None:
 
 
 class BatchedTrainer:
-    """Trains members of equal depth together: one stack per depth, or chunks of a capped size.
+    """Trains members of equal depth together: in chunks of a capped size, or one stack per depth.
 
     :param cfg: TD3 settings.
     :param compile: run the stacked losses and Adam through ``torch.compile``
         (see :func:`compiled_functions`); on the CPU that needs a C++ compiler.
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
-        activation size) per chunk; ``None`` (default): one stack per depth. At N=20, [128] mixed
-        widths, a cap of 2^19 floats (two chunks) measured even eagerly and slower compiled
-        (median of 5 interleaved runs: 3.6x vs 3.9x sequential; benchmarks/README.md).
+        activation size) per chunk; ``None``: one stack per depth; ``"auto"`` (default):
+        ``EAGER_CHUNK_FLOATS`` eagerly, one stack per depth compiled. Measured at N=20, [128]
+        mixed widths, interleaved, median of 5 rounds: eager 599 member-updates/s with the cap
+        vs 520 without, compiled 1,334 vs 1,422 (``trainer_speed.py --chunks``, benchmarks/README.md).
     :param max_width: on the CPU, members with a hidden layer wider than this train alone
         (compute-bound, so stacking does not pay there); ``None``: always stack.
     """
 
+    EAGER_CHUNK_FLOATS = 2**19
+
     def __init__(
-        self, cfg: TD3Config, chunk_floats: int | None = None, max_width: int | None = 256, compile: bool = False
+        self,
+        cfg: TD3Config,
+        chunk_floats: int | None | str = "auto",
+        max_width: int | None = 256,
+        compile: bool = False,
     ) -> None:
         if compile and find_cxx_compiler() is None:
             raise RuntimeError(
                 "trainer='compiled' needs a C++ compiler for torch.compile's CPU backend, and none was found "
                 "($CXX, g++, c++, clang++); install one (e.g. apt install g++) or use trainer='batched'"
             )
+        if chunk_floats == "auto":
+            chunk_floats = None if compile else self.EAGER_CHUNK_FLOATS
+        if chunk_floats is not None and not (isinstance(chunk_floats, int) and chunk_floats > 0):
+            raise ValueError(f"invalid chunk_floats={chunk_floats!r}: must be a positive int, None or 'auto'")
         self.cfg = cfg
         self.chunk_floats = chunk_floats
         self.max_width = max_width

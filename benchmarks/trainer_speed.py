@@ -43,6 +43,7 @@ def architectures(n: int) -> dict[str, tuple[list[list[int]], list[str]]]:
     relu = ["relu"] * n
     mixed = [ACTIVATIONS[i % 3] for i in range(n)]
     return {
+        "[16]": ([[16]] * n, relu),  # next to no arithmetic: the fixed cost of a step alone
         "[128]": ([[128]] * n, relu),
         "[128] mixed widths": ([[128 + 16 * (i % 5)] for i in range(n)], relu),
         "[128] mixed widths + activations": ([[128 + 16 * (i % 5)] for i in range(n)], mixed),
@@ -201,6 +202,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="N=20, [128] mixed widths, 1 thread only")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--ns", type=int, nargs="+", default=[5, 10, 20])
+    parser.add_argument("--archs", nargs="+", help="only these architectures (names as in the table)")
     parser.add_argument("--no-compiled", action="store_true", help="skip the compiled backend")
     parser.add_argument("--chunks", action="store_true",
                         help="only compare chunk cap vs one stack per depth, eager and compiled (N=20, 1 thread)")
@@ -223,7 +225,7 @@ def main() -> None:
         print("|---|---|---|---|---|---|---|---|")
         for n in ns:
             for name, (hidden, activations) in architectures(n).items():
-                if args.quick and name != "[128] mixed widths":
+                if args.quick and name != "[128] mixed widths" or args.archs and name not in args.archs:
                     continue
                 agents = make_agents(hidden, activations)
                 seq = member_updates_per_s(SequentialTrainer(cfg), agents, replay, args.seq_steps, args.repeats)

@@ -234,3 +234,14 @@ def test_chunks_group_by_depth_cap_size_and_keep_wide_members_alone():
         assert len({len(agents[i].hidden_sizes) for i in chunk}) == 1 and len(chunk) <= 2
     stats = trainer.train(agents, make_replay(), 3, list(range(6)))
     assert all(not s.diverged and s.steps == 3 for s in stats)
+
+
+def test_chunk_cap_default_depends_on_the_backend_and_bad_values_are_refused():
+    cfg = TD3Config()
+    assert BatchedTrainer(cfg).chunk_floats == BatchedTrainer.EAGER_CHUNK_FLOATS
+    assert BatchedTrainer(cfg, chunk_floats=None).chunk_floats is None
+    if find_cxx_compiler() is not None:
+        assert BatchedTrainer(cfg, compile=True).chunk_floats is None
+    for bad in (0, -5, 2.5, "big"):
+        with pytest.raises(ValueError, match="chunk_floats"):
+            BatchedTrainer(cfg, chunk_floats=bad)

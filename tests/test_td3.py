@@ -91,6 +91,17 @@ def test_update_returns_actor_loss_only_on_delayed_steps_and_moves_targets_by_ta
         torch.testing.assert_close(target, expected, atol=1e-6, rtol=1e-5)
 
 
+def test_given_noise_replaces_the_generator_draw():
+    batch = to_torch(random_batch(100, seed=3))
+    a, b, c = make_agent(seed=4), make_agent(seed=4), make_agent(seed=4)
+    td3_update(TD3Learner(a), batch, CFG, True, torch.Generator().manual_seed(9))
+    noise = torch.randn(batch["actions"].shape, generator=torch.Generator().manual_seed(9))
+    td3_update(TD3Learner(b), batch, CFG, True, None, noise=noise)
+    td3_update(TD3Learner(c), batch, CFG, True, None, noise=noise + 1.0)
+    assert_states_equal(states(a), states(b))
+    assert not torch.equal(a.critic_1.out.weight, c.critic_1.out.weight)  # the noise really enters the target
+
+
 def test_target_is_clipped_double_q_with_smoothing_and_terminal_mask():
     """Recompute the TD3 target by hand and compare the critic loss of the first update."""
     cfg = dataclasses.replace(CFG, gamma=0.9)

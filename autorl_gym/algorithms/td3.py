@@ -238,7 +238,7 @@ def draw_block(
     return idx, noise
 
 
-def phase_blocks(steps: int):
+def phase_blocks(steps: int) -> list[tuple[int, int]]:
     """``(first update, number of updates)`` of each :func:`draw_block` call in a phase of ``steps`` updates.
 
     Every trainer backend draws in these blocks from the member's seed, so a
