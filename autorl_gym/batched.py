@@ -39,7 +39,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, draw_block, phase_blocks, train_td3
+from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, batch_to_torch, phase_draws, train_td3
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_FNS, ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
@@ -481,19 +481,18 @@ def train_td3_batched(
         actor_loss_fn = functools.partial(actor_losses, actor.forward, critic.forward)
     actor_opt = BatchedAdam(actor.params, actor.permute(actor_lr), update=update)
     critic_opt = BatchedAdam(critic.params, critic.permute(torch.cat([critic_lr, critic_lr])), update=update)
-    rngs = [np.random.default_rng(s) for s in seeds]
-    generators = [torch.Generator(device=device).manual_seed(int(s)) for s in seeds]
     action_dim = scale.numel()
     noise_and_gamma = (cfg.policy_noise, cfg.noise_clip, cfg.gamma)
     critic_sum = torch.zeros(m, device=device)
     actor_sum = torch.zeros(m, device=device)
     actor_updates = 0
-    for start, n in phase_blocks(steps):
-        draws = [draw_block(replay, rng, g, n, cfg.batch_size, action_dim) for rng, g in zip(rngs, generators)]
-        indices = np.stack([idx for idx, _ in draws], axis=1)  # (n, M, B)
-        noises = torch.stack([noise for _, noise in draws], dim=1)  # (n, M, B, act)
-        for k in range(n):
-            batch = {key: torch.from_numpy(v).to(device) for key, v in replay.gather(indices[k]).items()}
+    draws = [phase_draws(replay, s, steps, cfg.batch_size, action_dim, device) for s in seeds]
+    for blocks in zip(*draws):  # one block of updates, every member's draws
+        start = blocks[0][0]
+        indices = np.stack([idx for _, idx, _ in blocks], axis=1)  # (n, M, B)
+        noises = torch.stack([noise for _, _, noise in blocks], dim=1)  # (n, M, B, act)
+        for k in range(len(indices)):
+            batch = batch_to_torch(replay.gather(indices[k]), device)
             losses = critic_loss_fn(critic.params, critic_target, actor_target, batch, noises[k], bounds, noise_and_gamma)
             critic_opt.step(torch.autograd.grad(losses.sum(), critic.params))
             critic_sum += (losses[:m] + losses[m:]).detach()

@@ -11,6 +11,7 @@ updates of :func:`td3_update` follow.
 from __future__ import annotations
 
 import copy
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -229,22 +230,23 @@ def batch_to_torch(batch: dict[str, np.ndarray], device: torch.device) -> dict[s
 DRAW_BLOCK = 100  # updates whose batch indices and noise are drawn in one call
 
 
-def draw_block(
-    replay: SharedReplay, rng: np.random.Generator, generator: torch.Generator, n: int, batch_size: int, action_dim: int
-) -> tuple[np.ndarray, torch.Tensor]:
-    """Batch indices ``(n, batch_size)`` and raw target-policy noise ``(n, batch_size, action_dim)`` for ``n`` updates."""
-    idx = replay.sample_indices((n, batch_size), rng)
-    noise = torch.randn((n, batch_size, action_dim), generator=generator, device=generator.device)
-    return idx, noise
+def phase_draws(
+    replay: SharedReplay, seed: int, steps: int, batch_size: int, action_dim: int, device: torch.device
+) -> Iterator[tuple[int, np.ndarray, torch.Tensor]]:
+    """One member's random draws for a training phase of ``steps`` updates, from ``seed``.
 
-
-def phase_blocks(steps: int) -> list[tuple[int, int]]:
-    """``(first update, number of updates)`` of each :func:`draw_block` call in a phase of ``steps`` updates.
-
-    Every trainer backend draws in these blocks from the member's seed, so a
-    member's batches and noise do not depend on the backend.
+    Yields ``(first update, batch indices (n, batch_size), raw target-policy
+    noise (n, batch_size, action_dim))`` per block of ``n <= DRAW_BLOCK``
+    updates: one numpy and one torch call per block. Every trainer backend
+    draws through this, so a member's batches and noise do not depend on the
+    backend.
     """
-    return [(start, min(DRAW_BLOCK, steps - start)) for start in range(0, steps, DRAW_BLOCK)]
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator(device=device).manual_seed(int(seed))
+    for start in range(0, steps, DRAW_BLOCK):
+        n = min(DRAW_BLOCK, steps - start)
+        noise = torch.randn((n, batch_size, action_dim), generator=generator, device=device)
+        yield start, replay.sample_indices((n, batch_size), rng), noise
 
 
 def train_td3(
@@ -252,23 +254,20 @@ def train_td3(
 ) -> TrainStats:
     """One SEARL training phase of ``steps`` TD3 updates with batches from ``replay``.
 
-    ``seed`` fixes the batch indices and the target-policy noise (drawn in
-    blocks, see :func:`phase_blocks`), so the result does not depend on which
-    trainer backend ran it.
+    ``seed`` fixes the batch indices and the target-policy noise (see
+    :func:`phase_draws`), so the result does not depend on which trainer
+    backend ran it.
     """
     learner = TD3Learner(agent)
-    rng = np.random.default_rng(seed)
-    generator = torch.Generator(device=agent.device).manual_seed(int(seed))
     action_dim = agent.action_scale.numel()
     critic_sum = torch.zeros((), device=agent.device)
     actor_sum = torch.zeros((), device=agent.device)
     actor_updates = 0
-    for start, n in phase_blocks(steps):
-        indices, noises = draw_block(replay, rng, generator, n, cfg.batch_size, action_dim)
-        for k in range(n):
+    for start, indices, noises in phase_draws(replay, seed, steps, cfg.batch_size, action_dim, agent.device):
+        for k in range(len(indices)):
             batch = batch_to_torch(replay.gather(indices[k]), agent.device)
             update_actor = (start + k + 1) % cfg.policy_delay == 0
-            critic_loss, actor_loss = td3_update(learner, batch, cfg, update_actor, generator, noise=noises[k])
+            critic_loss, actor_loss = td3_update(learner, batch, cfg, update_actor, None, noise=noises[k])
             critic_sum += critic_loss
             if actor_loss is not None:
                 actor_sum += actor_loss
