@@ -74,15 +74,17 @@ def first_call_s(trainer, agents, replay) -> float:
     return time.perf_counter() - t0
 
 
+def timed_rate(trainer, agents, replay, steps: int, r: int) -> float:
+    """Member-updates/s of one phase of ``steps`` updates on copies of ``agents`` (seeds of repeat ``r``)."""
+    batch = [a.clone() for a in agents]
+    t0 = time.perf_counter()
+    trainer.train(batch, replay, steps, [100 * r + i for i in range(len(agents))])
+    return len(agents) * steps / (time.perf_counter() - t0)
+
+
 def member_updates_per_s(trainer, agents, replay, steps: int, repeats: int) -> float:
-    rates = []
     first_call_s(trainer, agents, replay)  # warm-up
-    for r in range(repeats):
-        batch = [a.clone() for a in agents]
-        t0 = time.perf_counter()
-        trainer.train(batch, replay, steps, [100 * r + i for i in range(len(agents))])
-        rates.append(len(agents) * steps / (time.perf_counter() - t0))
-    return statistics.median(rates)
+    return statistics.median(timed_rate(trainer, agents, replay, steps, r) for r in range(repeats))
 
 
 def matmul_gflops(repeats: int) -> float:
@@ -184,10 +186,7 @@ def compare_chunk_cap(args) -> None:
     rates: dict[str, list[float]] = {name: [] for name in trainers}
     for r in range(args.repeats):
         for name, (trainer, steps) in trainers.items():
-            batch = [a.clone() for a in agents]
-            t0 = time.perf_counter()
-            trainer.train(batch, replay, steps, [100 * r + i for i in range(len(agents))])
-            rates[name].append(len(agents) * steps / (time.perf_counter() - t0))
+            rates[name].append(timed_rate(trainer, agents, replay, steps, r))
         print(f"round {r + 1}: " + ", ".join(f"{name} {v[-1]:,.0f}" for name, v in rates.items()), flush=True)
     seq = statistics.median(rates["sequential"])
     for name, v in rates.items():
