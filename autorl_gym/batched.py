@@ -556,17 +556,35 @@ def find_cxx_compiler() -> str | None:
     return None
 
 
+@functools.cache
+def _fused_kernels_available() -> bool:
+    """Whether :mod:`autorl_gym.fused` 's kernels build here (logged once when they do not)."""
+    from autorl_gym.fused import load_kernels
+
+    try:
+        load_kernels()
+    except RuntimeError as error:
+        logger.warning("fused CPU kernels unavailable, using the slower autograd update: %s", error)
+        return False
+    return True
+
+
 class BatchedTrainer:
     """Trains members of equal depth together: in chunks of a capped size, or one stack per depth.
 
     :param cfg: TD3 settings.
+    :param fused: on the CPU, run the update with hand-written gradients and C kernels
+        (:mod:`autorl_gym.fused`; needs a C++ compiler, compiles in about a second); ``None``
+        (default): whenever a C++ compiler is found and ``compile`` is off, else the stacked
+        autograd update of this module.
     :param compile: run the stacked losses and Adam through ``torch.compile``
         (see :func:`compiled_functions`); on the CPU that needs a C++ compiler.
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
         activation size) per chunk; ``None``: one stack per depth; ``"auto"`` (default):
-        ``EAGER_CHUNK_FLOATS`` eagerly, one stack per depth compiled. Measured at N=20, [128]
-        mixed widths, interleaved, median of 5 rounds: eager 599 member-updates/s with the cap
-        vs 520 without, compiled 1,334 vs 1,422 (``trainer_speed.py --chunks``, benchmarks/README.md).
+        ``EAGER_CHUNK_FLOATS`` for the autograd update, one stack per depth fused or compiled.
+        Measured at N=20, [128] mixed widths, interleaved, median of 5 rounds: eager 599
+        member-updates/s with the cap vs 520 without, compiled 1,334 vs 1,422
+        (``trainer_speed.py --chunks``, benchmarks/README.md).
     :param max_width: on the CPU, members with a hidden layer wider than this train alone
         (compute-bound, so stacking does not pay there); ``None``: always stack.
     """
@@ -579,14 +597,24 @@ class BatchedTrainer:
         chunk_floats: int | None | str = "auto",
         max_width: int | None = 256,
         compile: bool = False,
+        fused: bool | None = None,
     ) -> None:
+        if compile and fused:
+            raise ValueError("invalid fused=True with compile=True: choose one of the two backends")
         if compile and find_cxx_compiler() is None:
             raise RuntimeError(
                 "trainer='compiled' needs a C++ compiler for torch.compile's CPU backend, and none was found "
                 "($CXX, g++, c++, clang++); install one (e.g. apt install g++) or use trainer='batched'"
             )
+        if fused is None and not compile:
+            fused = _fused_kernels_available()
+        elif fused:
+            from autorl_gym.fused import load_kernels
+
+            load_kernels()  # one clear error now (no compiler, failed build) instead of mid-run
+        self.fused = bool(fused)
         if chunk_floats == "auto":
-            chunk_floats = None if compile else self.EAGER_CHUNK_FLOATS
+            chunk_floats = None if compile or self.fused else self.EAGER_CHUNK_FLOATS
         if chunk_floats is not None and not (isinstance(chunk_floats, int) and chunk_floats > 0):
             raise ValueError(f"invalid chunk_floats={chunk_floats!r}: must be a positive int, None or 'auto'")
         self.cfg = cfg
@@ -629,9 +657,14 @@ class BatchedTrainer:
             if len(members) == 1:  # nothing to stack: the reference update is the fastest
                 stats[members[0]] = train_td3(agents[members[0]], replay, steps, self.cfg, seeds[members[0]])
                 continue
-            chunk_stats = train_td3_batched(
-                [agents[i] for i in members], replay, steps, self.cfg, [seeds[i] for i in members], compile=self.compile
-            )
+            chunk = [agents[i] for i in members]
+            chunk_seeds = [seeds[i] for i in members]
+            if self.fused and all(agents[i].device.type == "cpu" for i in members):
+                from autorl_gym.fused import train_td3_fused
+
+                chunk_stats = train_td3_fused(chunk, replay, steps, self.cfg, chunk_seeds)
+            else:
+                chunk_stats = train_td3_batched(chunk, replay, steps, self.cfg, chunk_seeds, compile=self.compile)
             for i, s in zip(members, chunk_stats):
                 stats[i] = s
         return stats  # type: ignore[return-value]

@@ -1,4 +1,4 @@
-"""Trainer and evaluator throughput: sequential reference vs batched and compiled backends.
+"""Trainer and evaluator throughput: sequential reference vs the batched, fused and compiled backends.
 
 Prints member-updates/s (one member-update = one TD3 gradient step of one
 member) for N = 5, 10, 20 members and several architectures, with torch
@@ -11,6 +11,7 @@ not part of the rate.
 
     python benchmarks/trainer_speed.py              # full table (~45 min on 2 cores, compiles included)
     python benchmarks/trainer_speed.py --quick      # N=20, [128] mixed widths, 1 thread
+    python benchmarks/trainer_speed.py --interleaved --threads 1 --no-compiled   # backends in turn, N=20
 """
 
 from __future__ import annotations
@@ -165,6 +166,44 @@ def evaluation_steps_per_s(n: int, hidden: list[int], repeats: int) -> tuple[flo
     return statistics.median(seq), statistics.median(lock)
 
 
+def compare_interleaved(trainers: dict, agents, replay, repeats: int, label: str = "") -> dict[str, float]:
+    """Median member-updates/s of each ``name -> (trainer, steps)``, all run in turn in each of ``repeats`` rounds.
+
+    Interleaving makes a drift of the VM's speed hit every backend alike, so
+    the ratios are trustworthy even when the absolute rates are not.
+    """
+    for name, (trainer, _) in trainers.items():
+        print(f"{label}{name}: first call {first_call_s(trainer, agents, replay):.0f} s", flush=True)
+    rates: dict[str, list[float]] = {name: [] for name in trainers}
+    for r in range(repeats):
+        for name, (trainer, steps) in trainers.items():
+            rates[name].append(timed_rate(trainer, agents, replay, steps, r))
+        print(f"{label}round {r + 1}: " + ", ".join(f"{name} {v[-1]:,.0f}" for name, v in rates.items()), flush=True)
+    medians = {name: statistics.median(v) for name, v in rates.items()}
+    first = next(iter(medians.values()))
+    for name, v in medians.items():
+        print(f"{label}median {name}: {v:,.0f} member-updates/s ({v / first:.2f}x {next(iter(medians))})")
+    return medians
+
+
+def compare_backends(args) -> None:
+    """Sequential, autograd, fused (and compiled) in turn, per architecture in ``--archs``, N=20, ``--threads``."""
+    replay = make_replay(np.random.default_rng(0))
+    cfg = TD3Config()
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        for name in args.archs or ["[128] mixed widths"]:
+            agents = make_agents(*architectures(20)[name])
+            trainers = {
+                "sequential": (SequentialTrainer(cfg), args.seq_steps),
+                "autograd": (BatchedTrainer(cfg, fused=False), args.batched_steps),
+                "fused": (BatchedTrainer(cfg, fused=True), args.batched_steps),
+            }
+            if not args.no_compiled:
+                trainers["compiled"] = (BatchedTrainer(cfg, compile=True), args.batched_steps)
+            compare_interleaved(trainers, agents, replay, args.repeats, label=f"[threads {threads}, N=20, {name}] ")
+
+
 def compare_chunk_cap(args) -> None:
     """N=20, [128] mixed widths, one thread: a chunk cap of 2^19 floats (two chunks) vs one stack per depth.
 
@@ -180,17 +219,8 @@ def compare_chunk_cap(args) -> None:
     for compile in (False, True):
         for cap in (2**19, None):
             name = f"{'compiled' if compile else 'batched'}, chunk_floats={cap}"
-            trainers[name] = (BatchedTrainer(cfg, compile=compile, chunk_floats=cap), args.batched_steps)
-    for name, (trainer, _) in trainers.items():
-        print(f"{name}: first call {first_call_s(trainer, agents, replay):.0f} s", flush=True)
-    rates: dict[str, list[float]] = {name: [] for name in trainers}
-    for r in range(args.repeats):
-        for name, (trainer, steps) in trainers.items():
-            rates[name].append(timed_rate(trainer, agents, replay, steps, r))
-        print(f"round {r + 1}: " + ", ".join(f"{name} {v[-1]:,.0f}" for name, v in rates.items()), flush=True)
-    seq = statistics.median(rates["sequential"])
-    for name, v in rates.items():
-        print(f"median {name}: {statistics.median(v):,.0f} member-updates/s ({statistics.median(v) / seq:.2f}x sequential)")
+            trainers[name] = (BatchedTrainer(cfg, compile=compile, chunk_floats=cap, fused=False), args.batched_steps)
+    compare_interleaved(trainers, agents, replay, args.repeats)
 
 
 def main() -> None:
@@ -203,11 +233,16 @@ def main() -> None:
     parser.add_argument("--ns", type=int, nargs="+", default=[5, 10, 20])
     parser.add_argument("--archs", nargs="+", help="only these architectures (names as in the table)")
     parser.add_argument("--no-compiled", action="store_true", help="skip the compiled backend")
+    parser.add_argument("--interleaved", action="store_true",
+                        help="only N=20: all backends in turn per round (for --archs, --threads); trustworthy ratios")
     parser.add_argument("--chunks", action="store_true",
                         help="only compare chunk cap vs one stack per depth, eager and compiled (N=20, 1 thread)")
     args = parser.parse_args()
     if args.chunks:
         compare_chunk_cap(args)
+        return
+    if args.interleaved:
+        compare_backends(args)
         return
     rng = np.random.default_rng(0)
     replay = make_replay(rng)
@@ -220,16 +255,17 @@ def main() -> None:
         gflops = matmul_gflops(args.repeats)
         plain = plain_td3_updates_per_s(128, 300, args.repeats)
         print(f"\n## torch threads = {threads}: FP32 matmul {gflops:.1f} GFLOP/s; plain CleanRL-style TD3 [128] update: {plain:.0f} updates/s\n")
-        print("| N | architecture | sequential | batched | speed-up | compiled | speed-up | compile s |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| N | architecture | sequential | autograd | speed-up | fused | speed-up | compiled | speed-up | compile s |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for n in ns:
             for name, (hidden, activations) in architectures(n).items():
                 if args.quick and name != "[128] mixed widths" or args.archs and name not in args.archs:
                     continue
                 agents = make_agents(hidden, activations)
                 seq = member_updates_per_s(SequentialTrainer(cfg), agents, replay, args.seq_steps, args.repeats)
-                bat = member_updates_per_s(BatchedTrainer(cfg), agents, replay, args.batched_steps, args.repeats)
-                row = f"| {n} | {name} | {seq:,.0f} | {bat:,.0f} | {bat / seq:.1f}x |"
+                bat = member_updates_per_s(BatchedTrainer(cfg, fused=False), agents, replay, args.batched_steps, args.repeats)
+                fus = member_updates_per_s(BatchedTrainer(cfg, fused=True), agents, replay, args.batched_steps, args.repeats)
+                row = f"| {n} | {name} | {seq:,.0f} | {bat:,.0f} | {bat / seq:.1f}x | {fus:,.0f} | {fus / seq:.1f}x |"
                 if args.no_compiled:
                     row += " - | - | - |"
                 else:

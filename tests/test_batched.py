@@ -18,6 +18,7 @@ from autorl_gym.networks import EvolvableMLP
 from autorl_gym.replay import SharedReplay
 from autorl_gym.training import SequentialTrainer, make_trainer
 
+NEEDS_CXX = pytest.mark.skipif(find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
 LOW, HIGH = np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 3.0], dtype=np.float32)
 
 # Mixed depths, widths, activations (actor and critics differ) and learning rates.
@@ -64,8 +65,9 @@ def max_weight_diff(a: TD3Agent, b: TD3Agent) -> float:
     )
 
 
+@pytest.mark.parametrize("fused", [False, pytest.param(True, marks=NEEDS_CXX)])
 @pytest.mark.parametrize("layer_norm, block", [(True, 100), (False, 100), (True, 5)])
-def test_batched_matches_sequential(layer_norm, block, monkeypatch):
+def test_batched_matches_sequential(layer_norm, block, fused, monkeypatch):
     # block=5: the 12 updates' batches and noise come in draws of 5, 5 and 2 (policy delay across draws)
     monkeypatch.setattr(td3, "DRAW_BLOCK", block)
     replay = make_replay()
@@ -75,7 +77,7 @@ def test_batched_matches_sequential(layer_norm, block, monkeypatch):
     seeds = [101, 102, 103, 104, 105]
     cfg = TD3Config(batch_size=32)
     seq_stats = SequentialTrainer(cfg).train(seq, replay, 12, seeds)
-    bat_stats = BatchedTrainer(cfg).train(bat, replay, 12, seeds)
+    bat_stats = BatchedTrainer(cfg, fused=fused).train(bat, replay, 12, seeds)
     for s, b, original in zip(seq, bat, agents):
         assert max_weight_diff(s, original) > 1e-4  # training really changed the weights
         assert max_weight_diff(s, b) < 1e-5
@@ -149,10 +151,11 @@ def test_batched_adam_matches_torch_adam():
         torch.testing.assert_close(stacked[i].detach(), singles[i].detach(), atol=1e-7, rtol=1e-6)
 
 
-def test_growth_after_batched_phase_keeps_weights():
+@pytest.mark.parametrize("fused", [False, pytest.param(True, marks=NEEDS_CXX)])
+def test_growth_after_batched_phase_keeps_weights(fused):
     replay = make_replay()
     agents = make_agents()
-    BatchedTrainer(TD3Config(batch_size=16)).train(agents, replay, 6, [1, 2, 3, 4, 5])
+    BatchedTrainer(TD3Config(batch_size=16), fused=fused).train(agents, replay, 6, [1, 2, 3, 4, 5])
     agent = agents[0]
     before = agent.actor.hidden[0].weight.detach().clone()
     out_before = agent.actor.out.weight.detach().clone()
@@ -160,7 +163,7 @@ def test_growth_after_batched_phase_keeps_weights():
     assert torch.equal(agent.actor.hidden[0].weight[:32], before)
     assert torch.equal(agent.actor.out.weight[:, :32], out_before)
     # And the grown agent trains batched again next to the others.
-    stats = BatchedTrainer(TD3Config(batch_size=16)).train(agents, replay, 4, [6, 7, 8, 9, 10])
+    stats = BatchedTrainer(TD3Config(batch_size=16), fused=fused).train(agents, replay, 4, [6, 7, 8, 9, 10])
     assert not any(s.diverged for s in stats)
 
 
@@ -170,6 +173,8 @@ def test_make_trainer_names():
     assert isinstance(make_trainer("sequential", cfg), SequentialTrainer)
     compiled = make_trainer("compiled", cfg)
     assert isinstance(compiled, BatchedTrainer) and compiled.compile
+    if find_cxx_compiler() is not None:
+        assert make_trainer("fused", cfg).fused
     with pytest.raises(ValueError, match="'fast'"):
         make_trainer("fast", cfg)
 
@@ -238,8 +243,10 @@ def test_chunks_group_by_depth_cap_size_and_keep_wide_members_alone():
 
 def test_chunk_cap_default_depends_on_the_backend_and_bad_values_are_refused():
     cfg = TD3Config()
-    assert BatchedTrainer(cfg).chunk_floats == BatchedTrainer.EAGER_CHUNK_FLOATS
+    assert BatchedTrainer(cfg, fused=False).chunk_floats == BatchedTrainer.EAGER_CHUNK_FLOATS
     assert BatchedTrainer(cfg, chunk_floats=None).chunk_floats is None
+    if find_cxx_compiler() is not None:
+        assert BatchedTrainer(cfg, fused=True).chunk_floats is None
     if find_cxx_compiler() is not None:
         assert BatchedTrainer(cfg, compile=True).chunk_floats is None
     for bad in (0, -5, 2.5, "big"):

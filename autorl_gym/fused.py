@@ -1,0 +1,380 @@
+"""Fused population training: the batched TD3 update with hand-written gradients and C kernels.
+
+:mod:`autorl_gym.batched` stacks the members and lets autograd (or
+``torch.compile``) differentiate the stacked losses. That is exact, but on a
+CPU most of a step then goes to the many passes over the activations (the
+masked LayerNorm alone is a dozen tensor ops forward and backward) and to
+per-op overhead. Here the same update is written out by hand:
+
+- each hidden layer is one ``baddbmm`` (bias + matmul for every member) and one
+  C kernel that does the masked LayerNorm, gain, shift and each member's own
+  activation in a single pass per row (``kernels.c``), with its backward also
+  one pass per row;
+- the weight gradients are ``bmm`` s written straight into one flat gradient
+  buffer per stack, and Adam is one C loop over that buffer with a learning
+  rate per element (so per member);
+- no autograd graph is built.
+
+The numbers are those of the reference :func:`~autorl_gym.algorithms.td3.train_td3`
+up to float rounding (tested within 1e-5, like the batched backend). The kernels are
+compiled once per machine with the system's C++ compiler into a cache folder
+(``$AUTORL_GYM_CACHE``, else ``~/.cache/autorl_gym``); this takes about a second.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import subprocess
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, batch_to_torch, phase_draws
+from autorl_gym.config import TD3Config
+from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
+from autorl_gym.replay import SharedReplay
+
+LN_EPS = 1e-5  # nn.LayerNorm's default
+SOURCE = Path(__file__).with_name("kernels.c")
+FLAGS = ["-O3", "-march=native", "-fopenmp", "-fno-math-errno", "-fno-trapping-math", "-std=c++17", "-shared", "-fPIC"]
+
+_P = ctypes.c_void_p
+_I64 = ctypes.c_int64
+_F = ctypes.c_float
+_SIGNATURES = {
+    "ln_act_forward": [_P, _P, _P, _P, _P, _P, _I64, _I64, _I64, ctypes.c_int, _F, _P, _P, _P, _P, _P, _I64, _P],
+    "ln_act_backward": [_P, _P, _P, _P, _P, _P, _P, _P, _P, _I64, _I64, _I64, ctypes.c_int, _P, _P, _P, _P, _P, _P, _I64, _P, _P],
+    "adam_step": [_P, _P, _P, _P, _P, _I64, _F, _F, _F, _F, _F, _F],
+}
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("AUTORL_GYM_CACHE", Path.home() / ".cache" / "autorl_gym"))
+
+
+def _cpu_key() -> str:
+    """What ``-march=native`` depends on: the CPU's feature flags (where /proc/cpuinfo exists)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
+@functools.cache
+def load_kernels() -> ctypes.CDLL:
+    """The compiled ``kernels.c`` (compiled on first use; cached by source, flags, compiler and CPU).
+
+    Raises RuntimeError, naming what is missing, when no C++ compiler is found or
+    the compile fails.
+    """
+    from autorl_gym.batched import find_cxx_compiler
+
+    compiler = find_cxx_compiler()
+    if compiler is None:
+        raise RuntimeError(
+            "trainer='fused' needs a C++ compiler for its kernels, and none was found ($CXX, g++, c++, clang++); "
+            "install one (e.g. apt install g++) or use trainer='batched'"
+        )
+    source = SOURCE.read_bytes()
+    key = hashlib.sha256(b"\0".join([source, " ".join(FLAGS).encode(), compiler.encode(), _cpu_key().encode()]))
+    target = cache_dir() / f"kernels-{key.hexdigest()[:16]}.so"
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        # Compile to a temporary name, then rename: a concurrent or interrupted build never leaves a partial file.
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+        os.close(fd)
+        try:
+            result = subprocess.run([compiler, *FLAGS, "-x", "c++", str(SOURCE), "-o", tmp], capture_output=True, text=True)
+            if result.returncode != 0:
+                raise RuntimeError(f"compiling {SOURCE} with {compiler} failed:\n{result.stderr[-2000:]}")
+            os.replace(tmp, target)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    lib = ctypes.CDLL(str(target))
+    for name, argtypes in _SIGNATURES.items():
+        getattr(lib, name).argtypes = argtypes
+        getattr(lib, name).restype = None
+    return lib
+
+
+def _ptr(t: torch.Tensor | None) -> int | None:
+    return None if t is None else t.data_ptr()
+
+
+class FlatStack:
+    """``M`` same-depth :class:`EvolvableMLP` s as padded tensors that are views of one flat buffer.
+
+    Per hidden layer ``W (M, out, in), b (M, out)`` (+ ``gain, shift (M, out)`` with
+    LayerNorm), then the output layer's ``W, b``. Members stay in the caller's
+    order; each has its own width (``counts``) and activation (``acts``). A padded
+    unit's weights, bias, gain and shift are zero, its output is written as zero,
+    and its gradients are exactly zero, so Adam leaves it at zero.
+    """
+
+    def __init__(self, nets: Sequence[EvolvableMLP]) -> None:
+        first = nets[0]
+        self.depth = len(first.hidden)
+        if any(len(net.hidden) != self.depth for net in nets):
+            raise ValueError("FlatStack needs networks of one depth")
+        self.m = m = len(nets)
+        self.layer_norm = first.layer_norm
+        self.output_tanh = first.output_activation == "tanh"
+        self.widths = [max(net.hidden[l].out_features for net in nets) for l in range(self.depth)]
+        dims_in = [first.in_dim, *self.widths]
+        dims_out = [*self.widths, first.out_dim]
+        shapes = []
+        for l in range(self.depth + 1):
+            shapes += [(m, dims_out[l], dims_in[l]), (m, dims_out[l])]
+            if l < self.depth and self.layer_norm:
+                shapes += [(m, dims_out[l]), (m, dims_out[l])]
+        self.shapes = shapes
+        self.numel = sum(int(np.prod(s)) for s in shapes)
+        self.flat = torch.zeros(self.numel)
+        self.params = self.views(self.flat)
+        with torch.no_grad():
+            for i, net in enumerate(nets):
+                for k, value in enumerate(self._member_tensors(net)):
+                    self.params[k][i][tuple(slice(0, n) for n in value.shape)] = value
+        self.counts = [torch.tensor([net.hidden[l].out_features for net in nets], dtype=torch.int32) for l in range(self.depth)]
+        self.acts = torch.tensor([ACTIVATION_IDS[net.activation] for net in nets], dtype=torch.int32)
+        empty = torch.zeros(m, 1)
+        self._no_norm = [empty.expand(m, w).contiguous() for w in self.widths]  # gain/shift stand-ins without LayerNorm
+
+    def _member_tensors(self, net: EvolvableMLP) -> list[torch.Tensor]:
+        out = []
+        for l in range(self.depth):
+            out += [net.hidden[l].weight, net.hidden[l].bias]
+            if self.layer_norm:
+                out += [net.norms[l].weight, net.norms[l].bias]
+        return out + [net.out.weight, net.out.bias]
+
+    def views(self, flat: torch.Tensor) -> list[torch.Tensor]:
+        """``flat`` (``numel``,) cut into this stack's parameter layout."""
+        out, offset = [], 0
+        for shape in self.shapes:
+            size = int(np.prod(shape))
+            out.append(flat[offset : offset + size].view(shape))
+            offset += size
+        return out
+
+    def per_member(self, values: torch.Tensor) -> torch.Tensor:
+        """A flat buffer holding ``values[i]`` (one per member) at every element of member ``i``."""
+        flat = torch.empty(self.numel)
+        for view in self.views(flat):
+            view.copy_(values.reshape(-1, *([1] * (view.dim() - 1))).expand_as(view))
+        return flat
+
+    def _layer(self, params: Sequence[torch.Tensor], l: int):
+        k = l * (4 if self.layer_norm else 2)
+        weight, bias = params[k], params[k + 1]
+        if self.layer_norm and l < self.depth:
+            return weight, bias, params[k + 2], params[k + 3]
+        return weight, bias, None, None
+
+    def forward(self, params: Sequence[torch.Tensor], x: torch.Tensor, save: bool = False):
+        """``x`` ``(m', B, in)`` -> ``(m', B, out)`` for the first ``m'`` members (``params`` sliced to them by the caller).
+
+        Each hidden layer is one ``bmm`` and one kernel call; the last kernel
+        call also applies the (small) output layer. With ``save``, also returns
+        what :meth:`backward` needs.
+        """
+        lib = load_kernels()
+        m, batch = x.shape[0], x.shape[1]
+        head_w, head_b, _, _ = self._layer(params, self.depth)
+        out = torch.empty(m, batch, head_w.shape[1])
+        cache = []
+        for l in range(self.depth):
+            weight, bias, gain, shift = self._layer(params, l)
+            h = torch.bmm(x, weight.transpose(1, 2))  # the kernel adds the bias
+            y = torch.empty_like(h)
+            mean = torch.empty(m, batch) if save and self.layer_norm else None
+            rstd = torch.empty(m, batch) if save and self.layer_norm else None
+            if gain is None:
+                gain = shift = self._no_norm[l]
+            last = l == self.depth - 1
+            lib.ln_act_forward(
+                h.data_ptr(), bias.data_ptr(), gain.data_ptr(), shift.data_ptr(), self.counts[l].data_ptr(),
+                self.acts.data_ptr(), m, batch, h.shape[2], int(self.layer_norm), LN_EPS, y.data_ptr(), _ptr(mean),
+                _ptr(rstd), _ptr(head_w) if last else None, _ptr(head_b) if last else None, head_w.shape[1],
+                _ptr(out) if last else None,
+            )
+            cache.append((x, h, y, mean, rstd))  # h without the bias
+            x = y
+        if self.output_tanh:
+            out = torch.tanh(out)
+        cache.append(out)
+        return (out, cache) if save else out
+
+    def backward(
+        self,
+        params: Sequence[torch.Tensor],
+        cache: list,
+        d_out: torch.Tensor,
+        grads: Sequence[torch.Tensor] | None,
+        input_grad: bool = False,
+    ) -> torch.Tensor | None:
+        """Back-propagate ``d_out`` (the loss gradient at the output) through a saved :meth:`forward`.
+
+        Writes the parameter gradients into ``grads`` (views in the layout of
+        ``params``; ``None``: not needed) and returns the input gradient if
+        ``input_grad``.
+        """
+        lib = load_kernels()
+        out = cache[-1]
+        if self.output_tanh:
+            d_out = d_out * (1 - out * out)
+        d_out = d_out.contiguous()
+        m, batch = d_out.shape[0], d_out.shape[1]
+        head_w = self._layer(params, self.depth)[0]
+        g_head_w = g_head_b = None
+        if grads is not None:
+            g_head_w, g_head_b, _, _ = self._layer(grads, self.depth)
+        d = None
+        for l in reversed(range(self.depth)):
+            x, h, y, mean, rstd = cache[l]
+            weight, bias, gain, _ = self._layer(params, l)
+            g_weight = g_bias = g_gain = g_shift = None
+            if grads is not None:
+                g_weight, g_bias, g_gain, g_shift = self._layer(grads, l)
+            if gain is None:
+                gain = self._no_norm[l]
+            last = l == self.depth - 1
+            dh = torch.empty_like(h)
+            lib.ln_act_backward(
+                _ptr(d), y.data_ptr(), h.data_ptr(), bias.data_ptr(), _ptr(mean), _ptr(rstd), gain.data_ptr(),
+                self.counts[l].data_ptr(), self.acts.data_ptr(), m, batch, h.shape[2], int(self.layer_norm),
+                dh.data_ptr(), _ptr(g_gain), _ptr(g_shift), _ptr(g_bias), _ptr(d_out) if last else None, _ptr(head_w) if last else None,
+                head_w.shape[1], _ptr(g_head_w) if last else None, _ptr(g_head_b) if last else None,
+            )
+            if grads is not None:
+                torch.bmm(dh.transpose(1, 2), x, out=g_weight)
+            if l > 0 or input_grad:
+                d = torch.bmm(dh, weight)
+        return d if input_grad else None
+
+    @torch.no_grad()
+    def write_back(self, nets: Sequence[EvolvableMLP]) -> None:
+        """Copy each member's (unpadded) weights into its own module."""
+        for i, net in enumerate(nets):
+            for k, value in enumerate(self._member_tensors(net)):
+                value.copy_(self.params[k][i][tuple(slice(0, n) for n in value.shape)])
+
+
+class FlatAdam:
+    """Adam (as ``torch.optim.Adam``, default betas/eps) over a stack's flat buffer, a learning rate per member."""
+
+    def __init__(self, stack: FlatStack, params: torch.Tensor, lr: torch.Tensor, betas=(0.9, 0.999), eps=1e-8) -> None:
+        self.params = params
+        self.grad = torch.zeros_like(params)
+        self.lr = stack.per_member(lr)
+        self.exp_avg = torch.zeros_like(params)
+        self.exp_avg_sq = torch.zeros_like(params)
+        self.beta1, self.beta2 = betas
+        self.eps = eps
+        self.step_count = 0
+
+    def step(self) -> None:
+        """One step from ``self.grad``."""
+        self.step_count += 1
+        bc1 = 1 - self.beta1**self.step_count
+        bc2_sqrt = (1 - self.beta2**self.step_count) ** 0.5
+        load_kernels().adam_step(
+            self.params.data_ptr(), self.grad.data_ptr(), self.exp_avg.data_ptr(), self.exp_avg_sq.data_ptr(),
+            self.lr.data_ptr(), self.params.numel(), self.beta2, 1 - self.beta1, 1 - self.beta2, bc1, bc2_sqrt, self.eps,
+        )
+
+
+@torch.no_grad()
+def train_td3_fused(
+    agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, cfg: TD3Config, seeds: Sequence[int]
+) -> list[TrainStats]:
+    """One training phase for same-depth CPU ``agents`` at once; same numbers as ``train_td3`` per member."""
+    m = len(agents)
+    first = agents[0]
+    if any(a.device.type != "cpu" for a in agents):
+        raise ValueError("train_td3_fused runs on the CPU only; use trainer='batched' for other devices")
+    scale, bias, low, high = first.action_scale, first.action_bias, first.action_low, first.action_high
+    obs_dim = first.actor.in_dim
+    actor = FlatStack([a.actor for a in agents])
+    critic = FlatStack([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
+    actor_target = actor.flat.clone()
+    critic_target = critic.flat.clone()
+    actor_target_params = actor.views(actor_target)
+    critic_target_params = critic.views(critic_target)
+    actor_opt = FlatAdam(actor, actor.flat, torch.tensor([a.actor_lr for a in agents]))
+    critic_lr = torch.tensor([a.critic_lr for a in agents])
+    critic_opt = FlatAdam(critic, critic.flat, torch.cat([critic_lr, critic_lr]))
+    actor_grads = actor.views(actor_opt.grad)
+    critic_grads = critic.views(critic_opt.grad)
+    critic_1 = [p[:m] for p in critic.params]
+    critic_sum = torch.zeros(m)
+    actor_sum = torch.zeros(m)
+    actor_updates = 0
+    batch_size = cfg.batch_size
+    draws = [phase_draws(replay, s, steps, batch_size, scale.numel(), first.device) for s in seeds]
+    for blocks in zip(*draws):  # one block of updates, every member's draws
+        start = blocks[0][0]
+        indices = np.stack([idx for _, idx, _ in blocks], axis=1)  # (n, M, B)
+        noises = torch.stack([noise for _, _, noise in blocks], dim=1)  # (n, M, B, act)
+        noises = (noises * cfg.policy_noise).clamp_(-cfg.noise_clip, cfg.noise_clip).mul_(scale)
+        for k in range(len(indices)):
+            batch = batch_to_torch(replay.gather(indices[k]), first.device)
+            obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
+            next_obs, terminated = batch["next_obs"], batch["terminated"]
+
+            # Clipped double-Q target with target-policy smoothing.
+            next_actions = actor.forward(actor_target_params, next_obs) * scale + bias
+            next_actions = (next_actions + noises[k]).clamp_(low, high)
+            next_in = torch.cat([next_obs, next_actions], dim=-1)
+            next_q = critic.forward(critic_target_params, torch.cat([next_in, next_in])).squeeze(-1)
+            target_q = rewards + cfg.gamma * (1.0 - terminated) * torch.minimum(next_q[:m], next_q[m:])
+
+            # Twin-Q regression: loss = mean_b (q - target)^2 per critic.
+            q_in = torch.cat([obs, actions], dim=-1)
+            q, cache = critic.forward(critic.params, torch.cat([q_in, q_in]), save=True)
+            diff = q.squeeze(-1) - torch.cat([target_q, target_q])
+            losses = diff.square().mean(1)
+            critic.backward(critic.params, cache, (diff * (2.0 / batch_size)).unsqueeze(-1), critic_grads)
+            critic_opt.step()
+            critic_sum += losses[:m] + losses[m:]
+
+            if (start + k + 1) % cfg.policy_delay == 0:
+                # Deterministic policy gradient through critic 1 (its weights fixed).
+                pi, actor_cache = actor.forward(actor.params, obs, save=True)
+                q1, critic_cache = critic.forward(critic_1, torch.cat([obs, pi * scale + bias], dim=-1), save=True)
+                actor_sum += -q1.mean(dim=(1, 2))
+                d_q = torch.full_like(q1, -1.0 / batch_size)
+                d_in = critic.backward(critic_1, critic_cache, d_q, None, input_grad=True)
+                actor.backward(actor.params, actor_cache, d_in[..., obs_dim:] * scale, actor_grads)
+                actor_opt.step()
+                actor_updates += 1
+                actor_target.lerp_(actor.flat, cfg.tau)
+                critic_target.lerp_(critic.flat, cfg.tau)
+
+    actor.write_back([a.actor for a in agents])
+    critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
+    critic_mean = (critic_sum / max(steps, 1)).numpy()
+    actor_mean = (actor_sum / max(actor_updates, 1)).numpy()
+    stats = []
+    for i, agent in enumerate(agents):
+        finite = bool(np.isfinite(critic_mean[i]) and np.isfinite(actor_mean[i]))
+        stats.append(
+            TrainStats(
+                steps=steps,
+                critic_loss=float(critic_mean[i]),
+                actor_loss=float(actor_mean[i]),
+                diverged=not (finite and agent.parameters_finite()),
+            )
+        )
+    return stats

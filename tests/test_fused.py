@@ -1,0 +1,353 @@
+"""The fused CPU backend (hand-written gradients + C kernels) must compute what the modules and the reference compute."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+import autorl_gym.batched as batched
+import autorl_gym.fused as fused
+from autorl_gym.algorithms import td3
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.batched import BatchedTrainer, find_cxx_compiler
+from autorl_gym.config import TD3Config
+from autorl_gym.fused import FlatAdam, FlatStack, load_kernels, train_td3_fused
+from autorl_gym.networks import EvolvableMLP
+from autorl_gym.replay import SharedReplay
+from autorl_gym.training import SequentialTrainer
+
+pytestmark = pytest.mark.skipif(find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
+
+IN_DIM = 5
+# Four members per stack: mixed widths (so padding) and every activation; depth d takes the first d widths.
+WIDTHS = [[6, 9, 5], [11, 4, 7], [3, 7, 2], [8, 8, 8]]
+ACTS = ["relu", "elu", "tanh", "elu"]
+HEADS = {"actor": ("tanh", 2), "critic": (None, 1)}  # output activation, out_dim
+LOW, HIGH = np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 3.0], dtype=np.float32)
+
+
+# ------------------------------------------------------------------ helpers
+def make_nets(depth: int, layer_norm: bool, head: str, seed: int = 0) -> list[EvolvableMLP]:
+    """The four members of WIDTHS/ACTS at ``depth``; LayerNorm gains/shifts randomised (not the 1/0 init)."""
+    g = torch.Generator().manual_seed(seed)
+    output_activation, out_dim = HEADS[head]
+    nets = []
+    for widths, act in zip(WIDTHS, ACTS):
+        net = EvolvableMLP(IN_DIM, out_dim, widths[:depth], activation=act, layer_norm=layer_norm,
+                           output_activation=output_activation, generator=g)
+        if layer_norm:
+            with torch.no_grad():
+                for norm in net.norms:
+                    norm.weight.copy_(torch.randn(norm.weight.shape, generator=g) * 2.0)
+                    norm.bias.copy_(torch.randn(norm.bias.shape, generator=g))
+        nets.append(net)
+    return nets
+
+
+def big_inputs(m: int, batch: int, g: torch.Generator) -> torch.Tensor:
+    """Inputs with some large entries, so elu's negative and tanh's saturated ranges are reached."""
+    x = torch.randn(m, batch, IN_DIM, generator=g) * 3.0
+    big = torch.rand(m, batch, IN_DIM, generator=g) < 0.25
+    return torch.where(big, x * 10.0, x)
+
+
+def member_tensors(net: EvolvableMLP) -> list[torch.Tensor]:
+    """A member's parameters in the stack's documented layout: per hidden layer W, b (, gain, shift), then out W, b."""
+    out = []
+    for linear, norm in zip(net.hidden, net.norms):
+        out += [linear.weight, linear.bias]
+        if net.layer_norm:
+            out += [norm.weight, norm.bias]
+    return out + [net.out.weight, net.out.bias]
+
+
+def unpadded(view: torch.Tensor, i: int, like: torch.Tensor) -> torch.Tensor:
+    """Member ``i``'s real block of a padded stack tensor, shaped like its own tensor ``like``."""
+    return view[i][tuple(slice(0, n) for n in like.shape)]
+
+
+def real_mask(stack: FlatStack, nets: list[EvolvableMLP]) -> torch.Tensor:
+    """Flat bool buffer: True at the elements that belong to a member (False at padding), from the shapes alone."""
+    mask = torch.zeros(stack.numel)
+    views = stack.views(mask)
+    for i, net in enumerate(nets):
+        for view, t in zip(views, member_tensors(net)):
+            unpadded(view, i, t).fill_(1.0)
+    return mask.bool()
+
+
+def max_weight_diff(a: TD3Agent, b: TD3Agent) -> float:
+    return max(
+        (p - q).abs().max().item()
+        for name in a.networks
+        for p, q in zip(a.networks[name].parameters(), b.networks[name].parameters())
+    )
+
+
+def make_replay(n: int = 2000, seed: int = 0) -> SharedReplay:
+    rng = np.random.default_rng(seed)
+    replay = SharedReplay(4000, (3,), (2,))
+    replay.add(rng.normal(size=(n, 3)), rng.uniform(LOW, HIGH, size=(n, 2)), rng.normal(size=n),
+               rng.normal(size=(n, 3)), (rng.random(n) < 0.1).astype(np.float32))
+    return replay
+
+
+# Same depth within a group; critic_1's activation differs from the actor's and critic_2's.
+AGENT_SPECS = {
+    1: [([32], "relu", "tanh", 1e-3, 2e-3), ([48], "tanh", "relu", 5e-4, 1e-3), ([24], "elu", "elu", 3e-3, 1e-4)],
+    2: [([32, 16], "elu", "relu", 1e-3, 1e-3), ([16, 40], "relu", "tanh", 2e-4, 4e-3), ([8, 12], "tanh", "elu", 2e-3, 5e-4)],
+}
+
+
+def make_agents(depths, layer_norm: bool) -> list[TD3Agent]:
+    g = torch.Generator().manual_seed(0)
+    agents = []
+    for depth in depths:
+        for hidden, act, critic_act, actor_lr, critic_lr in AGENT_SPECS[depth]:
+            agent = TD3Agent(3, LOW, HIGH, hidden, activation=act, layer_norm=layer_norm,
+                             actor_lr=actor_lr, critic_lr=critic_lr, generator=g)
+            agent.critic_1.set_activation(critic_act)
+            agents.append(agent)
+    return agents
+
+
+CASES = [(d, ln, head) for d in (1, 2, 3) for ln in (True, False) for head in ("actor", "critic")]
+
+
+# ------------------------------------------------------------------ forward / backward
+@pytest.mark.parametrize("depth, layer_norm, head", CASES)
+def test_forward_matches_each_module(depth, layer_norm, head):
+    """The padded stack computes every member's own forward, also when only the first members are passed."""
+    nets = make_nets(depth, layer_norm, head)
+    stack = FlatStack(nets)
+    x = big_inputs(len(nets), 9, torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        expected = [net(x[i]) for i, net in enumerate(nets)]
+    out = stack.forward(stack.params, x)
+    saved, _ = stack.forward(stack.params, x, save=True)
+    for i in range(len(nets)):
+        torch.testing.assert_close(out[i], expected[i], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(saved, out, atol=0, rtol=0)
+    # The first k members alone (how critic 1 of the twin stack is used).
+    k = 2
+    part = stack.forward([p[:k] for p in stack.params], x[:k].contiguous())
+    assert part.shape == (k, 9, nets[0].out_dim)
+    for i in range(k):
+        torch.testing.assert_close(part[i], expected[i], atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("depth, layer_norm, head", CASES)
+def test_backward_matches_autograd(depth, layer_norm, head):
+    """Every parameter and input gradient equals autograd on the member's module; padded gradients are exactly 0."""
+    nets = make_nets(depth, layer_norm, head)
+    stack = FlatStack(nets)
+    g = torch.Generator().manual_seed(2)
+    x = big_inputs(len(nets), 7, g)
+    d_out = torch.randn(len(nets), 7, nets[0].out_dim, generator=g)
+
+    grad_flat = torch.full((stack.numel,), float("nan"))  # backward must overwrite, not accumulate
+    grads = stack.views(grad_flat)
+    _, cache = stack.forward(stack.params, x, save=True)
+    d_x = stack.backward(stack.params, cache, d_out, grads, input_grad=True)
+
+    for i, net in enumerate(nets):
+        xi = x[i].clone().requires_grad_(True)
+        net.zero_grad()
+        (net(xi) * d_out[i]).sum().backward()
+        for view, t in zip(grads, member_tensors(net)):
+            torch.testing.assert_close(unpadded(view, i, t), t.grad, atol=1e-5, rtol=1e-4)
+        torch.testing.assert_close(d_x[i], xi.grad, atol=1e-5, rtol=1e-4)
+    assert torch.all(grad_flat[~real_mask(stack, nets)] == 0)
+
+    # First k members, input gradient only (the actor's gradient through critic 1).
+    k = 2
+    part = [p[:k] for p in stack.params]
+    _, cache = stack.forward(part, x[:k].contiguous(), save=True)
+    d_x_part = stack.backward(part, cache, d_out[:k].contiguous(), None, input_grad=True)
+    torch.testing.assert_close(d_x_part, d_x[:k], atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_padded_units_stay_zero_through_training(layer_norm):
+    """FlatAdam steps on backward's gradients change the real weights and leave every padded element exactly 0."""
+    nets = make_nets(2, layer_norm, "critic")
+    stack = FlatStack(nets)
+    mask = real_mask(stack, nets)
+    assert (~mask).any()  # there is padding, including layer 1's padded input columns
+    before = FlatStack(nets).params
+    opt = FlatAdam(stack, stack.flat, torch.full((len(nets),), 1e-2))
+    grads = stack.views(opt.grad)
+    g = torch.Generator().manual_seed(3)
+    x = big_inputs(len(nets), 16, g)
+    target = torch.randn(len(nets), 16, 1, generator=g)
+    for _ in range(5):
+        out, cache = stack.forward(stack.params, x, save=True)
+        stack.backward(stack.params, cache, 2.0 * (out - target), grads)
+        opt.step()
+    assert torch.all(stack.flat[~mask] == 0)
+    assert torch.all(opt.grad[~mask] == 0)
+    for i, net in enumerate(nets):  # every real tensor of every member trained
+        for old, new, t in zip(before, stack.params, member_tensors(net)):
+            assert not torch.equal(unpadded(old, i, t), unpadded(new, i, t))
+    # Explicitly: member 2 (widths [3, 7]) padded rows of layer 0 and padded input columns of layer 1.
+    w0, w1 = stack.params[0], stack.params[4 if layer_norm else 2]
+    assert torch.all(w0[2, 3:] == 0) and torch.all(w1[2, :, 3:] == 0) and torch.all(w1[2, 7:] == 0)
+
+
+def test_flat_adam_matches_torch_adam_per_member():
+    """Ten FlatAdam steps with a learning rate per member equal torch.optim.Adam run on each member alone.
+
+    Tolerance: float rounding; a member getting another's rate or a wrong bias correction is off
+    by about lr per step.
+    """
+    nets = make_nets(2, True, "actor")
+    lrs = [1e-2, 1e-3, 1e-4, 3e-3]
+    refs = [net.clone() for net in nets]
+    stack = FlatStack(nets)
+    opt = FlatAdam(stack, stack.flat, torch.tensor(lrs))
+    grads = stack.views(opt.grad)
+    torch_opts = [torch.optim.Adam(member_tensors(ref), lr=lr) for ref, lr in zip(refs, lrs)]
+    g = torch.Generator().manual_seed(4)
+    for _ in range(10):
+        for i, (ref, o) in enumerate(zip(refs, torch_opts)):
+            for view, t in zip(grads, member_tensors(ref)):
+                t.grad = torch.randn(t.shape, generator=g)
+                unpadded(view, i, t).copy_(t.grad)
+            o.step()
+        opt.step()
+    for i, ref in enumerate(refs):
+        for view, t in zip(stack.params, member_tensors(ref)):
+            torch.testing.assert_close(unpadded(view, i, t), t.detach(), atol=1e-7, rtol=1e-6)
+    assert torch.all(stack.flat[~real_mask(stack, nets)] == 0)
+
+
+def test_flat_adam_first_step_is_exactly_lr():
+    """Adam's first step is lr * g / (|g| + eps) (bias-corrected): -lr to float rounding, as torch.optim.Adam gives.
+
+    (1 - beta2 formed in float would be 1 - 0.999f = 0.00099998713: a step 6.7e-6 too large.)
+    """
+    stack = FlatStack([EvolvableMLP(1, 1, [1], layer_norm=False)])
+    stack.flat.zero_()
+    opt = FlatAdam(stack, stack.flat, torch.tensor([1.0]))
+    opt.grad.fill_(1.0)
+    opt.step()
+    p = torch.zeros(stack.numel, requires_grad=True)
+    p.grad = torch.ones(stack.numel)
+    torch.optim.Adam([p], lr=1.0).step()
+    torch.testing.assert_close(stack.flat, p.detach(), atol=0, rtol=1e-6)
+
+
+def test_write_back_copies_exactly_the_unpadded_slices():
+    """write_back puts each member's real block into its own (same) tensors; rebuilding gives the stack back."""
+    nets = make_nets(3, True, "critic")
+    stack = FlatStack(nets)
+    mask = real_mask(stack, nets)
+    tensors_before = [member_tensors(net) for net in nets]
+    with torch.no_grad():
+        stack.flat.copy_(torch.randn(stack.numel, generator=torch.Generator().manual_seed(5)))  # padding too
+    stack.write_back(nets)
+    for i, net in enumerate(nets):
+        for view, t, old in zip(stack.params, member_tensors(net), tensors_before[i]):
+            assert t is old  # in place: optimisers and references elsewhere stay valid
+            assert torch.equal(t, unpadded(view, i, t))
+    rebuilt = FlatStack(nets)
+    assert torch.equal(rebuilt.flat, torch.where(mask, stack.flat, torch.zeros(())))
+    assert [n.hidden_sizes for n in nets] == [w[:3] for w in WIDTHS]
+
+
+# ------------------------------------------------------------------ the training phase
+@pytest.mark.parametrize("depth, layer_norm, block", [(1, True, 100), (1, False, 5), (2, True, 5), (2, False, 100)])
+def test_train_td3_fused_matches_sequential(depth, layer_norm, block, monkeypatch):
+    """One phase of the fused update equals train_td3 per member (weights within 1e-5, losses approx)."""
+    monkeypatch.setattr(td3, "DRAW_BLOCK", block)  # 5: draws of 5, 5, 2 updates (policy delay across draws)
+    replay = make_replay()
+    agents = make_agents([depth], layer_norm)
+    seq = [a.clone() for a in agents]
+    fus = [a.clone() for a in agents]
+    seeds = [101, 102, 103]
+    cfg = TD3Config(batch_size=32)
+    seq_stats = [td3.train_td3(a, replay, 12, cfg, s) for a, s in zip(seq, seeds)]
+    fus_stats = train_td3_fused(fus, replay, 12, cfg, seeds)
+    for s, f, original in zip(seq, fus, agents):
+        assert max_weight_diff(s, original) > 1e-4  # training really changed the weights
+        assert max_weight_diff(s, f) < 1e-5
+        assert f.hidden_sizes == original.hidden_sizes
+    for s, f in zip(seq_stats, fus_stats):
+        assert f.steps == 12 and not f.diverged
+        assert f.critic_loss == pytest.approx(s.critic_loss, rel=1e-4)
+        assert f.actor_loss == pytest.approx(s.actor_loss, rel=1e-4, abs=1e-6)
+
+
+def test_batched_trainer_fused_runs_each_depth_fused(monkeypatch):
+    """BatchedTrainer(fused=True) sends each same-depth group through train_td3_fused and matches sequential."""
+    calls = []
+    real = fused.train_td3_fused
+    monkeypatch.setattr(fused, "train_td3_fused", lambda agents, *a: calls.append(len(agents)) or real(agents, *a))
+    replay = make_replay()
+    agents = make_agents([1, 2], True)
+    seq = [a.clone() for a in agents]
+    fus = [a.clone() for a in agents]
+    seeds = [1, 2, 3, 4, 5, 6]
+    cfg = TD3Config(batch_size=16)
+    SequentialTrainer(cfg).train(seq, replay, 6, seeds)
+    trainer = BatchedTrainer(cfg, fused=True)
+    assert trainer.fused and trainer.chunk_floats is None
+    trainer.train(fus, replay, 6, seeds)
+    assert sorted(calls) == [3, 3]
+    for s, f in zip(seq, fus):
+        assert max_weight_diff(s, f) < 1e-5
+
+
+# ------------------------------------------------------------------ building the kernels
+def test_kernel_build_leaves_one_library_and_no_temp_files(tmp_path, monkeypatch):
+    """A fresh cache folder gets exactly one kernels-*.so (no temp files); a second load reuses it."""
+    assert load_kernels() is load_kernels()  # cached per process
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("AUTORL_GYM_CACHE", str(cache))
+    lib = load_kernels.__wrapped__()
+    files = list(cache.iterdir())
+    assert len(files) == 1 and files[0].name.startswith("kernels-") and files[0].suffix == ".so"
+    assert all(hasattr(lib, name) for name in ("ln_act_forward", "ln_act_backward", "adam_step"))
+    stamp = files[0].stat().st_mtime_ns
+    load_kernels.__wrapped__()
+    assert list(cache.iterdir()) == files and files[0].stat().st_mtime_ns == stamp  # not rebuilt
+
+
+def test_kernel_build_without_a_compiler_names_it(tmp_path, monkeypatch):
+    """No $CXX and nothing on PATH: a RuntimeError that says a C++ compiler is missing."""
+    monkeypatch.setenv("AUTORL_GYM_CACHE", str(tmp_path))
+    monkeypatch.delenv("CXX", raising=False)
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    with pytest.raises(RuntimeError, match=r"C\+\+ compiler"):
+        load_kernels.__wrapped__()
+
+
+def test_failed_kernel_build_raises_and_leaves_no_files(tmp_path, monkeypatch):
+    """A compiler that fails (``false``) gives a RuntimeError and no partial or temporary file in the cache."""
+    if shutil.which("false") is None:
+        pytest.skip("no `false` program")
+    monkeypatch.setenv("AUTORL_GYM_CACHE", str(tmp_path))
+    monkeypatch.setenv("CXX", "false")
+    with pytest.raises(RuntimeError, match="failed"):
+        load_kernels.__wrapped__()
+    assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------ choosing the backend
+def test_fused_and_compile_together_are_refused():
+    """The two fast backends exclude each other."""
+    with pytest.raises(ValueError, match="fused"):
+        BatchedTrainer(TD3Config(), fused=True, compile=True)
+
+
+def test_default_backend_is_fused_and_falls_back_without_kernels(monkeypatch):
+    """fused=None picks the kernels when they build, else the autograd update (with its chunk cap)."""
+    cfg = TD3Config()
+    assert BatchedTrainer(cfg).fused
+    monkeypatch.setattr(batched, "_fused_kernels_available", lambda: False)
+    trainer = BatchedTrainer(cfg)
+    assert trainer.fused is False
+    assert trainer.chunk_floats == BatchedTrainer.EAGER_CHUNK_FLOATS
