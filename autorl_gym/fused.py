@@ -50,7 +50,7 @@ _I64 = ctypes.c_int64
 _F = ctypes.c_float
 _SIGNATURES = {
     "ln_act_forward": [_P, _P, _P, _P, _P, _P, _I64, _I64, _I64, ctypes.c_int, _F, _P, _P, _P, _P, _P, _I64, _P],
-    "ln_act_backward": [_P, _P, _P, _P, _P, _P, _P, _P, _P, _I64, _I64, _I64, ctypes.c_int, _P, _P, _P, _P, _P, _P, _I64, _P, _P],
+    "ln_act_backward": [_P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _I64, _I64, _I64, ctypes.c_int, _P, _P, _P, _P, _P, _P, _I64, _P, _P],
     "adam_step": [_P, _P, _P, _P, _P, _I64, _F, _F, _F, _F, _F, _F],
 }
 
@@ -115,8 +115,10 @@ def _ptr(t: torch.Tensor | None) -> int | None:
 class FlatStack:
     """``M`` same-depth :class:`EvolvableMLP` s as padded tensors that are views of one flat buffer.
 
-    Per hidden layer ``W (M, out, in), b (M, out)`` (+ ``gain, shift (M, out)`` with
-    LayerNorm), then the output layer's ``W, b``. Members stay in the caller's
+    Per hidden layer ``W^T (M, in, out), b (M, out)`` (+ ``gain, shift (M, out)`` with
+    LayerNorm), then the output layer's ``W (M, out, in), b``. Hidden weights are kept
+    transposed because the ``bmm`` s of the forward and of the weight gradient are
+    faster that way (benchmarks/README.md); :meth:`block` hides the layout. Members stay in the caller's
     order; each has its own width (``counts``) and activation (``acts``). A padded
     unit's weights, bias, gain and shift are zero, its output is written as zero,
     and its gradients are exactly zero, so Adam leaves it at zero.
@@ -134,8 +136,13 @@ class FlatStack:
         dims_in = [first.in_dim, *self.widths]
         dims_out = [*self.widths, first.out_dim]
         shapes = []
+        self._transposed = set()
         for l in range(self.depth + 1):
-            shapes += [(m, dims_out[l], dims_in[l]), (m, dims_out[l])]
+            if l < self.depth:
+                self._transposed.add(len(shapes))
+                shapes += [(m, dims_in[l], dims_out[l]), (m, dims_out[l])]
+            else:
+                shapes += [(m, dims_out[l], dims_in[l]), (m, dims_out[l])]
             if l < self.depth and self.layer_norm:
                 shapes += [(m, dims_out[l]), (m, dims_out[l])]
         self.shapes = shapes
@@ -145,7 +152,7 @@ class FlatStack:
         with torch.no_grad():
             for i, net in enumerate(nets):
                 for k, value in enumerate(self._member_tensors(net)):
-                    self.params[k][i][tuple(slice(0, n) for n in value.shape)] = value
+                    self.block(self.params, k, i, value).copy_(value)
         self.counts = [torch.tensor([net.hidden[l].out_features for net in nets], dtype=torch.int32) for l in range(self.depth)]
         self.acts = torch.tensor([ACTIVATION_IDS[net.activation] for net in nets], dtype=torch.int32)
         empty = torch.zeros(m, 1)
@@ -158,6 +165,13 @@ class FlatStack:
             if self.layer_norm:
                 out += [net.norms[l].weight, net.norms[l].bias]
         return out + [net.out.weight, net.out.bias]
+
+    def block(self, tensors: Sequence[torch.Tensor], k: int, i: int, like: torch.Tensor) -> torch.Tensor:
+        """Member ``i``'s real part of stack tensor ``k`` of ``tensors`` (this stack's layout), as a view
+        shaped like the member's own tensor ``like``."""
+        if k in self._transposed:
+            return tensors[k][i][: like.shape[1], : like.shape[0]].t()
+        return tensors[k][i][tuple(slice(0, n) for n in like.shape)]
 
     def views(self, flat: torch.Tensor) -> list[torch.Tensor]:
         """``flat`` (``numel``,) cut into this stack's parameter layout."""
@@ -196,16 +210,16 @@ class FlatStack:
         cache = []
         for l in range(self.depth):
             weight, bias, gain, shift = self._layer(params, l)
-            h = torch.bmm(x, weight.transpose(1, 2))  # the kernel adds the bias
-            y = torch.empty_like(h)
+            h = torch.bmm(x, weight)  # the kernel adds the bias
+            last = l == self.depth - 1
+            y = None if last else torch.empty_like(h)  # the last hidden output is not kept: the backward recomputes it
             mean = torch.empty(m, batch) if save and self.layer_norm else None
             rstd = torch.empty(m, batch) if save and self.layer_norm else None
             if gain is None:
                 gain = shift = self._no_norm[l]
-            last = l == self.depth - 1
             lib.ln_act_forward(
                 h.data_ptr(), bias.data_ptr(), gain.data_ptr(), shift.data_ptr(), self.counts[l].data_ptr(),
-                self.acts.data_ptr(), m, batch, h.shape[2], int(self.layer_norm), LN_EPS, y.data_ptr(), _ptr(mean),
+                self.acts.data_ptr(), m, batch, h.shape[2], int(self.layer_norm), LN_EPS, _ptr(y), _ptr(mean),
                 _ptr(rstd), _ptr(head_w) if last else None, _ptr(head_b) if last else None, head_w.shape[1],
                 _ptr(out) if last else None,
             )
@@ -243,24 +257,24 @@ class FlatStack:
         d = None
         for l in reversed(range(self.depth)):
             x, h, y, mean, rstd = cache[l]
-            weight, bias, gain, _ = self._layer(params, l)
+            weight, bias, gain, shift = self._layer(params, l)
             g_weight = g_bias = g_gain = g_shift = None
             if grads is not None:
                 g_weight, g_bias, g_gain, g_shift = self._layer(grads, l)
             if gain is None:
-                gain = self._no_norm[l]
+                gain = shift = self._no_norm[l]
             last = l == self.depth - 1
             dh = torch.empty_like(h)
             lib.ln_act_backward(
-                _ptr(d), y.data_ptr(), h.data_ptr(), bias.data_ptr(), _ptr(mean), _ptr(rstd), gain.data_ptr(),
+                _ptr(d), _ptr(y), h.data_ptr(), bias.data_ptr(), _ptr(mean), _ptr(rstd), gain.data_ptr(), shift.data_ptr(),
                 self.counts[l].data_ptr(), self.acts.data_ptr(), m, batch, h.shape[2], int(self.layer_norm),
                 dh.data_ptr(), _ptr(g_gain), _ptr(g_shift), _ptr(g_bias), _ptr(d_out) if last else None, _ptr(head_w) if last else None,
                 head_w.shape[1], _ptr(g_head_w) if last else None, _ptr(g_head_b) if last else None,
             )
             if grads is not None:
-                torch.bmm(dh.transpose(1, 2), x, out=g_weight)
+                torch.bmm(x.transpose(1, 2), dh, out=g_weight)
             if l > 0 or input_grad:
-                d = torch.bmm(dh, weight)
+                d = torch.bmm(dh, weight.transpose(1, 2))
         return d if input_grad else None
 
     @torch.no_grad()
@@ -268,7 +282,7 @@ class FlatStack:
         """Copy each member's (unpadded) weights into its own module."""
         for i, net in enumerate(nets):
             for k, value in enumerate(self._member_tensors(net)):
-                value.copy_(self.params[k][i][tuple(slice(0, n) for n in value.shape)])
+                value.copy_(self.block(self.params, k, i, value))
 
 
 class FlatAdam:
@@ -322,6 +336,7 @@ def train_td3_fused(
     actor_sum = torch.zeros(m)
     actor_updates = 0
     batch_size = cfg.batch_size
+    d_q1 = torch.full((m, batch_size, 1), -1.0 / batch_size)  # d(-mean Q1) / dQ1
     draws = [phase_draws(replay, s, steps, batch_size, scale.numel(), first.device) for s in seeds]
     for blocks in zip(*draws):  # one block of updates, every member's draws
         start = blocks[0][0]
@@ -354,8 +369,7 @@ def train_td3_fused(
                 pi, actor_cache = actor.forward(actor.params, obs, save=True)
                 q1, critic_cache = critic.forward(critic_1, torch.cat([obs, pi * scale + bias], dim=-1), save=True)
                 actor_sum += -q1.mean(dim=(1, 2))
-                d_q = torch.full_like(q1, -1.0 / batch_size)
-                d_in = critic.backward(critic_1, critic_cache, d_q, None, input_grad=True)
+                d_in = critic.backward(critic_1, critic_cache, d_q1, None, input_grad=True)
                 actor.backward(actor.params, actor_cache, d_in[..., obs_dim:] * scale, actor_grads)
                 actor_opt.step()
                 actor_updates += 1

@@ -3,9 +3,8 @@
 // One stack holds M members' copies of one hidden layer, padded to W units:
 // arrays are (M, B, W) row-major, member m has counts[m] real units and the
 // hidden activation acts[m] (0 relu, 1 elu, 2 tanh, as networks.ACTIVATION_IDS).
-// Each row (one member, one sample) is handled by one pass that stays in L1:
-// LayerNorm statistics over the real units, gain and shift, activation; padded
-// units are written as exact zeros. The backward recomputes the normalised
+// Each row (one member, one sample) is handled in L1: LayerNorm statistics over
+// the real units, gain and shift, activation; padded units are written as exact zeros. The backward recomputes the normalised
 // value from the pre-activation h and the saved per-row mean and 1/std, and
 // takes the activation's derivative from its output y.
 //
@@ -61,78 +60,129 @@ static inline float derivative(float y) {  // d act / d u, from the output y = a
     return 1.0f - y * y;
 }
 
-// One row: x = h + bias over the n real units, y = act(LayerNorm(x) * gain + shift) (or act(x)).
+// Rows are processed in tiles of TILE rows of one member: each pass runs over the tile's
+// rows before the next pass starts, so the rows' reductions are independent work the CPU
+// overlaps (one row at a time, every step waits on the previous reduction), and a tile
+// (TILE x W floats) stays in L1.
+#define TILE 8
+
+// The output pass of a tile: y = act((h + bias - mu) * r * gain + shift) (or act(h + bias)),
+// padded units 0. Also recomputes y in the backward when the forward did not keep it.
 template <int ACT>
-static inline void row_forward(const float* h, const float* bias, const float* g, const float* s, int64_t n,
-                               int64_t W, int layer_norm, float eps, float* y, float* mean_out, float* rstd_out) {
-    if (layer_norm) {
-        float sum = 0.0f;
-#pragma omp simd reduction(+ : sum)
-        for (int64_t j = 0; j < n; ++j) sum += h[j] + bias[j];
-        const float mu = sum / (float)n;
-        float sq = 0.0f;
-#pragma omp simd reduction(+ : sq)
-        for (int64_t j = 0; j < n; ++j) {
-            const float c = h[j] + bias[j] - mu;
-            sq += c * c;
-        }
-        const float r = 1.0f / sqrtf(sq / (float)n + eps);
-        if (mean_out) {
-            *mean_out = mu;
-            *rstd_out = r;
-        }
+static inline void tile_output(const float* h, const float* bias, const float* g, const float* s, const float* mu,
+                               const float* r, int64_t rows, int64_t n, int64_t W, int layer_norm, float* y) {
+    for (int64_t t = 0; t < rows; ++t) {
+        const float* x = h + t * W;
+        float* out = y + t * W;
+        if (layer_norm) {
+            const float m = mu[t], rt = r[t];
 #pragma omp simd
-        for (int64_t j = 0; j < n; ++j) y[j] = activate<ACT>((h[j] + bias[j] - mu) * r * g[j] + s[j]);
-    } else {
+            for (int64_t j = 0; j < n; ++j) out[j] = activate<ACT>((x[j] + bias[j] - m) * rt * g[j] + s[j]);
+        } else {
 #pragma omp simd
-        for (int64_t j = 0; j < n; ++j) y[j] = activate<ACT>(h[j] + bias[j]);
+            for (int64_t j = 0; j < n; ++j) out[j] = activate<ACT>(x[j] + bias[j]);
+        }
+        if (n < W) memset(out + n, 0, sizeof(float) * (W - n));
     }
-    if (n < W) memset(y + n, 0, sizeof(float) * (W - n));
 }
 
-// One row's backward: dh from dy; the gain, shift and bias gradients dg, ds, db are
-// accumulated when not NULL (dg and ds come together).
+// One tile of rows: x = h + bias over the n real units, y = act(LayerNorm(x) * gain + shift) (or act(x)).
 template <int ACT>
-static inline void row_backward(const float* dy, const float* y, const float* h, const float* bias, float mu, float r,
-                                const float* g, int64_t n, int64_t W, int layer_norm, float* dh, float* dg, float* ds,
-                                float* db) {
+static inline void tile_forward(const float* h, const float* bias, const float* g, const float* s, int64_t rows,
+                                int64_t n, int64_t W, int layer_norm, float eps, float* y, float* mean_out,
+                                float* rstd_out) {
     if (layer_norm) {
-        float sum_dz = 0.0f, sum_dz_z = 0.0f;
-        if (dg) {
-#pragma omp simd reduction(+ : sum_dz, sum_dz_z)
+        float mu[TILE], r[TILE];
+        for (int64_t t = 0; t < rows; ++t) {
+            const float* x = h + t * W;
+            float sum = 0.0f;
+#pragma omp simd reduction(+ : sum)
+            for (int64_t j = 0; j < n; ++j) sum += x[j] + bias[j];
+            mu[t] = sum / (float)n;
+        }
+        for (int64_t t = 0; t < rows; ++t) {
+            const float* x = h + t * W;
+            const float m = mu[t];
+            float sq = 0.0f;
+#pragma omp simd reduction(+ : sq)
             for (int64_t j = 0; j < n; ++j) {
-                const float du = dy[j] * derivative<ACT>(y[j]);
-                const float z = (h[j] + bias[j] - mu) * r;
-                const float dz = du * g[j];
-                dg[j] += du * z;
-                ds[j] += du;
-                dh[j] = dz;
-                sum_dz += dz;
-                sum_dz_z += dz * z;
+                const float c = x[j] + bias[j] - m;
+                sq += c * c;
             }
-        } else {
-#pragma omp simd reduction(+ : sum_dz, sum_dz_z)
-            for (int64_t j = 0; j < n; ++j) {
-                const float du = dy[j] * derivative<ACT>(y[j]);
-                const float z = (h[j] + bias[j] - mu) * r;
-                const float dz = du * g[j];
-                dh[j] = dz;
-                sum_dz += dz;
-                sum_dz_z += dz * z;
+            r[t] = 1.0f / sqrtf(sq / (float)n + eps);
+        }
+        if (mean_out) {
+            for (int64_t t = 0; t < rows; ++t) {
+                mean_out[t] = mu[t];
+                rstd_out[t] = r[t];
             }
         }
-        const float mean_dz = sum_dz / (float)n, mean_dz_z = sum_dz_z / (float)n;
-#pragma omp simd
-        for (int64_t j = 0; j < n; ++j) dh[j] = r * (dh[j] - mean_dz - (h[j] + bias[j] - mu) * r * mean_dz_z);
+        tile_output<ACT>(h, bias, g, s, mu, r, rows, n, W, layer_norm, y);
     } else {
-#pragma omp simd
-        for (int64_t j = 0; j < n; ++j) dh[j] = dy[j] * derivative<ACT>(y[j]);
+        tile_output<ACT>(h, bias, g, s, 0, 0, rows, n, W, layer_norm, y);
     }
-    if (db) {
+}
+
+// One tile's backward: dh from dy; the gain, shift and bias gradients dg, ds, db are
+// accumulated when not NULL (dg and ds come together). mean, rstd: the tile's saved statistics.
+template <int ACT>
+static inline void tile_backward(const float* dy, const float* y, const float* h, const float* bias, const float* mean,
+                                 const float* rstd, const float* g, int64_t rows, int64_t n, int64_t W, int layer_norm,
+                                 float* dh, float* dg, float* ds, float* db) {
+    if (layer_norm) {
+        float mean_dz[TILE], mean_dz_z[TILE];
+        for (int64_t t = 0; t < rows; ++t) {
+            const float *d = dy + t * W, *out = y + t * W, *x = h + t * W, m = mean[t], r = rstd[t];
+            float* dx = dh + t * W;
+            float sum_dz = 0.0f, sum_dz_z = 0.0f;
+            if (dg) {
+#pragma omp simd reduction(+ : sum_dz, sum_dz_z)
+                for (int64_t j = 0; j < n; ++j) {
+                    const float du = d[j] * derivative<ACT>(out[j]);
+                    const float z = (x[j] + bias[j] - m) * r;
+                    const float dz = du * g[j];
+                    dg[j] += du * z;
+                    ds[j] += du;
+                    dx[j] = dz;
+                    sum_dz += dz;
+                    sum_dz_z += dz * z;
+                }
+            } else {
+#pragma omp simd reduction(+ : sum_dz, sum_dz_z)
+                for (int64_t j = 0; j < n; ++j) {
+                    const float du = d[j] * derivative<ACT>(out[j]);
+                    const float z = (x[j] + bias[j] - m) * r;
+                    const float dz = du * g[j];
+                    dx[j] = dz;
+                    sum_dz += dz;
+                    sum_dz_z += dz * z;
+                }
+            }
+            mean_dz[t] = sum_dz / (float)n;
+            mean_dz_z[t] = sum_dz_z / (float)n;
+        }
+        for (int64_t t = 0; t < rows; ++t) {
+            const float *x = h + t * W, m = mean[t], r = rstd[t], a = mean_dz[t], c = mean_dz_z[t];
+            float* dx = dh + t * W;
 #pragma omp simd
-        for (int64_t j = 0; j < n; ++j) db[j] += dh[j];
+            for (int64_t j = 0; j < n; ++j) dx[j] = r * (dx[j] - a - (x[j] + bias[j] - m) * r * c);
+        }
+    } else {
+        for (int64_t t = 0; t < rows; ++t) {
+            const float *d = dy + t * W, *out = y + t * W;
+            float* dx = dh + t * W;
+#pragma omp simd
+            for (int64_t j = 0; j < n; ++j) dx[j] = d[j] * derivative<ACT>(out[j]);
+        }
     }
-    if (n < W) memset(dh + n, 0, sizeof(float) * (W - n));
+    for (int64_t t = 0; t < rows; ++t) {
+        float* dx = dh + t * W;
+        if (db) {
+#pragma omp simd
+            for (int64_t j = 0; j < n; ++j) db[j] += dx[j];
+        }
+        if (n < W) memset(dx + n, 0, sizeof(float) * (W - n));
+    }
 }
 
 extern "C" {
@@ -141,34 +191,43 @@ extern "C" {
 // h, y: (M, B, W); bias, gain, shift: (M, W); mean / rstd (M, B) are written when not NULL.
 // With a head (head_w (M, K, W) not NULL), the next linear layer is applied in the same pass:
 // head_out (M, B, K) = y @ head_w^T + head_b; meant for the small output layer (K = 1 or the action size).
+// y may then be NULL: it is not written (the backward recomputes it), which saves a pass over memory.
 void ln_act_forward(const float* h, const float* bias, const float* gain, const float* shift,
                     const int32_t* counts, const int32_t* acts, int64_t M, int64_t B, int64_t W, int layer_norm,
                     float eps, float* y, float* mean_out, float* rstd_out, const float* head_w, const float* head_b,
                     int64_t K, float* head_out) {
-#pragma omp parallel for schedule(static) if (M * B * W >= PARALLEL_MIN)
+#pragma omp parallel if (M * B * W >= PARALLEL_MIN)
+    {
+    float* tile = y ? 0 : (float*)malloc(sizeof(float) * TILE * (W > 0 ? W : 1));
+#pragma omp for schedule(static)
     for (int64_t m = 0; m < M; ++m) {
         const int64_t n = counts[m];
         const float *bm = bias + m * W, *g = gain + m * W, *s = shift + m * W;
-        for (int64_t b = 0; b < B; ++b) {
-            const int64_t row = m * B + b;
+        for (int64_t b = 0; b < B; b += TILE) {
+            const int64_t row = m * B + b, rows = B - b < TILE ? B - b : TILE;
             float* mo = mean_out ? mean_out + row : 0;
             float* ro = rstd_out ? rstd_out + row : 0;
             const float* x = h + row * W;
-            float* out = y + row * W;
+            float* out = y ? y + row * W : tile;
             switch (acts[m]) {
-                case RELU: row_forward<RELU>(x, bm, g, s, n, W, layer_norm, eps, out, mo, ro); break;
-                case ELU: row_forward<ELU>(x, bm, g, s, n, W, layer_norm, eps, out, mo, ro); break;
-                default: row_forward<TANH>(x, bm, g, s, n, W, layer_norm, eps, out, mo, ro); break;
+                case RELU: tile_forward<RELU>(x, bm, g, s, rows, n, W, layer_norm, eps, out, mo, ro); break;
+                case ELU: tile_forward<ELU>(x, bm, g, s, rows, n, W, layer_norm, eps, out, mo, ro); break;
+                default: tile_forward<TANH>(x, bm, g, s, rows, n, W, layer_norm, eps, out, mo, ro); break;
             }
             if (!head_w) continue;
-            for (int64_t k = 0; k < K; ++k) {
-                const float* w = head_w + (m * K + k) * W;
-                float acc = 0.0f;
+            for (int64_t t = 0; t < rows; ++t) {
+                for (int64_t k = 0; k < K; ++k) {
+                    const float* w = head_w + (m * K + k) * W;
+                    const float* o = out + t * W;
+                    float acc = 0.0f;
 #pragma omp simd reduction(+ : acc)
-                for (int64_t j = 0; j < n; ++j) acc += out[j] * w[j];
-                head_out[row * K + k] = acc + head_b[m * K + k];
+                    for (int64_t j = 0; j < n; ++j) acc += o[j] * w[j];
+                    head_out[(row + t) * K + k] = acc + head_b[m * K + k];
+                }
             }
         }
+    }
+    free(tile);
     }
 }
 
@@ -177,14 +236,15 @@ void ln_act_forward(const float* h, const float* bias, const float* gain, const 
 // gradient dbias (M, W) = dh summed over each member's rows (skipped when NULL).
 // With a head (d_head (M, B, K) not NULL, the gradient at head_out): dy is computed in the pass
 // as d_head @ head_w (dy is not read), and the head's gradients g_head_w (M, K, W) and
-// g_head_b (M, K) are written when not NULL.
+// g_head_b (M, K) are written when not NULL. y NULL: recomputed from h, the statistics, gain and shift.
 void ln_act_backward(const float* dy, const float* y, const float* h, const float* bias, const float* mean,
-                     const float* rstd, const float* gain, const int32_t* counts, const int32_t* acts, int64_t M,
+                     const float* rstd, const float* gain, const float* shift, const int32_t* counts, const int32_t* acts, int64_t M,
                      int64_t B, int64_t W, int layer_norm, float* dh, float* dgain, float* dshift, float* dbias,
                      const float* d_head, const float* head_w, int64_t K, float* g_head_w, float* g_head_b) {
 #pragma omp parallel if (M * B * W >= PARALLEL_MIN)
     {
-    float* scratch = d_head ? (float*)malloc(sizeof(float) * (W > 0 ? W : 1)) : 0;
+    float* scratch = d_head ? (float*)malloc(sizeof(float) * TILE * (W > 0 ? W : 1)) : 0;
+    float* tile = y ? 0 : (float*)malloc(sizeof(float) * TILE * (W > 0 ? W : 1));
 #pragma omp for schedule(static)
     for (int64_t m = 0; m < M; ++m) {
         const int64_t n = counts[m];
@@ -203,37 +263,52 @@ void ln_act_backward(const float* dy, const float* y, const float* h, const floa
             memset(ghw, 0, sizeof(float) * K * W);
             memset(ghb, 0, sizeof(float) * K);
         }
-        for (int64_t b = 0; b < B; ++b) {
-            const int64_t row = m * B + b;
-            const float mu = layer_norm ? mean[row] : 0.0f, r = layer_norm ? rstd[row] : 0.0f;
-            const float *d = dy ? dy + row * W : 0, *out = y + row * W, *x = h + row * W;
+        for (int64_t b = 0; b < B; b += TILE) {
+            const int64_t row = m * B + b, rows = B - b < TILE ? B - b : TILE;
+            const float* mu = layer_norm ? mean + row : 0;
+            const float* r = layer_norm ? rstd + row : 0;
+            const float *d = dy ? dy + row * W : 0, *x = h + row * W;
+            const float* out = y ? y + row * W : tile;
             float* dx = dh + row * W;
-            if (d_head) {
-                const float* dk = d_head + row * K;
-                const float* w = head_w + m * K * W;
-#pragma omp simd
-                for (int64_t j = 0; j < n; ++j) scratch[j] = dk[0] * w[j];
-                for (int64_t k = 1; k < K; ++k) {
-#pragma omp simd
-                    for (int64_t j = 0; j < n; ++j) scratch[j] += dk[k] * w[k * W + j];
+            if (!y) {
+                const float* s = shift + m * W;
+                switch (acts[m]) {
+                    case RELU: tile_output<RELU>(x, bm, g, s, mu, r, rows, n, W, layer_norm, tile); break;
+                    case ELU: tile_output<ELU>(x, bm, g, s, mu, r, rows, n, W, layer_norm, tile); break;
+                    default: tile_output<TANH>(x, bm, g, s, mu, r, rows, n, W, layer_norm, tile); break;
                 }
-                if (ghw) {
-                    for (int64_t k = 0; k < K; ++k) {
+            }
+            if (d_head) {
+                const float* w = head_w + m * K * W;
+                for (int64_t t = 0; t < rows; ++t) {
+                    const float* dk = d_head + (row + t) * K;
+                    const float* o = out + t * W;
+                    float* sc = scratch + t * W;
 #pragma omp simd
-                        for (int64_t j = 0; j < n; ++j) ghw[k * W + j] += dk[k] * out[j];
-                        ghb[k] += dk[k];
+                    for (int64_t j = 0; j < n; ++j) sc[j] = dk[0] * w[j];
+                    for (int64_t k = 1; k < K; ++k) {
+#pragma omp simd
+                        for (int64_t j = 0; j < n; ++j) sc[j] += dk[k] * w[k * W + j];
+                    }
+                    if (ghw) {
+                        for (int64_t k = 0; k < K; ++k) {
+#pragma omp simd
+                            for (int64_t j = 0; j < n; ++j) ghw[k * W + j] += dk[k] * o[j];
+                            ghb[k] += dk[k];
+                        }
                     }
                 }
                 d = scratch;
             }
             switch (acts[m]) {
-                case RELU: row_backward<RELU>(d, out, x, bm, mu, r, g, n, W, layer_norm, dx, dg, ds, db); break;
-                case ELU: row_backward<ELU>(d, out, x, bm, mu, r, g, n, W, layer_norm, dx, dg, ds, db); break;
-                default: row_backward<TANH>(d, out, x, bm, mu, r, g, n, W, layer_norm, dx, dg, ds, db); break;
+                case RELU: tile_backward<RELU>(d, out, x, bm, mu, r, g, rows, n, W, layer_norm, dx, dg, ds, db); break;
+                case ELU: tile_backward<ELU>(d, out, x, bm, mu, r, g, rows, n, W, layer_norm, dx, dg, ds, db); break;
+                default: tile_backward<TANH>(d, out, x, bm, mu, r, g, rows, n, W, layer_norm, dx, dg, ds, db); break;
             }
         }
     }
     free(scratch);
+    free(tile);
     }
 }
 

@@ -64,9 +64,9 @@ def member_tensors(net: EvolvableMLP) -> list[torch.Tensor]:
     return out + [net.out.weight, net.out.bias]
 
 
-def unpadded(view: torch.Tensor, i: int, like: torch.Tensor) -> torch.Tensor:
-    """Member ``i``'s real block of a padded stack tensor, shaped like its own tensor ``like``."""
-    return view[i][tuple(slice(0, n) for n in like.shape)]
+def unpadded(stack: FlatStack, views: list[torch.Tensor], k: int, i: int, like: torch.Tensor) -> torch.Tensor:
+    """Member ``i``'s real block of padded stack tensor ``k``, shaped like its own tensor ``like``."""
+    return stack.block(views, k, i, like)
 
 
 def real_mask(stack: FlatStack, nets: list[EvolvableMLP]) -> torch.Tensor:
@@ -74,8 +74,8 @@ def real_mask(stack: FlatStack, nets: list[EvolvableMLP]) -> torch.Tensor:
     mask = torch.zeros(stack.numel)
     views = stack.views(mask)
     for i, net in enumerate(nets):
-        for view, t in zip(views, member_tensors(net)):
-            unpadded(view, i, t).fill_(1.0)
+        for k, t in enumerate(member_tensors(net)):
+            unpadded(stack, views, k, i, t).fill_(1.0)
     return mask.bool()
 
 
@@ -157,8 +157,8 @@ def test_backward_matches_autograd(depth, layer_norm, head):
         xi = x[i].clone().requires_grad_(True)
         net.zero_grad()
         (net(xi) * d_out[i]).sum().backward()
-        for view, t in zip(grads, member_tensors(net)):
-            torch.testing.assert_close(unpadded(view, i, t), t.grad, atol=1e-5, rtol=1e-4)
+        for k, t in enumerate(member_tensors(net)):
+            torch.testing.assert_close(unpadded(stack, grads, k, i, t), t.grad, atol=1e-5, rtol=1e-4)
         torch.testing.assert_close(d_x[i], xi.grad, atol=1e-5, rtol=1e-4)
     assert torch.all(grad_flat[~real_mask(stack, nets)] == 0)
 
@@ -190,11 +190,12 @@ def test_padded_units_stay_zero_through_training(layer_norm):
     assert torch.all(stack.flat[~mask] == 0)
     assert torch.all(opt.grad[~mask] == 0)
     for i, net in enumerate(nets):  # every real tensor of every member trained
-        for old, new, t in zip(before, stack.params, member_tensors(net)):
-            assert not torch.equal(unpadded(old, i, t), unpadded(new, i, t))
-    # Explicitly: member 2 (widths [3, 7]) padded rows of layer 0 and padded input columns of layer 1.
+        for k, t in enumerate(member_tensors(net)):
+            assert not torch.equal(unpadded(stack, before, k, i, t), unpadded(stack, stack.params, k, i, t))
+    # Explicitly: member 2 (widths [3, 7]) padded units of layer 0 and padded input rows of layer 1
+    # (hidden weights are stored transposed, (in, out)).
     w0, w1 = stack.params[0], stack.params[4 if layer_norm else 2]
-    assert torch.all(w0[2, 3:] == 0) and torch.all(w1[2, :, 3:] == 0) and torch.all(w1[2, 7:] == 0)
+    assert torch.all(w0[2, :, 3:] == 0) and torch.all(w1[2, 3:, :] == 0) and torch.all(w1[2, :, 7:] == 0)
 
 
 def test_flat_adam_matches_torch_adam_per_member():
@@ -213,14 +214,14 @@ def test_flat_adam_matches_torch_adam_per_member():
     g = torch.Generator().manual_seed(4)
     for _ in range(10):
         for i, (ref, o) in enumerate(zip(refs, torch_opts)):
-            for view, t in zip(grads, member_tensors(ref)):
+            for k, t in enumerate(member_tensors(ref)):
                 t.grad = torch.randn(t.shape, generator=g)
-                unpadded(view, i, t).copy_(t.grad)
+                unpadded(stack, grads, k, i, t).copy_(t.grad)
             o.step()
         opt.step()
     for i, ref in enumerate(refs):
-        for view, t in zip(stack.params, member_tensors(ref)):
-            torch.testing.assert_close(unpadded(view, i, t), t.detach(), atol=1e-7, rtol=1e-6)
+        for k, t in enumerate(member_tensors(ref)):
+            torch.testing.assert_close(unpadded(stack, stack.params, k, i, t), t.detach(), atol=1e-7, rtol=1e-6)
     assert torch.all(stack.flat[~real_mask(stack, nets)] == 0)
 
 
@@ -250,9 +251,9 @@ def test_write_back_copies_exactly_the_unpadded_slices():
         stack.flat.copy_(torch.randn(stack.numel, generator=torch.Generator().manual_seed(5)))  # padding too
     stack.write_back(nets)
     for i, net in enumerate(nets):
-        for view, t, old in zip(stack.params, member_tensors(net), tensors_before[i]):
+        for k, (t, old) in enumerate(zip(member_tensors(net), tensors_before[i])):
             assert t is old  # in place: optimisers and references elsewhere stay valid
-            assert torch.equal(t, unpadded(view, i, t))
+            assert torch.equal(t, unpadded(stack, stack.params, k, i, t))
     rebuilt = FlatStack(nets)
     assert torch.equal(rebuilt.flat, torch.where(mask, stack.flat, torch.zeros(())))
     assert [n.hidden_sizes for n in nets] == [w[:3] for w in WIDTHS]
