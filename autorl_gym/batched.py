@@ -15,13 +15,11 @@ up to float rounding. After the phase the trained weights are written back
 into each member's own modules.
 
 The TD3 losses and the Adam step are pure functions of tensors
-(:func:`critic_losses`, :func:`actor_losses`, :func:`adam_update`). The eager
-backend calls them as they are; ``compile=True`` hands the same functions to
-``torch.compile`` (dynamic shapes), which fuses each masked LayerNorm and
-activation, forward and backward, into a few loops. The compiled graphs see
-each activation segment's size only as a tensor's shape, so they depend on a
-stack's depth and on which activations it holds, not on how many members have
-each (:meth:`StackedMLP.tensors`).
+(:func:`critic_losses`, :func:`actor_losses`, :func:`adam_update`), differentiated
+by autograd. This is the readable stacked implementation and the one for GPUs;
+on the CPU, :class:`BatchedTrainer` runs the same update through
+:mod:`autorl_gym.fused` (hand-written gradients, C kernels) when it can, which is
+several times faster (benchmarks/README.md).
 """
 
 from __future__ import annotations
@@ -80,7 +78,6 @@ def stacked_forward(
 
 
 def _linear(weight: torch.Tensor, bias: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    # bmm, then the bias: compiled, the add fuses into the next loop (baddbmm would first copy the bias out).
     return torch.bmm(x, weight.transpose(1, 2)) + bias.unsqueeze(1)
 
 
@@ -148,8 +145,7 @@ class StackedMLP:
     Inside the stack the members are sorted by activation, so each
     activation runs once on a contiguous slice instead of masking three
     full passes; ``order[i]`` is the position in ``nets`` of stack member
-    ``i``. :meth:`tensors` hands out the same structure as tensors only (the
-    compiled path). ``blocks`` (``(start, stop)`` ranges of ``nets``) stay contiguous,
+    ``i``. ``blocks`` (``(start, stop)`` ranges of ``nets``) stay contiguous,
     so :meth:`forward` can run one block alone (e.g. critic 1 of a twin stack).
     Inputs and outputs of :meth:`forward` are in the caller's (``nets``) order.
     """
@@ -245,21 +241,6 @@ class StackedMLP:
         )
         return y if identity else y.index_select(0, inverse)
 
-    def tensors(self, block: int | None = None) -> tuple:
-        """The stack's structure for :func:`segmented_forward`: ``(masks, counts, perm, inverse, sizes, names)``.
-
-        ``sizes`` are empty tensors whose first dimension is each activation
-        segment's size, so a compiled caller treats the sizes as dynamic shapes
-        instead of recompiling whenever members change activation.
-        """
-        lo, hi = (0, len(self.order)) if block is None else self.blocks[block]
-        _, perm, inverse, segments = self._views[(lo, hi)]
-        sizes = [torch.empty(stop - start, 0, device=perm.device) for start, stop, _ in segments]
-        names = tuple(name for _, _, name in segments)
-        masks = [m[lo:hi] for m in self.masks]
-        counts = [c[lo:hi] for c in self.counts]
-        return masks, counts, perm, inverse, sizes, names
-
     @torch.no_grad()
     def write_back(self, nets: Sequence[EvolvableMLP]) -> None:
         """Copy each member's (unpadded) trained weights into its own module (``nets`` in the caller's order)."""
@@ -292,8 +273,7 @@ def adam_update(
     """In place: ``p -= step_size * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)``, as ``torch.optim.Adam``.
 
     ``step_sizes[k]`` is ``lr / (1 - beta1^t)`` per member, shaped to broadcast
-    over ``params[k]``; the bias correction is a tensor, so a compiled version
-    of this function serves every step.
+    over ``params[k]``; the bias correction is a tensor.
     """
     torch._foreach_lerp_(exp_avg, grads, 1 - beta1)
     torch._foreach_mul_(exp_avg_sq, beta2)
@@ -309,7 +289,7 @@ def adam_update(
 class BatchedAdam:
     """Adam (as ``torch.optim.Adam``, default betas/eps) over stacked tensors with a learning rate per member.
 
-    :param update: :func:`adam_update` or a compiled version of it.
+    :param update: the update function, :func:`adam_update` by default.
     """
 
     def __init__(
@@ -391,74 +371,14 @@ def actor_losses(
     return -critic_forward(critic_1, torch.cat([obs, pi], dim=-1), 0).mean(dim=(1, 2))
 
 
-def segmented_forward(structure, layer_norm: bool, output_tanh: bool) -> Forward:
-    """:meth:`StackedMLP.forward` rebuilt from :meth:`StackedMLP.tensors` (for the whole stack and for block 0)."""
-
-    def forward(params, x, block=None):
-        masks, counts, perm, inverse, sizes, names = structure[0 if block is None else 1]
-        padded = [True] * len(masks)  # the masked LayerNorm serves both cases: one graph fewer
-        segments = [(size.shape[0], name) for size, name in zip(sizes, names)]
-        members = perm.shape[0]  # block 0 is the first `members` of the stack
-        y = segments_forward(
-            [p[:members] for p in params], x.index_select(0, perm), masks, counts, segments, layer_norm, output_tanh, padded
-        )
-        return y.index_select(0, inverse)
-
-    return forward
-
-
-def _compiled_critic_losses(actor_structure, critic_structure, layer_norm, *args):
-    actor_forward = segmented_forward(actor_structure, layer_norm, True)
-    return critic_losses(actor_forward, segmented_forward(critic_structure, layer_norm, False), *args)
-
-
-def _compiled_actor_losses(actor_structure, critic_structure, layer_norm, *args):
-    actor_forward = segmented_forward(actor_structure, layer_norm, True)
-    return actor_losses(actor_forward, segmented_forward(critic_structure, layer_norm, False), *args)
-
-
-@functools.cache
-def compiled_functions() -> tuple[Callable, Callable, Callable]:
-    """``torch.compile`` d (dynamic shapes) critic losses, actor losses and Adam step, built once per process.
-
-    A graph depends on the stacks' depth and on which activations they hold
-    (and on whether a segment has exactly one member); each new combination
-    compiles once, ~1-2.5 min on a 2-core CPU (benchmarks/README.md). Torch's
-    on-disk cache makes a later process start much faster. Sizes are never
-    unified ("duck shaping" off), so a member switching activation or growing
-    does not trigger a compile.
-    """
-    import torch.fx.experimental._config as fx_config
-
-    config = torch._dynamo.config
-    limit = "recompile_limit" if hasattr(config, "recompile_limit") else "cache_size_limit"
-    setattr(config, limit, max(getattr(config, limit), 64))
-
-    def compiled(fn):
-        fn = torch.compile(fn, dynamic=True)
-
-        @functools.wraps(fn)
-        def call(*args):
-            with fx_config.patch(use_duck_shape=False):
-                return fn(*args)
-
-        return call
-
-    return compiled(_compiled_critic_losses), compiled(_compiled_actor_losses), compiled(adam_update)
-
-
 def train_td3_batched(
     agents: Sequence[TD3Agent],
     replay: SharedReplay,
     steps: int,
     cfg: TD3Config,
     seeds: Sequence[int],
-    compile: bool = False,
 ) -> list[TrainStats]:
-    """One training phase for same-depth ``agents`` at once; same numbers as ``train_td3`` per member.
-
-    ``compile=True`` runs the losses and Adam compiled (see :func:`compiled_functions`).
-    """
+    """One training phase for same-depth ``agents`` at once; same numbers as ``train_td3`` per member."""
     m = len(agents)
     device = agents[0].device
     first = agents[0]
@@ -470,17 +390,10 @@ def train_td3_batched(
     critic_target = [p.detach().clone() for p in critic.params]
     actor_lr = torch.tensor([a.actor_lr for a in agents], device=device)
     critic_lr = torch.tensor([a.critic_lr for a in agents], device=device)
-    if compile:
-        compiled_critic, compiled_actor, update = compiled_functions()
-        tensors = ((actor.tensors(),), (critic.tensors(), critic.tensors(block=0)), actor.layer_norm)
-        critic_loss_fn = functools.partial(compiled_critic, *tensors)
-        actor_loss_fn = functools.partial(compiled_actor, *tensors)
-    else:
-        update = adam_update
-        critic_loss_fn = functools.partial(critic_losses, actor.forward, critic.forward)
-        actor_loss_fn = functools.partial(actor_losses, actor.forward, critic.forward)
-    actor_opt = BatchedAdam(actor.params, actor.permute(actor_lr), update=update)
-    critic_opt = BatchedAdam(critic.params, critic.permute(torch.cat([critic_lr, critic_lr])), update=update)
+    critic_loss_fn = functools.partial(critic_losses, actor.forward, critic.forward)
+    actor_loss_fn = functools.partial(actor_losses, actor.forward, critic.forward)
+    actor_opt = BatchedAdam(actor.params, actor.permute(actor_lr))
+    critic_opt = BatchedAdam(critic.params, critic.permute(torch.cat([critic_lr, critic_lr])))
     action_dim = scale.numel()
     noise_and_gamma = (cfg.policy_noise, cfg.noise_clip, cfg.gamma)
     critic_sum = torch.zeros(m, device=device)
@@ -549,7 +462,7 @@ def keep_freed_memory() -> bool:
 
 
 def find_cxx_compiler() -> str | None:
-    """The C++ compiler ``torch.compile``'s CPU backend would use (``$CXX``, g++, c++, clang++), or None."""
+    """The C++ compiler for the fused kernels (``$CXX``, g++, c++, clang++), or None."""
     for name in (os.environ.get("CXX"), "g++", "c++", "clang++"):
         if name and shutil.which(name):
             return shutil.which(name)
@@ -574,17 +487,13 @@ class BatchedTrainer:
 
     :param cfg: TD3 settings.
     :param fused: on the CPU, run the update with hand-written gradients and C kernels
-        (:mod:`autorl_gym.fused`; needs a C++ compiler, compiles in about a second); ``None``
-        (default): whenever a C++ compiler is found and ``compile`` is off, else the stacked
-        autograd update of this module.
-    :param compile: run the stacked losses and Adam through ``torch.compile``
-        (see :func:`compiled_functions`); on the CPU that needs a C++ compiler.
+        (:mod:`autorl_gym.fused`; needs a C++ compiler, builds in about a second); ``None``
+        (default): whenever a C++ compiler is found, else the stacked autograd update of this module.
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
         activation size) per chunk; ``None``: one stack per depth; ``"auto"`` (default):
-        ``EAGER_CHUNK_FLOATS`` for the autograd update, one stack per depth fused or compiled.
-        Measured at N=20, [128] mixed widths, interleaved, median of 5 rounds: eager 599
-        member-updates/s with the cap vs 520 without, compiled 1,334 vs 1,422
-        (``trainer_speed.py --chunks``, benchmarks/README.md).
+        ``EAGER_CHUNK_FLOATS`` for the autograd update (measured at N=20, [128] mixed widths,
+        interleaved, median of 5 rounds: 599 member-updates/s with the cap vs 520 without;
+        ``trainer_speed.py --chunks``, benchmarks/README.md), one stack per depth fused.
     :param max_width: on the CPU, members with a hidden layer wider than this train alone
         (compute-bound, so stacking does not pay there); ``None``: always stack.
     """
@@ -596,17 +505,9 @@ class BatchedTrainer:
         cfg: TD3Config,
         chunk_floats: int | None | str = "auto",
         max_width: int | None = 256,
-        compile: bool = False,
         fused: bool | None = None,
     ) -> None:
-        if compile and fused:
-            raise ValueError("invalid fused=True with compile=True: choose one of the two backends")
-        if compile and find_cxx_compiler() is None:
-            raise RuntimeError(
-                "trainer='compiled' needs a C++ compiler for torch.compile's CPU backend, and none was found "
-                "($CXX, g++, c++, clang++); install one (e.g. apt install g++) or use trainer='batched'"
-            )
-        if fused is None and not compile:
+        if fused is None:
             fused = _fused_kernels_available()
         elif fused:
             from autorl_gym.fused import load_kernels
@@ -614,13 +515,12 @@ class BatchedTrainer:
             load_kernels()  # one clear error now (no compiler, failed build) instead of mid-run
         self.fused = bool(fused)
         if chunk_floats == "auto":
-            chunk_floats = None if compile or self.fused else self.EAGER_CHUNK_FLOATS
+            chunk_floats = None if self.fused else self.EAGER_CHUNK_FLOATS
         if chunk_floats is not None and not (isinstance(chunk_floats, int) and chunk_floats > 0):
             raise ValueError(f"invalid chunk_floats={chunk_floats!r}: must be a positive int, None or 'auto'")
         self.cfg = cfg
         self.chunk_floats = chunk_floats
         self.max_width = max_width
-        self.compile = compile
         keep_freed_memory()
 
     def chunks(self, agents: Sequence[TD3Agent]) -> list[list[int]]:
@@ -664,7 +564,7 @@ class BatchedTrainer:
 
                 chunk_stats = train_td3_fused(chunk, replay, steps, self.cfg, chunk_seeds)
             else:
-                chunk_stats = train_td3_batched(chunk, replay, steps, self.cfg, chunk_seeds, compile=self.compile)
+                chunk_stats = train_td3_batched(chunk, replay, steps, self.cfg, chunk_seeds)
             for i, s in zip(members, chunk_stats):
                 stats[i] = s
         return stats  # type: ignore[return-value]

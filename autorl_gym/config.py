@@ -31,7 +31,7 @@ ACTIVATIONS: tuple[str, ...] = ("relu", "elu", "tanh")
 OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", "hyperparameter")
 """Mutation operator names; the index is the meta-env's action value."""
 REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
-TRAINERS: tuple[str, ...] = ("batched", "sequential", "fused", "compiled")
+TRAINERS: tuple[str, ...] = ("batched", "sequential", "fused")
 EVALUATORS: tuple[str, ...] = ("batched", "sequential")
 NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
 
@@ -59,7 +59,7 @@ class RunConfig:
     replay_capacity: int = 1_000_000
     """Capacity (transitions) of the shared replay memory."""
     trainer: str = "batched"
-    """Training backend: ``"batched"`` (all members in one stacked computation; on the CPU with the fused C kernels of ``"fused"`` when a C++ compiler is found), ``"fused"`` (hand-written gradients and C kernels, CPU only, needs a C++ compiler, builds in about a second), ``"compiled"`` (the same through ``torch.compile``: fastest for long runs, but each new combination of depth and activations first compiles, about 1-2 min on a 2-core CPU; needs a C++ compiler on CPU) or ``"sequential"`` (the reference, one member after another); same results up to float rounding."""
+    """Training backend: ``"batched"`` (all members in one stacked computation; on the CPU with the fused C kernels of ``"fused"`` when a C++ compiler is found), ``"fused"`` (hand-written gradients and C kernels, CPU only, needs a C++ compiler, builds in about a second) or ``"sequential"`` (the reference, one member after another); same results up to float rounding."""
     evaluator: str = "batched"
     """Evaluation backend: ``"batched"`` (members step their tasks in lockstep, one stacked actor pass per step) or ``"sequential"`` (member by member)."""
     reward: str = "improvement"

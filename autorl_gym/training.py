@@ -42,8 +42,8 @@ def make_trainer(name: str, cfg: TD3Config) -> Trainer:
     """The backend called ``name`` (see ``RunConfig.trainer``)."""
     if name == "sequential":
         return SequentialTrainer(cfg)
-    if name in ("batched", "compiled", "fused"):
+    if name in ("batched", "fused"):
         from autorl_gym.batched import BatchedTrainer
 
-        return BatchedTrainer(cfg, compile=name == "compiled", fused=True if name == "fused" else None)
+        return BatchedTrainer(cfg, fused=True if name == "fused" else None)
     raise ValueError(f"invalid trainer={name!r}: must be one of {TRAINERS}")

@@ -1,17 +1,17 @@
-"""Trainer and evaluator throughput: sequential reference vs the batched, fused and compiled backends.
+"""Trainer and evaluator throughput: the sequential reference vs the batched backends.
 
 Prints member-updates/s (one member-update = one TD3 gradient step of one
 member) for N = 5, 10, 20 members and several architectures, with torch
 threads 1 and 2, the median of ``--repeats`` runs, next to the machine's
-FP32 matmul GFLOP/s; then evaluation steps/s of 20 members, lockstep vs
+FP32 matmul GFLOP/s, for the sequential reference, the stacked autograd update
+(``BatchedTrainer(fused=False)``) and the fused C-kernel update (the CPU default
+of ``trainer="batched"``); then evaluation steps/s of 20 members, lockstep vs
 member by member. A plain CleanRL-style TD3 update is timed too, as the
-reference point for "a TD3 update on this machine". For ``trainer="compiled"``
-the first (compiling) call is timed apart and printed as "compile s"; it is
-not part of the rate.
+reference point for "a TD3 update on this machine".
 
-    python benchmarks/trainer_speed.py              # full table (~45 min on 2 cores, compiles included)
+    python benchmarks/trainer_speed.py              # full table (~15 min on 2 cores)
     python benchmarks/trainer_speed.py --quick      # N=20, [128] mixed widths, 1 thread
-    python benchmarks/trainer_speed.py --interleaved --threads 1 --no-compiled   # backends in turn, N=20
+    python benchmarks/trainer_speed.py --interleaved --threads 1 2 --repeats 7   # backends in turn, N=20
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def make_agents(hidden: list[list[int]], activations: list[str], seed: int = 0) 
 
 
 def first_call_s(trainer, agents, replay) -> float:
-    """Seconds of a 5-update warm-up phase (for the compiled backend: the compiles)."""
+    """Seconds of a 5-update warm-up phase (the first fused call also loads or builds the kernels)."""
     t0 = time.perf_counter()
     trainer.train([a.clone() for a in agents], replay, 5, list(range(len(agents))))
     return time.perf_counter() - t0
@@ -187,7 +187,7 @@ def compare_interleaved(trainers: dict, agents, replay, repeats: int, label: str
 
 
 def compare_backends(args) -> None:
-    """Sequential, autograd, fused (and compiled) in turn, per architecture in ``--archs``, N=20, ``--threads``."""
+    """Sequential, autograd and fused in turn, per architecture in ``--archs``, N=20, ``--threads``."""
     replay = make_replay(np.random.default_rng(0))
     cfg = TD3Config()
     for threads in args.threads:
@@ -199,27 +199,24 @@ def compare_backends(args) -> None:
                 "autograd": (BatchedTrainer(cfg, fused=False), args.batched_steps),
                 "fused": (BatchedTrainer(cfg, fused=True), args.batched_steps),
             }
-            if not args.no_compiled:
-                trainers["compiled"] = (BatchedTrainer(cfg, compile=True), args.batched_steps)
             compare_interleaved(trainers, agents, replay, args.repeats, label=f"[threads {threads}, N=20, {name}] ")
 
 
 def compare_chunk_cap(args) -> None:
     """N=20, [128] mixed widths, one thread: a chunk cap of 2^19 floats (two chunks) vs one stack per depth.
 
-    Sequential, eager and compiled, with and without the cap, run in turn in
-    each of ``--repeats`` rounds (interleaved, so a drift of the VM's speed
-    hits all alike); prints every round and the medians.
+    Sequential, autograd and fused, each with and without the cap, run in turn
+    in each of ``--repeats`` rounds; prints every round and the medians.
     """
     torch.set_num_threads(1)
     replay = make_replay(np.random.default_rng(0))
     cfg = TD3Config()
     agents = make_agents(*architectures(20)["[128] mixed widths"])
     trainers = {"sequential": (SequentialTrainer(cfg), args.seq_steps)}
-    for compile in (False, True):
+    for fused in (False, True):
         for cap in (2**19, None):
-            name = f"{'compiled' if compile else 'batched'}, chunk_floats={cap}"
-            trainers[name] = (BatchedTrainer(cfg, compile=compile, chunk_floats=cap, fused=False), args.batched_steps)
+            name = f"{'fused' if fused else 'autograd'}, chunk_floats={cap}"
+            trainers[name] = (BatchedTrainer(cfg, chunk_floats=cap, fused=fused), args.batched_steps)
     compare_interleaved(trainers, agents, replay, args.repeats)
 
 
@@ -232,11 +229,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--ns", type=int, nargs="+", default=[5, 10, 20])
     parser.add_argument("--archs", nargs="+", help="only these architectures (names as in the table)")
-    parser.add_argument("--no-compiled", action="store_true", help="skip the compiled backend")
     parser.add_argument("--interleaved", action="store_true",
                         help="only N=20: all backends in turn per round (for --archs, --threads); trustworthy ratios")
     parser.add_argument("--chunks", action="store_true",
-                        help="only compare chunk cap vs one stack per depth, eager and compiled (N=20, 1 thread)")
+                        help="only compare chunk cap vs one stack per depth, autograd and fused (N=20, 1 thread)")
     args = parser.parse_args()
     if args.chunks:
         compare_chunk_cap(args)
@@ -255,8 +251,8 @@ def main() -> None:
         gflops = matmul_gflops(args.repeats)
         plain = plain_td3_updates_per_s(128, 300, args.repeats)
         print(f"\n## torch threads = {threads}: FP32 matmul {gflops:.1f} GFLOP/s; plain CleanRL-style TD3 [128] update: {plain:.0f} updates/s\n")
-        print("| N | architecture | sequential | autograd | speed-up | fused | speed-up | compiled | speed-up | compile s |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("| N | architecture | sequential | autograd | speed-up | fused | speed-up |")
+        print("|---|---|---|---|---|---|---|")
         for n in ns:
             for name, (hidden, activations) in architectures(n).items():
                 if args.quick and name != "[128] mixed widths" or args.archs and name not in args.archs:
@@ -266,13 +262,6 @@ def main() -> None:
                 bat = member_updates_per_s(BatchedTrainer(cfg, fused=False), agents, replay, args.batched_steps, args.repeats)
                 fus = member_updates_per_s(BatchedTrainer(cfg, fused=True), agents, replay, args.batched_steps, args.repeats)
                 row = f"| {n} | {name} | {seq:,.0f} | {bat:,.0f} | {bat / seq:.1f}x | {fus:,.0f} | {fus / seq:.1f}x |"
-                if args.no_compiled:
-                    row += " - | - | - |"
-                else:
-                    compiled = BatchedTrainer(cfg, compile=True)
-                    compile_s = first_call_s(compiled, agents, replay)
-                    com = member_updates_per_s(compiled, agents, replay, args.batched_steps, args.repeats)
-                    row += f" {com:,.0f} | {com / seq:.1f}x | {compile_s:.0f} |"
                 print(row, flush=True)
         seq_eval, lock_eval = evaluation_steps_per_s(20, [128], args.repeats)
         print(f"\nevaluation, 20 members on Pendulum-v1 ([128]-[160] actors): member by member {seq_eval:,.0f} steps/s, "

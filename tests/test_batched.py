@@ -171,18 +171,21 @@ def test_make_trainer_names():
     cfg = TD3Config()
     assert isinstance(make_trainer("batched", cfg), BatchedTrainer)
     assert isinstance(make_trainer("sequential", cfg), SequentialTrainer)
-    compiled = make_trainer("compiled", cfg)
-    assert isinstance(compiled, BatchedTrainer) and compiled.compile
     if find_cxx_compiler() is not None:
         assert make_trainer("fused", cfg).fused
     with pytest.raises(ValueError, match="'fast'"):
         make_trainer("fast", cfg)
 
 
-def test_compiled_trainer_needs_a_cxx_compiler(monkeypatch):
+def test_fused_trainer_needs_a_cxx_compiler(monkeypatch, tmp_path):
+    monkeypatch.setenv("AUTORL_GYM_CACHE", str(tmp_path))  # no cached build to fall back on
+    monkeypatch.delenv("CXX", raising=False)
     monkeypatch.setattr(shutil, "which", lambda name: None)
+    from autorl_gym import fused
+
+    monkeypatch.setattr(fused, "load_kernels", fused.load_kernels.__wrapped__)
     with pytest.raises(RuntimeError, match="C\\+\\+ compiler"):
-        BatchedTrainer(TD3Config(), compile=True)
+        BatchedTrainer(TD3Config(), fused=True)
 
 
 def test_allocator_keeps_freed_memory_unless_told_not_to(monkeypatch):
@@ -190,41 +193,6 @@ def test_allocator_keeps_freed_memory_unless_told_not_to(monkeypatch):
         assert keep_freed_memory()
     monkeypatch.setenv("AUTORL_GYM_MALLOPT", "0")
     assert not keep_freed_memory()
-
-
-def compiled_population(widths, activations, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    lrs = [1e-3, 3e-3, 5e-4, 2e-3, 1e-3]
-    return [
-        TD3Agent(3, LOW, HIGH, [w], activation=a, actor_lr=lr, critic_lr=2 * lr, generator=g)
-        for w, a, lr in zip(widths, activations, lrs)
-    ]
-
-
-@pytest.mark.skipif(find_cxx_compiler() is None, reason="torch.compile on CPU needs a C++ compiler")
-@pytest.mark.timeout(900)
-def test_compiled_trainer_matches_sequential_and_does_not_recompile_for_new_sizes():
-    """The fast path against the reference: mixed widths, activations and learning rates (one depth: one compile)."""
-    replay = make_replay()
-    cfg = TD3Config(batch_size=32)
-    agents = compiled_population([24, 32, 16, 40], ["relu", "tanh", "relu", "tanh"])
-    seq = [a.clone() for a in agents]
-    com = [a.clone() for a in agents]
-    seeds = [11, 12, 13, 14]
-    seq_stats = SequentialTrainer(cfg).train(seq, replay, 12, seeds)
-    com_stats = BatchedTrainer(cfg, compile=True).train(com, replay, 12, seeds)
-    for s, c, original in zip(seq, com, agents):
-        assert max_weight_diff(s, original) > 1e-4
-        assert max_weight_diff(s, c) < 1e-5
-    for s, c in zip(seq_stats, com_stats):
-        assert s.critic_loss == pytest.approx(c.critic_loss, rel=1e-4)
-        assert s.actor_loss == pytest.approx(c.actor_loss, rel=1e-4, abs=1e-6)
-    # Other widths, another member count and other activation counts: the same graphs serve.
-    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
-    more = compiled_population([8, 20, 12, 36, 28], ["tanh", "relu", "relu", "tanh", "relu"], seed=1)
-    stats = BatchedTrainer(cfg, compile=True).train(more, replay, 4, [1, 2, 3, 4, 5])
-    assert not any(s.diverged for s in stats)
-    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs
 
 
 def test_chunks_group_by_depth_cap_size_and_keep_wide_members_alone():
@@ -247,8 +215,6 @@ def test_chunk_cap_default_depends_on_the_backend_and_bad_values_are_refused():
     assert BatchedTrainer(cfg, chunk_floats=None).chunk_floats is None
     if find_cxx_compiler() is not None:
         assert BatchedTrainer(cfg, fused=True).chunk_floats is None
-    if find_cxx_compiler() is not None:
-        assert BatchedTrainer(cfg, compile=True).chunk_floats is None
     for bad in (0, -5, 2.5, "big"):
         with pytest.raises(ValueError, match="chunk_floats"):
             BatchedTrainer(cfg, chunk_floats=bad)

@@ -338,12 +338,6 @@ def test_failed_kernel_build_raises_and_leaves_no_files(tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------ choosing the backend
-def test_fused_and_compile_together_are_refused():
-    """The two fast backends exclude each other."""
-    with pytest.raises(ValueError, match="fused"):
-        BatchedTrainer(TD3Config(), fused=True, compile=True)
-
-
 def test_default_backend_is_fused_and_falls_back_without_kernels(monkeypatch):
     """fused=None picks the kernels when they build, else the autograd update (with its chunk cap)."""
     cfg = TD3Config()
