@@ -495,16 +495,19 @@ class BatchedTrainer:
         interleaved, median of 5 rounds: 599 member-updates/s with the cap vs 520 without;
         ``trainer_speed.py --chunks``, benchmarks/README.md), one stack per depth fused.
     :param max_width: on the CPU, members with a hidden layer wider than this train alone
-        (compute-bound, so stacking does not pay there); ``None``: always stack.
+        (compute-bound, so stacking does not pay there); ``None``: always stack; ``"auto"``
+        (default): 256 for the autograd update, ``None`` fused (measured at N=20, [400,300], one
+        thread, interleaved: fused 1.65x sequential when stacked, 1.16x with wide members alone).
     """
 
     EAGER_CHUNK_FLOATS = 2**19
+    EAGER_MAX_WIDTH = 256
 
     def __init__(
         self,
         cfg: TD3Config,
         chunk_floats: int | None | str = "auto",
-        max_width: int | None = 256,
+        max_width: int | None | str = "auto",
         fused: bool | None = None,
     ) -> None:
         if fused is None:
@@ -518,6 +521,10 @@ class BatchedTrainer:
             chunk_floats = None if self.fused else self.EAGER_CHUNK_FLOATS
         if chunk_floats is not None and not (isinstance(chunk_floats, int) and chunk_floats > 0):
             raise ValueError(f"invalid chunk_floats={chunk_floats!r}: must be a positive int, None or 'auto'")
+        if max_width == "auto":
+            max_width = None if self.fused else self.EAGER_MAX_WIDTH
+        if max_width is not None and not (isinstance(max_width, int) and max_width > 0):
+            raise ValueError(f"invalid max_width={max_width!r}: must be a positive int, None or 'auto'")
         self.cfg = cfg
         self.chunk_floats = chunk_floats
         self.max_width = max_width

@@ -199,7 +199,8 @@ def test_chunks_group_by_depth_cap_size_and_keep_wide_members_alone():
     g = torch.Generator().manual_seed(5)
     hidden = [[64], [64], [64, 32], [300], [64], [32, 32]]
     agents = [TD3Agent(3, LOW, HIGH, h, generator=g) for h in hidden]
-    trainer = BatchedTrainer(TD3Config(batch_size=100), chunk_floats=2 * 100 * 64 * 2)  # two [64] members per chunk
+    # the autograd update: two [64] members per chunk, [300] (wider than 256) alone
+    trainer = BatchedTrainer(TD3Config(batch_size=100), chunk_floats=2 * 100 * 64 * 2, fused=False)
     chunks = trainer.chunks(agents)
     assert sorted(i for c in chunks for i in c) == list(range(6))
     assert [3] in chunks  # wider than max_width: alone
@@ -218,3 +219,8 @@ def test_chunk_cap_default_depends_on_the_backend_and_bad_values_are_refused():
     for bad in (0, -5, 2.5, "big"):
         with pytest.raises(ValueError, match="chunk_floats"):
             BatchedTrainer(cfg, chunk_floats=bad)
+        with pytest.raises(ValueError, match="max_width"):
+            BatchedTrainer(cfg, max_width=bad)
+    assert BatchedTrainer(cfg, fused=False).max_width == BatchedTrainer.EAGER_MAX_WIDTH
+    if find_cxx_compiler() is not None:  # fused, wide members stack too
+        assert BatchedTrainer(cfg, fused=True).max_width is None
