@@ -74,8 +74,8 @@ def _cpu_key() -> str:
 def load_kernels() -> ctypes.CDLL:
     """The compiled ``kernels.c`` (compiled on first use; cached by source, flags, compiler and CPU).
 
-    Raises RuntimeError, naming what is missing, when no C++ compiler is found or
-    the compile fails.
+    Raises RuntimeError, naming what is missing, when no C++ compiler is found,
+    the compile fails or the cache folder cannot be written.
     """
     from autorl_gym.batched import find_cxx_compiler
 
@@ -88,24 +88,35 @@ def load_kernels() -> ctypes.CDLL:
     source = SOURCE.read_bytes()
     key = hashlib.sha256(b"\0".join([source, " ".join(FLAGS).encode(), compiler.encode(), _cpu_key().encode()]))
     target = cache_dir() / f"kernels-{key.hexdigest()[:16]}.so"
-    if not target.exists():
-        target.parent.mkdir(parents=True, exist_ok=True)
-        # Compile to a temporary name, then rename: a concurrent or interrupted build never leaves a partial file.
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-        os.close(fd)
-        try:
-            result = subprocess.run([compiler, *FLAGS, "-x", "c++", str(SOURCE), "-o", tmp], capture_output=True, text=True)
-            if result.returncode != 0:
-                raise RuntimeError(f"compiling {SOURCE} with {compiler} failed:\n{result.stderr[-2000:]}")
-            os.replace(tmp, target)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-    lib = ctypes.CDLL(str(target))
+    try:
+        if not target.exists():
+            _build(compiler, target)
+        lib = ctypes.CDLL(str(target))
+    except OSError as error:  # an unwritable cache folder, a broken library file
+        raise RuntimeError(
+            f"building or loading the fused kernels at {target} failed ({error}); "
+            "set AUTORL_GYM_CACHE to a writable folder"
+        ) from error
     for name, argtypes in _SIGNATURES.items():
         getattr(lib, name).argtypes = argtypes
         getattr(lib, name).restype = None
     return lib
+
+
+def _build(compiler: str, target: Path) -> None:
+    """Compile ``kernels.c`` to ``target``: to a temporary name first, then renamed, so a concurrent
+    or interrupted build never leaves a partial file."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+    os.close(fd)
+    try:
+        result = subprocess.run([compiler, *FLAGS, "-x", "c++", str(SOURCE), "-o", tmp], capture_output=True, text=True)
+        if result.returncode != 0:
+            raise RuntimeError(f"compiling {SOURCE} with {compiler} failed:\n{result.stderr[-2000:]}")
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def _ptr(t: torch.Tensor | None) -> int | None:

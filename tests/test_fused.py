@@ -337,6 +337,15 @@ def test_failed_kernel_build_raises_and_leaves_no_files(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_unusable_cache_folder_gives_one_clear_error(tmp_path, monkeypatch):
+    """A cache path that cannot be a folder (a file is there): RuntimeError naming AUTORL_GYM_CACHE, not an OSError."""
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    monkeypatch.setenv("AUTORL_GYM_CACHE", str(blocker / "cache"))
+    with pytest.raises(RuntimeError, match="AUTORL_GYM_CACHE"):
+        load_kernels.__wrapped__()
+
+
 # ------------------------------------------------------------------ choosing the backend
 def test_default_backend_is_fused_and_falls_back_without_kernels(monkeypatch):
     """fused=None picks the kernels when they build, else the autograd update (with its chunk cap)."""
