@@ -37,7 +37,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, batch_to_torch, phase_draws, train_td3
+from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, batch_to_torch, phase_draws, phase_stats, train_td3
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_FNS, ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
@@ -287,14 +287,9 @@ def adam_update(
 
 
 class BatchedAdam:
-    """Adam (as ``torch.optim.Adam``, default betas/eps) over stacked tensors with a learning rate per member.
+    """Adam (as ``torch.optim.Adam``, default betas/eps) over stacked tensors with a learning rate per member."""
 
-    :param update: the update function, :func:`adam_update` by default.
-    """
-
-    def __init__(
-        self, params: Sequence[torch.Tensor], lr: torch.Tensor, betas=(0.9, 0.999), eps: float = 1e-8, update=None
-    ) -> None:
+    def __init__(self, params: Sequence[torch.Tensor], lr: torch.Tensor, betas=(0.9, 0.999), eps: float = 1e-8) -> None:
         self.params = list(params)
         self.lr = lr
         self.beta1, self.beta2 = betas
@@ -302,7 +297,6 @@ class BatchedAdam:
         self.step_count = 0
         self.exp_avg = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
-        self.update = adam_update if update is None else update
 
     @torch.no_grad()
     def step(self, grads: Sequence[torch.Tensor]) -> None:
@@ -312,7 +306,7 @@ class BatchedAdam:
         bias_correction2_sqrt = torch.tensor(math.sqrt(1 - self.beta2**self.step_count), device=self.lr.device)
         step_size = self.lr / bias_correction1
         step_sizes = [step_size.reshape(-1, *([1] * (p.dim() - 1))) for p in self.params]
-        self.update(
+        adam_update(
             self.params, list(grads), self.exp_avg, self.exp_avg_sq, step_sizes, bias_correction2_sqrt,
             self.beta1, self.beta2, self.eps,
         )
@@ -421,20 +415,7 @@ def train_td3_batched(
 
     actor.write_back([a.actor for a in agents])
     critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
-    critic_mean = (critic_sum / max(steps, 1)).cpu().numpy()
-    actor_mean = (actor_sum / max(actor_updates, 1)).cpu().numpy()
-    stats = []
-    for i, agent in enumerate(agents):
-        finite = bool(np.isfinite(critic_mean[i]) and np.isfinite(actor_mean[i]))
-        stats.append(
-            TrainStats(
-                steps=steps,
-                critic_loss=float(critic_mean[i]),
-                actor_loss=float(actor_mean[i]),
-                diverged=not (finite and agent.parameters_finite()),
-            )
-        )
-    return stats
+    return phase_stats(agents, steps, critic_sum, actor_sum, actor_updates)
 
 
 def keep_freed_memory() -> bool:

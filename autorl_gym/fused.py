@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, batch_to_torch, phase_draws
+from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, batch_to_torch, phase_draws, phase_stats
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
@@ -389,17 +389,4 @@ def train_td3_fused(
 
     actor.write_back([a.actor for a in agents])
     critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
-    critic_mean = (critic_sum / max(steps, 1)).numpy()
-    actor_mean = (actor_sum / max(actor_updates, 1)).numpy()
-    stats = []
-    for i, agent in enumerate(agents):
-        finite = bool(np.isfinite(critic_mean[i]) and np.isfinite(actor_mean[i]))
-        stats.append(
-            TrainStats(
-                steps=steps,
-                critic_loss=float(critic_mean[i]),
-                actor_loss=float(actor_mean[i]),
-                diverged=not (finite and agent.parameters_finite()),
-            )
-        )
-    return stats
+    return phase_stats(agents, steps, critic_sum, actor_sum, actor_updates)

@@ -147,6 +147,26 @@ class TrainStats:
     diverged: bool
 
 
+def phase_stats(
+    agents, steps: int, critic_sum: torch.Tensor, actor_sum: torch.Tensor, actor_updates: int
+) -> list[TrainStats]:
+    """Per-member :class:`TrainStats` of a stacked phase from its per-member loss sums ``(M,)``."""
+    critic_mean = (critic_sum / max(steps, 1)).cpu().numpy()
+    actor_mean = (actor_sum / max(actor_updates, 1)).cpu().numpy()
+    stats = []
+    for i, agent in enumerate(agents):
+        finite = bool(np.isfinite(critic_mean[i]) and np.isfinite(actor_mean[i]))
+        stats.append(
+            TrainStats(
+                steps=steps,
+                critic_loss=float(critic_mean[i]),
+                actor_loss=float(actor_mean[i]),
+                diverged=not (finite and agent.parameters_finite()),
+            )
+        )
+    return stats
+
+
 def critic_input(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     return torch.cat([obs, action], dim=-1)
 
