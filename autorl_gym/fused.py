@@ -1,24 +1,26 @@
 """Fused population training: the batched TD3 update with hand-written gradients and C kernels.
 
-:mod:`autorl_gym.batched` stacks the members and lets autograd (or
-``torch.compile``) differentiate the stacked losses. That is exact, but on a
-CPU most of a step then goes to the many passes over the activations (the
-masked LayerNorm alone is a dozen tensor ops forward and backward) and to
-per-op overhead. Here the same update is written out by hand:
+:mod:`autorl_gym.batched` stacks the members and lets autograd differentiate the
+stacked losses. That is exact, but on a CPU most of a step then goes to the many
+passes over the activations (the masked LayerNorm alone is a dozen tensor ops
+forward and backward) and to per-op overhead. Here the same update is written
+out by hand:
 
-- each hidden layer is one ``baddbmm`` (bias + matmul for every member) and one
-  C kernel that does the masked LayerNorm, gain, shift and each member's own
-  activation in a single pass per row (``kernels.c``), with its backward also
-  one pass per row;
+- each hidden layer is one ``bmm`` (every member's matmul) and one call of a C
+  kernel (``kernels.c``) that adds the bias, takes the LayerNorm statistics over
+  each member's real units, applies gain, shift and the member's own activation,
+  and for the last hidden layer also the small output layer, tile by tile of
+  rows in L1; its backward is one call per layer as well;
 - the weight gradients are ``bmm`` s written straight into one flat gradient
   buffer per stack, and Adam is one C loop over that buffer with a learning
   rate per element (so per member);
 - no autograd graph is built.
 
 The numbers are those of the reference :func:`~autorl_gym.algorithms.td3.train_td3`
-up to float rounding (tested within 1e-5, like the batched backend). The kernels are
+up to float rounding (tested within 1e-5, like the autograd update). The kernels are
 compiled once per machine with the system's C++ compiler into a cache folder
 (``$AUTORL_GYM_CACHE``, else ``~/.cache/autorl_gym``); this takes about a second.
+Their loops run on torch's OpenMP threads (``torch.set_num_threads``).
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ _SIGNATURES = {
 
 
 def cache_dir() -> Path:
+    """Where built kernels are kept: ``$AUTORL_GYM_CACHE``, else ``~/.cache/autorl_gym``."""
     return Path(os.environ.get("AUTORL_GYM_CACHE", Path.home() / ".cache" / "autorl_gym"))
 
 
@@ -129,8 +132,8 @@ class FlatStack:
     Per hidden layer ``W^T (M, in, out), b (M, out)`` (+ ``gain, shift (M, out)`` with
     LayerNorm), then the output layer's ``W (M, out, in), b``. Hidden weights are kept
     transposed because the ``bmm`` s of the forward and of the weight gradient are
-    faster that way (benchmarks/README.md); :meth:`block` hides the layout. Members stay in the caller's
-    order; each has its own width (``counts``) and activation (``acts``). A padded
+    faster that way (benchmarks/README.md); :meth:`block` hides the layout. Members
+    stay in the caller's order; each has its own width (``counts``) and activation (``acts``). A padded
     unit's weights, bias, gain and shift are zero, its output is written as zero,
     and its gradients are exactly zero, so Adam leaves it at zero.
     """

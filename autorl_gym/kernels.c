@@ -4,14 +4,16 @@
 // arrays are (M, B, W) row-major, member m has counts[m] real units and the
 // hidden activation acts[m] (0 relu, 1 elu, 2 tanh, as networks.ACTIVATION_IDS).
 // Each row (one member, one sample) is handled in L1: LayerNorm statistics over
-// the real units, gain and shift, activation; padded units are written as exact zeros. The backward recomputes the normalised
-// value from the pre-activation h and the saved per-row mean and 1/std, and
-// takes the activation's derivative from its output y.
+// the real units, gain and shift, activation; padded units are written as exact
+// zeros. The backward recomputes the normalised value from the pre-activation h
+// and the saved per-row mean and 1/std, and takes the activation's derivative
+// from its output y.
 //
 // Plain IEEE float arithmetic (no -ffast-math); `omp simd` only lets the
 // compiler vectorise the loops and their sums. Members (and Adam's elements) are
-// split over OpenMP threads, as many as torch uses (torch.set_num_threads). exp is a vectorisable
-// polynomial (relative error < 2e-7 over the range that matters).
+// split over OpenMP threads, as many as torch uses (torch.set_num_threads). exp is
+// a vectorisable polynomial: elu and tanh come out within 1.4e-7 of float64
+// (tests/test_fused.py).
 
 #include <math.h>
 #include <stdint.h>

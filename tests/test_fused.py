@@ -15,7 +15,7 @@ from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.batched import BatchedTrainer, find_cxx_compiler
 from autorl_gym.config import TD3Config
 from autorl_gym.fused import FlatAdam, FlatStack, load_kernels, train_td3_fused
-from autorl_gym.networks import EvolvableMLP
+from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
 from autorl_gym.training import SequentialTrainer
 
@@ -344,6 +344,24 @@ def test_unusable_cache_folder_gives_one_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("AUTORL_GYM_CACHE", str(blocker / "cache"))
     with pytest.raises(RuntimeError, match="AUTORL_GYM_CACHE"):
         load_kernels.__wrapped__()
+
+
+@pytest.mark.parametrize("activation, low, high", [("elu", -80.0, 5.0), ("tanh", -12.0, 12.0)])
+def test_kernel_activations_match_float64(activation, low, high):
+    """The kernel's elu and tanh (own exp polynomial) stay within 2e-7 of float64 over their whole range."""
+    lib = load_kernels()
+    u = torch.linspace(low, high, 40_001).reshape(1, 1, -1).contiguous()
+    width = u.shape[-1]
+    zeros = torch.zeros(1, width)
+    counts = torch.tensor([width], dtype=torch.int32)
+    acts = torch.tensor([ACTIVATION_IDS[activation]], dtype=torch.int32)
+    y = torch.empty_like(u)
+    lib.ln_act_forward(
+        u.data_ptr(), zeros.data_ptr(), zeros.data_ptr(), zeros.data_ptr(), counts.data_ptr(), acts.data_ptr(),
+        1, 1, width, 0, 1e-5, y.data_ptr(), None, None, None, None, 1, None,
+    )
+    reference = torch.nn.functional.elu(u.double()) if activation == "elu" else torch.tanh(u.double())
+    assert (y.double() - reference).abs().max().item() < 2e-7
 
 
 # ------------------------------------------------------------------ choosing the backend
