@@ -187,6 +187,135 @@ static inline void tile_backward(const float* dy, const float* y, const float* h
     }
 }
 
+// 16-float vectors (GCC/clang vector extensions: one AVX-512 register, two AVX2 ones, ...).
+typedef float v16 __attribute__((vector_size(64)));
+typedef float v8 __attribute__((vector_size(32)));
+typedef float v4 __attribute__((vector_size(16)));
+
+static inline v16 load16(const float* p) {
+    v16 v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+
+static inline float hsum16(v16 v) {
+    const v8 a = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7) +
+                 __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
+    const v4 c = __builtin_shufflevector(a, a, 0, 1, 2, 3) + __builtin_shufflevector(a, a, 4, 5, 6, 7);
+    return (c[0] + c[2]) + (c[1] + c[3]);
+}
+
+// The output layer on one row: out[k] = b[k] + sum_j<n y[j] w[k][j] (w rows W apart), all K
+// sums in one pass over y with K vector accumulators (K a template argument, up to 8).
+template <int K>
+static inline void head_dots(const float* y, const float* w, const float* b, int64_t n, int64_t W, float* out) {
+    v16 acc[K];
+    for (int k = 0; k < K; ++k) acc[k] = (v16){};
+    int64_t j = 0;
+    for (; j + 16 <= n; j += 16) {
+        const v16 yv = load16(y + j);
+        for (int k = 0; k < K; ++k) acc[k] += yv * load16(w + k * W + j);
+    }
+    for (int k = 0; k < K; ++k) {
+        float sum = hsum16(acc[k]);
+        for (int64_t i = j; i < n; ++i) sum += y[i] * w[k * W + i];
+        out[k] = sum + b[k];
+    }
+}
+
+static inline void head_forward(const float* y, const float* w, const float* b, int64_t n, int64_t W, int64_t K,
+                                float* out) {
+    switch (K) {
+        case 1: head_dots<1>(y, w, b, n, W, out); return;
+        case 2: head_dots<2>(y, w, b, n, W, out); return;
+        case 3: head_dots<3>(y, w, b, n, W, out); return;
+        case 4: head_dots<4>(y, w, b, n, W, out); return;
+        case 5: head_dots<5>(y, w, b, n, W, out); return;
+        case 6: head_dots<6>(y, w, b, n, W, out); return;
+        case 7: head_dots<7>(y, w, b, n, W, out); return;
+        case 8: head_dots<8>(y, w, b, n, W, out); return;
+    }
+    for (int64_t k = 0; k < K; ++k) {
+        float acc = 0.0f;
+#pragma omp simd reduction(+ : acc)
+        for (int64_t j = 0; j < n; ++j) acc += y[j] * w[k * W + j];
+        out[k] = acc + b[k];
+    }
+}
+
+// The gradient at the last hidden layer's output from the output layer's: dy[j] = sum_k d[k] w[k][j].
+template <int K>
+static inline void head_grad(const float* d, const float* w, int64_t n, int64_t W, float* dy) {
+    int64_t j = 0;
+    for (; j + 16 <= n; j += 16) {
+        v16 acc = d[0] * load16(w + j);
+        for (int k = 1; k < K; ++k) acc += d[k] * load16(w + k * W + j);
+        memcpy(dy + j, &acc, sizeof acc);
+    }
+    for (; j < n; ++j) {
+        float acc = 0.0f;
+        for (int k = 0; k < K; ++k) acc += d[k] * w[k * W + j];
+        dy[j] = acc;
+    }
+}
+
+static inline void head_backward(const float* d, const float* w, int64_t n, int64_t W, int64_t K, float* dy) {
+    switch (K) {
+        case 1: head_grad<1>(d, w, n, W, dy); return;
+        case 2: head_grad<2>(d, w, n, W, dy); return;
+        case 3: head_grad<3>(d, w, n, W, dy); return;
+        case 4: head_grad<4>(d, w, n, W, dy); return;
+        case 5: head_grad<5>(d, w, n, W, dy); return;
+        case 6: head_grad<6>(d, w, n, W, dy); return;
+        case 7: head_grad<7>(d, w, n, W, dy); return;
+        case 8: head_grad<8>(d, w, n, W, dy); return;
+    }
+#pragma omp simd
+    for (int64_t j = 0; j < n; ++j) dy[j] = d[0] * w[j];
+    for (int64_t k = 1; k < K; ++k) {
+#pragma omp simd
+        for (int64_t j = 0; j < n; ++j) dy[j] += d[k] * w[k * W + j];
+    }
+}
+
+// The output layer's weight gradient over one tile: g[k][j] += sum_t d[t][k] y[t][j] for j < n
+// (d: rows x K, y rows W apart), each g element read and written once per tile.
+template <int K>
+static inline void head_weight_grad_tile(const float* d, const float* y, int64_t rows, int64_t n, int64_t W, float* g) {
+    int64_t j = 0;
+    for (; j + 16 <= n; j += 16) {
+        v16 yv[TILE];
+        for (int64_t t = 0; t < rows; ++t) yv[t] = load16(y + t * W + j);
+        for (int k = 0; k < K; ++k) {
+            v16 acc = load16(g + k * W + j);
+            for (int64_t t = 0; t < rows; ++t) acc += d[t * K + k] * yv[t];
+            memcpy(g + k * W + j, &acc, sizeof acc);
+        }
+    }
+    for (; j < n; ++j)
+        for (int k = 0; k < K; ++k)
+            for (int64_t t = 0; t < rows; ++t) g[k * W + j] += d[t * K + k] * y[t * W + j];
+}
+
+static inline void head_weight_grad(const float* d, const float* y, int64_t rows, int64_t n, int64_t W, int64_t K,
+                                    float* g) {
+    switch (K) {
+        case 1: head_weight_grad_tile<1>(d, y, rows, n, W, g); return;
+        case 2: head_weight_grad_tile<2>(d, y, rows, n, W, g); return;
+        case 3: head_weight_grad_tile<3>(d, y, rows, n, W, g); return;
+        case 4: head_weight_grad_tile<4>(d, y, rows, n, W, g); return;
+        case 5: head_weight_grad_tile<5>(d, y, rows, n, W, g); return;
+        case 6: head_weight_grad_tile<6>(d, y, rows, n, W, g); return;
+        case 7: head_weight_grad_tile<7>(d, y, rows, n, W, g); return;
+        case 8: head_weight_grad_tile<8>(d, y, rows, n, W, g); return;
+    }
+    for (int64_t t = 0; t < rows; ++t)
+        for (int64_t k = 0; k < K; ++k) {
+#pragma omp simd
+            for (int64_t j = 0; j < n; ++j) g[k * W + j] += d[t * K + k] * y[t * W + j];
+        }
+}
+
 extern "C" {
 
 // Per row: y = act(LayerNorm(h + bias) * gain + shift) (or act(h + bias) without LayerNorm).
@@ -217,16 +346,8 @@ void ln_act_forward(const float* h, const float* bias, const float* gain, const 
                 default: tile_forward<TANH>(x, bm, g, s, rows, n, W, layer_norm, eps, out, mo, ro); break;
             }
             if (!head_w) continue;
-            for (int64_t t = 0; t < rows; ++t) {
-                for (int64_t k = 0; k < K; ++k) {
-                    const float* w = head_w + (m * K + k) * W;
-                    const float* o = out + t * W;
-                    float acc = 0.0f;
-#pragma omp simd reduction(+ : acc)
-                    for (int64_t j = 0; j < n; ++j) acc += o[j] * w[j];
-                    head_out[(row + t) * K + k] = acc + head_b[m * K + k];
-                }
-            }
+            for (int64_t t = 0; t < rows; ++t)
+                head_forward(out + t * W, head_w + m * K * W, head_b + m * K, n, W, K, head_out + (row + t) * K);
         }
     }
     free(tile);
@@ -284,22 +405,11 @@ void ln_act_backward(const float* dy, const float* y, const float* h, const floa
                 const float* w = head_w + m * K * W;
                 for (int64_t t = 0; t < rows; ++t) {
                     const float* dk = d_head + (row + t) * K;
-                    const float* o = out + t * W;
-                    float* sc = scratch + t * W;
-#pragma omp simd
-                    for (int64_t j = 0; j < n; ++j) sc[j] = dk[0] * w[j];
-                    for (int64_t k = 1; k < K; ++k) {
-#pragma omp simd
-                        for (int64_t j = 0; j < n; ++j) sc[j] += dk[k] * w[k * W + j];
-                    }
-                    if (ghw) {
-                        for (int64_t k = 0; k < K; ++k) {
-#pragma omp simd
-                            for (int64_t j = 0; j < n; ++j) ghw[k * W + j] += dk[k] * o[j];
-                            ghb[k] += dk[k];
-                        }
-                    }
+                    head_backward(dk, w, n, W, K, scratch + t * W);
+                    if (ghw)
+                        for (int64_t k = 0; k < K; ++k) ghb[k] += dk[k];
                 }
+                if (ghw) head_weight_grad(d_head + row * K, out, rows, n, W, K, ghw);
                 d = scratch;
             }
             switch (acts[m]) {
