@@ -27,6 +27,40 @@
 #define ELU 1
 #define TANH 2
 
+// 16-float vectors (GCC/clang vector extensions: one AVX-512 register, two AVX2 ones, ...).
+typedef float v16 __attribute__((vector_size(64)));
+typedef float v8 __attribute__((vector_size(32)));
+typedef float v4 __attribute__((vector_size(16)));
+
+static inline v16 load16(const float* p) {
+    v16 v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+
+static inline float hsum16(v16 v) {
+    const v8 a = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7) +
+                 __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
+    const v4 c = __builtin_shufflevector(a, a, 0, 1, 2, 3) + __builtin_shufflevector(a, a, 4, 5, 6, 7);
+    return (c[0] + c[2]) + (c[1] + c[3]);
+}
+
+// sum_{j<n} f(j) in 16 lanes, summed by a tree at the end. (An `omp simd reduction` leaves
+// the final 16-lane sum to the compiler, which without -ffast-math adds the lanes one after
+// another: 16 dependent adds per row, the kernels' largest fixed cost per row.)
+template <class F>
+static inline float lane_sum(int64_t n, F f) {
+    float acc[16] = {0.0f};
+    int64_t j = 0;
+    for (; j + 16 <= n; j += 16) {
+#pragma omp simd
+        for (int l = 0; l < 16; ++l) acc[l] += f(j + l);
+    }
+    float tail = 0.0f;
+    for (; j < n; ++j) tail += f(j);
+    return hsum16(load16(acc)) + tail;
+}
+
 static inline float exp_poly(float x) {
     // exp(x) = 2^n * exp(r), n = round(x / ln 2), |r| <= ln2 / 2, degree-6 Taylor polynomial.
     x = x < -87.0f ? -87.0f : (x > 88.0f ? 88.0f : x);
@@ -97,20 +131,15 @@ static inline void tile_forward(const float* h, const float* bias, const float* 
         float mu[TILE], r[TILE];
         for (int64_t t = 0; t < rows; ++t) {
             const float* x = h + t * W;
-            float sum = 0.0f;
-#pragma omp simd reduction(+ : sum)
-            for (int64_t j = 0; j < n; ++j) sum += x[j] + bias[j];
-            mu[t] = sum / (float)n;
+            mu[t] = lane_sum(n, [&](int64_t j) { return x[j] + bias[j]; }) / (float)n;
         }
         for (int64_t t = 0; t < rows; ++t) {
             const float* x = h + t * W;
             const float m = mu[t];
-            float sq = 0.0f;
-#pragma omp simd reduction(+ : sq)
-            for (int64_t j = 0; j < n; ++j) {
+            const float sq = lane_sum(n, [&](int64_t j) {
                 const float c = x[j] + bias[j] - m;
-                sq += c * c;
-            }
+                return c * c;
+            });
             r[t] = 1.0f / sqrtf(sq / (float)n + eps);
         }
         if (mean_out) {
@@ -136,30 +165,37 @@ static inline void tile_backward(const float* dy, const float* y, const float* h
         for (int64_t t = 0; t < rows; ++t) {
             const float *d = dy + t * W, *out = y + t * W, *x = h + t * W, m = mean[t], r = rstd[t];
             float* dx = dh + t * W;
-            float sum_dz = 0.0f, sum_dz_z = 0.0f;
-            if (dg) {
-#pragma omp simd reduction(+ : sum_dz, sum_dz_z)
-                for (int64_t j = 0; j < n; ++j) {
-                    const float du = d[j] * derivative<ACT>(out[j]);
-                    const float z = (x[j] + bias[j] - m) * r;
-                    const float dz = du * g[j];
+            // dz = du * gain (kept in dx for the second pass) and the row's sums of dz and dz * z,
+            // in 16 lanes summed by a tree (see lane_sum); with dg also the gain and shift gradients.
+            float lanes_dz[16] = {0.0f}, lanes_dz_z[16] = {0.0f};
+            auto step = [&](int64_t j, float& acc_dz, float& acc_dz_z) {
+                const float du = d[j] * derivative<ACT>(out[j]);
+                const float z = (x[j] + bias[j] - m) * r;
+                const float dz = du * g[j];
+                if (dg) {
                     dg[j] += du * z;
                     ds[j] += du;
-                    dx[j] = dz;
-                    sum_dz += dz;
-                    sum_dz_z += dz * z;
                 }
-            } else {
-#pragma omp simd reduction(+ : sum_dz, sum_dz_z)
-                for (int64_t j = 0; j < n; ++j) {
-                    const float du = d[j] * derivative<ACT>(out[j]);
-                    const float z = (x[j] + bias[j] - m) * r;
-                    const float dz = du * g[j];
-                    dx[j] = dz;
-                    sum_dz += dz;
-                    sum_dz_z += dz * z;
+                dx[j] = dz;
+                acc_dz += dz;
+                acc_dz_z += dz * z;
+            };
+            int64_t j = 0;
+            if (dg) {
+                for (; j + 16 <= n; j += 16) {
+#pragma omp simd
+                    for (int l = 0; l < 16; ++l) step(j + l, lanes_dz[l], lanes_dz_z[l]);
+                }
+            } else {  // the same loop, compiled without the dg branch
+                for (; j + 16 <= n; j += 16) {
+#pragma omp simd
+                    for (int l = 0; l < 16; ++l) step(j + l, lanes_dz[l], lanes_dz_z[l]);
                 }
             }
+            float sum_dz = 0.0f, sum_dz_z = 0.0f;
+            for (; j < n; ++j) step(j, sum_dz, sum_dz_z);
+            sum_dz += hsum16(load16(lanes_dz));
+            sum_dz_z += hsum16(load16(lanes_dz_z));
             mean_dz[t] = sum_dz / (float)n;
             mean_dz_z[t] = sum_dz_z / (float)n;
         }
@@ -185,24 +221,6 @@ static inline void tile_backward(const float* dy, const float* y, const float* h
         }
         if (n < W) memset(dx + n, 0, sizeof(float) * (W - n));
     }
-}
-
-// 16-float vectors (GCC/clang vector extensions: one AVX-512 register, two AVX2 ones, ...).
-typedef float v16 __attribute__((vector_size(64)));
-typedef float v8 __attribute__((vector_size(32)));
-typedef float v4 __attribute__((vector_size(16)));
-
-static inline v16 load16(const float* p) {
-    v16 v;
-    memcpy(&v, p, sizeof v);
-    return v;
-}
-
-static inline float hsum16(v16 v) {
-    const v8 a = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7) +
-                 __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
-    const v4 c = __builtin_shufflevector(a, a, 0, 1, 2, 3) + __builtin_shufflevector(a, a, 4, 5, 6, 7);
-    return (c[0] + c[2]) + (c[1] + c[3]);
 }
 
 // The output layer on one row: out[k] = b[k] + sum_j<n y[j] w[k][j] (w rows W apart), all K
