@@ -45,20 +45,36 @@ static inline float hsum16(v16 v) {
     return (c[0] + c[2]) + (c[1] + c[3]);
 }
 
-// sum_{j<n} f(j) in 16 lanes, summed by a tree at the end. (An `omp simd reduction` leaves
-// the final 16-lane sum to the compiler, which without -ffast-math adds the lanes one after
-// another: 16 dependent adds per row, the kernels' largest fixed cost per row.)
-template <class F>
-static inline float lane_sum(int64_t n, F f) {
-    float acc[16] = {0.0f};
+static inline void store16(float* p, v16 v) { memcpy(p, &v, sizeof v); }
+
+// Row sums are kept in vector registers and summed by a tree at the end: an `omp simd
+// reduction` leaves the final 16-lane sum to the compiler, which without -ffast-math adds the
+// lanes one after another (16 dependent adds per row, the kernels' largest cost per row).
+
+// sum_{j<n} (a[j] + b[j])
+static inline float sum_plus(const float* a, const float* b, int64_t n) {
+    v16 acc = {};
+    int64_t j = 0;
+    for (; j + 16 <= n; j += 16) acc += load16(a + j) + load16(b + j);
+    float sum = hsum16(acc);
+    for (; j < n; ++j) sum += a[j] + b[j];
+    return sum;
+}
+
+// sum_{j<n} (a[j] + b[j] - m)^2
+static inline float sum_sq_centered(const float* a, const float* b, float m, int64_t n) {
+    v16 acc = {};
     int64_t j = 0;
     for (; j + 16 <= n; j += 16) {
-#pragma omp simd
-        for (int l = 0; l < 16; ++l) acc[l] += f(j + l);
+        const v16 c = load16(a + j) + load16(b + j) - m;
+        acc += c * c;
     }
-    float tail = 0.0f;
-    for (; j < n; ++j) tail += f(j);
-    return hsum16(load16(acc)) + tail;
+    float sum = hsum16(acc);
+    for (; j < n; ++j) {
+        const float c = a[j] + b[j] - m;
+        sum += c * c;
+    }
+    return sum;
 }
 
 static inline float exp_poly(float x) {
@@ -96,6 +112,51 @@ static inline float derivative(float y) {  // d act / d u, from the output y = a
     return 1.0f - y * y;
 }
 
+template <int ACT>
+static inline v16 derivative_v(v16 y) {  // derivative<ACT> on 16 lanes
+    const v16 one = (v16){} + 1.0f, zero = {};
+    if (ACT == RELU) return y > zero ? one : zero;
+    if (ACT == ELU) return y > zero ? one : y + one;
+    return one - y * y;
+}
+
+// Pass 1 of a LayerNorm row's backward: dz = dy * act'(y) * gain (into dx), the sums of dz
+// and dz * z (z the normalised input), and with GRADS the gain and shift gradients.
+template <int ACT, bool GRADS>
+static inline void row_backward_sums(const float* d, const float* out, const float* x, const float* bias,
+                                     const float* g, float m, float r, int64_t n, float* dx, float* dg, float* ds,
+                                     float* sum_dz, float* sum_dz_z) {
+    v16 s1 = {}, s2 = {};
+    int64_t j = 0;
+    for (; j + 16 <= n; j += 16) {
+        const v16 du = load16(d + j) * derivative_v<ACT>(load16(out + j));
+        const v16 z = (load16(x + j) + load16(bias + j) - m) * r;
+        const v16 dz = du * load16(g + j);
+        if (GRADS) {
+            store16(dg + j, load16(dg + j) + du * z);
+            store16(ds + j, load16(ds + j) + du);
+        }
+        store16(dx + j, dz);
+        s1 += dz;
+        s2 += dz * z;
+    }
+    float a = hsum16(s1), c = hsum16(s2);
+    for (; j < n; ++j) {
+        const float du = d[j] * derivative<ACT>(out[j]);
+        const float z = (x[j] + bias[j] - m) * r;
+        const float dz = du * g[j];
+        if (GRADS) {
+            dg[j] += du * z;
+            ds[j] += du;
+        }
+        dx[j] = dz;
+        a += dz;
+        c += dz * z;
+    }
+    *sum_dz = a;
+    *sum_dz_z = c;
+}
+
 // Rows are processed in tiles of TILE rows of one member: each pass runs over the tile's
 // rows before the next pass starts, so the rows' reductions are independent work the CPU
 // overlaps (one row at a time, every step waits on the previous reduction), and a tile
@@ -131,15 +192,12 @@ static inline void tile_forward(const float* h, const float* bias, const float* 
         float mu[TILE], r[TILE];
         for (int64_t t = 0; t < rows; ++t) {
             const float* x = h + t * W;
-            mu[t] = lane_sum(n, [&](int64_t j) { return x[j] + bias[j]; }) / (float)n;
+            mu[t] = sum_plus(x, bias, n) / (float)n;
         }
         for (int64_t t = 0; t < rows; ++t) {
             const float* x = h + t * W;
             const float m = mu[t];
-            const float sq = lane_sum(n, [&](int64_t j) {
-                const float c = x[j] + bias[j] - m;
-                return c * c;
-            });
+            const float sq = sum_sq_centered(x, bias, m, n);
             r[t] = 1.0f / sqrtf(sq / (float)n + eps);
         }
         if (mean_out) {
@@ -165,37 +223,11 @@ static inline void tile_backward(const float* dy, const float* y, const float* h
         for (int64_t t = 0; t < rows; ++t) {
             const float *d = dy + t * W, *out = y + t * W, *x = h + t * W, m = mean[t], r = rstd[t];
             float* dx = dh + t * W;
-            // dz = du * gain (kept in dx for the second pass) and the row's sums of dz and dz * z,
-            // in 16 lanes summed by a tree (see lane_sum); with dg also the gain and shift gradients.
-            float lanes_dz[16] = {0.0f}, lanes_dz_z[16] = {0.0f};
-            auto step = [&](int64_t j, float& acc_dz, float& acc_dz_z) {
-                const float du = d[j] * derivative<ACT>(out[j]);
-                const float z = (x[j] + bias[j] - m) * r;
-                const float dz = du * g[j];
-                if (dg) {
-                    dg[j] += du * z;
-                    ds[j] += du;
-                }
-                dx[j] = dz;
-                acc_dz += dz;
-                acc_dz_z += dz * z;
-            };
-            int64_t j = 0;
-            if (dg) {
-                for (; j + 16 <= n; j += 16) {
-#pragma omp simd
-                    for (int l = 0; l < 16; ++l) step(j + l, lanes_dz[l], lanes_dz_z[l]);
-                }
-            } else {  // the same loop, compiled without the dg branch
-                for (; j + 16 <= n; j += 16) {
-#pragma omp simd
-                    for (int l = 0; l < 16; ++l) step(j + l, lanes_dz[l], lanes_dz_z[l]);
-                }
-            }
-            float sum_dz = 0.0f, sum_dz_z = 0.0f;
-            for (; j < n; ++j) step(j, sum_dz, sum_dz_z);
-            sum_dz += hsum16(load16(lanes_dz));
-            sum_dz_z += hsum16(load16(lanes_dz_z));
+            float sum_dz, sum_dz_z;
+            if (dg)
+                row_backward_sums<ACT, true>(d, out, x, bias, g, m, r, n, dx, dg, ds, &sum_dz, &sum_dz_z);
+            else
+                row_backward_sums<ACT, false>(d, out, x, bias, g, m, r, n, dx, dg, ds, &sum_dz, &sum_dz_z);
             mean_dz[t] = sum_dz / (float)n;
             mean_dz_z[t] = sum_dz_z / (float)n;
         }
