@@ -9,8 +9,9 @@
 // and the saved per-row mean and 1/std, and takes the activation's derivative
 // from its output y.
 //
-// Plain IEEE float arithmetic (no -ffast-math); `omp simd` only lets the
-// compiler vectorise the loops and their sums. Members (and Adam's elements) are
+// Plain IEEE float arithmetic (no -ffast-math): `omp simd` and GCC/clang vector
+// extensions (16-float vectors) vectorise the loops; row sums are summed as a tree
+// in a fixed order. Members (and Adam's elements) are
 // split over OpenMP threads, as many as torch uses (torch.set_num_threads). exp is
 // a vectorisable polynomial: elu and tanh come out within 1.4e-7 of float64
 // (tests/test_fused.py).
@@ -38,10 +39,17 @@ static inline v16 load16(const float* p) {
     return v;
 }
 
+// The sum of the 16 lanes as a tree (halves added, then quarters...); memcpy splits the
+// vector, which compilers turn into register moves (no __builtin_shufflevector: gcc >= 12 only).
 static inline float hsum16(v16 v) {
-    const v8 a = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7) +
-                 __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
-    const v4 c = __builtin_shufflevector(a, a, 0, 1, 2, 3) + __builtin_shufflevector(a, a, 4, 5, 6, 7);
+    v8 lo, hi;
+    memcpy(&lo, &v, sizeof lo);
+    memcpy(&hi, (const char*)&v + sizeof lo, sizeof hi);
+    const v8 a = lo + hi;
+    v4 a_lo, a_hi;
+    memcpy(&a_lo, &a, sizeof a_lo);
+    memcpy(&a_hi, (const char*)&a + sizeof a_lo, sizeof a_hi);
+    const v4 c = a_lo + a_hi;
     return (c[0] + c[2]) + (c[1] + c[3]);
 }
 
