@@ -21,12 +21,42 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include <type_traits>
+
 // Work (elements) below which a kernel runs on one thread: starting threads costs more.
 #define PARALLEL_MIN (1 << 16)
 
 #define RELU 0
 #define ELU 1
 #define TANH 2
+
+// Calls f(std::integral_constant<int, A>{}) for the activation id act, so that one call site
+// reaches the loop compiled for each activation.
+template <class F>
+static inline void with_activation(int act, F f) {
+    switch (act) {
+        case RELU: f(std::integral_constant<int, RELU>{}); break;
+        case ELU: f(std::integral_constant<int, ELU>{}); break;
+        default: f(std::integral_constant<int, TANH>{}); break;
+    }
+}
+
+// Calls f(std::integral_constant<int, K>{}) for K = 1..8 (the output layer's size as a template
+// argument, so its K accumulators live in registers); returns false for other K.
+template <class F>
+static inline bool with_small_k(int64_t K, F f) {
+    switch (K) {
+        case 1: f(std::integral_constant<int, 1>{}); return true;
+        case 2: f(std::integral_constant<int, 2>{}); return true;
+        case 3: f(std::integral_constant<int, 3>{}); return true;
+        case 4: f(std::integral_constant<int, 4>{}); return true;
+        case 5: f(std::integral_constant<int, 5>{}); return true;
+        case 6: f(std::integral_constant<int, 6>{}); return true;
+        case 7: f(std::integral_constant<int, 7>{}); return true;
+        case 8: f(std::integral_constant<int, 8>{}); return true;
+    }
+    return false;
+}
 
 // 16-float vectors (GCC/clang vector extensions: one AVX-512 register, two AVX2 ones, ...).
 typedef float v16 __attribute__((vector_size(64)));
@@ -283,16 +313,7 @@ static inline void head_dots(const float* y, const float* w, const float* b, int
 
 static inline void head_forward(const float* y, const float* w, const float* b, int64_t n, int64_t W, int64_t K,
                                 float* out) {
-    switch (K) {
-        case 1: head_dots<1>(y, w, b, n, W, out); return;
-        case 2: head_dots<2>(y, w, b, n, W, out); return;
-        case 3: head_dots<3>(y, w, b, n, W, out); return;
-        case 4: head_dots<4>(y, w, b, n, W, out); return;
-        case 5: head_dots<5>(y, w, b, n, W, out); return;
-        case 6: head_dots<6>(y, w, b, n, W, out); return;
-        case 7: head_dots<7>(y, w, b, n, W, out); return;
-        case 8: head_dots<8>(y, w, b, n, W, out); return;
-    }
+    if (with_small_k(K, [&](auto k) { head_dots<decltype(k)::value>(y, w, b, n, W, out); })) return;
     for (int64_t k = 0; k < K; ++k) {
         float acc = 0.0f;
 #pragma omp simd reduction(+ : acc)
@@ -318,16 +339,7 @@ static inline void head_grad(const float* d, const float* w, int64_t n, int64_t 
 }
 
 static inline void head_backward(const float* d, const float* w, int64_t n, int64_t W, int64_t K, float* dy) {
-    switch (K) {
-        case 1: head_grad<1>(d, w, n, W, dy); return;
-        case 2: head_grad<2>(d, w, n, W, dy); return;
-        case 3: head_grad<3>(d, w, n, W, dy); return;
-        case 4: head_grad<4>(d, w, n, W, dy); return;
-        case 5: head_grad<5>(d, w, n, W, dy); return;
-        case 6: head_grad<6>(d, w, n, W, dy); return;
-        case 7: head_grad<7>(d, w, n, W, dy); return;
-        case 8: head_grad<8>(d, w, n, W, dy); return;
-    }
+    if (with_small_k(K, [&](auto k) { head_grad<decltype(k)::value>(d, w, n, W, dy); })) return;
 #pragma omp simd
     for (int64_t j = 0; j < n; ++j) dy[j] = d[0] * w[j];
     for (int64_t k = 1; k < K; ++k) {
@@ -357,16 +369,7 @@ static inline void head_weight_grad_tile(const float* d, const float* y, int64_t
 
 static inline void head_weight_grad(const float* d, const float* y, int64_t rows, int64_t n, int64_t W, int64_t K,
                                     float* g) {
-    switch (K) {
-        case 1: head_weight_grad_tile<1>(d, y, rows, n, W, g); return;
-        case 2: head_weight_grad_tile<2>(d, y, rows, n, W, g); return;
-        case 3: head_weight_grad_tile<3>(d, y, rows, n, W, g); return;
-        case 4: head_weight_grad_tile<4>(d, y, rows, n, W, g); return;
-        case 5: head_weight_grad_tile<5>(d, y, rows, n, W, g); return;
-        case 6: head_weight_grad_tile<6>(d, y, rows, n, W, g); return;
-        case 7: head_weight_grad_tile<7>(d, y, rows, n, W, g); return;
-        case 8: head_weight_grad_tile<8>(d, y, rows, n, W, g); return;
-    }
+    if (with_small_k(K, [&](auto k) { head_weight_grad_tile<decltype(k)::value>(d, y, rows, n, W, g); })) return;
     for (int64_t t = 0; t < rows; ++t)
         for (int64_t k = 0; k < K; ++k) {
 #pragma omp simd
@@ -398,11 +401,9 @@ void ln_act_forward(const float* h, const float* bias, const float* gain, const 
             float* ro = rstd_out ? rstd_out + row : 0;
             const float* x = h + row * W;
             float* out = y ? y + row * W : tile;
-            switch (acts[m]) {
-                case RELU: tile_forward<RELU>(x, bm, g, s, rows, n, W, layer_norm, eps, out, mo, ro); break;
-                case ELU: tile_forward<ELU>(x, bm, g, s, rows, n, W, layer_norm, eps, out, mo, ro); break;
-                default: tile_forward<TANH>(x, bm, g, s, rows, n, W, layer_norm, eps, out, mo, ro); break;
-            }
+            with_activation(acts[m], [&](auto a) {
+                tile_forward<decltype(a)::value>(x, bm, g, s, rows, n, W, layer_norm, eps, out, mo, ro);
+            });
             if (!head_w) continue;
             for (int64_t t = 0; t < rows; ++t)
                 head_forward(out + t * W, head_w + m * K * W, head_b + m * K, n, W, K, head_out + (row + t) * K);
@@ -453,11 +454,9 @@ void ln_act_backward(const float* dy, const float* y, const float* h, const floa
             float* dx = dh + row * W;
             if (!y) {
                 const float* s = shift + m * W;
-                switch (acts[m]) {
-                    case RELU: tile_output<RELU>(x, bm, g, s, mu, r, rows, n, W, layer_norm, tile); break;
-                    case ELU: tile_output<ELU>(x, bm, g, s, mu, r, rows, n, W, layer_norm, tile); break;
-                    default: tile_output<TANH>(x, bm, g, s, mu, r, rows, n, W, layer_norm, tile); break;
-                }
+                with_activation(acts[m], [&](auto a) {
+                    tile_output<decltype(a)::value>(x, bm, g, s, mu, r, rows, n, W, layer_norm, tile);
+                });
             }
             if (d_head) {
                 const float* w = head_w + m * K * W;
@@ -470,11 +469,9 @@ void ln_act_backward(const float* dy, const float* y, const float* h, const floa
                 if (ghw) head_weight_grad(d_head + row * K, out, rows, n, W, K, ghw);
                 d = scratch;
             }
-            switch (acts[m]) {
-                case RELU: tile_backward<RELU>(d, out, x, bm, mu, r, g, rows, n, W, layer_norm, dx, dg, ds, db); break;
-                case ELU: tile_backward<ELU>(d, out, x, bm, mu, r, g, rows, n, W, layer_norm, dx, dg, ds, db); break;
-                default: tile_backward<TANH>(d, out, x, bm, mu, r, g, rows, n, W, layer_norm, dx, dg, ds, db); break;
-            }
+            with_activation(acts[m], [&](auto a) {
+                tile_backward<decltype(a)::value>(d, out, x, bm, mu, r, g, rows, n, W, layer_norm, dx, dg, ds, db);
+            });
         }
     }
     free(scratch);
