@@ -34,10 +34,9 @@ import sys
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 
-import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, batch_to_torch, phase_draws, phase_stats, train_td3
+from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, phase_stats, stacked_draws, train_td3
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_FNS, ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
@@ -393,25 +392,19 @@ def train_td3_batched(
     critic_sum = torch.zeros(m, device=device)
     actor_sum = torch.zeros(m, device=device)
     actor_updates = 0
-    draws = [phase_draws(replay, s, steps, cfg.batch_size, action_dim, device) for s in seeds]
-    for blocks in zip(*draws):  # one block of updates, every member's draws
-        start = blocks[0][0]
-        indices = np.stack([idx for _, idx, _ in blocks], axis=1)  # (n, M, B)
-        noises = torch.stack([noise for _, _, noise in blocks], dim=1)  # (n, M, B, act)
-        for k in range(len(indices)):
-            batch = batch_to_torch(replay.gather(indices[k]), device)
-            losses = critic_loss_fn(critic.params, critic_target, actor_target, batch, noises[k], bounds, noise_and_gamma)
-            critic_opt.step(torch.autograd.grad(losses.sum(), critic.params))
-            critic_sum += (losses[:m] + losses[m:]).detach()
+    for step, batch, noise in stacked_draws(replay, seeds, steps, cfg.batch_size, action_dim, device):
+        losses = critic_loss_fn(critic.params, critic_target, actor_target, batch, noise, bounds, noise_and_gamma)
+        critic_opt.step(torch.autograd.grad(losses.sum(), critic.params))
+        critic_sum += (losses[:m] + losses[m:]).detach()
 
-            if (start + k + 1) % cfg.policy_delay == 0:
-                losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias)
-                actor_opt.step(torch.autograd.grad(losses.sum(), actor.params))
-                actor_sum += losses.detach()
-                actor_updates += 1
-                with torch.no_grad():
-                    torch._foreach_lerp_(actor_target, [p.detach() for p in actor.params], cfg.tau)
-                    torch._foreach_lerp_(critic_target, [p.detach() for p in critic.params], cfg.tau)
+        if (step + 1) % cfg.policy_delay == 0:
+            losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias)
+            actor_opt.step(torch.autograd.grad(losses.sum(), actor.params))
+            actor_sum += losses.detach()
+            actor_updates += 1
+            with torch.no_grad():
+                torch._foreach_lerp_(actor_target, [p.detach() for p in actor.params], cfg.tau)
+                torch._foreach_lerp_(critic_target, [p.detach() for p in critic.params], cfg.tau)
 
     actor.write_back([a.actor for a in agents])
     critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, batch_to_torch, phase_draws, phase_stats
+from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, phase_stats, stacked_draws
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
@@ -351,44 +351,38 @@ def train_td3_fused(
     actor_updates = 0
     batch_size = cfg.batch_size
     d_q1 = torch.full((m, batch_size, 1), -1.0 / batch_size)  # d(-mean Q1) / dQ1
-    draws = [phase_draws(replay, s, steps, batch_size, scale.numel(), first.device) for s in seeds]
-    for blocks in zip(*draws):  # one block of updates, every member's draws
-        start = blocks[0][0]
-        indices = np.stack([idx for _, idx, _ in blocks], axis=1)  # (n, M, B)
-        noises = torch.stack([noise for _, _, noise in blocks], dim=1)  # (n, M, B, act)
-        noises = (noises * cfg.policy_noise).clamp_(-cfg.noise_clip, cfg.noise_clip).mul_(scale)
-        for k in range(len(indices)):
-            batch = batch_to_torch(replay.gather(indices[k]), first.device)
-            obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
-            next_obs, terminated = batch["next_obs"], batch["terminated"]
+    for step, batch, noise in stacked_draws(replay, seeds, steps, batch_size, scale.numel(), first.device):
+        noise = (noise * cfg.policy_noise).clamp_(-cfg.noise_clip, cfg.noise_clip).mul_(scale)
+        obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
+        next_obs, terminated = batch["next_obs"], batch["terminated"]
 
-            # Clipped double-Q target with target-policy smoothing.
-            next_actions = actor.forward(actor_target_params, next_obs) * scale + bias
-            next_actions = (next_actions + noises[k]).clamp_(low, high)
-            next_in = torch.cat([next_obs, next_actions], dim=-1)
-            next_q = critic.forward(critic_target_params, torch.cat([next_in, next_in])).squeeze(-1)
-            target_q = rewards + cfg.gamma * (1.0 - terminated) * torch.minimum(next_q[:m], next_q[m:])
+        # Clipped double-Q target with target-policy smoothing.
+        next_actions = actor.forward(actor_target_params, next_obs) * scale + bias
+        next_actions = (next_actions + noise).clamp_(low, high)
+        next_in = torch.cat([next_obs, next_actions], dim=-1)
+        next_q = critic.forward(critic_target_params, torch.cat([next_in, next_in])).squeeze(-1)
+        target_q = rewards + cfg.gamma * (1.0 - terminated) * torch.minimum(next_q[:m], next_q[m:])
 
-            # Twin-Q regression: loss = mean_b (q - target)^2 per critic.
-            q_in = torch.cat([obs, actions], dim=-1)
-            q, cache = critic.forward(critic.params, torch.cat([q_in, q_in]), save=True)
-            diff = q.squeeze(-1) - torch.cat([target_q, target_q])
-            losses = diff.square().mean(1)
-            critic.backward(critic.params, cache, (diff * (2.0 / batch_size)).unsqueeze(-1), critic_grads)
-            critic_opt.step()
-            critic_sum += losses[:m] + losses[m:]
+        # Twin-Q regression: loss = mean_b (q - target)^2 per critic.
+        q_in = torch.cat([obs, actions], dim=-1)
+        q, cache = critic.forward(critic.params, torch.cat([q_in, q_in]), save=True)
+        diff = q.squeeze(-1) - torch.cat([target_q, target_q])
+        losses = diff.square().mean(1)
+        critic.backward(critic.params, cache, (diff * (2.0 / batch_size)).unsqueeze(-1), critic_grads)
+        critic_opt.step()
+        critic_sum += losses[:m] + losses[m:]
 
-            if (start + k + 1) % cfg.policy_delay == 0:
-                # Deterministic policy gradient through critic 1 (its weights fixed).
-                pi, actor_cache = actor.forward(actor.params, obs, save=True)
-                q1, critic_cache = critic.forward(critic_1, torch.cat([obs, pi * scale + bias], dim=-1), save=True)
-                actor_sum += -q1.mean(dim=(1, 2))
-                d_in = critic.backward(critic_1, critic_cache, d_q1, None, input_grad=True)
-                actor.backward(actor.params, actor_cache, d_in[..., obs_dim:] * scale, actor_grads)
-                actor_opt.step()
-                actor_updates += 1
-                actor_target.lerp_(actor.flat, cfg.tau)
-                critic_target.lerp_(critic.flat, cfg.tau)
+        if (step + 1) % cfg.policy_delay == 0:
+            # Deterministic policy gradient through critic 1 (its weights fixed).
+            pi, actor_cache = actor.forward(actor.params, obs, save=True)
+            q1, critic_cache = critic.forward(critic_1, torch.cat([obs, pi * scale + bias], dim=-1), save=True)
+            actor_sum += -q1.mean(dim=(1, 2))
+            d_in = critic.backward(critic_1, critic_cache, d_q1, None, input_grad=True)
+            actor.backward(actor.params, actor_cache, d_in[..., obs_dim:] * scale, actor_grads)
+            actor_opt.step()
+            actor_updates += 1
+            actor_target.lerp_(actor.flat, cfg.tau)
+            critic_target.lerp_(critic.flat, cfg.tau)
 
     actor.write_back([a.actor for a in agents])
     critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])

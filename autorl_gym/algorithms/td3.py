@@ -269,6 +269,23 @@ def phase_draws(
         yield start, replay.sample_indices((n, batch_size), rng), noise
 
 
+def stacked_draws(
+    replay: SharedReplay, seeds, steps: int, batch_size: int, action_dim: int, device: torch.device
+) -> Iterator[tuple[int, dict[str, torch.Tensor], torch.Tensor]]:
+    """The draws of a stacked phase, update by update: ``(update index, batch, raw noise)``.
+
+    The batch's tensors and the noise ``(M, B, action_dim)`` have one row per
+    member, each drawn by the member's own :func:`phase_draws` from its seed.
+    """
+    draws = [phase_draws(replay, s, steps, batch_size, action_dim, device) for s in seeds]
+    for blocks in zip(*draws):  # one block of updates, every member's draws
+        start = blocks[0][0]
+        indices = np.stack([idx for _, idx, _ in blocks], axis=1)  # (n, M, B)
+        noises = torch.stack([noise for _, _, noise in blocks], dim=1)  # (n, M, B, act)
+        for k in range(len(indices)):
+            yield start + k, batch_to_torch(replay.gather(indices[k]), device), noises[k]
+
+
 def train_td3(
     agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config, seed: int
 ) -> TrainStats:
