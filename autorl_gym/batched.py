@@ -456,6 +456,15 @@ def _fused_kernels_available() -> bool:
     return True
 
 
+def _limit(name: str, value, auto: int | None) -> int | None:
+    """A positive int or None; ``"auto"`` means ``auto``. Anything else: one ValueError naming ``name``."""
+    if value == "auto":
+        return auto
+    if value is not None and not (isinstance(value, int) and value > 0):
+        raise ValueError(f"invalid {name}={value!r}: must be a positive int, None or 'auto'")
+    return value
+
+
 class BatchedTrainer:
     """Trains members of equal depth together: in chunks of a capped size, or one stack per depth.
 
@@ -491,17 +500,9 @@ class BatchedTrainer:
 
             load_kernels()  # one clear error now (no compiler, failed build) instead of mid-run
         self.fused = bool(fused)
-        if chunk_floats == "auto":
-            chunk_floats = None if self.fused else self.EAGER_CHUNK_FLOATS
-        if chunk_floats is not None and not (isinstance(chunk_floats, int) and chunk_floats > 0):
-            raise ValueError(f"invalid chunk_floats={chunk_floats!r}: must be a positive int, None or 'auto'")
-        if max_width == "auto":
-            max_width = None if self.fused else self.EAGER_MAX_WIDTH
-        if max_width is not None and not (isinstance(max_width, int) and max_width > 0):
-            raise ValueError(f"invalid max_width={max_width!r}: must be a positive int, None or 'auto'")
         self.cfg = cfg
-        self.chunk_floats = chunk_floats
-        self.max_width = max_width
+        self.chunk_floats = _limit("chunk_floats", chunk_floats, None if self.fused else self.EAGER_CHUNK_FLOATS)
+        self.max_width = _limit("max_width", max_width, None if self.fused else self.EAGER_MAX_WIDTH)
         keep_freed_memory()
 
     def chunks(self, agents: Sequence[TD3Agent]) -> list[list[int]]:
