@@ -9,7 +9,7 @@ of ``trainer="batched"``); then evaluation steps/s of 20 members, lockstep vs
 member by member. A plain CleanRL-style TD3 update is timed too, as the
 reference point for "a TD3 update on this machine".
 
-    python benchmarks/trainer_speed.py              # full table (~15 min on 2 cores)
+    python benchmarks/trainer_speed.py              # full table (~20 min on 2 cores)
     python benchmarks/trainer_speed.py --quick      # N=20, [128] mixed widths, 1 thread
     python benchmarks/trainer_speed.py --interleaved --threads 1 2 --repeats 7   # backends in turn, N=20
 """
@@ -180,9 +180,9 @@ def compare_interleaved(trainers: dict, agents, replay, repeats: int, label: str
             rates[name].append(timed_rate(trainer, agents, replay, steps, r))
         print(f"{label}round {r + 1}: " + ", ".join(f"{name} {v[-1]:,.0f}" for name, v in rates.items()), flush=True)
     medians = {name: statistics.median(v) for name, v in rates.items()}
-    first = next(iter(medians.values()))
+    base_name, base = next(iter(medians.items()))
     for name, v in medians.items():
-        print(f"{label}median {name}: {v:,.0f} member-updates/s ({v / first:.2f}x {next(iter(medians))})")
+        print(f"{label}median {name}: {v:,.0f} member-updates/s ({v / base:.2f}x {base_name})")
     return medians
 
 
