@@ -6,7 +6,6 @@ import platform
 import shutil
 import sys
 
-import numpy as np
 import pytest
 import torch
 
@@ -15,11 +14,10 @@ from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.batched import BatchedAdam, BatchedTrainer, StackedMLP, find_cxx_compiler, keep_freed_memory
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import EvolvableMLP
-from autorl_gym.replay import SharedReplay
 from autorl_gym.training import SequentialTrainer, make_trainer
+from tiny import HIGH, LOW, make_replay, max_weight_diff
 
 NEEDS_CXX = pytest.mark.skipif(find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
-LOW, HIGH = np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 3.0], dtype=np.float32)
 
 # Mixed depths, widths, activations (actor and critics differ) and learning rates.
 SPECS = [
@@ -29,19 +27,6 @@ SPECS = [
     ([32, 16], "elu", "relu", 1e-3, 1e-3),
     ([16, 40], "relu", "tanh", 2e-4, 4e-3),
 ]
-
-
-def make_replay(n: int = 2000, seed: int = 0) -> SharedReplay:
-    rng = np.random.default_rng(seed)
-    replay = SharedReplay(4000, (3,), (2,))
-    replay.add(
-        rng.normal(size=(n, 3)),
-        rng.uniform(LOW, HIGH, size=(n, 2)),
-        rng.normal(size=n),
-        rng.normal(size=(n, 3)),
-        (rng.random(n) < 0.1).astype(np.float32),
-    )
-    return replay
 
 
 def make_agents(layer_norm: bool = True) -> list[TD3Agent]:
@@ -55,14 +40,6 @@ def make_agents(layer_norm: bool = True) -> list[TD3Agent]:
         agent.critic_1.set_activation(critic_act)
         agents.append(agent)
     return agents
-
-
-def max_weight_diff(a: TD3Agent, b: TD3Agent) -> float:
-    return max(
-        (p - q).abs().max().item()
-        for name in a.networks
-        for p, q in zip(a.networks[name].parameters(), b.networks[name].parameters())
-    )
 
 
 @pytest.mark.parametrize("fused", [False, pytest.param(True, marks=NEEDS_CXX)])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import shutil
 
-import numpy as np
 import pytest
 import torch
 
@@ -16,8 +15,8 @@ from autorl_gym.batched import BatchedTrainer, find_cxx_compiler
 from autorl_gym.config import TD3Config
 from autorl_gym.fused import FlatAdam, FlatStack, load_kernels, train_td3_fused
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
-from autorl_gym.replay import SharedReplay
 from autorl_gym.training import SequentialTrainer
+from tiny import HIGH, LOW, make_replay, max_weight_diff
 
 pytestmark = pytest.mark.skipif(find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
 
@@ -26,7 +25,6 @@ IN_DIM = 5
 WIDTHS = [[6, 9, 5], [11, 4, 7], [3, 7, 2], [8, 8, 8]]
 ACTS = ["relu", "elu", "tanh", "elu"]
 HEADS = {"actor": ("tanh", 2), "critic": (None, 1)}  # output activation, out_dim
-LOW, HIGH = np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 3.0], dtype=np.float32)
 
 
 # ------------------------------------------------------------------ helpers
@@ -77,22 +75,6 @@ def real_mask(stack: FlatStack, nets: list[EvolvableMLP]) -> torch.Tensor:
         for k, t in enumerate(member_tensors(net)):
             unpadded(stack, views, k, i, t).fill_(1.0)
     return mask.bool()
-
-
-def max_weight_diff(a: TD3Agent, b: TD3Agent) -> float:
-    return max(
-        (p - q).abs().max().item()
-        for name in a.networks
-        for p, q in zip(a.networks[name].parameters(), b.networks[name].parameters())
-    )
-
-
-def make_replay(n: int = 2000, seed: int = 0) -> SharedReplay:
-    rng = np.random.default_rng(seed)
-    replay = SharedReplay(4000, (3,), (2,))
-    replay.add(rng.normal(size=(n, 3)), rng.uniform(LOW, HIGH, size=(n, 2)), rng.normal(size=n),
-               rng.normal(size=(n, 3)), (rng.random(n) < 0.1).astype(np.float32))
-    return replay
 
 
 # Same depth within a group; critic_1's activation differs from the actor's and critic_2's.
