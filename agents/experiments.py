@@ -134,7 +134,9 @@ def train_learned_controller(
     tasks = list(tasks)
     env = SEARLEnv(**{**settings, "task": tasks[0]})
     try:
-        policy = LearnedMutationPolicy(env.observation_space, env.action_space, hidden_sizes=tuple(policy_hidden_sizes), seed=seed)
+        policy = LearnedMutationPolicy(
+            env.observation_space, env.action_space, hidden_sizes=tuple(policy_hidden_sizes), seed=seed
+        )
         train_kwargs.setdefault("episodes_per_update", len(tasks))
         history = policy.train(env, episodes, tasks=tasks, callback=callback, **train_kwargs)
     finally:

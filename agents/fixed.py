@@ -8,7 +8,6 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.base import action_nvec
-
 from autorl_gym import OPERATOR_CODES, OPERATORS
 
 
@@ -48,7 +47,9 @@ class FixedOperatorPolicy:
         self.code = operator_code(operator)
         self.operator = OPERATORS[self.code]
         if np.any(self.code >= nvec):
-            raise ValueError(f"operator {self.operator!r} (code {self.code}) is outside the action space {action_space}")
+            raise ValueError(
+                f"operator {self.operator!r} (code {self.code}) is outside the action space {action_space}"
+            )
         self._action = np.full(nvec.shape, self.code, dtype=np.int64)
 
     def __call__(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:

@@ -11,10 +11,9 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium import spaces
-
-from agents.base import action_nvec
 from torch import nn
 
+from agents.base import action_nvec
 from agents.reinforce import ReturnBaseline, train_reinforce
 
 FORMAT = "autorl_gym.agents.LearnedMutationPolicy"
@@ -59,7 +58,9 @@ class PolicyNetwork(nn.Module):
 
     def forward(self, flat_obs: torch.Tensor) -> torch.Tensor:
         span = self.obs_high - self.obs_low
-        x = torch.where(span > 0, 2.0 * (flat_obs - self.obs_low) / span.clamp_min(1e-12) - 1.0, torch.zeros_like(flat_obs))
+        x = torch.where(
+            span > 0, 2.0 * (flat_obs - self.obs_low) / span.clamp_min(1e-12) - 1.0, torch.zeros_like(flat_obs)
+        )
         x = x.clamp(-5.0, 5.0)
         for layer in self.hidden:
             x = torch.tanh(layer(x))
@@ -120,7 +121,9 @@ class LearnedMutationPolicy:
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator().manual_seed(int(self.rng.integers(2**62)))
-        self.net = PolicyNetwork(flat_space.low, flat_space.high, self.n_slots, self.n_ops, self.hidden_sizes, self.generator)
+        self.net = PolicyNetwork(
+            flat_space.low, flat_space.high, self.n_slots, self.n_ops, self.hidden_sizes, self.generator
+        )
         self.trained_episodes = 0
         self.baseline = ReturnBaseline()
 
@@ -159,7 +162,9 @@ class LearnedMutationPolicy:
         action_space = env.action_space
         nvec = np.asarray(getattr(action_space, "nvec", []), dtype=np.int64).reshape(-1)
         if nvec.size != self.n_slots or np.any(nvec != self.n_ops):
-            raise ValueError(f"env action space {action_space} does not fit the policy ({self.n_slots} slots x {self.n_ops} operators)")
+            raise ValueError(
+                f"env action space {action_space} does not fit the policy ({self.n_slots} slots x {self.n_ops} operators)"
+            )
         obs_dim = int(spaces.flatdim(env.observation_space))
         if obs_dim != self.obs_dim:
             raise ValueError(f"env observation flattens to {obs_dim} values, the policy expects {self.obs_dim}")
@@ -199,7 +204,9 @@ class LearnedMutationPolicy:
         return directory
 
     @classmethod
-    def load(cls, directory: str | os.PathLike, greedy: bool | None = None, seed: int | None = None) -> "LearnedMutationPolicy":
+    def load(
+        cls, directory: str | os.PathLike, greedy: bool | None = None, seed: int | None = None
+    ) -> LearnedMutationPolicy:
         """Rebuild a policy written by :meth:`save`; weights are read with ``torch.load(weights_only=True)``.
 
         :param greedy: override the saved acting mode.
@@ -229,7 +236,9 @@ class LearnedMutationPolicy:
             observation_space = spaces.Dict(parts)
         action_space = spaces.MultiDiscrete([metadata["n_ops"]] * metadata["n_slots"])
         saved_greedy = bool(metadata["greedy"])
-        policy = cls(observation_space, action_space, metadata["hidden_sizes"], saved_greedy if greedy is None else greedy, seed)
+        policy = cls(
+            observation_space, action_space, metadata["hidden_sizes"], saved_greedy if greedy is None else greedy, seed
+        )
         policy.net.load_state_dict(state)
         policy.trained_episodes = int(metadata.get("trained_episodes", 0))
         return policy

@@ -65,7 +65,7 @@ def returns_to_go(rewards: Sequence[float], gamma: float) -> np.ndarray:
 
 
 def train_reinforce(
-    policy: "LearnedMutationPolicy",
+    policy: LearnedMutationPolicy,
     env: Any,
     episodes: int,
     *,
@@ -138,7 +138,9 @@ def train_reinforce(
         history.append(entry)
         pending.append(entry)
         if len(pending) == episodes_per_update or episode == episodes - 1:
-            loss = _reinforce_step(policy, optimizer, batch_obs, batch_actions, np.concatenate(batch_advantages), entropy_coef)
+            loss = _reinforce_step(
+                policy, optimizer, batch_obs, batch_actions, np.concatenate(batch_advantages), entropy_coef
+            )
             for done in pending:
                 done["loss"] = loss
             batch_obs, batch_actions, batch_advantages, pending = [], [], [], []
@@ -148,7 +150,7 @@ def train_reinforce(
 
 
 def _reinforce_step(
-    policy: "LearnedMutationPolicy",
+    policy: LearnedMutationPolicy,
     optimizer: torch.optim.Optimizer,
     observations: list[np.ndarray],
     actions: list[np.ndarray],

@@ -126,8 +126,14 @@ def segments_forward(
         seg = [part[k] for part in parts]
         outputs.append(
             stacked_forward(
-                seg[:n], seg[n], seg[n + 1 : n + 1 + depth], seg[n + 1 + depth :], ACTIVATION_FNS[name],
-                layer_norm, output_tanh, padded,
+                seg[:n],
+                seg[n],
+                seg[n + 1 : n + 1 + depth],
+                seg[n + 1 + depth :],
+                ACTIVATION_FNS[name],
+                layer_norm,
+                output_tanh,
+                padded,
             )
         )
     return torch.cat(outputs)
@@ -306,8 +312,15 @@ class BatchedAdam:
         step_size = self.lr / bias_correction1
         step_sizes = [step_size.reshape(-1, *([1] * (p.dim() - 1))) for p in self.params]
         adam_update(
-            self.params, list(grads), self.exp_avg, self.exp_avg_sq, step_sizes, bias_correction2_sqrt,
-            self.beta1, self.beta2, self.eps,
+            self.params,
+            list(grads),
+            self.exp_avg,
+            self.exp_avg_sq,
+            step_sizes,
+            bias_correction2_sqrt,
+            self.beta1,
+            self.beta2,
+            self.eps,
         )
 
 
@@ -378,7 +391,9 @@ def train_td3_batched(
     bounds = (first.action_scale, first.action_bias, first.action_low, first.action_high)
     scale, bias = bounds[0], bounds[1]
     actor = StackedMLP([a.actor for a in agents], device)
-    critic = StackedMLP([a.critic_1 for a in agents] + [a.critic_2 for a in agents], device, blocks=[(0, m), (m, 2 * m)])
+    critic = StackedMLP(
+        [a.critic_1 for a in agents] + [a.critic_2 for a in agents], device, blocks=[(0, m), (m, 2 * m)]
+    )
     actor_target = [p.detach().clone() for p in actor.params]
     critic_target = [p.detach().clone() for p in critic.params]
     actor_lr = torch.tensor([a.actor_lr for a in agents], device=device)
@@ -430,7 +445,9 @@ def keep_freed_memory() -> bool:
         return False
     m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
     # Both, or neither: setting one turns off glibc's adaptive threshold.
-    ok = libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024) == 1 and libc.mallopt(m_trim_threshold, 512 * 1024 * 1024) == 1
+    ok = (
+        libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024) == 1 and libc.mallopt(m_trim_threshold, 512 * 1024 * 1024) == 1
+    )
     logger.debug("mallopt(M_MMAP_THRESHOLD=32 MB, M_TRIM_THRESHOLD=512 MB): %s", ok)
     return ok
 

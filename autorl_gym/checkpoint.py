@@ -65,7 +65,9 @@ def check_plain(value: Any, where: str = "payload") -> None:
         for i, item in enumerate(value):
             check_plain(item, f"{where}[{i}]")
     elif not isinstance(value, PLAIN):
-        raise TypeError(f"checkpoint value at {where} is a {type(value).__name__}; only plain data and tensors can be saved")
+        raise TypeError(
+            f"checkpoint value at {where} is a {type(value).__name__}; only plain data and tensors can be saved"
+        )
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
@@ -93,9 +95,13 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
             f"(loaded with weights_only=True, so no code is run): {exc}"
         ) from exc
     except Exception as exc:  # zip/EOF/runtime errors from a truncated or damaged file
-        raise CheckpointError(f"checkpoint {str(path)!r} is corrupted or truncated: {type(exc).__name__}: {exc}") from exc
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is corrupted or truncated: {type(exc).__name__}: {exc}"
+        ) from exc
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"{str(path)!r} is not an autorl-gym checkpoint")
     if data.get("version") != VERSION:
-        raise CheckpointError(f"checkpoint {str(path)!r} has version {data.get('version')!r}; this autorl-gym reads {VERSION}")
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} has version {data.get('version')!r}; this autorl-gym reads {VERSION}"
+        )
     return data

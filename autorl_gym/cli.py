@@ -160,7 +160,12 @@ def main() -> None:
 
 
 @main.command()
-@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False), help="YAML config file; options override it.")
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(exists=True, dir_okay=False),
+    help="YAML config file; options override it.",
+)
 @_config_options
 def run(config_file: str | None, **overrides: Any) -> None:
     """Run SEARL until the interaction budget is spent.
@@ -203,7 +208,12 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
 
 @main.command()
 @click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
-@click.option("--out-dir", type=click.Path(file_okay=False), default=None, help="Where to write the PNGs [default: RUN_DIR/plots].")
+@click.option(
+    "--out-dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Where to write the PNGs [default: RUN_DIR/plots].",
+)
 def plot(run_dir: str, out_dir: str | None) -> None:
     """Write PNG plots of RUN_DIR: elite return, hyperparameter schedules, operator usage, lineage."""
     from autorl_gym.plots import plot_run
@@ -233,7 +243,13 @@ def show(run_dir: str, as_json: bool) -> None:
         "task": env.task,
         "generation": searl.generation_count,
         "interactions": searl.interactions,
-        "elite": {"id": elite.id, "parent_id": elite.parent_id, "fitness": elite.fitness, "age": elite.age, **elite.hyperparameters()},
+        "elite": {
+            "id": elite.id,
+            "parent_id": elite.parent_id,
+            "fitness": elite.fitness,
+            "age": elite.age,
+            **elite.hyperparameters(),
+        },
         "lineage": lineage,
     }
     env.close()
@@ -241,7 +257,9 @@ def show(run_dir: str, as_json: bool) -> None:
         click.echo(json.dumps(summary, indent=2))
         return
     e = summary["elite"]
-    click.echo(f"{summary['task']}: generation {summary['generation']}, {summary['interactions']:,} interactions ({path.name})")
+    click.echo(
+        f"{summary['task']}: generation {summary['generation']}, {summary['interactions']:,} interactions ({path.name})"
+    )
     click.echo(f"elite id {e['id']} (copy of {e['parent_id']}), fitness {e['fitness']:.2f}, trained {e['age']} phases")
     click.echo(f"  hidden sizes {e['hidden_sizes']}, activations {e['activation']}")
     click.echo(f"  actor lr {e['actor_lr']:.3g}, critic lr {e['critic_lr']:.3g}")
@@ -292,7 +310,9 @@ def evaluate(run_dir: str, episodes: int, seed: int) -> None:
 
 @main.command()
 @click.option("--reference", is_flag=True, help="Print the Markdown reference of every field instead.")
-@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False), help="Start from this YAML file.")
+@click.option(
+    "--config", "config_file", type=click.Path(exists=True, dir_okay=False), help="Start from this YAML file."
+)
 @_config_options
 def config(reference: bool, config_file: str | None, **overrides: Any) -> None:
     """Print a complete YAML config (defaults + overrides) to start a config file from."""

@@ -97,7 +97,6 @@ class PopulationConfig:
     max_units: int = 500
     """Cap on the units of one hidden layer."""
 
-
     @property
     def tournament_k(self) -> int:
         """The tournament size in force (``tournament_size``, or its default)."""
@@ -207,7 +206,7 @@ class SEARLConfig:
         return {f.name: section for section, klass in SECTIONS.items() for f in dataclasses.fields(klass)}
 
     @classmethod
-    def from_kwargs(cls, config: "SEARLConfig | dict | None" = None, **kwargs: Any) -> "SEARLConfig":
+    def from_kwargs(cls, config: SEARLConfig | dict | None = None, **kwargs: Any) -> SEARLConfig:
         """Build a validated config from an optional base and flat keyword overrides.
 
         :param config: a ``SEARLConfig``, a nested dict (as :meth:`to_dict` writes) or ``None`` for defaults.
@@ -232,7 +231,7 @@ class SEARLConfig:
         return cfg
 
     @classmethod
-    def from_dict(cls, data: dict) -> "SEARLConfig":
+    def from_dict(cls, data: dict) -> SEARLConfig:
         """Build from a nested dict ``{"run": {...}, "population": {...}, ...}``; unknown keys are rejected."""
         if not isinstance(data, dict):
             raise TypeError(f"config must be a mapping of sections, got {type(data).__name__}")
@@ -271,7 +270,7 @@ class SEARLConfig:
         return text
 
     @classmethod
-    def from_yaml(cls, source: str) -> "SEARLConfig":
+    def from_yaml(cls, source: str) -> SEARLConfig:
         """Read a config from a YAML file path, or from YAML text if ``source`` contains a newline."""
         import yaml
 
@@ -299,7 +298,9 @@ class SEARLConfig:
         _check(r.exploration_noise >= 0, "exploration_noise", r.exploration_noise, ">= 0")
         _check(r.train_fraction >= 0, "train_fraction", r.train_fraction, ">= 0")
         _check(r.min_train_steps >= 0, "min_train_steps", r.min_train_steps, ">= 0")
-        _check(r.replay_capacity >= t.batch_size, "replay_capacity", r.replay_capacity, f">= batch_size ({t.batch_size})")
+        _check(
+            r.replay_capacity >= t.batch_size, "replay_capacity", r.replay_capacity, f">= batch_size ({t.batch_size})"
+        )
         _check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
         _check(r.evaluator in EVALUATORS, "evaluator", r.evaluator, f"one of {EVALUATORS}")
         _check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
@@ -344,7 +345,9 @@ class SEARLConfig:
         _check(m.gaussian_std >= 0, "gaussian_std", m.gaussian_std, ">= 0")
         _check(m.super_mutation_std >= 0, "super_mutation_std", m.super_mutation_std, ">= 0")
         _check(m.weight_clip > 0, "weight_clip", m.weight_clip, "> 0")
-        _check(len(m.lr_factors) > 0 and all(f > 0 for f in m.lr_factors), "lr_factors", m.lr_factors, "positive factors")
+        _check(
+            len(m.lr_factors) > 0 and all(f > 0 for f in m.lr_factors), "lr_factors", m.lr_factors, "positive factors"
+        )
         _check(0 <= t.gamma <= 1, "gamma", t.gamma, "in [0, 1]")
         _check(0 < t.tau <= 1, "tau", t.tau, "in (0, 1]")
         _check(t.policy_noise >= 0, "policy_noise", t.policy_noise, ">= 0")

@@ -269,7 +269,7 @@ class SEARLEnv(gym.Env):
     RESUMABLE_OVERRIDES = ("budget", "device", "torch_threads", "trainer", "evaluator")
 
     @classmethod
-    def load(cls, path: str | os.PathLike, **overrides: Any) -> "SEARLEnv":
+    def load(cls, path: str | os.PathLike, **overrides: Any) -> SEARLEnv:
         """Rebuild the env saved by :meth:`save`; stepping it continues the same run.
 
         ``overrides`` may change only :attr:`RESUMABLE_OVERRIDES` (e.g. a larger
@@ -305,8 +305,13 @@ class SEARLEnv(gym.Env):
         n = self.config.population.population_size
         arr = np.asarray(action)
         if arr.shape != (n,):
-            raise ValueError(f"invalid action shape {arr.shape} for {action!r}: must be ({n},), one operator code per slot")
-        if not (np.issubdtype(arr.dtype, np.integer) or (np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr)))):
+            raise ValueError(
+                f"invalid action shape {arr.shape} for {action!r}: must be ({n},), one operator code per slot"
+            )
+        if not (
+            np.issubdtype(arr.dtype, np.integer)
+            or (np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr)))
+        ):
             raise ValueError(f"invalid action {action!r} of dtype {arr.dtype}: operator codes must be integers")
         arr = arr.astype(np.int64)
         bad = arr[(arr < 0) | (arr >= self.n_ops)]

@@ -170,7 +170,10 @@ def rollout_lockstep(
         groups.setdefault(len(agent.hidden_sizes), []).append(i)
     stacks = {}
     if not random_actions:
-        stacks = {depth: StackedMLP([agents[i].actor for i in members], agents[members[0]].device) for depth, members in groups.items()}
+        stacks = {
+            depth: StackedMLP([agents[i].actor for i in members], agents[members[0]].device)
+            for depth, members in groups.items()
+        }
     while any(e.active for e in episodes):
         actions: dict[int, np.ndarray] = {}
         for depth, members in groups.items():

@@ -52,7 +52,31 @@ _I64 = ctypes.c_int64
 _F = ctypes.c_float
 _SIGNATURES = {
     "ln_act_forward": [_P, _P, _P, _P, _P, _P, _I64, _I64, _I64, ctypes.c_int, _F, _P, _P, _P, _P, _P, _I64, _P],
-    "ln_act_backward": [_P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _I64, _I64, _I64, ctypes.c_int, _P, _P, _P, _P, _P, _P, _I64, _P, _P],
+    "ln_act_backward": [
+        _P,
+        _P,
+        _P,
+        _P,
+        _P,
+        _P,
+        _P,
+        _P,
+        _P,
+        _P,
+        _I64,
+        _I64,
+        _I64,
+        ctypes.c_int,
+        _P,
+        _P,
+        _P,
+        _P,
+        _P,
+        _P,
+        _I64,
+        _P,
+        _P,
+    ],
     "adam_step": [_P, _P, _P, _P, _P, _I64, _F, _F, _F, _F, _F, _F],
 }
 
@@ -167,7 +191,9 @@ class FlatStack:
             for i, net in enumerate(nets):
                 for k, value in enumerate(self._member_tensors(net)):
                     self.block(self.params, k, i, value).copy_(value)
-        self.counts = [torch.tensor([net.hidden[l].out_features for net in nets], dtype=torch.int32) for l in range(self.depth)]
+        self.counts = [
+            torch.tensor([net.hidden[l].out_features for net in nets], dtype=torch.int32) for l in range(self.depth)
+        ]
         self.acts = torch.tensor([ACTIVATION_IDS[net.activation] for net in nets], dtype=torch.int32)
         empty = torch.zeros(m, 1)
         self._no_norm = [empty.expand(m, w).contiguous() for w in self.widths]  # gain/shift stand-ins without LayerNorm
@@ -232,9 +258,23 @@ class FlatStack:
             if gain is None:
                 gain = shift = self._no_norm[l]
             lib.ln_act_forward(
-                h.data_ptr(), bias.data_ptr(), gain.data_ptr(), shift.data_ptr(), self.counts[l].data_ptr(),
-                self.acts.data_ptr(), m, batch, h.shape[2], int(self.layer_norm), LN_EPS, _ptr(y), _ptr(mean),
-                _ptr(rstd), _ptr(head_w) if last else None, _ptr(head_b) if last else None, head_w.shape[1],
+                h.data_ptr(),
+                bias.data_ptr(),
+                gain.data_ptr(),
+                shift.data_ptr(),
+                self.counts[l].data_ptr(),
+                self.acts.data_ptr(),
+                m,
+                batch,
+                h.shape[2],
+                int(self.layer_norm),
+                LN_EPS,
+                _ptr(y),
+                _ptr(mean),
+                _ptr(rstd),
+                _ptr(head_w) if last else None,
+                _ptr(head_b) if last else None,
+                head_w.shape[1],
                 _ptr(out) if last else None,
             )
             cache.append((x, h, y, mean, rstd))  # h without the bias
@@ -280,10 +320,29 @@ class FlatStack:
             last = l == self.depth - 1
             dh = torch.empty_like(h)
             lib.ln_act_backward(
-                _ptr(d), _ptr(y), h.data_ptr(), bias.data_ptr(), _ptr(mean), _ptr(rstd), gain.data_ptr(), shift.data_ptr(),
-                self.counts[l].data_ptr(), self.acts.data_ptr(), m, batch, h.shape[2], int(self.layer_norm),
-                dh.data_ptr(), _ptr(g_gain), _ptr(g_shift), _ptr(g_bias), _ptr(d_out) if last else None, _ptr(head_w) if last else None,
-                head_w.shape[1], _ptr(g_head_w) if last else None, _ptr(g_head_b) if last else None,
+                _ptr(d),
+                _ptr(y),
+                h.data_ptr(),
+                bias.data_ptr(),
+                _ptr(mean),
+                _ptr(rstd),
+                gain.data_ptr(),
+                shift.data_ptr(),
+                self.counts[l].data_ptr(),
+                self.acts.data_ptr(),
+                m,
+                batch,
+                h.shape[2],
+                int(self.layer_norm),
+                dh.data_ptr(),
+                _ptr(g_gain),
+                _ptr(g_shift),
+                _ptr(g_bias),
+                _ptr(d_out) if last else None,
+                _ptr(head_w) if last else None,
+                head_w.shape[1],
+                _ptr(g_head_w) if last else None,
+                _ptr(g_head_b) if last else None,
             )
             if grads is not None:
                 torch.bmm(x.transpose(1, 2), dh, out=g_weight)
@@ -318,8 +377,18 @@ class FlatAdam:
         bc1 = 1 - self.beta1**self.step_count
         bc2_sqrt = (1 - self.beta2**self.step_count) ** 0.5
         load_kernels().adam_step(
-            self.params.data_ptr(), self.grad.data_ptr(), self.exp_avg.data_ptr(), self.exp_avg_sq.data_ptr(),
-            self.lr.data_ptr(), self.params.numel(), self.beta2, 1 - self.beta1, 1 - self.beta2, bc1, bc2_sqrt, self.eps,
+            self.params.data_ptr(),
+            self.grad.data_ptr(),
+            self.exp_avg.data_ptr(),
+            self.exp_avg_sq.data_ptr(),
+            self.lr.data_ptr(),
+            self.params.numel(),
+            self.beta2,
+            1 - self.beta1,
+            1 - self.beta2,
+            bc1,
+            bc2_sqrt,
+            self.eps,
         )
 
 

@@ -104,7 +104,7 @@ class EvolvableMLP(nn.Module):
         x = self.out(x)
         return torch.tanh(x) if self.output_activation == "tanh" else x
 
-    def clone(self) -> "EvolvableMLP":
+    def clone(self) -> EvolvableMLP:
         """A deep, independent copy (weights, shape and activation)."""
         return copy.deepcopy(self)
 
@@ -146,9 +146,7 @@ class EvolvableMLP(nn.Module):
         self.hidden.append(layer.to(device=ref.device, dtype=ref.dtype))
         self.norms.append(nn.LayerNorm(size).to(ref.device, ref.dtype) if self.layer_norm else nn.Identity())
 
-    def add_nodes(
-        self, layer: int, n: int, scale: float = 0.01, generator: torch.Generator | None = None
-    ) -> None:
+    def add_nodes(self, layer: int, n: int, scale: float = 0.01, generator: torch.Generator | None = None) -> None:
         """Add ``n`` units to hidden layer ``layer``, keeping every existing weight.
 
         The new units' incoming weights and the new outgoing columns are drawn

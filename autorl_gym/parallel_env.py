@@ -162,7 +162,9 @@ class SEARLParallelEnv(ParallelEnv):
     # -------------------------------------------------------------- helpers
     def _check_agent(self, agent: str) -> str:
         if agent not in self._action_spaces:
-            raise KeyError(f"unknown agent {agent!r}: agents are {self.possible_agents[0]!r}..{self.possible_agents[-1]!r}")
+            raise KeyError(
+                f"unknown agent {agent!r}: agents are {self.possible_agents[0]!r}..{self.possible_agents[-1]!r}"
+            )
         return agent
 
     @staticmethod

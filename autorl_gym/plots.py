@@ -173,15 +173,41 @@ def _draw_elite_return(run: _Run):
     if band:
         ax.fill_between(*zip(*band), color="0.85", label="population fitness range")
     dots = {"marker": "o", "ms": 2.5} if len(rows) <= 40 else {}  # a lone generation needs a marker to show at all
-    _finite_line(ax, x, [r["mean_fitness"] for r in rows], color="#2ca02c", ls=":", lw=1.5, **dots,
-                 label="mean fitness (with exploration noise)")
-    _finite_line(ax, x, [r["best_fitness"] for r in rows], color="#ff7f0e", ls="--", lw=1.5, **dots,
-                 label="best fitness (with exploration noise)")
-    _finite_line(ax, x, [r["elite_test_return"] for r in rows], color="#1f77b4", lw=2.2, marker="o", ms=3.5,
-                 label="elite test return (no exploration noise)")
+    _finite_line(
+        ax,
+        x,
+        [r["mean_fitness"] for r in rows],
+        color="#2ca02c",
+        ls=":",
+        lw=1.5,
+        **dots,
+        label="mean fitness (with exploration noise)",
+    )
+    _finite_line(
+        ax,
+        x,
+        [r["best_fitness"] for r in rows],
+        color="#ff7f0e",
+        ls="--",
+        lw=1.5,
+        **dots,
+        label="best fitness (with exploration noise)",
+    )
+    _finite_line(
+        ax,
+        x,
+        [r["elite_test_return"] for r in rows],
+        color="#1f77b4",
+        lw=2.2,
+        marker="o",
+        ms=3.5,
+        label="elite test return (no exploration noise)",
+    )
     _interaction_axis(ax)
     ax.set_ylabel("return")
-    ax.set_title(f"{run.name}: elite return, " + (f"generations 0-{len(rows) - 1}" if len(rows) > 1 else "generation 0"))
+    ax.set_title(
+        f"{run.name}: elite return, " + (f"generations 0-{len(rows) - 1}" if len(rows) > 1 else "generation 0")
+    )
     ax.grid(alpha=0.3)
     if ax.has_data():
         ax.legend(loc="best", fontsize=8, framealpha=0.9)
@@ -205,11 +231,31 @@ def _draw_hyperparameters(run: _Run):
         for slot, members in by_slot.items():
             xs = [run.interactions[int(r["generation"])] for r in members]
             # Faint: a slot holds a different lineage after every selection, so its line is context, not a story.
-            _finite_line(ax, xs, [value(r) for r in members], color=color, alpha=0.35, lw=0.7, marker="o", ms=2.5,
-                         mew=0, drawstyle="steps-post", label="population (one line per slot)" if slot == slots[0] else None)
+            _finite_line(
+                ax,
+                xs,
+                [value(r) for r in members],
+                color=color,
+                alpha=0.35,
+                lw=0.7,
+                marker="o",
+                ms=2.5,
+                mew=0,
+                drawstyle="steps-post",
+                label="population (one line per slot)" if slot == slots[0] else None,
+            )
         chain = [r for r in ancestry if int(r["generation"]) in run.interactions]
-        _finite_line(ax, [run.interactions[int(r["generation"])] for r in chain], [value(r) for r in chain],
-                     color="black", lw=2.0, marker="o", ms=3.5, drawstyle="steps-post", label="final elite's ancestry")
+        _finite_line(
+            ax,
+            [run.interactions[int(r["generation"])] for r in chain],
+            [value(r) for r in chain],
+            color="black",
+            lw=2.0,
+            marker="o",
+            ms=3.5,
+            drawstyle="steps-post",
+            label="final elite's ancestry",
+        )
         if log and ax.has_data():
             from matplotlib.ticker import LogFormatterSciNotation
 
@@ -235,8 +281,15 @@ def _draw_operators(run: _Run):
     for name in names:
         counts = [sum(r["operator"] == name for r in run.members(g)) for g in generations]
         if any(counts):
-            ax.bar(generations, counts, bottom=bottom, width=0.85, color=_operator_color(name, names),
-                   label=f"{name} ({sum(counts)})", linewidth=0)
+            ax.bar(
+                generations,
+                counts,
+                bottom=bottom,
+                width=0.85,
+                color=_operator_color(name, names),
+                label=f"{name} ({sum(counts)})",
+                linewidth=0,
+            )
             bottom = [b + c for b, c in zip(bottom, counts)]
     ax.set_xlabel("generation")
     ax.set_ylabel("members mutated")
@@ -245,8 +298,14 @@ def _draw_operators(run: _Run):
     _integer_axis(ax.yaxis)
     if generations:
         ax.set_xlim(generations[0] - 0.6, generations[-1] + 0.6)
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False, title="operator (total)",
-                  title_fontsize=8)
+        ax.legend(
+            loc="upper left",
+            bbox_to_anchor=(1.01, 1.0),
+            fontsize=8,
+            frameon=False,
+            title="operator (total)",
+            title_fontsize=8,
+        )
     else:
         ax.set_xticks([])
         _no_data(ax, "no mutations yet (generation 0 only)")
@@ -256,8 +315,9 @@ def _draw_operators(run: _Run):
 def _draw_lineage(run: _Run):
     generations = run.generations()
     last = generations[-1] if generations else 0
-    fig, (ax, ax_fit) = _figure(max(8.0, min(30.0, 3.0 + 0.22 * (last + 2))), 7.0, nrows=2, sharex=True,
-                                height_ratios=(3, 2))
+    fig, (ax, ax_fit) = _figure(
+        max(8.0, min(30.0, 3.0 + 0.22 * (last + 2))), 7.0, nrows=2, sharex=True, height_ratios=(3, 2)
+    )
     from matplotlib.collections import LineCollection
 
     slot_of = {(int(r["generation"]), r["id"]): r["slot"] for r in run.lineage}
@@ -274,8 +334,15 @@ def _draw_lineage(run: _Run):
     names = _operator_names(run.lineage)
     gx = [int(r["generation"]) for r in ancestry]
     ax.plot(gx, [r["slot"] for r in ancestry], color="black", lw=2.0, zorder=3)
-    ax.scatter(gx, [r["slot"] for r in ancestry], s=46, c=[_operator_color(r["operator"], names) for r in ancestry],
-               edgecolors="black", linewidths=0.8, zorder=4)
+    ax.scatter(
+        gx,
+        [r["slot"] for r in ancestry],
+        s=46,
+        c=[_operator_color(r["operator"], names) for r in ancestry],
+        edgecolors="black",
+        linewidths=0.8,
+        zorder=4,
+    )
     if ancestry:
         final_id = _final_elite_id(run)
         ax.plot([gx[-1], gx[-1] + 1], [ancestry[-1]["slot"], 0], color="black", lw=1.5, ls="--", zorder=3)
@@ -298,15 +365,23 @@ def _draw_lineage(run: _Run):
         if any(r["operator"] == n for r in ancestry)
     ]
     if handles:
-        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False,
-                  title="step's operator", title_fontsize=8)
+        ax.legend(
+            handles=handles,
+            loc="upper left",
+            bbox_to_anchor=(1.01, 1.0),
+            fontsize=8,
+            frameon=False,
+            title="step's operator",
+            title_fontsize=8,
+        )
     ax.set_title(f"{run.name}: ancestry of the final elite")
 
     band_g, low, high = run.fitness_band()
     if band_g:
         ax_fit.fill_between(band_g, low, high, color="0.88", label="population fitness range")
-    _finite_line(ax_fit, gx, [_fitness(r) for r in ancestry], color="black", lw=1.8, marker="o", ms=4,
-                 label="ancestor's fitness")
+    _finite_line(
+        ax_fit, gx, [_fitness(r) for r in ancestry], color="black", lw=1.8, marker="o", ms=4, label="ancestor's fitness"
+    )
     ax_fit.set_xlabel("generation")
     ax_fit.set_ylabel("fitness")
     ax_fit.grid(alpha=0.3)
@@ -325,7 +400,9 @@ def _matplotlib():
     try:
         import matplotlib
     except ImportError as exc:
-        raise ImportError("plotting needs matplotlib: pip install 'autorl-gym[plot]' (or pip install matplotlib)") from exc
+        raise ImportError(
+            "plotting needs matplotlib: pip install 'autorl-gym[plot]' (or pip install matplotlib)"
+        ) from exc
     return matplotlib
 
 

@@ -33,7 +33,7 @@ class Individual:
     last_operator: int = -1
     last_mutation: dict[str, Any] = field(default_factory=dict)
 
-    def clone(self, new_id: int, generation: int) -> "Individual":
+    def clone(self, new_id: int, generation: int) -> Individual:
         """An independent copy with a new id whose parent is this individual."""
         return Individual(
             id=new_id,
@@ -62,7 +62,7 @@ class Individual:
         }
 
     @classmethod
-    def from_state(cls, state: dict[str, Any], device: str = "cpu") -> "Individual":
+    def from_state(cls, state: dict[str, Any], device: str = "cpu") -> Individual:
         fields = {k: v for k, v in state.items() if k != "agent"}
         return cls(agent=TD3Agent.from_state(state["agent"], device), **fields)
 

@@ -42,7 +42,9 @@ class SharedReplay:
         obs, action, reward, next_obs, terminated = (np.asarray(a) for a in arrays)
         n = len(obs)
         if n > self.capacity:  # only the newest `capacity` survive anyway
-            obs, action, reward, next_obs, terminated = (a[-self.capacity :] for a in (obs, action, reward, next_obs, terminated))
+            obs, action, reward, next_obs, terminated = (
+                a[-self.capacity :] for a in (obs, action, reward, next_obs, terminated)
+            )
             n = self.capacity
         idx = (self.pos + np.arange(n)) % self.capacity
         self.obs[idx] = obs
@@ -57,19 +59,27 @@ class SharedReplay:
 
     def state(self) -> dict:
         """The filled part only (compact), plus the write position."""
-        return {"pos": self.pos, "size": self.size, "capacity": self.capacity,
-                **{name: getattr(self, name)[: self.size].copy() for name in self.FIELDS}}
+        return {
+            "pos": self.pos,
+            "size": self.size,
+            "capacity": self.capacity,
+            **{name: getattr(self, name)[: self.size].copy() for name in self.FIELDS},
+        }
 
     def load_state(self, state: dict) -> None:
         """Restore a state written by :meth:`state` into a buffer of the same capacity and shapes."""
         if state["capacity"] != self.capacity:
-            raise ValueError(f"replay capacity mismatch: checkpoint has {state['capacity']}, this buffer {self.capacity}")
+            raise ValueError(
+                f"replay capacity mismatch: checkpoint has {state['capacity']}, this buffer {self.capacity}"
+            )
         size = int(state["size"])
         for name in self.FIELDS:
             data = np.asarray(state[name])
             target = getattr(self, name)
             if data.shape[1:] != target.shape[1:] or len(data) != size:
-                raise ValueError(f"replay field {name!r} has shape {data.shape}, expected ({size}, *{target.shape[1:]})")
+                raise ValueError(
+                    f"replay field {name!r} has shape {data.shape}, expected ({size}, *{target.shape[1:]})"
+                )
             target[:size] = data
         self.pos, self.size = int(state["pos"]), size
 

@@ -134,7 +134,9 @@ class RunDirectory:
 
     def read_progress(self) -> list[dict[str, float]]:
         with open(self.progress, newline="", encoding="utf-8") as f:
-            return [{k: float(v) if v not in ("", None) else math.nan for k, v in row.items()} for row in csv.DictReader(f)]
+            return [
+                {k: float(v) if v not in ("", None) else math.nan for k, v in row.items()} for row in csv.DictReader(f)
+            ]
 
     def read_lineage(self) -> list[dict[str, Any]]:
         with open(self.lineage, encoding="utf-8") as f:
@@ -226,7 +228,11 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
             for key in ("best_fitness", "mean_fitness", "elite_test_return"):
                 writer.add_scalar(key, row[key], info["interactions"])
         if exp.verbosity == "verbose":
-            logger.info("generation %d: %s", generation, {k: row[k] for k in ("interactions", "best_fitness", "elite_test_return")})
+            logger.info(
+                "generation %d: %s",
+                generation,
+                {k: row[k] for k in ("interactions", "best_fitness", "elite_test_return")},
+            )
         bar.update(info["interactions"] - bar.n)
         bar.set_postfix(gen=generation, best=f"{best:.1f}", test=f"{last_test:.1f}")
 
@@ -258,12 +264,21 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
 def _progress_bar(cfg: SEARLConfig, initial: int, disable: bool):
     from tqdm.auto import tqdm
 
-    return tqdm(total=cfg.run.budget, initial=initial, unit="step", desc=f"SEARL {cfg.run.task}", disable=disable, dynamic_ncols=True)
+    return tqdm(
+        total=cfg.run.budget,
+        initial=initial,
+        unit="step",
+        desc=f"SEARL {cfg.run.task}",
+        disable=disable,
+        dynamic_ncols=True,
+    )
 
 
 def _tensorboard(run_dir: RunDirectory):
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError as exc:  # pragma: no cover - depends on the optional extra
-        raise ImportError("tensorboard=True needs the tensorboard package: pip install 'autorl-gym[tensorboard]'") from exc
+        raise ImportError(
+            "tensorboard=True needs the tensorboard package: pip install 'autorl-gym[tensorboard]'"
+        ) from exc
     return SummaryWriter(str(run_dir.path / "tensorboard"))

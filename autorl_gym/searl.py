@@ -156,7 +156,9 @@ class SEARL:
                 member.fitness = result.fitness
                 frames += result.steps
                 if result.error is not None:
-                    logger.warning("member %d: the task raised during evaluation (%s); fitness -inf", member.id, result.error)
+                    logger.warning(
+                        "member %d: the task raised during evaluation (%s); fitness -inf", member.id, result.error
+                    )
                     self.eval_errors[slot] = result.error
                     self._replace_env(slot)
             member.fitness_history.append(member.fitness)
@@ -221,7 +223,9 @@ class SEARL:
         """
         replay = None
         if include_replay:
-            replay = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in self.replay.state().items()}
+            replay = {
+                k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in self.replay.state().items()
+            }
         return {
             "generation": self.generation_count,
             "interactions": self.interactions,
@@ -255,7 +259,10 @@ class SEARL:
         t0 = time.perf_counter()
         frames = self.evaluate(random_actions=self.cfg.run.random_warmup)
         t1 = time.perf_counter()
-        records = [self._record(slot, m, {"operator": "init", "code": -1, "argument": {}}, None) for slot, m in enumerate(self.population)]
+        records = [
+            self._record(slot, m, {"operator": "init", "code": -1, "argument": {}}, None)
+            for slot, m in enumerate(self.population)
+        ]
         selected = self.select()
         t2 = time.perf_counter()
         self.started = True

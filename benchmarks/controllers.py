@@ -65,15 +65,26 @@ def markdown_table(results: list[dict], controllers: list[str], tasks: list[str]
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", nargs="+", default=list(HELD_OUT_TASKS), help="held-out tasks to compare on")
-    parser.add_argument("--controllers", nargs="+", default=["noop", "uniform", "bandit", "learned"], help="names as in agents.CONTROLLERS")
+    parser.add_argument(
+        "--controllers",
+        nargs="+",
+        default=["noop", "uniform", "bandit", "learned"],
+        help="names as in agents.CONTROLLERS",
+    )
     parser.add_argument("--seeds", type=int, default=5, help="seeds 0..n-1 per (controller, task)")
     parser.add_argument("--budget", type=int, default=10_000, help="interactions per run (every controller alike)")
-    parser.add_argument("--test-episodes", type=int, default=3, help="noise-free test episodes of the final elite (0: skip)")
-    parser.add_argument("--learned", default=None, help="directory of a trained controller (default: train one into --out)")
+    parser.add_argument(
+        "--test-episodes", type=int, default=3, help="noise-free test episodes of the final elite (0: skip)"
+    )
+    parser.add_argument(
+        "--learned", default=None, help="directory of a trained controller (default: train one into --out)"
+    )
     parser.add_argument("--train-tasks", nargs="+", default=list(TRAIN_TASKS))
     parser.add_argument("--train-episodes", type=int, default=30)
     parser.add_argument("--train-budget", type=int, default=CHEAP_META_EPISODE["budget"])
-    parser.add_argument("--out", default="runs/benchmarks/controllers", help="directory for results.json (and the trained controller)")
+    parser.add_argument(
+        "--out", default="runs/benchmarks/controllers", help="directory for results.json (and the trained controller)"
+    )
     args = parser.parse_args()
 
     out = Path(args.out)
@@ -82,7 +93,10 @@ def main() -> None:
     learned = args.learned
     if "learned" in args.controllers and learned is None:
         learned = str(out / "learned_controller")
-        print(f"training the learned controller on {', '.join(args.train_tasks)} ({args.train_episodes} meta-episodes) ...", flush=True)
+        print(
+            f"training the learned controller on {', '.join(args.train_tasks)} ({args.train_episodes} meta-episodes) ...",
+            flush=True,
+        )
         start = time.perf_counter()
         train_learned_controller(
             learned,
@@ -112,11 +126,17 @@ def main() -> None:
                 )
         env.close()
 
-    (out / "results.json").write_text(json.dumps({"settings": settings, "args": vars(args), "runs": results}, indent=2, default=list))
-    print(f"\n### Final elite fitness (with exploration noise), median [IQR] over {args.seeds} seeds, budget {args.budget:,}\n")
+    (out / "results.json").write_text(
+        json.dumps({"settings": settings, "args": vars(args), "runs": results}, indent=2, default=list)
+    )
+    print(
+        f"\n### Final elite fitness (with exploration noise), median [IQR] over {args.seeds} seeds, budget {args.budget:,}\n"
+    )
     print(markdown_table(results, args.controllers, args.tasks, "final_best"))
     if args.test_episodes > 0:
-        print(f"\n### Final elite noise-free test return ({args.test_episodes} episodes), median [IQR] over {args.seeds} seeds\n")
+        print(
+            f"\n### Final elite noise-free test return ({args.test_episodes} episodes), median [IQR] over {args.seeds} seeds\n"
+        )
         print(markdown_table(results, args.controllers, args.tasks, "test_return"))
     print(f"\nresults: {out / 'results.json'}")
 

@@ -35,8 +35,13 @@ def single_td3(task: str, budget: int, seed: int, min_eval_steps: int, test_epis
     env, test_env = make_task(task), make_task(task)
     rng = np.random.default_rng(seed)
     obs_dim = int(np.prod(env.observation_space.shape))
-    agent = TD3Agent(obs_dim, env.action_space.low.reshape(-1), env.action_space.high.reshape(-1), cfg.population.hidden_sizes,
-                     generator=torch.Generator().manual_seed(seed))
+    agent = TD3Agent(
+        obs_dim,
+        env.action_space.low.reshape(-1),
+        env.action_space.high.reshape(-1),
+        cfg.population.hidden_sizes,
+        generator=torch.Generator().manual_seed(seed),
+    )
     replay = SharedReplay(cfg.run.replay_capacity, (obs_dim,), (agent.action_low.numel(),))
     interactions, curve = 0, []
     while interactions < budget:
@@ -44,15 +49,27 @@ def single_td3(task: str, budget: int, seed: int, min_eval_steps: int, test_epis
         store(replay, result)
         interactions += result.steps
         train_td3(agent, replay, result.steps, cfg.td3, int(rng.integers(2**62)))
-        curve.append((interactions, noise_free_return(agent, test_env, test_episodes, np.random.default_rng([seed, interactions]))))
+        curve.append(
+            (
+                interactions,
+                noise_free_return(agent, test_env, test_episodes, np.random.default_rng([seed, interactions])),
+            )
+        )
     return curve
 
 
 def searl(task: str, budget: int, seed: int, population: int, test_episodes: int) -> list[tuple[int, float]]:
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = SEARLConfig.from_kwargs(task=task, population_size=population, budget=budget, seed=seed,
-                                      out=str(Path(tmp) / "run"), test_episodes=test_episodes, verbosity="quiet",
-                                      checkpoint_every=0)
+        cfg = SEARLConfig.from_kwargs(
+            task=task,
+            population_size=population,
+            budget=budget,
+            seed=seed,
+            out=str(Path(tmp) / "run"),
+            test_episodes=test_episodes,
+            verbosity="quiet",
+            checkpoint_every=0,
+        )
         run_experiment(cfg)
         rows = RunDirectory(Path(tmp) / "run").read_progress()
     return [(int(r["interactions"]), r["elite_test_return"]) for r in rows]
@@ -92,16 +109,40 @@ def main() -> None:
         curves[seed] = {"td3": td3, "searl": pop}
         final_x, final = td3[-1]
         reach = first_reaching(pop, final)
-        rows.append((seed, final_x, final, value_at(pop, final_x), value_at(pop, 2 * final_x), value_at(pop, 3 * final_x),
-                     pop[-1][0], pop[-1][1], reach, t1 - t0, t2 - t1))
-        print(f"seed {seed}: TD3 {final:.1f} at {final_x}; SEARL reaches it at {reach} (final {pop[-1][1]:.1f} at {pop[-1][0]})", flush=True)
-    print(f"\n{args.task}, SEARL N={args.population_size} vs single TD3 (noise-free test return of the elite / the agent)\n")
-    print("| seed | TD3 final (at interactions) | SEARL at 1x | SEARL at 2x | SEARL at 3x | SEARL final (at) | SEARL first reaches TD3 final at | ratio | wall s (TD3 / SEARL) |")
+        rows.append(
+            (
+                seed,
+                final_x,
+                final,
+                value_at(pop, final_x),
+                value_at(pop, 2 * final_x),
+                value_at(pop, 3 * final_x),
+                pop[-1][0],
+                pop[-1][1],
+                reach,
+                t1 - t0,
+                t2 - t1,
+            )
+        )
+        print(
+            f"seed {seed}: TD3 {final:.1f} at {final_x}; SEARL reaches it at {reach} (final {pop[-1][1]:.1f} at {pop[-1][0]})",
+            flush=True,
+        )
+    print(
+        f"\n{args.task}, SEARL N={args.population_size} vs single TD3 (noise-free test return of the elite / the agent)\n"
+    )
+    print(
+        "| seed | TD3 final (at interactions) | SEARL at 1x | SEARL at 2x | SEARL at 3x | SEARL final (at) | SEARL first reaches TD3 final at | ratio | wall s (TD3 / SEARL) |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for seed, fx, f, s1, s2, s3, sx, sf, reach, w1, w2 in rows:
-        print(f"| {seed} | {f:.1f} ({fx:,}) | {s1:.1f} | {s2:.1f} | {s3:.1f} | {sf:.1f} ({sx:,}) | {reach:,.0f} | {reach / fx:.2f}x | {w1:.0f} / {w2:.0f} |")
+        print(
+            f"| {seed} | {f:.1f} ({fx:,}) | {s1:.1f} | {s2:.1f} | {s3:.1f} | {sf:.1f} ({sx:,}) | {reach:,.0f} | {reach / fx:.2f}x | {w1:.0f} / {w2:.0f} |"
+        )
     ratios = [r[8] / r[1] for r in rows]
-    print(f"\nmedian interactions ratio (SEARL reaching TD3's final return / TD3's budget): {np.nanmedian(ratios):.2f}x")
+    print(
+        f"\nmedian interactions ratio (SEARL reaching TD3's final return / TD3's budget): {np.nanmedian(ratios):.2f}x"
+    )
     if args.out:
         Path(args.out).write_text(json.dumps(curves))
 

@@ -57,8 +57,13 @@ def architectures(n: int) -> dict[str, tuple[list[list[int]], list[str]]]:
 def make_replay(rng: np.random.Generator) -> SharedReplay:
     replay = SharedReplay(20_000, (OBS_DIM,), (ACT_DIM,))
     n = 20_000
-    replay.add(rng.normal(size=(n, OBS_DIM)), rng.uniform(-1, 1, (n, ACT_DIM)), rng.normal(size=n),
-               rng.normal(size=(n, OBS_DIM)), (rng.random(n) < 0.01).astype(np.float32))
+    replay.add(
+        rng.normal(size=(n, OBS_DIM)),
+        rng.uniform(-1, 1, (n, ACT_DIM)),
+        rng.normal(size=n),
+        rng.normal(size=(n, OBS_DIM)),
+        (rng.random(n) < 0.01).astype(np.float32),
+    )
     return replay
 
 
@@ -153,12 +158,18 @@ def plain_td3_updates_per_s(hidden: int, steps: int, repeats: int) -> float:
 def evaluation_steps_per_s(n: int, hidden: list[int], repeats: int) -> tuple[float, float]:
     env0 = gym.make("Pendulum-v1")
     g = torch.Generator().manual_seed(0)
-    agents = [TD3Agent(3, env0.action_space.low, env0.action_space.high, [hidden[0] + 16 * (i % 3)], generator=g) for i in range(n)]
+    agents = [
+        TD3Agent(3, env0.action_space.low, env0.action_space.high, [hidden[0] + 16 * (i % 3)], generator=g)
+        for i in range(n)
+    ]
     envs = [make_task("Pendulum-v1") for _ in range(n)]
     seq, lock = [], []
     for r in range(repeats):
         t0 = time.perf_counter()
-        steps = sum(rollout(a, e, np.random.default_rng(r * n + i), 250, 0.1).steps for i, (a, e) in enumerate(zip(agents, envs)))
+        steps = sum(
+            rollout(a, e, np.random.default_rng(r * n + i), 250, 0.1).steps
+            for i, (a, e) in enumerate(zip(agents, envs))
+        )
         seq.append(steps / (time.perf_counter() - t0))
         t0 = time.perf_counter()
         results = rollout_lockstep(agents, envs, [np.random.default_rng(r * n + i) for i in range(n)], 250, 0.1)
@@ -229,10 +240,16 @@ def main() -> None:
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--ns", type=int, nargs="+", default=[5, 10, 20])
     parser.add_argument("--archs", nargs="+", help="only these architectures (names as in the table)")
-    parser.add_argument("--interleaved", action="store_true",
-                        help="only N=20: all backends in turn per round (for --archs, --threads); trustworthy ratios")
-    parser.add_argument("--chunks", action="store_true",
-                        help="only compare chunk cap vs one stack per depth, autograd and fused (N=20, 1 thread)")
+    parser.add_argument(
+        "--interleaved",
+        action="store_true",
+        help="only N=20: all backends in turn per round (for --archs, --threads); trustworthy ratios",
+    )
+    parser.add_argument(
+        "--chunks",
+        action="store_true",
+        help="only compare chunk cap vs one stack per depth, autograd and fused (N=20, 1 thread)",
+    )
     args = parser.parse_args()
     if args.chunks:
         compare_chunk_cap(args)
@@ -250,7 +267,9 @@ def main() -> None:
         torch.set_num_threads(threads)
         gflops = matmul_gflops(args.repeats)
         plain = plain_td3_updates_per_s(128, 300, args.repeats)
-        print(f"\n## torch threads = {threads}: FP32 matmul {gflops:.1f} GFLOP/s; plain CleanRL-style TD3 [128] update: {plain:.0f} updates/s\n")
+        print(
+            f"\n## torch threads = {threads}: FP32 matmul {gflops:.1f} GFLOP/s; plain CleanRL-style TD3 [128] update: {plain:.0f} updates/s\n"
+        )
         print("| N | architecture | sequential | autograd | speed-up | fused | speed-up |")
         print("|---|---|---|---|---|---|---|")
         for n in ns:
@@ -259,13 +278,19 @@ def main() -> None:
                     continue
                 agents = make_agents(hidden, activations)
                 seq = member_updates_per_s(SequentialTrainer(cfg), agents, replay, args.seq_steps, args.repeats)
-                bat = member_updates_per_s(BatchedTrainer(cfg, fused=False), agents, replay, args.batched_steps, args.repeats)
-                fus = member_updates_per_s(BatchedTrainer(cfg, fused=True), agents, replay, args.batched_steps, args.repeats)
+                bat = member_updates_per_s(
+                    BatchedTrainer(cfg, fused=False), agents, replay, args.batched_steps, args.repeats
+                )
+                fus = member_updates_per_s(
+                    BatchedTrainer(cfg, fused=True), agents, replay, args.batched_steps, args.repeats
+                )
                 row = f"| {n} | {name} | {seq:,.0f} | {bat:,.0f} | {bat / seq:.1f}x | {fus:,.0f} | {fus / seq:.1f}x |"
                 print(row, flush=True)
         seq_eval, lock_eval = evaluation_steps_per_s(20, [128], args.repeats)
-        print(f"\nevaluation, 20 members on Pendulum-v1 ([128]-[160] actors): member by member {seq_eval:,.0f} steps/s, "
-              f"lockstep {lock_eval:,.0f} steps/s ({lock_eval / seq_eval:.1f}x)")
+        print(
+            f"\nevaluation, 20 members on Pendulum-v1 ([128]-[160] actors): member by member {seq_eval:,.0f} steps/s, "
+            f"lockstep {lock_eval:,.0f} steps/s ({lock_eval / seq_eval:.1f}x)"
+        )
 
 
 if __name__ == "__main__":

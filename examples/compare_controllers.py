@@ -56,8 +56,12 @@ def main() -> None:
     parser.add_argument("--controllers", nargs="+", default=["uniform", "bandit", "learned", "noop"])
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--budget", type=int, default=CHEAP_META_EPISODE["budget"])
-    parser.add_argument("--learned", default="runs/learned_controller", help="a saved controller (trained here if missing)")
-    parser.add_argument("--train-episodes", type=int, default=9, help="meta-episodes to train the learned controller if it is missing")
+    parser.add_argument(
+        "--learned", default="runs/learned_controller", help="a saved controller (trained here if missing)"
+    )
+    parser.add_argument(
+        "--train-episodes", type=int, default=9, help="meta-episodes to train the learned controller if it is missing"
+    )
     parser.add_argument("--plot", default="runs/compare_controllers.png")
     args = parser.parse_args()
 
@@ -72,7 +76,10 @@ def main() -> None:
             for seed in range(args.seeds):
                 summary = run_meta_episode(env, make_controller(name, env, seed=seed, learned=args.learned), seed=seed)
                 results.append({"controller": name, **summary})
-                print(f"  {task:<26} {name:<10} seed {seed}: final best {summary['final_best']:8.1f} ({summary['seconds']:.0f} s)", flush=True)
+                print(
+                    f"  {task:<26} {name:<10} seed {seed}: final best {summary['final_best']:8.1f} ({summary['seconds']:.0f} s)",
+                    flush=True,
+                )
         env.close()
 
     print(f"\nfinal best fitness, mean +- std over {args.seeds} seeds, {args.budget:,} interactions per run")

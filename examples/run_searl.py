@@ -1,7 +1,7 @@
 """Run default SEARL (uniform-random mutations) on a Gymnasium task and report the elite.
 
-    python examples/run_searl.py                       # Pendulum-v1, a few minutes on a laptop CPU
-    python examples/run_searl.py --task HalfCheetah-v5 --population-size 10 --budget 1000000
+python examples/run_searl.py                       # Pendulum-v1, a few minutes on a laptop CPU
+python examples/run_searl.py --task HalfCheetah-v5 --population-size 10 --budget 1000000
 """
 
 from __future__ import annotations
@@ -44,7 +44,9 @@ def main() -> None:
     start = time.perf_counter()
     obs, info = env.reset(seed=args.seed)
     print(f"SEARL on {args.task}: population {args.population_size}, budget {args.budget:,} interactions")
-    print(f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  best fitness {info['best_fitness']:9.1f}")
+    print(
+        f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  best fitness {info['best_fitness']:9.1f}"
+    )
     terminated = False
     while not terminated:
         obs, reward, terminated, truncated, info = env.step(policy(obs, info))

@@ -1,6 +1,6 @@
 """Step the SEARL meta-environment by hand: look at the observation, choose operators, step.
 
-    python examples/step_by_hand.py
+python examples/step_by_hand.py
 """
 
 from __future__ import annotations
@@ -21,7 +21,12 @@ print("operators:", autorl_gym.OPERATORS)
 
 # Keep the elite as it is, grow slot 1, perturb slot 2's learning rate, add weight noise to slot 3.
 action = np.array(
-    [OPERATOR_CODES["noop"], OPERATOR_CODES["architecture"], OPERATOR_CODES["hyperparameter"], OPERATOR_CODES["gaussian"]]
+    [
+        OPERATOR_CODES["noop"],
+        OPERATOR_CODES["architecture"],
+        OPERATOR_CODES["hyperparameter"],
+        OPERATOR_CODES["gaussian"],
+    ]
 )
 for generation in range(3):
     obs, reward, terminated, truncated, info = env.step(action)

@@ -32,8 +32,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", nargs="+", default=list(TRAIN_TASKS), help="inner tasks to train on (cycled)")
     parser.add_argument("--episodes", type=int, default=30, help="meta-episodes (SEARL runs) to train for")
-    parser.add_argument("--episodes-per-update", type=int, default=None, help="meta-episodes per gradient step (default: one per task)")
-    parser.add_argument("--budget", type=int, default=CHEAP_META_EPISODE["budget"], help="interactions per meta-episode")
+    parser.add_argument(
+        "--episodes-per-update", type=int, default=None, help="meta-episodes per gradient step (default: one per task)"
+    )
+    parser.add_argument(
+        "--budget", type=int, default=CHEAP_META_EPISODE["budget"], help="interactions per meta-episode"
+    )
     parser.add_argument("--population-size", type=int, default=CHEAP_META_EPISODE["population_size"])
     parser.add_argument("--policy-hidden-sizes", type=int, nargs="+", default=[64, 64], help="the controller's MLP")
     parser.add_argument("--lr", type=float, default=3e-3)
@@ -43,7 +47,9 @@ def main() -> None:
     args = parser.parse_args()
 
     settings = {**CHEAP_META_EPISODE, "budget": args.budget, "population_size": args.population_size}
-    print(f"training the learned controller on {', '.join(args.tasks)} for {args.episodes} meta-episodes of {args.budget:,} interactions")
+    print(
+        f"training the learned controller on {', '.join(args.tasks)} for {args.episodes} meta-episodes of {args.budget:,} interactions"
+    )
     train_learned_controller(
         args.out,
         tasks=args.tasks,

@@ -11,6 +11,7 @@ import pytest
 import torch
 from gymnasium import spaces
 from gymnasium.wrappers import FlattenObservation
+from tiny import TINY_META_EPISODE as TINY
 
 from agents import (
     CONTROLLERS,
@@ -27,7 +28,6 @@ from agents import (
 from agents.bandit import offspring_gain
 from agents.reinforce import ReturnBaseline, returns_to_go
 from autorl_gym import OPERATOR_CODES, SEARLEnv
-from tiny import TINY_META_EPISODE as TINY
 
 
 @pytest.fixture(scope="module")
@@ -133,7 +133,10 @@ def test_bandit_credits_each_offspring_against_its_own_parent():
 def test_bandit_finds_the_parent_by_id_when_a_record_lacks_parent_fitness():
     bandit = BanditMutationPolicy(spaces.MultiDiscrete([5] * 2), per_slot=True, seed=0)
     bandit({}, {"generation": 0, "records": [record(0, -1, 3.0, None, id_=10), record(1, -1, 8.0, None, id_=11)]})
-    step = {"generation": 1, "records": [record(0, 4, 10.0, None, id_=12, parent_id=11), record(1, 2, 1.0, None, id_=13, parent_id=10)]}
+    step = {
+        "generation": 1,
+        "records": [record(0, 4, 10.0, None, id_=12, parent_id=11), record(1, 2, 1.0, None, id_=13, parent_id=10)],
+    }
     bandit({}, step)
     expected = np.zeros((2, 5))
     expected[0, 4] = 10.0 - 8.0  # slot 0 was copied from id 11
@@ -165,7 +168,13 @@ def test_bandit_exploits_the_best_operator_once_explored():
         bandit = BanditMutationPolicy(space, method=method, seed=0, **kwargs)
         for generation in range(1, 21):
             codes = [(generation + s) % 5 for s in range(3)]
-            bandit({}, {"generation": generation, "records": [record(s, c, gains[c], 0.0, id_=10 * generation + s) for s, c in enumerate(codes)]})
+            bandit(
+                {},
+                {
+                    "generation": generation,
+                    "records": [record(s, c, gains[c], 0.0, id_=10 * generation + s) for s, c in enumerate(codes)],
+                },
+            )
         picks = np.concatenate([bandit({}, {"generation": 99, "records": []}) for _ in range(10)])
         assert np.mean(picks == 2) > 0.6, (method, picks)
 
@@ -209,7 +218,13 @@ def test_run_meta_episode_summarises_a_run_and_resets_the_policy():
     assert summary["interactions"] >= TINY["budget"] and summary["task"] == "Pendulum-v1"
     assert bandit.counts.sum() == 2 * (summary["generations"] - 1)  # reset() ran; the last info is never acted on
     assert summary["return"] == pytest.approx(summary["final_best"] - summary["initial_best"])
-    assert fixed["operators"] == {"noop": 2 * fixed["generations"], "gaussian": 0, "activation": 0, "architecture": 0, "hyperparameter": 0}
+    assert fixed["operators"] == {
+        "noop": 2 * fixed["generations"],
+        "gaussian": 0,
+        "activation": 0,
+        "architecture": 0,
+        "hyperparameter": 0,
+    }
 
 
 # ------------------------------------------------------------------ learned
@@ -259,12 +274,17 @@ class ToyMetaEnv(gym.Env):
 
     def __init__(self):
         box = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.observation_space = spaces.Dict({"fitness": box, "budget_spent": spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)})
+        self.observation_space = spaces.Dict(
+            {"fitness": box, "budget_spent": spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)}
+        )
         self.action_space = spaces.MultiDiscrete([5, 5])
         self.t = 0
 
     def _obs(self):
-        return {"fitness": self.np_random.uniform(-1, 1, 2).astype(np.float32), "budget_spent": np.array([self.t / 4], np.float32)}
+        return {
+            "fitness": self.np_random.uniform(-1, 1, 2).astype(np.float32),
+            "budget_spent": np.array([self.t / 4], np.float32),
+        }
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -301,7 +321,9 @@ def test_learned_policy_rejects_a_mismatched_env_and_a_bad_directory(tmp_path, s
 def test_make_controller_builds_every_named_controller(tmp_path):
     env = SEARLEnv(**TINY)
     settings = {k: v for k, v in TINY.items() if k != "task"}
-    train_learned_controller(tmp_path / "ctrl", tasks=["Pendulum-v1"], episodes=1, settings=settings, policy_hidden_sizes=(8,))
+    train_learned_controller(
+        tmp_path / "ctrl", tasks=["Pendulum-v1"], episodes=1, settings=settings, policy_hidden_sizes=(8,)
+    )
     assert trained_tasks(tmp_path / "ctrl") == ["Pendulum-v1"] and trained_tasks(tmp_path) is None
     obs = env.observation_space.sample()
     for name in CONTROLLERS:

@@ -8,6 +8,7 @@ import sys
 
 import pytest
 import torch
+from tiny import HIGH, LOW, make_replay, max_weight_diff
 
 from autorl_gym.algorithms import td3
 from autorl_gym.algorithms.td3 import TD3Agent
@@ -15,7 +16,6 @@ from autorl_gym.batched import BatchedAdam, BatchedTrainer, StackedMLP, find_cxx
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import EvolvableMLP
 from autorl_gym.training import SequentialTrainer, make_trainer
-from tiny import HIGH, LOW, make_replay, max_weight_diff
 
 NEEDS_CXX = pytest.mark.skipif(find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
 
@@ -34,8 +34,15 @@ def make_agents(layer_norm: bool = True) -> list[TD3Agent]:
     agents = []
     for hidden, actor_act, critic_act, actor_lr, critic_lr in SPECS:
         agent = TD3Agent(
-            3, LOW, HIGH, hidden, activation=actor_act, layer_norm=layer_norm,
-            actor_lr=actor_lr, critic_lr=critic_lr, generator=g,
+            3,
+            LOW,
+            HIGH,
+            hidden,
+            activation=actor_act,
+            layer_norm=layer_norm,
+            actor_lr=actor_lr,
+            critic_lr=critic_lr,
+            generator=g,
         )
         agent.critic_1.set_activation(critic_act)
         agents.append(agent)
@@ -87,8 +94,10 @@ def test_stacked_forward_matches_modules():
 @pytest.mark.parametrize("layer_norm", [True, False])
 def test_padded_units_stay_zero_through_training(layer_norm):
     g = torch.Generator().manual_seed(2)
-    nets = [EvolvableMLP(4, 1, [8, 6], layer_norm=layer_norm, generator=g),
-            EvolvableMLP(4, 1, [20, 10], layer_norm=layer_norm, generator=g)]
+    nets = [
+        EvolvableMLP(4, 1, [8, 6], layer_norm=layer_norm, generator=g),
+        EvolvableMLP(4, 1, [20, 10], layer_norm=layer_norm, generator=g),
+    ]
     stack = StackedMLP(nets, torch.device("cpu"))
     opt = BatchedAdam(stack.params, torch.tensor([1e-2, 1e-2]))
     x = torch.randn(2, 16, 4, generator=g)

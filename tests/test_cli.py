@@ -16,8 +16,22 @@ from autorl_gym.runner import RunDirectory
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 TINY = [
-    "--task", "Pendulum-v1", "--population-size", "2", "--min-eval-steps", "50", "--hidden-sizes", "8",
-    "--min-train-steps", "30", "--train-fraction", "0.05", "--torch-threads", "1", "--verbosity", "quiet",
+    "--task",
+    "Pendulum-v1",
+    "--population-size",
+    "2",
+    "--min-eval-steps",
+    "50",
+    "--hidden-sizes",
+    "8",
+    "--min-train-steps",
+    "30",
+    "--train-fraction",
+    "0.05",
+    "--torch-threads",
+    "1",
+    "--verbosity",
+    "quiet",
 ]
 
 
@@ -32,8 +46,9 @@ def run_dir(tmp_path_factory) -> Path:
     config = root / "tiny.yaml"
     config.write_text(SEARLConfig.from_kwargs(task="Pendulum-v1", population_size=2, budget=1200).to_yaml())
     out = root / "run"
-    result = invoke("run", "--config", str(config), *TINY, "--out", str(out), "--checkpoint-every", "1",
-                    "--keep-checkpoints", "2")
+    result = invoke(
+        "run", "--config", str(config), *TINY, "--out", str(out), "--checkpoint-every", "1", "--keep-checkpoints", "2"
+    )
     assert result.exit_code == 0, result.output
     assert "done:" in result.output
     return out
@@ -92,8 +107,10 @@ def test_resumed_bandit_run_equals_an_uninterrupted_one(tmp_path):
     assert invoke("resume", str(tmp_path / "split"), "--budget", "2000").exit_code == 0
 
     def rows(d):
-        return [{k: v for k, v in r.items() if not k.startswith("time_") and k != "wall_time"}
-                for r in csv.DictReader(open(d / "progress.csv"))]
+        return [
+            {k: v for k, v in r.items() if not k.startswith("time_") and k != "wall_time"}
+            for r in csv.DictReader(open(d / "progress.csv"))
+        ]
 
     assert rows(tmp_path / "split") == rows(tmp_path / "straight")
 

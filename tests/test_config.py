@@ -81,7 +81,12 @@ def test_field_names_are_unique_across_sections():
 
 @pytest.mark.parametrize(
     "key,suggestion",
-    [("populaton_size", "population_size"), ("gama", "gamma"), ("tournament", "tournament_size"), ("hidden_size", "hidden_sizes")],
+    [
+        ("populaton_size", "population_size"),
+        ("gama", "gamma"),
+        ("tournament", "tournament_size"),
+        ("hidden_size", "hidden_sizes"),
+    ],
 )
 def test_unknown_key_suggests_the_nearest(key, suggestion):
     with pytest.raises(TypeError) as err:

@@ -138,8 +138,8 @@ def test_same_seed_same_actions_same_trajectory(backends):
 def test_different_seeds_differ():
     env = make_env()
     try:
-        (o1, _, _, i1), = run(env, 1, [])
-        (o2, _, _, i2), = run(env, 2, [])
+        ((o1, _, _, i1),) = run(env, 1, [])
+        ((o2, _, _, i2),) = run(env, 2, [])
         assert i1["best_fitness"] != i2["best_fitness"]
         assert not np.array_equal(o1["fitness"], o2["fitness"])
     finally:
@@ -175,8 +175,18 @@ def test_spaces(trajectory):
     env, _ = trajectory
     assert env.action_space == gym.spaces.MultiDiscrete([len(OPERATORS)] * 2)
     assert isinstance(env.observation_space, gym.spaces.Dict)
-    for key in ("fitness", "actor_lr", "critic_lr", "num_layers", "layer_sizes", "activation", "age",
-                "generation", "budget_spent", "replay_fill"):
+    for key in (
+        "fitness",
+        "actor_lr",
+        "critic_lr",
+        "num_layers",
+        "layer_sizes",
+        "activation",
+        "age",
+        "generation",
+        "budget_spent",
+        "replay_fill",
+    ):
         assert key in env.observation_space.spaces, key
     for key, box in env.observation_space.spaces.items():
         assert np.all(np.isfinite(box.low)) and np.all(np.isfinite(box.high)), key
@@ -201,7 +211,9 @@ def test_observation_describes_the_selected_population(trajectory):
         assert obs["replay_fill"][0] == pytest.approx(info["interactions"] / 1_000_000)
         for slot, parent in enumerate(selected):
             rec = records[parent]
-            assert obs["fitness"][slot, 0] == pytest.approx(np.clip(symlog(rec["fitness"]), -FITNESS_CLIP, FITNESS_CLIP))
+            assert obs["fitness"][slot, 0] == pytest.approx(
+                np.clip(symlog(rec["fitness"]), -FITNESS_CLIP, FITNESS_CLIP)
+            )
             assert obs["actor_lr"][slot] == pytest.approx(math.log10(rec["actor_lr"]), abs=1e-6)
             assert obs["critic_lr"][slot] == pytest.approx(math.log10(rec["critic_lr"]), abs=1e-6)
             assert obs["num_layers"][slot] == len(rec["hidden_sizes"])
@@ -470,8 +482,13 @@ def test_short_pendulum_run_with_uniform_policy():
 def test_halfcheetah_smoke_generation(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT (a deprecation warning) into the cwd
     env = SEARLEnv(
-        task="HalfCheetah-v5", population_size=2, budget=4000, min_eval_steps=10, hidden_sizes=[16],
-        min_train_steps=10, train_fraction=0.0,
+        task="HalfCheetah-v5",
+        population_size=2,
+        budget=4000,
+        min_eval_steps=10,
+        hidden_sizes=[16],
+        min_train_steps=10,
+        train_fraction=0.0,
     )
     try:
         obs, info = env.reset(seed=0)

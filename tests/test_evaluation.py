@@ -14,7 +14,9 @@ from autorl_gym.evaluation import make_task, noise_free_return, rollout, rollout
 def pendulum_agent(hidden, seed, activation="relu") -> TD3Agent:
     env = gym.make("Pendulum-v1")
     space = env.action_space
-    return TD3Agent(3, space.low, space.high, hidden, activation=activation, generator=torch.Generator().manual_seed(seed))
+    return TD3Agent(
+        3, space.low, space.high, hidden, activation=activation, generator=torch.Generator().manual_seed(seed)
+    )
 
 
 def test_rollout_runs_full_episodes_and_min_steps():
@@ -56,8 +58,13 @@ def test_lockstep_equals_member_by_member():
 
 def test_lockstep_random_warmup_equals_sequential():
     agents = [pendulum_agent([8], i) for i in range(2)]
-    seq = [rollout(a, make_task("Pendulum-v1"), np.random.default_rng(i), 10, 0.1, random_actions=True) for i, a in enumerate(agents)]
-    lock = rollout_lockstep(agents, [make_task("Pendulum-v1") for _ in agents], [np.random.default_rng(i) for i in range(2)], 10, 0.1, True)
+    seq = [
+        rollout(a, make_task("Pendulum-v1"), np.random.default_rng(i), 10, 0.1, random_actions=True)
+        for i, a in enumerate(agents)
+    ]
+    lock = rollout_lockstep(
+        agents, [make_task("Pendulum-v1") for _ in agents], [np.random.default_rng(i) for i in range(2)], 10, 0.1, True
+    )
     for s, b in zip(seq, lock):
         np.testing.assert_array_equal(s.transitions["actions"], b.transitions["actions"])
 

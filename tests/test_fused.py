@@ -6,6 +6,7 @@ import shutil
 
 import pytest
 import torch
+from tiny import HIGH, LOW, make_replay, max_weight_diff
 
 import autorl_gym.batched as batched
 import autorl_gym.fused as fused
@@ -16,7 +17,6 @@ from autorl_gym.config import TD3Config
 from autorl_gym.fused import FlatAdam, FlatStack, load_kernels, train_td3_fused
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.training import SequentialTrainer
-from tiny import HIGH, LOW, make_replay, max_weight_diff
 
 pytestmark = pytest.mark.skipif(find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
 
@@ -34,8 +34,15 @@ def make_nets(depth: int, layer_norm: bool, head: str, seed: int = 0) -> list[Ev
     output_activation, out_dim = HEADS[head]
     nets = []
     for widths, act in zip(WIDTHS, ACTS):
-        net = EvolvableMLP(IN_DIM, out_dim, widths[:depth], activation=act, layer_norm=layer_norm,
-                           output_activation=output_activation, generator=g)
+        net = EvolvableMLP(
+            IN_DIM,
+            out_dim,
+            widths[:depth],
+            activation=act,
+            layer_norm=layer_norm,
+            output_activation=output_activation,
+            generator=g,
+        )
         if layer_norm:
             with torch.no_grad():
                 for norm in net.norms:
@@ -80,7 +87,11 @@ def real_mask(stack: FlatStack, nets: list[EvolvableMLP]) -> torch.Tensor:
 # Same depth within a group; critic_1's activation differs from the actor's and critic_2's.
 AGENT_SPECS = {
     1: [([32], "relu", "tanh", 1e-3, 2e-3), ([48], "tanh", "relu", 5e-4, 1e-3), ([24], "elu", "elu", 3e-3, 1e-4)],
-    2: [([32, 16], "elu", "relu", 1e-3, 1e-3), ([16, 40], "relu", "tanh", 2e-4, 4e-3), ([8, 12], "tanh", "elu", 2e-3, 5e-4)],
+    2: [
+        ([32, 16], "elu", "relu", 1e-3, 1e-3),
+        ([16, 40], "relu", "tanh", 2e-4, 4e-3),
+        ([8, 12], "tanh", "elu", 2e-3, 5e-4),
+    ],
 }
 
 
@@ -89,8 +100,17 @@ def make_agents(depths, layer_norm: bool) -> list[TD3Agent]:
     agents = []
     for depth in depths:
         for hidden, act, critic_act, actor_lr, critic_lr in AGENT_SPECS[depth]:
-            agent = TD3Agent(3, LOW, HIGH, hidden, activation=act, layer_norm=layer_norm,
-                             actor_lr=actor_lr, critic_lr=critic_lr, generator=g)
+            agent = TD3Agent(
+                3,
+                LOW,
+                HIGH,
+                hidden,
+                activation=act,
+                layer_norm=layer_norm,
+                actor_lr=actor_lr,
+                critic_lr=critic_lr,
+                generator=g,
+            )
             agent.critic_1.set_activation(critic_act)
             agents.append(agent)
     return agents
@@ -339,8 +359,24 @@ def test_kernel_activations_match_float64(activation, low, high):
     acts = torch.tensor([ACTIVATION_IDS[activation]], dtype=torch.int32)
     y = torch.empty_like(u)
     lib.ln_act_forward(
-        u.data_ptr(), zeros.data_ptr(), zeros.data_ptr(), zeros.data_ptr(), counts.data_ptr(), acts.data_ptr(),
-        1, 1, width, 0, 1e-5, y.data_ptr(), None, None, None, None, 1, None,
+        u.data_ptr(),
+        zeros.data_ptr(),
+        zeros.data_ptr(),
+        zeros.data_ptr(),
+        counts.data_ptr(),
+        acts.data_ptr(),
+        1,
+        1,
+        width,
+        0,
+        1e-5,
+        y.data_ptr(),
+        None,
+        None,
+        None,
+        None,
+        1,
+        None,
     )
     reference = torch.nn.functional.elu(u.double()) if activation == "elu" else torch.tanh(u.double())
     assert (y.double() - reference).abs().max().item() < 2e-7

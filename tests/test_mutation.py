@@ -37,7 +37,9 @@ def rng(seed: int) -> np.random.Generator:
 
 def snapshot(agent: TD3Agent) -> dict:
     return {
-        "state": {name: {k: v.detach().clone() for k, v in net.state_dict().items()} for name, net in agent.networks.items()},
+        "state": {
+            name: {k: v.detach().clone() for k, v in net.state_dict().items()} for name, net in agent.networks.items()
+        },
         "activation": {name: net.activation for name, net in agent.networks.items()},
         "hidden_sizes": {name: net.hidden_sizes for name, net in agent.networks.items()},
         "actor_lr": agent.actor_lr,
@@ -380,8 +382,13 @@ def test_searl_training_phase_uses_mutated_learning_rates(trainer):
             return self.inner.train(agents, replay, steps, seeds)
 
     kwargs = dict(
-        task="Pendulum-v1", population_size=2, budget=2000, min_eval_steps=200, hidden_sizes=[16],
-        min_train_steps=6, train_fraction=0.0,
+        task="Pendulum-v1",
+        population_size=2,
+        budget=2000,
+        min_eval_steps=200,
+        hidden_sizes=[16],
+        min_train_steps=6,
+        train_fraction=0.0,
     )
     if trainer is not None:
         kwargs["trainer"] = trainer
@@ -394,7 +401,7 @@ def test_searl_training_phase_uses_mutated_learning_rates(trainer):
         searl.train(searl.train_steps(searl.last_frames))
     finally:
         searl.close()
-    (before, steps, seeds), = searl.trainer.calls
+    ((before, steps, seeds),) = searl.trainer.calls
     assert steps == 6
     for pre, seed, record, member in zip(before, seeds, records, searl.population):
         arg = record["argument"]

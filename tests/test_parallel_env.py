@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 from pettingzoo.test import parallel_api_test
+from tiny import TINY_META_EPISODE as TINY
 
 import autorl_gym
 from autorl_gym import SEARLEnv, SEARLParallelEnv
-from tiny import TINY_META_EPISODE as TINY
 
 
 def test_parallel_api_test_passes():
@@ -86,7 +86,9 @@ def test_same_seed_and_actions_give_the_gymnasium_trajectory():
 
 
 def test_reset_passes_the_task_option_and_warns_about_others():
-    env = SEARLParallelEnv(task_pool=("Pendulum-v1", "InvertedPendulum-v5"), **{k: v for k, v in TINY.items() if k != "task"})
+    env = SEARLParallelEnv(
+        task_pool=("Pendulum-v1", "InvertedPendulum-v5"), **{k: v for k, v in TINY.items() if k != "task"}
+    )
     env.reset(seed=0, options={"task": "InvertedPendulum-v5"})
     assert env.env.task == "InvertedPendulum-v5"
     with pytest.warns(UserWarning, match="ignores options"):

@@ -26,8 +26,16 @@ def run_dir(tmp_path_factory):
     """A real, tiny run: 3 members on Pendulum, 3 generations (0, 1, 2)."""
     out = tmp_path_factory.mktemp("plots") / "run"
     cfg = SEARLConfig.from_kwargs(
-        task="Pendulum-v1", population_size=3, budget=1500, min_eval_steps=50, hidden_sizes=[8],
-        test_episodes=1, verbosity="quiet", torch_threads=1, seed=3, out=str(out),
+        task="Pendulum-v1",
+        population_size=3,
+        budget=1500,
+        min_eval_steps=50,
+        hidden_sizes=[8],
+        test_episodes=1,
+        verbosity="quiet",
+        torch_threads=1,
+        seed=3,
+        out=str(out),
     )
     run_experiment(cfg)
     return out
@@ -107,12 +115,23 @@ def test_elite_ancestry_picks_the_member_selection_kept(run_dir):
 
 def test_elite_ancestry_ties_and_non_finite():
     def rec(generation, slot, id_, parent, fitness):
-        return {"generation": generation, "slot": slot, "id": id_, "parent_id": parent, "fitness": fitness,
-                "operator": "init" if parent is None else "noop"}
+        return {
+            "generation": generation,
+            "slot": slot,
+            "id": id_,
+            "parent_id": parent,
+            "fitness": fitness,
+            "operator": "init" if parent is None else "noop",
+        }
 
     lineage = [
-        rec(0, 0, 0, None, -5.0), rec(0, 1, 1, None, 1.0), rec(0, 2, 2, None, math.nan),
-        rec(1, 0, 3, 1, math.nan), rec(1, 1, 4, 0, 2.0), rec(1, 2, 5, 1, 2.0), rec(1, 3, 6, 1, -math.inf),
+        rec(0, 0, 0, None, -5.0),
+        rec(0, 1, 1, None, 1.0),
+        rec(0, 2, 2, None, math.nan),
+        rec(1, 0, 3, 1, math.nan),
+        rec(1, 1, 4, 0, 2.0),
+        rec(1, 2, 5, 1, 2.0),
+        rec(1, 3, 6, 1, -math.inf),
     ]
     assert [r["id"] for r in plots.elite_ancestry(lineage)] == [0, 4]  # first of the tied 2.0s
     for bad in ([math.nan, -math.inf], [-math.inf, math.nan], [math.nan, math.nan, 0.0]):

@@ -24,14 +24,25 @@ from autorl_gym.config import SEARLConfig
 from autorl_gym.runner import RunDirectory, load_latest
 
 TINY = dict(
-    task="Pendulum-v1", population_size=3, budget=50_000, min_eval_steps=50,
-    hidden_sizes=[8], min_train_steps=20, train_fraction=0.05, torch_threads=1,
+    task="Pendulum-v1",
+    population_size=3,
+    budget=50_000,
+    min_eval_steps=50,
+    hidden_sizes=[8],
+    min_train_steps=20,
+    train_fraction=0.05,
+    torch_threads=1,
 )
 ACTIONS = np.random.default_rng(0).integers(0, 5, size=(5, 3))
 
 
 def weights(env: SEARLEnv) -> list[torch.Tensor]:
-    return [p.detach().clone() for m in env.unwrapped.searl.population for net in m.agent.networks.values() for p in net.parameters()]
+    return [
+        p.detach().clone()
+        for m in env.unwrapped.searl.population
+        for net in m.agent.networks.values()
+        for p in net.parameters()
+    ]
 
 
 # --------------------------------------------------------------------- resume
@@ -79,7 +90,9 @@ def test_resume_keeps_replay_and_rngs(tmp_path):
     path = env.save(tmp_path / "c.pt")
     loaded = SEARLEnv.load(path)
     assert len(loaded.searl.replay) == len(env.searl.replay)
-    np.testing.assert_array_equal(loaded.searl.replay.obs[: len(env.searl.replay)], env.searl.replay.obs[: len(env.searl.replay)])
+    np.testing.assert_array_equal(
+        loaded.searl.replay.obs[: len(env.searl.replay)], env.searl.replay.obs[: len(env.searl.replay)]
+    )
     assert loaded.searl.select_rng.bit_generator.state == env.searl.select_rng.bit_generator.state
     assert loaded.np_random.bit_generator.state == env.np_random.bit_generator.state
     # The hyperparameters come back too (the complaint about Ray's PBT restore).
@@ -100,18 +113,39 @@ def test_resume_without_replay_is_smaller(tmp_path):
 
 # ---------------------------------------------------------------- kill -9
 CLI_ARGS = [
-    "--task", "Pendulum-v1", "--population-size", "2", "--budget", "2800", "--min-eval-steps", "50",
-    "--hidden-sizes", "8", "--min-train-steps", "150", "--torch-threads", "1", "--verbosity", "quiet", "--seed", "5",
+    "--task",
+    "Pendulum-v1",
+    "--population-size",
+    "2",
+    "--budget",
+    "2800",
+    "--min-eval-steps",
+    "50",
+    "--hidden-sizes",
+    "8",
+    "--min-train-steps",
+    "150",
+    "--torch-threads",
+    "1",
+    "--verbosity",
+    "quiet",
+    "--seed",
+    "5",
 ]
 
 
 def cli(*args: str, **kwargs) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "autorl_gym.cli", *args], capture_output=True, text=True, timeout=300, **kwargs)
+    return subprocess.run(
+        [sys.executable, "-m", "autorl_gym.cli", *args], capture_output=True, text=True, timeout=300, **kwargs
+    )
 
 
 def progress_rows(run_dir: Path) -> list[dict]:
     with open(run_dir / "progress.csv", newline="") as f:
-        return [{k: v for k, v in row.items() if not k.startswith("time_") and k != "wall_time"} for row in csv.DictReader(f)]
+        return [
+            {k: v for k, v in row.items() if not k.startswith("time_") and k != "wall_time"}
+            for row in csv.DictReader(f)
+        ]
 
 
 def test_kill_9_mid_generation_then_resume_gives_the_same_run(tmp_path):
@@ -120,8 +154,11 @@ def test_kill_9_mid_generation_then_resume_gives_the_same_run(tmp_path):
     assert done.returncode == 0, done.stderr
 
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "autorl_gym.cli", "run", *CLI_ARGS, "--out", str(killed)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "autorl_gym.cli", "run", *CLI_ARGS, "--out", str(killed)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 240
     while time.time() < deadline:  # wait for two finished generations, then kill during the next one
         if (killed / "progress.csv").exists() and len(progress_rows(killed)) >= 3:
@@ -178,11 +215,11 @@ def test_absurd_learning_rate_diverges_without_crashing():
     env.reset(seed=2)
     agent = env.searl.population[2].agent
     agent.actor_lr = agent.critic_lr = 1e12  # a test hook: bypasses the operators' clipping
-    obs, reward, *_ , info = env.step(np.zeros(3, dtype=np.int64))
+    obs, reward, *_, info = env.step(np.zeros(3, dtype=np.int64))
     rec = info["records"][2]
     assert rec["diverged"] is True and rec["fitness"] == float("-inf")
     assert info["selected"][0] != 2
-    obs, reward, *_ , info = env.step(np.zeros(3, dtype=np.int64))  # the run goes on
+    obs, reward, *_, info = env.step(np.zeros(3, dtype=np.int64))  # the run goes on
     assert np.isfinite(info["best_fitness"])
 
 

@@ -127,7 +127,9 @@ def test_target_is_clipped_double_q_with_smoothing_and_terminal_mask():
 def first_critic_loss(batch, gamma: float, seed: int = 0) -> float:
     agent = make_agent(seed=seed)
     learner = TD3Learner(agent)
-    loss, _ = td3_update(learner, to_torch(batch), dataclasses.replace(CFG, gamma=gamma), False, torch.Generator().manual_seed(5))
+    loss, _ = td3_update(
+        learner, to_torch(batch), dataclasses.replace(CFG, gamma=gamma), False, torch.Generator().manual_seed(5)
+    )
     return float(loss)
 
 

@@ -66,7 +66,7 @@ class TD3Agent:
     def networks(self) -> dict[str, EvolvableMLP]:
         return {"actor": self.actor, "critic_1": self.critic_1, "critic_2": self.critic_2}
 
-    def to(self, device: str | torch.device) -> "TD3Agent":
+    def to(self, device: str | torch.device) -> TD3Agent:
         self.device = torch.device(device)
         for net in self.networks.values():
             net.to(self.device)
@@ -74,7 +74,7 @@ class TD3Agent:
             setattr(self, name, getattr(self, name).to(self.device))
         return self
 
-    def clone(self) -> "TD3Agent":
+    def clone(self) -> TD3Agent:
         """A deep, independent copy."""
         return copy.deepcopy(self)
 
@@ -91,12 +91,13 @@ class TD3Agent:
             "action_low": self.action_low.cpu().tolist(),
             "action_high": self.action_high.cpu().tolist(),
             "weights": {
-                name: {k: v.detach().cpu().clone() for k, v in net.state_dict().items()} for name, net in self.networks.items()
+                name: {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+                for name, net in self.networks.items()
             },
         }
 
     @classmethod
-    def from_state(cls, state: dict, device: str | torch.device = "cpu") -> "TD3Agent":
+    def from_state(cls, state: dict, device: str | torch.device = "cpu") -> TD3Agent:
         """Rebuild an agent written by :meth:`state`."""
         arch = state["arch"]
         agent = cls(
@@ -286,9 +287,7 @@ def stacked_draws(
             yield start + k, batch_to_torch(replay.gather(indices[k]), device), noises[k]
 
 
-def train_td3(
-    agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config, seed: int
-) -> TrainStats:
+def train_td3(agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config, seed: int) -> TrainStats:
     """One SEARL training phase of ``steps`` TD3 updates with batches from ``replay``.
 
     ``seed`` fixes the batch indices and the target-policy noise (see
