@@ -84,16 +84,13 @@ def _layer_norm(h, mask, count, gain, shift, padded: bool) -> torch.Tensor:
     if not padded:
         h = torch.nn.functional.layer_norm(h, h.shape[-1:], eps=LN_EPS)
         return torch.addcmul(shift.unsqueeze(1), h, gain.unsqueeze(1))
-    # Statistics over the real units only. A padded unit's pre-activation is
-    # exactly 0 (the mask only cuts its gradient path into the statistics),
-    # so it adds 0 to the sum and mean^2 to the centred sum of squares,
-    # which is subtracted again. Its gain and shift are 0, so its output is
-    # 0 without another mask pass.
-    pad = h.shape[-1] - count
-    h = h * mask
-    mean = h.sum(-1, keepdim=True) / count
-    centered = h - mean
-    var = ((centered * centered).sum(-1, keepdim=True) - pad * mean * mean) / count
+    # Statistics over the real units only, in two passes (mean, then the squared deviations of the
+    # real units), so the variance is never the difference of two large numbers. A padded unit's
+    # pre-activation is exactly 0 and masked out of both sums; its normalised value is 0, and its
+    # gain and shift are 0 too.
+    mean = (h * mask).sum(-1, keepdim=True) / count
+    centered = (h - mean) * mask
+    var = (centered * centered).sum(-1, keepdim=True) / count
     normed = centered * torch.rsqrt(var + LN_EPS)
     return torch.addcmul(shift.unsqueeze(1), normed, gain.unsqueeze(1))
 
@@ -377,6 +374,15 @@ def actor_losses(
     return -critic_forward(critic_1, torch.cat([obs, pi], dim=-1), 0).mean(dim=(1, 2))
 
 
+def clamp_grads(grads: Sequence[torch.Tensor], clip: float) -> list[torch.Tensor]:
+    """Each element clamped to ``+-clip`` (``clip`` 0: unchanged), as ``nn.utils.clip_grad_value_``; NaN stays NaN."""
+    grads = list(grads)
+    if clip > 0:
+        torch._foreach_clamp_min_(grads, -clip)
+        torch._foreach_clamp_max_(grads, clip)
+    return grads
+
+
 def train_td3_batched(
     agents: Sequence[TD3Agent],
     replay: SharedReplay,
@@ -409,12 +415,12 @@ def train_td3_batched(
     actor_updates = 0
     for step, batch, noise in stacked_draws(replay, seeds, steps, cfg.batch_size, action_dim, device):
         losses = critic_loss_fn(critic.params, critic_target, actor_target, batch, noise, bounds, noise_and_gamma)
-        critic_opt.step(torch.autograd.grad(losses.sum(), critic.params))
+        critic_opt.step(clamp_grads(torch.autograd.grad(losses.sum(), critic.params), cfg.grad_clip))
         critic_sum += (losses[:m] + losses[m:]).detach()
 
         if (step + 1) % cfg.policy_delay == 0:
             losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias)
-            actor_opt.step(torch.autograd.grad(losses.sum(), actor.params))
+            actor_opt.step(clamp_grads(torch.autograd.grad(losses.sum(), actor.params), cfg.grad_clip))
             actor_sum += losses.detach()
             actor_updates += 1
             with torch.no_grad():

@@ -96,6 +96,8 @@ class PopulationConfig:
     """Cap on the number of hidden layers."""
     max_units: int = 500
     """Cap on the units of one hidden layer."""
+    critic_output_scale: float = 0.1
+    """The critics' output-layer weights and bias are multiplied by this at initialisation (small initial Q-values, as the original code); 1 keeps PyTorch's default init."""
 
     @property
     def tournament_k(self) -> int:
@@ -151,6 +153,8 @@ class TD3Config:
     """The actor and the targets are updated every ``policy_delay`` critic updates."""
     batch_size: int = 100
     """Transitions per gradient step, sampled uniformly from the shared replay."""
+    grad_clip: float = 100.0
+    """Every gradient element is clamped to +- this before each Adam step (actor and critics, as the original code's 100); 0 turns it off."""
 
 
 VERBOSITIES: tuple[str, ...] = ("quiet", "normal", "verbose")
@@ -354,6 +358,8 @@ class SEARLConfig:
         _check(t.noise_clip >= 0, "noise_clip", t.noise_clip, ">= 0")
         _check(t.policy_delay >= 1, "policy_delay", t.policy_delay, ">= 1")
         _check(t.batch_size >= 1, "batch_size", t.batch_size, ">= 1")
+        _check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
+        _check(p.critic_output_scale > 0, "critic_output_scale", p.critic_output_scale, "> 0")
         e = self.experiment
         _check(e.checkpoint_every >= 0, "checkpoint_every", e.checkpoint_every, ">= 0")
         _check(e.keep_checkpoints >= 1, "keep_checkpoints", e.keep_checkpoints, ">= 1")
@@ -363,11 +369,17 @@ class SEARLConfig:
         _check(e.controller in controllers, "controller", e.controller, f"one of {controllers}")
         min_generation = p.population_size * r.min_eval_steps
         _check(
-            r.budget >= min_generation,
+            r.budget > min_generation,
             "budget",
             r.budget,
-            f">= one generation, population_size x min_eval_steps = {min_generation} interactions",
+            budget_rule(f"at least population_size x min_eval_steps = {min_generation}"),
         )
+
+
+def budget_rule(first_evaluation: str) -> str:
+    """What a budget must be, given what the first evaluation spends: the one rule of :meth:`SEARLConfig.validate`
+    and of ``SEARLEnv.reset`` (where the first evaluation's cost is known exactly)."""
+    return f"more than one generation (the first evaluation alone spends {first_evaluation} interactions)"
 
 
 def _check(ok: bool, name: str, value: Any, allowed: str) -> None:

@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 
 from autorl_gym.checkpoint import load_checkpoint, save_checkpoint
-from autorl_gym.config import ACTIVATIONS, SEARLConfig
+from autorl_gym.config import ACTIVATIONS, SEARLConfig, budget_rule
 from autorl_gym.evaluation import make_task
 from autorl_gym.mutation import OPERATORS
 from autorl_gym.networks import ACTIVATION_IDS
@@ -200,10 +200,8 @@ class SEARLEnv(gym.Env):
         if self.searl.interactions >= cfg.run.budget:
             spent = self.searl.interactions
             self.close()
-            raise ValueError(
-                f"invalid budget={cfg.run.budget}: the first evaluation alone spent {spent} interactions "
-                f"(every member plays at least one full episode of {cfg.run.task}); the budget must exceed one generation"
-            )
+            rule = budget_rule(f"{spent}: every member plays at least one full episode of {cfg.run.task}")
+            raise ValueError(f"invalid budget={cfg.run.budget!r}: must be {rule}")
         self._terminated = False
         self._best, self._mean = self._best_and_mean(result)
         return self._observation(), self._info(result)

@@ -95,6 +95,10 @@ class _Episode:
         self.steps = 0
         self.active = True
         self.error: str | None = None
+        # Stands in for the observation until a reset succeeds: a task that raises in its first reset
+        # leaves the member inactive, and the lockstep evaluator still stacks its row.
+        self.obs = np.zeros(int(np.prod(env.observation_space.shape)), dtype=np.float32)
+        self.episode_return = 0.0
         self._start_episode()
 
     def _start_episode(self) -> None:

@@ -77,7 +77,7 @@ _SIGNATURES = {
         _P,
         _P,
     ],
-    "adam_step": [_P, _P, _P, _P, _P, _I64, _F, _F, _F, _F, _F, _F],
+    "adam_step": [_P, _P, _P, _P, _P, _I64, _F, _F, _F, _F, _F, _F, _F],
 }
 
 
@@ -361,7 +361,9 @@ class FlatStack:
 class FlatAdam:
     """Adam (as ``torch.optim.Adam``, default betas/eps) over a stack's flat buffer, a learning rate per member."""
 
-    def __init__(self, stack: FlatStack, params: torch.Tensor, lr: torch.Tensor, betas=(0.9, 0.999), eps=1e-8) -> None:
+    def __init__(
+        self, stack: FlatStack, params: torch.Tensor, lr: torch.Tensor, clip: float = 0.0, betas=(0.9, 0.999), eps=1e-8
+    ) -> None:
         self.params = params
         self.grad = torch.zeros_like(params)
         self.lr = stack.per_member(lr)
@@ -369,6 +371,7 @@ class FlatAdam:
         self.exp_avg_sq = torch.zeros_like(params)
         self.beta1, self.beta2 = betas
         self.eps = eps
+        self.clip = clip
         self.step_count = 0
 
     def step(self) -> None:
@@ -389,6 +392,7 @@ class FlatAdam:
             bc1,
             bc2_sqrt,
             self.eps,
+            self.clip,
         )
 
 
@@ -409,9 +413,9 @@ def train_td3_fused(
     critic_target = critic.flat.clone()
     actor_target_params = actor.views(actor_target)
     critic_target_params = critic.views(critic_target)
-    actor_opt = FlatAdam(actor, actor.flat, torch.tensor([a.actor_lr for a in agents]))
+    actor_opt = FlatAdam(actor, actor.flat, torch.tensor([a.actor_lr for a in agents]), cfg.grad_clip)
     critic_lr = torch.tensor([a.critic_lr for a in agents])
-    critic_opt = FlatAdam(critic, critic.flat, torch.cat([critic_lr, critic_lr]))
+    critic_opt = FlatAdam(critic, critic.flat, torch.cat([critic_lr, critic_lr]), cfg.grad_clip)
     actor_grads = actor.views(actor_opt.grad)
     critic_grads = critic.views(critic_opt.grad)
     critic_1 = [p[:m] for p in critic.params]

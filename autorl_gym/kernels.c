@@ -483,11 +483,14 @@ void ln_act_backward(const float* dy, const float* y, const float* h, const floa
 // learning rate per element: m = lerp(m, g, 1 - beta1); v = beta2 v + (1 - beta2) g^2;
 // p -= lr / bc1 * m / (sqrt(v) / bc2_sqrt + eps). 1 - beta1 and 1 - beta2 come from the
 // caller (computed in double, as torch does: 1 - 0.999f is not 0.001f).
+// clip > 0: each gradient element is first clamped to [-clip, clip] (NaN stays NaN, as torch.clamp).
 void adam_step(float* p, const float* grad, float* m, float* v, const float* lr, int64_t n, float beta2,
-               float one_minus_beta1, float one_minus_beta2, float bc1, float bc2_sqrt, float eps) {
+               float one_minus_beta1, float one_minus_beta2, float bc1, float bc2_sqrt, float eps, float clip) {
+    const int clamp = clip > 0;
 #pragma omp parallel for simd schedule(static) if (n >= PARALLEL_MIN)
     for (int64_t i = 0; i < n; ++i) {
-        const float g = grad[i];
+        float g = grad[i];
+        if (clamp) g = g > clip ? clip : (g < -clip ? -clip : g);
         const float mi = m[i] + one_minus_beta1 * (g - m[i]);
         const float vi = v[i] * beta2 + one_minus_beta2 * g * g;
         m[i] = mi;

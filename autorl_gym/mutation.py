@@ -37,22 +37,24 @@ def mutate_noop(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) 
 def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
     """Perturb a subset of the ACTOR's weight matrices (ERL, Khadka & Tumer 2018, Algorithm 3).
 
-    Each weight matrix (not biases, not LayerNorm) is picked with probability
-    ``min(1, 2u)``, u ~ U(0, 1). In a picked matrix, up to
-    ``ceil(gaussian_fraction * size)`` distinct entries are drawn; each gets,
-    with ``super_mutation_prob``, noise of std ``super_mutation_std * |w|``,
-    with ``reset_prob`` a fresh N(0, 1) value, otherwise noise of std
-    ``gaussian_std * |w|``; results are clipped to +-``weight_clip``.
+    As the original code: ``k`` of the actor's ``L`` weight matrices (not biases, not LayerNorm),
+    ``k`` uniform in ``1..L``, are picked without replacement. In each, ``c`` distinct entries are
+    drawn, ``c`` uniform in ``1..ceil(gaussian_fraction * size)`` (at least one: an operator that
+    may change nothing would cost a controller its choice for nothing). Each entry gets, with
+    ``super_mutation_prob``, noise of std ``super_mutation_std * |w|``, with ``reset_prob`` a fresh
+    N(0, 1) value, otherwise noise of std ``gaussian_std * |w|``; results are clipped to
+    +-``weight_clip``.
     """
     actor = agent.actor
     matrices = [layer.weight for layer in actor.hidden] + [actor.out.weight]
-    picked = entries = 0
+    how_many = int(rng.integers(1, len(matrices) + 1))
+    chosen = sorted(int(k) for k in rng.choice(len(matrices), size=how_many, replace=False))
+    entries = 0
     with torch.no_grad():
-        for weight in matrices:
-            if rng.random() >= min(1.0, 2.0 * rng.random()):
-                continue
+        for k in chosen:
+            weight = matrices[k]
             flat = weight.detach().cpu().numpy().reshape(-1).copy()
-            count = int(rng.integers(0, math.ceil(cfg.gaussian_fraction * flat.size) + 1))
+            count = int(rng.integers(1, math.ceil(cfg.gaussian_fraction * flat.size) + 1))
             idx = rng.choice(flat.size, size=count, replace=False)
             kind = rng.random(count)
             normal = rng.standard_normal(count)
@@ -65,9 +67,8 @@ def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConf
             w = np.where(regular, w + normal * cfg.gaussian_std * np.abs(w), w)
             flat[idx] = np.clip(w, -cfg.weight_clip, cfg.weight_clip)
             weight.copy_(torch.from_numpy(flat.reshape(weight.shape)).to(weight.device, weight.dtype))
-            picked += 1
             entries += count
-    return _record("gaussian", matrices=picked, entries=entries)
+    return _record("gaussian", matrices=chosen, entries=entries)
 
 
 def mutate_activation(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:

@@ -107,6 +107,7 @@ class SEARL:
             max_units=p.max_units,
             generator=generator,
             device=self.cfg.run.device,
+            critic_output_scale=p.critic_output_scale,
         )
         ind = Individual(id=self.next_id, parent_id=None, generation=0, agent=agent)
         self.next_id += 1

@@ -503,3 +503,16 @@ def test_halfcheetah_smoke_generation(tmp_path, monkeypatch):
         assert env.unwrapped.searl.obs_dim == 17
     finally:
         env.close()
+
+
+def test_budget_of_exactly_one_generation_is_refused_by_validation_with_the_reset_rule():
+    """budget == population_size x min_eval_steps: the first evaluation alone spends all of it, so
+    validation refuses it, with the same rule (and words) that reset uses for longer episodes."""
+    with pytest.raises(ValueError, match=r"invalid budget=400: must be more than one generation") as at_build:
+        make_env(population_size=2, min_eval_steps=200, budget=400)
+    with pytest.raises(ValueError, match=r"invalid budget=300: must be more than one generation") as at_reset:
+        make_env(population_size=2, min_eval_steps=50, budget=300).reset(seed=0)
+    assert "first evaluation alone spends" in str(at_build.value) and "first evaluation alone spends" in str(
+        at_reset.value
+    )
+    make_env(population_size=2, min_eval_steps=200, budget=401).reset(seed=0)  # one more interaction is enough

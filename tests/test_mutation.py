@@ -109,21 +109,33 @@ def test_gaussian_only_touches_actor_weight_matrices(layer_norm):
         for key in old:
             if key not in matrices:  # biases and LayerNorm gain/shift
                 assert torch.equal(new[key], old[key]), key
-        changed_matrices = changed_entries = 0
+        changed = [i for i, key in enumerate(matrices) if bool((new[key] != old[key]).any())]
+        changed_entries = 0
         for key in matrices:
             n_changed = int((new[key] != old[key]).sum())
             assert n_changed <= math.ceil(CFG.gaussian_fraction * old[key].numel()), (seed, key, n_changed)
-            changed_matrices += n_changed > 0
             changed_entries += n_changed
-        # a picked matrix may draw 0 entries, so "matrices" bounds the changed ones from above
-        assert changed_matrices <= record["argument"]["matrices"] <= len(matrices)
-        assert changed_entries == record["argument"]["entries"], seed
-        matrix_counts.add(changed_matrices)
+        # 1 to L matrices, without replacement, each with at least one changed entry (the original
+        # code's count of entries could be 0, and ours once picked each matrix with p = min(1, 2u))
+        assert changed == record["argument"]["matrices"], seed
+        assert 1 <= len(changed) <= len(matrices)
+        assert changed_entries == record["argument"]["entries"] >= len(changed), seed
+        matrix_counts.add(len(changed))
         total_changed += changed_entries
         total_recorded += record["argument"]["entries"]
     assert total_changed > 0
     assert total_changed == total_recorded
-    assert len(matrix_counts) > 1  # a random number of matrices, not always all of them
+    assert matrix_counts == {1, 2, 3}  # a random number of matrices, not always all of them
+
+
+def test_gaussian_always_changes_the_actor_even_on_tiny_layers():
+    """A controller that pays for choosing the operator always gets a change: 300 draws on [2] networks."""
+    for seed in range(300):
+        agent = TD3Agent(1, np.array([-1.0]), np.array([1.0]), [2], generator=torch.Generator().manual_seed(seed))
+        before = [p.detach().clone() for p in agent.actor.parameters()]
+        record = mutate_gaussian(agent, rng(seed), CFG)
+        assert record["argument"]["entries"] >= 1
+        assert any(not torch.equal(b, p) for b, p in zip(before, agent.actor.parameters())), seed
 
 
 def test_gaussian_noise_magnitudes_follow_erl_constants():

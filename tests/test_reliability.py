@@ -60,6 +60,7 @@ def test_exact_resume_in_a_fresh_process(tmp_path):
     script = textwrap.dedent(
         f"""
         import json, sys, numpy as np, torch
+        torch.set_num_threads(1)  # as this process (conftest): same seed + same threads = same numbers
         from autorl_gym import SEARLEnv
         env = SEARLEnv.load({str(ckpt)!r})
         out = []
@@ -233,6 +234,24 @@ class ExplodingPendulum(gym.Wrapper):
         if self.count == self.after:
             raise RuntimeError("simulator exploded")
         return self.env.step(action)
+
+
+class BrokenResetPendulum(gym.Wrapper):
+    def reset(self, **kwargs):
+        raise RuntimeError("cannot start the simulator")
+
+
+@pytest.mark.parametrize("evaluator", ["batched", "sequential"])
+def test_task_that_raises_in_its_first_reset_penalises_only_that_member(evaluator):
+    env = SEARLEnv(**{**TINY, "evaluator": evaluator})
+    env.reset(seed=4)
+    env.searl.envs[1] = BrokenResetPendulum(env.searl.envs[1])
+    obs, reward, *_, info = env.step(np.zeros(3, dtype=np.int64))
+    rec = info["records"][1]
+    assert rec["fitness"] == float("-inf") and "cannot start the simulator" in rec["error"]
+    assert info["records"][0]["error"] is None and info["records"][2]["error"] is None
+    assert np.isfinite(info["records"][0]["fitness"]) and np.isfinite(info["records"][2]["fitness"])
+    assert not isinstance(env.searl.envs[1], BrokenResetPendulum)  # the broken copy was replaced
 
 
 @pytest.mark.parametrize("evaluator", ["batched", "sequential"])

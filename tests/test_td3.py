@@ -296,3 +296,18 @@ def test_agent_clone_is_deep():
     copy.actor.set_activation("tanh")
     assert_states_equal(states(agent), before)
     assert agent.actor_lr == 1e-3 and agent.actor.activation == "relu"
+
+
+@pytest.mark.parametrize(
+    "hidden, caps",
+    [((600,), dict(max_units=1000)), ((16, 16, 16, 16), dict(max_layers=4)), ((8,), dict(layer_norm=False))],
+)
+def test_agent_state_round_trip_keeps_caps_past_the_defaults(hidden, caps):
+    agent = make_agent(hidden, **caps)
+    copy = TD3Agent.from_state(agent.state())
+    assert copy.hidden_sizes == list(hidden)
+    for name, net in copy.networks.items():
+        assert net.arch() == agent.networks[name].arch()
+    assert_states_equal(states(agent), states(copy))
+    obs = torch.randn(5, OBS_DIM)
+    assert torch.equal(agent.policy(obs), copy.policy(obs))

@@ -44,6 +44,7 @@ class TD3Agent:
         max_units: int = 500,
         generator: torch.Generator | None = None,
         device: str | torch.device = "cpu",
+        critic_output_scale: float = 0.1,
     ) -> None:
         low = np.asarray(action_low, dtype=np.float32)
         high = np.asarray(action_high, dtype=np.float32)
@@ -52,6 +53,10 @@ class TD3Agent:
         self.actor = EvolvableMLP(obs_dim, act_dim, hidden_sizes, output_activation="tanh", generator=generator, **net)
         self.critic_1 = EvolvableMLP(obs_dim + act_dim, 1, hidden_sizes, generator=generator, **net)
         self.critic_2 = EvolvableMLP(obs_dim + act_dim, 1, hidden_sizes, generator=generator, **net)
+        with torch.no_grad():  # small initial Q-values, as the original code ("output_vanish")
+            for critic in (self.critic_1, self.critic_2):
+                critic.out.weight.mul_(critic_output_scale)
+                critic.out.bias.mul_(critic_output_scale)
         self.actor_lr = float(actor_lr)
         self.critic_lr = float(critic_lr)
         self.device = torch.device(device)
@@ -100,13 +105,17 @@ class TD3Agent:
     def from_state(cls, state: dict, device: str | torch.device = "cpu") -> TD3Agent:
         """Rebuild an agent written by :meth:`state`."""
         arch = state["arch"]
-        agent = cls(
-            arch["actor"]["in_dim"],
+        actor = arch["actor"]
+        agent = cls(  # a placeholder of the saved shape and caps; its networks are replaced below
+            actor["in_dim"],
             np.asarray(state["action_low"], dtype=np.float32),
             np.asarray(state["action_high"], dtype=np.float32),
-            arch["actor"]["hidden_sizes"],
+            actor["hidden_sizes"],
+            layer_norm=actor["layer_norm"],
             actor_lr=state["actor_lr"],
             critic_lr=state["critic_lr"],
+            max_layers=actor["max_layers"],
+            max_units=actor["max_units"],
         )
         for name in ("actor", "critic_1", "critic_2"):
             net = EvolvableMLP(**arch[name])
@@ -185,9 +194,10 @@ class TD3Learner:
         self.actor_target = copy.deepcopy(agent.actor).requires_grad_(False)
         self.critic_1_target = copy.deepcopy(agent.critic_1).requires_grad_(False)
         self.critic_2_target = copy.deepcopy(agent.critic_2).requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(agent.actor.parameters(), lr=agent.actor_lr, **ADAM_KWARGS)
-        critic_params = list(agent.critic_1.parameters()) + list(agent.critic_2.parameters())
-        self.critic_optimizer = torch.optim.Adam(critic_params, lr=agent.critic_lr, **ADAM_KWARGS)
+        self.actor_params = list(agent.actor.parameters())
+        self.critic_params = list(agent.critic_1.parameters()) + list(agent.critic_2.parameters())
+        self.actor_optimizer = torch.optim.Adam(self.actor_params, lr=agent.actor_lr, **ADAM_KWARGS)
+        self.critic_optimizer = torch.optim.Adam(self.critic_params, lr=agent.critic_lr, **ADAM_KWARGS)
         self.online = [agent.actor, agent.critic_1, agent.critic_2]
         self.targets = [self.actor_target, self.critic_1_target, self.critic_2_target]
         self.online_params = [p for net in self.online for p in net.parameters()]
@@ -229,6 +239,8 @@ def td3_update(
     critic_loss = nn.functional.mse_loss(q1, target_q) + nn.functional.mse_loss(q2, target_q)
     learner.critic_optimizer.zero_grad()
     critic_loss.backward()
+    if cfg.grad_clip > 0:
+        nn.utils.clip_grad_value_(learner.critic_params, cfg.grad_clip)
     learner.critic_optimizer.step()
 
     if not update_actor:
@@ -238,6 +250,8 @@ def td3_update(
     actor_loss = -agent.critic_1(critic_input(obs, agent.policy(obs))).mean()
     learner.actor_optimizer.zero_grad()
     actor_loss.backward()
+    if cfg.grad_clip > 0:
+        nn.utils.clip_grad_value_(learner.actor_params, cfg.grad_clip)
     learner.actor_optimizer.step()
     with torch.no_grad():
         torch._foreach_lerp_(learner.target_params, learner.online_params, cfg.tau)
