@@ -163,7 +163,8 @@ class LearnedMutationPolicy:
         nvec = np.asarray(getattr(action_space, "nvec", []), dtype=np.int64).reshape(-1)
         if nvec.size != self.n_slots or np.any(nvec != self.n_ops):
             raise ValueError(
-                f"env action space {action_space} does not fit the policy ({self.n_slots} slots x {self.n_ops} operators)"
+                f"env action space {action_space} does not fit the policy "
+                f"({self.n_slots} slots x {self.n_ops} operators)"
             )
         obs_dim = int(spaces.flatdim(env.observation_space))
         if obs_dim != self.obs_dim:

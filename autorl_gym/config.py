@@ -19,19 +19,16 @@ allowed.
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import math
-import numbers
-import types
-import typing
 from dataclasses import dataclass, field
 from typing import Any
+
+from autorl_gym.coercion import check, coerce, suggest
 
 ACTIVATIONS: tuple[str, ...] = ("relu", "elu", "tanh")
 OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", "hyperparameter")
 """Mutation operator names; the index is the meta-env's action value."""
 REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
-TRAINERS: tuple[str, ...] = ("batched", "sequential", "fused")
+TRAINERS: tuple[str, ...] = ("auto", "sequential", "stacked", "fused")
 EVALUATORS: tuple[str, ...] = ("batched", "sequential")
 NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
 
@@ -43,33 +40,47 @@ class RunConfig:
     task: str = "Pendulum-v1"
     """Gymnasium id of the inner task (continuous actions for TD3), e.g. ``"HalfCheetah-v5"``."""
     task_pool: tuple[str, ...] = ()
-    """If non-empty, every ``reset()`` draws its inner task uniformly from these ids (meta-training across tasks); ``reset(options={"task": id})`` overrides both."""
+    """If non-empty, every ``reset()`` draws its inner task uniformly from these ids (meta-training across tasks);
+    ``reset(options={"task": id})`` overrides both."""
     budget: int = 2_000_000
-    """Total environment interactions of the whole run (all members counted); the meta-episode terminates once it is spent."""
+    """Total environment interactions of the whole run (all members counted); the meta-episode terminates once it is
+    spent."""
     min_eval_steps: int = 250
     """Each member acts for at least this many steps and at least one full episode per evaluation."""
     exploration_noise: float = 0.1
     """Std of the Gaussian action noise during evaluation, relative to half the action range."""
     random_warmup: bool = False
-    """Act uniformly at random in the first evaluation (fills the replay with random data; gen-0 fitness is then meaningless)."""
+    """Act uniformly at random in the first evaluation (fills the replay with random data; gen-0 fitness is then
+    meaningless)."""
     train_fraction: float = 0.5
-    """j: each member trains ``max(min_train_steps, j * frames the whole population collected this generation)`` steps."""
+    """j: each member trains ``max(min_train_steps, j * frames the whole population collected this generation)``
+    steps."""
     min_train_steps: int = 250
     """Lower bound on a member's gradient steps per training phase."""
     replay_capacity: int = 1_000_000
     """Capacity (transitions) of the shared replay memory."""
-    trainer: str = "batched"
-    """Training backend: ``"batched"`` (all members in one stacked computation; on the CPU with the fused C kernels of ``"fused"`` when a C++ compiler is found), ``"fused"`` (hand-written gradients and C kernels, CPU only, needs a C++ compiler, builds in about a second) or ``"sequential"`` (the reference, one member after another); same results up to float rounding."""
+    trainer: str = "auto"
+    """Training backend: ``"auto"`` (``"fused"`` on a CPU with a C++ compiler, else ``"stacked"``; resolved once when
+    the run starts, and the resolved name is recorded), ``"sequential"`` (the readable reference, one member after
+    another), ``"stacked"`` (members of one depth in one autograd computation; the GPU path) or ``"fused"`` (the
+    stacked update with hand-written gradients and C kernels; CPU only, builds in about a second). Same results up
+    to float rounding."""
+    keep_freed_memory: bool = False
+    """Ask glibc's allocator (process-wide) to keep freed blocks for reuse: measured, a quarter of a ``stacked``
+    training phase went to page faults without it (benchmarks/README.md)."""
     evaluator: str = "batched"
-    """Evaluation backend: ``"batched"`` (members step their tasks in lockstep, one stacked actor pass per step) or ``"sequential"`` (member by member)."""
+    """Evaluation backend: ``"batched"`` (members step their tasks in lockstep, one stacked actor pass per step) or
+    ``"sequential"`` (member by member)."""
     reward: str = "improvement"
-    """Meta-reward: ``"improvement"`` (change of the best fitness), ``"best"`` (best fitness), ``"mean_improvement"`` (change of the mean fitness)."""
+    """Meta-reward: ``"improvement"`` (change of the best fitness), ``"best"`` (best fitness), ``"mean_improvement"``
+    (change of the mean fitness)."""
     fitness_history: int = 4
     """How many past fitness values of each slot's lineage the observation shows."""
     device: str = "cpu"
     """Torch device for networks and training (``"cpu"``, ``"cuda"``, ``"cuda:1"``...)."""
     torch_threads: int | None = None
-    """If set, ``torch.set_num_threads(torch_threads)`` when a run starts (process-wide); ``None`` leaves torch's setting."""
+    """If set, ``torch.set_num_threads(torch_threads)`` when a run starts (process-wide); ``None`` leaves torch's
+    setting."""
 
 
 @dataclass
@@ -79,9 +90,11 @@ class PopulationConfig:
     population_size: int = 20
     """N: number of members (slots); at least 2."""
     tournament_size: int | None = None
-    """k: members drawn (with replacement) per tournament, at most ``population_size``; ``None`` means 3 (the paper), or the population size if that is smaller."""
+    """k: members drawn (with replacement) per tournament, at most ``population_size``; ``None`` means 3 (the paper),
+    or the population size if that is smaller."""
     mutate_elite: bool = True
-    """Whether slot 0 (the elite) is mutated too (SEARL: yes). If not, the action for slot 0 is ignored and recorded as ``noop``."""
+    """Whether slot 0 (the elite) is mutated too (SEARL: yes). If not, the action for slot 0 is ignored and recorded as
+    ``noop``."""
     hidden_sizes: tuple[int, ...] = (128,)
     """Start architecture: hidden layer sizes of actor and critics."""
     activation: str = "relu"
@@ -97,7 +110,8 @@ class PopulationConfig:
     max_units: int = 500
     """Cap on the units of one hidden layer."""
     critic_output_scale: float = 0.1
-    """The critics' output-layer weights and bias are multiplied by this at initialisation (small initial Q-values, as the original code); 1 keeps PyTorch's default init."""
+    """The critics' output-layer weights and bias are multiplied by this at initialisation (small initial Q-values, as
+    the original code); 1 keeps PyTorch's default init."""
 
     @property
     def tournament_k(self) -> int:
@@ -114,7 +128,8 @@ class MutationConfig:
     new_node_choices: tuple[int, ...] = (16, 32, 64)
     """Architecture operator: how many nodes may be added to a layer (drawn uniformly)."""
     new_layer_init: str = "fresh"
-    """A new layer is ``"fresh"``ly initialised (paper) or ``"identity"`` (Net2Net: the function is kept for relu without LayerNorm)."""
+    """A new layer is ``"fresh"``ly initialised (paper) or ``"identity"`` (Net2Net: the function is kept for relu
+    without LayerNorm)."""
     new_weight_scale: float = 0.01
     """Std of the init of weights that connect to newly added nodes (small, so the function changes little)."""
     gaussian_std: float = 0.1
@@ -154,7 +169,8 @@ class TD3Config:
     batch_size: int = 100
     """Transitions per gradient step, sampled uniformly from the shared replay."""
     grad_clip: float = 100.0
-    """Every gradient element is clamped to +- this before each Adam step (actor and critics, as the original code's 100); 0 turns it off."""
+    """Every gradient element is clamped to +- this before each Adam step (actor and critics, as the original code's
+    100); 0 turns it off."""
 
 
 VERBOSITIES: tuple[str, ...] = ("quiet", "normal", "verbose")
@@ -167,7 +183,10 @@ class ExperimentConfig:
     seed: int = 0
     """Seed of the run: the meta-env's ``reset(seed=...)`` and the controller's generator."""
     controller: str = "uniform"
-    """Mutation controller: ``"uniform"`` (SEARL), ``"bandit"`` (UCB1 over operators), ``"bandit-softmax"``, ``"bandit-slot"`` (UCB1 per slot), or an operator name (noop, gaussian, activation, architecture, hyperparameter) for every slot."""
+    """Mutation controller, a name of ``agents.CONTROLLERS``: ``"uniform"`` (SEARL), the bandits, ``"learned"`` (a
+    saved controller, see ``controller_path``), or an operator name for every slot."""
+    controller_path: str | None = None
+    """Directory of a saved ``LearnedMutationPolicy``, for ``controller="learned"``."""
     out: str | None = None
     """Run directory (config, CSV, lineage, checkpoints); ``None`` writes nothing."""
     checkpoint_every: int = 1
@@ -176,12 +195,18 @@ class ExperimentConfig:
     """How many of the newest checkpoints to keep."""
     save_replay: bool = True
     """Store the shared replay in checkpoints (needed for an exact resume)."""
-    test_episodes: int = 1
-    """Noise-free episodes of the elite per generation for the CSV's ``elite_test_return`` (not counted as interactions; 0: off)."""
+    test_episodes: int = 10
+    """Noise-free episodes of fresh seeds on which the elite is validated (as the original code's 10): the CSV's
+    ``elite_test_return``, and the best validated agent of the run is kept as ``best_agent.pt``. Not counted as
+    interactions (as the paper); 0: off."""
+    test_every: int = 1
+    """Validate the elite every this many generations (and after the last); the test episodes cost wall time, not
+    interactions."""
     tensorboard: bool = False
     """Also write TensorBoard scalars under ``out/tensorboard`` (needs the ``tensorboard`` package)."""
     verbosity: str = "normal"
-    """``quiet`` (no progress bar), ``normal`` (progress bar), ``verbose`` (progress bar and a log line per generation)."""
+    """``quiet`` (no progress bar), ``normal`` (progress bar), ``verbose`` (progress bar and a log line per
+    generation)."""
 
 
 SECTIONS: dict[str, type] = {
@@ -229,8 +254,8 @@ class SEARLConfig:
         sections = cls.field_sections()
         for key, value in kwargs.items():
             if key not in sections:
-                raise TypeError(f"unknown setting {key!r}{_suggest(key, sections)}")
-            setattr(getattr(cfg, sections[key]), key, _coerce(SECTIONS[sections[key]], key, value))
+                raise TypeError(f"unknown setting {key!r}{suggest(key, sections)}")
+            setattr(getattr(cfg, sections[key]), key, coerce(SECTIONS[sections[key]], key, value))
         cfg.validate()
         return cfg
 
@@ -242,15 +267,15 @@ class SEARLConfig:
         cfg = cls()
         for section, values in data.items():
             if section not in SECTIONS:
-                raise TypeError(f"unknown config section {section!r}{_suggest(section, SECTIONS)}")
+                raise TypeError(f"unknown config section {section!r}{suggest(section, SECTIONS)}")
             if not isinstance(values, dict):
                 raise TypeError(f"config section {section!r} must be a mapping, got {type(values).__name__}")
             klass = SECTIONS[section]
             names = {f.name for f in dataclasses.fields(klass)}
             for key, value in values.items():
                 if key not in names:
-                    raise TypeError(f"unknown setting {section}.{key}{_suggest(key, names)}")
-                setattr(getattr(cfg, section), key, _coerce(klass, key, value))
+                    raise TypeError(f"unknown setting {section}.{key}{suggest(key, names)}")
+                setattr(getattr(cfg, section), key, coerce(klass, key, value))
         cfg.validate()
         return cfg
 
@@ -296,79 +321,79 @@ class SEARLConfig:
     def validate(self) -> None:
         """Check every range; raise one clear error naming the field and value."""
         r, p, m, t = self.run, self.population, self.mutation, self.td3
-        _check(isinstance(r.task, str) and r.task != "", "task", r.task, "a non-empty Gymnasium id")
-        _check(r.budget > 0, "budget", r.budget, "a positive number of interactions")
-        _check(r.min_eval_steps >= 1, "min_eval_steps", r.min_eval_steps, ">= 1")
-        _check(r.exploration_noise >= 0, "exploration_noise", r.exploration_noise, ">= 0")
-        _check(r.train_fraction >= 0, "train_fraction", r.train_fraction, ">= 0")
-        _check(r.min_train_steps >= 0, "min_train_steps", r.min_train_steps, ">= 0")
-        _check(
+        check(isinstance(r.task, str) and r.task != "", "task", r.task, "a non-empty Gymnasium id")
+        check(r.budget > 0, "budget", r.budget, "a positive number of interactions")
+        check(r.min_eval_steps >= 1, "min_eval_steps", r.min_eval_steps, ">= 1")
+        check(r.exploration_noise >= 0, "exploration_noise", r.exploration_noise, ">= 0")
+        check(r.train_fraction >= 0, "train_fraction", r.train_fraction, ">= 0")
+        check(r.min_train_steps >= 0, "min_train_steps", r.min_train_steps, ">= 0")
+        check(
             r.replay_capacity >= t.batch_size, "replay_capacity", r.replay_capacity, f">= batch_size ({t.batch_size})"
         )
-        _check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
-        _check(r.evaluator in EVALUATORS, "evaluator", r.evaluator, f"one of {EVALUATORS}")
-        _check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
-        _check(r.torch_threads is None or r.torch_threads >= 1, "torch_threads", r.torch_threads, "None or >= 1")
-        _check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
-        _check(p.population_size >= 2, "population_size", p.population_size, ">= 2")
-        _check(
+        check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
+        check(r.evaluator in EVALUATORS, "evaluator", r.evaluator, f"one of {EVALUATORS}")
+        check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
+        check(r.torch_threads is None or r.torch_threads >= 1, "torch_threads", r.torch_threads, "None or >= 1")
+        check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
+        check(p.population_size >= 2, "population_size", p.population_size, ">= 2")
+        check(
             p.tournament_size is None or 1 <= p.tournament_size <= p.population_size,
             "tournament_size",
             p.tournament_size,
             f"None or between 1 and population_size ({p.population_size})",
         )
-        _check(p.activation in ACTIVATIONS, "activation", p.activation, f"one of {ACTIVATIONS}")
-        _check(p.max_layers >= 1, "max_layers", p.max_layers, ">= 1")
-        _check(p.max_units >= 1, "max_units", p.max_units, ">= 1")
-        _check(
+        check(p.activation in ACTIVATIONS, "activation", p.activation, f"one of {ACTIVATIONS}")
+        check(p.max_layers >= 1, "max_layers", p.max_layers, ">= 1")
+        check(p.max_units >= 1, "max_units", p.max_units, ">= 1")
+        check(
             1 <= len(p.hidden_sizes) <= p.max_layers and all(1 <= h <= p.max_units for h in p.hidden_sizes),
             "hidden_sizes",
             list(p.hidden_sizes),
             f"1 to max_layers ({p.max_layers}) layers of 1 to max_units ({p.max_units}) units",
         )
-        _check(m.lr_min > 0 and m.lr_min < m.lr_max, "lr_min", m.lr_min, f"> 0 and < lr_max ({m.lr_max})")
+        check(m.lr_min > 0 and m.lr_min < m.lr_max, "lr_min", m.lr_min, f"> 0 and < lr_max ({m.lr_max})")
         for name in ("actor_lr", "critic_lr"):
             lr = getattr(p, name)
-            _check(m.lr_min <= lr <= m.lr_max, name, lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
+            check(m.lr_min <= lr <= m.lr_max, name, lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
         for name in ("new_layer_prob", "super_mutation_prob", "reset_prob", "gaussian_fraction"):
-            _check(0 <= getattr(m, name) <= 1, name, getattr(m, name), "a probability in [0, 1]")
-        _check(
+            check(0 <= getattr(m, name) <= 1, name, getattr(m, name), "a probability in [0, 1]")
+        check(
             m.super_mutation_prob + m.reset_prob <= 1,
             "reset_prob",
             m.reset_prob,
             f"<= 1 - super_mutation_prob ({1 - m.super_mutation_prob})",
         )
-        _check(
+        check(
             len(m.new_node_choices) > 0 and all(n >= 1 for n in m.new_node_choices),
             "new_node_choices",
             m.new_node_choices,
             "a non-empty list of positive node counts",
         )
-        _check(m.new_layer_init in NEW_LAYER_INITS, "new_layer_init", m.new_layer_init, f"one of {NEW_LAYER_INITS}")
-        _check(m.new_weight_scale >= 0, "new_weight_scale", m.new_weight_scale, ">= 0")
-        _check(m.gaussian_std >= 0, "gaussian_std", m.gaussian_std, ">= 0")
-        _check(m.super_mutation_std >= 0, "super_mutation_std", m.super_mutation_std, ">= 0")
-        _check(m.weight_clip > 0, "weight_clip", m.weight_clip, "> 0")
-        _check(
+        check(m.new_layer_init in NEW_LAYER_INITS, "new_layer_init", m.new_layer_init, f"one of {NEW_LAYER_INITS}")
+        check(m.new_weight_scale >= 0, "new_weight_scale", m.new_weight_scale, ">= 0")
+        check(m.gaussian_std >= 0, "gaussian_std", m.gaussian_std, ">= 0")
+        check(m.super_mutation_std >= 0, "super_mutation_std", m.super_mutation_std, ">= 0")
+        check(m.weight_clip > 0, "weight_clip", m.weight_clip, "> 0")
+        check(
             len(m.lr_factors) > 0 and all(f > 0 for f in m.lr_factors), "lr_factors", m.lr_factors, "positive factors"
         )
-        _check(0 <= t.gamma <= 1, "gamma", t.gamma, "in [0, 1]")
-        _check(0 < t.tau <= 1, "tau", t.tau, "in (0, 1]")
-        _check(t.policy_noise >= 0, "policy_noise", t.policy_noise, ">= 0")
-        _check(t.noise_clip >= 0, "noise_clip", t.noise_clip, ">= 0")
-        _check(t.policy_delay >= 1, "policy_delay", t.policy_delay, ">= 1")
-        _check(t.batch_size >= 1, "batch_size", t.batch_size, ">= 1")
-        _check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
-        _check(p.critic_output_scale > 0, "critic_output_scale", p.critic_output_scale, "> 0")
+        check(0 <= t.gamma <= 1, "gamma", t.gamma, "in [0, 1]")
+        check(0 < t.tau <= 1, "tau", t.tau, "in (0, 1]")
+        check(t.policy_noise >= 0, "policy_noise", t.policy_noise, ">= 0")
+        check(t.noise_clip >= 0, "noise_clip", t.noise_clip, ">= 0")
+        check(t.policy_delay >= 1, "policy_delay", t.policy_delay, ">= 1")
+        check(t.batch_size >= 1, "batch_size", t.batch_size, ">= 1")
+        check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
+        check(p.critic_output_scale > 0, "critic_output_scale", p.critic_output_scale, "> 0")
         e = self.experiment
-        _check(e.checkpoint_every >= 0, "checkpoint_every", e.checkpoint_every, ">= 0")
-        _check(e.keep_checkpoints >= 1, "keep_checkpoints", e.keep_checkpoints, ">= 1")
-        _check(e.test_episodes >= 0, "test_episodes", e.test_episodes, ">= 0")
-        _check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
-        controllers = ("uniform", "bandit", "bandit-softmax", "bandit-slot", *OPERATORS)
-        _check(e.controller in controllers, "controller", e.controller, f"one of {controllers}")
+        check(e.checkpoint_every >= 0, "checkpoint_every", e.checkpoint_every, ">= 0")
+        check(e.keep_checkpoints >= 1, "keep_checkpoints", e.keep_checkpoints, ">= 1")
+        check(e.test_episodes >= 0, "test_episodes", e.test_episodes, ">= 0")
+        check(e.test_every >= 1, "test_every", e.test_every, ">= 1")
+        check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
+        check(isinstance(e.controller, str) and e.controller != "", "controller", e.controller, "a controller name")
         min_generation = p.population_size * r.min_eval_steps
-        _check(
+        check(
             r.budget > min_generation,
             "budget",
             r.budget,
@@ -380,52 +405,3 @@ def budget_rule(first_evaluation: str) -> str:
     """What a budget must be, given what the first evaluation spends: the one rule of :meth:`SEARLConfig.validate`
     and of ``SEARLEnv.reset`` (where the first evaluation's cost is known exactly)."""
     return f"more than one generation (the first evaluation alone spends {first_evaluation} interactions)"
-
-
-def _check(ok: bool, name: str, value: Any, allowed: str) -> None:
-    if not ok:
-        raise ValueError(f"invalid {name}={value!r}: must be {allowed}")
-
-
-def _suggest(key: str, valid: Any) -> str:
-    close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
-    return f"; did you mean {close[0]!r}?" if close else f"; valid names: {', '.join(sorted(valid))}"
-
-
-def _coerce(klass: type, name: str, value: Any) -> Any:
-    """Check ``value`` against the field's annotation; accept lists for tuples and ints for floats."""
-    hint = typing.get_type_hints(klass)[name]
-    origin = typing.get_origin(hint)
-    if origin is tuple:
-        (item_type, _ellipsis) = typing.get_args(hint)
-        if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
-            raise TypeError(f"invalid {name}={value!r}: must be a list of {item_type.__name__}")
-        return tuple(_coerce_scalar(name, v, item_type) for v in value)
-    if origin in (typing.Union, types.UnionType):
-        (kind,) = [a for a in typing.get_args(hint) if a is not type(None)]  # only Optional[X] is used
-        return None if value is None else _coerce_scalar(name, value, kind)
-    return _coerce_scalar(name, value, hint)
-
-
-def _coerce_scalar(name: str, value: Any, kind: type) -> Any:
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise TypeError(f"invalid {name}={value!r}: must be true or false")
-        return value
-    if kind is int:
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise TypeError(f"invalid {name}={value!r}: must be an integer")
-        return int(value)
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise TypeError(f"invalid {name}={value!r}: must be a number")
-        if not math.isfinite(value):
-            raise ValueError(f"invalid {name}={value!r}: must be finite")
-        return float(value)
-    if kind is str:
-        if not isinstance(value, str):
-            raise TypeError(f"invalid {name}={value!r}: must be a string")
-        return value
-    raise AssertionError(f"unsupported field type {kind} for {name}")  # pragma: no cover

@@ -18,6 +18,7 @@ from autorl_gym.evaluation import make_task
 from autorl_gym.mutation import OPERATORS
 from autorl_gym.networks import ACTIVATION_IDS
 from autorl_gym.searl import SEARL, GenerationResult, fitness_summary
+from autorl_gym.trainers import resolve_trainer
 
 logger = logging.getLogger(__name__)
 
@@ -80,6 +81,7 @@ class SEARLEnv(gym.Env):
     | `activation`    | (N, 3)   | [0, 2]                       | activation id of actor, critic 1, critic 2 (0 relu, 1 elu, 2 tanh) |
     | `age`           | (N,)     | [0, 1000]                    | training phases the slot's weights went through (clipped)     |
     | `last_operator` | (N,)     | [-1, 4]                      | operator applied in the previous generation (-1: none yet)    |
+    | `saturation`    | (N,)     | [0, 1]                       | fraction of replay states where the actor acts within 1 % of its bounds |
     | `generation`    | (1,)     | [0, 1e6]                     | generations done                                              |
     | `budget_spent`  | (1,)     | [0, 1]                       | fraction of the interaction budget spent (clipped)            |
     | `replay_fill`   | (1,)     | [0, 1]                       | fraction of the replay capacity filled                        |
@@ -120,7 +122,7 @@ class SEARLEnv(gym.Env):
     ``slot``, ``id``, ``parent_id``, ``operator``, ``code``, ``argument``,
     ``fitness``, ``parent_fitness``, ``hidden_sizes``, ``activation``,
     ``actor_lr``, ``critic_lr``, and after a step ``train_steps``,
-    ``diverged``, ``critic_loss``), ``selected`` (for each new slot, the slot
+    ``diverged``, ``critic_loss``, ``saturation``), ``selected`` (for each new slot, the slot
     index of the record it was copied from). Wall-clock time of each phase is
     in ``env.unwrapped.last_timings`` and the ``autorl_gym`` logs, not in info.
 
@@ -146,6 +148,8 @@ class SEARLEnv(gym.Env):
         self.config = SEARLConfig.from_kwargs(config, **kwargs)
         for task in (self.config.run.task, *self.config.run.task_pool):
             make_task(task).close()  # fail now, clearly, on a bad task
+        # Resolved once, here: the config (config.yaml, checkpoints) then names the backend that runs.
+        self.config.run.trainer = resolve_trainer(self.config.run.trainer, self.config.run.device)
         p, m, r = self.config.population, self.config.mutation, self.config.run
         n, layers, history = p.population_size, p.max_layers, r.fitness_history
         self.n_ops = len(OPERATORS)
@@ -166,6 +170,7 @@ class SEARLEnv(gym.Env):
                 "activation": box(0, len(ACTIVATIONS) - 1, (n, 3)),
                 "age": box(0, AGE_CLIP, (n,)),
                 "last_operator": box(-1, self.n_ops - 1, (n,)),
+                "saturation": box(0.0, 1.0, (n,)),
                 "generation": box(0, GENERATION_CLIP, (1,)),
                 "budget_spent": box(0, 1, (1,)),
                 "replay_fill": box(0, 1, (1,)),
@@ -204,6 +209,7 @@ class SEARLEnv(gym.Env):
             raise ValueError(f"invalid budget={cfg.run.budget!r}: must be {rule}")
         self._terminated = False
         self._best, self._mean = self._best_and_mean(result)
+        self.last_timings = dict(result.timings)
         return self._observation(), self._info(result)
 
     def _config_for(self, task: str) -> SEARLConfig:
@@ -211,9 +217,14 @@ class SEARLEnv(gym.Env):
         return self.config if task == self.config.run.task else SEARLConfig.from_kwargs(self.config, task=task)
 
     @property
-    def budget_spent(self) -> bool:
+    def terminated(self) -> bool:
         """Whether this meta-episode has terminated (its interaction budget is spent)."""
         return self._terminated
+
+    @property
+    def trainer_backend(self) -> str:
+        """The training backend that runs: ``"sequential"``, ``"stacked"`` or ``"fused"`` (``trainer="auto"`` resolved)."""
+        return self.config.run.trainer
 
     def current_observation(self) -> dict[str, np.ndarray]:
         """The observation of the current population (what the last reset/step returned)."""
@@ -237,6 +248,7 @@ class SEARLEnv(gym.Env):
         reward = self._reward(best, mean)
         self._best, self._mean = best, mean
         self._terminated = self.searl.interactions >= self.config.run.budget
+        self.last_timings = dict(result.timings)
         return self._observation(), reward, self._terminated, False, self._info(result)
 
     # --------------------------------------------------------- checkpoints
@@ -257,6 +269,7 @@ class SEARLEnv(gym.Env):
             "best": self._best,
             "mean": self._mean,
             "terminated": self._terminated,
+            "trainer_backend": self.trainer_backend,
             "searl": None if self.searl is None else self.searl.state(include_replay),
             "task": self.task,
             "extra": extra,
@@ -283,7 +296,19 @@ class SEARLEnv(gym.Env):
                 f"cannot change {bad} when resuming a checkpoint (the run would no longer be the same run); "
                 f"allowed overrides: {list(cls.RESUMABLE_OVERRIDES)}"
             )
-        env = cls(SEARLConfig.from_dict(data["config"]), **overrides)
+        config = data["config"]
+        if isinstance(config, dict) and config.get("run", {}).get("trainer") == "batched":  # before 0.2: "auto"
+            config = {**config, "run": {**config["run"], "trainer": "auto"}}
+        env = cls(SEARLConfig.from_dict(config), **overrides)
+        saved = data.get("trainer_backend")
+        if saved is not None and saved != env.trainer_backend:
+            logger.warning(
+                "checkpoint %s was trained with trainer %r, this run continues with %r: the results differ "
+                "from an uninterrupted run by float rounding",
+                path,
+                saved,
+                env.trainer_backend,
+            )
         env.np_random.bit_generator.state = data["np_random"]
         env._best, env._mean, env._terminated = data["best"], data["mean"], data["terminated"]
         if data["searl"] is not None:
@@ -364,6 +389,7 @@ class SEARLEnv(gym.Env):
             "activation": np.array([[ACTIVATION_IDS[net.activation] for net in a.networks.values()] for a in agents]),
             "age": np.clip([m.age for m in searl.population], 0, AGE_CLIP),
             "last_operator": np.array([m.last_operator for m in searl.population]),
+            "saturation": np.array([m.saturation for m in searl.population]),
             "generation": np.array([min(searl.generation_count, GENERATION_CLIP)]),
             "budget_spent": np.array([min(searl.interactions / r.budget, 1.0)]),
             "replay_fill": np.array([len(searl.replay) / searl.replay.capacity]),
@@ -373,7 +399,6 @@ class SEARLEnv(gym.Env):
     def _info(self, result: GenerationResult) -> dict[str, Any]:
         searl = self.searl
         assert searl is not None
-        self.last_timings = dict(result.timings)
         return {
             "interactions": int(searl.interactions),
             "best_fitness": float(self._best),

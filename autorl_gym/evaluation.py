@@ -11,6 +11,7 @@ import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent, add_exploration_noise
 from autorl_gym.replay import SharedReplay
+from autorl_gym.stacking import StackedMLP
 
 
 def make_task(task: str) -> gym.Env:
@@ -104,7 +105,7 @@ class _Episode:
     def _start_episode(self) -> None:
         try:
             obs, _ = self.env.reset(seed=int(self.rng.integers(2**31)))
-        except Exception as exc:  # a broken task must not end the run: record it, stop this member
+        except Exception as exc:  # noqa: BLE001 - a broken task must not end the run: record it, stop this member
             self._fail(exc)
             return
         self.obs = np.asarray(obs, dtype=np.float32).reshape(-1)
@@ -121,7 +122,7 @@ class _Episode:
     def step(self, action: np.ndarray) -> None:
         try:
             next_obs, reward, terminated, truncated, _ = self.env.step(action.reshape(self.env.action_space.shape))
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - as in reset: any failure of the task costs this member only
             self.steps += 1  # the interaction was spent even though it failed
             self._fail(exc)
             return
@@ -166,8 +167,6 @@ def rollout_lockstep(
     :func:`rollout`, so the results equal a member-by-member evaluation up to
     float rounding in the actor's forward pass.
     """
-    from autorl_gym.batched import StackedMLP  # the stacked forward pass lives with the batched trainer
-
     episodes = [_Episode(env, rng, min_steps, 1) for env, rng in zip(envs, rngs)]
     groups: dict[int, list[int]] = {}
     for i, agent in enumerate(agents):
@@ -207,10 +206,25 @@ def store(replay: SharedReplay, result: Rollout) -> None:
     replay.add(t["obs"], t["actions"], t["rewards"], t["next_obs"], t["terminated"])
 
 
-def noise_free_return(agent: TD3Agent, env: gym.Env, episodes: int, rng: np.random.Generator) -> float:
-    """Mean return of ``episodes`` noise-free episodes (for reporting; nothing is stored)."""
+def noise_free_returns(agent: TD3Agent, env: gym.Env, episodes: int, rng: np.random.Generator) -> list[float]:
+    """The returns of ``episodes`` noise-free episodes from fresh seeds of ``rng`` (for validation and reporting:
+    nothing is stored, nothing counted); ``[nan]`` if the task raised."""
     result = rollout(agent, env, rng, min_steps=0, noise=0.0, min_episodes=episodes)
-    return result.fitness
+    return list(result.returns) if result.error is None and result.returns else [float("nan")]
 
 
-__all__ = ["Rollout", "add_exploration_noise", "make_task", "noise_free_return", "rollout", "rollout_lockstep", "store"]
+def noise_free_return(agent: TD3Agent, env: gym.Env, episodes: int, rng: np.random.Generator) -> float:
+    """Mean of :func:`noise_free_returns`."""
+    return float(np.mean(noise_free_returns(agent, env, episodes, rng)))
+
+
+__all__ = [
+    "Rollout",
+    "add_exploration_noise",
+    "make_task",
+    "noise_free_return",
+    "noise_free_returns",
+    "rollout",
+    "rollout_lockstep",
+    "store",
+]

@@ -9,7 +9,6 @@ function for ``add_layer(init="identity")`` with relu and no LayerNorm).
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Sequence
 
@@ -62,7 +61,8 @@ class EvolvableMLP(nn.Module):
             raise ValueError(f"invalid output_activation={output_activation!r}: must be None or 'tanh'")
         if not 1 <= len(hidden_sizes) <= max_layers or not all(1 <= h <= max_units for h in hidden_sizes):
             raise ValueError(
-                f"invalid hidden_sizes={list(hidden_sizes)!r}: must be 1 to {max_layers} layers of 1 to {max_units} units"
+                f"invalid hidden_sizes={list(hidden_sizes)!r}: "
+                f"must be 1 to {max_layers} layers of 1 to {max_units} units"
             )
         self.in_dim, self.out_dim = int(in_dim), int(out_dim)
         self.activation = activation
@@ -103,10 +103,6 @@ class EvolvableMLP(nn.Module):
             x = act(norm(linear(x)))
         x = self.out(x)
         return torch.tanh(x) if self.output_activation == "tanh" else x
-
-    def clone(self) -> EvolvableMLP:
-        """A deep, independent copy (weights, shape and activation)."""
-        return copy.deepcopy(self)
 
     # ------------------------------------------------------------- mutation
     def set_activation(self, activation: str) -> None:

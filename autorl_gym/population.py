@@ -32,6 +32,8 @@ class Individual:
     age: int = 0
     last_operator: int = -1
     last_mutation: dict[str, Any] = field(default_factory=dict)
+    saturation: float = 0.0
+    """Fraction of probe states of the replay on which the actor's action lies within 1 % of the bounds."""
 
     def clone(self, new_id: int, generation: int) -> Individual:
         """An independent copy with a new id whose parent is this individual."""
@@ -45,6 +47,7 @@ class Individual:
             age=self.age,
             last_operator=self.last_operator,
             last_mutation=dict(self.last_mutation),
+            saturation=self.saturation,
         )
 
     def state(self) -> dict[str, Any]:
@@ -58,6 +61,7 @@ class Individual:
             "age": self.age,
             "last_operator": self.last_operator,
             "last_mutation": self.last_mutation,
+            "saturation": self.saturation,
             "agent": self.agent.state(),
         }
 

@@ -89,10 +89,6 @@ class SharedReplay:
             raise ValueError("cannot sample from an empty replay memory")
         return rng.integers(0, self.size, size=shape)
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """A uniform batch as a dict of float32 arrays."""
-        return self.gather(self.sample_indices(batch_size, rng))
-
     def gather(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """Transitions at ``idx`` (any shape of integer indices)."""
         # np.take copies whole rows; measured about 2.5x faster than fancy indexing for (20, 100) indices.

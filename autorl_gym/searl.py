@@ -31,7 +31,8 @@ from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.population import Individual
 from autorl_gym.replay import SharedReplay
 from autorl_gym.selection import tournament_select
-from autorl_gym.training import make_trainer
+from autorl_gym.trainers import make_trainer
+from autorl_gym.trainers.base import keep_freed_memory
 
 logger = logging.getLogger(__name__)
 
@@ -81,7 +82,11 @@ class SEARL:
         self.action_low = space.low.astype(np.float32).reshape(-1)
         self.action_high = space.high.astype(np.float32).reshape(-1)
         self.replay = SharedReplay(cfg.run.replay_capacity, (self.obs_dim,), (self.action_low.size,))
-        self.trainer = make_trainer(cfg.run.trainer, cfg.td3)
+        if cfg.run.keep_freed_memory:
+            keep_freed_memory()
+        self.trainer = make_trainer(cfg.run.trainer, cfg.td3, cfg.run.device)
+        self.trainer_backend: str = self.trainer.name
+        """The concrete training backend (``"auto"`` resolved): sequential, stacked or fused."""
         self.generation_count = 0
         self.interactions = 0
         self.last_frames = 0  # frames of the latest evaluation: the next training phase's size
@@ -211,6 +216,21 @@ class SEARL:
             member.age += 1
         return stats
 
+    SATURATION_STATES = 1000
+
+    @torch.no_grad()
+    def measure_saturation(self) -> None:
+        """Each member's actor saturation: the fraction of up to ``SATURATION_STATES`` replay states (evenly
+        spaced, so no RNG is drawn) whose action lies within 1 % of the bounds (``|tanh| > 0.98``). A saturated
+        tanh has next to no gradient, so an actor at 1 cannot learn its way back."""
+        size = len(self.replay)
+        if size == 0:
+            return
+        idx = np.linspace(0, size - 1, min(size, self.SATURATION_STATES)).astype(np.int64)
+        states = torch.as_tensor(self.replay.obs[idx], device=self.cfg.run.device)
+        for member in self.population:
+            member.saturation = float((member.agent.actor(states).abs() > 0.98).float().mean())
+
     # ---------------------------------------------------------- checkpoints
     RNG_NAMES = ("init_rng", "eval_rng", "select_rng", "mutate_rng", "train_rng")
 
@@ -259,6 +279,7 @@ class SEARL:
             raise RuntimeError("SEARL.start() was already called for this run")
         t0 = time.perf_counter()
         frames = self.evaluate(random_actions=self.cfg.run.random_warmup)
+        self.measure_saturation()
         t1 = time.perf_counter()
         records = [
             self._record(slot, m, {"operator": "init", "code": -1, "argument": {}}, None)
@@ -289,6 +310,7 @@ class SEARL:
         t1 = time.perf_counter()
         steps = self.train_steps(self.last_frames)
         stats = self.train(steps)
+        self.measure_saturation()  # of the networks that are evaluated next, on the replay they trained on
         t2 = time.perf_counter()
         diverged = frozenset(slot for slot, stat in enumerate(stats) if stat.diverged)
         for slot in sorted(diverged):
@@ -322,6 +344,7 @@ class SEARL:
             "argument": mutation["argument"],
             "fitness": float(member.fitness),
             "parent_fitness": None if parent_fitness is None else float(parent_fitness),
+            "saturation": member.saturation,
             **member.hyperparameters(),
         }
 

@@ -9,9 +9,9 @@ noise-free test return, as median [25th, 75th percentile] over seeds, in a
 markdown table. The learned controller is trained first on
 ``agents.TRAIN_TASKS`` (or loaded with ``--learned``).
 
-    python benchmarks/controllers.py                                  # full: 4 controllers x 2 tasks x 5 seeds, ~30 min on one core
+    python benchmarks/controllers.py  # full: 4 controllers x 2 tasks x 5 seeds, ~30 min on one core
     python benchmarks/controllers.py --seeds 1 --budget 2500 --train-episodes 1 \\
-        --train-budget 2500 --tasks InvertedDoublePendulum-v5        # smoke test, ~1-2 min
+        --train-budget 2500 --tasks InvertedDoublePendulum-v5  # smoke test, ~1-2 min
 
 Not part of CI. A generation always completes, so runs overshoot the budget
 by up to one generation; the ``interactions`` column shows the mean spent.
@@ -94,7 +94,8 @@ def main() -> None:
     if "learned" in args.controllers and learned is None:
         learned = str(out / "learned_controller")
         print(
-            f"training the learned controller on {', '.join(args.train_tasks)} ({args.train_episodes} meta-episodes) ...",
+            f"training the learned controller on {', '.join(args.train_tasks)} "
+            f"({args.train_episodes} meta-episodes) ...",
             flush=True,
         )
         start = time.perf_counter()
@@ -130,12 +131,14 @@ def main() -> None:
         json.dumps({"settings": settings, "args": vars(args), "runs": results}, indent=2, default=list)
     )
     print(
-        f"\n### Final elite fitness (with exploration noise), median [IQR] over {args.seeds} seeds, budget {args.budget:,}\n"
+        f"\n### Final elite fitness (with exploration noise), median [IQR] over {args.seeds} seeds, "
+        f"budget {args.budget:,}\n"
     )
     print(markdown_table(results, args.controllers, args.tasks, "final_best"))
     if args.test_episodes > 0:
         print(
-            f"\n### Final elite noise-free test return ({args.test_episodes} episodes), median [IQR] over {args.seeds} seeds\n"
+            f"\n### Final elite noise-free test return ({args.test_episodes} episodes), "
+            f"median [IQR] over {args.seeds} seeds\n"
         )
         print(markdown_table(results, args.controllers, args.tasks, "test_return"))
     print(f"\nresults: {out / 'results.json'}")

@@ -23,11 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, train_td3
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.app.runner import RunDirectory, run_experiment
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import make_task, noise_free_return, rollout, store
 from autorl_gym.replay import SharedReplay
-from autorl_gym.runner import RunDirectory, run_experiment
+from autorl_gym.trainers.sequential import train_td3
 
 
 def single_td3(task: str, budget: int, seed: int, min_eval_steps: int, test_episodes: int) -> list[tuple[int, float]]:
@@ -125,19 +126,23 @@ def main() -> None:
             )
         )
         print(
-            f"seed {seed}: TD3 {final:.1f} at {final_x}; SEARL reaches it at {reach} (final {pop[-1][1]:.1f} at {pop[-1][0]})",
+            f"seed {seed}: TD3 {final:.1f} at {final_x}; "
+            f"SEARL reaches it at {reach} (final {pop[-1][1]:.1f} at {pop[-1][0]})",
             flush=True,
         )
     print(
-        f"\n{args.task}, SEARL N={args.population_size} vs single TD3 (noise-free test return of the elite / the agent)\n"
+        f"\n{args.task}, SEARL N={args.population_size} vs single TD3 "
+        "(noise-free test return of the elite / the agent)\n"
     )
     print(
-        "| seed | TD3 final (at interactions) | SEARL at 1x | SEARL at 2x | SEARL at 3x | SEARL final (at) | SEARL first reaches TD3 final at | ratio | wall s (TD3 / SEARL) |"
+        "| seed | TD3 final (at interactions) | SEARL at 1x | SEARL at 2x | SEARL at 3x | SEARL final (at) "
+        "| SEARL first reaches TD3 final at | ratio | wall s (TD3 / SEARL) |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for seed, fx, f, s1, s2, s3, sx, sf, reach, w1, w2 in rows:
         print(
-            f"| {seed} | {f:.1f} ({fx:,}) | {s1:.1f} | {s2:.1f} | {s3:.1f} | {sf:.1f} ({sx:,}) | {reach:,.0f} | {reach / fx:.2f}x | {w1:.0f} / {w2:.0f} |"
+            f"| {seed} | {f:.1f} ({fx:,}) | {s1:.1f} | {s2:.1f} | {s3:.1f} | {sf:.1f} ({sx:,}) "
+            f"| {reach:,.0f} | {reach / fx:.2f}x | {w1:.0f} / {w2:.0f} |"
         )
     ratios = [r[8] / r[1] for r in rows]
     print(

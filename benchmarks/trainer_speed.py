@@ -1,12 +1,12 @@
-"""Trainer and evaluator throughput: the sequential reference vs the batched backends.
+"""Trainer and evaluator throughput: the sequential reference vs the stacked backends.
 
 Prints member-updates/s (one member-update = one TD3 gradient step of one
 member) for N = 5, 10, 20 members and several architectures, with torch
 threads 1 and 2, the median of ``--repeats`` runs, next to the machine's
 FP32 matmul GFLOP/s, for the sequential reference, the stacked autograd update
-(``BatchedTrainer(fused=False)``) and the fused C-kernel update (the CPU default
-of ``trainer="batched"``); then evaluation steps/s of 20 members, lockstep vs
-member by member. A plain CleanRL-style TD3 update is timed too, as the
+(``StackedTrainer``, ``trainer="stacked"``) and the fused C-kernel update
+(``FusedTrainer``, what ``trainer="auto"`` picks on a CPU); then evaluation
+steps/s of 20 members, lockstep vs member by member. A plain CleanRL-style TD3 update is timed too, as the
 reference point for "a TD3 update on this machine".
 
     python benchmarks/trainer_speed.py              # full table (~20 min on 2 cores)
@@ -27,11 +27,12 @@ import torch
 from torch import nn
 
 from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.batched import BatchedTrainer
 from autorl_gym.config import TD3Config
 from autorl_gym.evaluation import make_task, rollout, rollout_lockstep
 from autorl_gym.replay import SharedReplay
-from autorl_gym.training import SequentialTrainer
+from autorl_gym.trainers.fused import FusedTrainer
+from autorl_gym.trainers.sequential import SequentialTrainer
+from autorl_gym.trainers.stacked import StackedTrainer
 
 OBS_DIM, ACT_DIM = 17, 6  # HalfCheetah-sized transitions
 
@@ -207,8 +208,8 @@ def compare_backends(args) -> None:
             agents = make_agents(*architectures(20)[name])
             trainers = {
                 "sequential": (SequentialTrainer(cfg), args.seq_steps),
-                "autograd": (BatchedTrainer(cfg, fused=False), args.batched_steps),
-                "fused": (BatchedTrainer(cfg, fused=True), args.batched_steps),
+                "autograd": (StackedTrainer(cfg), args.batched_steps),
+                "fused": (FusedTrainer(cfg), args.batched_steps),
             }
             compare_interleaved(trainers, agents, replay, args.repeats, label=f"[threads {threads}, N=20, {name}] ")
 
@@ -224,10 +225,9 @@ def compare_chunk_cap(args) -> None:
     cfg = TD3Config()
     agents = make_agents(*architectures(20)["[128] mixed widths"])
     trainers = {"sequential": (SequentialTrainer(cfg), args.seq_steps)}
-    for fused in (False, True):
+    for backend, trainer_class in (("autograd", StackedTrainer), ("fused", FusedTrainer)):
         for cap in (2**19, None):
-            name = f"{'fused' if fused else 'autograd'}, chunk_floats={cap}"
-            trainers[name] = (BatchedTrainer(cfg, chunk_floats=cap, fused=fused), args.batched_steps)
+            trainers[f"{backend}, chunk_floats={cap}"] = (trainer_class(cfg, chunk_floats=cap), args.batched_steps)
     compare_interleaved(trainers, agents, replay, args.repeats)
 
 
@@ -268,7 +268,8 @@ def main() -> None:
         gflops = matmul_gflops(args.repeats)
         plain = plain_td3_updates_per_s(128, 300, args.repeats)
         print(
-            f"\n## torch threads = {threads}: FP32 matmul {gflops:.1f} GFLOP/s; plain CleanRL-style TD3 [128] update: {plain:.0f} updates/s\n"
+            f"\n## torch threads = {threads}: FP32 matmul {gflops:.1f} GFLOP/s; "
+            f"plain CleanRL-style TD3 [128] update: {plain:.0f} updates/s\n"
         )
         print("| N | architecture | sequential | autograd | speed-up | fused | speed-up |")
         print("|---|---|---|---|---|---|---|")
@@ -278,12 +279,8 @@ def main() -> None:
                     continue
                 agents = make_agents(hidden, activations)
                 seq = member_updates_per_s(SequentialTrainer(cfg), agents, replay, args.seq_steps, args.repeats)
-                bat = member_updates_per_s(
-                    BatchedTrainer(cfg, fused=False), agents, replay, args.batched_steps, args.repeats
-                )
-                fus = member_updates_per_s(
-                    BatchedTrainer(cfg, fused=True), agents, replay, args.batched_steps, args.repeats
-                )
+                bat = member_updates_per_s(StackedTrainer(cfg), agents, replay, args.batched_steps, args.repeats)
+                fus = member_updates_per_s(FusedTrainer(cfg), agents, replay, args.batched_steps, args.repeats)
                 row = f"| {n} | {name} | {seq:,.0f} | {bat:,.0f} | {bat / seq:.1f}x | {fus:,.0f} | {fus / seq:.1f}x |"
                 print(row, flush=True)
         seq_eval, lock_eval = evaluation_steps_per_s(20, [128], args.repeats)

@@ -1,6 +1,6 @@
 """Compare controllers (uniform SEARL, bandit, learned, noop) on held-out tasks over several seeds.
 
-    python examples/compare_controllers.py                     # 4 controllers x 2 held-out tasks x 3 seeds, ~5-10 min on one core
+    python examples/compare_controllers.py  # 4 controllers x 2 held-out tasks x 3 seeds, ~5-10 min on one core
     python examples/compare_controllers.py --tasks Hopper-v5 --seeds 2 --controllers uniform bandit noop
 
 Prints a table of the final best fitness (mean +- std over seeds) and saves
@@ -77,7 +77,8 @@ def main() -> None:
                 summary = run_meta_episode(env, make_controller(name, env, seed=seed, learned=args.learned), seed=seed)
                 results.append({"controller": name, **summary})
                 print(
-                    f"  {task:<26} {name:<10} seed {seed}: final best {summary['final_best']:8.1f} ({summary['seconds']:.0f} s)",
+                    f"  {task:<26} {name:<10} seed {seed}: final best {summary['final_best']:8.1f} "
+                    f"({summary['seconds']:.0f} s)",
                     flush=True,
                 )
         env.close()

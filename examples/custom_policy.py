@@ -49,7 +49,8 @@ def main() -> None:
         s = run_meta_episode(env, policy, seed=args.seed)
         print(
             f"{name:<16} {s['task']}: best fitness {s['initial_best']:8.1f} -> {s['final_best']:8.1f} in "
-            f"{s['generations']} generations, {s['interactions']:,} interactions, {s['seconds']:.0f} s; operators {s['operators']}"
+            f"{s['generations']} generations, {s['interactions']:,} interactions, {s['seconds']:.0f} s; "
+            f"operators {s['operators']}"
         )
     env.close()
 

@@ -45,14 +45,16 @@ def main() -> None:
     obs, info = env.reset(seed=args.seed)
     print(f"SEARL on {args.task}: population {args.population_size}, budget {args.budget:,} interactions")
     print(
-        f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  best fitness {info['best_fitness']:9.1f}"
+        f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  "
+        f"best fitness {info['best_fitness']:9.1f}"
     )
     terminated = False
     while not terminated:
         obs, reward, terminated, truncated, info = env.step(policy(obs, info))
         ops = ",".join(r["operator"][:4] for r in info["records"])
         print(
-            f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  best fitness {info['best_fitness']:9.1f}"
+            f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  "
+            f"best fitness {info['best_fitness']:9.1f}"
             f"  ({time.perf_counter() - start:5.0f} s)  ops {ops}"
         )
     searl = env.unwrapped.searl

@@ -28,7 +28,7 @@ action = np.array(
         OPERATOR_CODES["gaussian"],
     ]
 )
-for generation in range(3):
+for _ in range(3):
     obs, reward, terminated, truncated, info = env.step(action)
     print(f"\ngeneration {info['generation']}: reward {reward:+.1f}, interactions {info['interactions']}")
     for r in info["records"]:

@@ -1,6 +1,6 @@
 """Train the learned controller (REINFORCE over meta-episodes) on a list of tasks and save it.
 
-    python examples/train_controller.py                          # 30 cheap meta-episodes on agents.TRAIN_TASKS, ~5-10 min on one core
+    python examples/train_controller.py  # 30 cheap meta-episodes on agents.TRAIN_TASKS, ~5-10 min on one core
     python examples/train_controller.py --episodes 3 --out runs/tiny_controller
     python examples/train_controller.py --tasks Pendulum-v1 Reacher-v5 --budget 8000
 
@@ -22,7 +22,8 @@ from agents import CHEAP_META_EPISODE, TRAIN_TASKS, train_learned_controller
 def report(entry: dict) -> None:
     loss = f"  loss {entry['loss']:+.3f}" if "loss" in entry else ""
     print(
-        f"episode {entry['episode']:3d}  {entry['task']:<26} best {entry['initial_best']:8.1f} -> {entry['final_best']:8.1f}"
+        f"episode {entry['episode']:3d}  {entry['task']:<26} "
+        f"best {entry['initial_best']:8.1f} -> {entry['final_best']:8.1f}"
         f"  ({entry['generations']} generations, {entry['seconds']:4.0f} s){loss}",
         flush=True,
     )
@@ -48,7 +49,8 @@ def main() -> None:
 
     settings = {**CHEAP_META_EPISODE, "budget": args.budget, "population_size": args.population_size}
     print(
-        f"training the learned controller on {', '.join(args.tasks)} for {args.episodes} meta-episodes of {args.budget:,} interactions"
+        f"training the learned controller on {', '.join(args.tasks)} for {args.episodes} meta-episodes "
+        f"of {args.budget:,} interactions"
     )
     train_learned_controller(
         args.out,

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from autorl_gym.cli import config_reference, main
+from autorl_gym.app.cli import config_reference, main
+from autorl_gym.app.runner import RunDirectory
 from autorl_gym.config import SEARLConfig
-from autorl_gym.runner import RunDirectory
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 TINY = [
@@ -178,3 +178,42 @@ def test_tensorboard_scalars(tmp_path):
     assert {"best_fitness", "mean_fitness", "elite_test_return"} <= set(acc.Tags()["scalars"])
     steps = [e.step for e in acc.Scalars("best_fitness")]
     assert steps == sorted(steps) and steps[-1] >= 700  # x-axis: all interactions
+
+
+# ---------------------------------------------------------------- the agent a user takes home
+def test_best_validated_agent_is_kept_reported_and_evaluable(run_dir):
+    rows = list(csv.DictReader(open(run_dir / "progress.csv")))
+    tests = [float(r["elite_test_return"]) for r in rows]
+    best = [float(r["best_test_return"]) for r in rows]
+    assert best == [max(tests[: i + 1]) for i in range(len(tests))]  # the best so far, generation by generation
+    assert all(float(r["elite_test_std"]) >= 0 for r in rows)
+    assert {r["trainer"] for r in rows} <= {"sequential", "stacked", "fused"}
+
+    from autorl_gym.app.runner import load_best_agent
+
+    agent, meta = load_best_agent(run_dir / "best_agent.pt")
+    assert meta["test_return"] == pytest.approx(max(tests))
+    assert meta["test_episodes"] == 10 and meta["task"] == "Pendulum-v1"
+    assert agent.hidden_sizes == meta["hyperparameters"]["hidden_sizes"]
+
+    shown = invoke("show", str(run_dir))
+    assert shown.exit_code == 0 and "best validated agent" in shown.output, shown.output
+    for which, needle in (("best", "best validated agent"), ("elite", "elite id")):
+        result = invoke("evaluate", str(run_dir), "--agent", which, "--episodes", "2")
+        assert result.exit_code == 0 and needle in result.output, result.output
+
+
+def test_validation_every_k_generations_and_off(tmp_path):
+    out = tmp_path / "run"
+    result = invoke("run", *TINY, "--budget", "1000", "--test-episodes", "2", "--test-every", "2", "--out", str(out))
+    assert result.exit_code == 0, result.output
+    rows = list(csv.DictReader(open(out / "progress.csv")))
+    tested = [r["generation"] for r in rows if r["elite_test_return"] not in ("", "nan")]
+    last = rows[-1]["generation"]
+    assert tested == sorted({r["generation"] for r in rows if int(r["generation"]) % 2 == 0} | {last}, key=int)
+
+    off = tmp_path / "off"
+    result = invoke("run", *TINY, "--budget", "600", "--test-episodes", "0", "--out", str(off))
+    assert result.exit_code == 0, result.output
+    assert not (off / "best_agent.pt").exists()
+    assert "testing the newest elite instead" in invoke("evaluate", str(off), "--episodes", "1").output

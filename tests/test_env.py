@@ -102,7 +102,8 @@ def test_built_from_config_object_and_dict():
     cfg = SEARLConfig.from_kwargs(**FAST)
     for config in (cfg, cfg.to_dict()):
         env = SEARLEnv(config)
-        assert env.config == cfg
+        assert env.config == SEARLConfig.from_kwargs(cfg, trainer=env.trainer_backend)  # "auto", resolved
+        assert cfg.run.trainer == "auto"  # the caller's config is not changed
         assert env.action_space == gym.spaces.MultiDiscrete([5, 5])
     env = SEARLEnv(cfg, population_size=3)  # keywords override the config
     assert env.config.population.population_size == 3
@@ -516,3 +517,40 @@ def test_budget_of_exactly_one_generation_is_refused_by_validation_with_the_rese
         at_reset.value
     )
     make_env(population_size=2, min_eval_steps=200, budget=401).reset(seed=0)  # one more interaction is enough
+
+
+@pytest.mark.parametrize("trainer", ["auto", "sequential", "stacked"])
+def test_trainer_backend_is_resolved_once_and_recorded(trainer, tmp_path):
+    from autorl_gym.trainers import BACKENDS, fused_available
+
+    env = make_env(trainer=trainer)
+    expected = ("fused" if fused_available() else "stacked") if trainer == "auto" else trainer
+    assert env.trainer_backend == expected and expected in BACKENDS
+    assert env.config.run.trainer == expected  # what config.yaml and checkpoints hold
+    env.reset(seed=0)
+    assert env.searl.trainer_backend == expected
+    path = env.save(tmp_path / "ckpt.pt")
+    assert SEARLEnv.load(path).trainer_backend == expected
+
+
+def test_resume_under_another_backend_warns(tmp_path, caplog):
+    env = make_env(trainer="sequential")
+    env.reset(seed=0)
+    path = env.save(tmp_path / "ckpt.pt")
+    with caplog.at_level("WARNING", logger="autorl_gym.env"):
+        resumed = SEARLEnv.load(path, trainer="stacked")
+    assert resumed.trainer_backend == "stacked"
+    assert "'sequential'" in caplog.text and "'stacked'" in caplog.text and "float rounding" in caplog.text
+
+
+def test_observation_reports_actor_saturation_and_records_carry_it():
+    env = make_env()
+    obs, info = env.reset(seed=0)
+    assert obs["saturation"].shape == (2,) and np.all((0 <= obs["saturation"]) & (obs["saturation"] <= 1))
+    # Drive member 0's actor into saturation: a huge output bias puts tanh at +1 on every state.
+    with torch.no_grad():
+        env.unwrapped.searl.population[0].agent.actor.out.bias.fill_(100.0)
+    env.unwrapped.searl.measure_saturation()
+    assert env.unwrapped.current_observation()["saturation"][0] == 1.0
+    obs, _, _, _, info = env.step(np.zeros(2, dtype=np.int64))
+    assert all(0.0 <= r["saturation"] <= 1.0 for r in info["records"])

@@ -1,24 +1,27 @@
-"""The fused CPU backend (hand-written gradients + C kernels) must compute what the modules and the reference compute."""
+"""The fused CPU backend (hand-written gradients + C kernels) computes what the modules and the reference compute."""
 
 from __future__ import annotations
 
+import copy
 import shutil
 
+import numpy as np
 import pytest
 import torch
 from tiny import HIGH, LOW, make_replay, max_weight_diff
 
-import autorl_gym.batched as batched
-import autorl_gym.fused as fused
-from autorl_gym.algorithms import td3
+import autorl_gym.trainers as trainers
 from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.batched import BatchedTrainer, find_cxx_compiler
 from autorl_gym.config import TD3Config
-from autorl_gym.fused import FlatAdam, FlatStack, load_kernels, train_td3_fused
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
-from autorl_gym.training import SequentialTrainer
+from autorl_gym.stacking import LN_EPS
+from autorl_gym.trainers import fused, kernels, make_trainer, phase
+from autorl_gym.trainers.fused import FlatAdam, FlatStack, FusedTrainer, train_td3_fused
+from autorl_gym.trainers.kernels import load_kernels
+from autorl_gym.trainers.sequential import SequentialTrainer, train_td3
+from autorl_gym.trainers.stacked import StackedTrainer, train_td3_stacked
 
-pytestmark = pytest.mark.skipif(find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
+pytestmark = pytest.mark.skipif(kernels.find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
 
 IN_DIM = 5
 # Four members per stack: mixed widths (so padding) and every activation; depth d takes the first d widths.
@@ -208,7 +211,7 @@ def test_flat_adam_matches_torch_adam_per_member():
     """
     nets = make_nets(2, True, "actor")
     lrs = [1e-2, 1e-3, 1e-4, 3e-3]
-    refs = [net.clone() for net in nets]
+    refs = [copy.deepcopy(net) for net in nets]
     stack = FlatStack(nets)
     opt = FlatAdam(stack, stack.flat, torch.tensor(lrs))
     grads = stack.views(opt.grad)
@@ -262,18 +265,23 @@ def test_write_back_copies_exactly_the_unpadded_slices():
 
 
 # ------------------------------------------------------------------ the training phase
-@pytest.mark.parametrize("depth, layer_norm, block", [(1, True, 100), (1, False, 5), (2, True, 5), (2, False, 100)])
-def test_train_td3_fused_matches_sequential(depth, layer_norm, block, monkeypatch):
-    """One phase of the fused update equals train_td3 per member (weights within 1e-5, losses approx)."""
-    monkeypatch.setattr(td3, "DRAW_BLOCK", block)  # 5: draws of 5, 5, 2 updates (policy delay across draws)
+@pytest.mark.parametrize("phase_fn", [train_td3_fused, train_td3_stacked], ids=["fused", "stacked"])
+@pytest.mark.parametrize(
+    "depth, layer_norm, block, grad_clip",
+    [(1, True, 100, None), (1, False, 5, None), (2, True, 5, None), (2, False, 100, None), (2, True, 5, 0.05)],
+)
+def test_stacked_phases_match_sequential(depth, layer_norm, block, grad_clip, phase_fn, monkeypatch):
+    """One phase of the fused (and of the stacked) update equals train_td3 per member (weights within 1e-5,
+    losses approx), also with an active gradient clamp (grad_clip=0.05)."""
+    monkeypatch.setattr(phase, "DRAW_BLOCK", block)  # 5: draws of 5, 5, 2 updates (policy delay across draws)
     replay = make_replay()
     agents = make_agents([depth], layer_norm)
     seq = [a.clone() for a in agents]
     fus = [a.clone() for a in agents]
     seeds = [101, 102, 103]
-    cfg = TD3Config(batch_size=32)
-    seq_stats = [td3.train_td3(a, replay, 12, cfg, s) for a, s in zip(seq, seeds)]
-    fus_stats = train_td3_fused(fus, replay, 12, cfg, seeds)
+    cfg = TD3Config(batch_size=32) if grad_clip is None else TD3Config(batch_size=32, grad_clip=grad_clip)
+    seq_stats = [train_td3(a, replay, 12, cfg, s) for a, s in zip(seq, seeds)]
+    fus_stats = phase_fn(fus, replay, 12, cfg, seeds)
     for s, f, original in zip(seq, fus, agents):
         assert max_weight_diff(s, original) > 1e-4  # training really changed the weights
         assert max_weight_diff(s, f) < 1e-5
@@ -282,10 +290,15 @@ def test_train_td3_fused_matches_sequential(depth, layer_norm, block, monkeypatc
         assert f.steps == 12 and not f.diverged
         assert f.critic_loss == pytest.approx(s.critic_loss, rel=1e-4)
         assert f.actor_loss == pytest.approx(s.actor_loss, rel=1e-4, abs=1e-6)
+    if grad_clip is not None:  # the clamp really acted in the reference
+        unclipped = [a.clone() for a in agents]
+        for a, s in zip(unclipped, seeds):
+            train_td3(a, replay, 12, TD3Config(batch_size=32, grad_clip=0.0), s)
+        assert all(max_weight_diff(s, u) > 1e-4 for s, u in zip(seq, unclipped))
 
 
-def test_batched_trainer_fused_runs_each_depth_fused(monkeypatch):
-    """BatchedTrainer(fused=True) sends each same-depth group through train_td3_fused and matches sequential."""
+def test_fused_trainer_runs_each_depth_fused(monkeypatch):
+    """FusedTrainer sends each same-depth group through train_td3_fused and matches sequential."""
     calls = []
     real = fused.train_td3_fused
     monkeypatch.setattr(fused, "train_td3_fused", lambda agents, *a: calls.append(len(agents)) or real(agents, *a))
@@ -296,8 +309,8 @@ def test_batched_trainer_fused_runs_each_depth_fused(monkeypatch):
     seeds = [1, 2, 3, 4, 5, 6]
     cfg = TD3Config(batch_size=16)
     SequentialTrainer(cfg).train(seq, replay, 6, seeds)
-    trainer = BatchedTrainer(cfg, fused=True)
-    assert trainer.fused and trainer.chunk_floats is None
+    trainer = FusedTrainer(cfg)
+    assert trainer.name == "fused" and trainer.chunk_floats is None and trainer.max_width is None
     trainer.train(fus, replay, 6, seeds)
     assert sorted(calls) == [3, 3]
     for s, f in zip(seq, fus):
@@ -351,43 +364,133 @@ def test_unusable_cache_folder_gives_one_clear_error(tmp_path, monkeypatch):
 @pytest.mark.parametrize("activation, low, high", [("elu", -80.0, 5.0), ("tanh", -12.0, 12.0)])
 def test_kernel_activations_match_float64(activation, low, high):
     """The kernel's elu and tanh (own exp polynomial) stay within 2e-7 of float64 over their whole range."""
-    lib = load_kernels()
     u = torch.linspace(low, high, 40_001).reshape(1, 1, -1).contiguous()
     width = u.shape[-1]
     zeros = torch.zeros(1, width)
     counts = torch.tensor([width], dtype=torch.int32)
     acts = torch.tensor([ACTIVATION_IDS[activation]], dtype=torch.int32)
     y = torch.empty_like(u)
-    lib.ln_act_forward(
-        u.data_ptr(),
-        zeros.data_ptr(),
-        zeros.data_ptr(),
-        zeros.data_ptr(),
-        counts.data_ptr(),
-        acts.data_ptr(),
-        1,
-        1,
-        width,
-        0,
-        1e-5,
-        y.data_ptr(),
-        None,
-        None,
-        None,
-        None,
-        1,
-        None,
-    )
+    kernels.ln_act_forward(u, zeros, zeros, zeros, counts, acts, False, LN_EPS, y)
     reference = torch.nn.functional.elu(u.double()) if activation == "elu" else torch.tanh(u.double())
     assert (y.double() - reference).abs().max().item() < 2e-7
 
 
 # ------------------------------------------------------------------ choosing the backend
 def test_default_backend_is_fused_and_falls_back_without_kernels(monkeypatch):
-    """fused=None picks the kernels when they build, else the autograd update (with its chunk cap)."""
+    """trainer="auto" picks the kernels when they build, else the stacked autograd update (with its chunk cap)."""
     cfg = TD3Config()
-    assert BatchedTrainer(cfg).fused
-    monkeypatch.setattr(batched, "_fused_kernels_available", lambda: False)
-    trainer = BatchedTrainer(cfg)
-    assert trainer.fused is False
-    assert trainer.chunk_floats == BatchedTrainer.EAGER_CHUNK_FLOATS
+    assert trainers.resolve_trainer("auto", "cpu") == "fused"
+    assert isinstance(make_trainer("auto", cfg), FusedTrainer)
+    monkeypatch.setattr(trainers, "fused_available", lambda: False)
+    assert trainers.resolve_trainer("auto", "cpu") == "stacked"
+    trainer = make_trainer("auto", cfg)
+    assert isinstance(trainer, StackedTrainer)
+    assert trainer.chunk_floats == StackedTrainer.AUTO_CHUNK_FLOATS
+
+
+# ------------------------------------------------------------------ the checked boundary
+M, B, W = 2, 4, 6
+
+
+def forward_args() -> dict[str, torch.Tensor]:
+    """Valid arguments of kernels.ln_act_forward without LayerNorm statistics: M=2 members, B=4 rows, width 6."""
+    g = torch.Generator().manual_seed(7)
+    return dict(
+        h=torch.randn(M, B, W, generator=g),
+        bias=torch.zeros(M, W),
+        gain=torch.ones(M, W),
+        shift=torch.zeros(M, W),
+        counts=torch.tensor([3, W], dtype=torch.int32),
+        acts=torch.tensor([ACTIVATION_IDS["relu"], ACTIVATION_IDS["tanh"]], dtype=torch.int32),
+        y=torch.empty(M, B, W),
+    )
+
+
+def call_forward(args: dict[str, torch.Tensor]) -> None:
+    kernels.ln_act_forward(
+        args["h"], args["bias"], args["gain"], args["shift"], args["counts"], args["acts"], True, LN_EPS, args["y"]
+    )
+
+
+BAD_ARGUMENTS = {
+    "float64": ("h", lambda t: t.double()),
+    "non-contiguous": ("gain", lambda t: t.t().contiguous().t()),
+    "wrong shape": ("bias", lambda t: torch.zeros(M, W + 1)),
+    "int64 counts": ("counts", lambda t: t.long()),
+    "wrong-shape output": ("y", lambda t: torch.empty(M, B, W - 1)),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_ARGUMENTS))
+def test_checked_boundary_refuses_a_bad_tensor_naming_it(case):
+    """A wrong dtype, a non-contiguous tensor or a wrong shape: one ValueError naming the argument, before any C."""
+    name, spoil = BAD_ARGUMENTS[case]
+    call_forward(forward_args())  # the valid call runs
+    args = forward_args()
+    args[name] = spoil(args[name])
+    if case == "non-contiguous":
+        assert not args[name].is_contiguous()
+    with pytest.raises(ValueError, match=f"kernel argument {name}\\b"):
+        call_forward(args)
+
+
+def test_checked_boundary_refuses_bad_adam_buffers():
+    n = 10
+    good = [torch.zeros(n) for _ in range(5)]
+    kernels.adam_step(*good, 0.9, 0.999, 0.1, 0.03, 1e-8, 0.0)
+    for k, name in enumerate(["params", "grad", "exp_avg", "exp_avg_sq", "lr"]):
+        bad = list(good)
+        bad[k] = torch.zeros(n, dtype=torch.float64) if k < 4 else torch.zeros(n + 1)
+        with pytest.raises(ValueError, match=f"kernel argument {name}\\b"):
+            kernels.adam_step(*bad, 0.9, 0.999, 0.1, 0.03, 1e-8, 0.0)
+
+
+def test_kernels_refuse_an_activation_id_outside_the_table_and_a_bad_unit_count():
+    """The C kernels check every member's activation id and unit count (error code -> ValueError)."""
+    args = forward_args()
+    args["acts"] = torch.tensor([0, 7], dtype=torch.int32)
+    with pytest.raises(ValueError, match="refused its input: an activation id"):
+        call_forward(args)
+    dh = torch.empty(M, B, W)
+    with pytest.raises(ValueError, match="refused its input: an activation id"):
+        kernels.ln_act_backward(
+            torch.ones(M, B, W), None, args["h"], args["bias"], None, None, args["gain"], args["shift"],
+            args["counts"], args["acts"], False, dh,
+        )  # fmt: skip
+    args = forward_args()
+    args["counts"] = torch.tensor([3, W + 1], dtype=torch.int32)
+    with pytest.raises(ValueError, match="unit count"):
+        call_forward(args)
+
+
+# ------------------------------------------------------------------ LayerNorm precision
+def ln_tolerance(mean: float, std: float) -> float:
+    """1e-3, or 4 float32 ulps of ``mean`` in units of ``std`` where that is larger (3.1e-3 at 100/0.01, where
+    torch's own float32 layer_norm is off by 1.1e-3 to 1.7e-3: see tests/test_stacked.py)."""
+    return max(1e-3, 4 * float(np.spacing(np.float32(mean))) / std)
+
+
+@pytest.mark.parametrize("mean, std", [(1.0, 1.0), (10.0, 0.1), (30.0, 0.01), (100.0, 0.01)])
+def test_kernel_layer_norm_is_precise_at_large_mean_to_std_ratios(mean, std):
+    """The kernel's LayerNorm (then relu) over each member's real units stays within float32 rounding of
+    float64; padded outputs exactly 0. M=2, B=64, width 500; member 0 has 128 real units, member 1 all 500."""
+    m, b, w, sizes = 2, 64, 500, [128, 500]
+    counts = torch.tensor(sizes, dtype=torch.int32)
+    mask = torch.arange(w)[None, :] < counts[:, None]  # (M, W)
+    g = torch.Generator().manual_seed(0)
+    h = ((mean + std * torch.randn(m, b, w, generator=g)) * mask[:, None, :]).float().contiguous()
+    reference = torch.zeros(m, b, w, dtype=torch.float64)
+    for i, n in enumerate(sizes):
+        real = h[i, :, :n].double()
+        mu = real.mean(-1, keepdim=True)
+        var = ((real - mu) ** 2).mean(-1, keepdim=True)
+        reference[i, :, :n] = torch.relu((real - mu) / torch.sqrt(var + LN_EPS))
+    gain = mask.float()  # 1 on real units, 0 on padded units
+    shift = torch.zeros(m, w)
+    acts = torch.full((m,), ACTIVATION_IDS["relu"], dtype=torch.int32)
+    y = torch.empty_like(h)
+    kernels.ln_act_forward(h, torch.zeros(m, w), gain, shift, counts, acts, True, LN_EPS, y)
+    real_units = mask[:, None, :].expand_as(h)
+    assert torch.isfinite(y).all()
+    assert (y.double() - reference)[real_units].abs().max().item() < ln_tolerance(mean, std)
+    assert torch.all(y[~real_units] == 0)

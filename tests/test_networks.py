@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy as copy_module
+
 import pytest
 import torch
 
@@ -208,7 +210,7 @@ def test_clone_is_deep_and_independent():
     net = make_net((16,), layer_norm=True)
     x = inputs()
     before, y = params(net), output(net, x)
-    copy = net.clone()
+    copy = copy_module.deepcopy(net)  # what TD3Agent.clone does to each network
     assert copy is not net
     for (name, p), (_, q) in zip(net.named_parameters(), copy.named_parameters()):
         assert torch.equal(p, q), name

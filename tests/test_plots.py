@@ -12,9 +12,9 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from autorl_gym import plots  # noqa: E402
+from autorl_gym.app import plots  # noqa: E402
+from autorl_gym.app.runner import RunDirectory, run_experiment  # noqa: E402
 from autorl_gym.config import SEARLConfig  # noqa: E402
-from autorl_gym.runner import RunDirectory, run_experiment  # noqa: E402
 from autorl_gym.selection import tournament_select  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -19,9 +19,9 @@ import torch
 
 import autorl_gym
 from autorl_gym import SEARLEnv
+from autorl_gym.app.runner import RunDirectory, load_latest, run_experiment
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from autorl_gym.config import SEARLConfig
-from autorl_gym.runner import RunDirectory, load_latest
 
 TINY = dict(
     task="Pendulum-v1",
@@ -137,7 +137,7 @@ CLI_ARGS = [
 
 def cli(*args: str, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "autorl_gym.cli", *args], capture_output=True, text=True, timeout=300, **kwargs
+        [sys.executable, "-m", "autorl_gym", *args], capture_output=True, text=True, timeout=300, **kwargs
     )
 
 
@@ -156,7 +156,7 @@ def test_kill_9_mid_generation_then_resume_gives_the_same_run(tmp_path):
 
     killed = tmp_path / "killed"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "autorl_gym.cli", "run", *CLI_ARGS, "--out", str(killed)],
+        [sys.executable, "-m", "autorl_gym", "run", *CLI_ARGS, "--out", str(killed)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -308,6 +308,14 @@ def make(**kw):
     return SEARLEnv(**{**TINY, **kw})
 
 
+def unknown_controller_run(tmp_path):
+    out = tmp_path / "run"
+    try:
+        run_experiment(SEARLConfig.from_kwargs(controller="ppo", out=str(out), verbosity="quiet", **TINY))
+    finally:
+        assert not out.exists()
+
+
 def stepped(action):
     env = make()
     env.reset(seed=0)
@@ -344,7 +352,8 @@ BAD_INPUTS = [
     ("probability > 1", lambda p: make(new_layer_prob=1.5), ValueError, "1.5"),
     ("gamma > 1", lambda p: make(gamma=1.2), ValueError, "gamma=1.2"),
     ("zero batch", lambda p: make(batch_size=0), ValueError, "batch_size=0"),
-    ("unknown controller", lambda p: make(controller="ppo"), ValueError, "ppo"),
+    # controller names live in agents, so the run (not the core's config) refuses one, before writing anything
+    ("unknown controller", lambda p: unknown_controller_run(p), ValueError, "ppo"),
     ("unknown section", lambda p: SEARLConfig.from_dict({"runn": {}}), TypeError, "runn"),
     ("action too short", lambda p: stepped(np.array([0, 1])), ValueError, "(2,)"),
     ("operator code 5", lambda p: stepped(np.array([0, 5, 1])), ValueError, "[5]"),

@@ -10,6 +10,11 @@ from autorl_gym.replay import SharedReplay
 OBS_SHAPE, ACT_SHAPE = (3,), (2,)
 
 
+def sample(replay: SharedReplay, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """A uniform batch, as every trainer draws one (indices, then one gather)."""
+    return replay.gather(replay.sample_indices(n, rng))
+
+
 def transitions(values) -> tuple[np.ndarray, ...]:
     """A batch whose every field encodes its value ``v`` so that slots can be identified."""
     v = np.asarray(values, dtype=np.float32)
@@ -112,7 +117,7 @@ def test_sampling_only_returns_filled_indices():
     assert idx.shape == (1000,)
     assert idx.min() >= 0 and idx.max() < 3
     assert set(idx.tolist()) == {0, 1, 2}  # uniform over the valid part: all of it gets hit
-    batch = replay.sample(1000, rng)
+    batch = sample(replay, 1000, rng)
     assert set(batch["obs"][:, 0].tolist()) <= {1.0, 2.0, 3.0}  # never an empty (zero) slot
 
 
@@ -131,7 +136,7 @@ def test_indices_of_any_shape_gather_whole_transitions():
 def test_sample_batch_fields_match_and_are_float32():
     replay = SharedReplay(10, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, range(10))
-    batch = replay.sample(32, np.random.default_rng(1))
+    batch = sample(replay, 32, np.random.default_rng(1))
     assert set(batch) == {"obs", "actions", "rewards", "next_obs", "terminated"}
     assert batch["obs"].shape == (32, 3) and batch["actions"].shape == (32, 2)
     assert batch["rewards"].shape == (32,) and batch["terminated"].shape == (32,)
@@ -146,9 +151,9 @@ def test_sample_batch_fields_match_and_are_float32():
 def test_same_seed_same_batch():
     replay = SharedReplay(50, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, range(50))
-    a = replay.sample(16, np.random.default_rng(123))
-    b = replay.sample(16, np.random.default_rng(123))
-    c = replay.sample(16, np.random.default_rng(124))
+    a = sample(replay, 16, np.random.default_rng(123))
+    b = sample(replay, 16, np.random.default_rng(123))
+    c = sample(replay, 16, np.random.default_rng(124))
     for key in a:
         np.testing.assert_array_equal(a[key], b[key])
     assert not np.array_equal(a["obs"], c["obs"])
@@ -157,4 +162,4 @@ def test_same_seed_same_batch():
 def test_empty_sample_raises():
     replay = SharedReplay(5, OBS_SHAPE, ACT_SHAPE)
     with pytest.raises(ValueError, match="empty"):
-        replay.sample(4, np.random.default_rng(0))
+        sample(replay, 4, np.random.default_rng(0))

@@ -9,9 +9,11 @@ import pytest
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.td3 import TD3Agent, TD3Learner, batch_to_torch, td3_update, train_td3
+from autorl_gym.algorithms.td3 import TD3Agent, TD3Learner, td3_update
 from autorl_gym.config import TD3Config
 from autorl_gym.replay import SharedReplay
+from autorl_gym.trainers.phase import batch_to_torch
+from autorl_gym.trainers.sequential import train_td3
 
 OBS_DIM = 3
 LOW, HIGH = np.array([-1.0, 0.0]), np.array([3.0, 2.0])  # asymmetric bounds
@@ -45,6 +47,11 @@ def to_torch(batch):
     return batch_to_torch(batch, torch.device("cpu"))
 
 
+def draw_noise(batch: dict[str, torch.Tensor], seed: int) -> torch.Tensor:
+    """Raw N(0, 1) target-policy noise shaped like the batch's actions, from ``seed``."""
+    return torch.randn(batch["actions"].shape, generator=torch.Generator().manual_seed(seed))
+
+
 def states(agent: TD3Agent) -> dict[str, dict[str, torch.Tensor]]:
     return {n: {k: v.detach().clone() for k, v in net.state_dict().items()} for n, net in agent.networks.items()}
 
@@ -62,8 +69,7 @@ def test_repeated_updates_on_fixed_batch_reduce_critic_loss():
     agent = make_agent()
     learner = TD3Learner(agent)
     batch = to_torch(random_batch(100, seed=1))
-    gen = torch.Generator().manual_seed(0)
-    losses = [float(td3_update(learner, batch, CFG, (i + 1) % 2 == 0, gen)[0]) for i in range(300)]
+    losses = [float(td3_update(learner, batch, CFG, (i + 1) % 2 == 0, draw_noise(batch, i))[0]) for i in range(300)]
     assert np.mean(losses[-10:]) < 0.7 * np.mean(losses[:10]), (losses[:3], losses[-3:])
     assert np.mean(losses[-10:]) < np.mean(losses[140:150]) < np.mean(losses[:10])
 
@@ -72,18 +78,17 @@ def test_update_returns_actor_loss_only_on_delayed_steps_and_moves_targets_by_ta
     agent = make_agent()
     learner = TD3Learner(agent)
     batch = to_torch(random_batch(100, seed=2))
-    gen = torch.Generator().manual_seed(0)
     actor_before = {k: v.clone() for k, v in agent.actor.state_dict().items()}
     targets_before = [p.detach().clone() for p in learner.target_params]
 
-    critic_loss, actor_loss = td3_update(learner, batch, CFG, update_actor=False, generator=gen)
+    critic_loss, actor_loss = td3_update(learner, batch, CFG, update_actor=False, noise=draw_noise(batch, 0))
     assert actor_loss is None and torch.isfinite(critic_loss)
     for k, v in agent.actor.state_dict().items():
         assert torch.equal(v, actor_before[k]), k  # the actor waits for the delayed step
     for p, q in zip(learner.target_params, targets_before):
         assert torch.equal(p, q)  # targets too
 
-    critic_loss, actor_loss = td3_update(learner, batch, CFG, update_actor=True, generator=gen)
+    critic_loss, actor_loss = td3_update(learner, batch, CFG, update_actor=True, noise=draw_noise(batch, 1))
     assert actor_loss is not None and torch.isfinite(actor_loss)
     assert any(not torch.equal(v, actor_before[k]) for k, v in agent.actor.state_dict().items())
     for target, old, online in zip(learner.target_params, targets_before, learner.online_params):
@@ -91,13 +96,13 @@ def test_update_returns_actor_loss_only_on_delayed_steps_and_moves_targets_by_ta
         torch.testing.assert_close(target, expected, atol=1e-6, rtol=1e-5)
 
 
-def test_given_noise_replaces_the_generator_draw():
+def test_given_noise_fixes_the_update_and_enters_the_target():
     batch = to_torch(random_batch(100, seed=3))
     a, b, c = make_agent(seed=4), make_agent(seed=4), make_agent(seed=4)
-    td3_update(TD3Learner(a), batch, CFG, True, torch.Generator().manual_seed(9))
-    noise = torch.randn(batch["actions"].shape, generator=torch.Generator().manual_seed(9))
-    td3_update(TD3Learner(b), batch, CFG, True, None, noise=noise)
-    td3_update(TD3Learner(c), batch, CFG, True, None, noise=noise + 1.0)
+    noise = draw_noise(batch, 9)
+    td3_update(TD3Learner(a), batch, CFG, True, noise)
+    td3_update(TD3Learner(b), batch, CFG, True, noise.clone())
+    td3_update(TD3Learner(c), batch, CFG, True, noise + 1.0)
     assert_states_equal(states(a), states(b))
     assert not torch.equal(a.critic_1.out.weight, c.critic_1.out.weight)  # the noise really enters the target
 
@@ -120,16 +125,15 @@ def test_target_is_clipped_double_q_with_smoothing_and_terminal_mask():
         expected = nn.functional.mse_loss(agent.critic_1(q_in).squeeze(-1), target) + nn.functional.mse_loss(
             agent.critic_2(q_in).squeeze(-1), target
         )
-    loss, _ = td3_update(learner, batch, cfg, False, torch.Generator().manual_seed(11))
+    loss, _ = td3_update(learner, batch, cfg, False, draw_noise(batch, 11))
     torch.testing.assert_close(loss, expected, atol=1e-6, rtol=1e-6)
 
 
 def first_critic_loss(batch, gamma: float, seed: int = 0) -> float:
     agent = make_agent(seed=seed)
     learner = TD3Learner(agent)
-    loss, _ = td3_update(
-        learner, to_torch(batch), dataclasses.replace(CFG, gamma=gamma), False, torch.Generator().manual_seed(5)
-    )
+    batch = to_torch(batch)
+    loss, _ = td3_update(learner, batch, dataclasses.replace(CFG, gamma=gamma), False, draw_noise(batch, 5))
     return float(loss)
 
 
@@ -197,7 +201,8 @@ def test_target_policy_smoothing_stays_in_bounds():
         return original(x)
 
     learner.critic_1_target.forward = spy
-    td3_update(learner, to_torch(random_batch(200, seed=6)), cfg, False, torch.Generator().manual_seed(0))
+    batch = to_torch(random_batch(200, seed=6))
+    td3_update(learner, batch, cfg, False, draw_noise(batch, 0))
     actions = torch.cat(seen).numpy()
     assert np.all(actions >= LOW - 1e-6) and np.all(actions <= HIGH + 1e-6)
     assert np.any(np.isclose(actions, LOW)) and np.any(np.isclose(actions, HIGH))
@@ -264,7 +269,8 @@ def test_learner_recreates_targets_and_fresh_optimisers():
         assert ids == {id(p) for net in nets for p in net.parameters()}
 
     # one update fills the state, a new learner starts empty again
-    td3_update(learner, to_torch(random_batch(100)), CFG, True, torch.Generator().manual_seed(0))
+    batch = to_torch(random_batch(100))
+    td3_update(learner, batch, CFG, True, draw_noise(batch, 0))
     assert len(learner.actor_optimizer.state) > 0 and len(learner.critic_optimizer.state) > 0
     fresh = TD3Learner(agent)
     assert len(fresh.actor_optimizer.state) == 0 and len(fresh.critic_optimizer.state) == 0

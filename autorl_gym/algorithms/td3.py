@@ -1,18 +1,17 @@
-"""TD3 (Fujimoto et al., 2018), the inner off-policy algorithm of SEARL.
+"""TD3 (Fujimoto et al., 2018), the inner off-policy algorithm of SEARL: the readable reference.
 
 A :class:`TD3Agent` is one actor and two critics, each an
 :class:`~autorl_gym.networks.EvolvableMLP`, plus the agent's own learning
-rates. :func:`train_td3` runs one SEARL training phase: target networks are
-re-created from the current networks and fresh Adam optimisers are built
-(the architecture may have changed since the last phase), then ``steps``
-updates of :func:`td3_update` follow.
+rates. :class:`TD3Learner` is the state of one SEARL training phase (target
+networks re-created from the current networks, fresh Adam optimisers: the
+architecture may have changed since the last phase), and :func:`td3_update`
+is one gradient step, top to bottom. The phase loop and the faster stacked
+backends live in :mod:`autorl_gym.trainers`.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Iterator
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -20,7 +19,6 @@ from torch import nn
 
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import EvolvableMLP
-from autorl_gym.replay import SharedReplay
 
 
 class TD3Agent:
@@ -147,36 +145,6 @@ def add_exploration_noise(action, noise, rng, low, high) -> np.ndarray:
     return np.clip(action, low, high).astype(np.float32)
 
 
-@dataclass
-class TrainStats:
-    """What one member's training phase did."""
-
-    steps: int
-    critic_loss: float
-    actor_loss: float
-    diverged: bool
-
-
-def phase_stats(
-    agents, steps: int, critic_sum: torch.Tensor, actor_sum: torch.Tensor, actor_updates: int
-) -> list[TrainStats]:
-    """Per-member :class:`TrainStats` of a stacked phase from its per-member loss sums ``(M,)``."""
-    critic_mean = (critic_sum / max(steps, 1)).cpu().numpy()
-    actor_mean = (actor_sum / max(actor_updates, 1)).cpu().numpy()
-    stats = []
-    for i, agent in enumerate(agents):
-        finite = bool(np.isfinite(critic_mean[i]) and np.isfinite(actor_mean[i]))
-        stats.append(
-            TrainStats(
-                steps=steps,
-                critic_loss=float(critic_mean[i]),
-                actor_loss=float(actor_mean[i]),
-                diverged=not (finite and agent.parameters_finite()),
-            )
-        )
-    return stats
-
-
 def critic_input(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     return torch.cat([obs, action], dim=-1)
 
@@ -209,13 +177,13 @@ def td3_update(
     batch: dict[str, torch.Tensor],
     cfg: TD3Config,
     update_actor: bool,
-    generator: torch.Generator | None,
-    noise: torch.Tensor | None = None,
+    noise: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """One TD3 gradient step on ``batch``; returns (critic loss, actor loss or None).
 
     ``noise``: the raw ``N(0, 1)`` draws for target-policy smoothing, shaped like
-    the batch's actions; drawn from ``generator`` when None.
+    the batch's actions (a trainer draws them per member from its seed:
+    :func:`autorl_gym.trainers.phase.phase_draws`).
     """
     agent = learner.agent
     obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
@@ -223,8 +191,6 @@ def td3_update(
 
     # Target: clipped double-Q with target policy smoothing.
     with torch.no_grad():
-        if noise is None:
-            noise = torch.randn(actions.shape, generator=generator, device=actions.device)
         noise = (noise * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip) * agent.action_scale
         next_actions = learner.actor_target(next_obs) * agent.action_scale + agent.action_bias
         next_actions = (next_actions + noise).clamp(agent.action_low, agent.action_high)
@@ -256,74 +222,3 @@ def td3_update(
     with torch.no_grad():
         torch._foreach_lerp_(learner.target_params, learner.online_params, cfg.tau)
     return critic_loss.detach(), actor_loss.detach()
-
-
-def batch_to_torch(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(v).to(device, non_blocking=True) for k, v in batch.items()}
-
-
-DRAW_BLOCK = 100  # updates whose batch indices and noise are drawn in one call
-
-
-def phase_draws(
-    replay: SharedReplay, seed: int, steps: int, batch_size: int, action_dim: int, device: torch.device
-) -> Iterator[tuple[int, np.ndarray, torch.Tensor]]:
-    """One member's random draws for a training phase of ``steps`` updates, from ``seed``.
-
-    Yields ``(first update, batch indices (n, batch_size), raw target-policy
-    noise (n, batch_size, action_dim))`` per block of ``n <= DRAW_BLOCK``
-    updates: one numpy and one torch call per block. Every trainer backend
-    draws through this, so a member's batches and noise do not depend on the
-    backend.
-    """
-    rng = np.random.default_rng(seed)
-    generator = torch.Generator(device=device).manual_seed(int(seed))
-    for start in range(0, steps, DRAW_BLOCK):
-        n = min(DRAW_BLOCK, steps - start)
-        noise = torch.randn((n, batch_size, action_dim), generator=generator, device=device)
-        yield start, replay.sample_indices((n, batch_size), rng), noise
-
-
-def stacked_draws(
-    replay: SharedReplay, seeds, steps: int, batch_size: int, action_dim: int, device: torch.device
-) -> Iterator[tuple[int, dict[str, torch.Tensor], torch.Tensor]]:
-    """The draws of a stacked phase, update by update: ``(update index, batch, raw noise)``.
-
-    The batch's tensors and the noise ``(M, B, action_dim)`` have one row per
-    member, each drawn by the member's own :func:`phase_draws` from its seed.
-    """
-    draws = [phase_draws(replay, s, steps, batch_size, action_dim, device) for s in seeds]
-    for blocks in zip(*draws):  # one block of updates, every member's draws
-        start = blocks[0][0]
-        indices = np.stack([idx for _, idx, _ in blocks], axis=1)  # (n, M, B)
-        noises = torch.stack([noise for _, _, noise in blocks], dim=1)  # (n, M, B, act)
-        for k in range(len(indices)):
-            yield start + k, batch_to_torch(replay.gather(indices[k]), device), noises[k]
-
-
-def train_td3(agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config, seed: int) -> TrainStats:
-    """One SEARL training phase of ``steps`` TD3 updates with batches from ``replay``.
-
-    ``seed`` fixes the batch indices and the target-policy noise (see
-    :func:`phase_draws`), so the result does not depend on which trainer
-    backend ran it.
-    """
-    learner = TD3Learner(agent)
-    action_dim = agent.action_scale.numel()
-    critic_sum = torch.zeros((), device=agent.device)
-    actor_sum = torch.zeros((), device=agent.device)
-    actor_updates = 0
-    for start, indices, noises in phase_draws(replay, seed, steps, cfg.batch_size, action_dim, agent.device):
-        for k in range(len(indices)):
-            batch = batch_to_torch(replay.gather(indices[k]), agent.device)
-            update_actor = (start + k + 1) % cfg.policy_delay == 0
-            critic_loss, actor_loss = td3_update(learner, batch, cfg, update_actor, None, noise=noises[k])
-            critic_sum += critic_loss
-            if actor_loss is not None:
-                actor_sum += actor_loss
-                actor_updates += 1
-    critic_mean = float(critic_sum) / max(steps, 1)
-    actor_mean = float(actor_sum) / max(actor_updates, 1)
-    finite = np.isfinite(critic_mean) and np.isfinite(actor_mean)
-    diverged = not (finite and agent.parameters_finite())
-    return TrainStats(steps=steps, critic_loss=critic_mean, actor_loss=actor_mean, diverged=diverged)

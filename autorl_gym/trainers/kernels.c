@@ -1,8 +1,9 @@
-// Fused CPU kernels for the population trainer (autorl_gym/fused.py).
+// Fused CPU kernels for the population trainer (autorl_gym/trainers/fused.py; called through the
+// checks of autorl_gym/trainers/kernels.py).
 //
 // One stack holds M members' copies of one hidden layer, padded to W units:
 // arrays are (M, B, W) row-major, member m has counts[m] real units and the
-// hidden activation acts[m] (0 relu, 1 elu, 2 tanh, as networks.ACTIVATION_IDS).
+// hidden activation acts[m] (ids of networks.ACTIVATION_IDS, passed in as -DAUTORL_ACT_* macros).
 // Each row (one member, one sample) is handled in L1: LayerNorm statistics over
 // the real units, gain and shift, activation; padded units are written as exact
 // zeros. The backward recomputes the normalised value from the pre-activation h
@@ -26,9 +27,28 @@
 // Work (elements) below which a kernel runs on one thread: starting threads costs more.
 #define PARALLEL_MIN (1 << 16)
 
-#define RELU 0
-#define ELU 1
-#define TANH 2
+// The activation table is Python's (autorl_gym.networks.ACTIVATION_IDS), given by the build as macros.
+#if !defined(AUTORL_ACT_RELU) || !defined(AUTORL_ACT_ELU) || !defined(AUTORL_ACT_TANH) || !defined(AUTORL_N_ACTIVATIONS)
+#error "build through autorl_gym/trainers/kernels.py: it passes the activation ids as -DAUTORL_ACT_* macros"
+#endif
+#define RELU AUTORL_ACT_RELU
+#define ELU AUTORL_ACT_ELU
+#define TANH AUTORL_ACT_TANH
+
+// Error codes of the kernels (autorl_gym/trainers/kernels.py turns them into a ValueError).
+#define OK 0
+#define BAD_ACTIVATION 1
+#define BAD_COUNT 2
+
+// Every member's activation id and unit count checked before any work: a bad one would pick
+// no loop (or read past a row), so the kernel returns its error code instead.
+static int check_members(const int32_t* counts, const int32_t* acts, int64_t M, int64_t W) {
+    for (int64_t m = 0; m < M; ++m) {
+        if (acts[m] != RELU && acts[m] != ELU && acts[m] != TANH) return BAD_ACTIVATION;
+        if (counts[m] < 0 || counts[m] > W) return BAD_COUNT;
+    }
+    return OK;
+}
 
 // Calls f(std::integral_constant<int, A>{}) for the activation id act, so that one call site
 // reaches the loop compiled for each activation.
@@ -37,8 +57,8 @@ static inline void with_activation(int act, F f) {
     switch (act) {
         case RELU: f(std::integral_constant<int, RELU>{}); break;
         case ELU: f(std::integral_constant<int, ELU>{}); break;
-        default: f(std::integral_constant<int, TANH>{}); break;
-    }
+        case TANH: f(std::integral_constant<int, TANH>{}); break;
+    }  // any other id was refused by check_members
 }
 
 // Calls f(std::integral_constant<int, K>{}) for K = 1..8 (the output layer's size as a template
@@ -384,10 +404,12 @@ extern "C" {
 // With a head (head_w (M, K, W) not NULL), the next linear layer is applied in the same pass:
 // head_out (M, B, K) = y @ head_w^T + head_b; meant for the small output layer (K = 1 or the action size).
 // y may then be NULL: it is not written (the backward recomputes it), which saves a pass over memory.
-void ln_act_forward(const float* h, const float* bias, const float* gain, const float* shift,
-                    const int32_t* counts, const int32_t* acts, int64_t M, int64_t B, int64_t W, int layer_norm,
-                    float eps, float* y, float* mean_out, float* rstd_out, const float* head_w, const float* head_b,
-                    int64_t K, float* head_out) {
+int ln_act_forward(const float* h, const float* bias, const float* gain, const float* shift,
+                   const int32_t* counts, const int32_t* acts, int64_t M, int64_t B, int64_t W, int layer_norm,
+                   float eps, float* y, float* mean_out, float* rstd_out, const float* head_w, const float* head_b,
+                   int64_t K, float* head_out) {
+    const int status = check_members(counts, acts, M, W);
+    if (status != OK) return status;
 #pragma omp parallel if (M * B * W >= PARALLEL_MIN)
     {
     float* tile = y ? 0 : (float*)malloc(sizeof(float) * TILE * (W > 0 ? W : 1));
@@ -411,6 +433,7 @@ void ln_act_forward(const float* h, const float* bias, const float* gain, const 
     }
     free(tile);
     }
+    return OK;
 }
 
 // dh (M, B, W) from dy, the gradient at y; with LayerNorm also the gain and shift gradients
@@ -419,10 +442,12 @@ void ln_act_forward(const float* h, const float* bias, const float* gain, const 
 // With a head (d_head (M, B, K) not NULL, the gradient at head_out): dy is computed in the pass
 // as d_head @ head_w (dy is not read), and the head's gradients g_head_w (M, K, W) and
 // g_head_b (M, K) are written when not NULL. y NULL: recomputed from h, the statistics, gain and shift.
-void ln_act_backward(const float* dy, const float* y, const float* h, const float* bias, const float* mean,
-                     const float* rstd, const float* gain, const float* shift, const int32_t* counts, const int32_t* acts, int64_t M,
-                     int64_t B, int64_t W, int layer_norm, float* dh, float* dgain, float* dshift, float* dbias,
-                     const float* d_head, const float* head_w, int64_t K, float* g_head_w, float* g_head_b) {
+int ln_act_backward(const float* dy, const float* y, const float* h, const float* bias, const float* mean,
+                    const float* rstd, const float* gain, const float* shift, const int32_t* counts, const int32_t* acts, int64_t M,
+                    int64_t B, int64_t W, int layer_norm, float* dh, float* dgain, float* dshift, float* dbias,
+                    const float* d_head, const float* head_w, int64_t K, float* g_head_w, float* g_head_b) {
+    const int status = check_members(counts, acts, M, W);
+    if (status != OK) return status;
 #pragma omp parallel if (M * B * W >= PARALLEL_MIN)
     {
     float* scratch = d_head ? (float*)malloc(sizeof(float) * TILE * (W > 0 ? W : 1)) : 0;
@@ -477,6 +502,7 @@ void ln_act_backward(const float* dy, const float* y, const float* h, const floa
     free(scratch);
     free(tile);
     }
+    return OK;
 }
 
 // One Adam step (as torch.optim.Adam, default settings) over a flat buffer with a
@@ -484,8 +510,8 @@ void ln_act_backward(const float* dy, const float* y, const float* h, const floa
 // p -= lr / bc1 * m / (sqrt(v) / bc2_sqrt + eps). 1 - beta1 and 1 - beta2 come from the
 // caller (computed in double, as torch does: 1 - 0.999f is not 0.001f).
 // clip > 0: each gradient element is first clamped to [-clip, clip] (NaN stays NaN, as torch.clamp).
-void adam_step(float* p, const float* grad, float* m, float* v, const float* lr, int64_t n, float beta2,
-               float one_minus_beta1, float one_minus_beta2, float bc1, float bc2_sqrt, float eps, float clip) {
+int adam_step(float* p, const float* grad, float* m, float* v, const float* lr, int64_t n, float beta2,
+              float one_minus_beta1, float one_minus_beta2, float bc1, float bc2_sqrt, float eps, float clip) {
     const int clamp = clip > 0;
 #pragma omp parallel for simd schedule(static) if (n >= PARALLEL_MIN)
     for (int64_t i = 0; i < n; ++i) {
@@ -497,6 +523,7 @@ void adam_step(float* p, const float* grad, float* m, float* v, const float* lr,
         v[i] = vi;
         p[i] -= (lr[i] / bc1) * mi / (sqrtf(vi) / bc2_sqrt + eps);
     }
+    return OK;
 }
 
 }  // extern "C"

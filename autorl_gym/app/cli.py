@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import re
 import sys
 import typing
 from typing import Any
@@ -32,6 +33,11 @@ def _field_help(klass: type) -> dict[str, str]:
         if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
             docs[node.target.id] = " ".join(str(nxt.value.value).split())  # type: ignore[union-attr]
     return docs
+
+
+def plain_text(doc: str) -> str:
+    """A field docstring for a terminal: reST literals (````x````) and roles (``:mod:`x```) as plain text."""
+    return re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", doc).replace("``", "")
 
 
 def config_fields() -> list[tuple[str, str, Any, Any, str]]:
@@ -90,7 +96,7 @@ class _OptionalStr(click.ParamType):
 
 def _option_for(name: str, hint: Any, default: Any, doc: str):
     flag = "--" + name.replace("_", "-")
-    help_text = f"{doc} [default: {default!r}]"
+    help_text = f"{plain_text(doc)} [default: {default!r}]"
     origin = typing.get_origin(hint)
     if hint is bool:
         return click.option(f"{flag}/--no-{flag[2:]}", name, default=None, help=help_text)
@@ -174,7 +180,7 @@ def run(config_file: str | None, **overrides: Any) -> None:
     """
     cfg = _resolve_config(config_file, overrides)
     _setup_logging(cfg.experiment.verbosity)
-    from autorl_gym.runner import run_experiment
+    from autorl_gym.app.runner import run_experiment
 
     try:
         result = run_experiment(cfg)
@@ -189,8 +195,8 @@ def run(config_file: str | None, **overrides: Any) -> None:
 @click.option("--verbosity", type=click.Choice(["quiet", "normal", "verbose"]), default=None)
 def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
     """Continue the run in RUN_DIR from its newest usable checkpoint."""
+    from autorl_gym.app.runner import RunDirectory, run_experiment
     from autorl_gym.checkpoint import CheckpointError
-    from autorl_gym.runner import RunDirectory, run_experiment
 
     rd = RunDirectory(run_dir)
     try:
@@ -216,7 +222,7 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
 )
 def plot(run_dir: str, out_dir: str | None) -> None:
     """Write PNG plots of RUN_DIR: elite return, hyperparameter schedules, operator usage, lineage."""
-    from autorl_gym.plots import plot_run
+    from autorl_gym.app.plots import plot_run
 
     for path in plot_run(run_dir, out_dir):
         click.echo(str(path))
@@ -227,8 +233,8 @@ def plot(run_dir: str, out_dir: str | None) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
 def show(run_dir: str, as_json: bool) -> None:
     """Show the elite of RUN_DIR's newest checkpoint: hyperparameters, architecture and lineage."""
+    from autorl_gym.app.runner import RunDirectory, load_best_agent, load_latest
     from autorl_gym.checkpoint import CheckpointError
-    from autorl_gym.runner import RunDirectory, load_latest
 
     rd = RunDirectory(run_dir)
     try:
@@ -251,8 +257,15 @@ def show(run_dir: str, as_json: bool) -> None:
             **elite.hyperparameters(),
         },
         "lineage": lineage,
+        "best_agent": None,
     }
     env.close()
+    if rd.best_agent.exists():
+        try:
+            _, meta = load_best_agent(rd.best_agent)
+        except CheckpointError as exc:
+            _fail(exc)
+        summary["best_agent"] = meta
     if as_json:
         click.echo(json.dumps(summary, indent=2))
         return
@@ -263,6 +276,17 @@ def show(run_dir: str, as_json: bool) -> None:
     click.echo(f"elite id {e['id']} (copy of {e['parent_id']}), fitness {e['fitness']:.2f}, trained {e['age']} phases")
     click.echo(f"  hidden sizes {e['hidden_sizes']}, activations {e['activation']}")
     click.echo(f"  actor lr {e['actor_lr']:.3g}, critic lr {e['critic_lr']:.3g}")
+    best = summary["best_agent"]
+    if best is not None:
+        click.echo(
+            f"best validated agent: id {best['member_id']} of generation {best['generation']} "
+            f"({best['interactions']:,} interactions): noise-free return {best['test_return']:.2f} "
+            f"+- {best['test_std']:.2f} over {best['test_episodes']} episodes ({rd.best_agent.name})"
+        )
+        hp = best["hyperparameters"]
+        click.echo(
+            f"  hidden sizes {hp['hidden_sizes']}, actor lr {hp['actor_lr']:.3g}, critic lr {hp['critic_lr']:.3g}"
+        )
     click.echo("lineage (newest first):")
     for step in lineage:
         click.echo(
@@ -286,26 +310,42 @@ def _ancestry(rd, member_id: int | None) -> list[dict[str, Any]]:
 @click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
 @click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-def evaluate(run_dir: str, episodes: int, seed: int) -> None:
-    """Test RUN_DIR's elite without exploration noise; print mean and std of the returns."""
+@click.option(
+    "--agent",
+    type=click.Choice(["best", "elite"]),
+    default="best",
+    show_default=True,
+    help="best: the best validated agent of the run (best_agent.pt); elite: the newest checkpoint's elite.",
+)
+def evaluate(run_dir: str, episodes: int, seed: int, agent: str) -> None:
+    """Test an agent of RUN_DIR without exploration noise; print mean and std of the returns."""
+    from autorl_gym.app.runner import RunDirectory, load_best_agent, load_latest
     from autorl_gym.checkpoint import CheckpointError
     from autorl_gym.evaluation import make_task, rollout
-    from autorl_gym.runner import RunDirectory, load_latest
 
+    rd = RunDirectory(run_dir)
     try:
-        env, path = load_latest(RunDirectory(run_dir))
+        if agent == "best" and rd.best_agent.exists():
+            tested, meta = load_best_agent(rd.best_agent)
+            task_id = meta["task"]
+            what = f"best validated agent (id {meta['member_id']}, generation {meta['generation']}, best_agent.pt)"
+        else:
+            if agent == "best":
+                click.echo(f"{rd.best_agent.name} not found (validation off?): testing the newest elite instead")
+            env, path = load_latest(rd)
+            tested, task_id = env.searl.population[0].agent, env.task
+            what = f"elite id {env.searl.population[0].id} from {path.name}"
+            env.close()
     except CheckpointError as exc:
         _fail(exc)
-    elite = env.searl.population[0]
-    task = make_task(env.task)
-    result = rollout(elite.agent, task, np.random.default_rng(seed), min_steps=0, noise=0.0, min_episodes=episodes)
+    task = make_task(task_id)
+    result = rollout(tested, task, np.random.default_rng(seed), min_steps=0, noise=0.0, min_episodes=episodes)
+    task.close()
     returns = np.array(result.returns)
     click.echo(
-        f"{env.task}: elite id {elite.id} from {path.name}: return {returns.mean():.2f} +- {returns.std():.2f} "
+        f"{task_id}: {what}: return {returns.mean():.2f} +- {returns.std():.2f} "
         f"over {episodes} noise-free episodes (min {returns.min():.2f}, max {returns.max():.2f})"
     )
-    task.close()
-    env.close()
 
 
 @main.command()
@@ -324,8 +364,10 @@ def config(reference: bool, config_file: str | None, **overrides: Any) -> None:
 
 def _report(result) -> None:
     click.echo(
-        f"done: {result.generations} generations, {result.interactions:,} interactions, best fitness {result.best_fitness:.2f}, "
-        f"elite test return {result.elite_test_return:.2f}" + (f"; run directory {result.out}" if result.out else "")
+        f"done: {result.generations} generations, {result.interactions:,} interactions, "
+        f"best fitness {result.best_fitness:.2f}, "
+        f"elite test return {result.elite_test_return:.2f}, best validated {result.best_test_return:.2f}"
+        + (f"; run directory {result.out}" if result.out else "")
     )
 
 

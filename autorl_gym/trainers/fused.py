@@ -1,6 +1,6 @@
 """Fused population training: the batched TD3 update with hand-written gradients and C kernels.
 
-:mod:`autorl_gym.batched` stacks the members and lets autograd differentiate the
+:mod:`autorl_gym.trainers.stacked` stacks the members and lets autograd differentiate the
 stacked losses. That is exact, but on a CPU most of a step then goes to the many
 passes over the activations (the masked LayerNorm alone is a dozen tensor ops
 forward and backward) and to per-op overhead. Here the same update is written
@@ -16,138 +16,28 @@ out by hand:
   rate per element (so per member);
 - no autograd graph is built.
 
-The numbers are those of the reference :func:`~autorl_gym.algorithms.td3.train_td3`
-up to float rounding (tested within 1e-5, like the autograd update). The kernels are
-compiled once per machine with the system's C++ compiler into a cache folder
-(``$AUTORL_GYM_CACHE``, else ``~/.cache/autorl_gym``); this takes about a second.
-Their loops run on torch's OpenMP threads (``torch.set_num_threads``).
+The numbers are those of the reference :func:`~autorl_gym.trainers.sequential.train_td3`
+up to float rounding (tested within 1e-5, like the autograd update). Every kernel call goes
+through the checks of :mod:`autorl_gym.trainers.kernels`, which also builds and caches the
+library (about a second, once per machine). Their loops run on torch's OpenMP threads
+(``torch.set_num_threads``).
 """
 
 from __future__ import annotations
 
-import ctypes
-import functools
-import hashlib
-import os
-import platform
-import subprocess
-import tempfile
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, TrainStats, phase_stats, stacked_draws
+from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.replay import SharedReplay
-
-LN_EPS = 1e-5  # nn.LayerNorm's default
-SOURCE = Path(__file__).with_name("kernels.c")
-FLAGS = ["-O3", "-march=native", "-fopenmp", "-fno-math-errno", "-fno-trapping-math", "-std=c++17", "-shared", "-fPIC"]
-
-_P = ctypes.c_void_p
-_I64 = ctypes.c_int64
-_F = ctypes.c_float
-_SIGNATURES = {
-    "ln_act_forward": [_P, _P, _P, _P, _P, _P, _I64, _I64, _I64, ctypes.c_int, _F, _P, _P, _P, _P, _P, _I64, _P],
-    "ln_act_backward": [
-        _P,
-        _P,
-        _P,
-        _P,
-        _P,
-        _P,
-        _P,
-        _P,
-        _P,
-        _P,
-        _I64,
-        _I64,
-        _I64,
-        ctypes.c_int,
-        _P,
-        _P,
-        _P,
-        _P,
-        _P,
-        _P,
-        _I64,
-        _P,
-        _P,
-    ],
-    "adam_step": [_P, _P, _P, _P, _P, _I64, _F, _F, _F, _F, _F, _F, _F],
-}
-
-
-def cache_dir() -> Path:
-    """Where built kernels are kept: ``$AUTORL_GYM_CACHE``, else ``~/.cache/autorl_gym``."""
-    return Path(os.environ.get("AUTORL_GYM_CACHE", Path.home() / ".cache" / "autorl_gym"))
-
-
-def _cpu_key() -> str:
-    """What ``-march=native`` depends on: the CPU's feature flags (where /proc/cpuinfo exists)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                return line
-    except OSError:
-        pass
-    return platform.processor()
-
-
-@functools.cache
-def load_kernels() -> ctypes.CDLL:
-    """The compiled ``kernels.c`` (compiled on first use; cached by source, flags, compiler and CPU).
-
-    Raises RuntimeError, naming what is missing, when no C++ compiler is found,
-    the compile fails or the cache folder cannot be written.
-    """
-    from autorl_gym.batched import find_cxx_compiler
-
-    compiler = find_cxx_compiler()
-    if compiler is None:
-        raise RuntimeError(
-            "trainer='fused' needs a C++ compiler for its kernels, and none was found ($CXX, g++, c++, clang++); "
-            "install one (e.g. apt install g++) or use trainer='batched'"
-        )
-    source = SOURCE.read_bytes()
-    key = hashlib.sha256(b"\0".join([source, " ".join(FLAGS).encode(), compiler.encode(), _cpu_key().encode()]))
-    target = cache_dir() / f"kernels-{key.hexdigest()[:16]}.so"
-    try:
-        if not target.exists():
-            _build(compiler, target)
-        lib = ctypes.CDLL(str(target))
-    except OSError as error:  # an unwritable cache folder, a broken library file
-        raise RuntimeError(
-            f"building or loading the fused kernels at {target} failed ({error}); "
-            "set AUTORL_GYM_CACHE to a writable folder"
-        ) from error
-    for name, argtypes in _SIGNATURES.items():
-        getattr(lib, name).argtypes = argtypes
-        getattr(lib, name).restype = None
-    return lib
-
-
-def _build(compiler: str, target: Path) -> None:
-    """Compile ``kernels.c`` to ``target``: to a temporary name first, then renamed, so a concurrent
-    or interrupted build never leaves a partial file."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-    os.close(fd)
-    try:
-        result = subprocess.run([compiler, *FLAGS, "-x", "c++", str(SOURCE), "-o", tmp], capture_output=True, text=True)
-        if result.returncode != 0:
-            raise RuntimeError(f"compiling {SOURCE} with {compiler} failed:\n{result.stderr[-2000:]}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def _ptr(t: torch.Tensor | None) -> int | None:
-    return None if t is None else t.data_ptr()
+from autorl_gym.stacking import LN_EPS
+from autorl_gym.trainers import kernels
+from autorl_gym.trainers.base import GroupedTrainer
+from autorl_gym.trainers.phase import TrainStats, phase_stats, stacked_draws
 
 
 class FlatStack:
@@ -237,13 +127,13 @@ class FlatStack:
         return weight, bias, None, None
 
     def forward(self, params: Sequence[torch.Tensor], x: torch.Tensor, save: bool = False):
-        """``x`` ``(m', B, in)`` -> ``(m', B, out)`` for the first ``m'`` members (``params`` sliced to them by the caller).
+        """``x`` ``(m', B, in)`` -> ``(m', B, out)`` for the first ``m'`` members (``params`` sliced to them by
+        the caller).
 
         Each hidden layer is one ``bmm`` and one kernel call; the last kernel
         call also applies the (small) output layer. With ``save``, also returns
         what :meth:`backward` needs.
         """
-        lib = load_kernels()
         m, batch = x.shape[0], x.shape[1]
         head_w, head_b, _, _ = self._layer(params, self.depth)
         out = torch.empty(m, batch, head_w.shape[1])
@@ -256,27 +146,11 @@ class FlatStack:
             mean = torch.empty(m, batch) if save and self.layer_norm else None
             rstd = torch.empty(m, batch) if save and self.layer_norm else None
             if gain is None:
-                gain = shift = self._no_norm[l]
-            lib.ln_act_forward(
-                h.data_ptr(),
-                bias.data_ptr(),
-                gain.data_ptr(),
-                shift.data_ptr(),
-                self.counts[l].data_ptr(),
-                self.acts.data_ptr(),
-                m,
-                batch,
-                h.shape[2],
-                int(self.layer_norm),
-                LN_EPS,
-                _ptr(y),
-                _ptr(mean),
-                _ptr(rstd),
-                _ptr(head_w) if last else None,
-                _ptr(head_b) if last else None,
-                head_w.shape[1],
-                _ptr(out) if last else None,
-            )
+                gain = shift = self._no_norm[l][:m]
+            kernels.ln_act_forward(
+                h, bias, gain, shift, self.counts[l][:m], self.acts[:m], self.layer_norm, LN_EPS, y, mean, rstd,
+                head_w if last else None, head_b if last else None, out if last else None,
+            )  # fmt: skip
             cache.append((x, h, y, mean, rstd))  # h without the bias
             x = y
         if self.output_tanh:
@@ -298,12 +172,11 @@ class FlatStack:
         ``params``; ``None``: not needed) and returns the input gradient if
         ``input_grad``.
         """
-        lib = load_kernels()
         out = cache[-1]
         if self.output_tanh:
             d_out = d_out * (1 - out * out)
         d_out = d_out.contiguous()
-        m, batch = d_out.shape[0], d_out.shape[1]
+        m = d_out.shape[0]
         head_w = self._layer(params, self.depth)[0]
         g_head_w = g_head_b = None
         if grads is not None:
@@ -316,34 +189,14 @@ class FlatStack:
             if grads is not None:
                 g_weight, g_bias, g_gain, g_shift = self._layer(grads, l)
             if gain is None:
-                gain = shift = self._no_norm[l]
+                gain = shift = self._no_norm[l][:m]
             last = l == self.depth - 1
             dh = torch.empty_like(h)
-            lib.ln_act_backward(
-                _ptr(d),
-                _ptr(y),
-                h.data_ptr(),
-                bias.data_ptr(),
-                _ptr(mean),
-                _ptr(rstd),
-                gain.data_ptr(),
-                shift.data_ptr(),
-                self.counts[l].data_ptr(),
-                self.acts.data_ptr(),
-                m,
-                batch,
-                h.shape[2],
-                int(self.layer_norm),
-                dh.data_ptr(),
-                _ptr(g_gain),
-                _ptr(g_shift),
-                _ptr(g_bias),
-                _ptr(d_out) if last else None,
-                _ptr(head_w) if last else None,
-                head_w.shape[1],
-                _ptr(g_head_w) if last else None,
-                _ptr(g_head_b) if last else None,
-            )
+            kernels.ln_act_backward(
+                d, y, h, bias, mean, rstd, gain, shift, self.counts[l][:m], self.acts[:m], self.layer_norm, dh,
+                g_gain, g_shift, g_bias, d_out if last else None, head_w if last else None,
+                g_head_w if last else None, g_head_b if last else None,
+            )  # fmt: skip
             if grads is not None:
                 torch.bmm(x.transpose(1, 2), dh, out=g_weight)
             if l > 0 or input_grad:
@@ -379,21 +232,10 @@ class FlatAdam:
         self.step_count += 1
         bc1 = 1 - self.beta1**self.step_count
         bc2_sqrt = (1 - self.beta2**self.step_count) ** 0.5
-        load_kernels().adam_step(
-            self.params.data_ptr(),
-            self.grad.data_ptr(),
-            self.exp_avg.data_ptr(),
-            self.exp_avg_sq.data_ptr(),
-            self.lr.data_ptr(),
-            self.params.numel(),
-            self.beta2,
-            1 - self.beta1,
-            1 - self.beta2,
-            bc1,
-            bc2_sqrt,
-            self.eps,
-            self.clip,
-        )
+        kernels.adam_step(
+            self.params, self.grad, self.exp_avg, self.exp_avg_sq, self.lr,
+            self.beta1, self.beta2, bc1, bc2_sqrt, self.eps, self.clip,
+        )  # fmt: skip
 
 
 @torch.no_grad()
@@ -404,7 +246,7 @@ def train_td3_fused(
     m = len(agents)
     first = agents[0]
     if any(a.device.type != "cpu" for a in agents):
-        raise ValueError("train_td3_fused runs on the CPU only; use trainer='batched' for other devices")
+        raise ValueError("train_td3_fused runs on the CPU only; use trainer='stacked' for other devices")
     scale, bias, low, high = first.action_scale, first.action_bias, first.action_low, first.action_high
     obs_dim = first.actor.in_dim
     actor = FlatStack([a.actor for a in agents])
@@ -460,3 +302,26 @@ def train_td3_fused(
     actor.write_back([a.actor for a in agents])
     critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
     return phase_stats(agents, steps, critic_sum, actor_sum, actor_updates)
+
+
+class FusedTrainer(GroupedTrainer):
+    """``trainer="fused"``: the stacked update with hand-written gradients and C kernels (CPU only).
+
+    Building it builds (or loads) the kernels, so a missing compiler or a failed build is one
+    clear RuntimeError now instead of mid-run. ``"auto"``: one stack per depth and wide members
+    stacked too (measured at N=20, [400,300], one thread, interleaved: 1.65x sequential stacked,
+    1.16x with wide members alone).
+    """
+
+    name = "fused"
+    AUTO_CHUNK_FLOATS = None
+    AUTO_MAX_WIDTH = None
+
+    def __init__(self, cfg: TD3Config, chunk_floats: int | None | str = "auto", max_width: int | None | str = "auto"):
+        kernels.load_kernels()
+        super().__init__(cfg, chunk_floats, max_width)
+
+    def train_chunk(
+        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
+    ) -> list[TrainStats]:
+        return train_td3_fused(agents, replay, steps, self.cfg, seeds)

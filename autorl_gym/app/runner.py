@@ -27,10 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from autorl_gym.checkpoint import CheckpointError
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from autorl_gym.config import SEARLConfig
 from autorl_gym.env import SEARLEnv
-from autorl_gym.evaluation import make_task, noise_free_return
+from autorl_gym.evaluation import make_task, noise_free_returns
 from autorl_gym.searl import fitness_summary
 
 logger = logging.getLogger(__name__)
@@ -43,12 +44,15 @@ CSV_FIELDS = (
     "median_fitness",
     "elite_id",
     "elite_test_return",
+    "elite_test_std",
+    "best_test_return",
     "time_mutate",
     "time_train",
     "time_evaluate",
     "time_select",
     "time_test",
     "wall_time",
+    "trainer",
 )
 
 
@@ -60,14 +64,46 @@ class RunResult:
     interactions: int
     best_fitness: float
     elite_test_return: float
+    best_test_return: float
     out: Path | None
 
 
-def make_controller(name: str, env: SEARLEnv, seed: int):
+def make_controller(name: str, env: SEARLEnv, seed: int, path: str | None = None):
     """The controller called ``name`` (see ``ExperimentConfig.controller``), built by :func:`agents.make_controller`."""
     from agents import make_controller as build  # the application layer; autorl_gym's parts never need agents
 
-    return build(name, env, seed=seed)
+    return build(name, env, seed=seed, learned=path)
+
+
+BEST_AGENT = "best_agent.pt"
+BEST_AGENT_FORMAT = "autorl-gym best agent"
+
+
+def save_best_agent(path: Path, env: SEARLEnv, member, generation: int, interactions: int, returns) -> None:
+    """The validated agent as its own file (atomic, plain data): its weights and shape, and how it was validated."""
+    save_checkpoint(
+        path,
+        {
+            "kind": BEST_AGENT_FORMAT,
+            "task": env.task,
+            "generation": generation,
+            "interactions": interactions,
+            "member_id": member.id,
+            "test_return": float(np.mean(returns)),
+            "test_std": float(np.std(returns)),
+            "test_episodes": len(returns),
+            "hyperparameters": member.hyperparameters(),
+            "agent": member.agent.state(),
+        },
+    )
+
+
+def load_best_agent(path: str | Path) -> tuple[TD3Agent, dict[str, Any]]:
+    """The agent of a ``best_agent.pt`` and its metadata (task, generation, test return...)."""
+    data = load_checkpoint(path)
+    if data.get("kind") != BEST_AGENT_FORMAT:
+        raise CheckpointError(f"{str(path)!r} is not an autorl-gym best-agent file")
+    return TD3Agent.from_state(data["agent"]), {k: v for k, v in data.items() if k != "agent"}
 
 
 def controller_state(policy: Any) -> Any:
@@ -85,6 +121,7 @@ class RunDirectory:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        self.best_agent = self.path / BEST_AGENT
         self.config = self.path / "config.yaml"
         self.progress = self.path / "progress.csv"
         self.lineage = self.path / "lineage.jsonl"
@@ -132,11 +169,18 @@ class RunDirectory:
             with open(self.lineage, "w", encoding="utf-8") as f:
                 f.writelines(lines)
 
-    def read_progress(self) -> list[dict[str, float]]:
+    TEXT_COLUMNS = ("trainer",)
+
+    def read_progress(self) -> list[dict[str, Any]]:
+        """The rows of ``progress.csv``: numbers as floats (empty: nan), text columns as text."""
+
+        def value(key: str, text: str | None) -> Any:
+            if key in self.TEXT_COLUMNS:
+                return text or ""
+            return float(text) if text not in ("", None) else math.nan
+
         with open(self.progress, newline="", encoding="utf-8") as f:
-            return [
-                {k: float(v) if v not in ("", None) else math.nan for k, v in row.items()} for row in csv.DictReader(f)
-            ]
+            return [{k: value(k, v) for k, v in row.items()} for row in csv.DictReader(f)]
 
     def read_lineage(self) -> list[dict[str, Any]]:
         with open(self.lineage, encoding="utf-8") as f:
@@ -171,7 +215,7 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
             raise ValueError("resume needs a run directory (experiment.out)")
         env, path = load_latest(run_dir, **resume_overrides)
         extra = env.checkpoint_extra or {}
-        policy = make_controller(exp.controller, env, exp.seed)
+        policy = make_controller(exp.controller, env, exp.seed, exp.controller_path)
         load_controller_state(policy, extra.get("controller"))
         obs, info = env.current_observation(), extra["info"]
         run_dir.truncate_logs(info["generation"])
@@ -183,25 +227,34 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
                 raise FileExistsError(
                     f"run directory {str(run_dir.path)!r} already holds a run; resume it or choose another out"
                 )
+        env = SEARLEnv(cfg)  # validates everything, resolves trainer="auto"
+        policy = make_controller(exp.controller, env, exp.seed, exp.controller_path)
+        if run_dir is not None:
             run_dir.path.mkdir(parents=True, exist_ok=True)
-            cfg.to_yaml(run_dir.config)
-        env = SEARLEnv(cfg)
-        policy = make_controller(exp.controller, env, exp.seed)
+            env.config.to_yaml(run_dir.config)
         obs, info = env.reset(seed=exp.seed)
         wall_offset = 0.0
     test_env = make_task(env.task) if exp.test_episodes > 0 else None
     writer = _tensorboard(run_dir) if (exp.tensorboard and run_dir is not None) else None
     bar = _progress_bar(cfg, info["interactions"], disable=exp.verbosity == "quiet")
-    last_test = math.nan
+    last_test = last_std = math.nan
+    best_test = float((extra or {}).get("best_test_return", -math.inf)) if resume else -math.inf
 
     def record(info: dict[str, Any]) -> None:
-        nonlocal last_test
+        nonlocal last_test, last_std, best_test
         generation = info["generation"]
         t0 = time.perf_counter()
         elite = env.searl.population[0]
-        if test_env is not None:
-            rng = np.random.default_rng([exp.seed, generation])  # apart from the run's own RNGs
-            last_test = noise_free_return(elite.agent, test_env, exp.test_episodes, rng)
+        due = generation % exp.test_every == 0 or env.terminated
+        last_test = last_std = math.nan  # a generation without validation says so (best_test_return carries on)
+        if test_env is not None and due:
+            # fresh episode seeds, apart from the run's own RNGs: validation never changes the run
+            rng = np.random.default_rng([exp.seed, generation])
+            returns = noise_free_returns(elite.agent, test_env, exp.test_episodes, rng)
+            last_test, last_std = float(np.mean(returns)), float(np.std(returns))
+            if run_dir is not None and last_test > best_test:
+                save_best_agent(run_dir.best_agent, env, elite, generation, info["interactions"], returns)
+            best_test = max(best_test, last_test)
         best, mean, median = fitness_summary(info["records"])
         timings = env.last_timings
         row = {
@@ -212,16 +265,24 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
             "median_fitness": median,
             "elite_id": elite.id,
             "elite_test_return": last_test,
+            "elite_test_std": last_std,
+            "best_test_return": best_test if math.isfinite(best_test) else math.nan,
             **{f"time_{k}": round(timings.get(k, 0.0), 4) for k in ("mutate", "train", "evaluate", "select")},
             "time_test": round(time.perf_counter() - t0, 4),
             "wall_time": round(wall_offset + time.perf_counter() - start, 3),
+            "trainer": env.trainer_backend,
         }
         if run_dir is not None:
             run_dir.append_progress(row)
             run_dir.append_lineage(generation, info["records"])
             every = exp.checkpoint_every
-            if every and (generation % every == 0 or env.budget_spent):
-                extra = {"controller": controller_state(policy), "info": info, "wall_time": row["wall_time"]}
+            if every and (generation % every == 0 or env.terminated):
+                extra = {
+                    "controller": controller_state(policy),
+                    "info": info,
+                    "wall_time": row["wall_time"],
+                    "best_test_return": best_test,
+                }
                 env.save(run_dir.checkpoint_path(generation), include_replay=exp.save_replay, extra=extra)
                 run_dir.prune(exp.keep_checkpoints)
         if writer is not None:
@@ -238,7 +299,7 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
 
     if not resume:
         record(info)
-    terminated = env.budget_spent
+    terminated = env.terminated
     try:
         while not terminated:
             obs, _, terminated, _, info = env.step(policy(obs, info))
@@ -255,6 +316,7 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
         interactions=info["interactions"],
         best_fitness=best,
         elite_test_return=last_test,
+        best_test_return=best_test,
         out=run_dir.path if run_dir else None,
     )
     env.close()

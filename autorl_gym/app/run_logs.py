@@ -1,0 +1,110 @@
+"""The logs of a run directory (``progress.csv``, ``lineage.jsonl``), parsed once for the plots."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from autorl_gym.app.runner import RunDirectory
+
+
+@dataclass
+class RunLogs:
+    """The logs of one run directory, parsed once for all plots."""
+
+    name: str
+    progress: list[dict[str, float]]
+    lineage: list[dict[str, Any]]
+    interactions: dict[int, float]  # generation -> interactions spent once it was evaluated
+    by_generation: dict[int, list[dict[str, Any]]]  # generation -> its members, by slot
+
+    def generations(self) -> list[int]:
+        return sorted(self.by_generation)
+
+    def members(self, generation: int) -> list[dict[str, Any]]:
+        return self.by_generation.get(generation, [])
+
+    def fitness_band(self) -> tuple[list[int], list[float], list[float]]:
+        """Generations with a finite fitness, and the lowest and highest finite fitness of each."""
+        band = [(g, [f for f in map(fitness_of, self.members(g)) if math.isfinite(f)]) for g in self.generations()]
+        band = [(g, fit) for g, fit in band if fit]
+        return [g for g, _ in band], [min(f) for _, f in band], [max(f) for _, f in band]
+
+
+def elite_ancestry(lineage: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The lineage records of the final elite's ancestors, generation 0 first, one per generation.
+
+    The final population's elite is a clone of the best member of the last
+    generation (the first one on ties, ``nan`` below ``-inf``, as selection ranks);
+    from there ``parent_id`` links lead back one generation at a time. The
+    walk stops early if a parent is missing from the log.
+
+    :param lineage: records as ``RunDirectory.read_lineage()`` returns them.
+    :return: the ancestors' records (the last one is the final elite's parent); empty for an empty log.
+    """
+    if not lineage:
+        return []
+    by_key = {(int(r["generation"]), r["id"]): r for r in lineage}
+    last = max(int(r["generation"]) for r in lineage)
+    members = sorted((r for r in lineage if int(r["generation"]) == last), key=lambda r: r["slot"])
+    best = max(members, key=lambda r: (rank_key(r), -r["slot"]))
+    chain = [best]
+    while chain[-1].get("parent_id") is not None:
+        parent = by_key.get((int(chain[-1]["generation"]) - 1, chain[-1]["parent_id"]))
+        if parent is None:
+            break
+        chain.append(parent)
+    return chain[::-1]
+
+
+def run_directory(run_dir: str | Path | RunDirectory) -> RunDirectory:
+    return run_dir if isinstance(run_dir, RunDirectory) else RunDirectory(run_dir)
+
+
+def load_logs(run_dir: str | Path | RunDirectory) -> RunLogs:
+    rd = run_directory(run_dir)
+    missing = [p.name for p in (rd.progress, rd.lineage) if not p.exists()]
+    if missing:
+        raise FileNotFoundError(
+            f"cannot plot {str(rd.path)!r}: {' and '.join(missing)} missing "
+            "(not a run directory, or no generation logged yet)"
+        )
+    progress = sorted(rd.read_progress(), key=lambda r: r["generation"])
+    interactions = {int(r["generation"]): r["interactions"] for r in progress if math.isfinite(r["interactions"])}
+    lineage = rd.read_lineage()
+    by_generation: dict[int, list[dict[str, Any]]] = {}
+    for record in sorted(lineage, key=lambda r: (r["generation"], r["slot"])):
+        by_generation.setdefault(int(record["generation"]), []).append(record)
+    return RunLogs(_task_name(rd), progress, lineage, interactions, by_generation)
+
+
+def _task_name(rd: RunDirectory) -> str:
+    try:
+        import yaml
+
+        with open(rd.config, encoding="utf-8") as f:
+            return str(yaml.safe_load(f)["run"]["task"])
+    except (OSError, KeyError, TypeError, ValueError):  # a missing or foreign config only costs the title
+        return rd.path.name
+
+
+def final_elite_id(run: RunLogs) -> int | None:
+    if not run.progress or not math.isfinite(run.progress[-1].get("elite_id", math.nan)):
+        return None
+    return int(run.progress[-1]["elite_id"])
+
+
+def number(value: Any) -> float:
+    return float(value) if isinstance(value, (int, float)) else math.nan
+
+
+def fitness_of(record: dict[str, Any]) -> float:
+    return number(record.get("fitness"))
+
+
+def rank_key(record: dict[str, Any]) -> tuple[bool, float]:
+    """Selection's order: by fitness, ``nan`` below everything (even ``-inf``)."""
+    fitness = fitness_of(record)
+    return (not math.isnan(fitness), -math.inf if math.isnan(fitness) else fitness)

@@ -1,0 +1,60 @@
+"""Checking a setting's value against its dataclass field: one clear error naming the field, the value and what is
+allowed (used by :mod:`autorl_gym.config`)."""
+
+from __future__ import annotations
+
+import difflib
+import math
+import numbers
+import types
+import typing
+from typing import Any
+
+
+def check(ok: bool, name: str, value: Any, allowed: str) -> None:
+    if not ok:
+        raise ValueError(f"invalid {name}={value!r}: must be {allowed}")
+
+
+def suggest(key: str, valid: Any) -> str:
+    close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
+    return f"; did you mean {close[0]!r}?" if close else f"; valid names: {', '.join(sorted(valid))}"
+
+
+def coerce(klass: type, name: str, value: Any) -> Any:
+    """Check ``value`` against the field's annotation; accept lists for tuples and ints for floats."""
+    hint = typing.get_type_hints(klass)[name]
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        (item_type, _ellipsis) = typing.get_args(hint)
+        if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+            raise TypeError(f"invalid {name}={value!r}: must be a list of {item_type.__name__}")
+        return tuple(coerce_scalar(name, v, item_type) for v in value)
+    if origin in (typing.Union, types.UnionType):
+        (kind,) = [a for a in typing.get_args(hint) if a is not type(None)]  # only Optional[X] is used
+        return None if value is None else coerce_scalar(name, value, kind)
+    return coerce_scalar(name, value, hint)
+
+
+def coerce_scalar(name: str, value: Any, kind: type) -> Any:
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise TypeError(f"invalid {name}={value!r}: must be true or false")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise TypeError(f"invalid {name}={value!r}: must be an integer")
+        return int(value)
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(f"invalid {name}={value!r}: must be a number")
+        if not math.isfinite(value):
+            raise ValueError(f"invalid {name}={value!r}: must be finite")
+        return float(value)
+    if kind is str:
+        if not isinstance(value, str):
+            raise TypeError(f"invalid {name}={value!r}: must be a string")
+        return value
+    raise AssertionError(f"unsupported field type {kind} for {name}")  # pragma: no cover

@@ -1,0 +1,102 @@
+"""Trainer backends: how the population's training phase is executed.
+
+A backend takes the members' agents, the shared replay, the number of
+gradient steps and one seed per member, and trains every agent in place. The
+seed fixes the member's batches and noise (:mod:`autorl_gym.trainers.phase`),
+so a backend changes speed, never results (up to float rounding):
+
+* ``"sequential"`` (:mod:`~autorl_gym.trainers.sequential`): the readable reference, one member after another;
+* ``"stacked"`` (:mod:`~autorl_gym.trainers.stacked`): members of one depth stacked, differentiated by
+  autograd; the GPU path;
+* ``"fused"`` (:mod:`~autorl_gym.trainers.fused`): the stacked update with hand-written gradients and C
+  kernels (:mod:`~autorl_gym.trainers.kernels`); CPU only, needs a C++ compiler.
+
+``"auto"`` is resolved once, by :func:`resolve_trainer`, when a run starts.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from collections.abc import Sequence
+from typing import Protocol
+
+import torch
+
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.config import TD3Config
+from autorl_gym.replay import SharedReplay
+from autorl_gym.trainers.phase import TrainStats
+
+logger = logging.getLogger(__name__)
+
+BACKENDS: tuple[str, ...] = ("sequential", "stacked", "fused")
+"""The concrete backends (what ``"auto"`` resolves to is one of them)."""
+
+
+class Trainer(Protocol):
+    """Trains a population's agents in place for one SEARL training phase."""
+
+    name: str
+
+    def train(
+        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
+    ) -> list[TrainStats]: ...
+
+
+@functools.cache
+def fused_available() -> bool:
+    """Whether the fused kernels build and load here (the reason is logged once when they do not)."""
+    from autorl_gym.trainers.kernels import load_kernels
+
+    try:
+        load_kernels()
+    except RuntimeError as error:
+        logger.warning("fused CPU kernels unavailable (%s); trainer='auto' uses 'stacked'", error)
+        return False
+    return True
+
+
+def resolve_trainer(name: str, device: str | torch.device) -> str:
+    """The concrete backend for ``trainer=name`` on ``device``.
+
+    ``"auto"``: ``"fused"`` on a CPU where the kernels build, else ``"stacked"`` (the
+    reason is logged). A concrete name is returned as it is, after checking it can run
+    there: ``"fused"`` needs a CPU and a C++ compiler (one clear error otherwise).
+    """
+    if name not in ("auto", *BACKENDS):
+        raise ValueError(f"invalid trainer={name!r}: must be one of {('auto', *BACKENDS)}")
+    try:
+        on_cpu = torch.device(device).type == "cpu"
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"invalid device={device!r}: {exc}") from exc
+    if name == "fused":
+        if not on_cpu:
+            raise ValueError(f"invalid trainer='fused' for device={str(device)!r}: its kernels run on the CPU only")
+        from autorl_gym.trainers.kernels import load_kernels
+
+        load_kernels()  # one clear RuntimeError (no compiler, failed build) now, not mid-run
+        return name
+    if name == "auto":
+        name = "fused" if on_cpu and fused_available() else "stacked"
+        logger.info("trainer='auto' resolved to %r on %s", name, device)
+    return name
+
+
+def make_trainer(name: str, cfg: TD3Config, device: str | torch.device = "cpu") -> Trainer:
+    """The backend called ``name`` (see ``RunConfig.trainer``; ``"auto"`` is resolved for ``device``)."""
+    name = resolve_trainer(name, device)
+    if name == "sequential":
+        from autorl_gym.trainers.sequential import SequentialTrainer
+
+        return SequentialTrainer(cfg)
+    if name == "stacked":
+        from autorl_gym.trainers.stacked import StackedTrainer
+
+        return StackedTrainer(cfg)
+    from autorl_gym.trainers.fused import FusedTrainer
+
+    return FusedTrainer(cfg)
+
+
+__all__ = ["BACKENDS", "Trainer", "TrainStats", "fused_available", "make_trainer", "resolve_trainer"]

@@ -1,0 +1,124 @@
+"""What the two stacked backends share: grouping members into stacks, and the allocator setting they measured."""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import math
+import sys
+from collections import defaultdict
+from collections.abc import Sequence
+
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.config import TD3Config
+from autorl_gym.replay import SharedReplay
+from autorl_gym.trainers.phase import TrainStats
+from autorl_gym.trainers.sequential import train_td3
+
+logger = logging.getLogger(__name__)
+
+
+def _limit(name: str, value, auto: int | None) -> int | None:
+    """A positive int or None; ``"auto"`` means ``auto``. Anything else: one ValueError naming ``name``."""
+    if value == "auto":
+        return auto
+    if value is not None and not (isinstance(value, int) and value > 0):
+        raise ValueError(f"invalid {name}={value!r}: must be a positive int, None or 'auto'")
+    return value
+
+
+class GroupedTrainer:
+    """Trains members of equal depth together (one stack per chunk); a member alone trains with the reference.
+
+    Subclasses implement :meth:`train_chunk` (a list of same-depth agents at once) and set
+    ``AUTO_CHUNK_FLOATS`` / ``AUTO_MAX_WIDTH``, the measured defaults of ``"auto"``.
+
+    :param cfg: TD3 settings.
+    :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
+        activation size) per chunk; ``None``: one stack per depth; ``"auto"``: the backend's default.
+    :param max_width: on the CPU, members with a hidden layer wider than this train alone
+        (compute-bound, so stacking does not pay there); ``None``: always stack; ``"auto"``: the
+        backend's default.
+    """
+
+    name = "grouped"
+    AUTO_CHUNK_FLOATS: int | None = None
+    AUTO_MAX_WIDTH: int | None = None
+
+    def __init__(
+        self, cfg: TD3Config, chunk_floats: int | None | str = "auto", max_width: int | None | str = "auto"
+    ) -> None:
+        self.cfg = cfg
+        self.chunk_floats = _limit("chunk_floats", chunk_floats, self.AUTO_CHUNK_FLOATS)
+        self.max_width = _limit("max_width", max_width, self.AUTO_MAX_WIDTH)
+
+    def chunks(self, agents: Sequence[TD3Agent]) -> list[list[int]]:
+        """Member indices trained together: same depth, at most ``chunk_floats`` of critic activations.
+
+        Members wider than ``max_width`` train alone (with the reference
+        update): their matmuls are large enough that stacking no longer pays
+        on a CPU (see benchmarks/README.md).
+        """
+        groups: dict[int, list[int]] = defaultdict(list)
+        chunks = []
+        for i, agent in enumerate(agents):
+            wide = self.max_width is not None and max(agent.hidden_sizes) > self.max_width
+            if wide and agent.device.type == "cpu":
+                chunks.append([i])
+            else:
+                groups[len(agent.hidden_sizes)].append(i)
+        for members in groups.values():
+            if self.chunk_floats is None:
+                chunks.append(members)
+                continue
+            width = max(max(agents[i].hidden_sizes) for i in members)
+            size = max(1, self.chunk_floats // (2 * self.cfg.batch_size * width))
+            n_chunks = math.ceil(len(members) / size)
+            per = math.ceil(len(members) / n_chunks)  # balanced chunks
+            chunks += [members[k : k + per] for k in range(0, len(members), per)]
+        return chunks
+
+    def train_chunk(
+        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
+    ) -> list[TrainStats]:
+        raise NotImplementedError
+
+    def train(
+        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
+    ) -> list[TrainStats]:
+        stats: list[TrainStats | None] = [None] * len(agents)
+        for members in self.chunks(agents):
+            if len(members) == 1:  # nothing to stack: the reference update is the fastest
+                stats[members[0]] = train_td3(agents[members[0]], replay, steps, self.cfg, seeds[members[0]])
+                continue
+            chunk_stats = self.train_chunk([agents[i] for i in members], replay, steps, [seeds[i] for i in members])
+            for i, s in zip(members, chunk_stats):
+                stats[i] = s
+        return stats  # type: ignore[return-value]
+
+
+def keep_freed_memory() -> bool:
+    """Ask glibc's allocator to keep freed blocks of up to 32 MB in the heap instead of returning them.
+
+    The stacked updates allocate many tensors of 0.1-10 MB per step. By default
+    glibc serves each from fresh pages (``mmap``) and gives them back on free, so
+    every step pays hundreds of thousands of page faults: measured, 830k minor
+    faults and 1.7 s of kernel time in a 3,000 member-update phase of the
+    autograd update, about a quarter of its time (benchmarks/README.md). It
+    changes the allocator of the whole process, so it is opt-in
+    (``RunConfig.keep_freed_memory``). Only on glibc Linux; returns whether the
+    settings were applied.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
+    # Both, or neither: setting one turns off glibc's adaptive threshold.
+    ok = (
+        libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024) == 1 and libc.mallopt(m_trim_threshold, 512 * 1024 * 1024) == 1
+    )
+    logger.debug("mallopt(M_MMAP_THRESHOLD=32 MB, M_TRIM_THRESHOLD=512 MB): %s", ok)
+    return ok

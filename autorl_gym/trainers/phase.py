@@ -1,0 +1,89 @@
+"""What every trainer backend shares about a training phase: the per-member random draws and the statistics.
+
+A member's batches and target-policy noise come from its own seed through
+:func:`phase_draws`, whichever backend trains it, so a backend changes speed,
+never results (up to float rounding).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from autorl_gym.replay import SharedReplay
+
+
+@dataclass
+class TrainStats:
+    """What one member's training phase did."""
+
+    steps: int
+    critic_loss: float
+    actor_loss: float
+    diverged: bool
+
+
+def phase_stats(
+    agents, steps: int, critic_sum: torch.Tensor, actor_sum: torch.Tensor, actor_updates: int
+) -> list[TrainStats]:
+    """Per-member :class:`TrainStats` of a stacked phase from its per-member loss sums ``(M,)``."""
+    critic_mean = (critic_sum / max(steps, 1)).cpu().numpy()
+    actor_mean = (actor_sum / max(actor_updates, 1)).cpu().numpy()
+    stats = []
+    for i, agent in enumerate(agents):
+        finite = bool(np.isfinite(critic_mean[i]) and np.isfinite(actor_mean[i]))
+        stats.append(
+            TrainStats(
+                steps=steps,
+                critic_loss=float(critic_mean[i]),
+                actor_loss=float(actor_mean[i]),
+                diverged=not (finite and agent.parameters_finite()),
+            )
+        )
+    return stats
+
+
+def batch_to_torch(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(v).to(device, non_blocking=True) for k, v in batch.items()}
+
+
+DRAW_BLOCK = 100  # updates whose batch indices and noise are drawn in one call
+
+
+def phase_draws(
+    replay: SharedReplay, seed: int, steps: int, batch_size: int, action_dim: int, device: torch.device
+) -> Iterator[tuple[int, np.ndarray, torch.Tensor]]:
+    """One member's random draws for a training phase of ``steps`` updates, from ``seed``.
+
+    Yields ``(first update, batch indices (n, batch_size), raw target-policy
+    noise (n, batch_size, action_dim))`` per block of ``n <= DRAW_BLOCK``
+    updates: one numpy and one torch call per block. Every trainer backend
+    draws through this, so a member's batches and noise do not depend on the
+    backend.
+    """
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator(device=device).manual_seed(int(seed))
+    for start in range(0, steps, DRAW_BLOCK):
+        n = min(DRAW_BLOCK, steps - start)
+        noise = torch.randn((n, batch_size, action_dim), generator=generator, device=device)
+        yield start, replay.sample_indices((n, batch_size), rng), noise
+
+
+def stacked_draws(
+    replay: SharedReplay, seeds, steps: int, batch_size: int, action_dim: int, device: torch.device
+) -> Iterator[tuple[int, dict[str, torch.Tensor], torch.Tensor]]:
+    """The draws of a stacked phase, update by update: ``(update index, batch, raw noise)``.
+
+    The batch's tensors and the noise ``(M, B, action_dim)`` have one row per
+    member, each drawn by the member's own :func:`phase_draws` from its seed.
+    """
+    draws = [phase_draws(replay, s, steps, batch_size, action_dim, device) for s in seeds]
+    for blocks in zip(*draws):  # one block of updates, every member's draws
+        start = blocks[0][0]
+        indices = np.stack([idx for _, idx, _ in blocks], axis=1)  # (n, M, B)
+        noises = torch.stack([noise for _, _, noise in blocks], dim=1)  # (n, M, B, act)
+        for k in range(len(indices)):
+            yield start + k, batch_to_torch(replay.gather(indices[k]), device), noises[k]

@@ -1,0 +1,222 @@
+"""The stacked backend (``trainer="stacked"``): every member's TD3 update in one stacked computation, by autograd.
+
+Members of one depth form one :class:`~autorl_gym.stacking.StackedMLP` (weights
+stacked along a member axis, widths zero-padded with masks). Each member keeps
+its own learning rates, activations, batches and noise (from the same
+per-member seed the reference :func:`~autorl_gym.trainers.sequential.train_td3`
+uses), so it computes the same numbers as the sequential backend, up to float
+rounding. After the phase the trained weights are written back into each
+member's own modules.
+
+The TD3 losses and the Adam step are pure functions of tensors
+(:func:`critic_losses`, :func:`actor_losses`, :func:`adam_update`),
+differentiated by autograd. This is the readable stacked implementation and
+the one for GPUs; on the CPU the fused backend
+(:mod:`autorl_gym.trainers.fused`) runs the same update with hand-written
+gradients and C kernels, several times faster (benchmarks/README.md).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+
+import torch
+
+from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.config import TD3Config
+from autorl_gym.replay import SharedReplay
+from autorl_gym.stacking import StackedMLP
+from autorl_gym.trainers.base import GroupedTrainer
+from autorl_gym.trainers.phase import TrainStats, phase_stats, stacked_draws
+
+
+def adam_update(
+    params: list[torch.Tensor],
+    grads: list[torch.Tensor],
+    exp_avg: list[torch.Tensor],
+    exp_avg_sq: list[torch.Tensor],
+    step_sizes: list[torch.Tensor],
+    bias_correction2_sqrt: torch.Tensor,
+    beta1: float,
+    beta2: float,
+    eps: float,
+) -> None:
+    """In place: ``p -= step_size * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)``, as ``torch.optim.Adam``.
+
+    ``step_sizes[k]`` is ``lr / (1 - beta1^t)`` per member, shaped to broadcast
+    over ``params[k]``; the bias correction is a tensor.
+    """
+    torch._foreach_lerp_(exp_avg, grads, 1 - beta1)
+    torch._foreach_mul_(exp_avg_sq, beta2)
+    torch._foreach_addcmul_(exp_avg_sq, grads, grads, value=1 - beta2)
+    denom = torch._foreach_sqrt(exp_avg_sq)
+    torch._foreach_div_(denom, bias_correction2_sqrt)
+    torch._foreach_add_(denom, eps)
+    update = torch._foreach_div(exp_avg, denom)
+    torch._foreach_mul_(update, step_sizes)
+    torch._foreach_sub_(params, update)
+
+
+class BatchedAdam:
+    """Adam (as ``torch.optim.Adam``, default betas/eps) over stacked tensors with a learning rate per member."""
+
+    def __init__(self, params: Sequence[torch.Tensor], lr: torch.Tensor, betas=(0.9, 0.999), eps: float = 1e-8) -> None:
+        self.params = list(params)
+        self.lr = lr
+        self.beta1, self.beta2 = betas
+        self.eps = eps
+        self.step_count = 0
+        self.exp_avg = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+
+    @torch.no_grad()
+    def step(self, grads: Sequence[torch.Tensor]) -> None:
+        """One Adam step for every member, in a few foreach calls."""
+        self.step_count += 1
+        bias_correction1 = 1 - self.beta1**self.step_count
+        bias_correction2_sqrt = torch.tensor(math.sqrt(1 - self.beta2**self.step_count), device=self.lr.device)
+        step_size = self.lr / bias_correction1
+        step_sizes = [step_size.reshape(-1, *([1] * (p.dim() - 1))) for p in self.params]
+        adam_update(
+            self.params,
+            list(grads),
+            self.exp_avg,
+            self.exp_avg_sq,
+            step_sizes,
+            bias_correction2_sqrt,
+            self.beta1,
+            self.beta2,
+            self.eps,
+        )
+
+
+Forward = Callable[..., torch.Tensor]  # (params, x) -> output, or (params, x, block) for a critic stack
+
+
+def critic_losses(
+    actor_forward: Forward,
+    critic_forward: Forward,
+    critic_params: list[torch.Tensor],
+    critic_target: list[torch.Tensor],
+    actor_target: list[torch.Tensor],
+    batch: dict[str, torch.Tensor],
+    noise: torch.Tensor,
+    bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+    noise_and_gamma: tuple[float, float, float],
+) -> torch.Tensor:
+    """Per-critic TD3 regression losses ``(2M,)`` (critics 1, then critics 2) for ``M`` members.
+
+    The same computation as :func:`~autorl_gym.algorithms.td3.td3_update`'s critic
+    step: clipped double-Q targets with target-policy smoothing. ``noise`` is the
+    members' raw ``N(0, 1)`` draws ``(M, B, act)``; ``bounds`` = (scale, bias, low, high);
+    ``noise_and_gamma`` = (policy_noise, noise_clip, gamma) of the :class:`TD3Config`.
+    """
+    scale, bias, low, high = bounds
+    policy_noise, noise_clip, gamma = noise_and_gamma
+    obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
+    next_obs, terminated = batch["next_obs"], batch["terminated"]
+    m = obs.shape[0]
+    with torch.no_grad():
+        noise = (noise * policy_noise).clamp(-noise_clip, noise_clip) * scale
+        next_actions = actor_forward(actor_target, next_obs) * scale + bias
+        next_actions = (next_actions + noise).clamp(low, high)
+        next_in = torch.cat([next_obs, next_actions], dim=-1)
+        next_q = critic_forward(critic_target, torch.cat([next_in, next_in])).squeeze(-1)
+        target_q = rewards + gamma * (1.0 - terminated) * torch.min(next_q[:m], next_q[m:])
+    q_in = torch.cat([obs, actions], dim=-1)
+    q = critic_forward(critic_params, torch.cat([q_in, q_in])).squeeze(-1)
+    return ((q - torch.cat([target_q, target_q])) ** 2).mean(dim=1)
+
+
+def actor_losses(
+    actor_forward: Forward,
+    critic_forward: Forward,
+    actor_params: list[torch.Tensor],
+    critic_params: list[torch.Tensor],
+    obs: torch.Tensor,
+    scale: torch.Tensor,
+    bias: torch.Tensor,
+) -> torch.Tensor:
+    """Per-member deterministic policy-gradient losses ``(M,)`` through critic 1 (block 0), its weights held fixed."""
+    critic_1 = [p.detach() for p in critic_params]
+    pi = actor_forward(actor_params, obs) * scale + bias
+    return -critic_forward(critic_1, torch.cat([obs, pi], dim=-1), 0).mean(dim=(1, 2))
+
+
+def clamp_grads(grads: Sequence[torch.Tensor], clip: float) -> list[torch.Tensor]:
+    """Each element clamped to ``+-clip`` (``clip`` 0: unchanged), as ``nn.utils.clip_grad_value_``; NaN stays NaN."""
+    grads = list(grads)
+    if clip > 0:
+        torch._foreach_clamp_min_(grads, -clip)
+        torch._foreach_clamp_max_(grads, clip)
+    return grads
+
+
+def train_td3_stacked(
+    agents: Sequence[TD3Agent],
+    replay: SharedReplay,
+    steps: int,
+    cfg: TD3Config,
+    seeds: Sequence[int],
+) -> list[TrainStats]:
+    """One training phase for same-depth ``agents`` at once; same numbers as ``train_td3`` per member."""
+    m = len(agents)
+    device = agents[0].device
+    first = agents[0]
+    bounds = (first.action_scale, first.action_bias, first.action_low, first.action_high)
+    scale, bias = bounds[0], bounds[1]
+    actor = StackedMLP([a.actor for a in agents], device)
+    critic = StackedMLP(
+        [a.critic_1 for a in agents] + [a.critic_2 for a in agents], device, blocks=[(0, m), (m, 2 * m)]
+    )
+    actor_target = [p.detach().clone() for p in actor.params]
+    critic_target = [p.detach().clone() for p in critic.params]
+    actor_lr = torch.tensor([a.actor_lr for a in agents], device=device)
+    critic_lr = torch.tensor([a.critic_lr for a in agents], device=device)
+    critic_loss_fn = functools.partial(critic_losses, actor.forward, critic.forward)
+    actor_loss_fn = functools.partial(actor_losses, actor.forward, critic.forward)
+    actor_opt = BatchedAdam(actor.params, actor.permute(actor_lr))
+    critic_opt = BatchedAdam(critic.params, critic.permute(torch.cat([critic_lr, critic_lr])))
+    action_dim = scale.numel()
+    noise_and_gamma = (cfg.policy_noise, cfg.noise_clip, cfg.gamma)
+    critic_sum = torch.zeros(m, device=device)
+    actor_sum = torch.zeros(m, device=device)
+    actor_updates = 0
+    for step, batch, noise in stacked_draws(replay, seeds, steps, cfg.batch_size, action_dim, device):
+        losses = critic_loss_fn(critic.params, critic_target, actor_target, batch, noise, bounds, noise_and_gamma)
+        critic_opt.step(clamp_grads(torch.autograd.grad(losses.sum(), critic.params), cfg.grad_clip))
+        critic_sum += (losses[:m] + losses[m:]).detach()
+
+        if (step + 1) % cfg.policy_delay == 0:
+            losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias)
+            actor_opt.step(clamp_grads(torch.autograd.grad(losses.sum(), actor.params), cfg.grad_clip))
+            actor_sum += losses.detach()
+            actor_updates += 1
+            with torch.no_grad():
+                torch._foreach_lerp_(actor_target, [p.detach() for p in actor.params], cfg.tau)
+                torch._foreach_lerp_(critic_target, [p.detach() for p in critic.params], cfg.tau)
+
+    actor.write_back([a.actor for a in agents])
+    critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
+    return phase_stats(agents, steps, critic_sum, actor_sum, actor_updates)
+
+
+class StackedTrainer(GroupedTrainer):
+    """``trainer="stacked"``: members of one depth in one stacked update, differentiated by autograd (the GPU path).
+
+    ``"auto"`` chunk cap: ``2**19`` floats (measured at N=20, [128] mixed widths, interleaved, median
+    of 5 rounds: 599 member-updates/s with the cap vs 520 without; ``trainer_speed.py --chunks``,
+    benchmarks/README.md). ``"auto"`` max width: 256 on the CPU, where wider members are
+    compute-bound and train alone.
+    """
+
+    name = "stacked"
+    AUTO_CHUNK_FLOATS = 2**19
+    AUTO_MAX_WIDTH = 256
+
+    def train_chunk(
+        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
+    ) -> list[TrainStats]:
+        return train_td3_stacked(agents, replay, steps, self.cfg, seeds)
