@@ -49,9 +49,9 @@ class RunConfig:
     """Each member acts for at least this many steps and at least one full episode per evaluation."""
     exploration_noise: float = 0.1
     """Std of the Gaussian action noise during evaluation, relative to half the action range."""
-    random_warmup: bool = False
-    """Act uniformly at random in the first evaluation (fills the replay with random data; gen-0 fitness is then
-    meaningless)."""
+    random_warmup: bool = True
+    """Act uniformly at random in the first evaluation, as the original code (fills the replay with random data;
+    the start population's fitness is then the random policy's); false: the untrained actors with noise."""
     train_fraction: float = 0.5
     """j: each member trains ``max(min_train_steps, j * frames the whole population collected this generation)``
     steps."""
@@ -168,6 +168,10 @@ class TD3Config:
     """The actor and the targets are updated every ``policy_delay`` critic updates."""
     batch_size: int = 100
     """Transitions per gradient step, sampled uniformly from the shared replay."""
+    preactivation_penalty: float = 0.01
+    """Actor loss + this x mean(pre-tanh output^2) (not in the original code): in float32 tanh is exactly flat past
+    |x| ~ 9, so an actor pushed there (e.g. by an activation mutation) has no gradient left and never learns back;
+    the penalty's gradient does not vanish there (benchmarks/README.md). 0 turns it off."""
     grad_clip: float = 100.0
     """Every gradient element is clamped to +- this before each Adam step (actor and critics, as the original code's
     100); 0 turns it off."""
@@ -383,6 +387,7 @@ class SEARLConfig:
         check(t.noise_clip >= 0, "noise_clip", t.noise_clip, ">= 0")
         check(t.policy_delay >= 1, "policy_delay", t.policy_delay, ">= 1")
         check(t.batch_size >= 1, "batch_size", t.batch_size, ">= 1")
+        check(t.preactivation_penalty >= 0, "preactivation_penalty", t.preactivation_penalty, ">= 0")
         check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
         check(p.critic_output_scale > 0, "critic_output_scale", p.critic_output_scale, "> 0")
         e = self.experiment

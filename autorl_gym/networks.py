@@ -98,11 +98,15 @@ class EvolvableMLP(nn.Module):
         }
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.pre_output(x)
+        return torch.tanh(x) if self.output_activation == "tanh" else x
+
+    def pre_output(self, x: torch.Tensor) -> torch.Tensor:
+        """The output layer's result before the output activation (the actor's pre-tanh values)."""
         act = ACTIVATION_FNS[self.activation]
         for linear, norm in zip(self.hidden, self.norms):
             x = act(norm(linear(x)))
-        x = self.out(x)
-        return torch.tanh(x) if self.output_activation == "tanh" else x
+        return self.out(x)
 
     # ------------------------------------------------------------- mutation
     def set_activation(self, activation: str) -> None:

@@ -206,8 +206,11 @@ class StackedMLP:
         """Per-member values (first axis in ``nets`` order) in stack order, e.g. learning rates."""
         return values[torch.tensor(self.order, device=values.device)]
 
-    def forward(self, params: Sequence[torch.Tensor], x: torch.Tensor, block: int | None = None) -> torch.Tensor:
-        """``x``: ``(M', B, in)`` for all members, or for block ``block`` only -> ``(M', B, out)``."""
+    def forward(
+        self, params: Sequence[torch.Tensor], x: torch.Tensor, block: int | None = None, pre_output: bool = False
+    ) -> torch.Tensor:
+        """``x``: ``(M', B, in)`` for all members, or for block ``block`` only -> ``(M', B, out)``; with
+        ``pre_output``, before the output tanh."""
         lo, hi = (0, len(self.order)) if block is None else self.blocks[block]
         identity, perm, inverse, segments = self._views[(lo, hi)]
         members = slice(lo, hi)
@@ -220,7 +223,7 @@ class StackedMLP:
             [count[members] for count in self.counts],
             [(stop - start, name) for start, stop, name in segments],
             self.layer_norm,
-            self.output_tanh,
+            self.output_tanh and not pre_output,
             self.padded,
         )
         return y if identity else y.index_select(0, inverse)

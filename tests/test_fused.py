@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
-from tiny import HIGH, LOW, make_replay, max_weight_diff
+from tiny import agents_from_specs, make_replay, max_weight_diff
 
 import autorl_gym.trainers as trainers
 from autorl_gym.algorithms.td3 import TD3Agent
@@ -99,24 +99,7 @@ AGENT_SPECS = {
 
 
 def make_agents(depths, layer_norm: bool) -> list[TD3Agent]:
-    g = torch.Generator().manual_seed(0)
-    agents = []
-    for depth in depths:
-        for hidden, act, critic_act, actor_lr, critic_lr in AGENT_SPECS[depth]:
-            agent = TD3Agent(
-                3,
-                LOW,
-                HIGH,
-                hidden,
-                activation=act,
-                layer_norm=layer_norm,
-                actor_lr=actor_lr,
-                critic_lr=critic_lr,
-                generator=g,
-            )
-            agent.critic_1.set_activation(critic_act)
-            agents.append(agent)
-    return agents
+    return agents_from_specs([spec for depth in depths for spec in AGENT_SPECS[depth]], layer_norm)
 
 
 CASES = [(d, ln, head) for d in (1, 2, 3) for ln in (True, False) for head in ("actor", "critic")]

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import platform
 import sys
 
 import numpy as np
 import pytest
 import torch
-from tiny import HIGH, LOW, make_replay, max_weight_diff
+from tiny import HIGH, LOW, agents_from_specs, make_replay, max_weight_diff
 
 import autorl_gym.searl as searl_module
 import autorl_gym.trainers as trainers
@@ -37,40 +36,33 @@ SPECS = [
 
 
 def make_agents(layer_norm: bool = True) -> list[TD3Agent]:
-    g = torch.Generator().manual_seed(0)
-    agents = []
-    for hidden, actor_act, critic_act, actor_lr, critic_lr in SPECS:
-        agent = TD3Agent(
-            3,
-            LOW,
-            HIGH,
-            hidden,
-            activation=actor_act,
-            layer_norm=layer_norm,
-            actor_lr=actor_lr,
-            critic_lr=critic_lr,
-            generator=g,
-        )
-        agent.critic_1.set_activation(critic_act)
-        agents.append(agent)
-    return agents
+    return agents_from_specs(SPECS, layer_norm)
 
 
 @pytest.mark.parametrize("backend", STACKED_BACKENDS)
 @pytest.mark.parametrize(
-    "layer_norm, block, grad_clip",
-    [(True, 100, None), (False, 100, None), (True, 5, None), (True, 100, 0.05), (False, 5, 0.05)],
+    "layer_norm, block, option",
+    [
+        (True, 100, None),
+        (False, 100, None),
+        (True, 5, None),
+        (True, 100, {"grad_clip": 0.05}),
+        (False, 5, {"grad_clip": 0.05}),
+        (True, 100, {"preactivation_penalty": 0.5}),
+        (False, 5, {"preactivation_penalty": 0.5, "grad_clip": 0.05}),
+    ],
 )
-def test_stacked_backends_match_sequential(layer_norm, block, grad_clip, backend, monkeypatch):
+def test_stacked_backends_match_sequential(layer_norm, block, option, backend, monkeypatch):
     # block=5: the 12 updates' batches and noise come in draws of 5, 5 and 2 (policy delay across draws).
-    # grad_clip=0.05: the clamp really acts (checked below), so it is proven the same in every backend.
+    # option: a gradient clamp small enough to act, a pre-activation penalty; each really changes the
+    # reference's training (checked below), so it is proven the same in every backend.
     monkeypatch.setattr(phase, "DRAW_BLOCK", block)
     replay = make_replay()
     agents = make_agents(layer_norm)
     seq = [a.clone() for a in agents]
     bat = [a.clone() for a in agents]
     seeds = [101, 102, 103, 104, 105]
-    cfg = TD3Config(batch_size=32) if grad_clip is None else TD3Config(batch_size=32, grad_clip=grad_clip)
+    cfg = TD3Config(batch_size=32, **(option or {}))
     seq_stats = SequentialTrainer(cfg).train(seq, replay, 12, seeds)
     trainer = make_trainer(backend, cfg)
     assert trainer.name == backend
@@ -83,10 +75,10 @@ def test_stacked_backends_match_sequential(layer_norm, block, grad_clip, backend
         assert s.critic_loss == pytest.approx(b.critic_loss, rel=1e-4)
         assert s.actor_loss == pytest.approx(b.actor_loss, rel=1e-4, abs=1e-6)
         assert not b.diverged
-    if grad_clip is not None:  # in the reference, the clamp changed every member's training
-        unclipped = [a.clone() for a in agents]
-        SequentialTrainer(dataclasses.replace(cfg, grad_clip=0.0)).train(unclipped, replay, 12, seeds)
-        for s, u in zip(seq, unclipped):
+    if option is not None:  # in the reference, the option changed every member's training
+        without = [a.clone() for a in agents]
+        SequentialTrainer(TD3Config(batch_size=32)).train(without, replay, 12, seeds)
+        for s, u in zip(seq, without):
             assert max_weight_diff(s, u) > 1e-4
 
 

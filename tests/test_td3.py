@@ -317,3 +317,24 @@ def test_agent_state_round_trip_keeps_caps_past_the_defaults(hidden, caps):
     assert_states_equal(states(agent), states(copy))
     obs = torch.randn(5, OBS_DIM)
     assert torch.equal(agent.policy(obs), copy.policy(obs))
+
+
+@pytest.mark.parametrize("backend", ["sequential", "stacked", "fused"])
+def test_preactivation_penalty_gives_a_saturated_actor_its_gradient_back(backend):
+    """Past |x| ~ 9 float32 tanh is exactly flat: a saturated actor gets a zero gradient and Adam never moves it
+    (measured in benchmarks/saturation_study.py: such members stay collapsed). The penalty pulls it back."""
+    from autorl_gym.trainers import make_trainer
+
+    replay = filled_replay()
+    moved = {}
+    for penalty in (0.0, 0.01):
+        agents = [make_agent(seed=s) for s in range(2)]
+        for agent in agents:
+            with torch.no_grad():
+                agent.actor.out.bias.fill_(50.0)  # tanh(50 + small) == 1.0 in float32 on every state
+        before = [agent.actor.out.bias.detach().clone() for agent in agents]
+        cfg = dataclasses.replace(CFG, preactivation_penalty=penalty, batch_size=32)
+        make_trainer(backend, cfg).train(agents, replay, 20, [1, 2])
+        moved[penalty] = [float((b - a.actor.out.bias.detach()).abs().max()) for b, a in zip(before, agents)]
+    assert moved[0.0] == [0.0, 0.0]  # no gradient at all: the actor is stuck
+    assert all(m > 5e-3 for m in moved[0.01])  # about lr per actor update, back towards tanh's live range

@@ -1,6 +1,7 @@
 """Settings and small helpers shared by tests."""
 
 import numpy as np
+import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.replay import SharedReplay
@@ -19,6 +20,21 @@ TINY_META_EPISODE = dict(
 
 # Action bounds of the trainer tests' 3-d observation, 2-d action task.
 LOW, HIGH = np.array([-1.0, 0.0], dtype=np.float32), np.array([1.0, 3.0], dtype=np.float32)
+
+
+def agents_from_specs(specs, layer_norm: bool = True, seed: int = 0) -> list[TD3Agent]:
+    """Agents for the trainer tests' task (3-d observations, LOW..HIGH actions), one per spec
+    ``(hidden sizes, actor activation, critic_1 activation, actor lr, critic lr)``, from one generator."""
+    g = torch.Generator().manual_seed(seed)
+    agents = []
+    for hidden, actor_act, critic_act, actor_lr, critic_lr in specs:
+        agent = TD3Agent(
+            3, LOW, HIGH, hidden, activation=actor_act, layer_norm=layer_norm, actor_lr=actor_lr, critic_lr=critic_lr,
+            generator=g,
+        )  # fmt: skip
+        agent.critic_1.set_activation(critic_act)
+        agents.append(agent)
+    return agents
 
 
 def make_replay(n: int = 2000, seed: int = 0) -> SharedReplay:

@@ -213,7 +213,11 @@ def td3_update(
         return critic_loss.detach(), None
 
     # Delayed deterministic policy gradient through critic 1, then soft target updates.
-    actor_loss = -agent.critic_1(critic_input(obs, agent.policy(obs))).mean()
+    pre = agent.actor.pre_output(obs)
+    pi = torch.tanh(pre) * agent.action_scale + agent.action_bias
+    actor_loss = -agent.critic_1(critic_input(obs, pi)).mean()
+    if cfg.preactivation_penalty > 0:  # keeps a gradient where tanh is flat (see TD3Config.preactivation_penalty)
+        actor_loss = actor_loss + cfg.preactivation_penalty * pre.square().mean()
     learner.actor_optimizer.zero_grad()
     actor_loss.backward()
     if cfg.grad_clip > 0:

@@ -153,6 +153,7 @@ class FlatStack:
             )  # fmt: skip
             cache.append((x, h, y, mean, rstd))  # h without the bias
             x = y
+        cache.append(out)  # before the output tanh: the pre-activation penalty needs it
         if self.output_tanh:
             out = torch.tanh(out)
         cache.append(out)
@@ -165,16 +166,20 @@ class FlatStack:
         d_out: torch.Tensor,
         grads: Sequence[torch.Tensor] | None,
         input_grad: bool = False,
+        d_pre: torch.Tensor | None = None,
     ) -> torch.Tensor | None:
         """Back-propagate ``d_out`` (the loss gradient at the output) through a saved :meth:`forward`.
 
         Writes the parameter gradients into ``grads`` (views in the layout of
         ``params``; ``None``: not needed) and returns the input gradient if
-        ``input_grad``.
+        ``input_grad``. ``d_pre``: a gradient added before the output tanh (the
+        pre-activation penalty's).
         """
         out = cache[-1]
         if self.output_tanh:
             d_out = d_out * (1 - out * out)
+        if d_pre is not None:
+            d_out = d_out + d_pre
         d_out = d_out.contiguous()
         m = d_out.shape[0]
         head_w = self._layer(params, self.depth)[0]
@@ -265,6 +270,7 @@ def train_td3_fused(
     actor_sum = torch.zeros(m)
     actor_updates = 0
     batch_size = cfg.batch_size
+    penalty = cfg.preactivation_penalty
     d_q1 = torch.full((m, batch_size, 1), -1.0 / batch_size)  # d(-mean Q1) / dQ1
     for step, batch, noise in stacked_draws(replay, seeds, steps, batch_size, scale.numel(), first.device):
         noise = (noise * cfg.policy_noise).clamp_(-cfg.noise_clip, cfg.noise_clip).mul_(scale)
@@ -292,8 +298,13 @@ def train_td3_fused(
             pi, actor_cache = actor.forward(actor.params, obs, save=True)
             q1, critic_cache = critic.forward(critic_1, torch.cat([obs, pi * scale + bias], dim=-1), save=True)
             actor_sum += -q1.mean(dim=(1, 2))
+            d_pre = None
+            if penalty > 0:  # + penalty x mean(pre^2) per member, as td3_update
+                pre = actor_cache[-2]
+                actor_sum += penalty * pre.square().mean(dim=(1, 2))
+                d_pre = pre * (2.0 * penalty / pre[0].numel())
             d_in = critic.backward(critic_1, critic_cache, d_q1, None, input_grad=True)
-            actor.backward(actor.params, actor_cache, d_in[..., obs_dim:] * scale, actor_grads)
+            actor.backward(actor.params, actor_cache, d_in[..., obs_dim:] * scale, actor_grads, d_pre=d_pre)
             actor_opt.step()
             actor_updates += 1
             actor_target.lerp_(actor.flat, cfg.tau)

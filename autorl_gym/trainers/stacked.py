@@ -138,11 +138,18 @@ def actor_losses(
     obs: torch.Tensor,
     scale: torch.Tensor,
     bias: torch.Tensor,
+    preactivation_penalty: float = 0.0,
 ) -> torch.Tensor:
-    """Per-member deterministic policy-gradient losses ``(M,)`` through critic 1 (block 0), its weights held fixed."""
+    """Per-member deterministic policy-gradient losses ``(M,)`` through critic 1 (block 0), its weights held fixed,
+    plus ``preactivation_penalty`` x the mean squared pre-tanh output (as
+    :func:`~autorl_gym.algorithms.td3.td3_update`)."""
     critic_1 = [p.detach() for p in critic_params]
-    pi = actor_forward(actor_params, obs) * scale + bias
-    return -critic_forward(critic_1, torch.cat([obs, pi], dim=-1), 0).mean(dim=(1, 2))
+    pre = actor_forward(actor_params, obs, pre_output=True)
+    pi = torch.tanh(pre) * scale + bias
+    losses = -critic_forward(critic_1, torch.cat([obs, pi], dim=-1), 0).mean(dim=(1, 2))
+    if preactivation_penalty > 0:
+        losses = losses + preactivation_penalty * pre.square().mean(dim=(1, 2))
+    return losses
 
 
 def clamp_grads(grads: Sequence[torch.Tensor], clip: float) -> list[torch.Tensor]:
@@ -190,7 +197,7 @@ def train_td3_stacked(
         critic_sum += (losses[:m] + losses[m:]).detach()
 
         if (step + 1) % cfg.policy_delay == 0:
-            losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias)
+            losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias, cfg.preactivation_penalty)
             actor_opt.step(clamp_grads(torch.autograd.grad(losses.sum(), actor.params), cfg.grad_clip))
             actor_sum += losses.detach()
             actor_updates += 1
