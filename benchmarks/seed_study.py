@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Runs inside the checkout under test (only API that every version has: SEARLEnv.load, population, replay, rollout).
 MEASURE = r"""
-import json, sys, glob
+import json, os, sys, glob
 import numpy as np, torch
 from autorl_gym.env import SEARLEnv
 from autorl_gym.evaluation import make_task, rollout
@@ -56,9 +56,17 @@ sat = [saturation(m.agent) for m in searl.population]
 elite = searl.population[0]
 task = make_task(env.task)
 result = rollout(elite.agent, task, np.random.default_rng(12345), min_steps=0, noise=0.0, min_episodes=10)
+best = {}
+if os.path.exists(run_dir + "/best_agent.pt"):  # the best validated agent, on the same 10 fresh episodes
+    from autorl_gym.app.runner import load_best_agent
+    agent, meta = load_best_agent(run_dir + "/best_agent.pt")
+    tested = rollout(agent, task, np.random.default_rng(12345), min_steps=0, noise=0.0, min_episodes=10)
+    best = {"best_agent_return": float(np.mean(tested.returns)), "best_agent_std": float(np.std(tested.returns)),
+            "best_agent_generation": meta["generation"]}
 print(json.dumps({"checkpoint": path, "final_return": float(np.mean(result.returns)),
                   "final_std": float(np.std(result.returns)), "elite_saturation": sat[0],
-                  "median_saturation": float(np.median(sat)), "elite_hidden_sizes": elite.agent.hidden_sizes}))
+                  "median_saturation": float(np.median(sat)), "elite_hidden_sizes": elite.agent.hidden_sizes,
+                  **best}))
 """
 
 
@@ -130,6 +138,15 @@ def main() -> None:
             f"{r['best_test_return']:>10.1f} {r['elite_saturation']:>10.2f} {r['median_saturation']:>11.2f} "
             f"{r['generations']:>5} {r['wall_time_s']:>7.0f}  {r['elite_hidden_sizes']}"
         )
+    if any("best_agent_return" in r for r in results):
+        print("best validated agent (best_agent.pt) vs the last elite, the same 10 fresh noise-free episodes:")
+        for r in results:
+            if "best_agent_return" in r:
+                print(
+                    f"{r['variant']:>10} {r['seed']:>4}  best agent (gen {r['best_agent_generation']}) "
+                    f"{r['best_agent_return']:.1f} +- {r['best_agent_std']:.0f}   last elite "
+                    f"{r['final_return']:.1f} +- {r['final_std']:.0f}"
+                )
     for name, _ in variants:
         finals = [r["final_return"] for r in results if r["variant"] == name]
         collapsed = [r["seed"] for r in results if r["variant"] == name and r["final_return"] < args.collapse_below]

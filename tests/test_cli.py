@@ -217,3 +217,24 @@ def test_validation_every_k_generations_and_off(tmp_path):
     assert result.exit_code == 0, result.output
     assert not (off / "best_agent.pt").exists()
     assert "testing the newest elite instead" in invoke("evaluate", str(off), "--episodes", "1").output
+
+
+def test_run_with_a_saved_learned_controller(tmp_path):
+    from agents import LearnedMutationPolicy
+    from autorl_gym import SEARLEnv
+
+    env = SEARLEnv(task="Pendulum-v1", population_size=2, hidden_sizes=[8], min_eval_steps=50, budget=600)
+    LearnedMutationPolicy(env.observation_space, env.action_space, hidden_sizes=(8,), seed=0).save(tmp_path / "ctrl")
+    out = tmp_path / "run"
+    args = ("run", *TINY, "--budget", "600", "--test-episodes", "1", "--controller", "learned", "--out", str(out))
+    result = invoke(*args, "--controller-path", str(tmp_path / "ctrl"))
+    assert result.exit_code == 0, result.output
+    assert "controller: learned" in (out / "config.yaml").read_text()
+    missing = invoke(*args[:-1], str(tmp_path / "run2"))  # no --controller-path: one clear error, nothing written
+    assert missing.exit_code != 0 and "learned" in missing.output and not (tmp_path / "run2").exists()
+
+
+def test_help_is_plain_text():
+    text = invoke("run", "--help").output
+    assert "``" not in text and ":mod:" not in text and ":func:" not in text
+    assert '"HalfCheetah-v5"' in text  # the literal itself stays
