@@ -127,7 +127,8 @@ def _ptr(name: str, t: torch.Tensor | None, shape: tuple[int, ...] | None, dtype
         if shape is None:
             return None
         raise ValueError(f"kernel argument {name} is required (shape {shape})")
-    if t.dtype is not dtype or t.device.type != "cpu" or not t.is_contiguous() or tuple(t.shape) != shape:
+    # the cheapest form of each check (about 1 us per tensor here; t.device would cost as much again)
+    if t.dtype is not dtype or not t.is_cpu or not t.is_contiguous() or t.shape != shape:
         raise ValueError(
             f"kernel argument {name}: expected a contiguous {dtype} CPU tensor of shape {shape}, "
             f"got {t.dtype} on {t.device}, shape {tuple(t.shape)}, contiguous={t.is_contiguous()}"
