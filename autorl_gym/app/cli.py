@@ -254,6 +254,7 @@ def show(run_dir: str, as_json: bool) -> None:
             "parent_id": elite.parent_id,
             "fitness": elite.fitness,
             "age": elite.age,
+            "saturation": elite.saturation,
             **elite.hyperparameters(),
         },
         "lineage": lineage,
@@ -273,7 +274,10 @@ def show(run_dir: str, as_json: bool) -> None:
     click.echo(
         f"{summary['task']}: generation {summary['generation']}, {summary['interactions']:,} interactions ({path.name})"
     )
-    click.echo(f"elite id {e['id']} (copy of {e['parent_id']}), fitness {e['fitness']:.2f}, trained {e['age']} phases")
+    click.echo(
+        f"elite id {e['id']} (copy of {e['parent_id']}), fitness {e['fitness']:.2f}, trained {e['age']} phases, "
+        f"actor saturation {e['saturation']:.2f}"
+    )
     click.echo(f"  hidden sizes {e['hidden_sizes']}, activations {e['activation']}")
     click.echo(f"  actor lr {e['actor_lr']:.3g}, critic lr {e['critic_lr']:.3g}")
     best = summary["best_agent"]
