@@ -388,3 +388,61 @@ def test_step_before_reset_and_after_termination():
 def test_registered_id():
     assert "autorl_gym/SEARL-v0" in gym.registry
     assert autorl_gym.SEARLEnv is SEARLEnv
+
+
+# ------------------------------------------------------------ run directories that survive kills
+def tiny_run(path: Path, budget: str = "1000") -> Path:
+    args = [a if a != "2800" else budget for a in CLI_ARGS]
+    done = cli("run", *args, "--out", str(path), "--test-episodes", "1")
+    assert done.returncode == 0, done.stderr
+    return path
+
+
+def test_torn_last_lineage_line_is_dropped_and_resume_show_plot_still_work(tmp_path):
+    run = tiny_run(tmp_path / "run")
+    whole = RunDirectory(run).read_lineage()
+    with open(run / "lineage.jsonl", "a", encoding="utf-8") as f:
+        f.write('{"generation": 99, "id": 12')  # a short write: the process died mid-line
+    with open(run / "progress.csv", "a", encoding="utf-8") as f:
+        f.write("99,123")  # and mid-row
+    assert RunDirectory(run).read_lineage() == whole
+    assert len(RunDirectory(run).read_progress()) == len(progress_rows(run)) - 1
+    for args in (("show", str(run)), ("resume", str(run), "--budget", "1400")):
+        result = cli(*args)
+        assert result.returncode == 0, result.stderr
+    assert all(r["generation"] != 99 for r in RunDirectory(run).read_lineage())
+
+
+def test_log_rewrite_is_atomic(tmp_path, monkeypatch):
+    run = RunDirectory(tiny_run(tmp_path / "run"))
+    before = run.progress.read_bytes(), run.lineage.read_bytes()
+
+    def fails(self, rows):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(csv.DictWriter, "writerows", fails)
+    with pytest.raises(OSError, match="disk full"):
+        run.truncate_logs(0)
+    assert (run.progress.read_bytes(), run.lineage.read_bytes()) == before  # the old file is whole
+    assert not list(run.path.glob(".*.tmp-*"))  # and no temporary file is left
+
+
+def test_leftover_temporary_files_are_removed_on_resume(tmp_path):
+    run = tiny_run(tmp_path / "run")
+    leftovers = [run / "checkpoints" / ".gen_000009.pt.tmp-4242", run / ".progress.csv.tmp-4242"]
+    for path in leftovers:
+        path.write_bytes(b"half a file")
+    result = cli("resume", str(run), "--budget", "1400")
+    assert result.returncode == 0, result.stderr
+    assert not any(path.exists() for path in leftovers)
+
+
+def test_a_run_that_cannot_make_progress_stops_with_one_error(tmp_path):
+    env = SEARLEnv(**TINY)
+    env.reset(seed=0)
+    with torch.no_grad():
+        for member in env.searl.population:
+            for p in member.agent.actor.parameters():
+                p.fill_(float("nan"))
+    with pytest.raises(RuntimeError, match="spent no interactions"):
+        env.step(np.zeros(3, dtype=np.int64))

@@ -184,7 +184,7 @@ def run(config_file: str | None, **overrides: Any) -> None:
 
     try:
         result = run_experiment(cfg)
-    except (FileExistsError, ValueError) as exc:
+    except (FileExistsError, RuntimeError, ValueError) as exc:
         _fail(exc)
     _report(result)
 
@@ -207,7 +207,7 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
         cfg = SEARLConfig.from_kwargs(cfg, **changes)
         _setup_logging(cfg.experiment.verbosity)
         result = run_experiment(cfg, resume=True, **({"budget": budget} if budget else {}))
-    except (CheckpointError, TypeError, ValueError) as exc:
+    except (CheckpointError, RuntimeError, TypeError, ValueError) as exc:
         _fail(exc)
     _report(result)
 

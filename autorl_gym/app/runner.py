@@ -17,6 +17,7 @@ a run killed at any moment continues as the same run.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import logging
 import math
@@ -28,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from autorl_gym.checkpoint import CheckpointError, atomic_write, load_checkpoint, save_checkpoint
 from autorl_gym.config import SEARLConfig
 from autorl_gym.env import SEARLEnv
 from autorl_gym.evaluation import make_task, noise_free_returns
@@ -155,21 +156,36 @@ class RunDirectory:
                 f.write(json.dumps({"generation": generation, **record}, allow_nan=True) + "\n")
 
     def truncate_logs(self, generation: int) -> None:
-        """Drop log lines of generations after ``generation`` (written before a crash, not checkpointed)."""
+        """Drop log lines of generations after ``generation`` (written before a crash, not checkpointed).
+
+        Each file is rewritten atomically (temporary file, fsync, rename): a kill during the rewrite
+        leaves the old file whole. Torn lines (a short write) are dropped with a warning.
+        """
         if self.progress.exists():
-            with open(self.progress, newline="", encoding="utf-8") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["generation"]) <= generation]
-            with open(self.progress, "w", newline="", encoding="utf-8") as f:
-                writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+            rows = [r for r in self._progress_rows() if int(r["generation"]) <= generation]
+
+            def write_progress(f) -> None:
+                text = io.StringIO(newline="")
+                writer = csv.DictWriter(text, fieldnames=CSV_FIELDS, restval="", extrasaction="ignore")
                 writer.writeheader()
                 writer.writerows(rows)
+                f.write(text.getvalue().encode("utf-8"))
+
+            atomic_write(self.progress, write_progress)
         if self.lineage.exists():
-            with open(self.lineage, encoding="utf-8") as f:
-                lines = [line for line in f if line.strip() and json.loads(line)["generation"] <= generation]
-            with open(self.lineage, "w", encoding="utf-8") as f:
-                f.writelines(lines)
+            lines = [json.dumps(r, allow_nan=True) + "\n" for r in self.read_lineage() if r["generation"] <= generation]
+            atomic_write(self.lineage, lambda f: f.write("".join(lines).encode("utf-8")))
 
     TEXT_COLUMNS = ("trainer",)
+
+    def _progress_rows(self) -> list[dict[str, str]]:
+        """The whole rows of ``progress.csv`` as text; a torn row (fewer fields: a short write) is dropped."""
+        with open(self.progress, newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+        whole = [r for r in rows if None not in r.values() and (r.get("generation") or "").isdigit()]
+        if len(whole) < len(rows):
+            logger.warning("%s: dropped %d torn row(s)", self.progress, len(rows) - len(whole))
+        return whole
 
     def read_progress(self) -> list[dict[str, Any]]:
         """The rows of ``progress.csv``: numbers as floats (empty: nan), text columns as text."""
@@ -179,12 +195,34 @@ class RunDirectory:
                 return text or ""
             return float(text) if text not in ("", None) else math.nan
 
-        with open(self.progress, newline="", encoding="utf-8") as f:
-            return [{k: value(k, v) for k, v in row.items()} for row in csv.DictReader(f)]
+        return [{k: value(k, v) for k, v in row.items()} for row in self._progress_rows()]
 
     def read_lineage(self) -> list[dict[str, Any]]:
+        """The records of ``lineage.jsonl``; a torn line (a short write, e.g. the last one of a killed run) is
+        dropped with a warning, so what is whole is recovered."""
+        records, torn = [], 0
         with open(self.lineage, encoding="utf-8") as f:
-            return [json.loads(line) for line in f if line.strip()]
+            for line in f:
+                if not line.strip():
+                    continue
+                try:
+                    record = json.loads(line)
+                except json.JSONDecodeError:
+                    torn += 1
+                    continue
+                if isinstance(record, dict) and "generation" in record:
+                    records.append(record)
+                else:
+                    torn += 1
+        if torn:
+            logger.warning("%s: dropped %d torn line(s)", self.lineage, torn)
+        return records
+
+    def remove_temporary_files(self) -> None:
+        """Delete what a killed atomic write left behind (``.NAME.tmp-PID`` files)."""
+        for folder in (self.path, self.checkpoints):
+            for leftover in folder.glob(".*.tmp-*"):
+                leftover.unlink(missing_ok=True)
 
 
 def load_latest(run_dir: RunDirectory, **overrides: Any) -> tuple[SEARLEnv, Path]:
@@ -213,6 +251,7 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
     if resume:
         if run_dir is None:
             raise ValueError("resume needs a run directory (experiment.out)")
+        run_dir.remove_temporary_files()
         env, path = load_latest(run_dir, **resume_overrides)
         extra = env.checkpoint_extra or {}
         policy = make_controller(exp.controller, env, exp.seed, exp.controller_path)
