@@ -446,3 +446,48 @@ def test_a_run_that_cannot_make_progress_stops_with_one_error(tmp_path):
                 p.fill_(float("nan"))
     with pytest.raises(RuntimeError, match="spent no interactions"):
         env.step(np.zeros(3, dtype=np.int64))
+
+
+def test_one_process_per_run_directory(tmp_path):
+    run = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "autorl_gym", "run", *CLI_ARGS, "--out", str(run)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.time() + 120
+        while not (run / "progress.csv").exists() and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert proc.poll() is None, "the run ended before the second process could try"
+        second = cli("resume", str(run))
+        assert second.returncode != 0
+        assert f"in use by process {proc.pid}" in second.stderr and "one process per run directory" in second.stderr
+    finally:
+        proc.kill()
+        proc.wait()
+    # the lock died with its process: a resume (or a run into a fresh directory) goes on
+    resumed = cli("resume", str(run), "--budget", "1000")
+    assert resumed.returncode == 0 or "no usable checkpoint" in resumed.stderr, resumed.stderr
+
+
+def test_nothing_is_written_for_a_bad_run_and_a_dead_end_directory_can_start_again(tmp_path):
+    run = tmp_path / "run"
+    bad = cli("run", *CLI_ARGS, "--task", "NoSuchTask-v0", "--out", str(run))
+    assert bad.returncode != 0 and "NoSuchTask-v0" in bad.stderr
+    assert not run.exists()  # validated before anything was written
+    run.mkdir()
+    (run / "config.yaml").write_text("run: {}\n")  # a run killed before its first checkpoint left only this
+    (run / "progress.csv").write_text("generation\n0\n")
+    started = cli("run", *[a if a != "2800" else "600" for a in CLI_ARGS], "--out", str(run), "--test-episodes", "0")
+    assert started.returncode == 0, started.stderr
+    assert RunDirectory(run).checkpoint_files() and "Pendulum-v1" in (run / "config.yaml").read_text()
+
+
+def test_a_directory_with_foreign_files_is_refused(tmp_path):
+    run = tmp_path / "theirs"
+    run.mkdir()
+    (run / "results.csv").write_text("another tool's file\n")
+    refused = cli("run", *CLI_ARGS, "--out", str(run))
+    assert refused.returncode != 0 and "did not write (results.csv)" in refused.stderr
+    assert sorted(p.name for p in run.iterdir()) == ["results.csv"]  # nothing written

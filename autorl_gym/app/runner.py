@@ -16,12 +16,17 @@ a run killed at any moment continues as the same run.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
 import io
 import json
 import logging
 import math
+import os
+import socket
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -136,7 +141,60 @@ class RunDirectory:
         return sorted(self.checkpoints.glob("gen_*.pt"), reverse=True)
 
     def has_run(self) -> bool:
-        return self.config.exists() or bool(self.checkpoint_files())
+        """Whether a run to resume is here (a checkpoint); a config and logs without one can be started again."""
+        return bool(self.checkpoint_files())
+
+    #: what a run directory may hold: the files this module writes (and ``.NAME.tmp-PID`` leftovers of a kill)
+    OWN_FILES = ("config.yaml", "progress.csv", "lineage.jsonl", BEST_AGENT, "checkpoints", "tensorboard", "plots")
+
+    def foreign_files(self) -> list[str]:
+        """Entries of the directory that no autorl-gym run wrote."""
+
+        def own(name: str) -> bool:
+            return name in self.OWN_FILES or name == ".lock" or (name.startswith(".") and ".tmp-" in name)
+
+        return sorted(p.name for p in self.path.iterdir() if not own(p.name)) if self.path.is_dir() else []
+
+    def check_new_run(self) -> None:
+        """Refuse (FileExistsError) a directory that holds a run or files autorl-gym did not write."""
+        if self.has_run():
+            raise FileExistsError(
+                f"run directory {str(self.path)!r} already holds a run; resume it or choose another out"
+            )
+        foreign = self.foreign_files()
+        if foreign:
+            raise FileExistsError(
+                f"run directory {str(self.path)!r} holds files autorl-gym did not write ({', '.join(foreign[:5])}"
+                f"{', ...' if len(foreign) > 5 else ''}); choose an empty or new directory"
+            )
+
+    def prepare_new_run(self) -> None:
+        """Make the (locked) directory ready for a new run (:meth:`check_new_run`), clearing what a run that never
+        reached its first checkpoint left (its config and logs)."""
+        self.check_new_run()
+        self.remove_temporary_files()
+        for stale in (self.config, self.progress, self.lineage, self.best_agent):
+            stale.unlink(missing_ok=True)
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[None]:
+        """Hold an OS lock on the directory (``.lock``, ``flock``): it dies with its process, so a kill leaves
+        no stale lock. A second holder gets one RuntimeError naming the first."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+                raise RuntimeError(
+                    f"run directory {str(self.path)!r} is in use by {holder}; one process per run directory"
+                ) from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"process {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+            yield
+        finally:
+            os.close(fd)  # releases the lock
 
     def prune(self, keep: int) -> None:
         for old in self.checkpoint_files()[keep:]:
@@ -241,16 +299,34 @@ def load_latest(run_dir: RunDirectory, **overrides: Any) -> tuple[SEARLEnv, Path
 def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: Any) -> RunResult:
     """Run (or, with ``resume``, continue) the experiment ``cfg`` describes until its budget is spent.
 
+    Everything (task, device, sizes, controller) is validated before anything is written, and the
+    run directory is locked for the whole run: a second process on it gets one error naming the holder.
+
     :param cfg: the whole run's config; ``cfg.experiment.out`` is the run directory (or None).
     :param resume: continue from the newest usable checkpoint in ``cfg.experiment.out``.
     :param resume_overrides: settings a resume may change (``SEARLEnv.RESUMABLE_OVERRIDES``, e.g. a larger budget).
     """
     exp = cfg.experiment
     run_dir = RunDirectory(exp.out) if exp.out is not None else None
+    if resume and run_dir is None:
+        raise ValueError("resume needs a run directory (experiment.out)")
+    fresh = None
+    if not resume:
+        env = SEARLEnv(cfg)  # validates everything, resolves trainer="auto"
+        fresh = env, make_controller(exp.controller, env, exp.seed, exp.controller_path)
+        if run_dir is not None:
+            run_dir.check_new_run()  # before the lock file is written, too
+    with run_dir.locked() if run_dir is not None else contextlib.nullcontext():
+        return _run(cfg, run_dir, fresh, resume_overrides)
+
+
+def _run(cfg: SEARLConfig, run_dir: RunDirectory | None, fresh, resume_overrides: dict[str, Any]) -> RunResult:
+    """The body of :func:`run_experiment`, with the run directory locked: ``fresh`` is the (env, controller)
+    of a new run, ``None`` to resume."""
+    exp = cfg.experiment
+    resume = fresh is None
     start = time.perf_counter()
     if resume:
-        if run_dir is None:
-            raise ValueError("resume needs a run directory (experiment.out)")
         run_dir.remove_temporary_files()
         env, path = load_latest(run_dir, **resume_overrides)
         extra = env.checkpoint_extra or {}
@@ -261,15 +337,9 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
         wall_offset = float(extra.get("wall_time", 0.0))
         logger.info("resumed %s at generation %d (%d interactions)", path, info["generation"], info["interactions"])
     else:
+        env, policy = fresh
         if run_dir is not None:
-            if run_dir.has_run():
-                raise FileExistsError(
-                    f"run directory {str(run_dir.path)!r} already holds a run; resume it or choose another out"
-                )
-        env = SEARLEnv(cfg)  # validates everything, resolves trainer="auto"
-        policy = make_controller(exp.controller, env, exp.seed, exp.controller_path)
-        if run_dir is not None:
-            run_dir.path.mkdir(parents=True, exist_ok=True)
+            run_dir.prepare_new_run()
             env.config.to_yaml(run_dir.config)
         obs, info = env.reset(seed=exp.seed)
         wall_offset = 0.0
