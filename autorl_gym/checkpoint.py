@@ -38,7 +38,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) ->
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:  # the cleanup must never hide the real error
+            pass
         raise
     try:  # make the rename itself durable
         fd = os.open(path.parent, os.O_RDONLY)

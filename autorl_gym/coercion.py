@@ -6,14 +6,24 @@ from __future__ import annotations
 import difflib
 import math
 import numbers
+import reprlib
 import types
 import typing
 from typing import Any
 
 
+def shown(value: Any, limit: int = 120) -> str:
+    """``repr(value)``, cut to ``limit`` characters: an error message never prints a huge value whole."""
+    short = reprlib.Repr()
+    short.maxstring = short.maxother = limit
+    short.maxlist = short.maxtuple = short.maxdict = 8
+    text = short.repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def check(ok: bool, name: str, value: Any, allowed: str) -> None:
     if not ok:
-        raise ValueError(f"invalid {name}={value!r}: must be {allowed}")
+        raise ValueError(f"invalid {name}={shown(value)}: must be {allowed}")
 
 
 def suggest(key: str, valid: Any) -> str:
@@ -28,7 +38,7 @@ def coerce(klass: type, name: str, value: Any) -> Any:
     if origin is tuple:
         (item_type, _ellipsis) = typing.get_args(hint)
         if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
-            raise TypeError(f"invalid {name}={value!r}: must be a list of {item_type.__name__}")
+            raise TypeError(f"invalid {name}={shown(value)}: must be a list of {item_type.__name__}")
         return tuple(coerce_scalar(name, v, item_type) for v in value)
     if origin in (typing.Union, types.UnionType):
         (kind,) = [a for a in typing.get_args(hint) if a is not type(None)]  # only Optional[X] is used
@@ -39,22 +49,22 @@ def coerce(klass: type, name: str, value: Any) -> Any:
 def coerce_scalar(name: str, value: Any, kind: type) -> Any:
     if kind is bool:
         if not isinstance(value, bool):
-            raise TypeError(f"invalid {name}={value!r}: must be true or false")
+            raise TypeError(f"invalid {name}={shown(value)}: must be true or false")
         return value
     if kind is int:
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             if isinstance(value, float) and value.is_integer():
                 return int(value)
-            raise TypeError(f"invalid {name}={value!r}: must be an integer")
+            raise TypeError(f"invalid {name}={shown(value)}: must be an integer")
         return int(value)
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise TypeError(f"invalid {name}={value!r}: must be a number")
+            raise TypeError(f"invalid {name}={shown(value)}: must be a number")
         if not math.isfinite(value):
-            raise ValueError(f"invalid {name}={value!r}: must be finite")
+            raise ValueError(f"invalid {name}={shown(value)}: must be finite")
         return float(value)
     if kind is str:
         if not isinstance(value, str):
-            raise TypeError(f"invalid {name}={value!r}: must be a string")
+            raise TypeError(f"invalid {name}={shown(value)}: must be a string")
         return value
     raise AssertionError(f"unsupported field type {kind} for {name}")  # pragma: no cover

@@ -22,7 +22,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from autorl_gym.coercion import check, coerce, suggest
+from autorl_gym.coercion import check, coerce, shown, suggest
 
 ACTIVATIONS: tuple[str, ...] = ("relu", "elu", "tanh")
 OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", "hyperparameter")
@@ -31,6 +31,13 @@ REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
 TRAINERS: tuple[str, ...] = ("auto", "sequential", "stacked", "fused")
 EVALUATORS: tuple[str, ...] = ("batched", "sequential")
 NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
+
+# Bounds on sizes that pass every other check but cannot run (a population of 10^7 builds 10^7 task copies
+# before anything fails; 10^8 units allocate gigabytes): far above the paper's 20 members and 500 units.
+MAX_POPULATION = 10_000
+MAX_LAYERS = 64
+MAX_UNITS = 65_536
+MAX_THREADS = 4096
 
 
 @dataclass
@@ -305,21 +312,21 @@ class SEARLConfig:
     @classmethod
     def from_yaml(cls, source: str) -> SEARLConfig:
         """Read a config from a YAML file path, or from YAML text if ``source`` contains a newline."""
-        import yaml
-
         if "\n" in source:
-            text = source
+            text, where = source, "config text"
         else:
+            where = f"config file {source!r}"
             try:
                 with open(source, encoding="utf-8") as f:
-                    text = f.read()
-            except OSError as exc:
-                raise ValueError(f"cannot read config file {source!r}: {exc}") from exc
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ValueError(f"config {source!r} is not valid YAML: {exc}") from exc
-        return cls.from_dict(data or {})
+                    text = f.read(MAX_CONFIG_BYTES + 1)  # bounded: /dev/zero is not read to the end
+            except (OSError, UnicodeDecodeError) as exc:
+                raise ValueError(f"cannot read {where}: {exc}") from exc
+        if len(text) > MAX_CONFIG_BYTES:
+            raise ValueError(f"{where} is larger than {MAX_CONFIG_BYTES:,} bytes; a config is a few kB")
+        data = _load_yaml(text, where)
+        if not isinstance(data, dict) or not data:
+            raise ValueError(f"{where} must be a mapping of sections (run:, population:, ...), got {shown(data)}")
+        return cls.from_dict(data)
 
     # --------------------------------------------------------------- validate
     def validate(self) -> None:
@@ -337,9 +344,10 @@ class SEARLConfig:
         check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
         check(r.evaluator in EVALUATORS, "evaluator", r.evaluator, f"one of {EVALUATORS}")
         check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
-        check(r.torch_threads is None or r.torch_threads >= 1, "torch_threads", r.torch_threads, "None or >= 1")
+        threads_ok = r.torch_threads is None or 1 <= r.torch_threads <= MAX_THREADS
+        check(threads_ok, "torch_threads", r.torch_threads, f"None or 1 to {MAX_THREADS}")
         check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
-        check(p.population_size >= 2, "population_size", p.population_size, ">= 2")
+        check(2 <= p.population_size <= MAX_POPULATION, "population_size", p.population_size, f"2 to {MAX_POPULATION}")
         check(
             p.tournament_size is None or 1 <= p.tournament_size <= p.population_size,
             "tournament_size",
@@ -347,8 +355,8 @@ class SEARLConfig:
             f"None or between 1 and population_size ({p.population_size})",
         )
         check(p.activation in ACTIVATIONS, "activation", p.activation, f"one of {ACTIVATIONS}")
-        check(p.max_layers >= 1, "max_layers", p.max_layers, ">= 1")
-        check(p.max_units >= 1, "max_units", p.max_units, ">= 1")
+        check(1 <= p.max_layers <= MAX_LAYERS, "max_layers", p.max_layers, f"1 to {MAX_LAYERS}")
+        check(1 <= p.max_units <= MAX_UNITS, "max_units", p.max_units, f"1 to {MAX_UNITS}")
         check(
             1 <= len(p.hidden_sizes) <= p.max_layers and all(1 <= h <= p.max_units for h in p.hidden_sizes),
             "hidden_sizes",
@@ -404,6 +412,34 @@ class SEARLConfig:
             r.budget,
             budget_rule(f"at least population_size x min_eval_steps = {min_generation}"),
         )
+
+
+MAX_CONFIG_BYTES = 1_000_000
+
+
+def _load_yaml(text: str, where: str) -> Any:
+    """``yaml.safe_load`` that refuses aliases (a few hundred bytes of them expand to gigabytes, and a config
+    needs none) and duplicate keys (the later one would silently win)."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.AliasEvent):
+                raise yaml.YAMLError(f"YAML aliases are not allowed in a config ({self.peek_event().start_mark})")
+            return super().compose_node(parent, index)
+
+        def construct_mapping(self, node, deep=False):
+            keys = [self.construct_object(key, deep=True) for key, _ in node.value]
+            duplicates = sorted({str(k) for k in keys if keys.count(k) > 1})
+            if duplicates:
+                raise yaml.YAMLError(f"duplicate keys {duplicates} ({node.start_mark})")
+            return super().construct_mapping(node, deep)
+
+    try:
+        return yaml.load(text, Loader=Loader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        message = str(exc) if len(str(exc)) <= 300 else str(exc)[:300] + "..."
+        raise ValueError(f"{where} is not a valid config: {message}") from exc
 
 
 def budget_rule(first_evaluation: str) -> str:

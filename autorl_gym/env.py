@@ -12,12 +12,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from autorl_gym.checkpoint import load_checkpoint, save_checkpoint
+from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from autorl_gym.config import ACTIVATIONS, SEARLConfig, budget_rule
 from autorl_gym.evaluation import make_task
 from autorl_gym.mutation import OPERATORS
 from autorl_gym.networks import ACTIVATION_IDS
-from autorl_gym.searl import SEARL, GenerationResult, fitness_summary
+from autorl_gym.searl import SEARL, GenerationResult, check_replay_memory, fitness_summary
 from autorl_gym.trainers import resolve_trainer
 
 logger = logging.getLogger(__name__)
@@ -25,6 +25,12 @@ logger = logging.getLogger(__name__)
 FITNESS_CLIP = 20.0
 AGE_CLIP = 1000.0
 GENERATION_CLIP = 1e6
+
+
+def _short(exc: Exception, limit: int = 300) -> str:
+    """An exception as one bounded line (a hostile value is not printed whole)."""
+    text = f"{type(exc).__name__}: {exc}"
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def symlog(x: np.ndarray) -> np.ndarray:
@@ -147,7 +153,10 @@ class SEARLEnv(gym.Env):
         super().__init__()
         self.config = SEARLConfig.from_kwargs(config, **kwargs)
         for task in (self.config.run.task, *self.config.run.task_pool):
-            make_task(task).close()  # fail now, clearly, on a bad task
+            probe = make_task(task)  # fail now, clearly, on a bad task or a replay that cannot fit
+            obs_dim, act_dim = int(np.prod(probe.observation_space.shape)), int(np.prod(probe.action_space.shape))
+            probe.close()
+            check_replay_memory(SEARLConfig.from_kwargs(self.config, task=task), obs_dim, act_dim)
         # Resolved once, here: the config (config.yaml, checkpoints) then names the backend that runs.
         self.config.run.trainer = resolve_trainer(self.config.run.trainer, self.config.run.device)
         p, m, r = self.config.population, self.config.mutation, self.config.run
@@ -280,14 +289,19 @@ class SEARLEnv(gym.Env):
     RESUMABLE_OVERRIDES = ("budget", "device", "torch_threads", "trainer", "evaluator")
 
     @classmethod
-    def load(cls, path: str | os.PathLike, **overrides: Any) -> SEARLEnv:
+    def load(cls, path: str | os.PathLike, allow_imports: bool = False, **overrides: Any) -> SEARLEnv:
         """Rebuild the env saved by :meth:`save`; stepping it continues the same run.
 
         ``overrides`` may change only :attr:`RESUMABLE_OVERRIDES` (e.g. a larger
         ``budget`` to run longer); any other setting must match the checkpoint.
+        Loading runs no code: a checkpoint is plain data (``torch.load(weights_only=True)``),
+        and a task id of the form ``module:Env`` in it, which Gymnasium would import, is
+        refused unless ``allow_imports=True`` (only for checkpoints you trust). Every count
+        and shape is checked against the checkpoint's config and the task before anything
+        is allocated.
 
-        :raises CheckpointError: the file is missing, corrupted, unsafe or not a checkpoint.
-        :raises ValueError: an override that would change the run.
+        :raises CheckpointError: the file is missing, corrupted, unsafe, malformed or not a checkpoint.
+        :raises ValueError: an override that would change the run, or is itself invalid.
         """
         data = load_checkpoint(path)
         bad = sorted(set(overrides) - set(cls.RESUMABLE_OVERRIDES))
@@ -296,27 +310,50 @@ class SEARLEnv(gym.Env):
                 f"cannot change {bad} when resuming a checkpoint (the run would no longer be the same run); "
                 f"allowed overrides: {list(cls.RESUMABLE_OVERRIDES)}"
             )
+        try:
+            config = cls._checkpoint_config(data, allow_imports)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"checkpoint {str(path)!r} has an unusable config: {_short(exc)}") from exc
+        env = cls(SEARLConfig.from_kwargs(config, **overrides))  # a bad override: ValueError, as documented
+        try:
+            env._restore(data, path)
+        except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
+            env.close()
+            raise CheckpointError(f"checkpoint {str(path)!r} is malformed: {_short(exc)}") from exc
+        return env
+
+    @staticmethod
+    def _checkpoint_config(data: dict[str, Any], allow_imports: bool) -> SEARLConfig:
         config = data["config"]
         if isinstance(config, dict) and config.get("run", {}).get("trainer") == "batched":  # before 0.2: "auto"
             config = {**config, "run": {**config["run"], "trainer": "auto"}}
-        env = cls(SEARLConfig.from_dict(config), **overrides)
+        cfg = SEARLConfig.from_dict(config)
+        tasks = [cfg.run.task, *cfg.run.task_pool, data["task"]]
+        importing = [t for t in tasks if not isinstance(t, str) or ":" in t]
+        if importing and not allow_imports:
+            raise ValueError(
+                f"task id(s) {importing[:3]} would import a module when the task is made; loading a checkpoint "
+                "runs no code unless SEARLEnv.load(..., allow_imports=True) is given for a checkpoint you trust"
+            )
+        return cfg
+
+    def _restore(self, data: dict[str, Any], path) -> None:
         saved = data.get("trainer_backend")
-        if saved is not None and saved != env.trainer_backend:
+        if saved is not None and saved != self.trainer_backend:
             logger.warning(
                 "checkpoint %s was trained with trainer %r, this run continues with %r: the results differ "
                 "from an uninterrupted run by float rounding",
                 path,
                 saved,
-                env.trainer_backend,
+                self.trainer_backend,
             )
-        env.np_random.bit_generator.state = data["np_random"]
-        env._best, env._mean, env._terminated = data["best"], data["mean"], data["terminated"]
+        self.np_random.bit_generator.state = data["np_random"]
+        self._best, self._mean, self._terminated = data["best"], data["mean"], bool(data["terminated"])
         if data["searl"] is not None:
-            env.searl = SEARL(env._config_for(data["task"]), seed=0)  # every RNG is overwritten from the checkpoint
-            env.searl.load_state(data["searl"])
-            env._terminated = env.searl.interactions >= env.config.run.budget
-        env.checkpoint_extra = data["extra"]
-        return env
+            self.searl = SEARL(self._config_for(data["task"]), seed=0)  # every RNG is overwritten from the checkpoint
+            self.searl.load_state(data["searl"])
+            self._terminated = self.searl.interactions >= self.config.run.budget
+        self.checkpoint_extra = data["extra"]
 
     def close(self) -> None:
         if self.searl is not None:
@@ -331,6 +368,8 @@ class SEARLEnv(gym.Env):
             raise ValueError(
                 f"invalid action shape {arr.shape} for {action!r}: must be ({n},), one operator code per slot"
             )
+        if np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
+            raise ValueError(f"invalid action {arr.tolist()}: operator codes must be finite integers, not inf or nan")
         if not (
             np.issubdtype(arr.dtype, np.integer)
             or (np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr)))

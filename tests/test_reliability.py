@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -491,3 +492,137 @@ def test_a_directory_with_foreign_files_is_refused(tmp_path):
     refused = cli("run", *CLI_ARGS, "--out", str(run))
     assert refused.returncode != 0 and "did not write (results.csv)" in refused.stderr
     assert sorted(p.name for p in run.iterdir()) == ["results.csv"]  # nothing written
+
+
+# ------------------------------------------------------------ a checkpoint is data
+def saved_payload(tmp_path: Path) -> tuple[SEARLEnv, dict]:
+    env = SEARLEnv(**TINY)
+    env.reset(seed=1)
+    return env, load_checkpoint(env.save(tmp_path / "good.pt"))
+
+
+def test_a_task_id_that_imports_a_module_is_refused_on_load(tmp_path, monkeypatch):
+    (tmp_path / "evilmod.py").write_text(f"open({str(tmp_path / 'RAN')!r}, 'w').write('code ran')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    _, data = saved_payload(tmp_path)
+    data["config"]["run"]["task"] = data["task"] = "evilmod:Pendulum-v1"
+    save_checkpoint(tmp_path / "evil.pt", data)
+    with pytest.raises(CheckpointError, match="allow_imports=True"):
+        SEARLEnv.load(tmp_path / "evil.pt")
+    assert not (tmp_path / "RAN").exists()  # nothing was imported
+
+
+@pytest.mark.parametrize(
+    "damage, needle",
+    [
+        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["critic_1"].update(hidden_sizes=[10**8]), "caps"),
+        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(in_dim=10**7), "the task needs"),
+        (lambda d: d["searl"].update(population=d["searl"]["population"] * 1000), "population_size=3"),
+        (lambda d: d["searl"].update(population=[]), "population_size=3"),
+        (lambda d: d["searl"]["population"][1]["agent"].update(actor_lr=-0.1), "actor_lr=-0.1"),
+        (lambda d: d["searl"].update(interactions=-5), "negative counters"),
+        (lambda d: d["searl"].pop("rngs"), "rngs"),
+        (lambda d: d["searl"]["replay"].update(size=10**9), "replay"),
+        (lambda d: d.update(task=12), "task"),
+    ],
+)
+def test_every_malformed_checkpoint_gives_one_checkpoint_error_and_resume_falls_back(tmp_path, damage, needle):
+    env, data = saved_payload(tmp_path)
+    damage(data)
+    save_checkpoint(tmp_path / "bad.pt", data)
+    with pytest.raises(CheckpointError, match=re.escape(needle)):
+        SEARLEnv.load(tmp_path / "bad.pt")
+    run = RunDirectory(tmp_path / "run")
+    run.checkpoints.mkdir(parents=True)
+    os.replace(tmp_path / "good.pt", run.checkpoint_path(1))
+    os.replace(tmp_path / "bad.pt", run.checkpoint_path(2))
+    loaded, path = load_latest(run)  # the newest is malformed: the previous one is used
+    assert path == run.checkpoint_path(1)
+
+
+def test_a_lineage_with_a_parent_cycle_does_not_hang_show(tmp_path):
+    run = tiny_run(tmp_path / "run", budget="600")
+    records = RunDirectory(run).read_lineage()
+    last = max(r["generation"] for r in records)
+    looped = [dict(r, parent_id=r["id"]) if r["generation"] == last else r for r in records]  # each its own parent
+    (run / "lineage.jsonl").write_text("".join(json.dumps(r) + "\n" for r in looped))
+    result = cli("show", str(run))
+    assert result.returncode == 0, result.stderr
+
+
+@pytest.mark.parametrize(
+    "settings, needle",
+    [
+        (dict(device="cuda:7"), "CUDA device"),
+        (dict(device="bogus"), "device='bogus'"),
+        (dict(replay_capacity=10**13), "GiB"),
+        (dict(population_size=10**30), "population_size"),
+        (dict(torch_threads=10**30), "torch_threads"),
+        (dict(hidden_sizes=[10**8], max_units=10**8), "max_units"),
+    ],
+)
+def test_sizes_and_devices_that_cannot_run_are_refused_up_front(settings, needle):
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        SEARLEnv(**{**TINY, **settings})
+
+
+# ------------------------------------------------------------ hostile or absurd input
+BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join([f'*{chr(97 + i)}'] * 9)}]\n" for i in range(8)
+)  # 9^9 strings if expanded
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        (BOMB, "aliases are not allowed"),
+        ("0\n", "must be a mapping"),
+        ("[]\n", "must be a mapping"),
+        ("run:\n  budget: 5000\nrun:\n  budget: 6000\n", "duplicate keys ['run']"),
+        ("run:\n  task: Pendulum-v1\n  task: Hopper-v5\n", "duplicate keys ['task']"),
+        ("run:\n  budget: [" + ", ".join(["1"] * 5000) + "]\n", "must be an integer"),
+    ],
+)
+def test_hostile_config_files_give_one_bounded_error_quickly(tmp_path, text, needle):
+    path = tmp_path / "config.yaml"
+    path.write_text(text)
+    script = textwrap.dedent(
+        f"""
+        import resource, sys
+        resource.setrlimit(resource.RLIMIT_AS, (2 * 1024**3, 2 * 1024**3))  # a bomb would need far more
+        from autorl_gym.config import SEARLConfig
+        try:
+            SEARLConfig.from_yaml({str(path)!r})
+        except (TypeError, ValueError) as exc:
+            print(exc)
+            sys.exit(3)
+        """
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 3, result.stderr[-2000:]
+    assert needle in result.stdout and len(result.stdout) < 1000
+
+
+def test_a_config_device_stream_is_not_read_to_the_end():
+    with pytest.raises(ValueError, match="larger than 1,000,000 bytes"):
+        SEARLConfig.from_yaml("/dev/zero")
+
+
+def test_resume_budget_zero_is_refused(tmp_path):
+    run = tiny_run(tmp_path / "run", budget="600")
+    result = cli("resume", str(run), "--budget", "0")
+    assert result.returncode != 0 and "--budget" in result.stderr
+
+
+def test_an_infinite_action_is_reported_as_such():
+    env = SEARLEnv(**TINY)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="not inf or nan"):
+        env.step(np.array([0.0, np.inf, 1.0]))
+
+
+def test_a_filesystem_error_is_one_line_naming_the_path(tmp_path):
+    (tmp_path / "a_file").write_text("not a directory\n")
+    result = cli("run", *CLI_ARGS, "--out", str(tmp_path / "a_file" / "run"))
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert str(tmp_path / "a_file") in result.stderr

@@ -214,8 +214,10 @@ def test_growth_after_stacked_phase_keeps_weights(backend):
     assert not any(s.diverged for s in stats)
 
 
-def test_make_trainer_names():
+def test_make_trainer_names(monkeypatch):
     cfg = TD3Config()
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)  # resolving names only: no GPU is touched
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
     assert isinstance(make_trainer("sequential", cfg), SequentialTrainer)
     assert isinstance(make_trainer("stacked", cfg), StackedTrainer)
     assert isinstance(make_trainer("auto", cfg, device="cuda"), StackedTrainer)  # off the CPU: stacked

@@ -184,14 +184,19 @@ def run(config_file: str | None, **overrides: Any) -> None:
 
     try:
         result = run_experiment(cfg)
-    except (FileExistsError, RuntimeError, ValueError) as exc:
+    except (OSError, RuntimeError, ValueError) as exc:  # FileExistsError and filesystem errors are OSErrors
         _fail(exc)
     _report(result)
 
 
 @main.command()
 @click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
-@click.option("--budget", type=int, default=None, help="Raise the interaction budget to run longer than planned.")
+@click.option(
+    "--budget",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Raise the interaction budget to run longer than planned.",
+)
 @click.option("--verbosity", type=click.Choice(["quiet", "normal", "verbose"]), default=None)
 def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
     """Continue the run in RUN_DIR from its newest usable checkpoint."""
@@ -206,8 +211,8 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
             changes["verbosity"] = verbosity
         cfg = SEARLConfig.from_kwargs(cfg, **changes)
         _setup_logging(cfg.experiment.verbosity)
-        result = run_experiment(cfg, resume=True, **({"budget": budget} if budget else {}))
-    except (CheckpointError, RuntimeError, TypeError, ValueError) as exc:
+        result = run_experiment(cfg, resume=True, **({"budget": budget} if budget is not None else {}))
+    except (CheckpointError, OSError, RuntimeError, TypeError, ValueError) as exc:
         _fail(exc)
     _report(result)
 
@@ -300,10 +305,12 @@ def show(run_dir: str, as_json: bool) -> None:
 
 
 def _ancestry(rd, member_id: int | None) -> list[dict[str, Any]]:
-    """Walk parent links from ``member_id`` back to generation 0 through lineage.jsonl."""
+    """Walk parent links from ``member_id`` back to generation 0 through lineage.jsonl (each id once: a
+    damaged log with a parent cycle ends the walk instead of looping)."""
     by_id = {r["id"]: r for r in rd.read_lineage()}
-    chain = []
-    while member_id is not None and member_id in by_id:
+    chain, seen = [], set()
+    while member_id is not None and member_id in by_id and member_id not in seen:
+        seen.add(member_id)
         r = by_id[member_id]
         chain.append({k: r.get(k) for k in ("generation", "id", "parent_id", "operator", "argument", "fitness")})
         member_id = r["parent_id"]

@@ -57,6 +57,21 @@ def fused_available() -> bool:
     return True
 
 
+def check_device(device: str | torch.device) -> torch.device:
+    """``device`` as a ``torch.device`` that exists here; one ValueError naming it otherwise."""
+    try:
+        parsed = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"invalid device={device!r}: not a torch device ({exc})") from exc
+    if parsed.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0 or (parsed.index is not None and parsed.index >= count):
+            raise ValueError(f"invalid device={device!r}: this machine has {count} CUDA device(s)")
+    elif parsed.type != "cpu":
+        raise ValueError(f"invalid device={device!r}: must be 'cpu' or a CUDA device ('cuda', 'cuda:1', ...)")
+    return parsed
+
+
 def resolve_trainer(name: str, device: str | torch.device) -> str:
     """The concrete backend for ``trainer=name`` on ``device``.
 
@@ -66,10 +81,7 @@ def resolve_trainer(name: str, device: str | torch.device) -> str:
     """
     if name not in ("auto", *BACKENDS):
         raise ValueError(f"invalid trainer={name!r}: must be one of {('auto', *BACKENDS)}")
-    try:
-        on_cpu = torch.device(device).type == "cpu"
-    except (RuntimeError, TypeError) as exc:
-        raise ValueError(f"invalid device={device!r}: {exc}") from exc
+    on_cpu = check_device(device).type == "cpu"
     if name == "fused":
         if not on_cpu:
             raise ValueError(f"invalid trainer='fused' for device={str(device)!r}: its kernels run on the CPU only")
