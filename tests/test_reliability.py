@@ -136,9 +136,9 @@ CLI_ARGS = [
 ]
 
 
-def cli(*args: str, **kwargs) -> subprocess.CompletedProcess:
+def cli(*args: str, timeout: float = 300, **kwargs) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "autorl_gym", *args], capture_output=True, text=True, timeout=300, **kwargs
+        [sys.executable, "-m", "autorl_gym", *args], capture_output=True, text=True, timeout=timeout, **kwargs
     )
 
 
@@ -414,18 +414,38 @@ def test_torn_last_lineage_line_is_dropped_and_resume_show_plot_still_work(tmp_p
     assert all(r["generation"] != 99 for r in RunDirectory(run).read_lineage())
 
 
-def test_log_rewrite_is_atomic(tmp_path, monkeypatch):
+@pytest.mark.parametrize("which", ["progress", "lineage"])
+def test_a_kill_during_the_log_rewrite_of_a_resume_leaves_the_old_file_whole(tmp_path, which):
     run = RunDirectory(tiny_run(tmp_path / "run"))
     before = run.progress.read_bytes(), run.lineage.read_bytes()
-
-    def fails(self, rows):
-        raise OSError("disk full")
-
-    monkeypatch.setattr(csv.DictWriter, "writerows", fails)
-    with pytest.raises(OSError, match="disk full"):
-        run.truncate_logs(0)
-    assert (run.progress.read_bytes(), run.lineage.read_bytes()) == before  # the old file is whole
-    assert not list(run.path.glob(".*.tmp-*"))  # and no temporary file is left
+    # a real SIGKILL in the middle of writing the new file (after part of it is written)
+    script = textwrap.dedent(
+        f"""
+        import os, signal
+        import autorl_gym.app.runner as runner
+        real = runner.atomic_write
+        def dies(path, write):
+            if path.name == {run.progress.name if which == "progress" else run.lineage.name!r}:
+                def half(f):
+                    f.write(b"generation,interac")
+                    f.flush()
+                    os.kill(os.getpid(), signal.SIGKILL)
+                return real(path, half)
+            return real(path, write)
+        runner.atomic_write = dies
+        runner.RunDirectory({str(run.path)!r}).truncate_logs(0)
+        """
+    )
+    killed = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)
+    assert killed.returncode == -signal.SIGKILL
+    if which == "progress":  # killed in the first rewrite: both files are the old ones
+        assert (run.progress.read_bytes(), run.lineage.read_bytes()) == before
+    else:  # progress.csv was rewritten (whole, generation 0 only), lineage.jsonl is the old one, whole
+        assert run.lineage.read_bytes() == before[1]
+        assert [r["generation"] for r in run.read_progress()] == [0.0]
+    resumed = cli("resume", str(run.path), "--budget", "1400")  # and the next start cleans up and goes on
+    assert resumed.returncode == 0, resumed.stderr
+    assert not list(run.path.glob(".*.tmp-*"))
 
 
 def test_leftover_temporary_files_are_removed_on_resume(tmp_path):
@@ -436,6 +456,19 @@ def test_leftover_temporary_files_are_removed_on_resume(tmp_path):
     result = cli("resume", str(run), "--budget", "1400")
     assert result.returncode == 0, result.stderr
     assert not any(path.exists() for path in leftovers)
+
+
+def test_a_resume_that_cannot_make_progress_stops_with_one_error(tmp_path):
+    run = RunDirectory(tiny_run(tmp_path / "run", budget="600"))
+    newest = run.checkpoint_files()[0]
+    data = load_checkpoint(newest)
+    for member in data["searl"]["population"]:
+        for weights in member["agent"]["weights"].values():
+            for tensor in weights.values():
+                tensor.fill_(float("nan"))
+    save_checkpoint(newest, data)
+    result = cli("resume", str(run.path), "--budget", "100000", timeout=120)
+    assert result.returncode != 0 and "spent no interactions" in result.stderr and "Traceback" not in result.stderr
 
 
 def test_a_run_that_cannot_make_progress_stops_with_one_error(tmp_path):
