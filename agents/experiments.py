@@ -28,7 +28,9 @@ CONTROLLERS: tuple[str, ...] = ("uniform", "bandit", "bandit-softmax", "bandit-s
 """Names :func:`make_controller` knows; an operator name means :class:`FixedOperatorPolicy` (``"noop"``...)."""
 
 
-def make_controller(name: str, env: Any, seed: int | None = None, learned: str | None = None) -> Callable:
+def make_controller(
+    name: str, env: Any, seed: int | None = None, learned: str | None = None, operators: Sequence[str] | None = None
+) -> Callable:
     """A fresh controller by name, for ``env``'s spaces.
 
     :param name: ``"uniform"`` (SEARL), ``"bandit"`` (UCB1, shared statistics), ``"bandit-softmax"``,
@@ -37,11 +39,15 @@ def make_controller(name: str, env: Any, seed: int | None = None, learned: str |
     :param env: the meta-env the controller will act on.
     :param seed: the controller's seed.
     :param learned: directory of a saved :class:`LearnedMutationPolicy` (for ``"learned"``).
-    :raises ValueError: an unknown name, or ``"learned"`` without a directory.
+    :param operators: the operators ``"uniform"`` draws from (an ablation); ``None`` or all five for the others.
+    :raises ValueError: an unknown name, ``"learned"`` without a directory, or an operator subset for a
+        controller other than ``"uniform"``.
     """
     space = env.action_space
     if name == "uniform":
-        return UniformMutationPolicy(space, seed=seed)
+        return UniformMutationPolicy(space, seed=seed, operators=operators)
+    if operators is not None and set(operators) != set(OPERATORS):
+        raise ValueError(f"operators={list(operators)!r} restricts the 'uniform' controller only, not {name!r}")
     if name == "bandit":
         return BanditMutationPolicy(space, method="ucb", seed=seed)
     if name == "bandit-softmax":

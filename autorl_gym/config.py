@@ -31,6 +31,7 @@ REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
 TRAINERS: tuple[str, ...] = ("auto", "sequential", "stacked", "fused")
 EVALUATORS: tuple[str, ...] = ("batched", "sequential")
 NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
+INIT_HYPERPARAMETERS: tuple[str, ...] = ("fixed", "random")
 
 # Bounds on sizes that pass every other check but cannot run (a population of 10^7 builds 10^7 task copies
 # before anything fails; 10^8 units allocate gigabytes): far above the paper's 20 members and 500 units.
@@ -116,6 +117,10 @@ class PopulationConfig:
     """Cap on the number of hidden layers."""
     max_units: int = 500
     """Cap on the units of one hidden layer."""
+    init_hyperparameters: str = "fixed"
+    """``"fixed"``: every member starts as ``hidden_sizes``, ``activation``, ``actor_lr``, ``critic_lr`` (the paper);
+    ``"random"``: each member draws its own from the PBT space of the paper's appendix D/E (learning rates
+    log-uniform in [1e-5, 5e-3], relu/tanh/elu, 1-2 layers of 128-384 units; within the caps)."""
     critic_output_scale: float = 0.1
     """The critics' output-layer weights and bias are multiplied by this at initialisation (small initial Q-values, as
     the original code); 1 keeps PyTorch's default init."""
@@ -196,6 +201,9 @@ class ExperimentConfig:
     controller: str = "uniform"
     """Mutation controller, a name of ``agents.CONTROLLERS``: ``"uniform"`` (SEARL), the bandits, ``"learned"`` (a
     saved controller, see ``controller_path``), or an operator name for every slot."""
+    operators: tuple[str, ...] = OPERATORS
+    """The operators the ``uniform`` controller draws from: all five is SEARL; a subset is an ablation (e.g. ``noop,
+    architecture,hyperparameter``: no gaussian and no activation mutations)."""
     controller_path: str | None = None
     """Directory of a saved ``LearnedMutationPolicy``, for ``controller="learned"``."""
     out: str | None = None
@@ -397,12 +405,22 @@ class SEARLConfig:
         check(t.batch_size >= 1, "batch_size", t.batch_size, ">= 1")
         check(t.preactivation_penalty >= 0, "preactivation_penalty", t.preactivation_penalty, ">= 0")
         check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
+        check(
+            p.init_hyperparameters in INIT_HYPERPARAMETERS,
+            "init_hyperparameters",
+            p.init_hyperparameters,
+            f"one of {INIT_HYPERPARAMETERS}",
+        )
         check(p.critic_output_scale > 0, "critic_output_scale", p.critic_output_scale, "> 0")
         e = self.experiment
         check(e.checkpoint_every >= 0, "checkpoint_every", e.checkpoint_every, ">= 0")
         check(e.keep_checkpoints >= 1, "keep_checkpoints", e.keep_checkpoints, ">= 1")
         check(e.test_episodes >= 0, "test_episodes", e.test_episodes, ">= 0")
         check(e.test_every >= 1, "test_every", e.test_every, ">= 1")
+        ops_ok = (
+            len(e.operators) > 0 and len(set(e.operators)) == len(e.operators) and set(e.operators) <= set(OPERATORS)
+        )
+        check(ops_ok, "operators", list(e.operators), f"a non-empty subset of {list(OPERATORS)}, each once")
         check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
         check(isinstance(e.controller, str) and e.controller != "", "controller", e.controller, "a controller name")
         min_generation = p.population_size * r.min_eval_steps

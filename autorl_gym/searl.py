@@ -117,6 +117,27 @@ class SEARL:
         self.started = False
 
     # -------------------------------------------------------------- helpers
+    # The PBT space of the paper's appendix D, from which init_hyperparameters="random" draws (appendix E).
+    RANDOM_INIT_LAYERS = (1, 2)
+    RANDOM_INIT_UNITS = (128, 384)
+    RANDOM_INIT_LR = (1e-5, 5e-3)
+
+    def _start_hyperparameters(self) -> dict[str, Any]:
+        """A new member's architecture and learning rates: the config's, or drawn (``init_hyperparameters``)."""
+        p, m = self.cfg.population, self.cfg.mutation
+        if p.init_hyperparameters == "fixed":
+            return dict(
+                hidden_sizes=p.hidden_sizes, activation=p.activation, actor_lr=p.actor_lr, critic_lr=p.critic_lr
+            )
+        rng = self.init_rng
+        layers = int(rng.integers(self.RANDOM_INIT_LAYERS[0], min(self.RANDOM_INIT_LAYERS[1], p.max_layers) + 1))
+        low, high = self.RANDOM_INIT_UNITS[0], min(self.RANDOM_INIT_UNITS[1], p.max_units)
+        sizes = [int(rng.integers(min(low, high), high + 1)) for _ in range(layers)]
+        lr_low, lr_high = max(self.RANDOM_INIT_LR[0], m.lr_min), min(self.RANDOM_INIT_LR[1], m.lr_max)
+        actor_lr, critic_lr = np.exp(rng.uniform(np.log(lr_low), np.log(lr_high), size=2))
+        activation = ACTIVATIONS[int(rng.integers(len(ACTIVATIONS)))]
+        return dict(hidden_sizes=sizes, activation=activation, actor_lr=float(actor_lr), critic_lr=float(critic_lr))
+
     def _new_individual(self) -> Individual:
         p = self.cfg.population
         generator = torch.Generator().manual_seed(int(self.init_rng.integers(2**62)))
@@ -124,11 +145,8 @@ class SEARL:
             self.obs_dim,
             self.action_low,
             self.action_high,
-            hidden_sizes=p.hidden_sizes,
-            activation=p.activation,
             layer_norm=p.layer_norm,
-            actor_lr=p.actor_lr,
-            critic_lr=p.critic_lr,
+            **self._start_hyperparameters(),
             max_layers=p.max_layers,
             max_units=p.max_units,
             generator=generator,

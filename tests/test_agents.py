@@ -27,7 +27,7 @@ from agents import (
 )
 from agents.bandit import offspring_gain
 from agents.reinforce import ReturnBaseline, returns_to_go
-from autorl_gym import OPERATOR_CODES, SEARLEnv
+from autorl_gym import OPERATOR_CODES, OPERATORS, SEARLEnv
 
 
 @pytest.fixture(scope="module")
@@ -347,3 +347,20 @@ def test_returns_to_go_and_the_per_task_baseline():
     # A task with rewards 1000x larger gets advantages of the same size.
     baseline.advantages("B", np.array([4000.0, 2000.0]))
     np.testing.assert_allclose(baseline.advantages("B", np.array([8000.0, 2000.0])), advantage)
+
+
+def test_uniform_policy_draws_only_from_an_operator_subset():
+    from gymnasium import spaces as gym_spaces
+
+    space = gym_spaces.MultiDiscrete([5] * 6)
+    policy = UniformMutationPolicy(space, seed=0, operators=["noop", "architecture", "hyperparameter"])
+    drawn = np.concatenate([policy({}, {}) for _ in range(200)])
+    assert set(drawn.tolist()) == {0, 3, 4}
+    full = UniformMutationPolicy(space, seed=3, operators=list(OPERATORS))  # all five: SEARL's exact stream
+    assert np.array_equal(
+        np.stack([full({}, {}) for _ in range(5)]),
+        np.stack([p({}, {}) for p in [UniformMutationPolicy(space, seed=3)] for _ in range(5)]),
+    )
+    for bad in ([], ["mutate_everything"]):
+        with pytest.raises(ValueError, match="non-empty subset"):
+            UniformMutationPolicy(space, seed=0, operators=bad)

@@ -238,3 +238,14 @@ def test_help_is_plain_text():
     text = invoke("run", "--help").output
     assert "``" not in text and ":mod:" not in text and ":func:" not in text
     assert '"HalfCheetah-v5"' in text  # the literal itself stays
+
+
+def test_operator_subset_ablation_through_the_cli(tmp_path):
+    out = tmp_path / "run"
+    result = invoke("run", *TINY, "--budget", "1000", "--test-episodes", "1", "--operators", "noop,hyperparameter",
+                    "--out", str(out))  # fmt: skip
+    assert result.exit_code == 0, result.output
+    applied = {r["operator"] for r in RunDirectory(out).read_lineage() if r["generation"] > 0}
+    assert applied <= {"noop", "hyperparameter"} and applied
+    refused = invoke("run", *TINY, "--operators", "noop", "--controller", "bandit", "--out", str(tmp_path / "b"))
+    assert refused.exit_code != 0 and "uniform" in refused.output

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -554,3 +555,39 @@ def test_observation_reports_actor_saturation_and_records_carry_it():
     assert env.unwrapped.current_observation()["saturation"][0] == 1.0
     obs, _, _, _, info = env.step(np.zeros(2, dtype=np.int64))
     assert all(0.0 <= r["saturation"] <= 1.0 for r in info["records"])
+
+
+def test_random_initial_hyperparameters_come_from_the_pbt_space_and_are_seeded():
+    cfg = dict(FAST, population_size=6, init_hyperparameters="random")
+    a, b = SEARLEnv(**cfg), SEARLEnv(**cfg)
+    a.reset(seed=3)
+    b.reset(seed=3)
+    members = [m.hyperparameters() for m in a.unwrapped.searl.population]
+    assert members == [m.hyperparameters() for m in b.unwrapped.searl.population]  # same seed, same draws
+    for hp in members:
+        assert 1 <= len(hp["hidden_sizes"]) <= 2 and all(128 <= h <= 384 for h in hp["hidden_sizes"])
+        assert 1e-5 <= hp["actor_lr"] <= 5e-3 and 1e-5 <= hp["critic_lr"] <= 5e-3
+        assert len(set(hp["activation"].values())) == 1  # one activation per member, for actor and critics
+    assert len({tuple(hp["hidden_sizes"]) for hp in members}) > 1  # a diverse start, not six copies
+    fixed = make_env(population_size=6)
+    fixed.reset(seed=3)
+    assert {tuple(m.agent.hidden_sizes) for m in fixed.searl.population} == {tuple(FAST["hidden_sizes"])}
+
+
+@pytest.mark.parametrize(
+    "setting, needle",
+    [
+        (dict(init_hyperparameters="diverse"), "init_hyperparameters='diverse'"),
+        (dict(operators=[]), "operators=[]"),
+        (dict(operators=["noop", "teleport"]), "teleport"),
+        (dict(operators=["noop", "noop"]), "each once"),
+    ],
+)
+def test_ablation_settings_are_checked(setting, needle):
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        make_env(**setting)
+
+
+def test_ablation_settings_round_trip_through_yaml():
+    cfg = SEARLConfig.from_kwargs(operators=["noop", "architecture"], init_hyperparameters="random")
+    assert SEARLConfig.from_yaml(cfg.to_yaml()) == cfg

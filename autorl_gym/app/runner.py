@@ -74,11 +74,11 @@ class RunResult:
     out: Path | None
 
 
-def make_controller(name: str, env: SEARLEnv, seed: int, path: str | None = None):
-    """The controller called ``name`` (see ``ExperimentConfig.controller``), built by :func:`agents.make_controller`."""
+def make_controller(exp, env: SEARLEnv):
+    """The controller ``exp`` (an ``ExperimentConfig``) names, built by :func:`agents.make_controller`."""
     from agents import make_controller as build  # the application layer; autorl_gym's parts never need agents
 
-    return build(name, env, seed=seed, learned=path)
+    return build(exp.controller, env, seed=exp.seed, learned=exp.controller_path, operators=exp.operators)
 
 
 BEST_AGENT = "best_agent.pt"
@@ -313,7 +313,7 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
     fresh = None
     if not resume:
         env = SEARLEnv(cfg)  # validates everything, resolves trainer="auto"
-        fresh = env, make_controller(exp.controller, env, exp.seed, exp.controller_path)
+        fresh = env, make_controller(exp, env)
         if run_dir is not None:
             run_dir.check_new_run()  # before the lock file is written, too
     with run_dir.locked() if run_dir is not None else contextlib.nullcontext():
@@ -330,7 +330,7 @@ def _run(cfg: SEARLConfig, run_dir: RunDirectory | None, fresh, resume_overrides
         run_dir.remove_temporary_files()
         env, path = load_latest(run_dir, **resume_overrides)
         extra = env.checkpoint_extra or {}
-        policy = make_controller(exp.controller, env, exp.seed, exp.controller_path)
+        policy = make_controller(exp, env)
         load_controller_state(policy, extra.get("controller"))
         obs, info = env.current_observation(), extra["info"]
         run_dir.truncate_logs(info["generation"])
