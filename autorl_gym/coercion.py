@@ -68,3 +68,31 @@ def coerce_scalar(name: str, value: Any, kind: type) -> Any:
             raise TypeError(f"invalid {name}={shown(value)}: must be a string")
         return value
     raise AssertionError(f"unsupported field type {kind} for {name}")  # pragma: no cover
+
+
+MAX_CONFIG_BYTES = 1_000_000
+
+
+def load_yaml(text: str, where: str) -> Any:
+    """``yaml.safe_load`` that refuses aliases (a few hundred bytes of them expand to gigabytes, and a config
+    needs none) and duplicate keys (the later one would silently win)."""
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.AliasEvent):
+                raise yaml.YAMLError(f"YAML aliases are not allowed in a config ({self.peek_event().start_mark})")
+            return super().compose_node(parent, index)
+
+        def construct_mapping(self, node, deep=False):
+            keys = [self.construct_object(key, deep=True) for key, _ in node.value]
+            duplicates = sorted({str(k) for k in keys if keys.count(k) > 1})
+            if duplicates:
+                raise yaml.YAMLError(f"duplicate keys {duplicates} ({node.start_mark})")
+            return super().construct_mapping(node, deep)
+
+    try:
+        return yaml.load(text, Loader=Loader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        message = str(exc) if len(str(exc)) <= 300 else str(exc)[:300] + "..."
+        raise ValueError(f"{where} is not a valid config: {message}") from exc

@@ -13,12 +13,14 @@ import numpy as np
 from gymnasium import spaces
 
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from autorl_gym.config import ACTIVATIONS, SEARLConfig, budget_rule
+from autorl_gym.config import ACTIVATIONS, SEARLConfig
 from autorl_gym.evaluation import make_task
 from autorl_gym.mutation import OPERATORS
 from autorl_gym.networks import ACTIVATION_IDS
-from autorl_gym.searl import SEARL, GenerationResult, check_replay_memory, fitness_summary
+from autorl_gym.replay import check_replay_memory
+from autorl_gym.searl import SEARL, GenerationResult, fitness_summary
 from autorl_gym.trainers import resolve_trainer
+from autorl_gym.validation import budget_rule
 
 logger = logging.getLogger(__name__)
 
@@ -156,7 +158,7 @@ class SEARLEnv(gym.Env):
             probe = make_task(task)  # fail now, clearly, on a bad task or a replay that cannot fit
             obs_dim, act_dim = int(np.prod(probe.observation_space.shape)), int(np.prod(probe.action_space.shape))
             probe.close()
-            check_replay_memory(SEARLConfig.from_kwargs(self.config, task=task), obs_dim, act_dim)
+            check_replay_memory(self.config.run.replay_capacity, obs_dim, act_dim, task)
         # Resolved once, here: the config (config.yaml, checkpoints) then names the backend that runs.
         self.config.run.trainer = resolve_trainer(self.config.run.trainer, self.config.run.device)
         p, m, r = self.config.population, self.config.mutation, self.config.run

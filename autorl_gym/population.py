@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.config import ACTIVATIONS, SEARLConfig
 
 
 @dataclass
@@ -79,3 +80,25 @@ class Individual:
             "actor_lr": a.actor_lr,
             "critic_lr": a.critic_lr,
         }
+
+
+def check_agent_state(agent: dict[str, Any], cfg: SEARLConfig, obs_dim: int, act_dim: int) -> None:
+    """A saved agent's (:meth:`TD3Agent.state`) shapes, activations and learning rates, checked against the
+    config's caps and the task's dimensions before anything is built; a ``ValueError`` names the first bad one."""
+    p, m = cfg.population, cfg.mutation
+    expected = {"actor": (obs_dim, act_dim), "critic_1": (obs_dim + act_dim, 1)}
+    expected["critic_2"] = expected["critic_1"]
+    for name, (in_dim, out_dim) in expected.items():
+        arch = agent["arch"][name]
+        sizes = list(arch["hidden_sizes"])
+        if (arch["in_dim"], arch["out_dim"]) != (in_dim, out_dim):
+            got = f"{arch['in_dim']} -> {arch['out_dim']}"
+            raise ValueError(f"{name} maps {got}, the task needs {in_dim} -> {out_dim}")
+        if not 1 <= len(sizes) <= p.max_layers or not all(1 <= int(h) <= p.max_units for h in sizes):
+            raise ValueError(f"{name} hidden sizes {sizes[:8]} outside the caps ({p.max_layers} x {p.max_units})")
+        if arch["activation"] not in ACTIVATIONS or bool(arch["layer_norm"]) != p.layer_norm:
+            raise ValueError(f"{name} activation {arch['activation']!r} / layer_norm {arch['layer_norm']!r}")
+    for name in ("actor_lr", "critic_lr"):
+        lr = float(agent[name])
+        if not m.lr_min <= lr <= m.lr_max:
+            raise ValueError(f"{name}={lr!r} outside [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 
@@ -93,3 +95,22 @@ class SharedReplay:
         """Transitions at ``idx`` (any shape of integer indices)."""
         # np.take copies whole rows; measured about 2.5x faster than fancy indexing for (20, 100) indices.
         return {name: np.take(getattr(self, name), idx, axis=0) for name in self.FIELDS}
+
+
+def physical_memory() -> int:
+    """Bytes of memory of this machine (a large number where the OS does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, OSError, ValueError):
+        return 2**62
+
+
+def check_replay_memory(capacity: int, obs_dim: int, action_dim: int, task: str) -> None:
+    """Refuse (ValueError, with the number) a replay that would not fit in this machine's memory."""
+    need = capacity * (2 * obs_dim + action_dim + 2) * 4
+    have = physical_memory()
+    if need > have:
+        raise ValueError(
+            f"invalid replay_capacity={capacity}: the replay would take {need / 2**30:.1f} GiB "
+            f"for {task}, more than this machine's {have / 2**30:.1f} GiB"
+        )

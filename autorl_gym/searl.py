@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -29,8 +28,8 @@ from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
 from autorl_gym.evaluation import make_task, rollout, rollout_lockstep, store
 from autorl_gym.mutation import OPERATORS, mutate
-from autorl_gym.population import Individual
-from autorl_gym.replay import SharedReplay
+from autorl_gym.population import Individual, check_agent_state
+from autorl_gym.replay import SharedReplay, check_replay_memory
 from autorl_gym.selection import tournament_select
 from autorl_gym.trainers import make_trainer
 from autorl_gym.trainers.base import keep_freed_memory
@@ -50,25 +49,6 @@ class GenerationResult:
     """Environment steps of this generation's evaluation."""
     timings: dict[str, float] = field(default_factory=dict)
     """Wall time (s) of each phase."""
-
-
-def physical_memory() -> int:
-    """Bytes of memory of this machine (a large number where the OS does not say)."""
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, OSError, ValueError):
-        return 2**62
-
-
-def check_replay_memory(cfg: SEARLConfig, obs_dim: int, action_dim: int) -> None:
-    """Refuse (ValueError, with the number) a replay that would not fit in this machine's memory."""
-    need = cfg.run.replay_capacity * (2 * obs_dim + action_dim + 2) * 4
-    have = physical_memory()
-    if need > have:
-        raise ValueError(
-            f"invalid replay_capacity={cfg.run.replay_capacity}: the replay would take {need / 2**30:.1f} GiB "
-            f"for {cfg.run.task}, more than this machine's {have / 2**30:.1f} GiB"
-        )
 
 
 def fitness_summary(records: list[dict[str, Any]]) -> tuple[float, float, float]:
@@ -101,7 +81,7 @@ class SEARL:
         self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))
         self.action_low = space.low.astype(np.float32).reshape(-1)
         self.action_high = space.high.astype(np.float32).reshape(-1)
-        check_replay_memory(cfg, self.obs_dim, self.action_low.size)
+        check_replay_memory(cfg.run.replay_capacity, self.obs_dim, self.action_low.size, cfg.run.task)
         self.replay = SharedReplay(cfg.run.replay_capacity, (self.obs_dim,), (self.action_low.size,))
         if cfg.run.keep_freed_memory:
             keep_freed_memory()
@@ -312,7 +292,7 @@ class SEARL:
         if not isinstance(members, list) or len(members) != n:
             raise ValueError(f"a population of {len(members)} members, the config has population_size={n}")
         for member in members:
-            self._check_member(member["agent"])
+            check_agent_state(member["agent"], self.cfg, self.obs_dim, self.action_low.size)
         self.generation_count = counters["generation"]
         self.interactions = counters["interactions"]
         self.next_id = counters["next_id"]
@@ -324,27 +304,6 @@ class SEARL:
         if state["replay"] is not None:
             replay = {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in state["replay"].items()}
             self.replay.load_state(replay)
-
-    def _check_member(self, agent: dict[str, Any]) -> None:
-        """A saved agent's shapes, activations and learning rates, against the config's caps and the task."""
-        p, m = self.cfg.population, self.cfg.mutation
-        act_dim = self.action_low.size
-        expected = {"actor": (self.obs_dim, act_dim), "critic_1": (self.obs_dim + act_dim, 1)}
-        expected["critic_2"] = expected["critic_1"]
-        for name, (in_dim, out_dim) in expected.items():
-            arch = agent["arch"][name]
-            sizes = list(arch["hidden_sizes"])
-            if (arch["in_dim"], arch["out_dim"]) != (in_dim, out_dim):
-                got = f"{arch['in_dim']} -> {arch['out_dim']}"
-                raise ValueError(f"{name} maps {got}, the task needs {in_dim} -> {out_dim}")
-            if not 1 <= len(sizes) <= p.max_layers or not all(1 <= int(h) <= p.max_units for h in sizes):
-                raise ValueError(f"{name} hidden sizes {sizes[:8]} outside the caps ({p.max_layers} x {p.max_units})")
-            if arch["activation"] not in ACTIVATIONS or bool(arch["layer_norm"]) != p.layer_norm:
-                raise ValueError(f"{name} activation {arch['activation']!r} / layer_norm {arch['layer_norm']!r}")
-        for name in ("actor_lr", "critic_lr"):
-            lr = float(agent[name])
-            if not m.lr_min <= lr <= m.lr_max:
-                raise ValueError(f"{name}={lr!r} outside [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
 
     # ----------------------------------------------------------- generation
     def start(self) -> GenerationResult:

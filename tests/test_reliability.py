@@ -422,7 +422,7 @@ def test_a_kill_during_the_log_rewrite_of_a_resume_leaves_the_old_file_whole(tmp
     script = textwrap.dedent(
         f"""
         import os, signal
-        import autorl_gym.app.runner as runner
+        import autorl_gym.app.run_directory as runner
         real = runner.atomic_write
         def dies(path, write):
             if path.name == {run.progress.name if which == "progress" else run.lineage.name!r}:

@@ -17,49 +17,29 @@ a run killed at any moment continues as the same run.
 from __future__ import annotations
 
 import contextlib
-import csv
-import fcntl
-import io
-import json
 import logging
 import math
-import os
-import socket
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.checkpoint import CheckpointError, atomic_write, load_checkpoint, save_checkpoint
+from autorl_gym.app.run_directory import (  # noqa: F401 - re-exported: the run directory's API
+    BEST_AGENT,
+    CSV_FIELDS,
+    RunDirectory,
+    load_best_agent,
+    save_best_agent,
+)
+from autorl_gym.checkpoint import CheckpointError
 from autorl_gym.config import SEARLConfig
 from autorl_gym.env import SEARLEnv
 from autorl_gym.evaluation import make_task, noise_free_returns
 from autorl_gym.searl import fitness_summary
 
 logger = logging.getLogger(__name__)
-
-CSV_FIELDS = (
-    "generation",
-    "interactions",
-    "best_fitness",
-    "mean_fitness",
-    "median_fitness",
-    "elite_id",
-    "elite_test_return",
-    "elite_test_std",
-    "best_test_return",
-    "time_mutate",
-    "time_train",
-    "time_evaluate",
-    "time_select",
-    "time_test",
-    "wall_time",
-    "trainer",
-)
 
 
 @dataclass
@@ -81,37 +61,6 @@ def make_controller(exp, env: SEARLEnv):
     return build(exp.controller, env, seed=exp.seed, learned=exp.controller_path, operators=exp.operators)
 
 
-BEST_AGENT = "best_agent.pt"
-BEST_AGENT_FORMAT = "autorl-gym best agent"
-
-
-def save_best_agent(path: Path, env: SEARLEnv, member, generation: int, interactions: int, returns) -> None:
-    """The validated agent as its own file (atomic, plain data): its weights and shape, and how it was validated."""
-    save_checkpoint(
-        path,
-        {
-            "kind": BEST_AGENT_FORMAT,
-            "task": env.task,
-            "generation": generation,
-            "interactions": interactions,
-            "member_id": member.id,
-            "test_return": float(np.mean(returns)),
-            "test_std": float(np.std(returns)),
-            "test_episodes": len(returns),
-            "hyperparameters": member.hyperparameters(),
-            "agent": member.agent.state(),
-        },
-    )
-
-
-def load_best_agent(path: str | Path) -> tuple[TD3Agent, dict[str, Any]]:
-    """The agent of a ``best_agent.pt`` and its metadata (task, generation, test return...)."""
-    data = load_checkpoint(path)
-    if data.get("kind") != BEST_AGENT_FORMAT:
-        raise CheckpointError(f"{str(path)!r} is not an autorl-gym best-agent file")
-    return TD3Agent.from_state(data["agent"]), {k: v for k, v in data.items() if k != "agent"}
-
-
 def controller_state(policy: Any) -> Any:
     """A controller's ``state_dict()`` (plain data), or None for a stateless one."""
     return policy.state_dict() if hasattr(policy, "state_dict") else None
@@ -120,167 +69,6 @@ def controller_state(policy: Any) -> Any:
 def load_controller_state(policy: Any, state: Any) -> None:
     if state is not None and hasattr(policy, "load_state_dict"):
         policy.load_state_dict(state)
-
-
-class RunDirectory:
-    """The files of one run directory (see the module docstring)."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        self.best_agent = self.path / BEST_AGENT
-        self.config = self.path / "config.yaml"
-        self.progress = self.path / "progress.csv"
-        self.lineage = self.path / "lineage.jsonl"
-        self.checkpoints = self.path / "checkpoints"
-
-    def checkpoint_path(self, generation: int) -> Path:
-        return self.checkpoints / f"gen_{generation:06d}.pt"
-
-    def checkpoint_files(self) -> list[Path]:
-        """Checkpoints, newest first."""
-        return sorted(self.checkpoints.glob("gen_*.pt"), reverse=True)
-
-    def has_run(self) -> bool:
-        """Whether a run to resume is here (a checkpoint); a config and logs without one can be started again."""
-        return bool(self.checkpoint_files())
-
-    #: what a run directory may hold: the files this module writes (and ``.NAME.tmp-PID`` leftovers of a kill)
-    OWN_FILES = ("config.yaml", "progress.csv", "lineage.jsonl", BEST_AGENT, "checkpoints", "tensorboard", "plots")
-
-    def foreign_files(self) -> list[str]:
-        """Entries of the directory that no autorl-gym run wrote."""
-
-        def own(name: str) -> bool:
-            return name in self.OWN_FILES or name == ".lock" or (name.startswith(".") and ".tmp-" in name)
-
-        return sorted(p.name for p in self.path.iterdir() if not own(p.name)) if self.path.is_dir() else []
-
-    def check_new_run(self) -> None:
-        """Refuse (FileExistsError) a directory that holds a run or files autorl-gym did not write."""
-        if self.has_run():
-            raise FileExistsError(
-                f"run directory {str(self.path)!r} already holds a run; resume it or choose another out"
-            )
-        foreign = self.foreign_files()
-        if foreign:
-            raise FileExistsError(
-                f"run directory {str(self.path)!r} holds files autorl-gym did not write ({', '.join(foreign[:5])}"
-                f"{', ...' if len(foreign) > 5 else ''}); choose an empty or new directory"
-            )
-
-    def prepare_new_run(self) -> None:
-        """Make the (locked) directory ready for a new run (:meth:`check_new_run`), clearing what a run that never
-        reached its first checkpoint left (its config and logs)."""
-        self.check_new_run()
-        self.remove_temporary_files()
-        for stale in (self.config, self.progress, self.lineage, self.best_agent):
-            stale.unlink(missing_ok=True)
-
-    @contextlib.contextmanager
-    def locked(self) -> Iterator[None]:
-        """Hold an OS lock on the directory (``.lock``, ``flock``): it dies with its process, so a kill leaves
-        no stale lock. A second holder gets one RuntimeError naming the first."""
-        self.path.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
-                raise RuntimeError(
-                    f"run directory {str(self.path)!r} is in use by {holder}; one process per run directory"
-                ) from None
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"process {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
-            yield
-        finally:
-            os.close(fd)  # releases the lock
-
-    def prune(self, keep: int) -> None:
-        for old in self.checkpoint_files()[keep:]:
-            old.unlink(missing_ok=True)
-
-    def append_progress(self, row: dict[str, Any]) -> None:
-        new = not self.progress.exists()
-        with open(self.progress, "a", newline="", encoding="utf-8") as f:
-            writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
-
-    def append_lineage(self, generation: int, records: list[dict[str, Any]]) -> None:
-        with open(self.lineage, "a", encoding="utf-8") as f:
-            for record in records:
-                f.write(json.dumps({"generation": generation, **record}, allow_nan=True) + "\n")
-
-    def truncate_logs(self, generation: int) -> None:
-        """Drop log lines of generations after ``generation`` (written before a crash, not checkpointed).
-
-        Each file is rewritten atomically (temporary file, fsync, rename): a kill during the rewrite
-        leaves the old file whole. Torn lines (a short write) are dropped with a warning.
-        """
-        if self.progress.exists():
-            rows = [r for r in self._progress_rows() if int(r["generation"]) <= generation]
-
-            def write_progress(f) -> None:
-                text = io.StringIO(newline="")
-                writer = csv.DictWriter(text, fieldnames=CSV_FIELDS, restval="", extrasaction="ignore")
-                writer.writeheader()
-                writer.writerows(rows)
-                f.write(text.getvalue().encode("utf-8"))
-
-            atomic_write(self.progress, write_progress)
-        if self.lineage.exists():
-            lines = [json.dumps(r, allow_nan=True) + "\n" for r in self.read_lineage() if r["generation"] <= generation]
-            atomic_write(self.lineage, lambda f: f.write("".join(lines).encode("utf-8")))
-
-    TEXT_COLUMNS = ("trainer",)
-
-    def _progress_rows(self) -> list[dict[str, str]]:
-        """The whole rows of ``progress.csv`` as text; a torn row (fewer fields: a short write) is dropped."""
-        with open(self.progress, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
-        whole = [r for r in rows if None not in r.values() and (r.get("generation") or "").isdigit()]
-        if len(whole) < len(rows):
-            logger.warning("%s: dropped %d torn row(s)", self.progress, len(rows) - len(whole))
-        return whole
-
-    def read_progress(self) -> list[dict[str, Any]]:
-        """The rows of ``progress.csv``: numbers as floats (empty: nan), text columns as text."""
-
-        def value(key: str, text: str | None) -> Any:
-            if key in self.TEXT_COLUMNS:
-                return text or ""
-            return float(text) if text not in ("", None) else math.nan
-
-        return [{k: value(k, v) for k, v in row.items()} for row in self._progress_rows()]
-
-    def read_lineage(self) -> list[dict[str, Any]]:
-        """The records of ``lineage.jsonl``; a torn line (a short write, e.g. the last one of a killed run) is
-        dropped with a warning, so what is whole is recovered."""
-        records, torn = [], 0
-        with open(self.lineage, encoding="utf-8") as f:
-            for line in f:
-                if not line.strip():
-                    continue
-                try:
-                    record = json.loads(line)
-                except json.JSONDecodeError:
-                    torn += 1
-                    continue
-                if isinstance(record, dict) and "generation" in record:
-                    records.append(record)
-                else:
-                    torn += 1
-        if torn:
-            logger.warning("%s: dropped %d torn line(s)", self.lineage, torn)
-        return records
-
-    def remove_temporary_files(self) -> None:
-        """Delete what a killed atomic write left behind (``.NAME.tmp-PID`` files)."""
-        for folder in (self.path, self.checkpoints):
-            for leftover in folder.glob(".*.tmp-*"):
-                leftover.unlink(missing_ok=True)
 
 
 def load_latest(run_dir: RunDirectory, **overrides: Any) -> tuple[SEARLEnv, Path]:

@@ -1,0 +1,115 @@
+"""The rules every config must meet: one clear error naming the field, the value and what is allowed."""
+
+from __future__ import annotations
+
+from autorl_gym.coercion import check
+from autorl_gym.config import (
+    ACTIVATIONS,
+    EVALUATORS,
+    INIT_HYPERPARAMETERS,
+    MAX_LAYERS,
+    MAX_POPULATION,
+    MAX_THREADS,
+    MAX_UNITS,
+    NEW_LAYER_INITS,
+    OPERATORS,
+    REWARDS,
+    TRAINERS,
+    VERBOSITIES,
+    SEARLConfig,
+)
+
+
+def validate_config(cfg: SEARLConfig) -> None:
+    """Check every range of ``cfg``; raise one ``ValueError`` naming the first bad field and its value."""
+    r, p, m, t = cfg.run, cfg.population, cfg.mutation, cfg.td3
+    check(isinstance(r.task, str) and r.task != "", "task", r.task, "a non-empty Gymnasium id")
+    check(r.budget > 0, "budget", r.budget, "a positive number of interactions")
+    check(r.min_eval_steps >= 1, "min_eval_steps", r.min_eval_steps, ">= 1")
+    check(r.exploration_noise >= 0, "exploration_noise", r.exploration_noise, ">= 0")
+    check(r.train_fraction >= 0, "train_fraction", r.train_fraction, ">= 0")
+    check(r.min_train_steps >= 0, "min_train_steps", r.min_train_steps, ">= 0")
+    check(r.replay_capacity >= t.batch_size, "replay_capacity", r.replay_capacity, f">= batch_size ({t.batch_size})")
+    check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
+    check(r.evaluator in EVALUATORS, "evaluator", r.evaluator, f"one of {EVALUATORS}")
+    check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
+    threads_ok = r.torch_threads is None or 1 <= r.torch_threads <= MAX_THREADS
+    check(threads_ok, "torch_threads", r.torch_threads, f"None or 1 to {MAX_THREADS}")
+    check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
+    check(2 <= p.population_size <= MAX_POPULATION, "population_size", p.population_size, f"2 to {MAX_POPULATION}")
+    check(
+        p.tournament_size is None or 1 <= p.tournament_size <= p.population_size,
+        "tournament_size",
+        p.tournament_size,
+        f"None or between 1 and population_size ({p.population_size})",
+    )
+    check(p.activation in ACTIVATIONS, "activation", p.activation, f"one of {ACTIVATIONS}")
+    check(1 <= p.max_layers <= MAX_LAYERS, "max_layers", p.max_layers, f"1 to {MAX_LAYERS}")
+    check(1 <= p.max_units <= MAX_UNITS, "max_units", p.max_units, f"1 to {MAX_UNITS}")
+    check(
+        1 <= len(p.hidden_sizes) <= p.max_layers and all(1 <= h <= p.max_units for h in p.hidden_sizes),
+        "hidden_sizes",
+        list(p.hidden_sizes),
+        f"1 to max_layers ({p.max_layers}) layers of 1 to max_units ({p.max_units}) units",
+    )
+    check(m.lr_min > 0 and m.lr_min < m.lr_max, "lr_min", m.lr_min, f"> 0 and < lr_max ({m.lr_max})")
+    for name in ("actor_lr", "critic_lr"):
+        lr = getattr(p, name)
+        check(m.lr_min <= lr <= m.lr_max, name, lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
+    for name in ("new_layer_prob", "super_mutation_prob", "reset_prob", "gaussian_fraction"):
+        check(0 <= getattr(m, name) <= 1, name, getattr(m, name), "a probability in [0, 1]")
+    check(
+        m.super_mutation_prob + m.reset_prob <= 1,
+        "reset_prob",
+        m.reset_prob,
+        f"<= 1 - super_mutation_prob ({1 - m.super_mutation_prob})",
+    )
+    check(
+        len(m.new_node_choices) > 0 and all(n >= 1 for n in m.new_node_choices),
+        "new_node_choices",
+        m.new_node_choices,
+        "a non-empty list of positive node counts",
+    )
+    check(m.new_layer_init in NEW_LAYER_INITS, "new_layer_init", m.new_layer_init, f"one of {NEW_LAYER_INITS}")
+    check(m.new_weight_scale >= 0, "new_weight_scale", m.new_weight_scale, ">= 0")
+    check(m.gaussian_std >= 0, "gaussian_std", m.gaussian_std, ">= 0")
+    check(m.super_mutation_std >= 0, "super_mutation_std", m.super_mutation_std, ">= 0")
+    check(m.weight_clip > 0, "weight_clip", m.weight_clip, "> 0")
+    check(len(m.lr_factors) > 0 and all(f > 0 for f in m.lr_factors), "lr_factors", m.lr_factors, "positive factors")
+    check(0 <= t.gamma <= 1, "gamma", t.gamma, "in [0, 1]")
+    check(0 < t.tau <= 1, "tau", t.tau, "in (0, 1]")
+    check(t.policy_noise >= 0, "policy_noise", t.policy_noise, ">= 0")
+    check(t.noise_clip >= 0, "noise_clip", t.noise_clip, ">= 0")
+    check(t.policy_delay >= 1, "policy_delay", t.policy_delay, ">= 1")
+    check(t.batch_size >= 1, "batch_size", t.batch_size, ">= 1")
+    check(t.preactivation_penalty >= 0, "preactivation_penalty", t.preactivation_penalty, ">= 0")
+    check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
+    check(
+        p.init_hyperparameters in INIT_HYPERPARAMETERS,
+        "init_hyperparameters",
+        p.init_hyperparameters,
+        f"one of {INIT_HYPERPARAMETERS}",
+    )
+    check(p.critic_output_scale > 0, "critic_output_scale", p.critic_output_scale, "> 0")
+    e = cfg.experiment
+    check(e.checkpoint_every >= 0, "checkpoint_every", e.checkpoint_every, ">= 0")
+    check(e.keep_checkpoints >= 1, "keep_checkpoints", e.keep_checkpoints, ">= 1")
+    check(e.test_episodes >= 0, "test_episodes", e.test_episodes, ">= 0")
+    check(e.test_every >= 1, "test_every", e.test_every, ">= 1")
+    ops_ok = len(e.operators) > 0 and len(set(e.operators)) == len(e.operators) and set(e.operators) <= set(OPERATORS)
+    check(ops_ok, "operators", list(e.operators), f"a non-empty subset of {list(OPERATORS)}, each once")
+    check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
+    check(isinstance(e.controller, str) and e.controller != "", "controller", e.controller, "a controller name")
+    min_generation = p.population_size * r.min_eval_steps
+    check(
+        r.budget > min_generation,
+        "budget",
+        r.budget,
+        budget_rule(f"at least population_size x min_eval_steps = {min_generation}"),
+    )
+
+
+def budget_rule(first_evaluation: str) -> str:
+    """What a budget must be, given what the first evaluation spends: the one rule of :meth:`SEARLConfig.validate`
+    and of ``SEARLEnv.reset`` (where the first evaluation's cost is known exactly)."""
+    return f"more than one generation (the first evaluation alone spends {first_evaluation} interactions)"
