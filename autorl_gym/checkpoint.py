@@ -37,11 +37,13 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) ->
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             tmp.unlink(missing_ok=True)
         except OSError:  # the cleanup must never hide the real error
             pass
+        if isinstance(exc, OSError) and exc.filename is None and exc.errno is not None:  # say which file
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
     try:  # make the rename itself durable
         fd = os.open(path.parent, os.O_RDONLY)

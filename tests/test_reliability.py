@@ -659,3 +659,23 @@ def test_a_filesystem_error_is_one_line_naming_the_path(tmp_path):
     result = cli("run", *CLI_ARGS, "--out", str(tmp_path / "a_file" / "run"))
     assert result.returncode != 0 and "Traceback" not in result.stderr
     assert str(tmp_path / "a_file") in result.stderr
+
+
+def test_a_full_disk_is_one_line_naming_the_path(tmp_path):
+    run = tmp_path / "run"
+    script = textwrap.dedent(
+        f"""
+        import errno, os, sys
+        def full(fd):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        os.fsync = full  # every atomic write (config, checkpoints) now fails as on a full disk
+        from autorl_gym.app.cli import main
+        sys.argv = ["autorl-gym", "run", *{CLI_ARGS!r}, "--out", {str(run)!r}]
+        main()
+        """
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0 and "Traceback" not in result.stderr
+    assert "No space left on device" in result.stderr and str(run) in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not list(run.glob(".*.tmp-*"))  # the failed temporary file was cleaned up
