@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import fcntl
 import io
 import json
 import logging
@@ -31,6 +30,11 @@ import numpy as np
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.checkpoint import CheckpointError, atomic_write, load_checkpoint, save_checkpoint
 from autorl_gym.env import SEARLEnv
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX (Windows): runs are not locked there
+    fcntl = None
 
 logger = logging.getLogger(__name__)
 
@@ -143,6 +147,10 @@ class RunDirectory:
         """Hold an OS lock on the directory (``.lock``, ``flock``): it dies with its process, so a kill leaves
         no stale lock. A second holder gets one RuntimeError naming the first."""
         self.path.mkdir(parents=True, exist_ok=True)
+        if fcntl is None:  # pragma: no cover
+            logger.warning("no flock on this platform: %s is not locked against a second process", self.path)
+            yield
+            return
         fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
         try:
             try:
