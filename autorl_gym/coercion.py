@@ -12,13 +12,17 @@ import typing
 from typing import Any
 
 
+def bounded(text: str, limit: int = 300) -> str:
+    """``text`` cut to ``limit`` characters (an error message never prints a hostile value whole)."""
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def shown(value: Any, limit: int = 120) -> str:
-    """``repr(value)``, cut to ``limit`` characters: an error message never prints a huge value whole."""
+    """``repr(value)``, :func:`bounded` to ``limit`` characters."""
     short = reprlib.Repr()
     short.maxstring = short.maxother = limit
     short.maxlist = short.maxtuple = short.maxdict = 8
-    text = short.repr(value)
-    return text if len(text) <= limit else text[:limit] + "..."
+    return bounded(short.repr(value), limit)
 
 
 def check(ok: bool, name: str, value: Any, allowed: str) -> None:
@@ -94,5 +98,4 @@ def load_yaml(text: str, where: str) -> Any:
     try:
         return yaml.load(text, Loader=Loader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
-        message = str(exc) if len(str(exc)) <= 300 else str(exc)[:300] + "..."
-        raise ValueError(f"{where} is not a valid config: {message}") from exc
+        raise ValueError(f"{where} is not a valid config: {bounded(str(exc))}") from exc

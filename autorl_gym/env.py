@@ -13,6 +13,7 @@ import numpy as np
 from gymnasium import spaces
 
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from autorl_gym.coercion import bounded
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
 from autorl_gym.evaluation import make_task
 from autorl_gym.mutation import OPERATORS
@@ -27,12 +28,6 @@ logger = logging.getLogger(__name__)
 FITNESS_CLIP = 20.0
 AGE_CLIP = 1000.0
 GENERATION_CLIP = 1e6
-
-
-def _short(exc: Exception, limit: int = 300) -> str:
-    """An exception as one bounded line (a hostile value is not printed whole)."""
-    text = f"{type(exc).__name__}: {exc}"
-    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def symlog(x: np.ndarray) -> np.ndarray:
@@ -315,13 +310,17 @@ class SEARLEnv(gym.Env):
         try:
             config = cls._checkpoint_config(data, allow_imports)
         except (KeyError, TypeError, ValueError) as exc:
-            raise CheckpointError(f"checkpoint {str(path)!r} has an unusable config: {_short(exc)}") from exc
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} has an unusable config: {bounded(f'{type(exc).__name__}: {exc}')}"
+            ) from exc
         env = cls(SEARLConfig.from_kwargs(config, **overrides))  # a bad override: ValueError, as documented
         try:
             env._restore(data, path)
         except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
             env.close()
-            raise CheckpointError(f"checkpoint {str(path)!r} is malformed: {_short(exc)}") from exc
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} is malformed: {bounded(f'{type(exc).__name__}: {exc}')}"
+            ) from exc
         return env
 
     @staticmethod

@@ -349,11 +349,13 @@ class SEARL:
         for slot in sorted(diverged):
             logger.warning("member %d diverged during training; its fitness is -inf", self.population[slot].id)
         frames = self.evaluate(skip=diverged)
-        if frames == 0:  # every member diverged or has non-finite weights: nothing can change any more
+        if frames == 0:  # no member acted: nothing can change any more
+            raised = len(self.eval_errors)
             raise RuntimeError(
                 f"generation {self.generation_count + 1} spent no interactions: no member could be evaluated "
-                f"({len(diverged)} diverged in training, the others have non-finite weights); the run cannot "
-                "make progress"
+                f"({len(diverged)} diverged in training, {raised} tasks raised at once, the other "
+                f"{len(self.population) - len(diverged) - raised} have non-finite weights); "
+                "the run cannot make progress"
             )
         t3 = time.perf_counter()
         self.generation_count += 1

@@ -25,12 +25,11 @@ import dataclasses
 import numpy as np
 import torch
 
+from autorl_gym.config import ACTIVATIONS
 from autorl_gym.env import SEARLEnv
 from autorl_gym.evaluation import make_task, noise_free_returns
 from autorl_gym.mutation import OPERATOR_CODES, mutate
 from autorl_gym.trainers.sequential import train_td3
-
-ACTIVATIONS = ("relu", "elu", "tanh")
 
 
 def apply(operator: str, agent, rng: np.random.Generator, cfg) -> dict:
@@ -51,12 +50,7 @@ def apply(operator: str, agent, rng: np.random.Generator, cfg) -> dict:
 @torch.no_grad()
 def actor_state(agent, states: torch.Tensor) -> tuple[float, float]:
     """(saturated fraction, largest |pre-tanh output|) of the actor on ``states``."""
-    x = states
-    actor = agent.actor
-    act = {"relu": torch.relu, "elu": torch.nn.functional.elu, "tanh": torch.tanh}[actor.activation]
-    for linear, norm in zip(actor.hidden, actor.norms):
-        x = act(norm(linear(x)))
-    pre = actor.out(x)
+    pre = agent.actor.pre_output(states)
     return float((torch.tanh(pre).abs() > 0.98).float().mean()), float(pre.abs().max())
 
 

@@ -36,6 +36,7 @@ from autorl_gym.app.plot_style import (
     save,
     step_label,
 )
+from autorl_gym.app.run_directory import RunDirectory
 from autorl_gym.app.run_logs import (
     RunLogs,
     elite_ancestry,
@@ -45,7 +46,6 @@ from autorl_gym.app.run_logs import (
     number,
     run_directory,
 )
-from autorl_gym.app.runner import RunDirectory
 
 PLOT_FILES: tuple[str, ...] = ("elite_return.png", "hyperparameters.png", "operators.png", "lineage.png")
 """File names :func:`plot_run` writes, in this order."""

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from autorl_gym.app.runner import RunDirectory
+from autorl_gym.app.run_directory import RunDirectory
 
 
 @dataclass

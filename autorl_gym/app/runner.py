@@ -123,6 +123,7 @@ def _run(cfg: SEARLConfig, run_dir: RunDirectory | None, fresh, resume_overrides
         obs, info = env.current_observation(), extra["info"]
         run_dir.truncate_logs(info["generation"])
         wall_offset = float(extra.get("wall_time", 0.0))
+        best_test = float(extra.get("best_test_return", -math.inf))
         logger.info("resumed %s at generation %d (%d interactions)", path, info["generation"], info["interactions"])
     else:
         env, policy = fresh
@@ -131,11 +132,11 @@ def _run(cfg: SEARLConfig, run_dir: RunDirectory | None, fresh, resume_overrides
             env.config.to_yaml(run_dir.config)
         obs, info = env.reset(seed=exp.seed)
         wall_offset = 0.0
+        best_test = -math.inf
     test_env = make_task(env.task) if exp.test_episodes > 0 else None
     writer = _tensorboard(run_dir) if (exp.tensorboard and run_dir is not None) else None
     bar = _progress_bar(cfg, info["interactions"], disable=exp.verbosity == "quiet")
     last_test = last_std = math.nan
-    best_test = float((extra or {}).get("best_test_return", -math.inf)) if resume else -math.inf
 
     def record(info: dict[str, Any]) -> None:
         nonlocal last_test, last_std, best_test

@@ -167,7 +167,6 @@ def ln_act_forward(
     ``head_out`` ``(M, B, K)`` (all three or none)."""
     m, b, w = h.shape if h.dim() == 3 else (-1, -1, -1)
     k = head_w.shape[1] if head_w is not None and head_w.dim() == 3 else 0
-    head = None if head_w is None else ()
     code = load_kernels().ln_act_forward(
         _ptr("h", h, (m, b, w)),
         _ptr("bias", bias, (m, w)),
@@ -183,10 +182,10 @@ def ln_act_forward(
         _ptr("y", y, _opt(y, (m, b, w))),
         _ptr("mean", mean, _opt(mean, (m, b))),
         _ptr("rstd", rstd, _opt(rstd, (m, b))),
-        _ptr("head_w", head_w, _opt(head, (m, k, w))),
-        _ptr("head_b", head_b, _opt(head, (m, k))),
+        _ptr("head_w", head_w, _opt(head_w, (m, k, w))),
+        _ptr("head_b", head_b, _opt(head_w, (m, k))),
         k,
-        _ptr("head_out", head_out, _opt(head, (m, b, k))),
+        _ptr("head_out", head_out, _opt(head_w, (m, b, k))),
     )
     _raise_on(code, "ln_act_forward")
 
@@ -216,7 +215,6 @@ def ln_act_backward(
     gain, shift, bias and head gradients where given (``kernels.c`` documents it); shapes as :func:`ln_act_forward`."""
     m, b, w = h.shape if h.dim() == 3 else (-1, -1, -1)
     k = head_w.shape[1] if head_w is not None and head_w.dim() == 3 else 0
-    head = None if d_head is None else ()
     stats = (m, b) if layer_norm else None
     code = load_kernels().ln_act_backward(
         _ptr("dy", dy, None if d_head is not None else (m, b, w)),
@@ -237,8 +235,8 @@ def ln_act_backward(
         _ptr("dgain", dgain, _opt(dgain, (m, w))),
         _ptr("dshift", dshift, _opt(dgain, (m, w))),
         _ptr("dbias", dbias, _opt(dbias, (m, w))),
-        _ptr("d_head", d_head, _opt(head, (m, b, k))),
-        _ptr("head_w", head_w, _opt(head, (m, k, w))),
+        _ptr("d_head", d_head, _opt(d_head, (m, b, k))),
+        _ptr("head_w", head_w, _opt(d_head, (m, k, w))),
         k,
         _ptr("g_head_w", g_head_w, _opt(g_head_w, (m, k, w))),
         _ptr("g_head_b", g_head_b, _opt(g_head_w, (m, k))),
