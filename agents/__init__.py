@@ -4,6 +4,7 @@ Every controller is called as ``policy(observation, info) -> action`` (see
 :class:`MutationPolicy`) and draws any randomness from its own seeded generator.
 
 * :class:`UniformMutationPolicy` - SEARL's default, a uniform-random operator per slot;
+* :class:`PBTExplorePolicy` - modified PBT's explore: the copies that selection made mutate, the rest do not;
 * :class:`FixedOperatorPolicy` - one operator everywhere (``"noop"``: a plain TD3 population with shared replay);
 * :class:`BanditMutationPolicy` - adaptive operator selection (UCB1 or softmax) credited with offspring fitness gains;
 * :class:`LearnedMutationPolicy` - an MLP policy trained with REINFORCE across meta-episodes.
@@ -17,6 +18,7 @@ from agents.base import MutationPolicy
 from agents.experiments import CONTROLLERS, make_controller, run_meta_episode, train_learned_controller, trained_tasks
 from agents.fixed import FixedOperatorPolicy
 from agents.learned import LearnedMutationPolicy
+from agents.pbt import PBTExplorePolicy
 from agents.presets import CHEAP_META_EPISODE, HELD_OUT_TASKS, TRAIN_TASKS
 from agents.reinforce import train_reinforce
 from agents.uniform import UniformMutationPolicy
@@ -30,6 +32,7 @@ __all__ = [
     "FixedOperatorPolicy",
     "LearnedMutationPolicy",
     "MutationPolicy",
+    "PBTExplorePolicy",
     "UniformMutationPolicy",
     "make_controller",
     "run_meta_episode",

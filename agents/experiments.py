@@ -20,11 +20,12 @@ from typing import Any
 from agents.bandit import BanditMutationPolicy
 from agents.fixed import FixedOperatorPolicy
 from agents.learned import LearnedMutationPolicy
+from agents.pbt import PBTExplorePolicy
 from agents.presets import CHEAP_META_EPISODE, TRAIN_TASKS
 from agents.uniform import UniformMutationPolicy
 from autorl_gym import OPERATORS, SEARLEnv
 
-CONTROLLERS: tuple[str, ...] = ("uniform", "bandit", "bandit-softmax", "bandit-slot", "learned", *OPERATORS)
+CONTROLLERS: tuple[str, ...] = ("uniform", "pbt", "bandit", "bandit-softmax", "bandit-slot", "learned", *OPERATORS)
 """Names :func:`make_controller` knows; an operator name means :class:`FixedOperatorPolicy` (``"noop"``...)."""
 
 
@@ -33,21 +34,27 @@ def make_controller(
 ) -> Callable:
     """A fresh controller by name, for ``env``'s spaces.
 
-    :param name: ``"uniform"`` (SEARL), ``"bandit"`` (UCB1, shared statistics), ``"bandit-softmax"``,
+    :param name: ``"uniform"`` (SEARL), ``"pbt"`` (modified PBT's explore: only selection's copies mutate),
+        ``"bandit"`` (UCB1, shared statistics), ``"bandit-softmax"``,
         ``"bandit-slot"`` (UCB1 per slot), ``"learned"`` (needs ``learned``), or an operator name
         (``"noop"``: a plain TD3 population with shared replay).
     :param env: the meta-env the controller will act on.
     :param seed: the controller's seed.
     :param learned: directory of a saved :class:`LearnedMutationPolicy` (for ``"learned"``).
-    :param operators: the operators ``"uniform"`` draws from (an ablation); ``None`` or all five for the others.
+    :param operators: the operators ``"uniform"`` (an ablation) or ``"pbt"`` (explore) draws from; ``None`` or all
+        five for the others.
     :raises ValueError: an unknown name, ``"learned"`` without a directory, or an operator subset for a
         controller other than ``"uniform"``.
     """
     space = env.action_space
     if name == "uniform":
         return UniformMutationPolicy(space, seed=seed, operators=operators)
+    if name == "pbt":
+        return PBTExplorePolicy(space, seed=seed, operators=operators)
     if operators is not None and set(operators) != set(OPERATORS):
-        raise ValueError(f"operators={list(operators)!r} restricts the 'uniform' controller only, not {name!r}")
+        raise ValueError(
+            f"operators={list(operators)!r} restricts the 'uniform' and 'pbt' controllers only, not {name!r}"
+        )
     if name == "bandit":
         return BanditMutationPolicy(space, method="ucb", seed=seed)
     if name == "bandit-softmax":

@@ -32,6 +32,42 @@ TRAINERS: tuple[str, ...] = ("auto", "sequential", "stacked", "fused")
 EVALUATORS: tuple[str, ...] = ("batched", "sequential")
 NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
 INIT_HYPERPARAMETERS: tuple[str, ...] = ("fixed", "random")
+SELECTIONS: tuple[str, ...] = ("tournament", "truncation")
+TRAIN_FRAMES: tuple[str, ...] = ("population", "member")
+METHODS: tuple[str, ...] = ("searl", "pbt", "random-search", "td3")
+"""The HPO methods of ``autorl-gym run --method`` (the paper's comparisons)."""
+EXPLORE_OPERATORS: tuple[str, ...] = ("activation", "architecture", "hyperparameter")
+"""What modified PBT's explore step draws from: SEARL's operators without weight noise (and without noop)."""
+METHOD_PRESETS: dict[str, dict] = {
+    "searl": {},
+    "pbt": {
+        "shared_replay": False,
+        "selection": "truncation",
+        "init_hyperparameters": "random",
+        "controller": "pbt",
+        "operators": EXPLORE_OPERATORS,
+        "train_frames": "member",
+        "train_fraction": 1.0,
+        "min_eval_steps": 1000,
+    },
+    "random-search": {
+        "population_size": 1,
+        "controller": "noop",
+        "train_fraction": 1.0,
+        "test_every": 10,
+        "checkpoint_every": 10,
+    },
+    "td3": {
+        "population_size": 1,
+        "controller": "noop",
+        "train_fraction": 1.0,
+        "hidden_sizes": (400, 300),
+        "test_every": 10,
+        "checkpoint_every": 10,
+    },
+}
+"""The settings each method brings (flat field names). Setting ``method`` applies its preset to every setting
+that is not given in the same place (the same ``from_kwargs`` call, the same YAML file); what is given wins."""
 
 # Bounds on sizes that pass every other check but cannot run (a population of 10^7 builds 10^7 task copies
 # before anything fails; 10^8 units allocate gigabytes): far above the paper's 20 members and 500 units.
@@ -61,8 +97,15 @@ class RunConfig:
     """Act uniformly at random in the first evaluation, as the original code (fills the replay with random data;
     the start population's fitness is then the random policy's); false: the untrained actors with noise."""
     train_fraction: float = 0.5
-    """j: each member trains ``max(min_train_steps, j * frames the whole population collected this generation)``
-    steps."""
+    """j: each member trains ``max(min_train_steps, j * F)`` steps, where F is given by ``train_frames``."""
+    train_frames: str = "population"
+    """F of ``train_fraction``: ``"population"`` (the frames the whole population collected this generation: SEARL)
+    or ``"member"`` (a member's own share, the population's frames / N: with j = 1 one update per own interaction,
+    as TD3 alone, random search and PBT)."""
+    shared_replay: bool = True
+    """One replay memory for the whole population (SEARL). False: each member keeps its own, filled only with its
+    lineage's transitions, and a copy made by selection inherits a copy of its parent's (PBT; the paper's key
+    ablation)."""
     min_train_steps: int = 250
     """Lower bound on a member's gradient steps per training phase."""
     replay_capacity: int = 1_000_000
@@ -96,7 +139,7 @@ class PopulationConfig:
     """Population size, selection, and the individual every member starts as."""
 
     population_size: int = 20
-    """N: number of members (slots); at least 2."""
+    """N: number of members (slots); at least 2 (1 for ``td3`` and ``random-search``: one agent alone)."""
     tournament_size: int | None = None
     """k: members drawn (with replacement) per tournament, at most ``population_size``; ``None`` means 3 (the paper),
     or the population size if that is smaller."""
@@ -124,6 +167,14 @@ class PopulationConfig:
     critic_output_scale: float = 0.1
     """The critics' output-layer weights and bias are multiplied by this at initialisation (small initial Q-values, as
     the original code); 1 keeps PyTorch's default init."""
+
+    selection: str = "tournament"
+    """``"tournament"`` (SEARL: the elite in slot 0, every other slot the winner of a tournament) or
+    ``"truncation"`` (PBT: members ranked by fitness, the bottom ``truncation_fraction`` replaced by copies of
+    members drawn from the top ``truncation_fraction``; the copies are the last slots)."""
+    truncation_fraction: float = 0.2
+    """The fraction of members that truncation selection replaces (and the top fraction it copies from), in
+    (0, 0.5]; at least one member."""
 
     @property
     def tournament_k(self) -> int:
@@ -196,6 +247,14 @@ VERBOSITIES: tuple[str, ...] = ("quiet", "normal", "verbose")
 class ExperimentConfig:
     """How a whole run is driven and recorded (used by ``autorl-gym run``; the meta-env ignores it)."""
 
+    method: str = "searl"
+    """The HPO method (the paper's comparisons): ``"searl"``, ``"pbt"`` (modified PBT: own replays, truncation
+    selection, explore by SEARL's operators), ``"random-search"`` (``trials`` configurations, each one agent
+    trained alone), ``"td3"`` (one agent of this config trained alone). Setting it applies the method's preset
+    (``METHOD_PRESETS``, see the README); ``budget`` is always the whole method's."""
+    trials: int = 20
+    """Random search: configurations sampled from the paper's appendix-D space, each trained with ``budget /
+    trials`` interactions."""
     seed: int = 0
     """Seed of the run: the meta-env's ``reset(seed=...)`` and the controller's generator."""
     controller: str = "uniform"
@@ -203,7 +262,7 @@ class ExperimentConfig:
     saved controller, see ``controller_path``), or an operator name for every slot."""
     operators: tuple[str, ...] = OPERATORS
     """The operators the ``uniform`` controller draws from: all five is SEARL; a subset is an ablation (e.g. ``noop,
-    architecture,hyperparameter``: no gaussian and no activation mutations)."""
+    architecture,hyperparameter``: no gaussian and no activation mutations). For ``pbt``, what explore draws from."""
     controller_path: str | None = None
     """Directory of a saved ``LearnedMutationPolicy``, for ``controller="learned"``."""
     out: str | None = None
@@ -226,6 +285,13 @@ class ExperimentConfig:
     verbosity: str = "normal"
     """``quiet`` (no progress bar), ``normal`` (progress bar), ``verbose`` (progress bar and a log line per
     generation)."""
+
+
+def method_preset(method: Any) -> dict[str, Any]:
+    """The flat settings ``method`` brings (``METHOD_PRESETS``); one ValueError for an unknown method."""
+    if method not in METHODS:
+        raise ValueError(f"invalid method={shown(method)}: must be one of {list(METHODS)}")
+    return dict(METHOD_PRESETS[method])
 
 
 SECTIONS: dict[str, type] = {
@@ -271,6 +337,8 @@ class SEARLConfig:
         else:
             raise TypeError(f"config must be a SEARLConfig, a dict or None, got {type(config).__name__}")
         sections = cls.field_sections()
+        if "method" in kwargs:  # the method's preset first, so that what is given with it wins
+            kwargs = {**method_preset(kwargs["method"]), **kwargs}
         for key, value in kwargs.items():
             if key not in sections:
                 raise TypeError(f"unknown setting {key!r}{suggest(key, sections)}")
@@ -284,6 +352,13 @@ class SEARLConfig:
         if not isinstance(data, dict):
             raise TypeError(f"config must be a mapping of sections, got {type(data).__name__}")
         cfg = cls()
+        method = data.get("experiment", {}).get("method") if isinstance(data.get("experiment"), dict) else None
+        if method is not None:  # the preset fills what the mapping does not say
+            given = {k for values in data.values() if isinstance(values, dict) for k in values}
+            sections = cls.field_sections()
+            for key, value in method_preset(method).items():
+                if key not in given:
+                    setattr(getattr(cfg, sections[key]), key, value)
         for section, values in data.items():
             if section not in SECTIONS:
                 raise TypeError(f"unknown config section {section!r}{suggest(section, SECTIONS)}")

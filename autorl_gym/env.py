@@ -19,7 +19,7 @@ from autorl_gym.evaluation import make_task
 from autorl_gym.mutation import OPERATORS
 from autorl_gym.networks import ACTIVATION_IDS
 from autorl_gym.replay import check_replay_memory
-from autorl_gym.searl import SEARL, GenerationResult, fitness_summary
+from autorl_gym.searl import SEARL, GenerationResult, fitness_summary, replay_buffers
 from autorl_gym.trainers import resolve_trainer
 from autorl_gym.validation import budget_rule
 
@@ -153,7 +153,7 @@ class SEARLEnv(gym.Env):
             probe = make_task(task)  # fail now, clearly, on a bad task or a replay that cannot fit
             obs_dim, act_dim = int(np.prod(probe.observation_space.shape)), int(np.prod(probe.action_space.shape))
             probe.close()
-            check_replay_memory(self.config.run.replay_capacity, obs_dim, act_dim, task)
+            check_replay_memory(self.config.run.replay_capacity, obs_dim, act_dim, task, replay_buffers(self.config))
         # Resolved once, here: the config (config.yaml, checkpoints) then names the backend that runs.
         self.config.run.trainer = resolve_trainer(self.config.run.trainer, self.config.run.device)
         p, m, r = self.config.population, self.config.mutation, self.config.run
@@ -432,7 +432,7 @@ class SEARLEnv(gym.Env):
             "saturation": np.array([m.saturation for m in searl.population]),
             "generation": np.array([min(searl.generation_count, GENERATION_CLIP)]),
             "budget_spent": np.array([min(searl.interactions / r.budget, 1.0)]),
-            "replay_fill": np.array([len(searl.replay) / searl.replay.capacity]),
+            "replay_fill": np.array([searl.replay_fill]),
         }
         return {k: np.asarray(v, dtype=np.float32) for k, v in obs.items()}
 

@@ -1,4 +1,4 @@
-"""The replay memory that the whole population shares."""
+"""The replay memory that the whole population shares (or, with ``shared_replay=False``, one per member)."""
 
 from __future__ import annotations
 
@@ -85,6 +85,14 @@ class SharedReplay:
             target[:size] = data
         self.pos, self.size = int(state["pos"]), size
 
+    def copy(self) -> SharedReplay:
+        """An independent buffer of the same capacity with the same transitions and write position."""
+        twin = SharedReplay(self.capacity, self.obs.shape[1:], self.actions.shape[1:])
+        for name in self.FIELDS:
+            getattr(twin, name)[: self.size] = getattr(self, name)[: self.size]
+        twin.pos, twin.size = self.pos, self.size
+        return twin
+
     def sample_indices(self, shape: int | tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
         """Uniform indices (with replacement) into the valid part of the buffer, an array of ``shape``."""
         if self.size == 0:
@@ -105,12 +113,14 @@ def physical_memory() -> int:
         return 2**62
 
 
-def check_replay_memory(capacity: int, obs_dim: int, action_dim: int, task: str) -> None:
-    """Refuse (ValueError, with the number) a replay that would not fit in this machine's memory."""
-    need = capacity * (2 * obs_dim + action_dim + 2) * 4
+def check_replay_memory(capacity: int, obs_dim: int, action_dim: int, task: str, buffers: int = 1) -> None:
+    """Refuse (ValueError, with the number) replays (``buffers`` of them) that would not fit in this machine's
+    memory."""
+    need = buffers * capacity * (2 * obs_dim + action_dim + 2) * 4
     have = physical_memory()
     if need > have:
+        what = "the replay" if buffers == 1 else f"{buffers} replays (shared_replay=False: one per member)"
         raise ValueError(
-            f"invalid replay_capacity={capacity}: the replay would take {need / 2**30:.1f} GiB "
+            f"invalid replay_capacity={capacity}: {what} would take {need / 2**30:.1f} GiB "
             f"for {task}, more than this machine's {have / 2**30:.1f} GiB"
         )

@@ -1,6 +1,6 @@
 """One SEARL generation, usable without Gymnasium.
 
-:class:`SEARL` owns the population, the shared replay, one copy of the task
+:class:`SEARL` owns the population, the shared replay (or one per member), one copy of the task
 per slot and every RNG of a run. ``start()`` evaluates and selects the start
 population; each ``generation(operator_codes)`` then mutates -> trains ->
 evaluates -> selects. The meta-environment (:mod:`autorl_gym.env`) is a thin
@@ -25,12 +25,13 @@ import numpy as np
 import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.config import ACTIVATIONS, SEARLConfig
+from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import make_task, rollout, rollout_lockstep, store
 from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.population import Individual, check_agent_state
 from autorl_gym.replay import SharedReplay, check_replay_memory
-from autorl_gym.selection import tournament_select
+from autorl_gym.search_space import PBT_SPACE, sample_hyperparameters
+from autorl_gym.selection import tournament_select, truncation_select
 from autorl_gym.trainers import make_trainer
 from autorl_gym.trainers.base import keep_freed_memory
 
@@ -49,6 +50,11 @@ class GenerationResult:
     """Environment steps of this generation's evaluation."""
     timings: dict[str, float] = field(default_factory=dict)
     """Wall time (s) of each phase."""
+
+
+def replay_buffers(cfg: SEARLConfig) -> int:
+    """How many replay memories a run of ``cfg`` keeps: 1 shared, or one per member (``shared_replay=False``)."""
+    return 1 if cfg.run.shared_replay else cfg.population.population_size
 
 
 def fitness_summary(records: list[dict[str, Any]]) -> tuple[float, float, float]:
@@ -81,8 +87,13 @@ class SEARL:
         self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))
         self.action_low = space.low.astype(np.float32).reshape(-1)
         self.action_high = space.high.astype(np.float32).reshape(-1)
-        check_replay_memory(cfg.run.replay_capacity, self.obs_dim, self.action_low.size, cfg.run.task)
-        self.replay = SharedReplay(cfg.run.replay_capacity, (self.obs_dim,), (self.action_low.size,))
+        check_replay_memory(
+            cfg.run.replay_capacity, self.obs_dim, self.action_low.size, cfg.run.task, replay_buffers(cfg)
+        )
+        # The replay each slot learns from and stores into: one object N times (shared), or one per slot.
+        self.replays: list[SharedReplay] = (
+            [self._new_replay()] * n if cfg.run.shared_replay else [self._new_replay() for _ in range(n)]
+        )
         if cfg.run.keep_freed_memory:
             keep_freed_memory()
         self.trainer = make_trainer(cfg.run.trainer, cfg.td3, cfg.run.device)
@@ -97,26 +108,27 @@ class SEARL:
         self.started = False
 
     # -------------------------------------------------------------- helpers
-    # The PBT space of the paper's appendix D, from which init_hyperparameters="random" draws (appendix E).
-    RANDOM_INIT_LAYERS = (1, 2)
-    RANDOM_INIT_UNITS = (128, 384)
-    RANDOM_INIT_LR = (1e-5, 5e-3)
+    def _new_replay(self) -> SharedReplay:
+        return SharedReplay(self.cfg.run.replay_capacity, (self.obs_dim,), (self.action_low.size,))
+
+    @property
+    def replay(self) -> SharedReplay:
+        """The shared replay memory (with ``shared_replay=False``: slot 0's, the elite's own)."""
+        return self.replays[0]
+
+    @property
+    def replay_fill(self) -> float:
+        """Fraction of the replay capacity that is filled (the mean over the slots' own replays if not shared)."""
+        return float(np.mean([len(r) for r in self.replays])) / self.cfg.run.replay_capacity
 
     def _start_hyperparameters(self) -> dict[str, Any]:
         """A new member's architecture and learning rates: the config's, or drawn (``init_hyperparameters``)."""
-        p, m = self.cfg.population, self.cfg.mutation
+        p = self.cfg.population
         if p.init_hyperparameters == "fixed":
             return dict(
                 hidden_sizes=p.hidden_sizes, activation=p.activation, actor_lr=p.actor_lr, critic_lr=p.critic_lr
             )
-        rng = self.init_rng
-        layers = int(rng.integers(self.RANDOM_INIT_LAYERS[0], min(self.RANDOM_INIT_LAYERS[1], p.max_layers) + 1))
-        low, high = self.RANDOM_INIT_UNITS[0], min(self.RANDOM_INIT_UNITS[1], p.max_units)
-        sizes = [int(rng.integers(min(low, high), high + 1)) for _ in range(layers)]
-        lr_low, lr_high = max(self.RANDOM_INIT_LR[0], m.lr_min), min(self.RANDOM_INIT_LR[1], m.lr_max)
-        actor_lr, critic_lr = np.exp(rng.uniform(np.log(lr_low), np.log(lr_high), size=2))
-        activation = ACTIVATIONS[int(rng.integers(len(ACTIVATIONS)))]
-        return dict(hidden_sizes=sizes, activation=activation, actor_lr=float(actor_lr), critic_lr=float(critic_lr))
+        return sample_hyperparameters(PBT_SPACE, self.init_rng, self.cfg)
 
     def _new_individual(self) -> Individual:
         p = self.cfg.population
@@ -177,7 +189,7 @@ class SEARL:
                 member.fitness = float("-inf")
             else:
                 if len(result.transitions["rewards"]):
-                    store(self.replay, result)
+                    store(self.replays[slot], result)
                 member.fitness = result.fitness
                 frames += result.steps
                 if result.error is not None:
@@ -199,13 +211,26 @@ class SEARL:
         self.envs[slot] = make_task(self.cfg.run.task)
 
     def select(self) -> list[int]:
-        """Tournament selection with elitism; the new population is made of fresh clones with new ids."""
-        chosen = tournament_select(self.fitness, self.cfg.population.tournament_k, self.select_rng, elitism=True)
+        """Tournament selection with elitism (or truncation, ``selection``); the new population is made of fresh
+        clones with new ids. Without a shared replay, each new slot takes its parent's replay (a copy, if the
+        parent was selected more than once)."""
+        p = self.cfg.population
+        if p.selection == "truncation":
+            chosen = truncation_select(self.fitness, p.truncation_fraction, self.select_rng)
+        else:
+            chosen = tournament_select(self.fitness, p.tournament_k, self.select_rng, elitism=True)
         new_population = []
         for index in chosen:
             new_population.append(self.population[int(index)].clone(self.next_id, self.generation_count))
             self.next_id += 1
         self.population = new_population
+        if not self.cfg.run.shared_replay:
+            taken: set[int] = set()
+            replays = []
+            for index in map(int, chosen):
+                replays.append(self.replays[index] if index not in taken else self.replays[index].copy())
+                taken.add(index)
+            self.replays = replays
         return [int(i) for i in chosen]
 
     def mutate(self, operator_codes: Sequence[int]) -> list[dict[str, Any]]:
@@ -223,14 +248,18 @@ class SEARL:
         return records
 
     def train_steps(self, frames: int) -> int:
-        """Gradient steps per member: ``max(min_train_steps, train_fraction * frames)``."""
+        """Gradient steps per member: ``max(min_train_steps, train_fraction * F)``, where F is ``frames`` (the
+        population's, ``train_frames="population"``) or a member's share ``frames / N`` (``"member"``)."""
         run = self.cfg.run
+        if run.train_frames == "member":
+            frames = frames / len(self.population)
         return max(run.min_train_steps, int(run.train_fraction * frames))
 
     def train(self, steps: int) -> list:
-        """Train every member for ``steps`` TD3 updates from the shared replay (per-member seeds)."""
+        """Train every member for ``steps`` TD3 updates from its replay (the shared one; per-member seeds)."""
         seeds = [int(s) for s in self.train_rng.integers(2**62, size=len(self.population))]
-        stats = self.trainer.train([m.agent for m in self.population], self.replay, steps, seeds)
+        replay = self.replays[0] if self.cfg.run.shared_replay else self.replays
+        stats = self.trainer.train([m.agent for m in self.population], replay, steps, seeds)
         for member in self.population:
             member.age += 1
         return stats
@@ -242,12 +271,12 @@ class SEARL:
         """Each member's actor saturation: the fraction of up to ``SATURATION_STATES`` replay states (evenly
         spaced, so no RNG is drawn) whose action lies within 1 % of the bounds (``|tanh| > 0.98``). A saturated
         tanh has next to no gradient, so an actor at 1 cannot learn its way back."""
-        size = len(self.replay)
-        if size == 0:
-            return
-        idx = np.linspace(0, size - 1, min(size, self.SATURATION_STATES)).astype(np.int64)
-        states = torch.as_tensor(self.replay.obs[idx], device=self.cfg.run.device)
-        for member in self.population:
+        for member, replay in zip(self.population, self.replays):
+            size = len(replay)
+            if size == 0:
+                continue
+            idx = np.linspace(0, size - 1, min(size, self.SATURATION_STATES)).astype(np.int64)
+            states = torch.as_tensor(replay.obs[idx], device=self.cfg.run.device)
             member.saturation = float((member.agent.actor(states).abs() > 0.98).float().mean())
 
     # ---------------------------------------------------------- checkpoints
@@ -262,10 +291,12 @@ class SEARL:
         from the evaluation RNG, and evaluations always end with an episode.
         """
         replay = None
-        if include_replay:
-            replay = {
-                k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in self.replay.state().items()
-            }
+        if include_replay:  # one state, or (shared_replay=False) one per slot
+            states = [
+                {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in r.state().items()}
+                for r in (self.replays[:1] if self.cfg.run.shared_replay else self.replays)
+            ]
+            replay = states[0] if self.cfg.run.shared_replay else states
         return {
             "generation": self.generation_count,
             "interactions": self.interactions,
@@ -302,8 +333,13 @@ class SEARL:
             getattr(self, name).bit_generator.state = state["rngs"][name]
         self.population = [Individual.from_state(m, self.cfg.run.device) for m in members]
         if state["replay"] is not None:
-            replay = {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in state["replay"].items()}
-            self.replay.load_state(replay)
+            saved = state["replay"]
+            shared = self.cfg.run.shared_replay
+            if shared != isinstance(saved, dict) or (not shared and len(saved) != n):
+                what = "one shared replay" if isinstance(saved, dict) else f"{len(saved)} per-member replays"
+                raise ValueError(f"the state holds {what}, the config has shared_replay={shared} and {n} members")
+            for replay, replay_state in zip(self.replays, [saved] if shared else saved):
+                replay.load_state({k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in replay_state.items()})
 
     # ----------------------------------------------------------- generation
     def start(self) -> GenerationResult:

@@ -41,3 +41,27 @@ def tournament_select(
         entrants = rng.integers(0, n, size=tournament_size)
         selected[slot] = entrants[np.argmin(rank[entrants])]
     return selected
+
+
+def truncation_select(fitness: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """PBT's exploit step (truncation selection): indices of the selected members, one per slot.
+
+    Members are ranked by fitness (ranked as in :func:`tournament_select`; the first on ties). The best
+    ``N - b`` keep their place in rank order (slot 0 is the best member), and each of the last ``b`` slots is a
+    copy of a member drawn uniformly from the top ``b``, where ``b = max(1, floor(fraction * N))``: the bottom
+    ``fraction`` is replaced by copies of the top ``fraction``.
+
+    :param fitness: fitness of each member, shape ``(N,)``, ``N >= 2``.
+    :param fraction: in (0, 0.5].
+    :param rng: the selection generator.
+    """
+    fitness = np.asarray(fitness, dtype=np.float64)
+    n = len(fitness)
+    if n < 2:
+        raise ValueError(f"truncation selection needs at least 2 members, got {n}")
+    if not 0 < fraction <= 0.5:
+        raise ValueError(f"invalid truncation fraction={fraction}: must be in (0, 0.5]")
+    order = np.argsort(-fitness, kind="stable")
+    b = max(1, int(np.floor(fraction * n + 1e-9)))
+    copies = order[rng.integers(0, b, size=b)]
+    return np.concatenate([order[: n - b], copies]).astype(np.int64)

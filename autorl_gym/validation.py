@@ -11,9 +11,12 @@ from autorl_gym.config import (
     MAX_POPULATION,
     MAX_THREADS,
     MAX_UNITS,
+    METHODS,
     NEW_LAYER_INITS,
     OPERATORS,
     REWARDS,
+    SELECTIONS,
+    TRAIN_FRAMES,
     TRAINERS,
     VERBOSITIES,
     SEARLConfig,
@@ -36,7 +39,18 @@ def validate_config(cfg: SEARLConfig) -> None:
     threads_ok = r.torch_threads is None or 1 <= r.torch_threads <= MAX_THREADS
     check(threads_ok, "torch_threads", r.torch_threads, f"None or 1 to {MAX_THREADS}")
     check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
-    check(2 <= p.population_size <= MAX_POPULATION, "population_size", p.population_size, f"2 to {MAX_POPULATION}")
+    e = cfg.experiment
+    check(e.method in METHODS, "method", e.method, f"one of {list(METHODS)}")
+    alone = e.method in ("td3", "random-search")  # one agent trained alone, with fixed hyperparameters
+    if alone:
+        check(p.population_size == 1, "population_size", p.population_size, f"1 for method={e.method!r} (one agent)")
+        check(e.controller == "noop", "controller", e.controller, f"'noop' for method={e.method!r} (fixed settings)")
+    else:
+        check(2 <= p.population_size <= MAX_POPULATION, "population_size", p.population_size, f"2 to {MAX_POPULATION}")
+    check(1 <= e.trials <= MAX_POPULATION, "trials", e.trials, f"1 to {MAX_POPULATION}")
+    check(p.selection in SELECTIONS, "selection", p.selection, f"one of {SELECTIONS}")
+    check(0 < p.truncation_fraction <= 0.5, "truncation_fraction", p.truncation_fraction, "in (0, 0.5]")
+    check(r.train_frames in TRAIN_FRAMES, "train_frames", r.train_frames, f"one of {TRAIN_FRAMES}")
     check(
         p.tournament_size is None or 1 <= p.tournament_size <= p.population_size,
         "tournament_size",
@@ -91,7 +105,6 @@ def validate_config(cfg: SEARLConfig) -> None:
         f"one of {INIT_HYPERPARAMETERS}",
     )
     check(p.critic_output_scale > 0, "critic_output_scale", p.critic_output_scale, "> 0")
-    e = cfg.experiment
     check(e.checkpoint_every >= 0, "checkpoint_every", e.checkpoint_every, ">= 0")
     check(e.keep_checkpoints >= 1, "keep_checkpoints", e.keep_checkpoints, ">= 1")
     check(e.test_episodes >= 0, "test_episodes", e.test_episodes, ">= 0")
@@ -101,12 +114,21 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
     check(isinstance(e.controller, str) and e.controller != "", "controller", e.controller, "a controller name")
     min_generation = p.population_size * r.min_eval_steps
-    check(
-        r.budget > min_generation,
-        "budget",
-        r.budget,
-        budget_rule(f"at least population_size x min_eval_steps = {min_generation}"),
-    )
+    if e.method == "random-search":  # every trial needs more than one generation of its own
+        check(
+            r.budget // e.trials > min_generation,
+            "budget",
+            r.budget,
+            f"more than trials x min_eval_steps = {e.trials * min_generation}: each of the {e.trials} trials gets "
+            f"budget / trials interactions, and {budget_rule(f'at least min_eval_steps = {min_generation}')}",
+        )
+    else:
+        check(
+            r.budget > min_generation,
+            "budget",
+            r.budget,
+            budget_rule(f"at least population_size x min_eval_steps = {min_generation}"),
+        )
 
 
 def budget_rule(first_evaluation: str) -> str:

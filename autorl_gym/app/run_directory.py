@@ -6,6 +6,7 @@
     progress.csv       one row per generation (interactions, fitness stats, validated elite return, phase times)
     lineage.jsonl      one line per member per generation (id, parent, operator + argument, hyperparameters, fitness)
     best_agent.pt      the best validated agent of the run
+    trials/, trials.csv   random search only: one run directory per trial, one line per finished trial
     checkpoints/       gen_000012.pt ... the newest ``keep_checkpoints`` (atomic, weights_only-safe)
     tensorboard/       scalars, if ``tensorboard`` is on
     .lock              held (flock) by the one process running in the directory
@@ -98,6 +99,8 @@ class RunDirectory:
         self.progress = self.path / "progress.csv"
         self.lineage = self.path / "lineage.jsonl"
         self.checkpoints = self.path / "checkpoints"
+        self.trials = self.path / "trials"
+        self.trials_csv = self.path / "trials.csv"
 
     def checkpoint_path(self, generation: int) -> Path:
         return self.checkpoints / f"gen_{generation:06d}.pt"
@@ -106,12 +109,29 @@ class RunDirectory:
         """Checkpoints, newest first."""
         return sorted(self.checkpoints.glob("gen_*.pt"), reverse=True)
 
+    def trial(self, index: int) -> RunDirectory:
+        """The run directory of random-search trial ``index``."""
+        return RunDirectory(self.trials / f"trial_{index:03d}")
+
     def has_run(self) -> bool:
-        """Whether a run to resume is here (a checkpoint); a config and logs without one can be started again."""
-        return bool(self.checkpoint_files())
+        """Whether a run to resume is here (a checkpoint, or a random search's finished or checkpointed trial); a
+        config and logs without one can be started again."""
+        if self.checkpoint_files() or self.trials_csv.exists():
+            return True
+        return self.trials.is_dir() and any(any(d.glob("checkpoints/gen_*.pt")) for d in self.trials.iterdir())
 
     #: what a run directory may hold: the files this module writes (and ``.NAME.tmp-PID`` leftovers of a kill)
-    OWN_FILES = ("config.yaml", "progress.csv", "lineage.jsonl", BEST_AGENT, "checkpoints", "tensorboard", "plots")
+    OWN_FILES = (
+        "config.yaml",
+        "progress.csv",
+        "lineage.jsonl",
+        BEST_AGENT,
+        "checkpoints",
+        "tensorboard",
+        "plots",
+        "trials",
+        "trials.csv",
+    )
 
     def foreign_files(self) -> list[str]:
         """Entries of the directory that no autorl-gym run wrote."""
@@ -139,7 +159,7 @@ class RunDirectory:
         reached its first checkpoint left (its config and logs)."""
         self.check_new_run()
         self.remove_temporary_files()
-        for stale in (self.config, self.progress, self.lineage, self.best_agent):
+        for stale in (self.config, self.progress, self.lineage, self.best_agent, self.trials_csv):
             stale.unlink(missing_ok=True)
 
     @contextlib.contextmanager

@@ -95,6 +95,10 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
     :param resume_overrides: settings a resume may change (``SEARLEnv.RESUMABLE_OVERRIDES``, e.g. a larger budget).
     """
     exp = cfg.experiment
+    if exp.method == "random-search":  # trials of single agents, each a run of its own
+        from autorl_gym.app.random_search import run_random_search
+
+        return run_random_search(cfg, resume, **resume_overrides)
     run_dir = RunDirectory(exp.out) if exp.out is not None else None
     if resume and run_dir is None:
         raise ValueError("resume needs a run directory (experiment.out)")
@@ -228,7 +232,8 @@ def _progress_bar(cfg: SEARLConfig, initial: int, disable: bool):
         total=cfg.run.budget,
         initial=initial,
         unit="step",
-        desc=f"SEARL {cfg.run.task}",
+        desc=f"{cfg.experiment.method} {cfg.run.task}"
+        + (f" {Path(cfg.experiment.out).name}" if cfg.experiment.out else ""),
         disable=disable,
         dynamic_ncols=True,
     )

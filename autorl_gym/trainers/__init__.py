@@ -1,6 +1,6 @@
 """Trainer backends: how the population's training phase is executed.
 
-A backend takes the members' agents, the shared replay, the number of
+A backend takes the members' agents, the shared replay (or one replay per member), the number of
 gradient steps and one seed per member, and trains every agent in place. The
 seed fixes the member's batches and noise (:mod:`autorl_gym.trainers.phase`),
 so a backend changes speed, never results (up to float rounding):
@@ -25,8 +25,7 @@ import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
-from autorl_gym.replay import SharedReplay
-from autorl_gym.trainers.phase import TrainStats
+from autorl_gym.trainers.phase import Replays, TrainStats
 
 logger = logging.getLogger(__name__)
 
@@ -40,7 +39,7 @@ class Trainer(Protocol):
     name: str
 
     def train(
-        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
+        self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]
     ) -> list[TrainStats]: ...
 
 

@@ -11,8 +11,7 @@ from collections.abc import Sequence
 
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
-from autorl_gym.replay import SharedReplay
-from autorl_gym.trainers.phase import TrainStats
+from autorl_gym.trainers.phase import Replays, TrainStats, member_replays
 from autorl_gym.trainers.sequential import train_td3
 
 logger = logging.getLogger(__name__)
@@ -79,19 +78,20 @@ class GroupedTrainer:
         return chunks
 
     def train_chunk(
-        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
+        self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]
     ) -> list[TrainStats]:
         raise NotImplementedError
 
-    def train(
-        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
-    ) -> list[TrainStats]:
+    def train(self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
         stats: list[TrainStats | None] = [None] * len(agents)
+        replays = member_replays(replay, len(agents))
         for members in self.chunks(agents):
             if len(members) == 1:  # nothing to stack: the reference update is the fastest
-                stats[members[0]] = train_td3(agents[members[0]], replay, steps, self.cfg, seeds[members[0]])
+                i = members[0]
+                stats[i] = train_td3(agents[i], replays[i], steps, self.cfg, seeds[i])
                 continue
-            chunk_stats = self.train_chunk([agents[i] for i in members], replay, steps, [seeds[i] for i in members])
+            chunk = [agents[i] for i in members]
+            chunk_stats = self.train_chunk(chunk, [replays[i] for i in members], steps, [seeds[i] for i in members])
             for i, s in zip(members, chunk_stats):
                 stats[i] = s
         return stats  # type: ignore[return-value]

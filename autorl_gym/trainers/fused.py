@@ -33,11 +33,10 @@ import torch
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
-from autorl_gym.replay import SharedReplay
 from autorl_gym.stacking import LN_EPS
 from autorl_gym.trainers import kernels
 from autorl_gym.trainers.base import GroupedTrainer
-from autorl_gym.trainers.phase import TrainStats, phase_stats, stacked_draws
+from autorl_gym.trainers.phase import Replays, TrainStats, phase_stats, stacked_draws
 
 
 class FlatStack:
@@ -245,7 +244,7 @@ class FlatAdam:
 
 @torch.no_grad()
 def train_td3_fused(
-    agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, cfg: TD3Config, seeds: Sequence[int]
+    agents: Sequence[TD3Agent], replay: Replays, steps: int, cfg: TD3Config, seeds: Sequence[int]
 ) -> list[TrainStats]:
     """One training phase for same-depth CPU ``agents`` at once; same numbers as ``train_td3`` per member."""
     m = len(agents)
@@ -333,6 +332,6 @@ class FusedTrainer(GroupedTrainer):
         super().__init__(cfg, chunk_floats, max_width)
 
     def train_chunk(
-        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
+        self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]
     ) -> list[TrainStats]:
         return train_td3_fused(agents, replay, steps, self.cfg, seeds)

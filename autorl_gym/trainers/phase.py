@@ -7,13 +7,26 @@ never results (up to float rounding).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from autorl_gym.replay import SharedReplay
+
+Replays = SharedReplay | Sequence[SharedReplay]
+"""What a trainer samples from: one replay that every member shares, or one per member (in member order)."""
+
+
+def member_replays(replay: Replays, n: int) -> list[SharedReplay]:
+    """``replay`` as one replay per member: the shared one ``n`` times, or the given list (checked: ``n`` long)."""
+    if isinstance(replay, SharedReplay):
+        return [replay] * n
+    replays = list(replay)
+    if len(replays) != n:
+        raise ValueError(f"{len(replays)} replays for {n} members: give one shared replay or one per member")
+    return replays
 
 
 @dataclass
@@ -73,17 +86,25 @@ def phase_draws(
 
 
 def stacked_draws(
-    replay: SharedReplay, seeds, steps: int, batch_size: int, action_dim: int, device: torch.device
+    replay: Replays, seeds, steps: int, batch_size: int, action_dim: int, device: torch.device
 ) -> Iterator[tuple[int, dict[str, torch.Tensor], torch.Tensor]]:
     """The draws of a stacked phase, update by update: ``(update index, batch, raw noise)``.
 
     The batch's tensors and the noise ``(M, B, action_dim)`` have one row per
-    member, each drawn by the member's own :func:`phase_draws` from its seed.
+    member, each drawn by the member's own :func:`phase_draws` from its seed and
+    its replay (``replay``: one shared by all, or one per member).
     """
-    draws = [phase_draws(replay, s, steps, batch_size, action_dim, device) for s in seeds]
+    replays = member_replays(replay, len(seeds))
+    shared = all(r is replays[0] for r in replays)
+    draws = [phase_draws(r, s, steps, batch_size, action_dim, device) for r, s in zip(replays, seeds)]
     for blocks in zip(*draws):  # one block of updates, every member's draws
         start = blocks[0][0]
         indices = np.stack([idx for _, idx, _ in blocks], axis=1)  # (n, M, B)
         noises = torch.stack([noise for _, _, noise in blocks], dim=1)  # (n, M, B, act)
         for k in range(len(indices)):
-            yield start + k, batch_to_torch(replay.gather(indices[k]), device), noises[k]
+            if shared:  # one gather of every member's rows
+                batch = replays[0].gather(indices[k])
+            else:
+                rows = [r.gather(idx) for r, idx in zip(replays, indices[k])]
+                batch = {name: np.stack([row[name] for row in rows]) for name in rows[0]}
+            yield start + k, batch_to_torch(batch, device), noises[k]

@@ -10,7 +10,7 @@ import torch
 from autorl_gym.algorithms.td3 import TD3Agent, TD3Learner, td3_update
 from autorl_gym.config import TD3Config
 from autorl_gym.replay import SharedReplay
-from autorl_gym.trainers.phase import TrainStats, batch_to_torch, phase_draws, phase_stats
+from autorl_gym.trainers.phase import Replays, TrainStats, batch_to_torch, member_replays, phase_draws, phase_stats
 
 
 def train_td3(agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config, seed: int) -> TrainStats:
@@ -45,7 +45,6 @@ class SequentialTrainer:
     def __init__(self, cfg: TD3Config) -> None:
         self.cfg = cfg
 
-    def train(
-        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
-    ) -> list[TrainStats]:
-        return [train_td3(agent, replay, steps, self.cfg, seed) for agent, seed in zip(agents, seeds)]
+    def train(self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
+        replays = member_replays(replay, len(agents))
+        return [train_td3(a, r, steps, self.cfg, seed) for a, r, seed in zip(agents, replays, seeds)]

@@ -26,10 +26,9 @@ import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
-from autorl_gym.replay import SharedReplay
 from autorl_gym.stacking import StackedMLP
 from autorl_gym.trainers.base import GroupedTrainer
-from autorl_gym.trainers.phase import TrainStats, phase_stats, stacked_draws
+from autorl_gym.trainers.phase import Replays, TrainStats, phase_stats, stacked_draws
 
 
 def adam_update(
@@ -163,7 +162,7 @@ def clamp_grads(grads: Sequence[torch.Tensor], clip: float) -> list[torch.Tensor
 
 def train_td3_stacked(
     agents: Sequence[TD3Agent],
-    replay: SharedReplay,
+    replay: Replays,
     steps: int,
     cfg: TD3Config,
     seeds: Sequence[int],
@@ -224,6 +223,6 @@ class StackedTrainer(GroupedTrainer):
     AUTO_MAX_WIDTH = 256
 
     def train_chunk(
-        self, agents: Sequence[TD3Agent], replay: SharedReplay, steps: int, seeds: Sequence[int]
+        self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]
     ) -> list[TrainStats]:
         return train_td3_stacked(agents, replay, steps, self.cfg, seeds)

@@ -1,0 +1,203 @@
+"""Random search (``--method random-search``): ``trials`` configurations, each one TD3 agent trained alone.
+
+Each trial's configuration is drawn from the paper's appendix-D random-search space
+(:data:`~autorl_gym.search_space.RANDOM_SEARCH_SPACE`) and trained with fixed hyperparameters for
+``budget // trials`` interactions: it is a ``method="td3"`` run of its own, on the same TD3 code, evaluation
+and interaction counting as SEARL. The run directory holds::
+
+    config.yaml        the method's config (budget: all trials together)
+    trials/trial_000/  one complete run directory per trial (config, logs, checkpoints, best_agent.pt)
+    trials.csv         one line per finished trial: its configuration, training return and test returns
+    progress.csv       the fair-evaluation curve: the best trial's rows, ``interactions`` multiplied by ``trials``
+    best_agent.pt      the best trial's best validated agent
+
+The best trial is the one with the best *training* performance (the paper's choice): the mean fitness of the
+last tenth of its generations (noisy training episodes, never the test episodes). Its validated noise-free
+return (``elite_test_return``, fresh seeds, not counted as interactions) is what ``progress.csv`` shows, against
+its interactions times the number of trials (the paper's fair protocol). ``progress.csv``, ``trials.csv`` and
+``best_agent.pt`` are rewritten atomically after every trial, so a resume continues with the unfinished trial.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory
+from autorl_gym.checkpoint import atomic_write
+from autorl_gym.config import SEARLConfig
+from autorl_gym.search_space import RANDOM_SEARCH_SPACE, sample_hyperparameters
+
+logger = logging.getLogger(__name__)
+
+TRIAL_FIELDS = (
+    "trial",
+    "seed",
+    "hidden_sizes",
+    "activation",
+    "actor_lr",
+    "critic_lr",
+    "generations",
+    "interactions",
+    "training_return",
+    "final_test_return",
+    "best_test_return",
+)
+FAIR_FIELDS = (*CSV_FIELDS, "trial", "trial_interactions")
+
+
+def trial_plan(cfg: SEARLConfig) -> list[dict[str, Any]]:
+    """Every trial's seed and hyperparameters, drawn up front from the run's seed (so trial k never depends on
+    how the others went)."""
+    rng = np.random.default_rng([cfg.experiment.seed, 0x52534541])  # a stream of its own ("RSEA")
+    plan = []
+    for index in range(cfg.experiment.trials):
+        hyperparameters = sample_hyperparameters(RANDOM_SEARCH_SPACE, rng, cfg)
+        plan.append({"trial": index, "seed": int(rng.integers(2**31)), **hyperparameters})
+    return plan
+
+
+def trial_config(cfg: SEARLConfig, trial: dict[str, Any], out: Path) -> SEARLConfig:
+    """The ``method="td3"`` config of one trial: the search's settings with the trial's hyperparameters, seed,
+    share of the budget and directory (every other setting as the search's, no preset applied over them)."""
+    data = cfg.to_dict()
+    data["experiment"].update(method="td3", seed=trial["seed"], out=str(out), trials=1)
+    data["run"]["budget"] = cfg.run.budget // cfg.experiment.trials
+    data["population"].update({k: trial[k] for k in ("hidden_sizes", "activation", "actor_lr", "critic_lr")})
+    return SEARLConfig.from_dict(data)
+
+
+def training_return(rows: list[dict[str, Any]]) -> float:
+    """A trial's training performance: the mean fitness over the last tenth of its generations (at least one;
+    the start evaluation only if there is nothing else)."""
+    trained = [r for r in rows if r["generation"] > 0] or rows
+    last = trained[-max(1, math.ceil(len(trained) / 10)) :]
+    values = [r["best_fitness"] for r in last if math.isfinite(r["best_fitness"])]
+    return float(np.mean(values)) if values else -math.inf
+
+
+def _write_csv(path: Path, fields: tuple[str, ...], rows: list[dict[str, Any]]) -> None:
+    def write(f) -> None:
+        text = io.StringIO(newline="")
+        writer = csv.DictWriter(text, fieldnames=fields, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+        f.write(text.getvalue().encode("utf-8"))
+
+    atomic_write(path, write)
+
+
+def read_trials(run_dir: RunDirectory) -> list[dict[str, Any]]:
+    """The finished trials of ``trials.csv`` (numbers as numbers, ``hidden_sizes`` as a list)."""
+    if not run_dir.trials_csv.exists():
+        return []
+    with open(run_dir.trials_csv, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    out = []
+    for row in rows:
+        if None in row.values() or not (row.get("trial") or "").isdigit():
+            continue  # a torn line
+        parsed: dict[str, Any] = {"hidden_sizes": json.loads(row["hidden_sizes"]), "activation": row["activation"]}
+        for key in ("trial", "seed", "generations", "interactions"):
+            parsed[key] = int(row[key])
+        for key in ("actor_lr", "critic_lr", "training_return", "final_test_return", "best_test_return"):
+            parsed[key] = float(row[key]) if row[key] else math.nan
+        out.append(parsed)
+    return out
+
+
+def run_random_search(cfg: SEARLConfig, resume: bool = False, **resume_overrides: Any):
+    """Run (or continue) a random search until every trial has spent its share of the budget.
+
+    :param cfg: a ``method="random-search"`` config; ``experiment.out`` is needed (the trials live there).
+    :param resume: continue the search in ``experiment.out``.
+    :param resume_overrides: not supported (each trial's budget is fixed by the search's); refused if given.
+    """
+    from autorl_gym.app.runner import RunResult, run_experiment
+
+    exp = cfg.experiment
+    if exp.out is None:
+        raise ValueError("method='random-search' needs a run directory (experiment.out): every trial is kept there")
+    if resume_overrides:
+        raise ValueError(
+            f"a random search cannot be resumed with {sorted(resume_overrides)}: each trial's budget is "
+            f"budget / trials, fixed when the search started"
+        )
+    run_dir = RunDirectory(exp.out)
+    plan = trial_plan(cfg)
+    configs = [trial_config(cfg, trial, run_dir.trial(trial["trial"]).path) for trial in plan]  # validate all first
+    if not resume:
+        run_dir.check_new_run()
+    with run_dir.locked():
+        if not resume:
+            run_dir.prepare_new_run()
+            cfg.to_yaml(run_dir.config)
+        finished = {t["trial"]: t for t in read_trials(run_dir)}
+        for trial, trial_cfg in zip(plan, configs):
+            if trial["trial"] in finished:
+                continue
+            trial_dir = run_dir.trial(trial["trial"])
+            logger.info("random search: trial %d of %d: %s", trial["trial"] + 1, len(plan), trial)
+            result = run_experiment(trial_cfg, resume=trial_dir.path.is_dir() and trial_dir.has_run())
+            finished[trial["trial"]] = {
+                **trial,
+                "generations": result.generations,
+                "interactions": result.interactions,
+                "training_return": training_return(trial_dir.read_progress()),
+                "final_test_return": result.elite_test_return,
+                "best_test_return": result.best_test_return,
+            }
+            _record(run_dir, finished, exp.trials)
+    best = _best(finished)
+    return RunResult(
+        generations=sum(t["generations"] for t in finished.values()),
+        interactions=sum(t["interactions"] for t in finished.values()),
+        best_fitness=best["training_return"],
+        elite_test_return=best["final_test_return"],
+        best_test_return=best["best_test_return"],
+        out=run_dir.path,
+    )
+
+
+def _best(finished: dict[int, dict[str, Any]]) -> dict[str, Any]:
+    """The trial with the best training return (the first on ties)."""
+    ranked = sorted(finished.values(), key=lambda t: (-_rankable(t["training_return"]), t["trial"]))
+    return ranked[0]
+
+
+def _rankable(value: float) -> float:
+    return value if math.isfinite(value) else -math.inf
+
+
+def _record(run_dir: RunDirectory, finished: dict[int, dict[str, Any]], trials: int) -> None:
+    """Rewrite trials.csv, the fair curve (progress.csv) and best_agent.pt from the finished trials."""
+    rows = [{**t, "hidden_sizes": json.dumps(list(t["hidden_sizes"]))} for _, t in sorted(finished.items())]
+    _write_csv(run_dir.trials_csv, TRIAL_FIELDS, rows)
+    best = _best(finished)
+    best_dir = run_dir.trial(best["trial"])
+    fair = [
+        {**row, "interactions": int(row["interactions"]) * trials, "trial": best["trial"],
+         "trial_interactions": int(row["interactions"])}
+        for row in best_dir.read_progress()
+    ]  # fmt: skip
+    for row in fair:  # read back as floats: integers again
+        for key in ("generation", "elite_id"):
+            row[key] = int(row[key]) if math.isfinite(row[key]) else ""
+    _write_csv(run_dir.progress, FAIR_FIELDS, fair)
+    if best_dir.best_agent.exists():
+        data = best_dir.best_agent.read_bytes()
+        atomic_write(run_dir.best_agent, lambda f: f.write(data))
+    logger.info(
+        "random search: %d of %d trials done; best so far trial %d (training return %.2f)",
+        len(finished),
+        trials,
+        best["trial"],
+        best["training_return"],
+    )

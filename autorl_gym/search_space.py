@@ -1,0 +1,55 @@
+"""The hyperparameter spaces of the paper's appendix D, and drawing a configuration from one.
+
+=============  ===================================  ===================================
+parameter      PBT (and ``init_hyperparameters``     random search
+               ``="random"``, appendix E)
+=============  ===================================  ===================================
+learning rate  log-uniform in [1e-5, 5e-3]           log-uniform in [1e-5, 5e-3]
+activation     relu, tanh, elu                       relu, tanh, elu
+layers         1 or 2                                1, 2 or 3
+units          128 ... 384 (uniform integers)        64 ... 500 (uniform integers)
+=============  ===================================  ===================================
+
+Actor and critic draw their
+learning rates independently; every hidden layer draws its own size; the run's caps (``max_layers``,
+``max_units``, ``lr_min``, ``lr_max``) bound every range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from autorl_gym.config import ACTIVATIONS, SEARLConfig
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """Ranges of the architecture and learning rates (inclusive)."""
+
+    layers: tuple[int, int]
+    units: tuple[int, int]
+    lr: tuple[float, float] = (1e-5, 5e-3)
+    activations: tuple[str, ...] = ACTIVATIONS
+
+
+PBT_SPACE = SearchSpace(layers=(1, 2), units=(128, 384))
+"""The PBT column of the paper's appendix D: where PBT and ``init_hyperparameters="random"`` start."""
+RANDOM_SEARCH_SPACE = SearchSpace(layers=(1, 3), units=(64, 500))
+"""The random-search column of the paper's appendix D (wider: its configurations never change)."""
+
+
+def sample_hyperparameters(space: SearchSpace, rng: np.random.Generator, cfg: SEARLConfig) -> dict[str, Any]:
+    """One configuration from ``space`` within ``cfg``'s caps: ``hidden_sizes``, ``activation``, ``actor_lr``,
+    ``critic_lr``. Draws, in this order: the depth, each layer's units, both learning rates, the activation."""
+    p, m = cfg.population, cfg.mutation
+    layers = int(rng.integers(space.layers[0], min(space.layers[1], p.max_layers) + 1))
+    high = min(space.units[1], p.max_units)
+    low = min(space.units[0], high)
+    sizes = [int(rng.integers(low, high + 1)) for _ in range(layers)]
+    lr_low, lr_high = max(space.lr[0], m.lr_min), min(space.lr[1], m.lr_max)
+    actor_lr, critic_lr = np.exp(rng.uniform(np.log(lr_low), np.log(lr_high), size=2))
+    activation = space.activations[int(rng.integers(len(space.activations)))]
+    return {"hidden_sizes": sizes, "activation": activation, "actor_lr": float(actor_lr), "critic_lr": float(critic_lr)}

@@ -1,0 +1,351 @@
+"""The paper's comparisons: per-member replays, truncation selection, PBT's explore, random search, single TD3,
+and the method presets."""
+
+from __future__ import annotations
+
+import csv
+import math
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from agents import PBTExplorePolicy, make_controller
+from agents.pbt import copied_slots
+from autorl_gym import SEARLEnv
+from autorl_gym.app.cli import main
+from autorl_gym.app.random_search import read_trials, trial_plan
+from autorl_gym.app.runner import RunDirectory
+from autorl_gym.config import EXPLORE_OPERATORS, METHODS, SEARLConfig
+from autorl_gym.replay import SharedReplay
+from autorl_gym.search_space import PBT_SPACE, RANDOM_SEARCH_SPACE, sample_hyperparameters
+from autorl_gym.searl import SEARL
+from autorl_gym.selection import truncation_select
+from autorl_gym.trainers import make_trainer
+from autorl_gym.trainers.phase import stacked_draws
+from tests.tiny import agents_from_specs, max_weight_diff
+
+TINY = dict(
+    task="Pendulum-v1",
+    population_size=4,
+    hidden_sizes=[8],
+    min_eval_steps=50,
+    budget=3000,
+    train_fraction=0.05,
+    min_train_steps=20,
+    torch_threads=1,
+)
+CLI_TINY = [
+    "--task", "Pendulum-v1", "--hidden-sizes", "8", "--min-eval-steps", "50", "--min-train-steps", "20",
+    "--train-fraction", "0.05", "--torch-threads", "1", "--test-episodes", "1", "--verbosity", "quiet",
+]  # fmt: skip
+
+
+def invoke(*args: str):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+# ------------------------------------------------------------------ selection
+def test_truncation_replaces_the_bottom_fraction_by_copies_of_the_top():
+    fitness = np.array([5.0, -1.0, 9.0, 3.0, 7.0, 0.0, 8.0, 1.0, 6.0, 2.0])
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        chosen = truncation_select(fitness, 0.2, rng)
+        ranked = np.argsort(-fitness, kind="stable")
+        assert chosen[:8].tolist() == ranked[:8].tolist()  # survivors in rank order, the best in slot 0
+        assert set(chosen[8:].tolist()) <= set(ranked[:2].tolist())  # the bottom 2 are copies of the top 2
+        assert not set(chosen.tolist()) & set(ranked[8:].tolist())  # the bottom 2 are gone
+
+
+def test_truncation_replaces_at_least_one_and_ranks_nan_last():
+    chosen = truncation_select(np.array([1.0, np.nan, 2.0, -np.inf]), 0.2, np.random.default_rng(0))
+    assert chosen[:3].tolist() == [2, 0, 3] and chosen[3] == 2  # floor(0.8) -> 1 replaced: nan, by the best
+    with pytest.raises(ValueError, match="fraction"):
+        truncation_select(np.zeros(4), 0.7, np.random.default_rng(0))
+
+
+def test_copied_slots_are_the_second_and_later_takes_of_a_source():
+    assert copied_slots([2, 0, 3, 2]).tolist() == [False, False, False, True]
+    assert copied_slots([0, 1, 2]).tolist() == [False, False, False]
+
+
+def test_pbt_controller_explores_only_the_copies(tmp_path):
+    env = SEARLEnv(**TINY)
+    policy = PBTExplorePolicy(env.action_space, seed=0)
+    actions = np.stack([policy(None, {"selected": [1, 3, 2, 1]}) for _ in range(50)])
+    assert (actions[:, :3] == 0).all()  # survivors: noop
+    explore_codes = {2, 3, 4}  # activation, architecture, hyperparameter
+    assert set(actions[:, 3].tolist()) == explore_codes
+    with pytest.raises(ValueError, match="teleport"):
+        PBTExplorePolicy(env.action_space, operators=["teleport"])
+
+
+# ------------------------------------------------------------ per-member replays
+def filled_replays(values, size=300):
+    """One replay per member whose every observation equals the member's value."""
+    replays = []
+    for value in values:
+        replay = SharedReplay(1000, (3,), (2,))
+        obs = np.full((size, 3), value, dtype=np.float32)
+        replay.add(obs, np.zeros((size, 2)), np.zeros(size), obs, np.zeros(size))
+        replays.append(replay)
+    return replays
+
+
+def test_stacked_draws_sample_each_member_from_its_own_replay():
+    replays = filled_replays([1.0, 2.0, 3.0])
+    for _, batch, _ in stacked_draws(replays, [0, 1, 2], 7, 16, 2, torch.device("cpu")):
+        for member, value in enumerate([1.0, 2.0, 3.0]):
+            assert (batch["obs"][member] == value).all() and (batch["next_obs"][member] == value).all()
+
+
+@pytest.mark.parametrize("backend", ["stacked", "fused"])
+def test_every_backend_trains_on_per_member_replays_as_the_reference(backend):
+    specs = [([16], "relu", "relu", 1e-3, 1e-3), ([16], "tanh", "elu", 3e-4, 2e-3), ([24], "elu", "relu", 1e-3, 1e-3)]
+    rng = np.random.default_rng(0)
+    replays = []
+    for _ in specs:  # different data per member
+        replay = SharedReplay(500, (3,), (2,))
+        n = 400
+        replay.add(rng.normal(size=(n, 3)), rng.uniform(-1, 1, (n, 2)), rng.normal(size=n), rng.normal(size=(n, 3)),
+                   (rng.uniform(size=n) < 0.05).astype(np.float32))  # fmt: skip
+        replays.append(replay)
+    cfg = SEARLConfig().td3
+    reference, fast = agents_from_specs(specs), agents_from_specs(specs)
+    make_trainer("sequential", cfg).train(reference, replays, 30, [1, 2, 3])
+    make_trainer(backend, cfg).train(fast, replays, 30, [1, 2, 3])
+    for a, b in zip(reference, fast):
+        assert max_weight_diff(a, b) < 1e-5
+    shared = agents_from_specs(specs)
+    make_trainer("sequential", cfg).train(shared, replays[0], 30, [1, 2, 3])
+    assert max_weight_diff(shared[1], reference[1]) > 1e-3  # the data did matter
+
+
+def run_recording_buffers(**settings):
+    """A tiny run that records, at every evaluation, which member (by id) stored which rows in which slot."""
+    searl = SEARL(SEARLConfig.from_kwargs(**{**TINY, **settings}), seed=0)
+    stored: dict[int, np.ndarray] = {}  # member id -> the observations its evaluation stored
+    parents: dict[int, int | None] = {}
+    original = searl.evaluate
+
+    def evaluate(*args, **kwargs):
+        before = [len(r) for r in searl.replays]
+        frames = original(*args, **kwargs)
+        for slot, member in enumerate(searl.population):
+            replay = searl.replays[slot]
+            start = before[slot] if not searl.cfg.run.shared_replay else None
+            if start is not None:
+                stored[member.id] = replay.obs[start : len(replay)].copy()
+            parents[member.id] = member.parent_id
+        return frames
+
+    searl.evaluate = evaluate
+    searl.start()
+    codes = np.random.default_rng(1)
+    while searl.interactions < searl.cfg.run.budget:
+        searl.generation(codes.integers(0, 5, size=4))
+    return searl, stored, parents
+
+
+@pytest.mark.parametrize("settings", [dict(shared_replay=False), dict(method="pbt", min_eval_steps=50)])
+def test_without_a_shared_replay_each_buffer_holds_exactly_its_lineages_transitions(settings):
+    searl, stored, parents = run_recording_buffers(**settings)
+    assert searl.generation_count >= 3
+    assert len({id(r) for r in searl.replays}) == len(searl.replays)  # one buffer per slot, never shared
+    for slot, member in enumerate(searl.population):
+        lineage, member_id = [], member.parent_id  # the current member is a fresh clone: its parent was evaluated
+        while member_id is not None:
+            lineage.append(member_id)
+            member_id = parents[member_id]
+        expected = np.concatenate([stored[i] for i in reversed(lineage)])
+        replay = searl.replays[slot]
+        np.testing.assert_array_equal(replay.obs[: len(replay)], expected)
+        others = [stored[i] for i in stored if i not in lineage and len(stored[i])]
+        for rows in others:  # and no transition any other member collected
+            assert not (replay.obs[: len(replay), None, :] == rows[None]).all(-1).any()
+
+
+def test_per_member_replays_resume_exactly(tmp_path):
+    settings = dict(TINY, shared_replay=False)
+    actions = np.random.default_rng(0).integers(0, 5, size=(3, 4))
+    straight = SEARLEnv(**settings)
+    straight.reset(seed=5)
+    for a in actions:
+        straight.step(a)
+    env = SEARLEnv(**settings)
+    env.reset(seed=5)
+    env.step(actions[0])
+    resumed = SEARLEnv.load(env.save(tmp_path / "c.pt"))
+    for a in actions[1:]:
+        resumed.step(a)
+    for a, b in zip(straight.searl.replays, resumed.searl.replays):
+        np.testing.assert_array_equal(a.obs[: len(a)], b.obs[: len(b)])
+    for a, b in zip(straight.searl.population, resumed.searl.population):
+        assert max_weight_diff(a.agent, b.agent) == 0.0
+
+
+def test_a_shared_replay_checkpoint_does_not_load_into_a_per_member_run(tmp_path):
+    env = SEARLEnv(**TINY)
+    env.reset(seed=0)
+    state = env.searl.state()
+    other = SEARL(SEARLConfig.from_kwargs(**TINY, shared_replay=False), seed=0)
+    with pytest.raises(ValueError, match="shared_replay=False"):
+        other.load_state(state)
+
+
+def test_member_train_frames_is_a_members_share():
+    settings = {**TINY, "train_fraction": 1.0, "min_train_steps": 0}
+    assert SEARL(SEARLConfig.from_kwargs(**settings, train_frames="member"), 0).train_steps(1000) == 250
+    assert SEARL(SEARLConfig.from_kwargs(**settings), 0).train_steps(1000) == 1000
+
+
+# ------------------------------------------------------------------ the spaces
+@pytest.mark.parametrize("space", [PBT_SPACE, RANDOM_SEARCH_SPACE])
+def test_sampled_configurations_cover_their_space_and_keep_the_caps(space):
+    cfg = SEARLConfig()
+    rng = np.random.default_rng(0)
+    samples = [sample_hyperparameters(space, rng, cfg) for _ in range(400)]
+    depths = {len(s["hidden_sizes"]) for s in samples}
+    assert depths == set(range(space.layers[0], space.layers[1] + 1))
+    units = [u for s in samples for u in s["hidden_sizes"]]
+    assert space.units[0] <= min(units) < space.units[0] + 20 and space.units[1] - 20 < max(units) <= space.units[1]
+    lrs = np.log10([s[k] for s in samples for k in ("actor_lr", "critic_lr")])
+    assert -5 <= lrs.min() < -4.7 and np.log10(5e-3) - 0.3 < lrs.max() <= np.log10(5e-3)
+    assert {s["activation"] for s in samples} == {"relu", "tanh", "elu"}
+    capped = SEARLConfig.from_kwargs(max_layers=1, max_units=100, hidden_sizes=[64])
+    assert all(len(s["hidden_sizes"]) == 1 and max(s["hidden_sizes"]) <= 100
+               for s in (sample_hyperparameters(space, rng, capped) for _ in range(50)))  # fmt: skip
+
+
+# ------------------------------------------------------------------ the config
+def test_each_method_brings_its_preset_and_what_is_given_wins():
+    pbt = SEARLConfig.from_kwargs(method="pbt", min_eval_steps=300)
+    assert (pbt.run.shared_replay, pbt.population.selection, pbt.population.init_hyperparameters) == (
+        False, "truncation", "random",
+    )  # fmt: skip
+    assert pbt.experiment.controller == "pbt" and pbt.experiment.operators == EXPLORE_OPERATORS
+    assert pbt.run.min_eval_steps == 300  # given with the method: wins over the preset's 1000
+    td3 = SEARLConfig.from_kwargs(method="td3")
+    assert td3.population.population_size == 1 and td3.population.hidden_sizes == (400, 300)
+    searl = SEARLConfig.from_kwargs()
+    assert searl.experiment.method == "searl" and searl.run.shared_replay and searl.population.selection == "tournament"
+    for method in METHODS:  # every method round-trips through YAML, exactly
+        cfg = SEARLConfig.from_kwargs(method=method, trials=3, budget=100_000)
+        assert SEARLConfig.from_yaml(cfg.to_yaml()) == cfg
+    # a hand-written YAML with only the method gets the preset for what it does not say
+    partial = SEARLConfig.from_yaml("experiment:\n  method: pbt\nrun:\n  min_eval_steps: 200\n")
+    assert partial.population.selection == "truncation" and partial.run.min_eval_steps == 200
+
+
+@pytest.mark.parametrize(
+    "settings, needle",
+    [
+        (dict(method="bayesopt"), "invalid method='bayesopt'"),
+        (dict(method="random-search", trials=0), "invalid trials=0"),
+        (dict(method="random-search", population_size=4), "invalid population_size=4: must be 1"),
+        (dict(method="td3", controller="uniform"), "invalid controller='uniform': must be 'noop'"),
+        (dict(method="random-search", trials=20, budget=4000), "each of the 20 trials"),
+        (dict(selection="roulette"), "invalid selection='roulette'"),
+        (dict(truncation_fraction=0.6), "invalid truncation_fraction=0.6"),
+        (dict(train_frames="all"), "invalid train_frames='all'"),
+        (dict(operators=[]), "operators=[]"),
+        (dict(operators=["noop", "teleport"]), "teleport"),
+    ],
+)
+def test_bad_method_settings_get_one_clear_error(settings, needle):
+    with pytest.raises(ValueError) as info:
+        SEARLConfig.from_kwargs(**settings)
+    assert needle in str(info.value)
+
+
+def test_bad_method_on_the_command_line_is_one_line(tmp_path):
+    result = invoke("run", *CLI_TINY, "--method", "bayesopt", "--out", tmp_path / "x")
+    assert result.exit_code != 0 and "invalid method='bayesopt'" in result.output and "Traceback" not in result.output
+    result = invoke("run", *CLI_TINY, "--method", "random-search", "--trials", "0", "--out", tmp_path / "y")
+    assert result.exit_code != 0 and "invalid trials=0" in result.output
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+# ------------------------------------------------------------ runs end to end
+def progress(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_random_search_end_to_end_counts_every_trial_and_resumes_exactly(tmp_path):
+    args = [*CLI_TINY, "--method", "random-search", "--trials", "2", "--budget", "1200", "--max-units", "16",
+            "--max-layers", "2", "--hidden-sizes", "8"]  # fmt: skip
+    result = invoke("run", *args, "--out", tmp_path / "rs")
+    assert result.exit_code == 0, result.output
+    run_dir = RunDirectory(tmp_path / "rs")
+    trials = read_trials(run_dir)
+    assert [t["trial"] for t in trials] == [0, 1]
+    spent = sum(t["interactions"] for t in trials)
+    assert f"{spent:,} interactions" in result.output  # every trial's interactions are counted
+    plan = trial_plan(SEARLConfig.from_yaml(str(run_dir.config)))
+    for trial, planned in zip(trials, plan):
+        assert trial["hidden_sizes"] == planned["hidden_sizes"] and trial["actor_lr"] == pytest.approx(
+            planned["actor_lr"]
+        )
+        trial_cfg = SEARLConfig.from_yaml(str(run_dir.trial(trial["trial"]).config))
+        assert trial_cfg.experiment.method == "td3" and trial_cfg.run.budget == 600
+        assert list(trial_cfg.population.hidden_sizes) == planned["hidden_sizes"]
+    best = max(trials, key=lambda t: t["training_return"])
+    fair = progress(run_dir.progress)
+    own = progress(run_dir.trial(best["trial"]).progress)
+    assert [int(r["interactions"]) for r in fair] == [2 * int(r["interactions"]) for r in own]  # x-axis x trials
+    assert [r["elite_test_return"] for r in fair] == [r["elite_test_return"] for r in own]
+    assert run_dir.best_agent.read_bytes() == run_dir.trial(best["trial"]).best_agent.read_bytes()
+    # a search killed after its first trial continues with the second, to the same result
+    lines = run_dir.trials_csv.read_text().splitlines()
+    run_dir.trials_csv.write_text("\n".join(lines[:2]) + "\n")
+    shutil.rmtree(run_dir.trial(1).path)
+    before = {t["trial"]: t for t in trials}
+    result = invoke("resume", tmp_path / "rs", "--verbosity", "quiet")
+    assert result.exit_code == 0, result.output
+    again = read_trials(run_dir)
+    for t in again:
+        for key in ("interactions", "training_return", "final_test_return"):
+            assert t[key] == before[t["trial"]][key] or (math.isnan(t[key]) and math.isnan(before[t["trial"]][key]))
+    refused = invoke("resume", tmp_path / "rs", "--budget", "5000")
+    assert refused.exit_code != 0 and "cannot be resumed with ['budget']" in refused.output
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["--method", "pbt", "--min-eval-steps", "50"],
+        ["--no-shared-replay"],
+        ["--operators", "noop,architecture,hyperparameter"],
+        ["--hidden-sizes", "16,8", "--operators", "noop,gaussian,activation,hyperparameter"],  # fixed architecture
+        ["--init-hyperparameters", "random", "--max-units", "32"],
+        ["--method", "td3", "--hidden-sizes", "8", "--population-size", "1"],
+    ],
+    ids=["pbt", "no-shared-replay", "no-gaussian-no-activation", "fixed-architecture", "random-init", "td3"],
+)
+def test_methods_and_ablations_run_end_to_end(tmp_path, extra):
+    result = invoke("run", *CLI_TINY, "--population-size", "3", "--budget", "1500", *extra, "--out", tmp_path / "r")
+    assert result.exit_code == 0, result.output
+    run_dir = RunDirectory(tmp_path / "r")
+    rows = progress(run_dir.progress)
+    assert len(rows) >= 2 and all(r["interactions"] for r in rows) and rows[0]["elite_test_return"]
+    cfg = SEARLConfig.from_yaml(str(run_dir.config))
+    assert SEARLConfig.from_yaml(cfg.to_yaml()) == cfg and run_dir.has_run()
+    if "--method" in extra:
+        assert cfg.experiment.method == extra[extra.index("--method") + 1]
+    if "--operators" in extra:  # the ablated operators never ran
+        allowed = set(extra[extra.index("--operators") + 1].split(","))
+        used = {r["operator"] for r in run_dir.read_lineage() if r["generation"] > 0}
+        assert used <= allowed
+    if "pbt" in extra:
+        records = [r for r in run_dir.read_lineage() if r["generation"] > 0]
+        assert {r["operator"] for r in records} <= {"noop", *EXPLORE_OPERATORS}
+        assert not cfg.run.shared_replay and cfg.population.selection == "truncation"
+
+
+def test_make_controller_passes_the_operator_subset_to_pbt():
+    env = SEARLEnv(**TINY)
+    policy = make_controller("pbt", env, seed=0, operators=["hyperparameter"])
+    assert set(np.concatenate([policy(None, {"selected": [0, 0, 0, 0]}) for _ in range(10)]).tolist()) == {0, 4}
