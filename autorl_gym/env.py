@@ -51,7 +51,10 @@ class SEARLEnv(gym.Env):
     transition goes into the replay) -> **select** the next population
     (tournament of ``tournament_size`` with elitism: slot 0 is the best
     member). Selected members are clones with new ids. Uniform-random actions
-    reproduce SEARL exactly (``agents.UniformMutationPolicy``).
+    reproduce SEARL exactly (``agents.UniformMutationPolicy``). The same loop
+    runs the paper's baselines and ablations by settings: ``shared_replay=False``
+    (one replay per member), ``selection="truncation"`` and
+    ``controller="pbt"`` (modified PBT), ``method=...`` (their presets).
 
     ## Action Space
 
@@ -87,7 +90,7 @@ class SEARLEnv(gym.Env):
     | `saturation`    | (N,)     | [0, 1]                       | fraction of replay states where the actor acts within 1 % of its bounds |
     | `generation`    | (1,)     | [0, 1e6]                     | generations done                                              |
     | `budget_spent`  | (1,)     | [0, 1]                       | fraction of the interaction budget spent (clipped)            |
-    | `replay_fill`   | (1,)     | [0, 1]                       | fraction of the replay capacity filled                        |
+    | `replay_fill`   | (1,)     | [0, 1]                       | fraction of the replay capacity filled (mean over own replays) |
 
     ``gymnasium.wrappers.FlattenObservation`` turns it into one vector.
 

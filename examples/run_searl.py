@@ -1,4 +1,8 @@
-"""Run default SEARL (uniform-random mutations) on a Gymnasium task and report the elite.
+"""Run default SEARL (uniform-random mutations) on a Gymnasium task and report the best validated agent.
+
+Every generation the elite is tested on noise-free episodes with fresh seeds (not counted as interactions, as the
+paper); the best of those is the agent to keep, as `autorl-gym run` keeps `best_agent.pt`. The last elite was
+selected on one noisy episode, so it can be a lucky draw: both are printed.
 
 python examples/run_searl.py                       # Pendulum-v1, a few minutes on a laptop CPU
 python examples/run_searl.py --task HalfCheetah-v5 --population-size 10 --budget 1000000
@@ -15,7 +19,7 @@ import numpy as np
 
 import autorl_gym  # noqa: F401  (registers autorl_gym/SEARL-v0)
 from agents import UniformMutationPolicy
-from autorl_gym.evaluation import noise_free_return
+from autorl_gym.evaluation import make_task, noise_free_returns
 
 
 def main() -> None:
@@ -27,7 +31,7 @@ def main() -> None:
     parser.add_argument("--min-eval-steps", type=int, default=250)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--torch-threads", type=int, default=1, help="small networks train fastest on one thread")
-    parser.add_argument("--test-episodes", type=int, default=5, help="noise-free episodes to test the final elite")
+    parser.add_argument("--test-episodes", type=int, default=5, help="noise-free episodes that test each elite")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
@@ -41,31 +45,36 @@ def main() -> None:
         torch_threads=args.torch_threads,
     )
     policy = UniformMutationPolicy(env.action_space, seed=args.seed)
+    test_task = make_task(args.task)
+    best = {"return_": -float("inf")}
+
+    def validate(info) -> str:
+        """Test the elite (slot 0) on fresh noise-free episodes; keep a copy of the best one."""
+        elite = env.unwrapped.searl.population[0]
+        rng = np.random.default_rng([args.seed, info["generation"]])  # apart from the run's own generators
+        test = float(np.mean(noise_free_returns(elite.agent, test_task, args.test_episodes, rng)))
+        if test > best["return_"]:
+            best.update(return_=test, generation=info["generation"], agent=elite.agent.clone())
+            best.update(elite.hyperparameters())
+        return (
+            f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  "
+            f"best fitness {info['best_fitness']:9.1f}  elite test {test:8.1f}  ({time.perf_counter() - start:5.0f} s)"
+        )
+
     start = time.perf_counter()
     obs, info = env.reset(seed=args.seed)
     print(f"SEARL on {args.task}: population {args.population_size}, budget {args.budget:,} interactions")
-    print(
-        f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  "
-        f"best fitness {info['best_fitness']:9.1f}"
-    )
+    print(validate(info))
     terminated = False
     while not terminated:
         obs, reward, terminated, truncated, info = env.step(policy(obs, info))
-        ops = ",".join(r["operator"][:4] for r in info["records"])
-        print(
-            f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  "
-            f"best fitness {info['best_fitness']:9.1f}"
-            f"  ({time.perf_counter() - start:5.0f} s)  ops {ops}"
-        )
-    searl = env.unwrapped.searl
-    elite = searl.population[0]  # slot 0 holds the best member of the last evaluation
-    test = noise_free_return(elite.agent, searl.envs[0], args.test_episodes, np.random.default_rng(args.seed))
-    hp = elite.hyperparameters()
+        print(validate(info) + "  ops " + ",".join(r["operator"][:4] for r in info["records"]))
     print(
-        f"\nelite (id {elite.id}): noise-free return {test:.1f} over {args.test_episodes} episodes; "
-        f"hidden {hp['hidden_sizes']}, activations {hp['activation']}, "
-        f"actor lr {hp['actor_lr']:.2e}, critic lr {hp['critic_lr']:.2e}"
+        f"\nbest validated agent (best['agent']): generation {best['generation']}, noise-free return "
+        f"{best['return_']:.1f} over {args.test_episodes} episodes; hidden {best['hidden_sizes']}, activations "
+        f"{best['activation']}, actor lr {best['actor_lr']:.2e}, critic lr {best['critic_lr']:.2e}"
     )
+    test_task.close()
     env.close()
 
 
