@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from tiny import agents_from_specs, max_weight_diff
 
 from agents import PBTExplorePolicy, make_controller
 from agents.pbt import copied_slots
@@ -25,7 +26,6 @@ from autorl_gym.searl import SEARL
 from autorl_gym.selection import truncation_select
 from autorl_gym.trainers import make_trainer
 from autorl_gym.trainers.phase import stacked_draws
-from tests.tiny import agents_from_specs, max_weight_diff
 
 TINY = dict(
     task="Pendulum-v1",

@@ -310,3 +310,37 @@ def test_chunk_cap_default_depends_on_the_backend_and_bad_values_are_refused():
                 backend(cfg, chunk_floats=bad)
             with pytest.raises(ValueError, match="max_width"):
                 backend(cfg, max_width=bad)
+
+
+WIDE_SPECS = [  # the paper's scale: members at the 500-unit cap, at 3 layers, and wide 2-layer ones
+    ([500], "relu", "tanh", 1e-3, 2e-3),
+    ([500], "tanh", "relu", 3e-4, 1e-3),
+    ([96, 80, 64], "elu", "relu", 1e-3, 1e-3),
+    ([128, 100, 60], "relu", "elu", 2e-3, 5e-4),
+    ([400, 300], "relu", "relu", 1e-3, 1e-3),
+    ([256, 500], "tanh", "elu", 5e-4, 3e-3),
+]
+
+
+@pytest.mark.parametrize("backend", STACKED_BACKENDS)
+def test_stacked_backends_match_sequential_at_the_papers_wide_sizes(backend):
+    """Wide members stacked (``max_width=None``: on a CPU they would train alone by default) match the reference:
+    weights within 5e-5 (measured at most 1.2e-5 stacked, 6.3e-6 fused: Adam turns rounding noise in near-zero
+    gradients into steps of up to the learning rate, so it is wider than the 1e-5 of small sizes), losses 1e-4."""
+    replay = make_replay()
+    agents = agents_from_specs(WIDE_SPECS)
+    seq = [a.clone() for a in agents]
+    bat = [a.clone() for a in agents]
+    seeds = list(range(201, 201 + len(agents)))
+    cfg = TD3Config(batch_size=32)
+    seq_stats = SequentialTrainer(cfg).train(seq, replay, 6, seeds)
+    trainer = make_trainer(backend, cfg)
+    trainer.max_width = None
+    assert all(len(chunk) > 1 for chunk in trainer.chunks(bat))  # every wide member really is stacked
+    bat_stats = trainer.train(bat, replay, 6, seeds)
+    for s, b, original in zip(seq, bat, agents):
+        assert max_weight_diff(s, original) > 1e-4
+        assert max_weight_diff(s, b) < 5e-5
+    for s, b in zip(seq_stats, bat_stats):
+        assert s.critic_loss == pytest.approx(b.critic_loss, rel=1e-4)
+        assert s.actor_loss == pytest.approx(b.actor_loss, rel=1e-4, abs=1e-6)
