@@ -1,4 +1,4 @@
-"""The ``autorl-gym`` command line: run, resume, plot, show, evaluate.
+"""The ``autorl-gym`` command line: run, resume, plot, show, compare, evaluate.
 
 Every config field is an option of ``run`` (``population_size`` ->
 ``--population-size``), generated from the dataclasses in
@@ -13,6 +13,7 @@ import logging
 import re
 import sys
 import typing
+from pathlib import Path
 from typing import Any
 
 import click
@@ -160,6 +161,12 @@ def _resolve_config(config_file: str | None, overrides: dict[str, Any]) -> SEARL
         raise  # unreachable: _fail raises
 
 
+_run_dirs_argument = click.argument(
+    "run_dirs", metavar="RUN_DIR...", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False)
+)
+"""One or more run directories (``plot``, ``show``, ``compare``)."""
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 120})
 def main() -> None:
     """autorl-gym: SEARL as a Gymnasium meta-environment. Start with `autorl-gym run --help`."""
@@ -218,30 +225,51 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
 
 
 @main.command()
-@click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
+@_run_dirs_argument
 @click.option(
     "--out-dir",
     type=click.Path(file_okay=False),
     default=None,
-    help="Where to write the PNGs [default: RUN_DIR/plots].",
+    help="Where to write the PNGs [default: RUN_DIR/plots; several runs: the first RUN_DIR's plots].",
 )
-def plot(run_dir: str, out_dir: str | None) -> None:
-    """Write PNG plots of RUN_DIR: elite return, hyperparameter schedules, operator usage, lineage."""
-    from autorl_gym.app.plots import plot_run
+def plot(run_dirs: tuple[str, ...], out_dir: str | None) -> None:
+    """Write PNG plots of RUN_DIR: elite return, hyperparameter schedules, operator usage, lineage.
 
-    for path in plot_run(run_dir, out_dir):
-        click.echo(str(path))
+    With several RUN_DIRs, instead one figure, hyperparameters_runs.png: the actor lr, critic lr, hidden layers and
+    total units of every member of every run over interactions, one colour per run (paper figures 4 and 8; a
+    random search shows its best trial). Run plot on each RUN_DIR alone for its own plots.
+    """
+    from autorl_gym.app.plots import RUNS_HYPERPARAMETERS_FILE, plot_run, plot_runs_hyperparameters
+
+    if len(run_dirs) == 1:
+        for path in plot_run(run_dirs[0], out_dir):
+            click.echo(str(path))
+        return
+    out = Path(out_dir) if out_dir is not None else Path(run_dirs[0]) / "plots"
+    try:
+        path = plot_runs_hyperparameters(list(run_dirs), out / RUNS_HYPERPARAMETERS_FILE)
+    except (FileNotFoundError, ImportError) as exc:
+        _fail(exc)
+    click.echo(str(path))
 
 
 @main.command()
-@click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
-@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
-def show(run_dir: str, as_json: bool) -> None:
-    """Show the elite of RUN_DIR's newest checkpoint: hyperparameters, architecture and lineage."""
+@_run_dirs_argument
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text (several runs: the list of rows).")
+def show(run_dirs: tuple[str, ...], as_json: bool) -> None:
+    """Show the elite of RUN_DIR's newest checkpoint: hyperparameters, architecture and lineage.
+
+    With several RUN_DIRs, a table of their final elites' architectures (paper table 4): one row per run (task,
+    method label, generation, hidden sizes, layers, mean units per layer, actor activation, learning rates, last
+    validated return; a random search shows its best trial), then mean +- std of layers and units per (task, label).
+    """
+    if len(run_dirs) > 1:
+        _show_runs(run_dirs, as_json)
+        return
     from autorl_gym.app.runner import RunDirectory, load_best_agent, load_latest
     from autorl_gym.checkpoint import CheckpointError
 
-    rd = RunDirectory(run_dir)
+    rd = RunDirectory(run_dirs[0])
     try:
         env, path = load_latest(rd)
     except CheckpointError as exc:
@@ -304,6 +332,20 @@ def show(run_dir: str, as_json: bool) -> None:
         )
 
 
+def _show_runs(run_dirs: tuple[str, ...], as_json: bool) -> None:
+    """The several-runs view of ``show``: a table of the final elites and a summary per (task, label)."""
+    from autorl_gym.app.compare import CompareError, elite_architectures, format_elite_table
+
+    try:
+        rows = elite_architectures(run_dirs)
+    except CompareError as exc:
+        raise click.ClickException(str(exc)) from None
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+        return
+    click.echo(format_elite_table(rows))
+
+
 def _ancestry(rd, member_id: int | None) -> list[dict[str, Any]]:
     """Walk parent links from ``member_id`` back to generation 0 through lineage.jsonl (each id once: a
     damaged log with a parent cycle ends the walk instead of looping)."""
@@ -357,6 +399,52 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str) -> None:
         f"{task_id}: {what}: return {returns.mean():.2f} +- {returns.std():.2f} "
         f"over {episodes} noise-free episodes (min {returns.min():.2f}, max {returns.max():.2f})"
     )
+
+
+def _png(ctx, param, value: str) -> str:
+    if not value.lower().endswith(".png"):
+        raise click.BadParameter(f"{value!r} must end with .png (the CSV is written next to it)")
+    return value
+
+
+@main.command()
+@_run_dirs_argument
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(dir_okay=False),
+    callback=_png,
+    help="The figure to write (.png); its data goes to the .csv of the same name.",
+)
+@click.option(
+    "--target",
+    type=float,
+    default=None,
+    help="Also report, per line, the interactions at which the mean curve first reaches this return.",
+)
+def compare(run_dirs: tuple[str, ...], out: str, target: float | None) -> None:
+    """Compare methods across run directories: the fair-evaluation figure (paper figure 2).
+
+    Runs are grouped into lines by task and label: the method plus every setting that differs from the method's
+    preset (run bookkeeping such as seed, out, budget and the validation schedule left out), e.g. "searl",
+    "searl shared_replay=False", "pbt", "random-search trials=20". One subplot per task over all interactions the
+    method spent (log scale): each seed's validated elite return (dashed), the mean over seeds (solid) and mean +-
+    std (band) on a common grid, where a run counts from its first validated generation to its last row. Prints a
+    table (runs, final return median [min..max], and with --target where the mean reaches it) and the written paths.
+
+    Example: autorl-gym compare runs/searl_* runs/pbt_* runs/td3_* --out figures/pendulum.png --target -200
+    """
+    from autorl_gym.app.compare import CompareError, compare_runs
+
+    try:
+        png, csv_path, table = compare_runs(run_dirs, out, target)
+    except CompareError as exc:
+        raise click.ClickException(str(exc)) from None
+    except (ImportError, OSError) as exc:
+        _fail(exc)
+    click.echo(table)
+    click.echo(str(png))
+    click.echo(str(csv_path))
 
 
 @main.command()

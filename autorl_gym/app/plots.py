@@ -7,6 +7,9 @@
     operators.png        how often each mutation operator was applied, per generation
     lineage.png          the ancestry of the final elite back to generation 0, with each step's operator
 
+:func:`plot_runs_hyperparameters` draws several runs in one figure (``autorl-gym plot DIR DIR...``): every
+member's actor lr, critic lr, layers and units, one colour per run (paper figures 4 and 8).
+
 Each plot also has its own function (``plot_elite_return(run_dir, path)``...).
 Everything is read from ``progress.csv`` and ``lineage.jsonl`` (see
 :mod:`autorl_gym.app.runner`), so a run can be plotted while it is still going.
@@ -39,12 +42,16 @@ from autorl_gym.app.plot_style import (
 from autorl_gym.app.run_directory import RunDirectory
 from autorl_gym.app.run_logs import (
     RunLogs,
+    agents_directory,
     elite_ancestry,
     final_elite_id,
     fitness_of,
+    layer_count,
     load_logs,
     number,
     run_directory,
+    slot_series,
+    total_units,
 )
 
 PLOT_FILES: tuple[str, ...] = ("elite_return.png", "hyperparameters.png", "operators.png", "lineage.png")
@@ -66,6 +73,49 @@ def plot_run(run_dir: str | Path | RunDirectory, out_dir: str | Path | None = No
     out.mkdir(parents=True, exist_ok=True)
     drawers = (_draw_elite_return, _draw_hyperparameters, _draw_operators, _draw_lineage)
     return [save(draw(run), out / name) for draw, name in zip(drawers, PLOT_FILES)]
+
+
+RUNS_HYPERPARAMETERS_FILE = "hyperparameters_runs.png"
+"""File name of the several-runs figure of ``autorl-gym plot DIR DIR...`` (:func:`plot_runs_hyperparameters`)."""
+
+
+def plot_runs_hyperparameters(run_dirs: list[str | Path | RunDirectory], path: str | Path) -> Path:
+    """Plot the hyperparameter schedules of every member of every run in one figure (paper figures 4 and 8).
+
+    Four panels over interactions: actor lr and critic lr (log scale), hidden layers and total hidden units;
+    one colour per run (legend: directory name and method label, see :func:`autorl_gym.app.compare.run_label`),
+    one thin line per population slot. The x-axis is everything each method spent: a random search shows its best
+    trial's agent against all trials' interactions, as its ``progress.csv``.
+
+    :param run_dirs: run directories, each with ``progress.csv`` and ``lineage.jsonl``.
+    :param path: the PNG to write.
+    :return: ``path``.
+    :raises FileNotFoundError: a run directory has no logs yet.
+    :raises ImportError: matplotlib is not installed.
+    """
+    load_matplotlib()
+    runs = []
+    for run_dir in run_dirs:
+        rd = run_directory(run_dir)
+        label = _method_label(rd)
+        agents = agents_directory(rd)
+        logs = load_logs(agents)
+        if agents.path != rd.path:  # a random search's best trial, placed at all trials' interactions (its fair x)
+            fair = [r for r in rd.read_progress() if math.isfinite(r["interactions"])]
+            logs.interactions = {int(r["generation"]): r["interactions"] for r in fair}
+        runs.append((rd.path.name + (f": {label}" if label else ""), logs))
+    return save(_draw_runs_hyperparameters(runs), Path(path))
+
+
+def _method_label(rd: RunDirectory) -> str | None:
+    """The run's method label, or None if its config cannot be read (that only costs the legend)."""
+    from autorl_gym.app.compare import run_label
+    from autorl_gym.config import SEARLConfig
+
+    try:
+        return run_label(SEARLConfig.from_yaml(str(rd.config)))
+    except (TypeError, ValueError):
+        return None
 
 
 def plot_elite_return(run_dir: str | Path | RunDirectory, path: str | Path) -> Path:
@@ -178,22 +228,18 @@ def _draw_elite_return(run: RunLogs):
 def _draw_hyperparameters(run: RunLogs):
     fig, axes = figure(8.0, 8.0, nrows=3, sharex=True)
     panels = (
-        ("total hidden nodes", lambda r: float(sum(r.get("hidden_sizes") or [])) or math.nan, NODES_COLOR, False),
+        ("total hidden nodes", total_units, NODES_COLOR, False),
         ("actor learning rate", lambda r: number(r.get("actor_lr")), ACTOR_COLOR, True),
         ("critic learning rate", lambda r: number(r.get("critic_lr")), CRITIC_COLOR, True),
     )
-    timed = sorted((r for r in run.lineage if int(r["generation"]) in run.interactions), key=lambda r: r["generation"])
-    slots = sorted({r["slot"] for r in timed})
-    by_slot = {slot: [r for r in timed if r["slot"] == slot] for slot in slots}
     ancestry = elite_ancestry(run.lineage)
     for ax, (label, value, color, log) in zip(axes, panels):
-        for slot, members in by_slot.items():
-            xs = [run.interactions[int(r["generation"])] for r in members]
+        for i, (xs, ys) in enumerate(slot_series(run, value).values()):
             # Faint: a slot holds a different lineage after every selection, so its line is context, not a story.
             finite_line(
                 ax,
                 xs,
-                [value(r) for r in members],
+                ys,
                 color=color,
                 alpha=0.35,
                 lw=0.7,
@@ -201,7 +247,7 @@ def _draw_hyperparameters(run: RunLogs):
                 ms=2.5,
                 mew=0,
                 drawstyle="steps-post",
-                label="population (one line per slot)" if slot == slots[0] else None,
+                label="population (one line per slot)" if i == 0 else None,
             )
         chain = [r for r in ancestry if int(r["generation"]) in run.interactions]
         finite_line(
@@ -216,11 +262,7 @@ def _draw_hyperparameters(run: RunLogs):
             label="final elite's ancestry",
         )
         if log and ax.has_data():
-            from matplotlib.ticker import LogFormatterSciNotation
-
-            ax.set_yscale("log")
-            ax.yaxis.set_minor_formatter(LogFormatterSciNotation(labelOnlyBase=False, minor_thresholds=(2, 1)))
-            ax.tick_params(axis="y", which="minor", labelsize=7)
+            _log_axis(ax)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3, which="both" if log else "major")
         if not ax.has_data():
@@ -229,6 +271,61 @@ def _draw_hyperparameters(run: RunLogs):
         axes[0].legend(loc="upper left", fontsize=8, framealpha=0.9)
     interaction_axis(axes[-1])
     axes[0].set_title(f"{run.name}: hyperparameter schedules")
+    return fig
+
+
+def _log_axis(ax) -> None:
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    ax.set_yscale("log")
+    ax.yaxis.set_minor_formatter(LogFormatterSciNotation(labelOnlyBase=False, minor_thresholds=(2, 1)))
+    ax.tick_params(axis="y", which="minor", labelsize=7)
+
+
+def _draw_runs_hyperparameters(runs: list[tuple[str, RunLogs]]):
+    fig, axes = figure(9.0, 10.0 + 0.15 * len(runs), nrows=4, sharex=True)
+    panels = (
+        ("actor learning rate", lambda r: number(r.get("actor_lr")), True),
+        ("critic learning rate", lambda r: number(r.get("critic_lr")), True),
+        ("hidden layers", layer_count, False),
+        ("total hidden units", total_units, False),
+    )
+    colors = load_matplotlib().colormaps["tab10" if len(runs) <= 10 else "tab20"]
+    for ax, (label, value, log) in zip(axes, panels):
+        for i, (name, run) in enumerate(runs):
+            color = colors(i % colors.N)
+            for j, (xs, ys) in enumerate(slot_series(run, value).values()):
+                finite_line(
+                    ax,
+                    xs,
+                    ys,
+                    color=color,
+                    alpha=0.5,
+                    lw=0.8,
+                    drawstyle="steps-post",
+                    label=name if j == 0 else None,
+                )
+        if log and ax.has_data():
+            _log_axis(ax)
+        if not log:
+            integer_axis(ax.yaxis)
+            ax.set_ylim(bottom=0)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3, which="both" if log else "major")
+        if not ax.has_data():
+            no_data(ax, "not logged")
+    if axes[0].has_data():
+        fig.legend(
+            *axes[0].get_legend_handles_labels(),
+            loc="outside lower center",
+            fontsize=8,
+            frameon=False,
+            title="run (one line per population slot)",
+            title_fontsize=8,
+        )
+    interaction_axis(axes[-1])
+    axes[-1].set_xlabel("environment interactions (everything the method spent)")
+    axes[0].set_title(f"hyperparameter schedules of every member, {len(runs)} runs")
     return fig
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,39 @@ def elite_ancestry(lineage: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def run_directory(run_dir: str | Path | RunDirectory) -> RunDirectory:
     return run_dir if isinstance(run_dir, RunDirectory) else RunDirectory(run_dir)
+
+
+def agents_directory(run_dir: str | Path | RunDirectory) -> RunDirectory:
+    """Where a run's agents are logged (checkpoints, ``lineage.jsonl``): the run directory itself, or for a random
+    search (``trials/``) the directory of the best trial, the one whose rows its ``progress.csv`` shows."""
+    rd = run_directory(run_dir)
+    if not rd.trials.is_dir() or not rd.progress.exists():
+        return rd
+    rows = rd.read_progress()
+    trial = rows[-1].get("trial", math.nan) if rows else math.nan
+    return rd.trial(int(trial)) if isinstance(trial, float) and math.isfinite(trial) else rd
+
+
+def slot_series(run: RunLogs, value: Callable[[dict[str, Any]], float]) -> dict[int, tuple[list[float], list[float]]]:
+    """Per population slot, generation by generation: the interactions and ``value(record)`` of the member in it
+    (generations without logged interactions are left out). A slot holds a different lineage after every
+    selection, so a slot's series is context, not one member's story."""
+    timed = sorted((r for r in run.lineage if int(r["generation"]) in run.interactions), key=lambda r: r["generation"])
+    series: dict[int, tuple[list[float], list[float]]] = {}
+    for slot in sorted({r["slot"] for r in timed}):
+        members = [r for r in timed if r["slot"] == slot]
+        series[slot] = ([run.interactions[int(r["generation"])] for r in members], [value(r) for r in members])
+    return series
+
+
+def total_units(record: dict[str, Any]) -> float:
+    """A member's hidden units, all layers together (``nan`` if not logged)."""
+    return float(sum(record.get("hidden_sizes") or [])) or math.nan
+
+
+def layer_count(record: dict[str, Any]) -> float:
+    """A member's number of hidden layers (``nan`` if not logged)."""
+    return float(len(record.get("hidden_sizes") or [])) or math.nan
 
 
 def load_logs(run_dir: str | Path | RunDirectory) -> RunLogs:
