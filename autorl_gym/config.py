@@ -1,11 +1,12 @@
 """Typed settings for a SEARL run, one dataclass per concern.
 
-``SEARLConfig`` groups five sections:
+``SEARLConfig`` groups six sections:
 
 * :class:`RunConfig` - the task, the interaction budget and the loop's schedule;
 * :class:`PopulationConfig` - population size, selection and the start individual;
 * :class:`MutationConfig` - the mutation operators and their constants;
-* :class:`TD3Config` - the inner off-policy algorithm;
+* :class:`TD3Config` - the inner off-policy algorithm for continuous actions;
+* :class:`DQNConfig` - the inner algorithm for discrete actions (Rainbow-style DQN);
 * :class:`ExperimentConfig` - seed, controller and run directory of a whole run (CLI).
 
 Every field name is unique across the sections, so a flat keyword
@@ -29,6 +30,7 @@ OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", 
 """Mutation operator names; the index is the meta-env's action value."""
 REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
 TRAINERS: tuple[str, ...] = ("auto", "sequential", "stacked", "fused")
+ALGORITHMS: tuple[str, ...] = ("auto", "td3", "dqn")
 EVALUATORS: tuple[str, ...] = ("batched", "sequential")
 NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
 INIT_HYPERPARAMETERS: tuple[str, ...] = ("fixed", "random")
@@ -110,12 +112,15 @@ class RunConfig:
     """Lower bound on a member's gradient steps per training phase."""
     replay_capacity: int = 1_000_000
     """Capacity (transitions) of the shared replay memory."""
+    algorithm: str = "auto"
+    """The inner algorithm: ``"td3"`` (a ``Box`` action space), ``"dqn"`` (a ``Discrete`` one) or ``"auto"``
+    (chosen by the task's action space; resolved once when the run starts, and the resolved name is recorded)."""
     trainer: str = "auto"
     """Training backend: ``"auto"`` (``"fused"`` on a CPU with a C++ compiler, else ``"stacked"``; resolved once when
     the run starts, and the resolved name is recorded), ``"sequential"`` (the readable reference, one member after
     another), ``"stacked"`` (members of one depth in one autograd computation; the GPU path) or ``"fused"`` (the
     stacked update with hand-written gradients and C kernels; CPU only, builds in about a second). Same results up
-    to float rounding."""
+    to float rounding. DQN members train with the reference (``"auto"`` resolves to ``"sequential"`` for DQN)."""
     keep_freed_memory: bool = False
     """Ask glibc's allocator (process-wide) to keep freed blocks for reuse: measured, a quarter of a ``stacked``
     training phase went to page faults without it (benchmarks/README.md)."""
@@ -240,6 +245,42 @@ class TD3Config:
     100); 0 turns it off."""
 
 
+@dataclass
+class DQNConfig:
+    """Rainbow-style DQN (Hessel et al. 2018) without prioritised replay (the paper's choice: the replay is
+    shared), for tasks with a ``Discrete`` action space. Each part can be switched off."""
+
+    n_step: int = 3
+    """n-step returns: each stored transition carries the discounted reward of up to n steps of its episode."""
+    double_q: bool = True
+    """Double Q-learning: the next action is chosen by the online network and valued by the target."""
+    dueling: bool = True
+    """Separate value and advantage streams (each an evolvable MLP of the member's hidden sizes)."""
+    noisy: bool = True
+    """Factorised Gaussian noisy linear layers (NoisyNet) in every layer: exploration without epsilon."""
+    noisy_std: float = 0.5
+    """sigma_0 of the noisy layers' init (sigma = sigma_0 / sqrt(fan_in))."""
+    distributional: bool = True
+    """C51: a categorical return distribution on ``atoms`` fixed atoms in [v_min, v_max]."""
+    atoms: int = 51
+    """Atoms of the C51 support."""
+    v_min: float = -10.0
+    """Lowest atom of the C51 support."""
+    v_max: float = 10.0
+    """Highest atom of the C51 support."""
+    epsilon: float = 0.0
+    """Epsilon-greedy probability while collecting experience (on top of the noisy layers; with ``noisy=false``
+    it must be > 0, e.g. 0.05)."""
+    dqn_gamma: float = 0.99
+    """Discount factor of DQN."""
+    dqn_batch_size: int = 128
+    """Transitions per DQN gradient step (the original code's 128)."""
+    dqn_tau: float = 0.005
+    """Polyak factor of the soft target update after every DQN step."""
+    dqn_grad_clip: float = 10.0
+    """Global gradient-norm clip of each DQN step (0: off)."""
+
+
 VERBOSITIES: tuple[str, ...] = ("quiet", "normal", "verbose")
 
 
@@ -299,6 +340,7 @@ SECTIONS: dict[str, type] = {
     "population": PopulationConfig,
     "mutation": MutationConfig,
     "td3": TD3Config,
+    "dqn": DQNConfig,
     "experiment": ExperimentConfig,
 }
 
@@ -311,6 +353,7 @@ class SEARLConfig:
     population: PopulationConfig = field(default_factory=PopulationConfig)
     mutation: MutationConfig = field(default_factory=MutationConfig)
     td3: TD3Config = field(default_factory=TD3Config)
+    dqn: DQNConfig = field(default_factory=DQNConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
 
     # ------------------------------------------------------------------ build

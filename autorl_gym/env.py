@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from autorl_gym.algorithms import resolve_algorithm
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from autorl_gym.coercion import bounded
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
@@ -35,14 +36,23 @@ def symlog(x: np.ndarray) -> np.ndarray:
     return np.sign(x) * np.log1p(np.abs(x))
 
 
+def activation_ids(agent) -> list[int]:
+    """The activation id of each of an agent's networks, 3 of them: TD3's actor and critics; DQN's value and
+    advantage (or its one Q network) repeated to fill the row."""
+    ids = [ACTIVATION_IDS[net.activation] for net in agent.networks.values()]
+    return (ids + [ids[-1]] * 3)[:3]
+
+
 class SEARLEnv(gym.Env):
-    """SEARL (Franke et al., ICLR 2021) as a meta-environment over a population of TD3 agents.
+    """SEARL (Franke et al., ICLR 2021) as a meta-environment over a population of TD3 agents (continuous
+    actions) or Rainbow-style DQN agents (discrete actions, ``algorithm``).
 
     ## Description
 
     A population of ``population_size`` TD3 agents shares one replay memory and
     learns an inner Gymnasium task (``task``, any continuous-action task, e.g.
-    ``Pendulum-v1`` or ``HalfCheetah-v5``). One ``step()`` is one SEARL
+    ``Pendulum-v1`` or ``HalfCheetah-v5``; with a discrete one, e.g.
+    ``CartPole-v1``, the agents are Rainbow-style DQN). One ``step()`` is one SEARL
     generation: **mutate** every slot with the operator the action names ->
     **train** every member for ``max(min_train_steps, train_fraction * frames
     the whole population collected in the previous evaluation)`` TD3 updates
@@ -80,11 +90,11 @@ class SEARLEnv(gym.Env):
     |-----------------|----------|------------------------------|---------------------------------------------------------------|
     | `fitness`       | (N, H)   | [-20, 20]                    | symlog of the lineage's last H fitness values, newest first (padded with the oldest) |
     | `fitness_rank`  | (N,)     | [0, 1]                       | rank of the slot's fitness in the population (1 = best)       |
-    | `actor_lr`      | (N,)     | [log10 lr_min, log10 lr_max] | log10 of the actor learning rate                              |
-    | `critic_lr`     | (N,)     | [log10 lr_min, log10 lr_max] | log10 of the critic learning rate                             |
+    | `actor_lr`      | (N,)     | [log10 lr_min, log10 lr_max] | log10 of the actor learning rate (DQN: the Q-network's)       |
+    | `critic_lr`     | (N,)     | [log10 lr_min, log10 lr_max] | log10 of the critic learning rate (DQN: the same as actor_lr) |
     | `num_layers`    | (N,)     | [1, L]                       | hidden layers                                                 |
     | `layer_sizes`   | (N, L)   | [0, max_units]               | units per hidden layer, 0-padded (actor and critics share it) |
-    | `activation`    | (N, 3)   | [0, 2]                       | activation id of actor, critic 1, critic 2 (0 relu, 1 elu, 2 tanh) |
+    | `activation`    | (N, 3)   | [0, 2]                       | activation id of actor, critic 1, critic 2 (DQN: value, advantage, advantage; 0 relu, 1 elu, 2 tanh) |
     | `age`           | (N,)     | [0, 1000]                    | training phases the slot's weights went through (clipped)     |
     | `last_operator` | (N,)     | [-1, 4]                      | operator applied in the previous generation (-1: none yet)    |
     | `saturation`    | (N,)     | [0, 1]                       | fraction of replay states where the actor acts within 1 % of its bounds |
@@ -152,13 +162,22 @@ class SEARLEnv(gym.Env):
     def __init__(self, config: SEARLConfig | dict | None = None, **kwargs: Any) -> None:
         super().__init__()
         self.config = SEARLConfig.from_kwargs(config, **kwargs)
+        algorithms = {}
         for task in (self.config.run.task, *self.config.run.task_pool):
             probe = make_task(task)  # fail now, clearly, on a bad task or a replay that cannot fit
             obs_dim, act_dim = int(np.prod(probe.observation_space.shape)), int(np.prod(probe.action_space.shape))
-            probe.close()
+            try:
+                algorithms[task] = resolve_algorithm(self.config.run.algorithm, task, probe.action_space)
+            finally:
+                probe.close()
             check_replay_memory(self.config.run.replay_capacity, obs_dim, act_dim, task, replay_buffers(self.config))
-        # Resolved once, here: the config (config.yaml, checkpoints) then names the backend that runs.
-        self.config.run.trainer = resolve_trainer(self.config.run.trainer, self.config.run.device)
+        if len(set(algorithms.values())) > 1:
+            raise ValueError(f"invalid task_pool: its tasks need different algorithms ({algorithms}); use one kind")
+        # Resolved once, here: the config (config.yaml, checkpoints) then names the algorithm and backend that run.
+        self.config.run.algorithm = algorithms[self.config.run.task]
+        self.config.run.trainer = resolve_trainer(
+            self.config.run.trainer, self.config.run.device, self.config.run.algorithm
+        )
         p, m, r = self.config.population, self.config.mutation, self.config.run
         n, layers, history = p.population_size, p.max_layers, r.fitness_history
         self.n_ops = len(OPERATORS)
@@ -429,7 +448,7 @@ class SEARLEnv(gym.Env):
             "critic_lr": np.log10([a.critic_lr for a in agents]),
             "num_layers": np.array([len(a.hidden_sizes) for a in agents]),
             "layer_sizes": sizes,
-            "activation": np.array([[ACTIVATION_IDS[net.activation] for net in a.networks.values()] for a in agents]),
+            "activation": np.array([activation_ids(a) for a in agents]),
             "age": np.clip([m.age for m in searl.population], 0, AGE_CLIP),
             "last_operator": np.array([m.last_operator for m in searl.population]),
             "saturation": np.array([m.saturation for m in searl.population]),

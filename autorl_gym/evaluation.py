@@ -15,7 +15,7 @@ from autorl_gym.stacking import StackedMLP
 
 
 def make_task(task: str) -> gym.Env:
-    """``gymnasium.make(task)`` with one clear error for unknown ids or spaces TD3 cannot handle."""
+    """``gymnasium.make(task)`` with one clear error for unknown ids or spaces neither TD3 nor DQN handles."""
     try:
         env = gym.make(task)
     except gym.error.Error as exc:  # NameNotFound, VersionNotFound, DependencyNotInstalled...
@@ -25,14 +25,17 @@ def make_task(task: str) -> gym.Env:
 
 
 def check_task_spaces(task: str, env: gym.Env) -> None:
-    """TD3 needs a bounded ``Box`` action space and a ``Box`` observation space."""
+    """TD3 needs a bounded ``Box`` action space, DQN a ``Discrete`` one; both a ``Box`` observation space."""
     act, obs = env.action_space, env.observation_space
-    if not isinstance(act, gym.spaces.Box):
+    if isinstance(act, gym.spaces.Discrete):
+        pass
+    elif not isinstance(act, gym.spaces.Box):
         env.close()
         raise ValueError(
-            f"task {task!r} has action space {act}, but TD3 needs a continuous gymnasium.spaces.Box action space"
+            f"task {task!r} has action space {act}: TD3 needs a continuous gymnasium.spaces.Box, DQN a "
+            "gymnasium.spaces.Discrete action space"
         )
-    if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
+    elif not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
         env.close()
         raise ValueError(f"task {task!r} has an unbounded action space {act}; TD3 needs finite bounds")
     if not isinstance(obs, gym.spaces.Box):
@@ -63,11 +66,14 @@ def rollout(
     env: gym.Env,
     rng: np.random.Generator,
     min_steps: int,
-    noise: float,
+    noise: float | None,
     random_actions: bool = False,
     min_episodes: int = 1,
 ) -> Rollout:
     """Act until at least ``min_episodes`` episodes have ended and ``min_steps`` steps were taken.
+
+    ``noise`` is the agent's exploration (TD3: Gaussian action noise; DQN: epsilon, with the noisy layers'
+    noise on); ``None`` acts noise-free.
 
     The last episode is always completed. Every episode starts from
     ``env.reset(seed=...)`` with a seed from ``rng``. ``terminated`` is stored
@@ -89,9 +95,13 @@ class _Episode:
     def __init__(self, env: gym.Env, rng: np.random.Generator, min_steps: int, min_episodes: int) -> None:
         self.env, self.rng = env, rng
         self.min_steps, self.min_episodes = min_steps, min_episodes
-        self.low = env.action_space.low.astype(np.float32).reshape(-1)
-        self.high = env.action_space.high.astype(np.float32).reshape(-1)
-        self.buffers: dict[str, list] = {k: [] for k in ("obs", "actions", "rewards", "next_obs", "terminated")}
+        space = env.action_space
+        self.discrete = isinstance(space, gym.spaces.Discrete)
+        self.n_actions = int(space.n) if self.discrete else 0
+        self.low = np.zeros(0, np.float32) if self.discrete else space.low.astype(np.float32).reshape(-1)
+        self.high = np.zeros(0, np.float32) if self.discrete else space.high.astype(np.float32).reshape(-1)
+        keys = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
+        self.buffers: dict[str, list] = {k: [] for k in keys}
         self.returns: list[float] = []
         self.steps = 0
         self.active = True
@@ -112,7 +122,10 @@ class _Episode:
         self.episode_return = 0.0
 
     def random_action(self) -> np.ndarray:
-        """A uniform action within the bounds, from this member's generator (the warm-up)."""
+        """A uniform action within the bounds (a uniform index for a discrete task), from this member's generator
+        (the warm-up)."""
+        if self.discrete:
+            return np.int64(self.rng.integers(self.n_actions))
         return self.rng.uniform(self.low, self.high).astype(np.float32)
 
     def _fail(self, exc: Exception) -> None:
@@ -127,7 +140,8 @@ class _Episode:
             self._fail(exc)
             return
         next_obs = np.asarray(next_obs, dtype=np.float32).reshape(-1)
-        for key, value in zip(self.buffers, (self.obs, action.reshape(-1), float(reward), next_obs, float(terminated))):
+        values = (self.obs, action.reshape(-1), float(reward), next_obs, float(terminated), float(truncated))
+        for key, value in zip(self.buffers, values):
             self.buffers[key].append(value)
         self.episode_return += float(reward)
         self.steps += 1
@@ -142,12 +156,17 @@ class _Episode:
     def result(self) -> Rollout:
         b = self.buffers
         obs_dim, act_dim = self.env.observation_space.shape, self.low.shape
+        if self.discrete:
+            actions = np.asarray(b["actions"], dtype=np.int64).reshape(-1)
+        else:
+            actions = np.asarray(b["actions"], dtype=np.float32).reshape(-1, *act_dim)
         transitions = {
             "obs": np.asarray(b["obs"], dtype=np.float32).reshape(-1, int(np.prod(obs_dim))),
-            "actions": np.asarray(b["actions"], dtype=np.float32).reshape(-1, *act_dim),
+            "actions": actions,
             "rewards": np.asarray(b["rewards"], dtype=np.float32),
             "next_obs": np.asarray(b["next_obs"], dtype=np.float32).reshape(-1, int(np.prod(obs_dim))),
             "terminated": np.asarray(b["terminated"], dtype=np.float32),
+            "truncated": np.asarray(b["truncated"], dtype=np.float32),
         }
         return Rollout(returns=self.returns, steps=self.steps, transitions=transitions, error=self.error)
 
@@ -201,15 +220,23 @@ def rollout_lockstep(
     return [e.result() for e in episodes]
 
 
-def store(replay: SharedReplay, result: Rollout) -> None:
+def store(replay: SharedReplay, result: Rollout, n_step: int = 1, gamma: float = 0.99) -> None:
+    """A rollout's transitions into ``replay``; a discrete (DQN) replay gets them as ``n_step`` transitions (each
+    within its episode, see :func:`autorl_gym.algorithms.dqn.n_step_transitions`)."""
     t = result.transitions
+    if replay.discrete:
+        from autorl_gym.algorithms.dqn import n_step_transitions
+
+        n = n_step_transitions(t, n_step, gamma)
+        replay.add(n["obs"], n["actions"], n["rewards"], n["next_obs"], n["terminated"], n["discounts"])
+        return
     replay.add(t["obs"], t["actions"], t["rewards"], t["next_obs"], t["terminated"])
 
 
 def noise_free_returns(agent: TD3Agent, env: gym.Env, episodes: int, rng: np.random.Generator) -> list[float]:
     """The returns of ``episodes`` noise-free episodes from fresh seeds of ``rng`` (for validation and reporting:
     nothing is stored, nothing counted); ``[nan]`` if the task raised."""
-    result = rollout(agent, env, rng, min_steps=0, noise=0.0, min_episodes=episodes)
+    result = rollout(agent, env, rng, min_steps=0, noise=None, min_episodes=episodes)
     return list(result.returns) if result.error is None and result.returns else [float("nan")]
 
 

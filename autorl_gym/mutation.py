@@ -35,7 +35,8 @@ def mutate_noop(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) 
 
 
 def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
-    """Perturb a subset of the ACTOR's weight matrices (ERL, Khadka & Tumer 2018, Algorithm 3).
+    """Perturb a subset of the ACTOR's weight matrices (ERL, Khadka & Tumer 2018, Algorithm 3); for DQN, of the
+    advantage (or Q) network's (``agent.policy_net``).
 
     As the original code: ``k`` of the actor's ``L`` weight matrices (not biases, not LayerNorm),
     ``k`` uniform in ``1..L``, are picked without replacement. In each, ``c`` distinct entries are
@@ -45,7 +46,7 @@ def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConf
     N(0, 1) value, otherwise noise of std ``gaussian_std * |w|``; results are clipped to
     +-``weight_clip``.
     """
-    actor = agent.actor
+    actor = agent.policy_net
     matrices = [layer.weight for layer in actor.hidden] + [actor.out.weight]
     how_many = int(rng.integers(1, len(matrices) + 1))
     chosen = sorted(int(k) for k in rng.choice(len(matrices), size=how_many, replace=False))
@@ -72,7 +73,8 @@ def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConf
 
 
 def mutate_activation(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
-    """Each network (actor, critic_1, critic_2) independently switches to a different activation."""
+    """Each network (TD3: actor, critic_1, critic_2; DQN: value, advantage or q) independently switches to a
+    different activation."""
     changes = {}
     for name, net in agent.networks.items():
         choices = [a for a in ACTIVATIONS if a != net.activation]
@@ -91,7 +93,7 @@ def mutate_architecture(agent: TD3Agent, rng: np.random.Generator, cfg: Mutation
     are added instead; at every cap the record says ``change: "none"``.
     """
     nets = list(agent.networks.values())
-    actor = agent.actor
+    actor = agent.policy_net
     generator = _torch_generator(rng)
     want_layer = rng.random() < cfg.new_layer_prob
     with_room = [i for i in range(len(actor.hidden)) if actor.room(i) > 0]
@@ -109,8 +111,10 @@ def mutate_architecture(agent: TD3Agent, rng: np.random.Generator, cfg: Mutation
 
 
 def mutate_hyperparameter(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
-    """Multiply the actor or the critic learning rate (50/50) by 0.8 or 1.2, clipped to [lr_min, lr_max]."""
-    name = ("actor_lr", "critic_lr")[int(rng.integers(2))]
+    """Multiply the actor or the critic learning rate (50/50; DQN: its one rate) by 0.8 or 1.2, clipped to
+    [lr_min, lr_max]."""
+    names = agent.LEARNING_RATES  # TD3: actor or critic; DQN: its one Q-network rate
+    name = names[int(rng.integers(len(names)))]
     factor = float(cfg.lr_factors[int(rng.integers(len(cfg.lr_factors)))])
     old = getattr(agent, name)
     new = float(np.clip(old * factor, cfg.lr_min, cfg.lr_max))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.algorithms import TD3Agent, agent_from_state
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
 
 
@@ -16,7 +16,7 @@ class Individual:
     :param id: unique id within a run (selected copies get new ids).
     :param parent_id: id this individual was copied from (``None`` for the start population).
     :param generation: generation in which this copy was made.
-    :param agent: the TD3 agent (networks and learning rates).
+    :param agent: the TD3 or DQN agent (networks and learning rates).
     :param fitness: fitness of the latest evaluation (``None`` before the first).
     :param fitness_history: fitness of this lineage, oldest first (inherited by copies).
     :param age: generations this lineage's weights have been trained (inherited, +1 per training phase).
@@ -27,7 +27,7 @@ class Individual:
     id: int
     parent_id: int | None
     generation: int
-    agent: TD3Agent
+    agent: TD3Agent  # or a DQNAgent: the same interface (autorl_gym.algorithms)
     fitness: float | None = None
     fitness_history: list[float] = field(default_factory=list)
     age: int = 0
@@ -69,7 +69,7 @@ class Individual:
     @classmethod
     def from_state(cls, state: dict[str, Any], device: str = "cpu") -> Individual:
         fields = {k: v for k, v in state.items() if k != "agent"}
-        return cls(agent=TD3Agent.from_state(state["agent"], device), **fields)
+        return cls(agent=agent_from_state(state["agent"], device), **fields)
 
     def hyperparameters(self) -> dict[str, Any]:
         """The evolving hyperparameters, as plain values."""
@@ -82,12 +82,18 @@ class Individual:
         }
 
 
-def check_agent_state(agent: dict[str, Any], cfg: SEARLConfig, obs_dim: int, act_dim: int) -> None:
-    """A saved agent's (:meth:`TD3Agent.state`) shapes, activations and learning rates, checked against the
-    config's caps and the task's dimensions before anything is built; a ``ValueError`` names the first bad one."""
+def check_agent_state(
+    agent: dict[str, Any], cfg: SEARLConfig, expected: dict[str, tuple[int, int]], kind: str = "td3"
+) -> None:
+    """A saved agent's (``state()``) kind, networks, shapes, activations and learning rates, checked against the
+    config's caps and the task's dimensions (``expected``: network name -> (in, out)) before anything is built; a
+    ``ValueError`` names the first bad one."""
     p, m = cfg.population, cfg.mutation
-    expected = {"actor": (obs_dim, act_dim), "critic_1": (obs_dim + act_dim, 1)}
-    expected["critic_2"] = expected["critic_1"]
+    saved_kind = agent.get("kind", "td3")
+    if saved_kind != kind:
+        raise ValueError(f"a {saved_kind.upper()} agent, the run's algorithm is {kind!r}")
+    if sorted(agent["arch"]) != sorted(expected):
+        raise ValueError(f"networks {sorted(agent['arch'])}, the run's agents have {sorted(expected)}")
     for name, (in_dim, out_dim) in expected.items():
         arch = agent["arch"][name]
         sizes = list(arch["hidden_sizes"])
@@ -98,7 +104,7 @@ def check_agent_state(agent: dict[str, Any], cfg: SEARLConfig, obs_dim: int, act
             raise ValueError(f"{name} hidden sizes {sizes[:8]} outside the caps ({p.max_layers} x {p.max_units})")
         if arch["activation"] not in ACTIVATIONS or bool(arch["layer_norm"]) != p.layer_norm:
             raise ValueError(f"{name} activation {arch['activation']!r} / layer_norm {arch['layer_norm']!r}")
-    for name in ("actor_lr", "critic_lr"):
+    for name in ("actor_lr",) if kind == "dqn" else ("actor_lr", "critic_lr"):
         lr = float(agent[name])
         if not m.lr_min <= lr <= m.lr_max:
             raise ValueError(f"{name}={lr!r} outside [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")

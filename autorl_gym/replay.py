@@ -14,46 +14,54 @@ class SharedReplay:
     stored as ``terminated=False`` so TD3 still bootstraps from ``next_obs``.
     Once full, the oldest transitions are overwritten.
 
+    For DQN (``discrete=True``) the actions are ``int64`` indices and every
+    transition is an n-step one: ``rewards`` holds its discounted n-step return
+    and an extra field ``discounts`` its bootstrap factor ``gamma^m``.
+
     :param capacity: number of transitions kept.
     :param obs_shape: shape of one observation.
-    :param action_shape: shape of one action.
+    :param action_shape: shape of one action (``()`` for a discrete one).
+    :param discrete: integer actions and a ``discounts`` field (DQN).
     """
 
-    def __init__(self, capacity: int, obs_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> None:
+    def __init__(
+        self, capacity: int, obs_shape: tuple[int, ...], action_shape: tuple[int, ...], discrete: bool = False
+    ) -> None:
         if capacity < 1:
             raise ValueError(f"invalid capacity={capacity}: must be >= 1")
         self.capacity = int(capacity)
+        self.discrete = bool(discrete)
         self.obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
         self.next_obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
-        self.actions = np.zeros((capacity, *action_shape), dtype=np.float32)
+        self.actions = np.zeros((capacity, *action_shape), dtype=np.int64 if discrete else np.float32)
         self.rewards = np.zeros(capacity, dtype=np.float32)
         self.terminated = np.zeros(capacity, dtype=np.float32)
+        self.fields = self.FIELDS + (("discounts",) if discrete else ())
+        if discrete:
+            self.discounts = np.zeros(capacity, dtype=np.float32)
         self.pos = 0  # next slot to write
         self.size = 0  # number of valid transitions
 
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs, action, reward, next_obs, terminated) -> None:
-        """Store a batch of transitions (leading axis = batch) or a single one."""
+    def add(self, obs, action, reward, next_obs, terminated, discounts=None) -> None:
+        """Store a batch of transitions (leading axis = batch) or a single one (``discounts``: DQN's only)."""
+        if (discounts is None) == self.discrete:
+            raise ValueError("discounts are given exactly for a discrete (DQN) replay")
         obs = np.asarray(obs, dtype=np.float32)
         single = obs.ndim == self.obs.ndim - 1
-        arrays = [obs, action, reward, next_obs, terminated]
+        arrays = [obs, action, reward, next_obs, terminated] + ([discounts] if self.discrete else [])
         if single:
             arrays = [np.asarray(a)[None] for a in arrays]
-        obs, action, reward, next_obs, terminated = (np.asarray(a) for a in arrays)
-        n = len(obs)
+        arrays = [np.asarray(a) for a in arrays]
+        n = len(arrays[0])
         if n > self.capacity:  # only the newest `capacity` survive anyway
-            obs, action, reward, next_obs, terminated = (
-                a[-self.capacity :] for a in (obs, action, reward, next_obs, terminated)
-            )
+            arrays = [a[-self.capacity :] for a in arrays]
             n = self.capacity
         idx = (self.pos + np.arange(n)) % self.capacity
-        self.obs[idx] = obs
-        self.actions[idx] = action
-        self.rewards[idx] = reward
-        self.next_obs[idx] = next_obs
-        self.terminated[idx] = terminated
+        for name, values in zip(self.fields, arrays):
+            getattr(self, name)[idx] = values
         self.pos = int((self.pos + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
 
@@ -65,7 +73,7 @@ class SharedReplay:
             "pos": self.pos,
             "size": self.size,
             "capacity": self.capacity,
-            **{name: getattr(self, name)[: self.size].copy() for name in self.FIELDS},
+            **{name: getattr(self, name)[: self.size].copy() for name in self.fields},
         }
 
     def load_state(self, state: dict) -> None:
@@ -75,7 +83,9 @@ class SharedReplay:
                 f"replay capacity mismatch: checkpoint has {state['capacity']}, this buffer {self.capacity}"
             )
         size = int(state["size"])
-        for name in self.FIELDS:
+        for name in self.fields:
+            if name not in state:
+                raise ValueError(f"replay field {name!r} is missing (a {'DQN' if self.discrete else 'TD3'} replay)")
             data = np.asarray(state[name])
             target = getattr(self, name)
             if data.shape[1:] != target.shape[1:] or len(data) != size:
@@ -87,8 +97,8 @@ class SharedReplay:
 
     def copy(self) -> SharedReplay:
         """An independent buffer of the same capacity with the same transitions and write position."""
-        twin = SharedReplay(self.capacity, self.obs.shape[1:], self.actions.shape[1:])
-        for name in self.FIELDS:
+        twin = SharedReplay(self.capacity, self.obs.shape[1:], self.actions.shape[1:], self.discrete)
+        for name in self.fields:
             getattr(twin, name)[: self.size] = getattr(self, name)[: self.size]
         twin.pos, twin.size = self.pos, self.size
         return twin
@@ -102,7 +112,7 @@ class SharedReplay:
     def gather(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """Transitions at ``idx`` (any shape of integer indices)."""
         # np.take copies whole rows; measured about 2.5x faster than fancy indexing for (20, 100) indices.
-        return {name: np.take(getattr(self, name), idx, axis=0) for name in self.FIELDS}
+        return {name: np.take(getattr(self, name), idx, axis=0) for name in self.fields}
 
 
 def physical_memory() -> int:
@@ -116,7 +126,7 @@ def physical_memory() -> int:
 def check_replay_memory(capacity: int, obs_dim: int, action_dim: int, task: str, buffers: int = 1) -> None:
     """Refuse (ValueError, with the number) replays (``buffers`` of them) that would not fit in this machine's
     memory."""
-    need = buffers * capacity * (2 * obs_dim + action_dim + 2) * 4
+    need = buffers * capacity * (2 * obs_dim + action_dim + 3) * 4
     have = physical_memory()
     if need > have:
         what = "the replay" if buffers == 1 else f"{buffers} replays (shared_replay=False: one per member)"

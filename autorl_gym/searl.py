@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.algorithms import TD3Agent, resolve_algorithm
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import make_task, rollout, rollout_lockstep, store
 from autorl_gym.mutation import OPERATORS, mutate
@@ -84,11 +84,17 @@ class SEARL:
         n = cfg.population.population_size
         self.envs = [make_task(cfg.run.task) for _ in range(n)]
         space = self.envs[0].action_space
+        self.algorithm: str = resolve_algorithm(cfg.run.algorithm, cfg.run.task, space)
+        """The inner algorithm (``"auto"`` resolved by the task's action space): ``"td3"`` or ``"dqn"``."""
         self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))
-        self.action_low = space.low.astype(np.float32).reshape(-1)
-        self.action_high = space.high.astype(np.float32).reshape(-1)
+        if self.algorithm == "dqn":
+            self.n_actions = int(space.n)
+            self.action_low = self.action_high = np.zeros(0, np.float32)
+        else:
+            self.action_low = space.low.astype(np.float32).reshape(-1)
+            self.action_high = space.high.astype(np.float32).reshape(-1)
         check_replay_memory(
-            cfg.run.replay_capacity, self.obs_dim, self.action_low.size, cfg.run.task, replay_buffers(cfg)
+            cfg.run.replay_capacity, self.obs_dim, max(self.action_low.size, 1), cfg.run.task, replay_buffers(cfg)
         )
         # The replay each slot learns from and stores into: one object N times (shared), or one per slot.
         self.replays: list[SharedReplay] = (
@@ -96,7 +102,7 @@ class SEARL:
         )
         if cfg.run.keep_freed_memory:
             keep_freed_memory()
-        self.trainer = make_trainer(cfg.run.trainer, cfg.td3, cfg.run.device)
+        self.trainer = make_trainer(cfg.run.trainer, cfg.td3, cfg.run.device, self.algorithm, cfg.dqn)
         self.trainer_backend: str = self.trainer.name
         """The concrete training backend (``"auto"`` resolved): sequential, stacked or fused."""
         self.generation_count = 0
@@ -109,6 +115,8 @@ class SEARL:
 
     # -------------------------------------------------------------- helpers
     def _new_replay(self) -> SharedReplay:
+        if self.algorithm == "dqn":  # integer actions, n-step transitions
+            return SharedReplay(self.cfg.run.replay_capacity, (self.obs_dim,), (), discrete=True)
         return SharedReplay(self.cfg.run.replay_capacity, (self.obs_dim,), (self.action_low.size,))
 
     @property
@@ -133,6 +141,33 @@ class SEARL:
     def _new_individual(self) -> Individual:
         p = self.cfg.population
         generator = torch.Generator().manual_seed(int(self.init_rng.integers(2**62)))
+        if self.algorithm == "dqn":
+            from autorl_gym.algorithms.dqn import DQNAgent
+
+            d = self.cfg.dqn
+            start = self._start_hyperparameters()
+            agent = DQNAgent(
+                self.obs_dim,
+                self.n_actions,
+                start["hidden_sizes"],
+                activation=start["activation"],
+                layer_norm=p.layer_norm,
+                actor_lr=start["actor_lr"],
+                max_layers=p.max_layers,
+                max_units=p.max_units,
+                generator=generator,
+                device=self.cfg.run.device,
+                dueling=d.dueling,
+                noisy=d.noisy,
+                noisy_std=d.noisy_std,
+                distributional=d.distributional,
+                atoms=d.atoms,
+                v_min=d.v_min,
+                v_max=d.v_max,
+            )
+            ind = Individual(id=self.next_id, parent_id=None, generation=0, agent=agent)
+            self.next_id += 1
+            return ind
         agent = TD3Agent(
             self.obs_dim,
             self.action_low,
@@ -173,12 +208,13 @@ class SEARL:
         agents = [self.population[s].agent for s in runnable]
         envs = [self.envs[s] for s in runnable]
         rngs = [np.random.default_rng(int(seeds[s])) for s in runnable]
-        if run.evaluator == "batched" and runnable:
-            results = rollout_lockstep(agents, envs, rngs, run.min_eval_steps, run.exploration_noise, random_actions)
+        dqn = self.algorithm == "dqn"
+        noise = self.cfg.dqn.epsilon if dqn else run.exploration_noise
+        if run.evaluator == "batched" and runnable and not dqn:  # DQN members act one by one (noisy layers)
+            results = rollout_lockstep(agents, envs, rngs, run.min_eval_steps, noise, random_actions)
         else:
             results = [
-                rollout(a, e, r, run.min_eval_steps, run.exploration_noise, random_actions)
-                for a, e, r in zip(agents, envs, rngs)
+                rollout(a, e, r, run.min_eval_steps, noise, random_actions) for a, e, r in zip(agents, envs, rngs)
             ]
         by_slot = dict(zip(runnable, results))
         frames = 0
@@ -189,7 +225,7 @@ class SEARL:
                 member.fitness = float("-inf")
             else:
                 if len(result.transitions["rewards"]):
-                    store(self.replays[slot], result)
+                    store(self.replays[slot], result, self.cfg.dqn.n_step, self.cfg.dqn.dqn_gamma)
                 member.fitness = result.fitness
                 frames += result.steps
                 if result.error is not None:
@@ -270,7 +306,10 @@ class SEARL:
     def measure_saturation(self) -> None:
         """Each member's actor saturation: the fraction of up to ``SATURATION_STATES`` replay states (evenly
         spaced, so no RNG is drawn) whose action lies within 1 % of the bounds (``|tanh| > 0.98``). A saturated
-        tanh has next to no gradient, so an actor at 1 cannot learn its way back."""
+        tanh has next to no gradient, so an actor at 1 cannot learn its way back. DQN has no bounded actor: its
+        members' saturation stays 0."""
+        if self.algorithm == "dqn":
+            return
         for member, replay in zip(self.population, self.replays):
             size = len(replay)
             if size == 0:
@@ -323,7 +362,7 @@ class SEARL:
         if not isinstance(members, list) or len(members) != n:
             raise ValueError(f"a population of {len(members)} members, the config has population_size={n}")
         for member in members:
-            check_agent_state(member["agent"], self.cfg, self.obs_dim, self.action_low.size)
+            check_agent_state(member["agent"], self.cfg, self.expected_networks(), self.algorithm)
         self.generation_count = counters["generation"]
         self.interactions = counters["interactions"]
         self.next_id = counters["next_id"]
@@ -340,6 +379,18 @@ class SEARL:
                 raise ValueError(f"the state holds {what}, the config has shared_replay={shared} and {n} members")
             for replay, replay_state in zip(self.replays, [saved] if shared else saved):
                 replay.load_state({k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in replay_state.items()})
+
+    def expected_networks(self) -> dict[str, tuple[int, int]]:
+        """Each network's (inputs, outputs) for this task and algorithm (what a loaded agent is checked against)."""
+        if self.algorithm == "dqn":
+            d = self.cfg.dqn
+            atoms = d.atoms if d.distributional else 1
+            if d.dueling:
+                return {"value": (self.obs_dim, atoms), "advantage": (self.obs_dim, self.n_actions * atoms)}
+            return {"q": (self.obs_dim, self.n_actions * atoms)}
+        act_dim = self.action_low.size
+        critic = (self.obs_dim + act_dim, 1)
+        return {"actor": (self.obs_dim, act_dim), "critic_1": critic, "critic_2": critic}
 
     # ----------------------------------------------------------- generation
     def start(self) -> GenerationResult:

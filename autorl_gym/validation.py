@@ -5,6 +5,7 @@ from __future__ import annotations
 from autorl_gym.coercion import check
 from autorl_gym.config import (
     ACTIVATIONS,
+    ALGORITHMS,
     EVALUATORS,
     INIT_HYPERPARAMETERS,
     MAX_LAYERS,
@@ -39,6 +40,18 @@ def validate_config(cfg: SEARLConfig) -> None:
     threads_ok = r.torch_threads is None or 1 <= r.torch_threads <= MAX_THREADS
     check(threads_ok, "torch_threads", r.torch_threads, f"None or 1 to {MAX_THREADS}")
     check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
+    d = cfg.dqn
+    check(r.algorithm in ALGORITHMS, "algorithm", r.algorithm, f"one of {ALGORITHMS}")
+    check(d.n_step >= 1, "n_step", d.n_step, ">= 1")
+    check(d.noisy_std > 0, "noisy_std", d.noisy_std, "> 0")
+    check(d.atoms >= 2, "atoms", d.atoms, ">= 2")
+    check(d.v_min < d.v_max, "v_min", d.v_min, f"< v_max ({d.v_max})")
+    check(0 <= d.epsilon <= 1, "epsilon", d.epsilon, "a probability in [0, 1]")
+    check(d.noisy or d.epsilon > 0, "epsilon", d.epsilon, "> 0 when noisy=false (nothing else would explore)")
+    check(0 <= d.dqn_gamma <= 1, "dqn_gamma", d.dqn_gamma, "in [0, 1]")
+    check(d.dqn_batch_size >= 1, "dqn_batch_size", d.dqn_batch_size, ">= 1")
+    check(0 < d.dqn_tau <= 1, "dqn_tau", d.dqn_tau, "in (0, 1]")
+    check(d.dqn_grad_clip >= 0, "dqn_grad_clip", d.dqn_grad_clip, ">= 0 (0: no clip)")
     e = cfg.experiment
     check(e.method in METHODS, "method", e.method, f"one of {list(METHODS)}")
     alone = e.method in ("td3", "random-search")  # one agent trained alone, with fixed hyperparameters

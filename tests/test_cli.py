@@ -54,7 +54,9 @@ def run_dir(tmp_path_factory) -> Path:
     return out
 
 
-@pytest.mark.parametrize("command", [[], ["run"], ["resume"], ["plot"], ["show"], ["evaluate"], ["config"], ["compare"]])
+@pytest.mark.parametrize(
+    "command", [[], ["run"], ["resume"], ["plot"], ["show"], ["evaluate"], ["config"], ["compare"]]
+)
 def test_help_of_every_command(command):
     result = invoke(*command, "--help")
     assert result.exit_code == 0

@@ -103,8 +103,9 @@ def test_built_from_config_object_and_dict():
     cfg = SEARLConfig.from_kwargs(**FAST)
     for config in (cfg, cfg.to_dict()):
         env = SEARLEnv(config)
-        assert env.config == SEARLConfig.from_kwargs(cfg, trainer=env.trainer_backend)  # "auto", resolved
-        assert cfg.run.trainer == "auto"  # the caller's config is not changed
+        resolved = SEARLConfig.from_kwargs(cfg, trainer=env.trainer_backend, algorithm="td3")  # both "auto"s
+        assert env.config == resolved
+        assert cfg.run.trainer == "auto" and cfg.run.algorithm == "auto"  # the caller's config is not changed
         assert env.action_space == gym.spaces.MultiDiscrete([5, 5])
     env = SEARLEnv(cfg, population_size=3)  # keywords override the config
     assert env.config.population.population_size == 3
@@ -386,7 +387,8 @@ def test_a_diverged_member_does_not_crash_the_run():
     [
         (dict(task="NoSuchTask-v0"), ValueError, "NoSuchTask-v0"),
         (dict(task="Pendulum-v99"), ValueError, "Pendulum-v99"),
-        (dict(task="CartPole-v1"), ValueError, "CartPole-v1"),
+        (dict(task="CartPole-v1", algorithm="td3"), ValueError, "invalid algorithm='td3' for task 'CartPole-v1'"),
+        (dict(task="Pendulum-v1", algorithm="dqn"), ValueError, "DQN needs a gymnasium.spaces.Discrete"),
         (dict(population_size=1), ValueError, "population_size=1"),
         (dict(tournament_size=3), ValueError, "tournament_size=3"),  # > population_size 2
         (dict(budget=-100), ValueError, "budget=-100"),

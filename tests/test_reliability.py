@@ -332,7 +332,8 @@ def resumed_with(tmp_path, **overrides):
 BAD_INPUTS = [
     # (id, callable, exception, text the message must contain)
     ("unknown task", lambda p: make(task="NoSuchTask-v9"), ValueError, "NoSuchTask-v9"),
-    ("discrete task for TD3", lambda p: make(task="CartPole-v1"), ValueError, "CartPole-v1"),
+    ("discrete task for TD3", lambda p: make(task="CartPole-v1", algorithm="td3"), ValueError, "CartPole-v1"),
+    ("tasks of two kinds in a pool", lambda p: make(task_pool=["Pendulum-v1", "CartPole-v1"]), ValueError, "different"),
     ("unknown task in pool", lambda p: make(task_pool=["Pendulum-v1", "Nope-v0"]), ValueError, "Nope-v0"),
     ("unknown key", lambda p: make(populaton_size=4), TypeError, "population_size"),
     ("population 1", lambda p: make(population_size=1), ValueError, "population_size=1"),

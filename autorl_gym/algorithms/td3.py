@@ -64,10 +64,18 @@ class TD3Agent:
         self.action_bias = (self.action_high + self.action_low) / 2.0
         self.to(self.device)
 
+    LEARNING_RATES: tuple[str, ...] = ("actor_lr", "critic_lr")
+    """The learning rates the hyperparameter operator may change."""
+
     # ------------------------------------------------------------ structure
     @property
     def networks(self) -> dict[str, EvolvableMLP]:
         return {"actor": self.actor, "critic_1": self.critic_1, "critic_2": self.critic_2}
+
+    @property
+    def policy_net(self) -> EvolvableMLP:
+        """The network the gaussian operator perturbs and the architecture operator reads sizes from: the actor."""
+        return self.actor
 
     def to(self, device: str | torch.device) -> TD3Agent:
         self.device = torch.device(device)
@@ -131,11 +139,13 @@ class TD3Agent:
         return self.actor(obs) * self.action_scale + self.action_bias
 
     @torch.no_grad()
-    def act(self, obs: np.ndarray, noise: float, rng: np.random.Generator) -> np.ndarray:
-        """Actions for a batch of observations, with Gaussian noise of std ``noise`` x half the range, clipped."""
+    def act(self, obs: np.ndarray, noise: float | None, rng: np.random.Generator) -> np.ndarray:
+        """Actions for a batch of observations, with Gaussian noise of std ``noise`` x half the range, clipped
+        (``None`` or 0: noise-free)."""
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
         action = self.policy(obs_t).cpu().numpy()
-        return add_exploration_noise(action, noise, rng, self.action_low.cpu().numpy(), self.action_high.cpu().numpy())
+        low, high = self.action_low.cpu().numpy(), self.action_high.cpu().numpy()
+        return add_exploration_noise(action, noise or 0.0, rng, low, high)
 
 
 def add_exploration_noise(action, noise, rng, low, high) -> np.ndarray:

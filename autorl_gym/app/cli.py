@@ -392,7 +392,7 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str) -> None:
     except CheckpointError as exc:
         _fail(exc)
     task = make_task(task_id)
-    result = rollout(tested, task, np.random.default_rng(seed), min_steps=0, noise=0.0, min_episodes=episodes)
+    result = rollout(tested, task, np.random.default_rng(seed), min_steps=0, noise=None, min_episodes=episodes)
     task.close()
     returns = np.array(result.returns)
     click.echo(

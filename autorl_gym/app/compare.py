@@ -43,6 +43,7 @@ IGNORED_FIELDS: frozenset[str] = frozenset(
         "verbosity",
         "torch_threads",
         "trainer",
+        "algorithm",  # fixed by the task (a mismatch is refused); recorded resolved, so it would always differ
         "evaluator",
         "device",
         "keep_freed_memory",

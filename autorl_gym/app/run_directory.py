@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.algorithms import agent_from_state
 from autorl_gym.checkpoint import CheckpointError, atomic_write, load_checkpoint, save_checkpoint
 from autorl_gym.env import SEARLEnv
 
@@ -81,12 +81,12 @@ def save_best_agent(path: Path, env: SEARLEnv, member, generation: int, interact
     )
 
 
-def load_best_agent(path: str | Path) -> tuple[TD3Agent, dict[str, Any]]:
+def load_best_agent(path: str | Path) -> tuple[Any, dict[str, Any]]:
     """The agent of a ``best_agent.pt`` and its metadata (task, generation, test return...)."""
     data = load_checkpoint(path)
     if data.get("kind") != BEST_AGENT_FORMAT:
         raise CheckpointError(f"{str(path)!r} is not an autorl-gym best-agent file")
-    return TD3Agent.from_state(data["agent"]), {k: v for k, v in data.items() if k != "agent"}
+    return agent_from_state(data["agent"]), {k: v for k, v in data.items() if k != "agent"}
 
 
 class RunDirectory:

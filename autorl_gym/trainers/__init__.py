@@ -71,16 +71,21 @@ def check_device(device: str | torch.device) -> torch.device:
     return parsed
 
 
-def resolve_trainer(name: str, device: str | torch.device) -> str:
+def resolve_trainer(name: str, device: str | torch.device, algorithm: str = "td3") -> str:
     """The concrete backend for ``trainer=name`` on ``device``.
 
     ``"auto"``: ``"fused"`` on a CPU where the kernels build, else ``"stacked"`` (the
-    reason is logged). A concrete name is returned as it is, after checking it can run
-    there: ``"fused"`` needs a CPU and a C++ compiler (one clear error otherwise).
+    reason is logged); for DQN always ``"sequential"`` (the stacked backends implement the TD3
+    update). A concrete name is returned as it is, after checking it can run there: ``"fused"``
+    needs a CPU and a C++ compiler (one clear error otherwise).
     """
     if name not in ("auto", *BACKENDS):
         raise ValueError(f"invalid trainer={name!r}: must be one of {('auto', *BACKENDS)}")
     on_cpu = check_device(device).type == "cpu"
+    if algorithm == "dqn":
+        if name not in ("auto", "sequential"):
+            raise ValueError(f"invalid trainer={name!r} for algorithm='dqn': DQN trains with 'sequential' ('auto')")
+        return "sequential"
     if name == "fused":
         if not on_cpu:
             raise ValueError(f"invalid trainer='fused' for device={str(device)!r}: its kernels run on the CPU only")
@@ -94,9 +99,17 @@ def resolve_trainer(name: str, device: str | torch.device) -> str:
     return name
 
 
-def make_trainer(name: str, cfg: TD3Config, device: str | torch.device = "cpu") -> Trainer:
-    """The backend called ``name`` (see ``RunConfig.trainer``; ``"auto"`` is resolved for ``device``)."""
-    name = resolve_trainer(name, device)
+def make_trainer(
+    name: str, cfg: TD3Config, device: str | torch.device = "cpu", algorithm: str = "td3", dqn_cfg=None
+) -> Trainer:
+    """The backend called ``name`` (see ``RunConfig.trainer``; ``"auto"`` is resolved for ``device``); for
+    ``algorithm="dqn"`` the DQN reference trainer with ``dqn_cfg`` (a ``DQNConfig``)."""
+    name = resolve_trainer(name, device, algorithm)
+    if algorithm == "dqn":
+        from autorl_gym.config import DQNConfig
+        from autorl_gym.trainers.dqn import DQNTrainer
+
+        return DQNTrainer(dqn_cfg if dqn_cfg is not None else DQNConfig())
     if name == "sequential":
         from autorl_gym.trainers.sequential import SequentialTrainer
 

@@ -1,0 +1,386 @@
+"""Rainbow-style DQN (Hessel et al., 2018) for ``Discrete`` actions, without prioritised replay (as SEARL): the
+readable reference.
+
+A :class:`DQNAgent` is one Q-function of evolvable MLPs and its learning rate;
+each part of Rainbow except prioritised replay can be switched off: dueling
+streams, NoisyNet layers, the C51 categorical return distribution; n-step
+returns are prepared in the replay by :func:`n_step_transitions` and double
+Q-learning is a setting of the update (:class:`~autorl_gym.config.DQNConfig`).
+:class:`DQNLearner` is the state of one SEARL training phase (target networks
+re-created from the current networks, a fresh Adam optimiser: the architecture
+may have changed since the last phase), and :func:`dqn_update` is one gradient
+step, top to bottom. The phase loop lives in :mod:`autorl_gym.trainers.dqn`.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+from torch import nn
+
+from autorl_gym.algorithms.td3 import ADAM_KWARGS
+from autorl_gym.config import DQNConfig
+from autorl_gym.networks import EvolvableMLP
+
+SETTINGS: tuple[str, ...] = (
+    "obs_dim", "n_actions", "hidden_sizes", "activation", "layer_norm", "actor_lr", "max_layers", "max_units",
+    "dueling", "noisy", "noisy_std", "distributional", "atoms", "v_min", "v_max",
+)  # fmt: skip
+"""The :class:`DQNAgent` constructor's settings that :meth:`DQNAgent.state` records (all but generator, device)."""
+
+
+class DQNAgent:
+    """The Q-networks + learning rate of one population member.
+
+    Dueling: a ``value`` network (``atoms`` outputs, 1 without C51) and an
+    ``advantage`` network (``n_actions x atoms``, ``n_actions`` without C51),
+    combined per atom as ``value + advantage - mean over actions of advantage``;
+    otherwise one ``q`` network (``n_actions x atoms`` or ``n_actions``). Every
+    network is an :class:`EvolvableMLP` of the same hidden sizes (the
+    architecture operator grows them alike). With C51 the combined outputs are
+    logits of a categorical distribution over :attr:`support` (``atoms`` evenly
+    spaced values in ``[v_min, v_max]``), softmaxed over the atoms; the Q-value
+    is its expectation.
+
+    For the rest of the system a DQN agent looks like a TD3 agent:
+    :attr:`policy_net` is the network the gaussian operator perturbs and the
+    architecture operator reads the sizes from (``advantage`` or ``q``),
+    :attr:`LEARNING_RATES` the learning rates the hyperparameter operator may
+    change, and :attr:`critic_lr` a read-only alias of :attr:`actor_lr` (the
+    Q-networks' one Adam learning rate) for records that show both.
+    """
+
+    LEARNING_RATES: tuple[str, ...] = ("actor_lr",)
+
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int,
+        hidden_sizes,
+        activation: str = "relu",
+        layer_norm: bool = True,
+        actor_lr: float = 1e-3,
+        max_layers: int = 3,
+        max_units: int = 500,
+        generator: torch.Generator | None = None,
+        device: str | torch.device = "cpu",
+        dueling: bool = True,
+        noisy: bool = True,
+        noisy_std: float = 0.5,
+        distributional: bool = True,
+        atoms: int = 51,
+        v_min: float = -10.0,
+        v_max: float = 10.0,
+    ) -> None:
+        if int(n_actions) < 1:
+            raise ValueError(f"invalid n_actions={n_actions!r}: must be >= 1")
+        if distributional and (int(atoms) < 2 or not float(v_min) < float(v_max)):
+            raise ValueError(f"invalid C51 support: atoms={atoms!r} must be >= 2 and v_min={v_min!r} < v_max={v_max!r}")
+        self.obs_dim, self.n_actions = int(obs_dim), int(n_actions)
+        self.layer_norm = bool(layer_norm)
+        self.max_layers, self.max_units = int(max_layers), int(max_units)
+        self.dueling, self.noisy, self.noisy_std = bool(dueling), bool(noisy), float(noisy_std)
+        self.distributional = bool(distributional)
+        self.atoms, self.v_min, self.v_max = int(atoms), float(v_min), float(v_max)
+        width = self.atoms if self.distributional else 1  # outputs per action
+        net = dict(
+            activation=activation, layer_norm=layer_norm, max_layers=max_layers, max_units=max_units,
+            generator=generator, noisy=noisy, noisy_std=noisy_std,
+        )  # fmt: skip
+        if self.dueling:
+            self.network_names: tuple[str, ...] = ("value", "advantage")
+            self.value = EvolvableMLP(obs_dim, width, hidden_sizes, **net)
+            self.advantage = EvolvableMLP(obs_dim, self.n_actions * width, hidden_sizes, **net)
+        else:
+            self.network_names = ("q",)
+            self.q = EvolvableMLP(obs_dim, self.n_actions * width, hidden_sizes, **net)
+        self.actor_lr = float(actor_lr)
+        self.device = torch.device(device)
+        self.support = torch.linspace(self.v_min, self.v_max, self.atoms) if self.distributional else None
+        self.to(self.device)
+
+    # ------------------------------------------------------------ structure
+    @property
+    def networks(self) -> dict[str, EvolvableMLP]:
+        return {name: getattr(self, name) for name in self.network_names}
+
+    @property
+    def policy_net(self) -> EvolvableMLP:
+        """The network the gaussian operator perturbs and whose sizes the architecture operator reads."""
+        return self.advantage if self.dueling else self.q
+
+    @property
+    def critic_lr(self) -> float:
+        """Read-only alias of :attr:`actor_lr`: DQN has one optimiser."""
+        return self.actor_lr
+
+    @property
+    def hidden_sizes(self) -> list[int]:
+        return self.policy_net.hidden_sizes
+
+    def to(self, device: str | torch.device) -> DQNAgent:
+        self.device = torch.device(device)
+        for net in self.networks.values():
+            net.to(self.device)
+        if self.support is not None:
+            self.support = self.support.to(self.device)
+        return self
+
+    def clone(self) -> DQNAgent:
+        """A deep, independent copy."""
+        return copy.deepcopy(self)
+
+    def settings(self) -> dict:
+        """The constructor's settings (hidden sizes and activation: the current ones of :attr:`policy_net`)."""
+        return {
+            "obs_dim": self.obs_dim,
+            "n_actions": self.n_actions,
+            "hidden_sizes": self.hidden_sizes,
+            "activation": self.policy_net.activation,
+            "layer_norm": self.layer_norm,
+            "actor_lr": self.actor_lr,
+            "max_layers": self.max_layers,
+            "max_units": self.max_units,
+            "dueling": self.dueling,
+            "noisy": self.noisy,
+            "noisy_std": self.noisy_std,
+            "distributional": self.distributional,
+            "atoms": self.atoms,
+            "v_min": self.v_min,
+            "v_max": self.v_max,
+        }
+
+    def state(self) -> dict:
+        """Plain data (settings, shapes, activations, learning rate) and CPU tensors that rebuild this agent exactly
+        (the current noise is not part of it: a rebuilt agent is noise-free)."""
+        return {
+            "kind": "dqn",
+            **self.settings(),
+            "arch": {name: net.arch() for name, net in self.networks.items()},
+            "weights": {
+                name: {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
+                for name, net in self.networks.items()
+            },
+        }
+
+    @classmethod
+    def from_state(cls, state: dict, device: str | torch.device = "cpu") -> DQNAgent:
+        """Rebuild an agent written by :meth:`state`."""
+        if state.get("kind") != "dqn":
+            raise ValueError(f"not a DQN agent state: kind={state.get('kind')!r}")
+        # a placeholder of the saved shape and caps; its networks are replaced below
+        agent = cls(**{k: state[k] for k in SETTINGS})
+        for name in agent.network_names:
+            net = EvolvableMLP(**state["arch"][name])
+            net.load_state_dict(state["weights"][name])
+            setattr(agent, name, net)
+        return agent.to(device)
+
+    def parameters_finite(self) -> bool:
+        """Whether every weight (means and noise scales) of every network is finite."""
+        return all(bool(torch.isfinite(p).all()) for net in self.networks.values() for p in net.parameters())
+
+    # ---------------------------------------------------------------- noise
+    def sample_noise(self, generator: torch.Generator | None) -> None:
+        """Fresh NoisyNet noise in every network, in :attr:`networks` order (a no-op when not ``noisy``)."""
+        for net in self.networks.values():
+            net.sample_noise(generator)
+
+    def clear_noise(self) -> None:
+        """Switch the noise off in every network: the noise-free Q-function."""
+        for net in self.networks.values():
+            net.clear_noise()
+
+    # ------------------------------------------------------------ Q-values
+    def logits(self, obs: torch.Tensor, networks: dict[str, EvolvableMLP] | None = None) -> torch.Tensor:
+        """The combined outputs ``(B, n_actions, atoms)`` (C51 logits) or ``(B, n_actions)`` (Q-values).
+
+        ``networks``: networks of this agent's shape to use instead of its own (the learner's targets).
+        """
+        nets = self.networks if networks is None else networks
+        lead = obs.shape[:-1]
+        width = self.atoms if self.distributional else 1
+        if self.dueling:
+            value = nets["value"](obs).reshape(*lead, 1, width)
+            advantage = nets["advantage"](obs).reshape(*lead, self.n_actions, width)
+            out = value + advantage - advantage.mean(dim=-2, keepdim=True)
+        else:
+            out = nets["q"](obs).reshape(*lead, self.n_actions, width)
+        return out if self.distributional else out.squeeze(-1)
+
+    def expected_q(self, logits: torch.Tensor) -> torch.Tensor:
+        """Q-values ``(B, n_actions)`` from :meth:`logits`' output: the C51 distribution's mean, else themselves."""
+        if not self.distributional:
+            return logits
+        return (torch.softmax(logits, dim=-1) * self.support).sum(dim=-1)
+
+    def q_values(self, obs: torch.Tensor) -> torch.Tensor:
+        """Expected Q-values ``(B, n_actions)`` under the networks' current noise."""
+        return self.expected_q(self.logits(obs))
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, noise: float | None, rng: np.random.Generator) -> np.ndarray:
+        """Actions ``(B,)`` int64 for observations ``(B, obs_dim)``.
+
+        ``noise=None``: greedy on the noise-free network (noise switched off; no draw from ``rng``). A float:
+        exploring, with exactly these draws from ``rng``, always the same count whatever the outcomes: (1) only
+        if ``noisy``, one ``rng.integers(2**62)`` that seeds the torch generator of fresh noise for every
+        network (:meth:`sample_noise`; the noise stays on afterwards); (2) ``rng.random(B)``: row ``i``
+        explores where it is ``< noise`` (epsilon); (3) ``rng.integers(n_actions, size=B)``: the uniform
+        random actions of the exploring rows. Other rows act greedily on the (noisy) Q-values.
+        """
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        if noise is None:
+            self.clear_noise()
+            return self.q_values(obs_t).argmax(dim=-1).cpu().numpy().astype(np.int64)
+        if self.noisy:
+            self.sample_noise(torch.Generator().manual_seed(int(rng.integers(2**62))))
+        greedy = self.q_values(obs_t).argmax(dim=-1).cpu().numpy()
+        explore = rng.random(len(greedy)) < noise
+        random_actions = rng.integers(self.n_actions, size=len(greedy))
+        return np.where(explore, random_actions, greedy).astype(np.int64)
+
+
+# -------------------------------------------------------------------- n-step returns
+def n_step_transitions(transitions: dict[str, np.ndarray], n: int, gamma: float) -> dict[str, np.ndarray]:
+    """One member's rollout (time order) as n-step transitions, one per step.
+
+    Input: ``obs (T, d)``, ``actions (T,)``, ``rewards (T,)``, ``next_obs (T, d)``,
+    ``terminated (T,)`` (true episode end), ``truncated (T,)`` (ended by a time
+    limit: the next row starts a new episode). The end of the arrays is an
+    episode boundary too (a rollout may stop mid-episode). For each ``t``, with
+    ``m <= n`` the steps ``t..t+m-1`` that stay inside ``t``'s episode:
+    ``obs[t]``, ``actions[t]``, ``rewards = sum_{k<m} gamma^k r[t+k]``,
+    ``next_obs = next_obs[t+m-1]``, ``terminated = terminated[t+m-1]`` (an
+    episode can only terminate at its last step) and ``discounts = gamma^m``,
+    the bootstrap factor (the update multiplies it by ``1 - terminated``). A
+    truncated window therefore bootstraps from its last ``next_obs`` with
+    ``gamma^m``. ``n=1`` returns the input's transitions with ``discounts =
+    gamma``. Rewards and discounts come back as float32 (summed in float64);
+    the other fields keep their dtypes; ``truncated`` is not returned.
+    """
+    if n < 1:
+        raise ValueError(f"invalid n={n!r}: must be >= 1")
+    rewards = np.asarray(transitions["rewards"], dtype=np.float64).reshape(-1)
+    terminated = np.asarray(transitions["terminated"])
+    truncated = np.asarray(transitions["truncated"])
+    steps = len(rewards)
+    t = np.arange(steps)
+    boundary = (terminated.reshape(-1) != 0) | (truncated.reshape(-1) != 0)
+    if steps:
+        boundary[-1] = True
+    # last step of each step's episode: the first boundary at or after t
+    end = np.minimum.accumulate(np.where(boundary, t, steps)[::-1])[::-1]
+    m = np.minimum(n, end - t + 1)  # steps in each window, 1..n
+    returns = np.zeros(steps)
+    for k in range(n):  # vectorised over t; steps past the window add nothing
+        returns += np.where(k < m, gamma**k * rewards[np.minimum(t + k, max(steps - 1, 0))], 0.0)
+    last = t + m - 1
+    return {
+        "obs": np.asarray(transitions["obs"]),
+        "actions": np.asarray(transitions["actions"]),
+        "rewards": returns.astype(np.float32),
+        "next_obs": np.asarray(transitions["next_obs"])[last],
+        "terminated": terminated[last],
+        "discounts": (float(gamma) ** m).astype(np.float32),
+    }
+
+
+# -------------------------------------------------------------------- C51
+def categorical_projection(
+    next_probs: torch.Tensor,
+    rewards: torch.Tensor,
+    bootstrap: torch.Tensor,
+    support: torch.Tensor,
+    v_min: float,
+    v_max: float,
+) -> torch.Tensor:
+    """C51's target: the distribution of ``rewards + bootstrap * Z``, ``Z ~ next_probs`` on ``support``,
+    projected onto ``support``.
+
+    Each shifted atom ``Tz = r + bootstrap * z_j``, clamped to ``[v_min, v_max]``,
+    splits its mass ``p_j`` between the two neighbouring atoms in proportion
+    to closeness; one that lands exactly on an atom gives it all of ``p_j``
+    (the original code's ``u - b`` / ``b - l`` weights both vanish there, losing
+    the mass). ``next_probs (B, atoms)``, ``rewards``, ``bootstrap (B,)``; every
+    output row sums to its input row's sum (1).
+    """
+    atoms = support.numel()
+    delta = (v_max - v_min) / (atoms - 1)
+    tz = (rewards.unsqueeze(-1) + bootstrap.unsqueeze(-1) * support).clamp(v_min, v_max)
+    b = ((tz - v_min) / delta).clamp(0, atoms - 1)  # float rounding must not leave the support
+    lower = b.floor()
+    upper_weight = b - lower  # 0 on an exact hit: all the mass stays at the lower (= upper) atom
+    lower_idx = lower.long()
+    upper_idx = b.ceil().long()
+    projected = torch.zeros_like(next_probs)
+    projected.scatter_add_(-1, lower_idx, next_probs * (1.0 - upper_weight))
+    projected.scatter_add_(-1, upper_idx, next_probs * upper_weight)
+    return projected
+
+
+# -------------------------------------------------------------------- learning
+class DQNLearner:
+    """The state of one training phase: target networks and the optimiser, re-created from the agent."""
+
+    def __init__(self, agent: DQNAgent) -> None:
+        self.agent = agent
+        self.target_networks = {name: copy.deepcopy(net).requires_grad_(False) for name, net in agent.networks.items()}
+        self.online = list(agent.networks.values())
+        self.targets = list(self.target_networks.values())
+        self.online_params = [p for net in self.online for p in net.parameters()]
+        self.target_params = [p for net in self.targets for p in net.parameters()]
+        self.optimizer = torch.optim.Adam(self.online_params, lr=agent.actor_lr, **ADAM_KWARGS)
+
+
+def dqn_update(
+    learner: DQNLearner, batch: dict[str, torch.Tensor], cfg: DQNConfig, generator: torch.Generator
+) -> torch.Tensor:
+    """One DQN gradient step on ``batch``; returns the (detached) loss.
+
+    ``batch``: ``obs (B, d)``, ``actions (B,)`` int64, ``rewards (B,)`` (n-step
+    returns), ``next_obs``, ``terminated``, ``discounts (B,)`` (``gamma^m``, see
+    :func:`n_step_transitions`). With noisy networks, fresh noise is drawn from
+    ``generator`` first: for the online networks, then for the target networks
+    (each in :attr:`DQNAgent.networks` order, one draw per network); the same
+    noise serves the whole step.
+    """
+    agent = learner.agent
+    if agent.noisy:
+        agent.sample_noise(generator)
+        for net in learner.targets:
+            net.sample_noise(generator)
+    obs, next_obs = batch["obs"], batch["next_obs"]
+    actions = batch["actions"].reshape(-1).long()
+    rewards = batch["rewards"]
+    bootstrap = batch["discounts"] * (1.0 - batch["terminated"])
+    rows = torch.arange(len(actions), device=actions.device)
+
+    # Target: the next action by the online (double Q) or the target network, valued by the target.
+    with torch.no_grad():
+        target_logits = agent.logits(next_obs, learner.target_networks)
+        chooser = agent.logits(next_obs) if cfg.double_q else target_logits
+        next_actions = agent.expected_q(chooser).argmax(dim=-1)
+        next_out = target_logits[rows, next_actions]
+        if agent.distributional:
+            next_probs = torch.softmax(next_out, dim=-1)
+            target = categorical_projection(next_probs, rewards, bootstrap, agent.support, agent.v_min, agent.v_max)
+        else:
+            target = rewards + bootstrap * next_out
+
+    # Cross-entropy to the projected distribution (C51), else Huber regression.
+    out = agent.logits(obs)[rows, actions]
+    if agent.distributional:
+        loss = -(target * torch.log_softmax(out, dim=-1)).sum(dim=-1).mean()
+    else:
+        loss = nn.functional.smooth_l1_loss(out, target)
+    learner.optimizer.zero_grad()
+    loss.backward()
+    if cfg.dqn_grad_clip > 0:
+        nn.utils.clip_grad_norm_(learner.online_params, cfg.dqn_grad_clip)
+    learner.optimizer.step()
+    with torch.no_grad():
+        torch._foreach_lerp_(learner.target_params, learner.online_params, cfg.dqn_tau)
+    return loss.detach()

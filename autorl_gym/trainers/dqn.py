@@ -1,0 +1,56 @@
+"""The DQN trainer: one member after another, each a plain loop of :func:`~autorl_gym.algorithms.dqn.dqn_update`."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from autorl_gym.algorithms.dqn import DQNAgent, DQNLearner, dqn_update
+from autorl_gym.config import DQNConfig
+from autorl_gym.replay import SharedReplay
+from autorl_gym.trainers.phase import DRAW_BLOCK, Replays, TrainStats, batch_to_torch, member_replays
+
+
+def train_dqn(agent: DQNAgent, replay: SharedReplay, steps: int, cfg: DQNConfig, seed: int) -> TrainStats:
+    """One SEARL training phase of ``steps`` DQN updates with batches from ``replay``.
+
+    ``seed`` fixes everything random: ``np.random.default_rng(seed)`` draws the
+    batch indices (``replay.sample_indices``, one call per block of
+    ``DRAW_BLOCK`` updates, as :func:`~autorl_gym.trainers.phase.phase_draws`)
+    and ``torch.Generator().manual_seed(seed)`` the NoisyNet noise of every
+    update. ``replay.gather`` must give ``obs, actions, rewards, next_obs,
+    terminated, discounts``. The agent is left noise-free.
+    """
+    learner = DQNLearner(agent)
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(int(seed))
+    loss_sum = torch.zeros((), device=agent.device)
+    for start in range(0, steps, DRAW_BLOCK):
+        indices = replay.sample_indices((min(DRAW_BLOCK, steps - start), cfg.dqn_batch_size), rng)
+        for idx in indices:
+            batch = batch_to_torch(replay.gather(idx), agent.device)
+            loss_sum += dqn_update(learner, batch, cfg, generator)
+    agent.clear_noise()
+    loss = float(loss_sum) / max(steps, 1)
+    return TrainStats(
+        steps=steps,
+        critic_loss=loss,
+        actor_loss=0.0,
+        diverged=not (math.isfinite(loss) and agent.parameters_finite()),
+    )
+
+
+class DQNTrainer:
+    """The reference DQN backend (``trainer="sequential"``): :func:`train_dqn` for each member in turn."""
+
+    name = "sequential"
+
+    def __init__(self, cfg: DQNConfig) -> None:
+        self.cfg = cfg
+
+    def train(self, agents: Sequence[DQNAgent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
+        replays = member_replays(replay, len(agents))
+        return [train_dqn(a, r, steps, self.cfg, seed) for a, r, seed in zip(agents, replays, seeds)]

@@ -1,0 +1,170 @@
+"""SEARL with DQN populations on a discrete task (CartPole-v1): the same meta-environment, runs and resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+from gymnasium.utils.env_checker import check_env
+from tiny import max_weight_diff
+
+from agents import CONTROLLERS, make_controller
+from autorl_gym import SEARLEnv
+from autorl_gym.app.cli import main
+from autorl_gym.app.runner import RunDirectory, load_best_agent
+from autorl_gym.config import SEARLConfig
+from autorl_gym.searl import SEARL
+
+TINY_DQN = dict(
+    task="CartPole-v1",
+    population_size=3,
+    hidden_sizes=[16],
+    min_eval_steps=50,
+    budget=1500,
+    train_fraction=0.1,
+    min_train_steps=20,
+    dqn_batch_size=32,
+    atoms=11,
+    torch_threads=1,
+)
+
+
+def weights(env: SEARLEnv) -> list[torch.Tensor]:
+    return [
+        p.detach().clone() for m in env.searl.population for net in m.agent.networks.values() for p in net.parameters()
+    ]
+
+
+def test_a_discrete_task_gets_dqn_members_and_the_same_meta_env():
+    env = SEARLEnv(**TINY_DQN)
+    assert env.config.run.algorithm == "dqn" and env.trainer_backend == "sequential"  # both "auto"s, resolved
+    obs, info = env.reset(seed=0)
+    assert set(obs) == set(env.observation_space.spaces) and env.observation_space.contains(obs)
+    assert env.action_space == SEARLEnv(task="Pendulum-v1", population_size=3).action_space  # the same five codes
+    agent = env.searl.population[0].agent
+    assert type(agent).__name__ == "DQNAgent" and list(agent.networks) == ["value", "advantage"]
+    assert env.searl.replay.discrete and env.searl.replay.actions.dtype == np.int64
+    actions = env.searl.replay.actions[: len(env.searl.replay)]
+    assert set(np.unique(actions).tolist()) <= {0, 1}
+    while True:
+        obs, _, terminated, _, info = env.step(np.arange(3) % 5)
+        assert env.observation_space.contains(obs)
+        if terminated:
+            break
+    assert info["generation"] >= 2 and all(np.isfinite(r["fitness"]) for r in info["records"])
+
+
+def test_check_env_passes_on_a_dqn_searl():
+    check_env(SEARLEnv(**TINY_DQN), skip_render_check=True)
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_every_shipped_controller_runs_on_a_dqn_population(name, tmp_path):
+    env = SEARLEnv(**{**TINY_DQN, "budget": 900})
+    if name == "learned":
+        pytest.skip("needs a saved controller; run unchanged on the same spaces as TD3 (test_agents)")
+    policy = make_controller(name, env, seed=0)
+    obs, info = env.reset(seed=1)
+    for _ in range(2):
+        action = policy(obs, info)
+        assert env.action_space.contains(np.asarray(action))
+        obs, _, terminated, _, info = env.step(action)
+        if terminated:
+            break
+
+
+def test_every_operator_acts_on_a_dqn_member():
+    searl = SEARL(SEARLConfig.from_kwargs(**TINY_DQN), seed=0)
+    searl.start()
+    before = [m.agent.clone() for m in searl.population]
+    records = searl.mutate([1, 2, 3])  # gaussian, activation, architecture
+    assert records[0]["operator"] == "gaussian" and max_weight_diff(searl.population[0].agent, before[0]) > 0
+    assert records[1]["operator"] == "activation"
+    assert all(net.activation != "relu" for net in searl.population[1].agent.networks.values())
+    grown = searl.population[2].agent
+    assert records[2]["operator"] == "architecture" and grown.hidden_sizes != before[2].hidden_sizes
+    assert len({tuple(net.hidden_sizes) for net in grown.networks.values()}) == 1  # value and advantage alike
+    lr = searl.population[0].agent.actor_lr
+    record = searl.mutate([4, 0, 0])[0]
+    assert record["argument"]["name"] == "actor_lr"
+    assert searl.population[0].agent.actor_lr == pytest.approx(lr * record["argument"]["factor"])
+    searl.train(25)  # every mutated member still trains
+    assert all(m.agent.parameters_finite() for m in searl.population)
+
+
+def test_dqn_run_resumes_exactly(tmp_path):
+    actions = np.random.default_rng(0).integers(0, 5, size=(3, 3))
+    settings = {**TINY_DQN, "budget": 50_000}
+    straight = SEARLEnv(**settings)
+    straight.reset(seed=4)
+    for a in actions:
+        straight.step(a)
+    env = SEARLEnv(**settings)
+    env.reset(seed=4)
+    env.step(actions[0])
+    resumed = SEARLEnv.load(env.save(tmp_path / "c.pt"))
+    assert resumed.searl.replay.actions.dtype == np.int64
+    for a in actions[1:]:
+        resumed.step(a)
+    for a, b in zip(weights(straight), weights(resumed)):
+        assert torch.equal(a, b)
+    replay_a, replay_b = straight.searl.replay, resumed.searl.replay
+    for name in replay_a.fields:
+        np.testing.assert_array_equal(
+            getattr(replay_a, name)[: len(replay_a)], getattr(replay_b, name)[: len(replay_b)]
+        )
+
+
+def test_a_td3_checkpoint_does_not_load_into_a_dqn_run(tmp_path):
+    env = SEARLEnv(task="Pendulum-v1", population_size=3, hidden_sizes=[8], min_eval_steps=50, budget=5000)
+    env.reset(seed=0)
+    state = env.searl.state()
+    dqn = SEARL(SEARLConfig.from_kwargs(**TINY_DQN), seed=0)
+    with pytest.raises(ValueError, match="a TD3 agent, the run's algorithm is 'dqn'"):
+        dqn.load_state(state)
+
+
+@pytest.mark.parametrize(
+    "settings, needle",
+    [
+        (dict(algorithm="td3"), "invalid algorithm='td3' for task 'CartPole-v1': TD3 needs a continuous"),
+        (dict(trainer="fused"), "invalid trainer='fused' for algorithm='dqn'"),
+        (dict(noisy=False), "invalid epsilon=0.0: must be > 0 when noisy=false"),
+        (dict(atoms=1), "invalid atoms=1"),
+        (dict(v_min=5.0, v_max=-5.0), "invalid v_min=5.0"),
+        (dict(n_step=0), "invalid n_step=0"),
+    ],
+)
+def test_bad_dqn_settings_get_one_clear_error(settings, needle):
+    with pytest.raises(ValueError) as info:
+        SEARLEnv(**{**TINY_DQN, **settings})
+    assert needle in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "flags",
+    [dict(), dict(dueling=False, distributional=False, noisy=False, epsilon=0.1, n_step=1, double_q=False)],
+    ids=["rainbow", "plain-dqn"],
+)
+def test_cli_run_of_searl_dqn_on_cartpole_then_evaluate_and_show(tmp_path, flags):
+    args = ["run", "--task", "CartPole-v1", "--population-size", "3", "--hidden-sizes", "16", "--min-eval-steps", "50",
+            "--budget", "1500", "--train-fraction", "0.1", "--min-train-steps", "20", "--dqn-batch-size", "32",
+            "--atoms", "11", "--test-episodes", "2", "--torch-threads", "1", "--verbosity", "quiet",
+            "--out", str(tmp_path / "run")]  # fmt: skip
+    for key, value in flags.items():
+        flag = "--" + key.replace("_", "-")
+        args += [flag if value is True else f"--no-{flag[2:]}"] if isinstance(value, bool) else [flag, str(value)]
+    result = CliRunner().invoke(main, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    run_dir = RunDirectory(tmp_path / "run")
+    cfg = SEARLConfig.from_yaml(str(run_dir.config))
+    assert cfg.run.algorithm == "dqn" and cfg.run.trainer == "sequential"
+    agent, meta = load_best_agent(run_dir.best_agent)
+    assert type(agent).__name__ == "DQNAgent" and meta["task"] == "CartPole-v1"
+    result = CliRunner().invoke(main, ["evaluate", str(tmp_path / "run"), "--episodes", "2"], catch_exceptions=False)
+    assert result.exit_code == 0 and "CartPole-v1" in result.output
+    result = CliRunner().invoke(main, ["show", str(tmp_path / "run")], catch_exceptions=False)
+    assert result.exit_code == 0 and "hidden sizes" in result.output
+    result = CliRunner().invoke(main, ["resume", str(tmp_path / "run"), "--budget", "2200", "--verbosity", "quiet"])
+    assert result.exit_code == 0, result.output
