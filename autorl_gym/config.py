@@ -36,8 +36,10 @@ NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
 INIT_HYPERPARAMETERS: tuple[str, ...] = ("fixed", "random")
 SELECTIONS: tuple[str, ...] = ("tournament", "truncation")
 TRAIN_FRAMES: tuple[str, ...] = ("population", "member")
-METHODS: tuple[str, ...] = ("searl", "pbt", "random-search", "td3")
+METHODS: tuple[str, ...] = ("searl", "pbt", "random-search", "single")
 """The HPO methods of ``autorl-gym run --method`` (the paper's comparisons)."""
+METHOD_ALIASES: dict[str, str] = {"td3": "single"}
+"""Older names of methods, read as the current ones (configs written before the rename still load)."""
 EXPLORE_OPERATORS: tuple[str, ...] = ("activation", "architecture", "hyperparameter")
 """What modified PBT's explore step draws from: SEARL's operators without weight noise (and without noop)."""
 METHOD_PRESETS: dict[str, dict] = {
@@ -59,11 +61,10 @@ METHOD_PRESETS: dict[str, dict] = {
         "test_every": 10,
         "checkpoint_every": 10,
     },
-    "td3": {
+    "single": {
         "population_size": 1,
         "controller": "noop",
         "train_fraction": 1.0,
-        "hidden_sizes": (400, 300),
         "test_every": 10,
         "checkpoint_every": 10,
     },
@@ -144,7 +145,7 @@ class PopulationConfig:
     """Population size, selection, and the individual every member starts as."""
 
     population_size: int = 20
-    """N: number of members (slots); at least 2 (1 for ``td3`` and ``random-search``: one agent alone)."""
+    """N: number of members (slots); at least 2 (1 for ``single`` and ``random-search``: one agent alone)."""
     tournament_size: int | None = None
     """k: members drawn (with replacement) per tournament, at most ``population_size``; ``None`` means 3 (the paper),
     or the population size if that is smaller."""
@@ -291,7 +292,8 @@ class ExperimentConfig:
     method: str = "searl"
     """The HPO method (the paper's comparisons): ``"searl"``, ``"pbt"`` (modified PBT: own replays, truncation
     selection, explore by SEARL's operators), ``"random-search"`` (``trials`` configurations, each one agent
-    trained alone), ``"td3"`` (one agent of this config trained alone). Setting it applies the method's preset
+    trained alone), ``"single"`` (one agent of this config trained alone: single TD3 or DQN, the baseline). Setting
+    it applies the method's preset
     (``METHOD_PRESETS``, see the README); ``budget`` is always the whole method's."""
     trials: int = 20
     """Random search: configurations sampled from the paper's appendix-D space, each trained with ``budget /
@@ -330,9 +332,15 @@ class ExperimentConfig:
 
 def method_preset(method: Any) -> dict[str, Any]:
     """The flat settings ``method`` brings (``METHOD_PRESETS``); one ValueError for an unknown method."""
+    method = METHOD_ALIASES.get(method, method) if isinstance(method, str) else method
     if method not in METHODS:
         raise ValueError(f"invalid method={shown(method)}: must be one of {list(METHODS)}")
     return dict(METHOD_PRESETS[method])
+
+
+def canonical_method(method: Any) -> Any:
+    """The current name of ``method`` (``METHOD_ALIASES``: ``"td3"`` is read as ``"single"``)."""
+    return METHOD_ALIASES.get(method, method) if isinstance(method, str) else method
 
 
 SECTIONS: dict[str, type] = {
@@ -381,7 +389,7 @@ class SEARLConfig:
             raise TypeError(f"config must be a SEARLConfig, a dict or None, got {type(config).__name__}")
         sections = cls.field_sections()
         if "method" in kwargs:  # the method's preset first, so that what is given with it wins
-            kwargs = {**method_preset(kwargs["method"]), **kwargs}
+            kwargs = {**method_preset(kwargs["method"]), **kwargs, "method": canonical_method(kwargs["method"])}
         for key, value in kwargs.items():
             if key not in sections:
                 raise TypeError(f"unknown setting {key!r}{suggest(key, sections)}")
@@ -396,7 +404,8 @@ class SEARLConfig:
             raise TypeError(f"config must be a mapping of sections, got {type(data).__name__}")
         cfg = cls()
         method = data.get("experiment", {}).get("method") if isinstance(data.get("experiment"), dict) else None
-        if method is not None:  # the preset fills what the mapping does not say
+        if method is not None:  # an older name is read as the current one; the preset fills what is not said
+            data = {**data, "experiment": {**data["experiment"], "method": canonical_method(method)}}
             given = {k for values in data.values() if isinstance(values, dict) for k in values}
             sections = cls.field_sections()
             for key, value in method_preset(method).items():

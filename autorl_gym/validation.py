@@ -54,7 +54,7 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(d.dqn_grad_clip >= 0, "dqn_grad_clip", d.dqn_grad_clip, ">= 0 (0: no clip)")
     e = cfg.experiment
     check(e.method in METHODS, "method", e.method, f"one of {list(METHODS)}")
-    alone = e.method in ("td3", "random-search")  # one agent trained alone, with fixed hyperparameters
+    alone = e.method in ("single", "random-search")  # one agent trained alone, with fixed hyperparameters
     if alone:
         check(p.population_size == 1, "population_size", p.population_size, f"1 for method={e.method!r} (one agent)")
         check(e.controller == "noop", "controller", e.controller, f"'noop' for method={e.method!r} (fixed settings)")

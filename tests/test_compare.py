@@ -75,8 +75,8 @@ def invoke(*args: str):
         ({"method": "random-search", "trials": 5, "seed": 1}, "random-search trials=5"),
         ({"method": "random-search", "hidden_sizes": (8,), "actor_lr": 1e-4}, "random-search trials=20"),  # drawn
         ({"method": "random-search", "max_units": 256}, "random-search trials=20 max_units=256"),
-        ({"method": "td3"}, "td3"),
-        ({"method": "td3", "hidden_sizes": (64, 64), "actor_lr": 3e-4}, "td3 hidden_sizes=64,64 actor_lr=0.0003"),
+        ({"method": "single"}, "single"),
+        ({"method": "single", "hidden_sizes": (64, 64), "actor_lr": 3e-4}, "single hidden_sizes=64,64 actor_lr=0.0003"),
     ],
 )
 def test_run_label(settings, label):
@@ -97,7 +97,7 @@ def test_grouping_by_task_and_label(tmp_path):
         "pbt_0": {"method": "pbt"},
         "pbt_1": {"method": "pbt", "seed": 1},
         "rs": {"method": "random-search", "trials": 4},
-        "td3_hopper": {"method": "td3", "task": "InvertedPendulum-v5"},
+        "td3_hopper": {"method": "single", "task": "InvertedPendulum-v5"},
     }
     paths = [make_run(tmp_path / name, rows, **settings) for name, settings in made.items()]
     # a run written before experiment.method existed: no method key, read as SEARL
@@ -114,7 +114,7 @@ def test_grouping_by_task_and_label(tmp_path):
         ("Pendulum-v1", "searl shared_replay=False"): ["ablation", "legacy"],
         ("Pendulum-v1", "pbt"): ["pbt_0", "pbt_1"],
         ("Pendulum-v1", "random-search trials=4"): ["rs"],
-        ("InvertedPendulum-v5", "td3"): ["td3_hopper"],
+        ("InvertedPendulum-v5", "single"): ["td3_hopper"],
     }
 
 
@@ -176,7 +176,7 @@ def test_a_gap_where_no_run_counts(tmp_path):
 # ---- the command -----------------------------------------------------------------------------------------------------
 def test_compare_writes_the_figure_the_csv_and_the_table(tmp_path, two_seeds):
     pbt = make_run(tmp_path / "pbt", [(400, -5.0), (1600, 40.0)], method="pbt")
-    td3 = make_run(tmp_path / "td3", [(50, 1.0), (100, 2.0)], method="td3", task="InvertedPendulum-v5")
+    td3 = make_run(tmp_path / "td3", [(50, 1.0), (100, 2.0)], method="single", task="InvertedPendulum-v5")
     out = tmp_path / "figures" / "fair.png"
     result = invoke("compare", tmp_path / "a", tmp_path / "b", pbt, td3, "--out", out, "--target", 15)
     assert result.exit_code == 0, result.output
@@ -184,13 +184,13 @@ def test_compare_writes_the_figure_the_csv_and_the_table(tmp_path, two_seeds):
     assert lines[-2:] == [str(out), str(out.with_suffix(".csv"))]
     assert out.read_bytes()[:8] == PNG and out.stat().st_size > 5000
     table = {line.split()[1]: line for line in lines[1:-2]}
-    assert set(table) == {"searl", "pbt", "td3"}
+    assert set(table) == {"searl", "pbt", "single"}
     assert table["searl"].split()[2] == "2" and "25.00 [20.00..30.00]" in table["searl"]
     # the mean is 10 while both seeds count; past 600 seed b has ended and a alone holds 20
     crossing = first_crossing(aggregate(two_seeds), 15.0)
     grid = aggregate(two_seeds).grid
     assert crossing == grid[grid > 600][0] and 600 < crossing < 610
-    assert table["searl"].endswith(f"{crossing:,.0f}") and table["td3"].endswith("not reached")
+    assert table["searl"].endswith(f"{crossing:,.0f}") and table["single"].endswith("not reached")
     # pbt's mean: -5 until 1600, where it is 40: reached at its last grid point
     assert table["pbt"].endswith("1,600")
 
@@ -200,7 +200,7 @@ def test_compare_writes_the_figure_the_csv_and_the_table(tmp_path, two_seeds):
     by_line = {}
     for row in rows:
         by_line.setdefault((row["task"], row["label"]), []).append(row)
-    assert list(by_line) == [("Pendulum-v1", "searl"), ("Pendulum-v1", "pbt"), ("InvertedPendulum-v5", "td3")]
+    assert list(by_line) == [("Pendulum-v1", "searl"), ("Pendulum-v1", "pbt"), ("InvertedPendulum-v5", "single")]
     searl = by_line[("Pendulum-v1", "searl")]
     assert len(searl) == 200
     assert float(searl[0]["interactions"]) == 200 and float(searl[-1]["interactions"]) == 800

@@ -227,8 +227,12 @@ def test_each_method_brings_its_preset_and_what_is_given_wins():
     )  # fmt: skip
     assert pbt.experiment.controller == "pbt" and pbt.experiment.operators == EXPLORE_OPERATORS
     assert pbt.run.min_eval_steps == 300  # given with the method: wins over the preset's 1000
-    td3 = SEARLConfig.from_kwargs(method="td3")
-    assert td3.population.population_size == 1 and td3.population.hidden_sizes == (400, 300)
+    single = SEARLConfig.from_kwargs(method="single")
+    assert single.population.population_size == 1 and single.experiment.controller == "noop"
+    assert SEARLConfig.from_kwargs(method="td3") == single  # the method's old name is read as the new one
+    old = single.to_dict()
+    old["experiment"]["method"] = "td3"
+    assert SEARLConfig.from_dict(old).experiment.method == "single"
     searl = SEARLConfig.from_kwargs()
     assert searl.experiment.method == "searl" and searl.run.shared_replay and searl.population.selection == "tournament"
     for method in METHODS:  # every method round-trips through YAML, exactly
@@ -245,7 +249,7 @@ def test_each_method_brings_its_preset_and_what_is_given_wins():
         (dict(method="bayesopt"), "invalid method='bayesopt'"),
         (dict(method="random-search", trials=0), "invalid trials=0"),
         (dict(method="random-search", population_size=4), "invalid population_size=4: must be 1"),
-        (dict(method="td3", controller="uniform"), "invalid controller='uniform': must be 'noop'"),
+        (dict(method="single", controller="uniform"), "invalid controller='uniform': must be 'noop'"),
         (dict(method="random-search", trials=20, budget=4000), "each of the 20 trials"),
         (dict(selection="roulette"), "invalid selection='roulette'"),
         (dict(truncation_fraction=0.6), "invalid truncation_fraction=0.6"),
@@ -290,7 +294,7 @@ def test_random_search_end_to_end_counts_every_trial_and_resumes_exactly(tmp_pat
             planned["actor_lr"]
         )
         trial_cfg = SEARLConfig.from_yaml(str(run_dir.trial(trial["trial"]).config))
-        assert trial_cfg.experiment.method == "td3" and trial_cfg.run.budget == 600
+        assert trial_cfg.experiment.method == "single" and trial_cfg.run.budget == 600
         assert list(trial_cfg.population.hidden_sizes) == planned["hidden_sizes"]
     best = max(trials, key=lambda t: t["training_return"])
     fair = progress(run_dir.progress)
@@ -321,9 +325,9 @@ def test_random_search_end_to_end_counts_every_trial_and_resumes_exactly(tmp_pat
         ["--operators", "noop,architecture,hyperparameter"],
         ["--hidden-sizes", "16,8", "--operators", "noop,gaussian,activation,hyperparameter"],  # fixed architecture
         ["--init-hyperparameters", "random", "--max-units", "32"],
-        ["--method", "td3", "--hidden-sizes", "8", "--population-size", "1"],
+        ["--method", "single", "--hidden-sizes", "8", "--population-size", "1"],
     ],
-    ids=["pbt", "no-shared-replay", "no-gaussian-no-activation", "fixed-architecture", "random-init", "td3"],
+    ids=["pbt", "no-shared-replay", "no-gaussian-no-activation", "fixed-architecture", "random-init", "single"],
 )
 def test_methods_and_ablations_run_end_to_end(tmp_path, extra):
     result = invoke("run", *CLI_TINY, "--population-size", "3", "--budget", "1500", *extra, "--out", tmp_path / "r")

@@ -2,7 +2,7 @@
 
 Each trial's configuration is drawn from the paper's appendix-D random-search space
 (:data:`~autorl_gym.search_space.RANDOM_SEARCH_SPACE`) and trained with fixed hyperparameters for
-``budget // trials`` interactions: it is a ``method="td3"`` run of its own, on the same TD3 code, evaluation
+``budget // trials`` interactions: it is a ``method="single"`` run of its own, on the same TD3 code, evaluation
 and interaction counting as SEARL. The run directory holds::
 
     config.yaml        the method's config (budget: all trials together)
@@ -65,10 +65,10 @@ def trial_plan(cfg: SEARLConfig) -> list[dict[str, Any]]:
 
 
 def trial_config(cfg: SEARLConfig, trial: dict[str, Any], out: Path) -> SEARLConfig:
-    """The ``method="td3"`` config of one trial: the search's settings with the trial's hyperparameters, seed,
+    """The ``method="single"`` config of one trial: the search's settings with the trial's hyperparameters, seed,
     share of the budget and directory (every other setting as the search's, no preset applied over them)."""
     data = cfg.to_dict()
-    data["experiment"].update(method="td3", seed=trial["seed"], out=str(out), trials=1)
+    data["experiment"].update(method="single", seed=trial["seed"], out=str(out), trials=1)
     data["run"]["budget"] = cfg.run.budget // cfg.experiment.trials
     data["population"].update({k: trial[k] for k in ("hidden_sizes", "activation", "actor_lr", "critic_lr")})
     return SEARLConfig.from_dict(data)
