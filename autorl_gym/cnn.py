@@ -369,14 +369,31 @@ def _validate(
     """One clear ValueError naming the first bad setting."""
     if activation not in ACTIVATION_FNS:
         raise ValueError(f"invalid activation={activation!r}: must be one of {tuple(ACTIVATION_FNS)}")
-    if not 1 <= max_conv_layers <= len(STRIDE_TABLE):
-        raise ValueError(f"invalid max_conv_layers={max_conv_layers}: must be 1 to {len(STRIDE_TABLE)}")
-    if max_channels < 1:
-        raise ValueError(f"invalid max_channels={max_channels}: must be >= 1")
     if in_channels < 1:
         raise ValueError(f"invalid in_channels={in_channels}: must be >= 1")
     if len(input_hw) != 2 or min(int(n) for n in input_hw) < 1:
         raise ValueError(f"invalid input_hw={list(input_hw)}: must be (height, width), both >= 1")
+    check_layers(channels, kernels, strides, max_conv_layers, max_channels)
+    sizes = spatial_sizes(input_hw, kernels, strides)
+    if len(sizes) <= len(kernels):
+        i = len(sizes) - 1
+        trace = " -> ".join(f"{h}x{w}" for h, w in sizes)
+        raise ValueError(
+            f"input_hw={list(input_hw)} too small for kernels={kernels}, strides={strides}: the size goes "
+            f"{trace}, smaller than layer {i}'s kernel {kernels[i]} (no output pixel)"
+        )
+
+
+def check_layers(
+    channels: Sequence[int], kernels: Sequence[int], strides: Sequence[int], max_conv_layers: int, max_channels: int
+) -> None:
+    """The rules on a torso's layers that do not depend on the input size (the config checks them before a task
+    is known); one clear ValueError naming the first bad setting."""
+    channels, kernels, strides = list(channels), list(kernels), list(strides)
+    if not 1 <= max_conv_layers <= len(STRIDE_TABLE):
+        raise ValueError(f"invalid max_conv_layers={max_conv_layers}: must be 1 to {len(STRIDE_TABLE)}")
+    if max_channels < 1:
+        raise ValueError(f"invalid max_channels={max_channels}: must be >= 1")
     if not 1 <= len(channels) <= max_conv_layers:
         raise ValueError(
             f"invalid depth={len(channels)} (channels={channels}): must be 1 to {max_conv_layers} layers "
@@ -398,12 +415,4 @@ def _validate(
         raise ValueError(
             f"invalid strides={strides}: the product must be {STRIDE_PRODUCT} (the paper's 'in sum 8'), "
             f"got {math.prod(strides)}"
-        )
-    sizes = spatial_sizes(input_hw, kernels, strides)
-    if len(sizes) <= len(kernels):
-        i = len(sizes) - 1
-        trace = " -> ".join(f"{h}x{w}" for h, w in sizes)
-        raise ValueError(
-            f"input_hw={list(input_hw)} too small for kernels={kernels}, strides={strides}: the size goes "
-            f"{trace}, smaller than layer {i}'s kernel {kernels[i]} (no output pixel)"
         )

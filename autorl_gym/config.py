@@ -166,6 +166,17 @@ class PopulationConfig:
     """Cap on the number of hidden layers."""
     max_units: int = 500
     """Cap on the units of one hidden layer."""
+    cnn_channels: tuple[int, ...] = (32, 32)
+    """Pixel tasks (DQN): start channels of each conv layer of the torso (the paper's [32, 32])."""
+    cnn_kernels: tuple[int, ...] = (8, 4)
+    """Pixel tasks: start kernel size of each conv layer, 3-5 (8 for the first; the paper's [8, 4])."""
+    cnn_strides: tuple[int, ...] = (4, 2)
+    """Pixel tasks: start stride of each conv layer, 1/2/4 with product 8 (the paper's [4, 2]; a new layer
+    re-assigns them from the stride table of autorl_gym.cnn)."""
+    max_conv_layers: int = 6
+    """Pixel tasks: cap on the torso's conv layers (1-6)."""
+    max_channels: int = 256
+    """Pixel tasks: cap on a conv layer's channels."""
     init_hyperparameters: str = "fixed"
     """``"fixed"``: every member starts as ``hidden_sizes``, ``activation``, ``actor_lr``, ``critic_lr`` (the paper);
     ``"random"``: each member draws its own from the PBT space of the paper's appendix D/E (learning rates

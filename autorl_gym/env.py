@@ -16,7 +16,7 @@ from autorl_gym.algorithms import resolve_algorithm
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from autorl_gym.coercion import bounded
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
-from autorl_gym.evaluation import make_task
+from autorl_gym.evaluation import is_pixels, make_task
 from autorl_gym.mutation import OPERATORS
 from autorl_gym.networks import ACTIVATION_IDS
 from autorl_gym.replay import check_replay_memory
@@ -101,6 +101,8 @@ class SEARLEnv(gym.Env):
     | `generation`    | (1,)     | [0, 1e6]                     | generations done                                              |
     | `budget_spent`  | (1,)     | [0, 1]                       | fraction of the interaction budget spent (clipped)            |
     | `replay_fill`   | (1,)     | [0, 1]                       | fraction of the replay capacity filled (mean over own replays) |
+    | `cnn_layers`    | (N,)     | [1, max_conv_layers]         | pixel tasks only: conv layers of each member's torso          |
+    | `cnn_channels`, `cnn_kernels`, `cnn_strides` | (N, max_conv_layers) | [0, max_channels] / [0, 8] | pixel tasks only: each layer's channels, kernel size, stride (0-padded) |
 
     ``gymnasium.wrappers.FlattenObservation`` turns it into one vector.
 
@@ -162,17 +164,31 @@ class SEARLEnv(gym.Env):
     def __init__(self, config: SEARLConfig | dict | None = None, **kwargs: Any) -> None:
         super().__init__()
         self.config = SEARLConfig.from_kwargs(config, **kwargs)
-        algorithms = {}
+        algorithms, pixels = {}, {}
         for task in (self.config.run.task, *self.config.run.task_pool):
             probe = make_task(task)  # fail now, clearly, on a bad task or a replay that cannot fit
             obs_dim, act_dim = int(np.prod(probe.observation_space.shape)), int(np.prod(probe.action_space.shape))
             try:
                 algorithms[task] = resolve_algorithm(self.config.run.algorithm, task, probe.action_space)
+                pixels[task] = is_pixels(probe.observation_space)
             finally:
                 probe.close()
-            check_replay_memory(self.config.run.replay_capacity, obs_dim, act_dim, task, replay_buffers(self.config))
-        if len(set(algorithms.values())) > 1:
-            raise ValueError(f"invalid task_pool: its tasks need different algorithms ({algorithms}); use one kind")
+            if pixels[task] and algorithms[task] != "dqn":
+                raise ValueError(f"task {task!r} has pixel observations: only DQN has a CNN torso (algorithm='dqn')")
+            check_replay_memory(
+                self.config.run.replay_capacity,
+                obs_dim,
+                max(act_dim, 1),
+                task,
+                replay_buffers(self.config),
+                obs_bytes=1 if pixels[task] else 4,
+            )
+        if len(set(algorithms.values())) > 1 or len(set(pixels.values())) > 1:
+            raise ValueError(
+                f"invalid task_pool: its tasks need different agents ({algorithms}, pixels {pixels}); use one kind"
+            )
+        self.pixels = pixels[self.config.run.task]
+        """Whether the inner task has pixel observations (then the observation has the ``cnn_*`` keys)."""
         # Resolved once, here: the config (config.yaml, checkpoints) then names the algorithm and backend that run.
         self.config.run.algorithm = algorithms[self.config.run.task]
         self.config.run.trainer = resolve_trainer(
@@ -202,6 +218,7 @@ class SEARLEnv(gym.Env):
                 "generation": box(0, GENERATION_CLIP, (1,)),
                 "budget_spent": box(0, 1, (1,)),
                 "replay_fill": box(0, 1, (1,)),
+                **(self._cnn_spaces(box) if self.pixels else {}),
             }
         )
         self.searl: SEARL | None = None
@@ -210,6 +227,17 @@ class SEARLEnv(gym.Env):
         self._mean: float = float("nan")
         self._terminated = False
         self.checkpoint_extra: dict | None = None
+
+    def _cnn_spaces(self, box) -> dict[str, spaces.Box]:
+        """A pixel task's extra observation keys: each member's torso, zero-padded to ``max_conv_layers``."""
+        p = self.config.population
+        n, depth = p.population_size, p.max_conv_layers
+        return {
+            "cnn_layers": box(1, depth, (n,)),
+            "cnn_channels": box(0, p.max_channels, (n, depth)),
+            "cnn_kernels": box(0, 8, (n, depth)),
+            "cnn_strides": box(0, 8, (n, depth)),
+        }
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -456,6 +484,16 @@ class SEARLEnv(gym.Env):
             "budget_spent": np.array([min(searl.interactions / r.budget, 1.0)]),
             "replay_fill": np.array([searl.replay_fill]),
         }
+        if self.pixels:
+            depth = p.max_conv_layers
+            torsos = [a.torso for a in agents]
+            obs["cnn_layers"] = np.array([len(t.channels) for t in torsos])
+            for key in ("channels", "kernels", "strides"):
+                rows = np.zeros((n, depth))
+                for slot, torso in enumerate(torsos):
+                    values = getattr(torso, key)
+                    rows[slot, : len(values)] = values
+                obs[f"cnn_{key}"] = rows
         return {k: np.asarray(v, dtype=np.float32) for k, v in obs.items()}
 
     def _info(self, result: GenerationResult) -> dict[str, Any]:

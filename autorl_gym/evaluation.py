@@ -13,15 +13,48 @@ from autorl_gym.algorithms.td3 import TD3Agent, add_exploration_noise
 from autorl_gym.replay import SharedReplay
 from autorl_gym.stacking import StackedMLP
 
+ATARI_FRAME_SKIP, ATARI_SCREEN, ATARI_STACK = 4, 84, 4
+
+
+def is_atari(task: str) -> bool:
+    return task.startswith("ALE/")
+
 
 def make_task(task: str) -> gym.Env:
-    """``gymnasium.make(task)`` with one clear error for unknown ids or spaces neither TD3 nor DQN handles."""
+    """``gymnasium.make(task)`` with one clear error for unknown ids or spaces neither TD3 nor DQN handles.
+
+    An Atari id (``ALE/Pong-v5``; the ``atari`` extra: ale-py ships the ROMs) gets Gymnasium's standard
+    preprocessing: the base game without its own frame skip, ``AtariPreprocessing`` (frame skip 4 with max
+    pooling, up to 30 no-op starts, grayscale, 84x84) and ``FrameStackObservation`` of 4: observations are
+    ``(4, 84, 84)`` uint8 stacks.
+    """
     try:
-        env = gym.make(task)
+        if is_atari(task):
+            env = _make_atari(task)
+        else:
+            env = gym.make(task)
     except gym.error.Error as exc:  # NameNotFound, VersionNotFound, DependencyNotInstalled...
         raise ValueError(f"unknown or unavailable task {task!r}: {exc}") from exc
     check_task_spaces(task, env)
     return env
+
+
+def _make_atari(task: str) -> gym.Env:
+    try:
+        import ale_py
+    except ImportError as exc:
+        raise ValueError(f"task {task!r} needs ale-py: pip install 'autorl-gym[atari]'") from exc
+    gym.register_envs(ale_py)
+    from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
+
+    env = gym.make(task, frameskip=1)  # the wrapper skips frames (with max pooling)
+    env = AtariPreprocessing(env, frame_skip=ATARI_FRAME_SKIP, screen_size=ATARI_SCREEN, grayscale_obs=True)
+    return FrameStackObservation(env, ATARI_STACK)
+
+
+def is_pixels(space: gym.Space) -> bool:
+    """Whether observations are stacks of frames ``(C, H, W)`` uint8 (for the CNN torso), not a vector."""
+    return isinstance(space, gym.spaces.Box) and len(space.shape) == 3 and space.dtype == np.uint8
 
 
 def check_task_spaces(task: str, env: gym.Env) -> None:
@@ -102,13 +135,14 @@ class _Episode:
         self.high = np.zeros(0, np.float32) if self.discrete else space.high.astype(np.float32).reshape(-1)
         keys = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
         self.buffers: dict[str, list] = {k: [] for k in keys}
+        self.pixels = is_pixels(env.observation_space)  # frames stay uint8 (C, H, W); vectors become float32
         self.returns: list[float] = []
         self.steps = 0
         self.active = True
         self.error: str | None = None
         # Stands in for the observation until a reset succeeds: a task that raises in its first reset
         # leaves the member inactive, and the lockstep evaluator still stacks its row.
-        self.obs = np.zeros(int(np.prod(env.observation_space.shape)), dtype=np.float32)
+        self.obs = self._as_obs(np.zeros(env.observation_space.shape, dtype=env.observation_space.dtype))
         self.episode_return = 0.0
         self._start_episode()
 
@@ -118,8 +152,11 @@ class _Episode:
         except Exception as exc:  # noqa: BLE001 - a broken task must not end the run: record it, stop this member
             self._fail(exc)
             return
-        self.obs = np.asarray(obs, dtype=np.float32).reshape(-1)
+        self.obs = self._as_obs(obs)
         self.episode_return = 0.0
+
+    def _as_obs(self, obs) -> np.ndarray:
+        return np.asarray(obs, dtype=np.uint8) if self.pixels else np.asarray(obs, dtype=np.float32).reshape(-1)
 
     def random_action(self) -> np.ndarray:
         """A uniform action within the bounds (a uniform index for a discrete task), from this member's generator
@@ -139,7 +176,7 @@ class _Episode:
             self.steps += 1  # the interaction was spent even though it failed
             self._fail(exc)
             return
-        next_obs = np.asarray(next_obs, dtype=np.float32).reshape(-1)
+        next_obs = self._as_obs(next_obs)
         values = (self.obs, action.reshape(-1), float(reward), next_obs, float(terminated), float(truncated))
         for key, value in zip(self.buffers, values):
             self.buffers[key].append(value)
@@ -160,11 +197,13 @@ class _Episode:
             actions = np.asarray(b["actions"], dtype=np.int64).reshape(-1)
         else:
             actions = np.asarray(b["actions"], dtype=np.float32).reshape(-1, *act_dim)
+        shape = tuple(obs_dim) if self.pixels else (int(np.prod(obs_dim)),)
+        dtype = np.uint8 if self.pixels else np.float32
         transitions = {
-            "obs": np.asarray(b["obs"], dtype=np.float32).reshape(-1, int(np.prod(obs_dim))),
+            "obs": np.asarray(b["obs"], dtype=dtype).reshape(-1, *shape),
             "actions": actions,
             "rewards": np.asarray(b["rewards"], dtype=np.float32),
-            "next_obs": np.asarray(b["next_obs"], dtype=np.float32).reshape(-1, int(np.prod(obs_dim))),
+            "next_obs": np.asarray(b["next_obs"], dtype=dtype).reshape(-1, *shape),
             "terminated": np.asarray(b["terminated"], dtype=np.float32),
             "truncated": np.asarray(b["truncated"], dtype=np.float32),
         }

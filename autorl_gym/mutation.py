@@ -76,7 +76,9 @@ def mutate_activation(agent: TD3Agent, rng: np.random.Generator, cfg: MutationCo
     """Each network (TD3: actor, critic_1, critic_2; DQN: value, advantage or q) independently switches to a
     different activation."""
     changes = {}
-    for name, net in agent.networks.items():
+    torso = getattr(agent, "torso", None)  # a pixel DQN's convolutional torso switches too
+    nets = {**agent.networks, **({"cnn": torso} if torso is not None else {})}
+    for name, net in nets.items():
         choices = [a for a in ACTIVATIONS if a != net.activation]
         new = choices[int(rng.integers(len(choices)))]
         net.set_activation(new)
@@ -84,14 +86,22 @@ def mutate_activation(agent: TD3Agent, rng: np.random.Generator, cfg: MutationCo
     return _record("activation", **changes)
 
 
+TORSO_SHARE = 0.5
+"""For a pixel DQN, the architecture operator's probability of changing the convolutional torso (a new conv layer,
+more channels or another kernel size, uniformly) instead of the MLP head."""
+
+
 def mutate_architecture(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
-    """Grow actor and critics the same way: a new layer (p=``new_layer_prob``) or more nodes.
+    """Grow actor and critics the same way: a new layer (p=``new_layer_prob``) or more nodes (a pixel DQN: with
+    probability ``TORSO_SHARE`` its convolutional torso instead, see ``DQNAgent.mutate_torso``).
 
     A new layer copies the last hidden layer's size and is appended after it.
     Otherwise a hidden layer with room under the cap gains 16, 32 or 64 nodes
     (``new_node_choices``; fewer if the cap is closer). At the layer cap, nodes
     are added instead; at every cap the record says ``change: "none"``.
     """
+    if getattr(agent, "torso", None) is not None and rng.random() < TORSO_SHARE:  # a pixel DQN: CNN or MLP head
+        return _record("architecture", **agent.mutate_torso(rng))
     nets = list(agent.networks.values())
     actor = agent.policy_net
     generator = _torch_generator(rng)

@@ -74,16 +74,21 @@ class Individual:
     def hyperparameters(self) -> dict[str, Any]:
         """The evolving hyperparameters, as plain values."""
         a = self.agent
-        return {
+        hyperparameters = {
             "hidden_sizes": a.hidden_sizes,
             "activation": {name: net.activation for name, net in a.networks.items()},
             "actor_lr": a.actor_lr,
             "critic_lr": a.critic_lr,
         }
+        torso = getattr(a, "torso", None)
+        if torso is not None:  # a pixel DQN's convolutional torso
+            hyperparameters["activation"]["cnn"] = torso.activation
+            hyperparameters["cnn"] = {"channels": torso.channels, "kernels": torso.kernels, "strides": torso.strides}
+        return hyperparameters
 
 
 def check_agent_state(
-    agent: dict[str, Any], cfg: SEARLConfig, expected: dict[str, tuple[int, int]], kind: str = "td3"
+    agent: dict[str, Any], cfg: SEARLConfig, expected: dict[str, tuple[int | None, int]], kind: str = "td3"
 ) -> None:
     """A saved agent's (``state()``) kind, networks, shapes, activations and learning rates, checked against the
     config's caps and the task's dimensions (``expected``: network name -> (in, out)) before anything is built; a
@@ -97,7 +102,7 @@ def check_agent_state(
     for name, (in_dim, out_dim) in expected.items():
         arch = agent["arch"][name]
         sizes = list(arch["hidden_sizes"])
-        if (arch["in_dim"], arch["out_dim"]) != (in_dim, out_dim):
+        if arch["out_dim"] != out_dim or (in_dim is not None and arch["in_dim"] != in_dim):
             got = f"{arch['in_dim']} -> {arch['out_dim']}"
             raise ValueError(f"{name} maps {got}, the task needs {in_dim} -> {out_dim}")
         if not 1 <= len(sizes) <= p.max_layers or not all(1 <= int(h) <= p.max_units for h in sizes):

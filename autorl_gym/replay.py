@@ -25,14 +25,19 @@ class SharedReplay:
     """
 
     def __init__(
-        self, capacity: int, obs_shape: tuple[int, ...], action_shape: tuple[int, ...], discrete: bool = False
+        self,
+        capacity: int,
+        obs_shape: tuple[int, ...],
+        action_shape: tuple[int, ...],
+        discrete: bool = False,
+        obs_dtype: type = np.float32,
     ) -> None:
         if capacity < 1:
             raise ValueError(f"invalid capacity={capacity}: must be >= 1")
         self.capacity = int(capacity)
         self.discrete = bool(discrete)
-        self.obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
-        self.next_obs = np.zeros((capacity, *obs_shape), dtype=np.float32)
+        self.obs = np.zeros((capacity, *obs_shape), dtype=obs_dtype)  # uint8 for pixels
+        self.next_obs = np.zeros((capacity, *obs_shape), dtype=obs_dtype)
         self.actions = np.zeros((capacity, *action_shape), dtype=np.int64 if discrete else np.float32)
         self.rewards = np.zeros(capacity, dtype=np.float32)
         self.terminated = np.zeros(capacity, dtype=np.float32)
@@ -97,7 +102,7 @@ class SharedReplay:
 
     def copy(self) -> SharedReplay:
         """An independent buffer of the same capacity with the same transitions and write position."""
-        twin = SharedReplay(self.capacity, self.obs.shape[1:], self.actions.shape[1:], self.discrete)
+        twin = SharedReplay(self.capacity, self.obs.shape[1:], self.actions.shape[1:], self.discrete, self.obs.dtype)
         for name in self.fields:
             getattr(twin, name)[: self.size] = getattr(self, name)[: self.size]
         twin.pos, twin.size = self.pos, self.size
@@ -123,10 +128,12 @@ def physical_memory() -> int:
         return 2**62
 
 
-def check_replay_memory(capacity: int, obs_dim: int, action_dim: int, task: str, buffers: int = 1) -> None:
+def check_replay_memory(
+    capacity: int, obs_dim: int, action_dim: int, task: str, buffers: int = 1, obs_bytes: int = 4
+) -> None:
     """Refuse (ValueError, with the number) replays (``buffers`` of them) that would not fit in this machine's
-    memory."""
-    need = buffers * capacity * (2 * obs_dim + action_dim + 3) * 4
+    memory (``obs_bytes``: 1 for uint8 pixels, whose observation and next observation are stored whole)."""
+    need = buffers * capacity * (2 * obs_dim * obs_bytes + (action_dim + 3) * 4)
     have = physical_memory()
     if need > have:
         what = "the replay" if buffers == 1 else f"{buffers} replays (shared_replay=False: one per member)"

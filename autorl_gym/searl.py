@@ -26,7 +26,7 @@ import torch
 
 from autorl_gym.algorithms import TD3Agent, resolve_algorithm
 from autorl_gym.config import SEARLConfig
-from autorl_gym.evaluation import make_task, rollout, rollout_lockstep, store
+from autorl_gym.evaluation import is_pixels, make_task, rollout, rollout_lockstep, store
 from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.population import Individual, check_agent_state
 from autorl_gym.replay import SharedReplay, check_replay_memory
@@ -86,7 +86,13 @@ class SEARL:
         space = self.envs[0].action_space
         self.algorithm: str = resolve_algorithm(cfg.run.algorithm, cfg.run.task, space)
         """The inner algorithm (``"auto"`` resolved by the task's action space): ``"td3"`` or ``"dqn"``."""
-        self.obs_dim = int(np.prod(self.envs[0].observation_space.shape))
+        obs_space = self.envs[0].observation_space
+        self.obs_dim = int(np.prod(obs_space.shape))
+        self.pixels: bool = is_pixels(obs_space)
+        """Frame stacks ``(C, H, W)`` uint8 (the DQN agents get a convolutional torso), else vectors."""
+        self.obs_shape = tuple(obs_space.shape) if self.pixels else (self.obs_dim,)
+        if self.pixels and self.algorithm != "dqn":
+            raise ValueError(f"task {cfg.run.task!r} has pixel observations {obs_space}: only DQN has a CNN torso")
         if self.algorithm == "dqn":
             self.n_actions = int(space.n)
             self.action_low = self.action_high = np.zeros(0, np.float32)
@@ -94,7 +100,12 @@ class SEARL:
             self.action_low = space.low.astype(np.float32).reshape(-1)
             self.action_high = space.high.astype(np.float32).reshape(-1)
         check_replay_memory(
-            cfg.run.replay_capacity, self.obs_dim, max(self.action_low.size, 1), cfg.run.task, replay_buffers(cfg)
+            cfg.run.replay_capacity,
+            self.obs_dim,
+            max(self.action_low.size, 1),
+            cfg.run.task,
+            replay_buffers(cfg),
+            obs_bytes=1 if self.pixels else 4,
         )
         # The replay each slot learns from and stores into: one object N times (shared), or one per slot.
         self.replays: list[SharedReplay] = (
@@ -115,8 +126,9 @@ class SEARL:
 
     # -------------------------------------------------------------- helpers
     def _new_replay(self) -> SharedReplay:
-        if self.algorithm == "dqn":  # integer actions, n-step transitions
-            return SharedReplay(self.cfg.run.replay_capacity, (self.obs_dim,), (), discrete=True)
+        if self.algorithm == "dqn":  # integer actions, n-step transitions; frames stay uint8
+            dtype = np.uint8 if self.pixels else np.float32
+            return SharedReplay(self.cfg.run.replay_capacity, self.obs_shape, (), discrete=True, obs_dtype=dtype)
         return SharedReplay(self.cfg.run.replay_capacity, (self.obs_dim,), (self.action_low.size,))
 
     @property
@@ -164,6 +176,7 @@ class SEARL:
                 atoms=d.atoms,
                 v_min=d.v_min,
                 v_max=d.v_max,
+                pixels=self._torso_settings() if self.pixels else None,
             )
             ind = Individual(id=self.next_id, parent_id=None, generation=0, agent=agent)
             self.next_id += 1
@@ -380,14 +393,30 @@ class SEARL:
             for replay, replay_state in zip(self.replays, [saved] if shared else saved):
                 replay.load_state({k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in replay_state.items()})
 
-    def expected_networks(self) -> dict[str, tuple[int, int]]:
-        """Each network's (inputs, outputs) for this task and algorithm (what a loaded agent is checked against)."""
+    def _torso_settings(self) -> dict[str, Any]:
+        """The start torso of a pixel DQN member (the config's channels, kernels, strides and caps)."""
+        p = self.cfg.population
+        channels, height, width = self.obs_shape
+        return {
+            "in_channels": channels,
+            "input_hw": [height, width],
+            "channels": list(p.cnn_channels),
+            "kernels": list(p.cnn_kernels),
+            "strides": list(p.cnn_strides),
+            "max_conv_layers": p.max_conv_layers,
+            "max_channels": p.max_channels,
+        }
+
+    def expected_networks(self) -> dict[str, tuple[int | None, int]]:
+        """Each network's (inputs, outputs) for this task and algorithm (what a loaded agent is checked against;
+        inputs ``None``: a pixel DQN's streams read its torso's features, whose number evolves)."""
         if self.algorithm == "dqn":
             d = self.cfg.dqn
             atoms = d.atoms if d.distributional else 1
+            inputs = None if self.pixels else self.obs_dim
             if d.dueling:
-                return {"value": (self.obs_dim, atoms), "advantage": (self.obs_dim, self.n_actions * atoms)}
-            return {"q": (self.obs_dim, self.n_actions * atoms)}
+                return {"value": (inputs, atoms), "advantage": (inputs, self.n_actions * atoms)}
+            return {"q": (inputs, self.n_actions * atoms)}
         act_dim = self.action_low.size
         critic = (self.obs_dim + act_dim, 1)
         return {"actor": (self.obs_dim, act_dim), "critic_1": critic, "critic_2": critic}

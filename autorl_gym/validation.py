@@ -33,13 +33,20 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(r.exploration_noise >= 0, "exploration_noise", r.exploration_noise, ">= 0")
     check(r.train_fraction >= 0, "train_fraction", r.train_fraction, ">= 0")
     check(r.min_train_steps >= 0, "min_train_steps", r.min_train_steps, ">= 0")
-    check(r.replay_capacity >= t.batch_size, "replay_capacity", r.replay_capacity, f">= batch_size ({t.batch_size})")
+    batch = max(t.batch_size, cfg.dqn.dqn_batch_size)
+    check(r.replay_capacity >= batch, "replay_capacity", r.replay_capacity, f">= the batch sizes ({batch})")
     check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
     check(r.evaluator in EVALUATORS, "evaluator", r.evaluator, f"one of {EVALUATORS}")
     check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
     threads_ok = r.torch_threads is None or 1 <= r.torch_threads <= MAX_THREADS
     check(threads_ok, "torch_threads", r.torch_threads, f"None or 1 to {MAX_THREADS}")
     check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
+    from autorl_gym.cnn import check_layers
+
+    try:
+        check_layers(p.cnn_channels, p.cnn_kernels, p.cnn_strides, p.max_conv_layers, p.max_channels)
+    except ValueError as exc:  # name the config fields
+        raise ValueError(f"{exc} (the pixel torso's cnn_channels, cnn_kernels, cnn_strides, max_conv_layers)") from None
     d = cfg.dqn
     check(r.algorithm in ALGORITHMS, "algorithm", r.algorithm, f"one of {ALGORITHMS}")
     check(d.n_step >= 1, "n_step", d.n_step, ">= 1")

@@ -1,5 +1,6 @@
 """The paper's comparison (figure 2) on CPU-feasible budgets: SEARL, random search, modified PBT, single TD3 and
-the no-shared-replay ablation, several seeds per task, the fair-evaluation plots and the headline ratios.
+the no-shared-replay ablation, several seeds per task, the fair-evaluation plots and the headline ratios; and on
+CartPole-v1, SEARL-DQN against a single DQN agent.
 
     python benchmarks/reproduce.py --out runs/reproduce --tasks Pendulum-v1 --seeds 0 1 2 --jobs 2
 
@@ -42,26 +43,32 @@ TASKS: dict[str, dict[str, list[str]]] = {
     "Pendulum-v1": {
         "searl": ["--method", "searl", "--population-size", "8", "--budget", "40000"],
         "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "8", "--budget", "40000"],
-        "td3": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "20000"],
+        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "20000"],
         "random-search": ["--method", "random-search", "--trials", "8", "--budget", "160000"],
         "pbt": ["--method", "pbt", "--population-size", "8", "--budget", "160000"],
     },
     "InvertedDoublePendulum-v5": {
         "searl": ["--method", "searl", "--population-size", "8", "--budget", "60000"],
         "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "8", "--budget", "60000"],
-        "td3": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "30000"],
+        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "30000"],
         "random-search": ["--method", "random-search", "--trials", "8", "--budget", "240000"],
         "pbt": ["--method", "pbt", "--population-size", "8", "--budget", "240000"],
     },
     "HalfCheetah-v5": {
         "searl": ["--method", "searl", "--population-size", "8", "--budget", "100000"],
         "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "8", "--budget", "100000"],
-        "td3": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "50000"],
+        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "50000"],
         "random-search": ["--method", "random-search", "--trials", "4", "--budget", "200000"],
         "pbt": ["--method", "pbt", "--population-size", "8", "--budget", "200000"],
     },
+    # Discrete actions: SEARL-DQN against one DQN agent of the same code (the paper's DQN defaults for both).
+    "CartPole-v1": {
+        "searl": ["--method", "searl", "--population-size", "4", "--budget", "15000"],
+        "single": ["--method", "single", "--budget", "15000"],
+    },
 }
-METHODS = ("searl", "no-shared-replay", "td3", "random-search", "pbt")
+METHODS = ("searl", "no-shared-replay", "single", "random-search", "pbt")
+"""``single``: one agent alone with fixed settings (single TD3 with the TD3 paper's [400, 300]; single DQN)."""
 
 
 def run_dir(out: Path, task: str, method: str, seed: int) -> Path:
@@ -113,7 +120,7 @@ def spread(values: list[float]) -> str:
 
 
 def report(out: Path, task: str, methods: list[str], seeds: list[int]) -> None:
-    paths = {m: [run_dir(out, task, m, s) for s in seeds] for m in methods}
+    paths = {m: [run_dir(out, task, m, s) for s in seeds] for m in methods if m in TASKS[task]}
     figure = out / f"{task}.png"
     subprocess.run(
         [sys.executable, "-m", "autorl_gym", "compare", *(str(p) for ps in paths.values() for p in ps),
@@ -133,17 +140,17 @@ def report(out: Path, task: str, methods: list[str], seeds: list[int]) -> None:
             f"| {method} | {statistics.median(f):.1f} ({min(f):.1f} .. {max(f):.1f}) | "
             f"{statistics.median(spent):,.0f} | {statistics.median(walls):.1f} ({min(walls):.1f} .. {max(walls):.1f}) |"
         )
-    if "td3" not in paths:
+    if "single" not in paths:
         return
-    target = statistics.median(finals["td3"])
-    td3_reach = statistics.median([first_reach(curve(p), target) for p in paths["td3"]])
-    print(f"\nTarget: single TD3's median final return {target:.1f}, which TD3 reached at {td3_reach:,.0f} "
+    target = statistics.median(finals["single"])
+    single_reach = statistics.median([first_reach(curve(p), target) for p in paths["single"]])
+    print(f"\nTarget: the single agent's median final return {target:.1f}, which it reached at {single_reach:,.0f} "
           "interactions (median over its seeds).\n")  # fmt: skip
-    print("| method | interactions to reach the target: median (min .. max) | ratio to single TD3 |")
+    print("| method | interactions to reach the target: median (min .. max) | ratio to the single agent |")
     print("|---|---|---|")
     for method, runs in paths.items():
         reach = [first_reach(curve(p), target) for p in runs]
-        ratios = [r / td3_reach for r in reach]
+        ratios = [r / single_reach for r in reach]
         ratio_text = spread(ratios).replace(",", "") if any(math.isfinite(r) for r in ratios) else "never"
         print(f"| {method} | {spread(reach)} | {ratio_text} |")
 
@@ -159,7 +166,13 @@ def main() -> None:
     args = parser.parse_args()
     out = args.out.resolve()
     if not args.report_only:
-        jobs = [(task, method, seed) for task in args.tasks for seed in args.seeds for method in args.methods]
+        jobs = [
+            (task, method, seed)
+            for task in args.tasks
+            for seed in args.seeds
+            for method in args.methods
+            if method in TASKS[task]
+        ]
         with ThreadPoolExecutor(args.jobs) as pool:
             for done in pool.map(lambda job: run_one(out, *job), jobs):
                 print(f"{done['task']} {done['method']} seed {done['seed']}: {done['wall_s'] / 60:.1f} min", flush=True)

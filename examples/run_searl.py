@@ -6,6 +6,8 @@ selected on one noisy episode, so it can be a lucky draw: both are printed.
 
 python examples/run_searl.py                       # Pendulum-v1, a few minutes on a laptop CPU
 python examples/run_searl.py --task HalfCheetah-v5 --population-size 10 --budget 1000000
+python examples/run_searl.py --task CartPole-v1    # a discrete task: Rainbow-style DQN members
+python examples/run_searl.py --task ALE/Pong-v5    # pixels (pip install 'autorl-gym[atari]'): slow on a CPU
 """
 
 from __future__ import annotations
@@ -24,11 +26,14 @@ from autorl_gym.evaluation import make_task, noise_free_returns
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", default="Pendulum-v1", help="any Gymnasium continuous-action task id")
+    parser.add_argument("--task", default="Pendulum-v1", help="any Gymnasium task id (Box or Discrete actions)")
     parser.add_argument("--population-size", type=int, default=4)
     parser.add_argument("--budget", type=int, default=40_000, help="environment interactions of the whole population")
     parser.add_argument("--hidden-sizes", type=int, nargs="+", default=[128], help="start architecture")
     parser.add_argument("--min-eval-steps", type=int, default=250)
+    parser.add_argument(
+        "--replay-capacity", type=int, default=None, help="default: 1,000,000; 100,000 for Atari (56 kB each)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--torch-threads", type=int, default=1, help="small networks train fastest on one thread")
     parser.add_argument("--test-episodes", type=int, default=5, help="noise-free episodes that test each elite")
@@ -43,6 +48,7 @@ def main() -> None:
         hidden_sizes=args.hidden_sizes,
         min_eval_steps=args.min_eval_steps,
         torch_threads=args.torch_threads,
+        replay_capacity=args.replay_capacity or (100_000 if args.task.startswith("ALE/") else 1_000_000),
     )
     policy = UniformMutationPolicy(env.action_space, seed=args.seed)
     test_task = make_task(args.task)

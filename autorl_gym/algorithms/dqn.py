@@ -21,12 +21,13 @@ import torch
 from torch import nn
 
 from autorl_gym.algorithms.td3 import ADAM_KWARGS
+from autorl_gym.cnn import EvolvableCNN, adapt_linear_input
 from autorl_gym.config import DQNConfig
 from autorl_gym.networks import EvolvableMLP
 
 SETTINGS: tuple[str, ...] = (
     "obs_dim", "n_actions", "hidden_sizes", "activation", "layer_norm", "actor_lr", "max_layers", "max_units",
-    "dueling", "noisy", "noisy_std", "distributional", "atoms", "v_min", "v_max",
+    "dueling", "noisy", "noisy_std", "distributional", "atoms", "v_min", "v_max", "pixels",
 )  # fmt: skip
 """The :class:`DQNAgent` constructor's settings that :meth:`DQNAgent.state` records (all but generator, device)."""
 
@@ -73,6 +74,7 @@ class DQNAgent:
         atoms: int = 51,
         v_min: float = -10.0,
         v_max: float = 10.0,
+        pixels: dict | None = None,
     ) -> None:
         if int(n_actions) < 1:
             raise ValueError(f"invalid n_actions={n_actions!r}: must be >= 1")
@@ -89,13 +91,20 @@ class DQNAgent:
             activation=activation, layer_norm=layer_norm, max_layers=max_layers, max_units=max_units,
             generator=generator, noisy=noisy, noisy_std=noisy_std,
         )  # fmt: skip
+        # Pixels: a convolutional torso shared by the streams (``pixels``: EvolvableCNN's settings, as its arch()).
+        self.torso: EvolvableCNN | None = None
+        features = obs_dim
+        if pixels is not None:
+            cnn = {"activation": activation, **pixels}
+            self.torso = EvolvableCNN(generator=generator, **cnn)
+            features = self.torso.out_features
         if self.dueling:
             self.network_names: tuple[str, ...] = ("value", "advantage")
-            self.value = EvolvableMLP(obs_dim, width, hidden_sizes, **net)
-            self.advantage = EvolvableMLP(obs_dim, self.n_actions * width, hidden_sizes, **net)
+            self.value = EvolvableMLP(features, width, hidden_sizes, **net)
+            self.advantage = EvolvableMLP(features, self.n_actions * width, hidden_sizes, **net)
         else:
             self.network_names = ("q",)
-            self.q = EvolvableMLP(obs_dim, self.n_actions * width, hidden_sizes, **net)
+            self.q = EvolvableMLP(features, self.n_actions * width, hidden_sizes, **net)
         self.actor_lr = float(actor_lr)
         self.device = torch.device(device)
         self.support = torch.linspace(self.v_min, self.v_max, self.atoms) if self.distributional else None
@@ -124,6 +133,8 @@ class DQNAgent:
         self.device = torch.device(device)
         for net in self.networks.values():
             net.to(self.device)
+        if self.torso is not None:
+            self.torso.to(self.device)
         if self.support is not None:
             self.support = self.support.to(self.device)
         return self
@@ -150,18 +161,19 @@ class DQNAgent:
             "atoms": self.atoms,
             "v_min": self.v_min,
             "v_max": self.v_max,
+            "pixels": None if self.torso is None else self.torso.arch(),
         }
 
     def state(self) -> dict:
         """Plain data (settings, shapes, activations, learning rate) and CPU tensors that rebuild this agent exactly
         (the current noise is not part of it: a rebuilt agent is noise-free)."""
+        nets = {**self.networks, **({"torso": self.torso} if self.torso is not None else {})}
         return {
             "kind": "dqn",
             **self.settings(),
             "arch": {name: net.arch() for name, net in self.networks.items()},
             "weights": {
-                name: {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
-                for name, net in self.networks.items()
+                name: {k: v.detach().cpu().clone() for k, v in net.state_dict().items()} for name, net in nets.items()
             },
         }
 
@@ -171,7 +183,9 @@ class DQNAgent:
         if state.get("kind") != "dqn":
             raise ValueError(f"not a DQN agent state: kind={state.get('kind')!r}")
         # a placeholder of the saved shape and caps; its networks are replaced below
-        agent = cls(**{k: state[k] for k in SETTINGS})
+        agent = cls(**{k: state.get(k) for k in SETTINGS})
+        if agent.torso is not None:
+            agent.torso.load_state_dict(state["weights"]["torso"])
         for name in agent.network_names:
             net = EvolvableMLP(**state["arch"][name])
             net.load_state_dict(state["weights"][name])
@@ -180,7 +194,27 @@ class DQNAgent:
 
     def parameters_finite(self) -> bool:
         """Whether every weight (means and noise scales) of every network is finite."""
-        return all(bool(torch.isfinite(p).all()) for net in self.networks.values() for p in net.parameters())
+        nets = [*self.networks.values(), *([self.torso] if self.torso is not None else [])]
+        return all(bool(torch.isfinite(p).all()) for net in nets for p in net.parameters())
+
+    # ------------------------------------------------------------- mutation
+    TORSO_CHANGES: tuple[str, ...] = ("add_layer", "add_channels", "change_kernel")
+
+    def mutate_torso(self, rng: np.random.Generator) -> dict:
+        """One of the torso's changes (uniform among :attr:`TORSO_CHANGES`); when it changes the number of
+        features, every stream's first layer is adapted (:func:`~autorl_gym.cnn.adapt_linear_input`: the old
+        columns kept). Returns the torso's record with ``change`` prefixed ``cnn_``."""
+        if self.torso is None:
+            raise ValueError("mutate_torso: this agent has no convolutional torso (not a pixel task)")
+        change = self.TORSO_CHANGES[int(rng.integers(len(self.TORSO_CHANGES)))]
+        record = getattr(self.torso, change)(rng)
+        before, after = record["out_features"]
+        if before != after:
+            generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
+            for net in self.networks.values():
+                net.hidden[0] = adapt_linear_input(net.hidden[0], after, generator)
+                net.in_dim = after
+        return {**record, "change": f"cnn_{record['change']}"}
 
     # ---------------------------------------------------------------- noise
     def sample_noise(self, generator: torch.Generator | None) -> None:
@@ -194,12 +228,22 @@ class DQNAgent:
             net.clear_noise()
 
     # ------------------------------------------------------------ Q-values
-    def logits(self, obs: torch.Tensor, networks: dict[str, EvolvableMLP] | None = None) -> torch.Tensor:
+    def features(self, obs: torch.Tensor, torso: EvolvableCNN | None = None) -> torch.Tensor:
+        """What the streams read: the observation vector, or for pixels the torso's features of the frames
+        (uint8 or float 0..255, scaled by 1/255 here)."""
+        if self.torso is None:
+            return obs
+        return (torso if torso is not None else self.torso)(obs.float() / 255.0)
+
+    def logits(
+        self, obs: torch.Tensor, networks: dict[str, EvolvableMLP] | None = None, torso: EvolvableCNN | None = None
+    ) -> torch.Tensor:
         """The combined outputs ``(B, n_actions, atoms)`` (C51 logits) or ``(B, n_actions)`` (Q-values).
 
-        ``networks``: networks of this agent's shape to use instead of its own (the learner's targets).
+        ``networks`` (and ``torso``): networks of this agent's shape to use instead of its own (the targets).
         """
         nets = self.networks if networks is None else networks
+        obs = self.features(obs, torso)
         lead = obs.shape[:-1]
         width = self.atoms if self.distributional else 1
         if self.dueling:
@@ -328,8 +372,9 @@ class DQNLearner:
     def __init__(self, agent: DQNAgent) -> None:
         self.agent = agent
         self.target_networks = {name: copy.deepcopy(net).requires_grad_(False) for name, net in agent.networks.items()}
-        self.online = list(agent.networks.values())
-        self.targets = list(self.target_networks.values())
+        self.target_torso = None if agent.torso is None else copy.deepcopy(agent.torso).requires_grad_(False)
+        self.online = list(agent.networks.values()) + ([agent.torso] if agent.torso is not None else [])
+        self.targets = list(self.target_networks.values()) + ([self.target_torso] if agent.torso is not None else [])
         self.online_params = [p for net in self.online for p in net.parameters()]
         self.target_params = [p for net in self.targets for p in net.parameters()]
         self.optimizer = torch.optim.Adam(self.online_params, lr=agent.actor_lr, **ADAM_KWARGS)
@@ -350,7 +395,7 @@ def dqn_update(
     agent = learner.agent
     if agent.noisy:
         agent.sample_noise(generator)
-        for net in learner.targets:
+        for net in learner.target_networks.values():
             net.sample_noise(generator)
     obs, next_obs = batch["obs"], batch["next_obs"]
     actions = batch["actions"].reshape(-1).long()
@@ -360,7 +405,7 @@ def dqn_update(
 
     # Target: the next action by the online (double Q) or the target network, valued by the target.
     with torch.no_grad():
-        target_logits = agent.logits(next_obs, learner.target_networks)
+        target_logits = agent.logits(next_obs, learner.target_networks, learner.target_torso)
         chooser = agent.logits(next_obs) if cfg.double_q else target_logits
         next_actions = agent.expected_q(chooser).argmax(dim=-1)
         next_out = target_logits[rows, next_actions]

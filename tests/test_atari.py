@@ -1,0 +1,69 @@
+"""The pixel path: SEARL-DQN with an evolvable CNN torso on an Atari game (smoke tests: tiny population and budget).
+
+Skipped where ale-py is not installed (CI installs it with the test extras).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("ale_py")
+pytest.importorskip("cv2")
+
+from autorl_gym import SEARLEnv  # noqa: E402
+from autorl_gym.config import SEARLConfig  # noqa: E402
+
+TINY_ATARI = dict(
+    task="ALE/Pong-v5",
+    population_size=2,
+    hidden_sizes=[16],
+    min_eval_steps=50,
+    budget=50_000,
+    train_fraction=0.002,
+    min_train_steps=4,
+    dqn_batch_size=8,
+    atoms=11,
+    replay_capacity=20_000,
+    torch_threads=1,
+)
+
+
+def test_one_atari_generation_with_cnn_mutations_then_an_exact_resume(tmp_path):
+    env = SEARLEnv(**TINY_ATARI)
+    assert env.pixels and env.config.run.algorithm == "dqn"
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    assert obs["cnn_layers"].tolist() == [2, 2] and obs["cnn_strides"][0, :2].tolist() == [4, 2]
+    replay = env.searl.replay
+    assert replay.obs.dtype == np.uint8 and replay.obs.shape[1:] == (4, 84, 84)  # frames stay uint8
+    frames = replay.obs[: len(replay)]
+    assert frames.max() > 0 and len(np.unique(replay.actions[: len(replay)])) > 1
+    path = env.save(tmp_path / "start.pt")
+    obs, _, _, _, info = env.step(np.array([3, 2]))  # architecture (CNN or MLP) and activation
+    assert env.observation_space.contains(obs)
+    for record in info["records"]:
+        assert np.isfinite(record["fitness"]) and "cnn" in record
+    for member in env.searl.population:  # every torso keeps the stride product 8
+        assert np.prod(member.agent.torso.strides) == 8
+    again = SEARLEnv.load(path)
+    again.step(np.array([3, 2]))
+    for a, b in zip(env.searl.population, again.searl.population):
+        for net in ("value", "advantage"):
+            for p, q in zip(getattr(a.agent, net).parameters(), getattr(b.agent, net).parameters()):
+                assert torch.equal(p, q)
+        for p, q in zip(a.agent.torso.parameters(), b.agent.torso.parameters()):
+            assert torch.equal(p, q)
+    np.testing.assert_array_equal(
+        again.searl.replay.obs[: len(again.searl.replay)], env.searl.replay.obs[: len(replay)]
+    )
+
+
+def test_bad_pixel_settings_get_one_clear_error():
+    with pytest.raises(ValueError, match=r"invalid strides=\[4, 4\]: the product must be 8"):
+        SEARLConfig.from_kwargs(cnn_strides=[4, 4], cnn_kernels=[8, 4])
+    with pytest.raises(ValueError, match="invalid algorithm='td3' for task 'ALE/Pong-v5'"):
+        SEARLEnv(**{**TINY_ATARI, "algorithm": "td3"})  # refused before a game is played
+    with pytest.raises(ValueError, match="GiB"):  # 1M pixel transitions do not fit this machine's memory
+        SEARLEnv(**{**TINY_ATARI, "replay_capacity": 1_000_000})
