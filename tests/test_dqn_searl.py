@@ -9,7 +9,7 @@ from click.testing import CliRunner
 from gymnasium.utils.env_checker import check_env
 from tiny import max_weight_diff
 
-from agents import CONTROLLERS, make_controller
+from agents import CONTROLLERS, LearnedMutationPolicy, make_controller
 from autorl_gym import SEARLEnv
 from autorl_gym.app.cli import main
 from autorl_gym.app.runner import RunDirectory, load_best_agent
@@ -62,9 +62,11 @@ def test_check_env_passes_on_a_dqn_searl():
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_every_shipped_controller_runs_on_a_dqn_population(name, tmp_path):
     env = SEARLEnv(**{**TINY_DQN, "budget": 900})
-    if name == "learned":
-        pytest.skip("needs a saved controller; run unchanged on the same spaces as TD3 (test_agents)")
-    policy = make_controller(name, env, seed=0)
+    learned = None
+    if name == "learned":  # a controller of this env's spaces, saved (untrained: acting is what is tested)
+        LearnedMutationPolicy(env.observation_space, env.action_space, hidden_sizes=(8,), seed=0).save(tmp_path / "c")
+        learned = str(tmp_path / "c")
+    policy = make_controller(name, env, seed=0, learned=learned)
     obs, info = env.reset(seed=1)
     for _ in range(2):
         action = policy(obs, info)
