@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -11,7 +10,8 @@ import torch
 from autorl_gym.algorithms.dqn import DQNAgent, DQNLearner, dqn_update
 from autorl_gym.config import DQNConfig
 from autorl_gym.replay import SharedReplay
-from autorl_gym.trainers.phase import DRAW_BLOCK, Replays, TrainStats, batch_to_torch, member_replays
+from autorl_gym.trainers.phase import DRAW_BLOCK, TrainStats, batch_to_torch
+from autorl_gym.trainers.sequential import SequentialTrainer
 
 
 def train_dqn(agent: DQNAgent, replay: SharedReplay, steps: int, cfg: DQNConfig, seed: int) -> TrainStats:
@@ -43,14 +43,10 @@ def train_dqn(agent: DQNAgent, replay: SharedReplay, steps: int, cfg: DQNConfig,
     )
 
 
-class DQNTrainer:
+class DQNTrainer(SequentialTrainer):
     """The reference DQN backend (``trainer="sequential"``): :func:`train_dqn` for each member in turn."""
 
-    name = "sequential"
+    phase = staticmethod(train_dqn)
 
     def __init__(self, cfg: DQNConfig) -> None:
         self.cfg = cfg
-
-    def train(self, agents: Sequence[DQNAgent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
-        replays = member_replays(replay, len(agents))
-        return [train_dqn(a, r, steps, self.cfg, seed) for a, r, seed in zip(agents, replays, seeds)]

@@ -38,13 +38,15 @@ def train_td3(agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config,
 
 
 class SequentialTrainer:
-    """The reference backend (``trainer="sequential"``): :func:`train_td3` for each member in turn."""
+    """The reference backend (``trainer="sequential"``): one member's phase (``phase``, :func:`train_td3`) after
+    another, each from its own replay (or the shared one)."""
 
     name = "sequential"
+    phase = staticmethod(train_td3)
 
     def __init__(self, cfg: TD3Config) -> None:
         self.cfg = cfg
 
     def train(self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
         replays = member_replays(replay, len(agents))
-        return [train_td3(a, r, steps, self.cfg, seed) for a, r, seed in zip(agents, replays, seeds)]
+        return [self.phase(a, r, steps, self.cfg, seed) for a, r, seed in zip(agents, replays, seeds)]
