@@ -151,14 +151,20 @@ class SEARL:
         return sample_hyperparameters(PBT_SPACE, self.init_rng, self.cfg)
 
     def _new_individual(self) -> Individual:
-        p = self.cfg.population
         generator = torch.Generator().manual_seed(int(self.init_rng.integers(2**62)))
+        ind = Individual(id=self.next_id, parent_id=None, generation=0, agent=self._new_agent(generator))
+        self.next_id += 1
+        return ind
+
+    def _new_agent(self, generator: torch.Generator):
+        """A start agent of this run's algorithm (its hyperparameters: :meth:`_start_hyperparameters`)."""
+        p = self.cfg.population
         if self.algorithm == "dqn":
             from autorl_gym.algorithms.dqn import DQNAgent
 
             d = self.cfg.dqn
             start = self._start_hyperparameters()
-            agent = DQNAgent(
+            return DQNAgent(
                 self.obs_dim,
                 self.n_actions,
                 start["hidden_sizes"],
@@ -178,10 +184,7 @@ class SEARL:
                 v_max=d.v_max,
                 pixels=self._torso_settings() if self.pixels else None,
             )
-            ind = Individual(id=self.next_id, parent_id=None, generation=0, agent=agent)
-            self.next_id += 1
-            return ind
-        agent = TD3Agent(
+        return TD3Agent(
             self.obs_dim,
             self.action_low,
             self.action_high,
@@ -193,9 +196,6 @@ class SEARL:
             device=self.cfg.run.device,
             critic_output_scale=p.critic_output_scale,
         )
-        ind = Individual(id=self.next_id, parent_id=None, generation=0, agent=agent)
-        self.next_id += 1
-        return ind
 
     @property
     def fitness(self) -> np.ndarray:
