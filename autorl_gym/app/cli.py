@@ -224,6 +224,17 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
     _report(result)
 
 
+def _agents_directory(run_dir: str):
+    """The run directory whose agents a command shows: ``run_dir`` itself, or a random search's best trial (said
+    in one line)."""
+    from autorl_gym.app.run_logs import agents_directory
+
+    rd = agents_directory(run_dir)
+    if Path(rd.path) != Path(run_dir):
+        click.echo(f"random search: its best trial, {rd.path}")
+    return rd
+
+
 @main.command()
 @_run_dirs_argument
 @click.option(
@@ -242,7 +253,12 @@ def plot(run_dirs: tuple[str, ...], out_dir: str | None) -> None:
     from autorl_gym.app.plots import RUNS_HYPERPARAMETERS_FILE, plot_run, plot_runs_hyperparameters
 
     if len(run_dirs) == 1:
-        for path in plot_run(run_dirs[0], out_dir):
+        source = _agents_directory(run_dirs[0])
+        try:
+            paths = plot_run(source, out_dir if out_dir is not None else Path(run_dirs[0]) / "plots")
+        except (FileNotFoundError, ImportError) as exc:
+            _fail(exc)
+        for path in paths:
             click.echo(str(path))
         return
     out = Path(out_dir) if out_dir is not None else Path(run_dirs[0]) / "plots"
@@ -266,10 +282,10 @@ def show(run_dirs: tuple[str, ...], as_json: bool) -> None:
     if len(run_dirs) > 1:
         _show_runs(run_dirs, as_json)
         return
-    from autorl_gym.app.runner import RunDirectory, load_best_agent, load_latest
+    from autorl_gym.app.runner import load_best_agent, load_latest
     from autorl_gym.checkpoint import CheckpointError
 
-    rd = RunDirectory(run_dirs[0])
+    rd = _agents_directory(run_dirs[0])
     try:
         env, path = load_latest(rd)
     except CheckpointError as exc:
@@ -385,7 +401,7 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str) -> None:
         else:
             if agent == "best":
                 click.echo(f"{rd.best_agent.name} not found (validation off?): testing the newest elite instead")
-            env, path = load_latest(rd)
+            env, path = load_latest(_agents_directory(run_dir))
             tested, task_id = env.searl.population[0].agent, env.task
             what = f"elite id {env.searl.population[0].id} from {path.name}"
             env.close()
