@@ -138,6 +138,19 @@ class RunConfig:
     torch_threads: int | None = None
     """If set, ``torch.set_num_threads(torch_threads)`` when a run starts (process-wide); ``None`` leaves torch's
     setting."""
+    executor: str = "serial"
+    """Where the evaluation and training phases run: ``"serial"`` (in this process) or ``"ray"`` (a fixed pool of
+    ``num_workers`` Ray actors, each holding the slots ``slot % num_workers`` with their own task copies and a mirror
+    of the replay; the ``ray`` extra). Phases run with explicit per-member seeds, so the executor never changes a
+    result: bit for bit with ``trainer="sequential"`` and ``evaluator="sequential"``; the batched evaluator and the
+    stacked trainers stack each worker's members only, equal up to float rounding. Ray workers run on the CPU with
+    ``torch_threads`` threads each (``None``: 1)."""
+    num_workers: int = 2
+    """``executor="ray"``: the number of Ray worker actors (one CPU each); a worker that dies is replaced and its
+    phase re-run."""
+    ray_address: str | None = None
+    """``executor="ray"``: the address of a running Ray cluster to join (``"auto"``, ``"ray://host:10001"``...);
+    ``None`` starts a local Ray instance with ``num_workers`` CPUs for the run (stopped when the run closes)."""
 
 
 @dataclass

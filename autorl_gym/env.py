@@ -333,7 +333,16 @@ class SEARLEnv(gym.Env):
         return save_checkpoint(path, payload)
 
     #: settings that may differ between a checkpoint and the run that continues it
-    RESUMABLE_OVERRIDES = ("budget", "device", "torch_threads", "trainer", "evaluator")
+    RESUMABLE_OVERRIDES = (
+        "budget",
+        "device",
+        "torch_threads",
+        "trainer",
+        "evaluator",
+        "executor",
+        "num_workers",
+        "ray_address",
+    )
 
     @classmethod
     def load(cls, path: str | os.PathLike, allow_imports: bool = False, **overrides: Any) -> SEARLEnv:

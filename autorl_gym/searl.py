@@ -26,7 +26,8 @@ import torch
 
 from autorl_gym.algorithms import TD3Agent, resolve_algorithm
 from autorl_gym.config import SEARLConfig
-from autorl_gym.evaluation import is_pixels, make_task, rollout, rollout_lockstep, store
+from autorl_gym.evaluation import is_pixels, make_task, store
+from autorl_gym.executors import Executor, make_executor
 from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.population import Individual, check_agent_state
 from autorl_gym.replay import SharedReplay, check_replay_memory
@@ -82,11 +83,11 @@ class SEARL:
         root = np.random.default_rng(seed)
         self.init_rng, self.eval_rng, self.select_rng, self.mutate_rng, self.train_rng = root.spawn(5)
         n = cfg.population.population_size
-        self.envs = [make_task(cfg.run.task) for _ in range(n)]
-        space = self.envs[0].action_space
+        first_task = make_task(cfg.run.task)  # its spaces; then the executor's (serial: slot 0's copy)
+        space = first_task.action_space
         self.algorithm: str = resolve_algorithm(cfg.run.algorithm, cfg.run.task, space)
         """The inner algorithm (``"auto"`` resolved by the task's action space): ``"td3"`` or ``"dqn"``."""
-        obs_space = self.envs[0].observation_space
+        obs_space = first_task.observation_space
         self.obs_dim = int(np.prod(obs_space.shape))
         self.pixels: bool = is_pixels(obs_space)
         """Frame stacks ``(C, H, W)`` uint8 (the DQN agents get a convolutional torso), else vectors."""
@@ -113,9 +114,11 @@ class SEARL:
         )
         if cfg.run.keep_freed_memory:
             keep_freed_memory()
-        self.trainer = make_trainer(cfg.run.trainer, cfg.td3, cfg.run.device, self.algorithm, cfg.dqn)
-        self.trainer_backend: str = self.trainer.name
+        trainer = make_trainer(cfg.run.trainer, cfg.td3, cfg.run.device, self.algorithm, cfg.dqn)
+        self.trainer_backend: str = trainer.name
         """The concrete training backend (``"auto"`` resolved): sequential, stacked or fused."""
+        self.executor: Executor = make_executor(cfg, trainer, self.algorithm, first_task)
+        """Runs the evaluation and training phases (``executor``: in-process, or on Ray workers)."""
         self.generation_count = 0
         self.interactions = 0
         self.last_frames = 0  # frames of the latest evaluation: the next training phase's size
@@ -198,13 +201,26 @@ class SEARL:
         )
 
     @property
+    def trainer(self):
+        """The run's trainer backend (the executor's; the serial executor trains with it)."""
+        return self.executor.trainer
+
+    @trainer.setter
+    def trainer(self, trainer) -> None:
+        self.executor.trainer = trainer
+
+    @property
+    def envs(self) -> list:
+        """The serial executor's task copies, one per slot (a Ray executor's live in its workers)."""
+        return self.executor.envs
+
+    @property
     def fitness(self) -> np.ndarray:
         """Fitness of each slot's latest evaluation (``nan`` before the first)."""
         return np.array([np.nan if m.fitness is None else m.fitness for m in self.population], dtype=np.float64)
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        self.executor.close()
 
     # --------------------------------------------------------------- phases
     def evaluate(self, random_actions: bool = False, skip: frozenset[int] = frozenset()) -> int:
@@ -219,16 +235,9 @@ class SEARL:
         seeds = self.eval_rng.integers(2**63 - 1, size=len(self.population))
         runnable = [s for s, m in enumerate(self.population) if s not in skip and m.agent.parameters_finite()]
         agents = [self.population[s].agent for s in runnable]
-        envs = [self.envs[s] for s in runnable]
-        rngs = [np.random.default_rng(int(seeds[s])) for s in runnable]
-        dqn = self.algorithm == "dqn"
-        noise = self.cfg.dqn.epsilon if dqn else run.exploration_noise
-        if run.evaluator == "batched" and runnable and not dqn:  # DQN members act one by one (noisy layers)
-            results = rollout_lockstep(agents, envs, rngs, run.min_eval_steps, noise, random_actions)
-        else:
-            results = [
-                rollout(a, e, r, run.min_eval_steps, noise, random_actions) for a, e, r in zip(agents, envs, rngs)
-            ]
+        noise = self.cfg.dqn.epsilon if self.algorithm == "dqn" else run.exploration_noise
+        member_seeds = [int(seeds[s]) for s in runnable]
+        results = self.executor.evaluate(runnable, agents, member_seeds, run.min_eval_steps, noise, random_actions)
         by_slot = dict(zip(runnable, results))
         frames = 0
         self.eval_errors = {}
@@ -245,19 +254,10 @@ class SEARL:
                     logger.warning(
                         "member %d: the task raised during evaluation (%s); fitness -inf", member.id, result.error
                     )
-                    self.eval_errors[slot] = result.error
-                    self._replace_env(slot)
+                    self.eval_errors[slot] = result.error  # the executor replaced the task copy
             member.fitness_history.append(member.fitness)
         self.interactions += frames
         return frames
-
-    def _replace_env(self, slot: int) -> None:
-        """A fresh copy of the task for ``slot`` after its old one raised."""
-        try:
-            self.envs[slot].close()
-        except Exception:  # noqa: BLE001 - the broken env may not even close
-            pass
-        self.envs[slot] = make_task(self.cfg.run.task)
 
     def select(self) -> list[int]:
         """Tournament selection with elitism (or truncation, ``selection``); the new population is made of fresh
@@ -308,7 +308,7 @@ class SEARL:
         """Train every member for ``steps`` TD3 updates from its replay (the shared one; per-member seeds)."""
         seeds = [int(s) for s in self.train_rng.integers(2**62, size=len(self.population))]
         replay = self.replays[0] if self.cfg.run.shared_replay else self.replays
-        stats = self.trainer.train([m.agent for m in self.population], replay, steps, seeds)
+        stats = self.executor.train([m.agent for m in self.population], replay, steps, seeds)
         for member in self.population:
             member.age += 1
         return stats
@@ -392,6 +392,7 @@ class SEARL:
                 raise ValueError(f"the state holds {what}, the config has shared_replay={shared} and {n} members")
             for replay, replay_state in zip(self.replays, [saved] if shared else saved):
                 replay.load_state({k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in replay_state.items()})
+            self.executor.replays_replaced()
 
     def _torso_settings(self) -> dict[str, Any]:
         """The start torso of a pixel DQN member (the config's channels, kernels, strides and caps)."""

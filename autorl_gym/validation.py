@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 from autorl_gym.coercion import check
 from autorl_gym.config import (
     ACTIVATIONS,
@@ -22,6 +24,7 @@ from autorl_gym.config import (
     VERBOSITIES,
     SEARLConfig,
 )
+from autorl_gym.executors import EXECUTORS, RAY_MISSING
 
 
 def validate_config(cfg: SEARLConfig) -> None:
@@ -41,6 +44,14 @@ def validate_config(cfg: SEARLConfig) -> None:
     threads_ok = r.torch_threads is None or 1 <= r.torch_threads <= MAX_THREADS
     check(threads_ok, "torch_threads", r.torch_threads, f"None or 1 to {MAX_THREADS}")
     check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
+    check(r.executor in EXECUTORS, "executor", r.executor, f"one of {EXECUTORS}")
+    check(1 <= r.num_workers <= MAX_POPULATION, "num_workers", r.num_workers, f"1 to {MAX_POPULATION}")
+    address_ok = r.ray_address is None or (isinstance(r.ray_address, str) and r.ray_address.strip() != "")
+    check(address_ok, "ray_address", r.ray_address, "None (a local Ray instance) or a Ray cluster address")
+    if r.executor == "ray":
+        check(r.device == "cpu", "device", r.device, "'cpu' with executor='ray' (its workers train on the CPU)")
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError(RAY_MISSING)
     from autorl_gym.cnn import check_layers
 
     try:

@@ -1,0 +1,319 @@
+"""The Ray executor (``executor="ray"``, the ``ray`` extra): a fixed pool of ``num_workers`` actors.
+
+Worker ``w`` holds the slots ``slot % num_workers == w``: their task copies, and a mirror of every replay its
+slots train from. Agents travel as their ``state()`` (plain data and CPU tensors); trained weights come back and
+are loaded into the driver's agents in place, in slot order. Before each training phase the driver sends each
+worker the transitions its mirrors lack, as the newest rows of the driver's own replay in the driver's order (the
+whole filled part where a mirror is new, after selection copied a per-member replay, or after a checkpoint was
+loaded), so a mirror equals the driver's replay and a member's seed draws the same batches anywhere.
+
+A worker that dies during a phase (``ray.exceptions.RayActorError``) is replaced by a fresh one (fresh task copies,
+empty mirrors) and its slots' part of the phase is re-run from the driver's copies; one warning is logged.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import tempfile
+import weakref
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from autorl_gym.config import SEARLConfig
+from autorl_gym.evaluation import Rollout, make_task
+from autorl_gym.executors import RAY_MISSING
+from autorl_gym.executors.serial import evaluate_members, replace_task
+from autorl_gym.replay import SharedReplay
+from autorl_gym.trainers import Trainer, make_trainer
+from autorl_gym.trainers.phase import Replays, TrainStats, member_replays
+
+logger = logging.getLogger(__name__)
+
+MAX_REPLACEMENTS = 3
+"""How often one worker's part of one phase is re-run on a replacement before the phase fails."""
+
+
+def import_ray():
+    """``ray``, with usage statistics off; one clear error where it is not installed."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    try:
+        import ray
+    except ImportError as exc:
+        raise ValueError(RAY_MISSING) from exc
+    return ray
+
+
+def replay_spec(replay: SharedReplay) -> tuple:
+    """What builds an empty twin of ``replay``: capacity, observation and action shapes, discreteness, dtype."""
+    return (replay.capacity, replay.obs.shape[1:], replay.actions.shape[1:], replay.discrete, replay.obs.dtype)
+
+
+def load_weights(agent: Any, state: dict[str, Any]) -> None:
+    """Copy the weights of ``state`` (an agent's ``state()`` of the same architecture) into ``agent`` in place."""
+    nets = dict(agent.networks)
+    torso = getattr(agent, "torso", None)
+    if torso is not None:
+        nets["torso"] = torso
+    for name, weights in state["weights"].items():
+        nets[name].load_state_dict(weights)
+
+
+class Worker:
+    """One Ray actor: the task copies of its slots, the run's trainer backend and mirrors of replays (by token)."""
+
+    def __init__(self, cfg: SEARLConfig, trainer_name: str, algorithm: str, lockstep: bool, slots: list[int]):
+        threads = cfg.run.torch_threads if cfg.run.torch_threads is not None else 1
+        torch.set_num_threads(threads)
+        self.task = cfg.run.task
+        self.device = cfg.run.device
+        self.lockstep = lockstep
+        self.envs = {slot: make_task(self.task) for slot in slots}
+        self.trainer = make_trainer(trainer_name, cfg.td3, self.device, algorithm, cfg.dqn)
+        self.mirrors: dict[int, SharedReplay] = {}
+
+    def ping(self) -> bool:
+        return True
+
+    def evaluate(self, slots, agent_states, seeds, min_steps, noise, random_actions) -> list[Rollout]:
+        from autorl_gym.algorithms import agent_from_state
+
+        agents = [agent_from_state(state, self.device) for state in agent_states]
+        envs = [self.envs[s] for s in slots]
+        results = evaluate_members(envs, agents, seeds, min_steps, noise, random_actions, self.lockstep)
+        for slot, result in zip(slots, results):
+            if result.error is not None:
+                replace_task(self.envs, slot, self.task)
+        return results
+
+    def sync(self, keep: Sequence[int], updates: Sequence[tuple]) -> None:
+        """Drop the mirrors not in ``keep``; apply ``updates``: ``(token, "full", spec, state)`` (a new mirror) or
+        ``(token, "rows", start, rows)`` (rows written from ring position ``start`` on, as ``SharedReplay.add``)."""
+        self.mirrors = {token: m for token, m in self.mirrors.items() if token in keep}
+        for token, kind, first, data in updates:
+            if kind == "full":
+                capacity, obs_shape, action_shape, discrete, dtype = first
+                mirror = SharedReplay(capacity, obs_shape, action_shape, discrete, dtype)
+                mirror.load_state(data)
+                self.mirrors[token] = mirror
+            else:
+                mirror = self.mirrors[token]
+                n = len(data["rewards"])
+                idx = (first + np.arange(n)) % mirror.capacity
+                for name in mirror.fields:
+                    getattr(mirror, name)[idx] = data[name]
+                mirror.pos = int((first + n) % mirror.capacity)
+                mirror.size = int(min(mirror.size + n, mirror.capacity))
+
+    def train(self, keep, updates, agent_states, tokens, shared, steps, seeds):
+        """Sync the mirrors, then train the agents (``tokens[i]``: agent ``i``'s mirror); returns their states and
+        statistics."""
+        from autorl_gym.algorithms import agent_from_state
+
+        self.sync(keep, updates)
+        agents = [agent_from_state(state, self.device) for state in agent_states]
+        replays = self.mirrors[tokens[0]] if shared else [self.mirrors[t] for t in tokens]
+        stats = self.trainer.train(agents, replays, steps, seeds)
+        return [{"weights": agent.state()["weights"]} for agent in agents], stats
+
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+
+
+class RayExecutor:
+    """``num_workers`` Ray actors run the phases; the driver keeps the population and the replays.
+
+    :attr:`on_phase_submitted`, if set, is called as ``f(phase, actors)`` right after a phase's calls were sent
+    (``phase``: ``"evaluate"`` or ``"train"``; ``actors``: the workers' handles): a hook for inspection and fault
+    tests.
+    """
+
+    name = "ray"
+
+    def __init__(self, cfg: SEARLConfig, trainer: Trainer, algorithm: str, lockstep: bool) -> None:
+        self.ray = ray = import_ray()
+        run = cfg.run
+        self.cfg, self.trainer, self.algorithm, self.lockstep = cfg, trainer, algorithm, lockstep
+        self.num_workers = run.num_workers
+        self.owns_ray = not ray.is_initialized()
+        self.temp_dir: str | None = None
+        if self.owns_ray:
+            if run.ray_address is None:
+                self.temp_dir = tempfile.mkdtemp(prefix="autorl-ray-")
+                ray.init(
+                    num_cpus=self.num_workers,
+                    include_dashboard=False,
+                    _temp_dir=self.temp_dir,
+                    configure_logging=False,
+                )
+            else:
+                ray.init(address=run.ray_address, configure_logging=False)
+        self.remote_worker = ray.remote(num_cpus=1)(Worker)
+        n = cfg.population.population_size
+        self.slots = [[s for s in range(n) if s % self.num_workers == w] for w in range(self.num_workers)]
+        self.actors = [self._new_actor(w) for w in range(self.num_workers)]
+        # Replay mirrors: a token per driver replay object; what each worker's mirror of a token holds
+        # (driver's row count, ring position, size at that sync); rows added since, counted from evaluations.
+        self.tokens: weakref.WeakKeyDictionary[SharedReplay, int] = weakref.WeakKeyDictionary()
+        self.next_token = 0
+        self.held: list[dict[int, tuple[int, int, int]]] = [{} for _ in range(self.num_workers)]
+        self.rows: dict[int, int] = {}  # token -> rows the driver's replay received (since it got its token)
+        self.last_replays: list[SharedReplay] = []  # the per-slot replays of the last training phase
+        self.added = [0] * n  # rows each slot's evaluations stored since the last training phase
+        self.on_phase_submitted: Callable[[str, list], None] | None = None
+        ray.get([actor.ping.remote() for actor in self.actors])  # fail here, not mid-run, if workers cannot start
+
+    def _new_actor(self, w: int):
+        args = (self.cfg, self.trainer.name, self.algorithm, self.lockstep, self.slots[w])
+        return self.remote_worker.remote(*args)
+
+    def _replace(self, w: int, phase: str, error: Exception) -> None:
+        logger.warning(
+            "ray worker %d died during %s (%s); replaced, its slots %s re-run",
+            w,
+            phase,
+            type(error).__name__,
+            self.slots[w],
+        )
+        try:
+            self.ray.kill(self.actors[w])
+        except Exception:  # noqa: BLE001 - it is dead already
+            pass
+        self.actors[w] = self._new_actor(w)
+        self.held[w] = {}
+
+    def _run(self, phase: str, workers: list[int], submit: Callable[[int], Any]) -> dict[int, Any]:
+        """``submit(w)`` for every worker, then their results; a worker that died is replaced and re-submitted."""
+        refs = {w: submit(w) for w in workers}
+        if self.on_phase_submitted is not None:
+            self.on_phase_submitted(phase, [self.actors[w] for w in workers])
+        results = {}
+        for w in workers:
+            for attempt in range(MAX_REPLACEMENTS + 1):
+                try:
+                    results[w] = self.ray.get(refs[w])
+                    break
+                except self.ray.exceptions.RayActorError as error:
+                    if attempt == MAX_REPLACEMENTS:
+                        raise RuntimeError(f"ray worker {w} died {attempt + 1} times during {phase}") from error
+                    self._replace(w, phase, error)
+                    refs[w] = submit(w)
+        return results
+
+    # --------------------------------------------------------------- phases
+    def evaluate(
+        self,
+        slots: Sequence[int],
+        agents: Sequence[Any],
+        seeds: Sequence[int],
+        min_steps: int,
+        noise: float | None,
+        random_actions: bool,
+    ) -> list[Rollout]:
+        index = {slot: i for i, slot in enumerate(slots)}
+        mine = {w: [s for s in slots if s % self.num_workers == w] for w in range(self.num_workers)}
+        workers = [w for w in range(self.num_workers) if mine[w]]
+        states = {s: agents[index[s]].state() for s in slots}
+
+        def submit(w: int):
+            ws = mine[w]
+            args = (ws, [states[s] for s in ws], [int(seeds[index[s]]) for s in ws], min_steps, noise, random_actions)
+            return self.actors[w].evaluate.remote(*args)
+
+        by_slot = {}
+        for w, results in self._run("evaluate", workers, submit).items():
+            by_slot.update(zip(mine[w], results))
+        for slot, result in by_slot.items():  # what the driver stores (SEARL.evaluate): every step, one row
+            self.added[slot] += len(result.transitions["rewards"])
+        return [by_slot[s] for s in slots]
+
+    def _token(self, replay: SharedReplay) -> int:
+        if replay not in self.tokens:
+            self.tokens[replay] = self.next_token
+            self.rows[self.next_token] = 0
+            self.next_token += 1
+        return self.tokens[replay]
+
+    def _count_rows(self) -> None:
+        """Credit the rows the last evaluations stored to the replays they went to (those of the last phase)."""
+        for slot, replay in enumerate(self.last_replays):
+            if replay in self.tokens:
+                self.rows[self.tokens[replay]] += self.added[slot]
+        self.added = [0] * len(self.added)
+
+    def _updates(self, w: int, needed: dict[int, SharedReplay]) -> list[tuple]:
+        """What worker ``w``'s mirrors of ``needed`` (token -> driver replay) lack."""
+        updates = []
+        for token, replay in needed.items():
+            held = self.held[w].get(token)
+            if held is not None:
+                rows, pos, size = held
+                n = self.rows[token] - rows
+                consistent = (
+                    0 <= n < replay.capacity
+                    and (pos + n) % replay.capacity == replay.pos
+                    and min(size + n, replay.capacity) == replay.size
+                )
+                if consistent:
+                    if n:
+                        idx = (pos + np.arange(n)) % replay.capacity
+                        updates.append((token, "rows", pos, {f: getattr(replay, f)[idx] for f in replay.fields}))
+                    continue
+            updates.append((token, "full", replay_spec(replay), replay.state()))
+        return updates
+
+    def train(self, agents: Sequence[Any], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
+        ray = self.ray
+        shared = isinstance(replay, SharedReplay)
+        replays = member_replays(replay, len(agents))
+        self._count_rows()
+        tokens = [self._token(r) for r in replays]
+        states = [agent.state() for agent in agents]
+        workers = [w for w in range(self.num_workers) if self.slots[w]]
+
+        def submit(w: int):
+            ws = self.slots[w]
+            needed = {tokens[s]: replays[s] for s in ws}
+            updates = self._updates(w, needed)
+            payload = ray.put(updates) if any(kind == "full" for _, kind, _, _ in updates) else updates
+            args = (list(needed), payload, [states[s] for s in ws], [tokens[s] for s in ws], shared, steps)
+            return self.actors[w].train.remote(*args, [int(seeds[s]) for s in ws])
+
+        results = self._run("train", workers, submit)
+        stats: list[TrainStats | None] = [None] * len(agents)
+        for w, (trained, worker_stats) in results.items():
+            ws = self.slots[w]
+            self.held[w] = {tokens[s]: (self.rows[tokens[s]], replays[s].pos, replays[s].size) for s in ws}
+            for s, state, stat in zip(ws, trained, worker_stats):
+                load_weights(agents[s], state)
+                stats[s] = stat
+        self.last_replays = list(replays)
+        return stats  # type: ignore[return-value]
+
+    def replays_replaced(self) -> None:
+        """Every mirror is re-sent whole before the next training phase."""
+        self.held = [{} for _ in range(self.num_workers)]
+        self.tokens = weakref.WeakKeyDictionary()
+        self.rows = {}
+        self.last_replays = []
+        self.added = [0] * len(self.added)
+
+    def close(self) -> None:
+        ray = self.ray
+        for actor in self.actors:
+            try:
+                ray.get(actor.close.remote(), timeout=10)
+            except Exception:  # noqa: BLE001 - a dead or stuck worker is killed below
+                pass
+            ray.kill(actor)
+        self.actors = []
+        if self.owns_ray and ray.is_initialized():
+            ray.shutdown()
+        if self.temp_dir is not None:
+            shutil.rmtree(self.temp_dir, ignore_errors=True)
+            self.temp_dir = None

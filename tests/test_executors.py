@@ -1,0 +1,248 @@
+"""The executor seam: the serial executor is the in-process phases unchanged; the Ray executor gives the same run."""
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+
+from autorl_gym.config import SEARLConfig
+from autorl_gym.evaluation import make_task, rollout, rollout_lockstep
+from autorl_gym.executors import RAY_MISSING
+from autorl_gym.executors.serial import SerialExecutor
+from autorl_gym.searl import SEARL
+from autorl_gym.trainers import make_trainer
+
+SMALL = dict(
+    task="Pendulum-v1",
+    population_size=4,
+    hidden_sizes=[8],
+    min_eval_steps=50,
+    train_fraction=0.05,
+    min_train_steps=20,
+    trainer="sequential",
+)
+
+
+def assert_same(a, b, path="") -> None:
+    """Exactly equal nested data (tensors, arrays, floats with nan, lists, dicts)."""
+    if isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), path
+    elif isinstance(a, np.ndarray):
+        assert np.array_equal(a, b), path
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for key in a:
+            assert_same(a[key], b[key], f"{path}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) and np.isnan(a):
+        assert np.isnan(b), path
+    else:
+        assert a == b, (path, a, b)
+
+
+def assert_same_rollouts(got, expected) -> None:
+    assert len(got) == len(expected)
+    for g, e in zip(got, expected):
+        assert g.returns == e.returns and g.steps == e.steps and g.error == e.error
+        assert_same(g.transitions, e.transitions)
+
+
+def run(generations: int = 2, on_start=None, **kwargs) -> dict:
+    """A fixed-seed run: its records, selections, frames and final state (population, RNGs, replay)."""
+    searl = SEARL(SEARLConfig.from_kwargs(**{**SMALL, **kwargs}), seed=3)
+    try:
+        if on_start is not None:
+            on_start(searl)
+        results = [searl.start()]
+        codes = np.random.default_rng(1)
+        for _ in range(generations):
+            results.append(searl.generation(codes.integers(0, 5, size=searl.cfg.population.population_size)))
+        return {
+            "records": [r.records for r in results],
+            "selected": [r.selected for r in results],
+            "frames": [r.frames for r in results],
+            "state": searl.state(),
+        }
+    finally:
+        searl.close()
+
+
+# ------------------------------------------------------------------ serial
+@pytest.mark.parametrize("evaluator", ["batched", "sequential"])
+def test_serial_evaluate_is_the_direct_rollouts(evaluator):
+    """SEARL.evaluate through the serial executor = today's rollout_lockstep (TD3, batched) or member-by-member
+    rollouts with the same per-member seeds: same fitness, same transitions in the replay."""
+    searl = SEARL(SEARLConfig.from_kwargs(**SMALL, evaluator=evaluator), seed=5)
+    try:
+        assert isinstance(searl.executor, SerialExecutor)
+        agents = [m.agent.clone() for m in searl.population]
+        rng = np.random.default_rng()
+        rng.bit_generator.state = searl.eval_rng.bit_generator.state
+        frames = searl.evaluate()
+    finally:
+        searl.close()
+    seeds = rng.integers(2**63 - 1, size=len(agents))
+    rngs = [np.random.default_rng(int(s)) for s in seeds]
+    envs = [make_task("Pendulum-v1") for _ in agents]
+    if evaluator == "batched":
+        expected = rollout_lockstep(agents, envs, rngs, 50, 0.1)
+    else:
+        expected = [rollout(a, e, r, 50, 0.1) for a, e, r in zip(agents, envs, rngs)]
+    assert [m.fitness for m in searl.population] == [r.fitness for r in expected]
+    assert frames == sum(r.steps for r in expected)
+    obs = np.concatenate([r.transitions["obs"] for r in expected])
+    assert np.array_equal(searl.replay.obs[: len(obs)], obs) and len(searl.replay) == len(obs)
+
+
+def test_serial_dqn_evaluates_member_by_member():
+    """DQN members act one by one (noisy layers), whatever the evaluator: the executor's rollouts are rollout's."""
+    kwargs = dict(task="CartPole-v1", population_size=2, hidden_sizes=[8], min_eval_steps=30, atoms=11)
+    cfg = SEARLConfig.from_kwargs(**kwargs)
+    searl = SEARL(cfg, seed=2)
+    try:
+        agents = [m.agent for m in searl.population]
+        clones = [a.clone() for a in agents]
+        got = searl.executor.evaluate([0, 1], agents, [11, 12], 30, 0.05, False)
+    finally:
+        searl.close()
+    envs = [make_task("CartPole-v1") for _ in clones]
+    expected = [rollout(a, e, np.random.default_rng(s), 30, 0.05) for a, e, s in zip(clones, envs, [11, 12])]
+    assert_same_rollouts(got, expected)
+
+
+def test_serial_train_is_the_trainer():
+    """SEARL.train through the serial executor = the trainer backend called directly with the same seeds."""
+    searl = SEARL(SEARLConfig.from_kwargs(**SMALL), seed=7)
+    try:
+        searl.start()
+        agents = [m.agent.clone() for m in searl.population]
+        rng = np.random.default_rng()
+        rng.bit_generator.state = searl.train_rng.bit_generator.state
+        stats = searl.train(20)
+        seeds = [int(s) for s in rng.integers(2**62, size=len(agents))]
+        expected = make_trainer("sequential", searl.cfg.td3).train(agents, searl.replay, 20, seeds)
+        assert [s.critic_loss for s in stats] == [s.critic_loss for s in expected]
+        for member, agent in zip(searl.population, agents):
+            assert_same(member.agent.state()["weights"], agent.state()["weights"])
+    finally:
+        searl.close()
+
+
+def test_serial_replaces_a_task_that_raised():
+    import gymnasium as gym
+
+    class BrokenReset(gym.Wrapper):
+        def reset(self, **kwargs):
+            raise RuntimeError("broken task")
+
+    executor = SerialExecutor("Pendulum-v1", 2, trainer=None, lockstep=False)
+    executor.envs[1] = BrokenReset(executor.envs[1])
+    results = executor.evaluate([0, 1], [None, None], [1, 2], 10, 0.1, random_actions=True)
+    assert results[0].error is None and results[1].error == "RuntimeError: broken task"
+    assert not isinstance(executor.envs[1], BrokenReset)  # a fresh copy of the task
+    executor.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(executor="threads"), "invalid executor='threads': must be one of"),
+        (dict(num_workers=0), "invalid num_workers=0"),
+        (dict(ray_address=""), "invalid ray_address=''"),
+        (dict(executor="ray", device="cuda"), "invalid device='cuda': must be 'cpu' with executor='ray'"),
+    ],
+)
+def test_bad_executor_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SEARLConfig.from_kwargs(**SMALL, **kwargs).validate()
+
+
+def test_ray_missing_is_one_clear_error(monkeypatch):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "ray" else find_spec(name, *a))
+    with pytest.raises(ValueError, match="needs ray: pip install 'autorl-gym\\[ray\\]'"):
+        SEARLConfig.from_kwargs(**SMALL, executor="ray").validate()
+    assert "pip install 'autorl-gym[ray]'" in RAY_MISSING
+
+
+# --------------------------------------------------------------------- ray
+@pytest.fixture
+def ray_down():
+    """Ray is shut down after the test, whatever happened."""
+    ray = pytest.importorskip("ray")
+    yield ray
+    if ray.is_initialized():
+        ray.shutdown()
+
+
+# Bit for bit needs the sequential evaluator too: the batched one stacks each worker's actors (2 here, not 4),
+# which changes float rounding in the stacked forward pass.
+RAY_EXACT = dict(evaluator="sequential")
+
+
+@pytest.fixture(scope="module")
+def serial_result():
+    return run(**RAY_EXACT)
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_ray_gives_the_serial_result(ray_down, serial_result):
+    """2 workers, 4 members, 2 generations: the same records, selections and final weights, RNGs and replay."""
+    assert_same(run(executor="ray", num_workers=2, **RAY_EXACT), serial_result)
+    assert not ray_down.is_initialized()  # the run's own Ray instance stopped with the run
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_ray_worker_killed_mid_phase_gives_the_same_result(ray_down, serial_result, caplog):
+    """A worker killed right after a phase's calls went out (once in an evaluation, once in a training phase)
+    is replaced, its slots re-run from the driver's copies: the run is unchanged."""
+    killed = []
+
+    def kill_once_per_phase(phase, actors):
+        if phase not in killed:
+            killed.append(phase)
+            ray_down.kill(actors[-1])
+
+    def install(searl):
+        searl.executor.on_phase_submitted = kill_once_per_phase
+
+    with caplog.at_level(logging.WARNING, logger="autorl_gym.executors.ray_executor"):
+        result = run(executor="ray", num_workers=2, on_start=install, **RAY_EXACT)
+    assert killed == ["evaluate", "train"]
+    assert_same(result, serial_result)
+    warnings = [r.getMessage() for r in caplog.records if "died during" in r.getMessage()]
+    assert len(warnings) == 2, warnings
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_a_checkpoint_written_under_ray_resumes_serially_and_the_other_way_round(ray_down, tmp_path):
+    from autorl_gym import SEARLEnv
+
+    settings = {**SMALL, **RAY_EXACT, "budget": 50_000}
+    actions = np.random.default_rng(0).integers(0, 5, size=(2, 4))
+    straight = SEARLEnv(**settings)
+    straight.reset(seed=2)
+    for a in actions:
+        straight.step(a)
+    expected = straight.searl.state()
+    straight.close()
+    for first, then in (("ray", "serial"), ("serial", "ray")):
+        env = SEARLEnv(**settings, executor=first, num_workers=2)
+        env.reset(seed=2)
+        env.step(actions[0])
+        path = env.save(tmp_path / f"{first}.pt")
+        env.close()
+        resumed = SEARLEnv.load(path, executor=then)
+        assert resumed.config.run.executor == then
+        resumed.step(actions[1])
+        assert_same(resumed.searl.state(), expected)
+        resumed.close()
