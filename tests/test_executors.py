@@ -1,14 +1,21 @@
 """The executor seam: the serial executor is the in-process phases unchanged; the Ray executor gives the same run."""
 
+import inspect
 import logging
+import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from autorl_gym.app.run_directory import RunDirectory
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import make_task, rollout, rollout_lockstep
 from autorl_gym.executors import RAY_MISSING
+from autorl_gym.executors.ray_executor import MAX_SOCKET_PATH, RAY_TEMP_DIR, SOCKET_TAIL, ray_temp_dir
 from autorl_gym.executors.serial import SerialExecutor
 from autorl_gym.searl import SEARL
 from autorl_gym.trainers import make_trainer
@@ -246,3 +253,101 @@ def test_a_checkpoint_written_under_ray_resumes_serially_and_the_other_way_round
         resumed.step(actions[1])
         assert_same(resumed.searl.state(), expected)
         resumed.close()
+
+
+# --------------------------------------------------- ray: where its files go
+@pytest.fixture
+def short_dir():
+    """A new directory with a short path (Ray's Unix socket paths must fit in 107 bytes; pytest's tmp_path is
+    longer), removed after the test."""
+    path = Path(tempfile.mkdtemp(prefix="arl-", dir="/tmp" if os.path.isdir("/tmp") else None))
+    assert len(os.fsencode(path / "run" / RAY_TEMP_DIR)) <= MAX_SOCKET_PATH - SOCKET_TAIL
+    yield path
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def test_a_ray_folder_does_not_make_a_run_directory_foreign(tmp_path):
+    (tmp_path / RAY_TEMP_DIR / "session_latest").mkdir(parents=True)  # what a killed ray run leaves
+    (tmp_path / ".lock").touch()
+    assert RunDirectory(tmp_path).foreign_files() == []
+    (tmp_path / ".cache").mkdir()  # other hidden entries are still someone else's
+    assert RunDirectory(tmp_path).foreign_files() == [".cache"]
+
+
+def test_ray_temp_dir_is_in_the_run_directory_or_a_short_temporary_one(short_dir, tmp_path, caplog):
+    plain, made = ray_temp_dir(None)
+    os.rmdir(plain)
+    assert plain.startswith(os.path.join(tempfile.gettempdir(), "autorl-ray-")) and not made
+    out = short_dir / "run"
+    (out / RAY_TEMP_DIR / "session_old").mkdir(parents=True)  # a killed run's leftovers are cleared
+    assert ray_temp_dir(str(out)) == (str(out / RAY_TEMP_DIR), False)
+    assert list((out / RAY_TEMP_DIR).iterdir()) == []
+    assert ray_temp_dir(str(short_dir / "new")) == (str(short_dir / "new" / RAY_TEMP_DIR), True)  # made for it
+    long_out = tmp_path / ("x" * (MAX_SOCKET_PATH - SOCKET_TAIL))
+    with caplog.at_level(logging.INFO, logger="autorl_gym.executors.ray_executor"):
+        path, made = ray_temp_dir(str(long_out))
+    try:
+        assert Path(path).name.startswith("autorl-ray-") and Path(path).is_dir() and not made
+        assert not long_out.exists()
+        lines = [r.getMessage() for r in caplog.records]
+        assert len(lines) == 1 and path in lines[0] and f"within {MAX_SOCKET_PATH} bytes" in lines[0], lines
+    finally:
+        os.rmdir(path)
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_ray_keeps_its_files_in_the_run_directory_and_removes_them_on_close(ray_down, short_dir, serial_result):
+    """With a run directory, the run's Ray instance lives in OUT/.ray (which is not foreign there) while the run
+    runs; closing the run leaves nothing behind (not even OUT where the run made it), and the result is unchanged."""
+    seen = {}
+
+    def look(searl):
+        out = Path(searl.cfg.experiment.out)
+        seen["temp_dir"] = searl.executor.temp_dir
+        seen["sockets"] = sorted(p.name for p in (out / RAY_TEMP_DIR).glob("session_*/sockets/*"))
+        seen["foreign"] = RunDirectory(out).foreign_files()
+
+    existing = short_dir / "run"
+    existing.mkdir()
+    result = run(on_start=look, executor="ray", num_workers=2, out=str(existing), **RAY_EXACT)
+    assert seen["temp_dir"] == str(existing / RAY_TEMP_DIR)
+    assert {"plasma_store", "raylet"} <= set(seen["sockets"]) and seen["foreign"] == []
+    assert list(existing.iterdir()) == [] and not ray_down.is_initialized()
+    assert_same(result, serial_result)
+    new = short_dir / "new"
+    run(generations=0, on_start=look, executor="ray", num_workers=2, out=str(new), **RAY_EXACT)
+    assert seen["temp_dir"] == str(new / RAY_TEMP_DIR) and not new.exists()
+
+
+# ------------------------------------------------------ ray: a two-node cluster
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_ray_on_a_two_node_cluster_gives_the_serial_result(ray_down, serial_result):
+    """A simulated cluster of two 1-CPU nodes (one worker each: a worker takes one CPU), joined by address: the
+    same result as the serial run. The cluster is shut down whatever happens."""
+    from ray.cluster_utils import Cluster
+
+    temp = tempfile.mkdtemp(prefix="arl-cluster-", dir="/tmp" if os.path.isdir("/tmp") else None)
+    # no auth token written to ~/.ray where this Ray would make one for a test cluster
+    no_token = {"enable_token_auth": False} if "enable_token_auth" in inspect.signature(Cluster).parameters else {}
+    cluster = None
+    try:
+        cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "temp_dir": temp}, **no_token)
+        cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        nodes = []
+
+        def look(searl):
+            nodes.extend(n for n in ray_down.nodes() if n["Alive"])
+
+        result = run(on_start=look, executor="ray", num_workers=2, ray_address=cluster.address, **RAY_EXACT)
+        assert len(nodes) == 2 and all(n["Resources"]["CPU"] == 1 for n in nodes)
+        assert_same(result, serial_result)
+        assert not ray_down.is_initialized()  # the driver left the cluster; the cluster is not its to stop
+    finally:
+        if ray_down.is_initialized():
+            ray_down.shutdown()
+        if cluster is not None:
+            cluster.shutdown()
+        shutil.rmtree(temp, ignore_errors=True)

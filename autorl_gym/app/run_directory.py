@@ -10,6 +10,7 @@
     checkpoints/       gen_000012.pt ... the newest ``keep_checkpoints`` (atomic, weights_only-safe)
     tensorboard/       scalars, if ``tensorboard`` is on
     .lock              held (flock) by the one process running in the directory
+    .ray/              the files of the Ray instance an ``executor="ray"`` run started, while it runs
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 from autorl_gym.algorithms import agent_from_state
 from autorl_gym.checkpoint import CheckpointError, atomic_write, load_checkpoint, save_checkpoint
 from autorl_gym.env import SEARLEnv
+from autorl_gym.executors.ray_executor import RAY_TEMP_DIR
 
 try:
     import fcntl
@@ -120,7 +122,8 @@ class RunDirectory:
             return True
         return self.trials.is_dir() and any(any(d.glob("checkpoints/gen_*.pt")) for d in self.trials.iterdir())
 
-    #: what a run directory may hold: the files this module writes (and ``.NAME.tmp-PID`` leftovers of a kill)
+    #: what a run directory may hold: the files this module writes, the Ray executor's temporary directory (and
+    #: ``.NAME.tmp-PID`` leftovers of a kill)
     OWN_FILES = (
         "config.yaml",
         "progress.csv",
@@ -131,6 +134,7 @@ class RunDirectory:
         "plots",
         "trials",
         "trials.csv",
+        RAY_TEMP_DIR,
     )
 
     def foreign_files(self) -> list[str]:

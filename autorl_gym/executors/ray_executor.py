@@ -9,14 +9,20 @@ loaded), so a mirror equals the driver's replay and a member's seed draws the sa
 
 A worker that dies during a phase (``ray.exceptions.RayActorError``) is replaced by a fresh one (fresh task copies,
 empty mirrors) and its slots' part of the phase is re-run from the driver's copies; one warning is logged.
+
+A Ray instance the executor starts itself keeps its files (sessions, logs, sockets) in the run directory's
+``.ray`` folder (:func:`ray_temp_dir`; a fresh ``autorl-ray-*`` temporary directory without a run directory, or where
+that path is too long for Ray's Unix sockets), removed when the executor closes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
 import tempfile
+import time
 import weakref
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -36,6 +42,56 @@ logger = logging.getLogger(__name__)
 
 MAX_REPLACEMENTS = 3
 """How often one worker's part of one phase is re-run on a replacement before the phase fails."""
+
+RAY_TEMP_DIR = ".ray"
+"""The folder of a run directory that holds the files of the Ray instance the run started (while it runs)."""
+
+MAX_SOCKET_PATH = 107
+"""The longest Unix socket path Ray accepts on Linux (``sun_path`` is 108 bytes; 103 on macOS)."""
+
+SOCKET_TAIL = len("/session_2000-01-01_00-00-00_000000_4194304/sockets/plasma_store")
+"""What Ray appends to its temporary directory for its longest socket path: the session folder (date, microseconds
+and the largest Linux pid), ``sockets/`` and the plasma store's socket."""
+
+
+def ray_temp_dir(out: str | None) -> tuple[str, bool]:
+    """The temporary directory for a Ray instance a run starts, and whether the run directory ``out`` was made
+    for it (so closing removes it again if it is then empty).
+
+    ``out/.ray`` (emptied of what a killed run left) where the run has a run directory and the path leaves Ray's
+    socket paths within :data:`MAX_SOCKET_PATH` bytes; else a new ``tempfile.mkdtemp(prefix="autorl-ray-")`` (one
+    info line says why, where the run directory's path was too long).
+    """
+    if out is not None:
+        path = os.path.join(os.path.abspath(out), RAY_TEMP_DIR)
+        limit = MAX_SOCKET_PATH - SOCKET_TAIL
+        if len(os.fsencode(path)) <= limit:
+            made_out = not os.path.isdir(out)
+            shutil.rmtree(path, ignore_errors=True)  # a killed run's leftovers (the run directory is locked)
+            os.makedirs(path)
+            return path, made_out
+        fallback = tempfile.mkdtemp(prefix="autorl-ray-")
+        logger.info(
+            "ray's temporary directory is %s, not in the run directory: %s is %d bytes, longer than the %d that "
+            "keep Ray's Unix socket paths within %d bytes",
+            fallback,
+            path,
+            len(os.fsencode(path)),
+            limit,
+            MAX_SOCKET_PATH,
+        )
+        return fallback, False
+    return tempfile.mkdtemp(prefix="autorl-ray-"), False
+
+
+def remove_temp_dir(path: str, attempts: int = 20) -> None:
+    """Delete ``path``; tried again for a moment while Ray's exiting processes may still write their last logs."""
+    for _ in range(attempts):
+        shutil.rmtree(path, ignore_errors=True)
+        if not os.path.lexists(path):
+            return
+        time.sleep(0.1)
+    logger.warning("could not remove ray's temporary directory %s", path)
 
 
 def import_ray():
@@ -141,22 +197,12 @@ class RayExecutor:
         self.cfg, self.trainer, self.algorithm, self.lockstep = cfg, trainer, algorithm, lockstep
         self.num_workers = run.num_workers
         self.owns_ray = not ray.is_initialized()
+        self.actors: list = []
         self.temp_dir: str | None = None
-        if self.owns_ray:
-            if run.ray_address is None:
-                self.temp_dir = tempfile.mkdtemp(prefix="autorl-ray-")
-                ray.init(
-                    num_cpus=self.num_workers,
-                    include_dashboard=False,
-                    _temp_dir=self.temp_dir,
-                    configure_logging=False,
-                )
-            else:
-                ray.init(address=run.ray_address, configure_logging=False)
-        self.remote_worker = ray.remote(num_cpus=1)(Worker)
+        """The temporary directory of the Ray instance this executor started (removed on close), else ``None``."""
+        self.made_out: str | None = None  # the run directory, where it was made only for temp_dir
         n = cfg.population.population_size
         self.slots = [[s for s in range(n) if s % self.num_workers == w] for w in range(self.num_workers)]
-        self.actors = [self._new_actor(w) for w in range(self.num_workers)]
         # Replay mirrors: a token per driver replay object; what each worker's mirror of a token holds
         # (driver's row count, ring position, size at that sync); rows added since, counted from evaluations.
         self.tokens: weakref.WeakKeyDictionary[SharedReplay, int] = weakref.WeakKeyDictionary()
@@ -166,7 +212,26 @@ class RayExecutor:
         self.last_replays: list[SharedReplay] = []  # the per-slot replays of the last training phase
         self.added = [0] * n  # rows each slot's evaluations stored since the last training phase
         self.on_phase_submitted: Callable[[str, list], None] | None = None
-        ray.get([actor.ping.remote() for actor in self.actors])  # fail here, not mid-run, if workers cannot start
+        try:
+            if self.owns_ray:
+                if run.ray_address is None:
+                    out = cfg.experiment.out
+                    self.temp_dir, made_out = ray_temp_dir(out)
+                    self.made_out = out if made_out else None
+                    ray.init(
+                        num_cpus=self.num_workers,
+                        include_dashboard=False,
+                        _temp_dir=self.temp_dir,
+                        configure_logging=False,
+                    )
+                else:
+                    ray.init(address=run.ray_address, configure_logging=False)
+            self.remote_worker = ray.remote(num_cpus=1)(Worker)
+            self.actors = [self._new_actor(w) for w in range(self.num_workers)]
+            ray.get([actor.ping.remote() for actor in self.actors])  # fail here, not mid-run, if workers cannot start
+        except BaseException:
+            self.close()  # the Ray instance it started and its temporary directory
+            raise
 
     def _new_actor(self, w: int):
         args = (self.cfg, self.trainer.name, self.algorithm, self.lockstep, self.slots[w])
@@ -315,5 +380,9 @@ class RayExecutor:
         if self.owns_ray and ray.is_initialized():
             ray.shutdown()
         if self.temp_dir is not None:
-            shutil.rmtree(self.temp_dir, ignore_errors=True)
+            remove_temp_dir(self.temp_dir)
             self.temp_dir = None
+        if self.made_out is not None:
+            with contextlib.suppress(OSError):  # not empty: something else was written there since
+                os.rmdir(self.made_out)
+            self.made_out = None
