@@ -351,3 +351,13 @@ def test_ray_on_a_two_node_cluster_gives_the_serial_result(ray_down, serial_resu
         if cluster is not None:
             cluster.shutdown()
         shutil.rmtree(temp, ignore_errors=True)
+
+
+def test_an_unreachable_ray_address_is_one_clear_error():
+    from autorl_gym.executors.ray_executor import check_reachable
+
+    with pytest.raises(ValueError, match=r"cannot reach the Ray cluster at ray_address='127.0.0.1:1'"):
+        check_reachable("127.0.0.1:1", timeout=2)
+    with pytest.raises(ValueError, match="cannot reach"):
+        check_reachable("ray://127.0.0.1:1", timeout=2)
+    check_reachable("auto")  # left to Ray

@@ -181,6 +181,24 @@ class Worker:
             env.close()
 
 
+CONNECT_TIMEOUT_S = 5.0
+
+
+def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """For a ``host:port`` or ``ray://host:port`` address: one TCP connection attempt; one ValueError naming the
+    address if nothing answers within ``timeout`` seconds. ``"auto"`` and addresses without a port are left to Ray."""
+    import socket
+
+    target = address.split("://", 1)[-1]
+    host, _, port = target.rpartition(":")
+    if not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise ValueError(f"cannot reach the Ray cluster at ray_address={address!r}: {exc}") from None
+
+
 class RayExecutor:
     """``num_workers`` Ray actors run the phases; the driver keeps the population and the replays.
 
@@ -225,6 +243,7 @@ class RayExecutor:
                         configure_logging=False,
                     )
                 else:
+                    check_reachable(run.ray_address)  # Ray itself retries an unreachable address for minutes
                     ray.init(address=run.ray_address, configure_logging=False)
             self.remote_worker = ray.remote(num_cpus=1)(Worker)
             self.actors = [self._new_actor(w) for w in range(self.num_workers)]
