@@ -135,6 +135,12 @@ class RunConfig:
     """How many past fitness values of each slot's lineage the observation shows."""
     device: str = "cpu"
     """Torch device for networks and training (``"cpu"``, ``"cuda"``, ``"cuda:1"``...)."""
+    cuda_graphs: bool = True
+    """On a CUDA device with ``trainer="stacked"``: replay each TD3 update as a captured CUDA graph (one launch
+    instead of hundreds; the same numbers). Falls back to eager updates, with one log line, where it cannot run."""
+    tf32: bool = False
+    """On a CUDA device: the training phase's matmuls and convolutions (every backend, TD3 and DQN) in TF32 (a 10-bit
+    mantissa: faster on Ampere and later, about 1e-3 relative error instead of FP32's rounding). Off: plain FP32."""
     torch_threads: int | None = None
     """If set, ``torch.set_num_threads(torch_threads)`` when a run starts (process-wide); ``None`` leaves torch's
     setting."""

@@ -336,6 +336,8 @@ class SEARLEnv(gym.Env):
     RESUMABLE_OVERRIDES = (
         "budget",
         "device",
+        "cuda_graphs",
+        "tf32",
         "torch_threads",
         "trainer",
         "evaluator",

@@ -114,7 +114,9 @@ class SEARL:
         )
         if cfg.run.keep_freed_memory:
             keep_freed_memory()
-        trainer = make_trainer(cfg.run.trainer, cfg.td3, cfg.run.device, self.algorithm, cfg.dqn)
+        trainer = make_trainer(
+            cfg.run.trainer, cfg.td3, cfg.run.device, self.algorithm, cfg.dqn, cfg.run.cuda_graphs, cfg.run.tf32
+        )
         self.trainer_backend: str = trainer.name
         """The concrete training backend (``"auto"`` resolved): sequential, stacked or fused."""
         self.executor: Executor = make_executor(cfg, trainer, self.algorithm, first_task)

@@ -21,6 +21,10 @@ the paper's run takes the architectures of the trajectory at the same fraction o
 
     python benchmarks/paper_scale.py --threads 1 2
     python benchmarks/paper_scale.py --lineage runs/cheetah --points 5 --threads 1 2
+
+With a trajectory it also times one generation's evaluation at each point on ``--eval-task`` (HalfCheetah-v5: 20
+members x 1,000 lockstep steps with noise, then 10 noise-free validation episodes of the elite) and prints its share
+of the generation next to the fused backend's measured training time.
 """
 
 from __future__ import annotations
@@ -36,16 +40,19 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from trainer_speed import ACT_DIM, OBS_DIM, make_replay, matmul_gflops  # noqa: E402
 
 from autorl_gym.algorithms.td3 import TD3Agent  # noqa: E402
 from autorl_gym.config import ACTIVATIONS, TD3Config  # noqa: E402
+from autorl_gym.evaluation import make_task, noise_free_returns, rollout_lockstep  # noqa: E402
 from autorl_gym.trainers import make_trainer  # noqa: E402
 
 BATCH = TD3Config().batch_size
 POLICY_DELAY = TD3Config().policy_delay
 PAPER_N, PAPER_GENERATIONS, PAPER_UPDATES_PER_MEMBER = 20, 100, 10_000
+PAPER_EVAL_STEPS = 1_000  # HalfCheetah: one 1,000-step episode per member and generation (min_eval_steps 250)
 
 
 def layer_dims(in_dim: int, hidden: list[int], out_dim: int) -> list[tuple[int, int]]:
@@ -141,6 +148,22 @@ def time_backends(agents, replay, steps: int, repeats: int) -> dict[str, float]:
     return {name: statistics.median(v) for name, v in rates.items()}
 
 
+def time_evaluation(agents, task: str) -> float:
+    """Seconds of one generation's evaluation work for ``agents`` on ``task`` with the paper's settings: every member
+    steps its own task copy for at least 1,000 steps in lockstep (whole episodes, exploration noise 0.1, as
+    ``evaluator="batched"``), then the elite is validated on 10 noise-free episodes (``test_episodes``)."""
+    envs = [make_task(task) for _ in agents]
+    rngs = [np.random.default_rng(i) for i in range(len(agents))]
+    start = time.perf_counter()
+    with torch.no_grad():
+        rollout_lockstep(agents, envs, rngs, min_steps=PAPER_EVAL_STEPS, noise=0.1)
+        noise_free_returns(agents[0], envs[0], 10, np.random.default_rng(99))
+    seconds = time.perf_counter() - start
+    for env in envs:
+        env.close()
+    return seconds
+
+
 def report(label: str, agents, replay, steps: int, repeats: int, peak: float) -> dict[str, float]:
     flops = statistics.mean(update_flops(a.hidden_sizes) for a in agents)
     rates = time_backends(agents, replay, steps, repeats)
@@ -161,6 +184,9 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=5, help="generations of the trajectory to time")
     parser.add_argument("--steps", type=int, default=40, help="updates per timed phase")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--eval-task", default="HalfCheetah-v5", help="with --lineage: time one generation's evaluation here ('' off)"
+    )
     args = parser.parse_args()
     replay = make_replay(np.random.default_rng(0))
     for threads in args.threads:
@@ -172,11 +198,23 @@ def main() -> None:
         report("wide mix, N=20", build(wide_mix(), PAPER_N), replay, args.steps, args.repeats, peak)
         if args.lineage is None:
             continue
-        along = []
+        along, shares = [], []
         for fraction, members in trajectory(args.lineage / "lineage.jsonl", args.points):
             agents = build(members, PAPER_N)
-            label = f"{fraction:.0%} of the run, mean width {statistics.mean(sum(a.hidden_sizes) for a in agents):.0f}"
-            along.append((fraction, report(label, agents, replay, args.steps, args.repeats, peak)))
+            units = statistics.mean(sum(a.hidden_sizes) for a in agents)
+            label = f"{fraction:.0%} of the run, mean hidden units {units:.0f}"
+            rates = report(label, agents, replay, args.steps, args.repeats, peak)
+            along.append((fraction, rates))
+            if args.eval_task:
+                evaluation = time_evaluation(agents, args.eval_task)
+                training = PAPER_N * PAPER_UPDATES_PER_MEMBER / rates["fused"]
+                shares.append((label, evaluation, training))
+        for label, evaluation, training in shares:
+            print(
+                f"\nEvaluation on {args.eval_task}, {label}: {evaluation:.1f} s per generation (20 x 1,000 lockstep "
+                f"steps + 10 validation episodes) against {training:.0f} s of fused training: "
+                f"{100 * evaluation / (evaluation + training):.1f} % of the generation"
+            )
         per_generation = PAPER_N * PAPER_UPDATES_PER_MEMBER
         print(
             f"\nProjected training time of the paper's HalfCheetah run ({PAPER_N} members, {PAPER_GENERATIONS} "

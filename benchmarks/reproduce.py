@@ -10,14 +10,15 @@ Then, per task:
 
 - ``autorl-gym compare`` draws the fair-evaluation figure (``OUT/TASK.png`` and the CSV behind it);
 - the table: each method's final validated return (the last ``elite_test_return``; median, min..max over seeds),
-  the interactions it spent and the wall time of each run;
+  the interactions it spent and the CPU time of each run (its own process's, so a machine shared with
+  other work does not inflate it; with 1 torch thread about its wall time on a quiet core);
 - the headline number: the interactions each run needed until its validated return first reached the target, the
   median final return of the single-TD3 runs, and that as a ratio to the interactions single TD3 itself needed
   (median over TD3 seeds); runs that never reach it are counted as such.
 
-The budgets (``TASKS``) are chosen to finish in the time written beside them on a 2-core machine. Random search
-and PBT are given more interactions than SEARL, as in the paper (they need them): the fair curve shows what each
-had spent when.
+The budgets (``TASKS``) are chosen so the whole table finishes in about 90 minutes on a 2-core machine. Random
+search and PBT are given more interactions than SEARL, as in the paper (they need them): the fair curve shows what
+each had spent when.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import subprocess
 import sys
@@ -41,25 +43,25 @@ from autorl_gym.app.run_directory import RunDirectory  # noqa: E402
 # search trains `trials` agents alone; PBT the same population without sharing.
 TASKS: dict[str, dict[str, list[str]]] = {
     "Pendulum-v1": {
-        "searl": ["--method", "searl", "--population-size", "8", "--budget", "40000"],
-        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "8", "--budget", "40000"],
-        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "20000"],
-        "random-search": ["--method", "random-search", "--trials", "8", "--budget", "160000"],
-        "pbt": ["--method", "pbt", "--population-size", "8", "--budget", "160000"],
+        "searl": ["--method", "searl", "--population-size", "4", "--budget", "16000"],
+        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "16000"],
+        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "8000", "--test-every", "2"],
+        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "32000", "--test-every", "2"],
+        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "32000"],
     },
     "InvertedDoublePendulum-v5": {
-        "searl": ["--method", "searl", "--population-size", "8", "--budget", "60000"],
-        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "8", "--budget", "60000"],
-        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "30000"],
-        "random-search": ["--method", "random-search", "--trials", "8", "--budget", "240000"],
-        "pbt": ["--method", "pbt", "--population-size", "8", "--budget", "240000"],
+        "searl": ["--method", "searl", "--population-size", "4", "--budget", "16000"],
+        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "16000"],
+        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "8000", "--test-every", "2"],
+        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "32000", "--test-every", "2"],
+        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "32000"],
     },
     "HalfCheetah-v5": {
-        "searl": ["--method", "searl", "--population-size", "8", "--budget", "100000"],
-        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "8", "--budget", "100000"],
-        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "50000"],
-        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "200000"],
-        "pbt": ["--method", "pbt", "--population-size", "8", "--budget", "200000"],
+        "searl": ["--method", "searl", "--population-size", "4", "--budget", "30000"],
+        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "30000"],
+        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "15000", "--test-every", "2"],
+        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "60000", "--test-every", "2"],
+        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "60000"],
     },
     # Discrete actions: SEARL-DQN against one DQN agent of the same code (the paper's DQN defaults for both).
     "CartPole-v1": {
@@ -67,6 +69,20 @@ TASKS: dict[str, dict[str, list[str]]] = {
         "single": ["--method", "single", "--budget", "15000"],
     },
 }
+"""Budgets for about 90 minutes of the whole table on 2 cores (``--jobs 2``, seeds 0-2): SEARL with 4 members; the
+single agent with half SEARL's interactions (the target SEARL must reach); random search (4 trials of the single
+agent's budget) and PBT (4 members, each training one update per own interaction) with twice SEARL's."""
+
+
+def expected_updates(task: str, method: str) -> float:
+    """Gradient updates a run does (its cost), for scheduling the longest first."""
+    options = TASKS[task][method]
+    budget = float(options[options.index("--budget") + 1])
+    if method in ("searl", "no-shared-replay"):  # each member: train_fraction 0.5 x the population's frames
+        return budget * 0.5 * float(options[options.index("--population-size") + 1])
+    return budget
+
+
 METHODS = ("searl", "no-shared-replay", "single", "random-search", "pbt")
 """``single``: one agent alone with fixed settings (single TD3 with the TD3 paper's [400, 300]; single DQN)."""
 
@@ -90,12 +106,23 @@ def run_one(out: Path, task: str, method: str, seed: int) -> dict:
         cmd = ["run", "--task", task, *TASKS[task][method], "--seed", str(seed), "--torch-threads", "1",
                "--out", str(path)]  # fmt: skip
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "autorl_gym", *cmd, "--verbosity", "quiet"], check=True, cwd=ROOT)
-    done = {"task": task, "method": method, "seed": seed, "wall_s": time.perf_counter() - start}
+    child = subprocess.Popen([sys.executable, "-m", "autorl_gym", *cmd, "--verbosity", "quiet"], cwd=ROOT)
+    _, status, usage = os.wait4(child.pid, 0)  # the run's own CPU time, whatever else shares the machine
+    child.returncode = os.waitstatus_to_exitcode(status)
+    if child.returncode != 0:
+        raise subprocess.CalledProcessError(child.returncode, child.args)
+    done = {"task": task, "method": method, "seed": seed, "wall_s": time.perf_counter() - start,
+            "cpu_s": usage.ru_utime + usage.ru_stime}  # fmt: skip
     if cmd[0] == "resume":
         done["resumed"] = True
     (path / "done.json").write_text(json.dumps(done))
     return done
+
+
+def run_minutes(path: Path) -> float:
+    """A finished run's CPU minutes (its wall time where an older script recorded no CPU time)."""
+    done = json.loads((path / "done.json").read_text())
+    return done.get("cpu_s", done["wall_s"]) / 60
 
 
 def curve(path: Path) -> list[tuple[float, float]]:
@@ -127,14 +154,14 @@ def report(out: Path, task: str, methods: list[str], seeds: list[int]) -> None:
          "--out", str(figure)], check=True, cwd=ROOT,
     )  # fmt: skip
     print(f"\n## {task} (seeds {seeds}; figure {figure})\n")
-    print("| method | final validated return: median (min .. max) | interactions spent | wall time per run (min) |")
+    print("| method | final validated return: median (min .. max) | interactions spent | CPU time per run (min) |")
     print("|---|---|---|---|")
     finals = {}
     for method, runs in paths.items():
         curves = [curve(p) for p in runs]
         finals[method] = [c[-1][1] if c else math.nan for c in curves]
         spent = [RunDirectory(p).read_progress()[-1]["interactions"] for p in runs]
-        walls = [json.loads((p / "done.json").read_text())["wall_s"] / 60 for p in runs]
+        walls = [run_minutes(p) for p in runs]
         f = finals[method]
         print(
             f"| {method} | {statistics.median(f):.1f} ({min(f):.1f} .. {max(f):.1f}) | "
@@ -173,9 +200,12 @@ def main() -> None:
             for method in args.methods
             if method in TASKS[task]
         ]
+        jobs.sort(key=lambda job: -expected_updates(job[0], job[1]))  # longest first: the two cores end together
         with ThreadPoolExecutor(args.jobs) as pool:
             for done in pool.map(lambda job: run_one(out, *job), jobs):
-                print(f"{done['task']} {done['method']} seed {done['seed']}: {done['wall_s'] / 60:.1f} min", flush=True)
+                cpu = done.get("cpu_s", math.nan) / 60
+                print(f"{done['task']} {done['method']} seed {done['seed']}: {done['wall_s'] / 60:.1f} min wall, "
+                      f"{cpu:.1f} min CPU", flush=True)  # fmt: skip
     for task in args.tasks:
         report(out, task, args.methods, args.seeds)
 

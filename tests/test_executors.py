@@ -51,6 +51,31 @@ def assert_same(a, b, path="") -> None:
         assert a == b, (path, a, b)
 
 
+def assert_close(a, b, path="", tol=1e-3) -> None:
+    """Nested data equal up to float rounding grown over a short run: floats, tensors and float arrays within
+    ``tol`` (relative and absolute); integers, strings, flags and the structure exactly."""
+    if isinstance(a, torch.Tensor):
+        assert a.shape == b.shape and a.dtype == b.dtype, path
+        assert torch.allclose(a.double(), b.double(), rtol=tol, atol=tol, equal_nan=True), path
+    elif isinstance(a, np.ndarray) and a.dtype.kind == "f":
+        assert a.shape == b.shape, path
+        assert np.allclose(a, b, rtol=tol, atol=tol, equal_nan=True), path
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for key in a:
+            assert_close(a[key], b[key], f"{path}.{key}", tol)
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_close(x, y, f"{path}[{i}]", tol)
+    elif isinstance(a, float):
+        assert (np.isnan(a) and np.isnan(b)) or abs(a - b) <= tol * max(1.0, abs(a)), (path, a, b)
+    elif hasattr(a, "__dataclass_fields__"):
+        assert_close(vars(a), vars(b), path, tol)
+    else:
+        assert_same(a, b, path)
+
+
 def assert_same_rollouts(got, expected) -> None:
     assert len(got) == len(expected)
     for g, e in zip(got, expected):
@@ -204,6 +229,19 @@ def test_ray_gives_the_serial_result(ray_down, serial_result):
     """2 workers, 4 members, 2 generations: the same records, selections and final weights, RNGs and replay."""
     assert_same(run(executor="ray", num_workers=2, **RAY_EXACT), serial_result)
     assert not ray_down.is_initialized()  # the run's own Ray instance stopped with the run
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_ray_with_the_default_backends_matches_serial_within_float_tolerance(ray_down):
+    """The default trainer (fused, or stacked without a compiler) and the batched evaluator stack each worker's
+    members only, so the run differs from the serial one by float rounding: the same selections and operators,
+    fitness and weights within 1e-3 after 2 generations."""
+    defaults = dict(trainer="auto", evaluator="batched")
+    serial = run(**defaults)
+    ray_run = run(executor="ray", num_workers=2, **defaults)
+    assert ray_run["selected"] == serial["selected"]
+    assert_close(ray_run, serial)
 
 
 @pytest.mark.ray

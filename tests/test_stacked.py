@@ -335,7 +335,7 @@ def test_stacked_backends_match_sequential_at_the_papers_wide_sizes(backend):
     cfg = TD3Config(batch_size=32)
     seq_stats = SequentialTrainer(cfg).train(seq, replay, 6, seeds)
     trainer = make_trainer(backend, cfg)
-    trainer.max_width = None
+    trainer.max_width = trainer.max_padding = None
     assert all(len(chunk) > 1 for chunk in trainer.chunks(bat))  # every wide member really is stacked
     bat_stats = trainer.train(bat, replay, 6, seeds)
     for s, b, original in zip(seq, bat, agents):
@@ -344,3 +344,43 @@ def test_stacked_backends_match_sequential_at_the_papers_wide_sizes(backend):
     for s, b in zip(seq_stats, bat_stats):
         assert s.critic_loss == pytest.approx(b.critic_loss, rel=1e-4)
         assert s.actor_loss == pytest.approx(b.actor_loss, rel=1e-4, abs=1e-6)
+
+
+def test_stacks_split_by_width_only_where_padding_wastes_much_arithmetic():
+    g = torch.Generator().manual_seed(5)
+    cfg = TD3Config(batch_size=100)
+    trainer = StackedTrainer(cfg, chunk_floats=None, max_width=None, max_padding=1.25)
+
+    def chunks(hidden):
+        agents = [TD3Agent(17, -np.ones(6, np.float32), np.ones(6, np.float32), h, generator=g) for h in hidden]
+        return sorted(sorted(hidden[i] for i in c) for c in trainer.chunks(agents))
+
+    # [128]-[192]: a stack pads to 1.5x the work, but that waste is cheaper than another stack's calls.
+    assert chunks([[128], [192], [160], [128]]) == [[[128], [128], [160], [192]]]
+    # Wide, mixed 2-layer members: similar widths stack, [260, 280] is not padded to [480, 500].
+    assert chunks([[480, 500], [260, 280], [470, 490], [250, 290]]) == [
+        [[250, 290], [260, 280]],
+        [[470, 490], [480, 500]],
+    ]
+    assert chunks([[400, 300]] * 3) == [[[400, 300]] * 3]  # equal members: one stack
+    assert StackedTrainer(cfg).max_padding is None  # the autograd update's default: one stack per depth
+    for bad in (0.5, -1, "wide"):
+        with pytest.raises(ValueError, match="max_padding"):
+            StackedTrainer(cfg, max_padding=bad)
+
+
+@NEEDS_CXX
+def test_fused_split_by_width_matches_sequential():
+    """The fused default splits wide mixed members by width; each stack still computes the reference's numbers."""
+    g = torch.Generator().manual_seed(2)
+    hidden = [[480, 500], [260, 280], [470, 490], [250, 290]]
+    agents = [TD3Agent(3, LOW, HIGH, h, generator=g) for h in hidden]
+    seq, fused = [a.clone() for a in agents], [a.clone() for a in agents]
+    trainer = FusedTrainer(TD3Config())
+    assert len(trainer.chunks(fused)) == 2
+    replay, seeds = make_replay(), [4, 5, 6, 7]
+    SequentialTrainer(TD3Config()).train(seq, replay, 4, seeds)
+    trainer.train(fused, replay, 4, seeds)
+    for s, f, original in zip(seq, fused, agents):
+        assert max_weight_diff(s, original) > 1e-4
+        assert max_weight_diff(s, f) < 5e-5

@@ -46,6 +46,11 @@ IGNORED_FIELDS: frozenset[str] = frozenset(
         "algorithm",  # fixed by the task (a mismatch is refused); recorded resolved, so it would always differ
         "evaluator",
         "device",
+        "cuda_graphs",
+        "tf32",
+        "executor",
+        "num_workers",
+        "ray_address",
         "keep_freed_memory",
         "checkpoint_every",
         "keep_checkpoints",

@@ -129,7 +129,9 @@ class Worker:
         self.device = cfg.run.device
         self.lockstep = lockstep
         self.envs = {slot: make_task(self.task) for slot in slots}
-        self.trainer = make_trainer(trainer_name, cfg.td3, self.device, algorithm, cfg.dqn)
+        self.trainer = make_trainer(
+            trainer_name, cfg.td3, self.device, algorithm, cfg.dqn, cfg.run.cuda_graphs, cfg.run.tf32
+        )
         self.mirrors: dict[int, SharedReplay] = {}
 
     def ping(self) -> bool:

@@ -25,6 +25,7 @@ import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
+from autorl_gym.trainers.graphs import matmul_precision
 from autorl_gym.trainers.phase import Replays, TrainStats
 
 logger = logging.getLogger(__name__)
@@ -100,11 +101,36 @@ def resolve_trainer(name: str, device: str | torch.device, algorithm: str = "td3
 
 
 def make_trainer(
-    name: str, cfg: TD3Config, device: str | torch.device = "cpu", algorithm: str = "td3", dqn_cfg=None
+    name: str,
+    cfg: TD3Config,
+    device: str | torch.device = "cpu",
+    algorithm: str = "td3",
+    dqn_cfg=None,
+    cuda_graphs: bool = True,
+    tf32: bool = False,
 ) -> Trainer:
     """The backend called ``name`` (see ``RunConfig.trainer``; ``"auto"`` is resolved for ``device``); for
-    ``algorithm="dqn"`` the DQN reference trainer with ``dqn_cfg`` (a ``DQNConfig``)."""
-    name = resolve_trainer(name, device, algorithm)
+    ``algorithm="dqn"`` the DQN reference trainer with ``dqn_cfg`` (a ``DQNConfig``). ``cuda_graphs`` and
+    ``tf32``: the stacked backend's GPU options (``RunConfig.cuda_graphs``, ``RunConfig.tf32``)."""
+    trainer = _backend(resolve_trainer(name, device, algorithm), cfg, algorithm, dqn_cfg, cuda_graphs)
+    if tf32 and check_device(device).type == "cuda":
+        return TF32Trainer(trainer, check_device(device))
+    return trainer
+
+
+class TF32Trainer:
+    """A backend whose training phases run their CUDA matmuls and convolutions in TF32 (``RunConfig.tf32``)."""
+
+    def __init__(self, trainer: Trainer, device: torch.device) -> None:
+        self.trainer, self.device = trainer, device
+        self.name = trainer.name
+
+    def train(self, agents, replay: Replays, steps: int, seeds) -> list[TrainStats]:
+        with matmul_precision(True, self.device):
+            return self.trainer.train(agents, replay, steps, seeds)
+
+
+def _backend(name: str, cfg: TD3Config, algorithm: str, dqn_cfg, cuda_graphs: bool) -> Trainer:
     if algorithm == "dqn":
         from autorl_gym.config import DQNConfig
         from autorl_gym.trainers.dqn import DQNTrainer
@@ -117,7 +143,7 @@ def make_trainer(
     if name == "stacked":
         from autorl_gym.trainers.stacked import StackedTrainer
 
-        return StackedTrainer(cfg)
+        return StackedTrainer(cfg, cuda_graphs=cuda_graphs)
     from autorl_gym.trainers.fused import FusedTrainer
 
     return FusedTrainer(cfg)

@@ -26,6 +26,24 @@ def _limit(name: str, value, auto: int | None) -> int | None:
     return value
 
 
+MIN_WASTE_FLOPS = 30e6
+"""Padding waste per update below which a stack is not split by width (about the cost of one more stack's calls
+per update on our machine, 0.5 ms, at its ~60 GFLOP/s matmul rate)."""
+
+
+def _padded_and_useful_flops(agents: Sequence[TD3Agent], batch: int) -> tuple[float, float]:
+    """Matmul FLOPs of one update of these same-depth agents stacked (padded to the widest) and alone (their own
+    widths): forward and two backward matmuls of the actor and both critics, ``6 x batch x in x out`` a layer."""
+    first = agents[0]
+    nets = [(first.actor.in_dim, first.actor.out_dim), (first.critic_1.in_dim, 1), (first.critic_1.in_dim, 1)]
+
+    def work(hidden: Sequence[int]) -> float:
+        return sum(6 * batch * sum(a * b for a, b in zip([i, *hidden], [*hidden, o])) for i, o in nets)
+
+    widest = [max(a.hidden_sizes[l] for a in agents) for l in range(len(first.hidden_sizes))]
+    return len(agents) * work(widest), sum(work(a.hidden_sizes) for a in agents)
+
+
 class GroupedTrainer:
     """Trains members of equal depth together (one stack per chunk); a member alone trains with the reference.
 
@@ -34,7 +52,11 @@ class GroupedTrainer:
 
     :param cfg: TD3 settings.
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
-        activation size) per chunk; ``None``: one stack per depth; ``"auto"``: the backend's default.
+        activation size) per chunk; ``None``: one stack per depth; ``"auto"``: the backend's default on the
+        CPU, one stack per depth on a GPU.
+    :param max_padding: split a depth's stack by width where its padded matmul work would exceed this multiple
+        of the useful work (and waste more than ``MIN_WASTE_FLOPS`` per update); ``None``: never split;
+        ``"auto"``: the backend's default.
     :param max_width: on the CPU, members with a hidden layer wider than this train alone
         (compute-bound, so stacking does not pay there); ``None``: always stack; ``"auto"``: the
         backend's default.
@@ -43,12 +65,23 @@ class GroupedTrainer:
     name = "grouped"
     AUTO_CHUNK_FLOATS: int | None = None
     AUTO_MAX_WIDTH: int | None = None
+    AUTO_MAX_PADDING: float | None = None
 
     def __init__(
-        self, cfg: TD3Config, chunk_floats: int | None | str = "auto", max_width: int | None | str = "auto"
+        self,
+        cfg: TD3Config,
+        chunk_floats: int | None | str = "auto",
+        max_width: int | None | str = "auto",
+        max_padding: float | None | str = "auto",
     ) -> None:
         self.cfg = cfg
+        if max_padding == "auto":
+            max_padding = self.AUTO_MAX_PADDING
+        if max_padding is not None and not (isinstance(max_padding, (int, float)) and max_padding >= 1):
+            raise ValueError(f"invalid max_padding={max_padding!r}: must be a number >= 1, None or 'auto'")
+        self.max_padding = max_padding
         self.chunk_floats = _limit("chunk_floats", chunk_floats, self.AUTO_CHUNK_FLOATS)
+        self.chunk_floats_on_gpu = None if chunk_floats == "auto" else self.chunk_floats  # measured on the CPU only
         self.max_width = _limit("max_width", max_width, self.AUTO_MAX_WIDTH)
 
     def chunks(self, agents: Sequence[TD3Agent]) -> list[list[int]]:
@@ -66,16 +99,43 @@ class GroupedTrainer:
                 chunks.append([i])
             else:
                 groups[len(agent.hidden_sizes)].append(i)
-        for members in groups.values():
-            if self.chunk_floats is None:
-                chunks.append(members)
-                continue
-            width = max(max(agents[i].hidden_sizes) for i in members)
-            size = max(1, self.chunk_floats // (2 * self.cfg.batch_size * width))
-            n_chunks = math.ceil(len(members) / size)
-            per = math.ceil(len(members) / n_chunks)  # balanced chunks
-            chunks += [members[k : k + per] for k in range(0, len(members), per)]
+        for depth_group in groups.values():
+            for members in self.split_padding(agents, depth_group):
+                chunks += self._cap(agents, members)
         return chunks
+
+    def split_padding(self, agents: Sequence[TD3Agent], members: list[int]) -> list[list[int]]:
+        """Same-depth ``members`` in stacks of similar widths where padding would waste much arithmetic.
+
+        A stack pads every member to its widest layers. Members sorted by their total units join the current
+        stack unless that would make the stack's padded matmul work more than ``max_padding`` times its useful
+        work *and* waste more than ``MIN_WASTE_FLOPS`` per update (below that, one more stack costs more in calls
+        than the padding does: [128]-[192] members stay one stack). ``max_padding=None``: one stack.
+        """
+        if self.max_padding is None or len(members) < 2:
+            return [members]
+        order = sorted(members, key=lambda i: (sum(agents[i].hidden_sizes), i))
+        stacks, current = [], [order[0]]
+        for i in order[1:]:
+            trial = current + [i]
+            padded, useful = _padded_and_useful_flops([agents[j] for j in trial], self.cfg.batch_size)
+            if padded > self.max_padding * useful and padded - useful > MIN_WASTE_FLOPS:
+                stacks.append(current)
+                current = [i]
+            else:
+                current = trial
+        return [*stacks, current]
+
+    def _cap(self, agents: Sequence[TD3Agent], members: list[int]) -> list[list[int]]:
+        """``members`` in chunks of at most ``chunk_floats`` twin-critic activations (balanced)."""
+        cap = self.chunk_floats if agents[members[0]].device.type == "cpu" else self.chunk_floats_on_gpu
+        if cap is None:
+            return [members]
+        width = max(max(agents[i].hidden_sizes) for i in members)
+        size = max(1, cap // (2 * self.cfg.batch_size * width))
+        n_chunks = math.ceil(len(members) / size)
+        per = math.ceil(len(members) / n_chunks)  # balanced chunks
+        return [members[k : k + per] for k in range(0, len(members), per)]
 
     def train_chunk(
         self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]

@@ -326,10 +326,12 @@ class FusedTrainer(GroupedTrainer):
     name = "fused"
     AUTO_CHUNK_FLOATS = None
     AUTO_MAX_WIDTH = None
+    AUTO_MAX_PADDING = 1.25
 
-    def __init__(self, cfg: TD3Config, chunk_floats: int | None | str = "auto", max_width: int | None | str = "auto"):
+    def __init__(self, cfg: TD3Config, **options) -> None:
+        """``options``: :class:`GroupedTrainer`'s ``chunk_floats``, ``max_width``, ``max_padding``."""
         kernels.load_kernels()
-        super().__init__(cfg, chunk_floats, max_width)
+        super().__init__(cfg, **options)
 
     def train_chunk(
         self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]

@@ -19,7 +19,6 @@ gradients and C kernels, several times faster (benchmarks/README.md).
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Callable, Sequence
 
 import torch
@@ -28,6 +27,7 @@ from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
 from autorl_gym.stacking import StackedMLP
 from autorl_gym.trainers.base import GroupedTrainer
+from autorl_gym.trainers.graphs import GraphedSteps
 from autorl_gym.trainers.phase import Replays, TrainStats, phase_stats, stacked_draws
 
 
@@ -66,7 +66,9 @@ class BatchedAdam:
         self.lr = lr
         self.beta1, self.beta2 = betas
         self.eps = eps
-        self.step_count = 0
+        # The step count lives on the device (in float64, as Python's float arithmetic), so a step is the same
+        # kernels every time and can be captured into a CUDA graph (trainers/graphs.py).
+        self.step_count = torch.zeros((), dtype=torch.float64, device=lr.device)
         self.exp_avg = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
 
@@ -74,8 +76,8 @@ class BatchedAdam:
     def step(self, grads: Sequence[torch.Tensor]) -> None:
         """One Adam step for every member, in a few foreach calls."""
         self.step_count += 1
-        bias_correction1 = 1 - self.beta1**self.step_count
-        bias_correction2_sqrt = torch.tensor(math.sqrt(1 - self.beta2**self.step_count), device=self.lr.device)
+        bias_correction1 = (1 - torch.pow(self.beta1, self.step_count)).float()
+        bias_correction2_sqrt = (1 - torch.pow(self.beta2, self.step_count)).sqrt().float()
         step_size = self.lr / bias_correction1
         step_sizes = [step_size.reshape(-1, *([1] * (p.dim() - 1))) for p in self.params]
         adam_update(
@@ -166,8 +168,13 @@ def train_td3_stacked(
     steps: int,
     cfg: TD3Config,
     seeds: Sequence[int],
+    cuda_graphs: bool = False,
 ) -> list[TrainStats]:
-    """One training phase for same-depth ``agents`` at once; same numbers as ``train_td3`` per member."""
+    """One training phase for same-depth ``agents`` at once; same numbers as ``train_td3`` per member.
+
+    On a CUDA device, ``cuda_graphs`` replays each update as a captured graph (:mod:`~autorl_gym.trainers.graphs`;
+    the same numbers, eager where it cannot run).
+    """
     m = len(agents)
     device = agents[0].device
     first = agents[0]
@@ -189,20 +196,27 @@ def train_td3_stacked(
     noise_and_gamma = (cfg.policy_noise, cfg.noise_clip, cfg.gamma)
     critic_sum = torch.zeros(m, device=device)
     actor_sum = torch.zeros(m, device=device)
-    actor_updates = 0
-    for step, batch, noise in stacked_draws(replay, seeds, steps, cfg.batch_size, action_dim, device):
+
+    def update(batch: dict[str, torch.Tensor], noise: torch.Tensor, actor_step: bool) -> None:
+        """One TD3 update of every member, in place (graph-safe: no per-step Python values)."""
         losses = critic_loss_fn(critic.params, critic_target, actor_target, batch, noise, bounds, noise_and_gamma)
         critic_opt.step(clamp_grads(torch.autograd.grad(losses.sum(), critic.params), cfg.grad_clip))
-        critic_sum += (losses[:m] + losses[m:]).detach()
+        critic_sum.add_((losses[:m] + losses[m:]).detach())
+        if not actor_step:
+            return
+        losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias, cfg.preactivation_penalty)
+        actor_opt.step(clamp_grads(torch.autograd.grad(losses.sum(), actor.params), cfg.grad_clip))
+        actor_sum.add_(losses.detach())
+        with torch.no_grad():
+            torch._foreach_lerp_(actor_target, [p.detach() for p in actor.params], cfg.tau)
+            torch._foreach_lerp_(critic_target, [p.detach() for p in critic.params], cfg.tau)
 
-        if (step + 1) % cfg.policy_delay == 0:
-            losses = actor_loss_fn(actor.params, critic.params, batch["obs"], scale, bias, cfg.preactivation_penalty)
-            actor_opt.step(clamp_grads(torch.autograd.grad(losses.sum(), actor.params), cfg.grad_clip))
-            actor_sum += losses.detach()
-            actor_updates += 1
-            with torch.no_grad():
-                torch._foreach_lerp_(actor_target, [p.detach() for p in actor.params], cfg.tau)
-                torch._foreach_lerp_(critic_target, [p.detach() for p in critic.params], cfg.tau)
+    run_update = GraphedSteps(update, device, cuda_graphs)
+    actor_updates = 0
+    for step, batch, noise in stacked_draws(replay, seeds, steps, cfg.batch_size, action_dim, device):
+        actor_step = (step + 1) % cfg.policy_delay == 0
+        run_update(batch, noise, actor_step)
+        actor_updates += actor_step
 
     actor.write_back([a.actor for a in agents])
     critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
@@ -212,17 +226,31 @@ def train_td3_stacked(
 class StackedTrainer(GroupedTrainer):
     """``trainer="stacked"``: members of one depth in one stacked update, differentiated by autograd (the GPU path).
 
-    ``"auto"`` chunk cap: ``2**19`` floats (measured at N=20, [128] mixed widths, interleaved, median
+    ``"auto"`` chunk cap: ``2**19`` floats on the CPU (measured at N=20, [128] mixed widths, interleaved, median
     of 5 rounds: 599 member-updates/s with the cap vs 520 without; ``trainer_speed.py --chunks``,
-    benchmarks/README.md). ``"auto"`` max width: 256 on the CPU, where wider members are
+    benchmarks/README.md); none on a GPU. ``"auto"`` max width: 256 on the CPU, where wider members are
     compute-bound and train alone.
+
+    :param cuda_graphs: on a CUDA device, replay each update as a captured CUDA graph (same numbers; eager, with
+        one log line, where it cannot run).
     """
 
     name = "stacked"
     AUTO_CHUNK_FLOATS = 2**19
     AUTO_MAX_WIDTH = 256
 
+    def __init__(
+        self,
+        cfg: TD3Config,
+        chunk_floats: int | None | str = "auto",
+        max_width: int | None | str = "auto",
+        cuda_graphs: bool = True,
+        max_padding: float | None | str = "auto",
+    ) -> None:
+        super().__init__(cfg, chunk_floats, max_width, max_padding)
+        self.cuda_graphs = cuda_graphs
+
     def train_chunk(
         self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]
     ) -> list[TrainStats]:
-        return train_td3_stacked(agents, replay, steps, self.cfg, seeds)
+        return train_td3_stacked(agents, replay, steps, self.cfg, seeds, self.cuda_graphs)
