@@ -43,18 +43,18 @@ from autorl_gym.app.run_directory import RunDirectory  # noqa: E402
 # search trains `trials` agents alone; PBT the same population without sharing.
 TASKS: dict[str, dict[str, list[str]]] = {
     "Pendulum-v1": {
-        "searl": ["--method", "searl", "--population-size", "4", "--budget", "16000"],
-        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "16000"],
-        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "8000", "--test-every", "2"],
-        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "32000", "--test-every", "2"],
-        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "32000"],
+        "searl": ["--method", "searl", "--population-size", "4", "--budget", "12000"],
+        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "12000"],
+        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "6000", "--test-every", "2"],
+        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "24000", "--test-every", "2"],
+        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "24000"],
     },
     "InvertedDoublePendulum-v5": {
-        "searl": ["--method", "searl", "--population-size", "4", "--budget", "16000"],
-        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "16000"],
-        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "8000", "--test-every", "2"],
-        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "32000", "--test-every", "2"],
-        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "32000"],
+        "searl": ["--method", "searl", "--population-size", "4", "--budget", "12000"],
+        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "12000"],
+        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "6000", "--test-every", "2"],
+        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "24000", "--test-every", "2"],
+        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "24000"],
     },
     "HalfCheetah-v5": {
         "searl": ["--method", "searl", "--population-size", "4", "--budget", "30000"],
