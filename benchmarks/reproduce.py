@@ -136,12 +136,14 @@ def first_reach(points: list[tuple[float, float]], target: float) -> float:
     return next((x for x, y in points if y >= target), math.inf)
 
 
-def spread(values: list[float]) -> str:
+def spread(values: list[float], fmt: str = ",.0f") -> str:
+    """``median (min .. max)``; a run that never reached counts as infinitely late in the median."""
     finite = [v for v in values if math.isfinite(v)]
     if not finite:
         return "never"
-    text = f"{statistics.median(finite):,.0f}" if len(finite) == len(values) else "n/a"
-    text += f" ({min(finite):,.0f} .. {max(finite):,.0f})"
+    median = statistics.median(values)
+    text = f"{median:{fmt}}" if math.isfinite(median) else "never"
+    text += f" ({min(finite):{fmt}} .. {max(finite):{fmt}})"
     missing = len(values) - len(finite)
     return text + (f", {missing} of {len(values)} never" if missing else "")
 
@@ -178,7 +180,7 @@ def report(out: Path, task: str, methods: list[str], seeds: list[int]) -> None:
     for method, runs in paths.items():
         reach = [first_reach(curve(p), target) for p in runs]
         ratios = [r / single_reach for r in reach]
-        ratio_text = spread(ratios).replace(",", "") if any(math.isfinite(r) for r in ratios) else "never"
+        ratio_text = spread(ratios, ".2f")
         print(f"| {method} | {spread(reach)} | {ratio_text} |")
 
 

@@ -87,6 +87,24 @@ def train(monkeypatch, cuda=None, cuda_graphs=True):
     return agents, stats
 
 
+def test_adam_keeps_its_step_count_on_the_device_only_where_graphs_run():
+    """The step count a captured Adam step reads must be a tensor (a Python number would be baked into the graph);
+    both kinds give the same numbers bit for bit."""
+    torch.manual_seed(0)
+    start = [torch.randn(3, 4), torch.randn(3)]
+    lr = torch.tensor([1e-3, 2e-3, 5e-4])
+    results = []
+    for device_step in (False, True):
+        params = [p.clone() for p in start]
+        opt = stacked_module.BatchedAdam(params, lr, device_step=device_step)
+        assert isinstance(opt.step_count, torch.Tensor) == device_step
+        g = torch.Generator().manual_seed(1)
+        for _ in range(50):
+            opt.step([torch.randn(p.shape, generator=g) for p in params])
+        results.append(params)
+    assert all(torch.equal(a, b) for a, b in zip(*results))
+
+
 def test_capture_and_replay_compute_exactly_the_eager_phase(monkeypatch):
     eager, eager_stats = train(monkeypatch, cuda_graphs=False)
     cuda = FakeCUDA()

@@ -19,6 +19,7 @@ gradients and C kernels, several times faster (benchmarks/README.md).
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Sequence
 
 import torch
@@ -61,14 +62,22 @@ def adam_update(
 class BatchedAdam:
     """Adam (as ``torch.optim.Adam``, default betas/eps) over stacked tensors with a learning rate per member."""
 
-    def __init__(self, params: Sequence[torch.Tensor], lr: torch.Tensor, betas=(0.9, 0.999), eps: float = 1e-8) -> None:
+    def __init__(
+        self,
+        params: Sequence[torch.Tensor],
+        lr: torch.Tensor,
+        betas=(0.9, 0.999),
+        eps: float = 1e-8,
+        device_step: bool = False,
+    ) -> None:
         self.params = list(params)
         self.lr = lr
         self.beta1, self.beta2 = betas
         self.eps = eps
-        # The step count lives on the device (in float64, as Python's float arithmetic), so a step is the same
-        # kernels every time and can be captured into a CUDA graph (trainers/graphs.py).
-        self.step_count = torch.zeros((), dtype=torch.float64, device=lr.device)
+        # device_step: the step count lives on the device (in float64, as Python's float arithmetic), so a step
+        # is the same kernels every time and can be captured into a CUDA graph (trainers/graphs.py); the same
+        # numbers bit for bit, but ~50 us more per step on a CPU, so only where graphs run.
+        self.step_count = torch.zeros((), dtype=torch.float64, device=lr.device) if device_step else 0
         self.exp_avg = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
 
@@ -76,8 +85,12 @@ class BatchedAdam:
     def step(self, grads: Sequence[torch.Tensor]) -> None:
         """One Adam step for every member, in a few foreach calls."""
         self.step_count += 1
-        bias_correction1 = (1 - torch.pow(self.beta1, self.step_count)).float()
-        bias_correction2_sqrt = (1 - torch.pow(self.beta2, self.step_count)).sqrt().float()
+        if isinstance(self.step_count, torch.Tensor):
+            bias_correction1 = (1 - torch.pow(self.beta1, self.step_count)).float()
+            bias_correction2_sqrt = (1 - torch.pow(self.beta2, self.step_count)).sqrt().float()
+        else:
+            bias_correction1 = 1 - self.beta1**self.step_count
+            bias_correction2_sqrt = torch.tensor(math.sqrt(1 - self.beta2**self.step_count), device=self.lr.device)
         step_size = self.lr / bias_correction1
         step_sizes = [step_size.reshape(-1, *([1] * (p.dim() - 1))) for p in self.params]
         adam_update(
@@ -190,8 +203,6 @@ def train_td3_stacked(
     critic_lr = torch.tensor([a.critic_lr for a in agents], device=device)
     critic_loss_fn = functools.partial(critic_losses, actor.forward, critic.forward)
     actor_loss_fn = functools.partial(actor_losses, actor.forward, critic.forward)
-    actor_opt = BatchedAdam(actor.params, actor.permute(actor_lr))
-    critic_opt = BatchedAdam(critic.params, critic.permute(torch.cat([critic_lr, critic_lr])))
     action_dim = scale.numel()
     noise_and_gamma = (cfg.policy_noise, cfg.noise_clip, cfg.gamma)
     critic_sum = torch.zeros(m, device=device)
@@ -211,7 +222,10 @@ def train_td3_stacked(
             torch._foreach_lerp_(actor_target, [p.detach() for p in actor.params], cfg.tau)
             torch._foreach_lerp_(critic_target, [p.detach() for p in critic.params], cfg.tau)
 
-    run_update = GraphedSteps(update, device, cuda_graphs)
+    run_update = GraphedSteps(update, device, cuda_graphs)  # `update` binds the optimisers below when called
+    graphed = run_update.enabled
+    actor_opt = BatchedAdam(actor.params, actor.permute(actor_lr), device_step=graphed)
+    critic_opt = BatchedAdam(critic.params, critic.permute(torch.cat([critic_lr, critic_lr])), device_step=graphed)
     actor_updates = 0
     for step, batch, noise in stacked_draws(replay, seeds, steps, cfg.batch_size, action_dim, device):
         actor_step = (step + 1) % cfg.policy_delay == 0
