@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from paper_scale import PAPER_N, build, update_flops, wide_mix  # noqa: E402
-from trainer_speed import make_replay, matmul_gflops  # noqa: E402
+from trainer_speed import make_replay, matmul_gflops, timed_rate  # noqa: E402
 
 from autorl_gym.config import TD3Config  # noqa: E402
 from autorl_gym.trainers.fused import FusedTrainer  # noqa: E402
@@ -92,10 +92,7 @@ def main() -> None:
     for r in range(args.repeats):
         peaks.append(matmul_gflops(3))
         for name, trainer in trainers.items():
-            batch = [a.clone() for a in agents]
-            start = time.perf_counter()
-            trainer.train(batch, replay, 40, [100 * r + i for i in seeds])
-            rates[name].append(PAPER_N * 40 / (time.perf_counter() - start))
+            rates[name].append(timed_rate(trainer, agents, replay, 40, r))
     flops = statistics.mean(update_flops(a.hidden_sizes) for a in agents)
     peak = statistics.median(peaks)
     print(f"\n{args.threads} thread(s), FP32 matmul peak {peak:.1f} GFLOP/s (median of the rounds)\n")

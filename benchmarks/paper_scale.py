@@ -42,7 +42,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from trainer_speed import ACT_DIM, OBS_DIM, make_replay, matmul_gflops  # noqa: E402
+from trainer_speed import ACT_DIM, OBS_DIM, make_replay, matmul_gflops, timed_rate  # noqa: E402
 
 from autorl_gym.algorithms.td3 import TD3Agent  # noqa: E402
 from autorl_gym.config import ACTIVATIONS, TD3Config  # noqa: E402
@@ -141,10 +141,7 @@ def time_backends(agents, replay, steps: int, repeats: int) -> dict[str, float]:
         trainer.train([a.clone() for a in agents], replay, 3, list(range(len(agents))))
     for r in range(repeats):
         for name, trainer in trainers.items():
-            batch = [a.clone() for a in agents]
-            t0 = time.perf_counter()
-            trainer.train(batch, replay, steps, [100 * r + i for i in range(len(agents))])
-            rates[name].append(len(agents) * steps / (time.perf_counter() - t0))
+            rates[name].append(timed_rate(trainer, agents, replay, steps, r))
     return {name: statistics.median(v) for name, v in rates.items()}
 
 

@@ -110,12 +110,12 @@ def make_trainer(
     tf32: bool = False,
 ) -> Trainer:
     """The backend called ``name`` (see ``RunConfig.trainer``; ``"auto"`` is resolved for ``device``); for
-    ``algorithm="dqn"`` the DQN reference trainer with ``dqn_cfg`` (a ``DQNConfig``). ``cuda_graphs`` and
-    ``tf32``: the stacked backend's GPU options (``RunConfig.cuda_graphs``, ``RunConfig.tf32``)."""
+    ``algorithm="dqn"`` the DQN reference trainer with ``dqn_cfg`` (a ``DQNConfig``). ``cuda_graphs``: the stacked
+    backend's CUDA graphs (``RunConfig.cuda_graphs``); ``tf32``: any backend's CUDA matmuls in TF32
+    (``RunConfig.tf32``)."""
     trainer = _backend(resolve_trainer(name, device, algorithm), cfg, algorithm, dqn_cfg, cuda_graphs)
-    if tf32 and check_device(device).type == "cuda":
-        return TF32Trainer(trainer, check_device(device))
-    return trainer
+    parsed = check_device(device)
+    return TF32Trainer(trainer, parsed) if tf32 and parsed.type == "cuda" else trainer
 
 
 class TF32Trainer:
