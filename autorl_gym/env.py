@@ -167,7 +167,7 @@ class SEARLEnv(gym.Env):
         algorithms, pixels = {}, {}
         for task in (self.config.run.task, *self.config.run.task_pool):
             probe = make_task(task)  # fail now, clearly, on a bad task or a replay that cannot fit
-            obs_dim, act_dim = int(np.prod(probe.observation_space.shape)), int(np.prod(probe.action_space.shape))
+            obs_shape, act_dim = probe.observation_space.shape, int(np.prod(probe.action_space.shape))
             try:
                 algorithms[task] = resolve_algorithm(self.config.run.algorithm, task, probe.action_space)
                 pixels[task] = is_pixels(probe.observation_space)
@@ -177,11 +177,11 @@ class SEARLEnv(gym.Env):
                 raise ValueError(f"task {task!r} has pixel observations: only DQN has a CNN torso (algorithm='dqn')")
             check_replay_memory(
                 self.config.run.replay_capacity,
-                obs_dim,
+                obs_shape,
                 max(act_dim, 1),
                 task,
                 replay_buffers(self.config),
-                obs_bytes=1 if pixels[task] else 4,
+                pixels=pixels[task],
             )
         if len(set(algorithms.values())) > 1 or len(set(pixels.values())) > 1:
             raise ValueError(

@@ -259,13 +259,19 @@ def rollout_lockstep(
     return [e.result() for e in episodes]
 
 
-def store(replay: SharedReplay, result: Rollout, n_step: int = 1, gamma: float = 0.99) -> None:
+def store(
+    replay: SharedReplay, result: Rollout, n_step: int = 1, gamma: float = 0.99, reward_clip: float = 0.0
+) -> None:
     """A rollout's transitions into ``replay``; a discrete (DQN) replay gets them as ``n_step`` transitions (each
-    within its episode, see :func:`autorl_gym.algorithms.dqn.n_step_transitions`)."""
+    within its episode, see :func:`autorl_gym.algorithms.dqn.n_step_transitions`), each reward first clipped to
+    ``[-reward_clip, reward_clip]`` where that is > 0 (``DQNConfig.reward_clip``; the rollout's returns, the
+    fitness, are not)."""
     t = result.transitions
     if replay.discrete:
         from autorl_gym.algorithms.dqn import n_step_transitions
 
+        if reward_clip > 0:
+            t = {**t, "rewards": np.clip(t["rewards"], -reward_clip, reward_clip)}
         n = n_step_transitions(t, n_step, gamma)
         replay.add(n["obs"], n["actions"], n["rewards"], n["next_obs"], n["terminated"], n["discounts"])
         return

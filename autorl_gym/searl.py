@@ -26,11 +26,11 @@ import torch
 
 from autorl_gym.algorithms import TD3Agent, resolve_algorithm
 from autorl_gym.config import SEARLConfig
-from autorl_gym.evaluation import is_pixels, make_task, store
+from autorl_gym.evaluation import is_atari, is_pixels, make_task, store
 from autorl_gym.executors import Executor, make_executor
 from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.population import Individual, check_agent_state
-from autorl_gym.replay import SharedReplay, check_replay_memory
+from autorl_gym.replay import FrameReplay, SharedReplay, check_replay_memory
 from autorl_gym.search_space import PBT_SPACE, sample_hyperparameters
 from autorl_gym.selection import tournament_select, truncation_select
 from autorl_gym.trainers import make_trainer
@@ -92,6 +92,9 @@ class SEARL:
         self.pixels: bool = is_pixels(obs_space)
         """Frame stacks ``(C, H, W)`` uint8 (the DQN agents get a convolutional torso), else vectors."""
         self.obs_shape = tuple(obs_space.shape) if self.pixels else (self.obs_dim,)
+        clip = cfg.dqn.reward_clip
+        self.reward_clip: float = float(clip) if clip is not None else (1.0 if is_atari(cfg.run.task) else 0.0)
+        """DQN's rewards are clipped to ``[-reward_clip, reward_clip]`` in the replay (0: not; ``reward_clip``)."""
         if self.pixels and self.algorithm != "dqn":
             raise ValueError(f"task {cfg.run.task!r} has pixel observations {obs_space}: only DQN has a CNN torso")
         if self.algorithm == "dqn":
@@ -102,11 +105,11 @@ class SEARL:
             self.action_high = space.high.astype(np.float32).reshape(-1)
         check_replay_memory(
             cfg.run.replay_capacity,
-            self.obs_dim,
+            self.obs_shape,
             max(self.action_low.size, 1),
             cfg.run.task,
             replay_buffers(cfg),
-            obs_bytes=1 if self.pixels else 4,
+            pixels=self.pixels,
         )
         # The replay each slot learns from and stores into: one object N times (shared), or one per slot.
         self.replays: list[SharedReplay] = (
@@ -131,9 +134,10 @@ class SEARL:
 
     # -------------------------------------------------------------- helpers
     def _new_replay(self) -> SharedReplay:
-        if self.algorithm == "dqn":  # integer actions, n-step transitions; frames stay uint8
-            dtype = np.uint8 if self.pixels else np.float32
-            return SharedReplay(self.cfg.run.replay_capacity, self.obs_shape, (), discrete=True, obs_dtype=dtype)
+        if self.pixels:  # DQN on frame stacks: uint8 frames, each stored once
+            return FrameReplay(self.cfg.run.replay_capacity, self.obs_shape, (), discrete=True)
+        if self.algorithm == "dqn":  # integer actions, n-step transitions
+            return SharedReplay(self.cfg.run.replay_capacity, self.obs_shape, (), discrete=True)
         return SharedReplay(self.cfg.run.replay_capacity, (self.obs_dim,), (self.action_low.size,))
 
     @property
@@ -249,7 +253,7 @@ class SEARL:
                 member.fitness = float("-inf")
             else:
                 if len(result.transitions["rewards"]):
-                    store(self.replays[slot], result, self.cfg.dqn.n_step, self.cfg.dqn.dqn_gamma)
+                    store(self.replays[slot], result, self.cfg.dqn.n_step, self.cfg.dqn.dqn_gamma, self.reward_clip)
                 member.fitness = result.fitness
                 frames += result.steps
                 if result.error is not None:
@@ -330,7 +334,7 @@ class SEARL:
             if size == 0:
                 continue
             idx = np.linspace(0, size - 1, min(size, self.SATURATION_STATES)).astype(np.int64)
-            states = torch.as_tensor(replay.obs[idx], device=self.cfg.run.device)
+            states = torch.as_tensor(replay.observations(idx), device=self.cfg.run.device)
             member.saturation = float((member.agent.actor(states).abs() > 0.98).float().mean())
 
     # ---------------------------------------------------------- checkpoints

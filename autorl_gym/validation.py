@@ -65,6 +65,7 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(d.atoms >= 2, "atoms", d.atoms, ">= 2")
     check(d.v_min < d.v_max, "v_min", d.v_min, f"< v_max ({d.v_max})")
     check(0 <= d.epsilon <= 1, "epsilon", d.epsilon, "a probability in [0, 1]")
+    check(d.reward_clip is None or d.reward_clip >= 0, "reward_clip", d.reward_clip, ">= 0 (0: off) or None (auto)")
     check(d.noisy or d.epsilon > 0, "epsilon", d.epsilon, "> 0 when noisy=false (nothing else would explore)")
     check(0 <= d.dqn_gamma <= 1, "dqn_gamma", d.dqn_gamma, "in [0, 1]")
     check(d.dqn_batch_size >= 1, "dqn_batch_size", d.dqn_batch_size, ">= 1")

@@ -34,12 +34,15 @@ def test_one_atari_generation_with_cnn_mutations_then_an_exact_resume(tmp_path):
     env = SEARLEnv(**TINY_ATARI)
     assert env.pixels and env.config.run.algorithm == "dqn"
     obs, info = env.reset(seed=0)
+    assert env.searl.reward_clip == 1.0  # reward_clip=None: the Atari convention (CartPole's stays 0)
     assert env.observation_space.contains(obs)
     assert obs["cnn_layers"].tolist() == [2, 2] and obs["cnn_strides"][0, :2].tolist() == [4, 2]
     replay = env.searl.replay
-    assert replay.obs.dtype == np.uint8 and replay.obs.shape[1:] == (4, 84, 84)  # frames stay uint8
-    frames = replay.obs[: len(replay)]
-    assert frames.max() > 0 and len(np.unique(replay.actions[: len(replay)])) > 1
+    stacks = replay.observations(np.arange(len(replay)))
+    assert stacks.dtype == np.uint8 and stacks.shape[1:] == (4, 84, 84)  # frames stay uint8
+    assert stacks.max() > 0 and len(np.unique(replay.actions[: len(replay)])) > 1
+    # each frame is stored once: about one new screen per step (and a few per episode start)
+    assert replay.frame_count < 1.1 * len(replay) + 8 * 4
     path = env.save(tmp_path / "start.pt")
     obs, _, _, _, info = env.step(np.array([3, 2]))  # architecture (CNN or MLP) and activation
     assert env.observation_space.contains(obs)
@@ -55,9 +58,10 @@ def test_one_atari_generation_with_cnn_mutations_then_an_exact_resume(tmp_path):
                 assert torch.equal(p, q)
         for p, q in zip(a.agent.torso.parameters(), b.agent.torso.parameters()):
             assert torch.equal(p, q)
-    np.testing.assert_array_equal(
-        again.searl.replay.obs[: len(again.searl.replay)], env.searl.replay.obs[: len(replay)]
-    )
+    everything = np.arange(len(replay))
+    assert len(again.searl.replay) == len(replay)
+    for key, value in again.searl.replay.gather(everything).items():
+        np.testing.assert_array_equal(value, replay.gather(everything)[key])
 
 
 def test_bad_pixel_settings_get_one_clear_error():
@@ -65,5 +69,5 @@ def test_bad_pixel_settings_get_one_clear_error():
         SEARLConfig.from_kwargs(cnn_strides=[4, 4], cnn_kernels=[8, 4])
     with pytest.raises(ValueError, match="invalid algorithm='td3' for task 'ALE/Pong-v5'"):
         SEARLEnv(**{**TINY_ATARI, "algorithm": "td3"})  # refused before a game is played
-    with pytest.raises(ValueError, match="GiB"):  # 1M pixel transitions do not fit this machine's memory
-        SEARLEnv(**{**TINY_ATARI, "replay_capacity": 1_000_000})
+    with pytest.raises(ValueError, match="GiB"):  # 10M pixel transitions (about 75 GiB) do not fit here
+        SEARLEnv(**{**TINY_ATARI, "replay_capacity": 10_000_000})

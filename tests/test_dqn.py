@@ -150,6 +150,20 @@ def test_n_step_with_n_1_gives_the_transitions_back_and_long_n_the_episode_retur
         n_step_transitions(data, n=0, gamma=0.99)
 
 
+def test_store_clips_the_rewards_of_the_replay_only():
+    from autorl_gym.evaluation import Rollout, store
+
+    data = rollout()
+    data["rewards"] = data["rewards"] * 100.0 - 300.0  # -200..600: far outside [-1, 1]
+    result = Rollout(returns=[1234.0], steps=9, transitions=data)
+    clipped, raw = (SharedReplay(20, (2,), (), discrete=True) for _ in range(2))
+    store(clipped, result, n_step=1, gamma=0.9, reward_clip=1.0)
+    store(raw, result, n_step=1, gamma=0.9)
+    np.testing.assert_array_equal(clipped.rewards[:9], np.sign(data["rewards"]))
+    np.testing.assert_array_equal(raw.rewards[:9], data["rewards"])
+    assert result.fitness == 1234.0 and data["rewards"].max() == 600.0  # the rollout itself is untouched
+
+
 def test_n_step_of_an_empty_rollout_is_empty():
     data = {k: v[:0] for k, v in rollout().items()}
     out = n_step_transitions(data, n=3, gamma=0.9)

@@ -40,6 +40,7 @@ def test_a_discrete_task_gets_dqn_members_and_the_same_meta_env():
     env = SEARLEnv(**TINY_DQN)
     assert env.config.run.algorithm == "dqn" and env.trainer_backend == "sequential"  # both "auto"s, resolved
     obs, info = env.reset(seed=0)
+    assert env.searl.reward_clip == 0.0  # reward_clip=None: off on a task that is not Atari
     assert set(obs) == set(env.observation_space.spaces) and env.observation_space.contains(obs)
     assert env.action_space == SEARLEnv(task="Pendulum-v1", population_size=3).action_space  # the same five codes
     agent = env.searl.population[0].agent

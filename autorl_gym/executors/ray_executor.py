@@ -27,14 +27,13 @@ import weakref
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import numpy as np
 import torch
 
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import Rollout, make_task
 from autorl_gym.executors import RAY_MISSING
 from autorl_gym.executors.serial import evaluate_members, replace_task
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import SharedReplay, replay_from_spec
 from autorl_gym.trainers import Trainer, make_trainer
 from autorl_gym.trainers.phase import Replays, TrainStats, member_replays
 
@@ -104,11 +103,6 @@ def import_ray():
     return ray
 
 
-def replay_spec(replay: SharedReplay) -> tuple:
-    """What builds an empty twin of ``replay``: capacity, observation and action shapes, discreteness, dtype."""
-    return (replay.capacity, replay.obs.shape[1:], replay.actions.shape[1:], replay.discrete, replay.obs.dtype)
-
-
 def load_weights(agent: Any, state: dict[str, Any]) -> None:
     """Copy the weights of ``state`` (an agent's ``state()`` of the same architecture) into ``agent`` in place."""
     nets = dict(agent.networks)
@@ -149,23 +143,17 @@ class Worker:
         return results
 
     def sync(self, keep: Sequence[int], updates: Sequence[tuple]) -> None:
-        """Drop the mirrors not in ``keep``; apply ``updates``: ``(token, "full", spec, state)`` (a new mirror) or
-        ``(token, "rows", start, rows)`` (rows written from ring position ``start`` on, as ``SharedReplay.add``)."""
+        """Drop the mirrors not in ``keep``; apply ``updates``: ``(token, "full", (spec, state))`` (a new mirror)
+        or ``(token, "changes", changes)`` (``SharedReplay.changes_since``: what an existing mirror lacks)."""
         self.mirrors = {token: m for token, m in self.mirrors.items() if token in keep}
-        for token, kind, first, data in updates:
+        for token, kind, data in updates:
             if kind == "full":
-                capacity, obs_shape, action_shape, discrete, dtype = first
-                mirror = SharedReplay(capacity, obs_shape, action_shape, discrete, dtype)
-                mirror.load_state(data)
+                spec, state = data
+                mirror = replay_from_spec(spec)
+                mirror.load_state(state)
                 self.mirrors[token] = mirror
             else:
-                mirror = self.mirrors[token]
-                n = len(data["rewards"])
-                idx = (first + np.arange(n)) % mirror.capacity
-                for name in mirror.fields:
-                    getattr(mirror, name)[idx] = data[name]
-                mirror.pos = int((first + n) % mirror.capacity)
-                mirror.size = int(min(mirror.size + n, mirror.capacity))
+                self.mirrors[token].apply_changes(data)
 
     def train(self, keep, updates, agent_states, tokens, shared, steps, seeds):
         """Sync the mirrors, then train the agents (``tokens[i]``: agent ``i``'s mirror); returns their states and
@@ -223,14 +211,11 @@ class RayExecutor:
         self.made_out: str | None = None  # the run directory, where it was made only for temp_dir
         n = cfg.population.population_size
         self.slots = [[s for s in range(n) if s % self.num_workers == w] for w in range(self.num_workers)]
-        # Replay mirrors: a token per driver replay object; what each worker's mirror of a token holds
-        # (driver's row count, ring position, size at that sync); rows added since, counted from evaluations.
+        # Replay mirrors: a token per driver replay object; what each worker's mirror of a token holds (the
+        # driver replay's cursor() at that sync).
         self.tokens: weakref.WeakKeyDictionary[SharedReplay, int] = weakref.WeakKeyDictionary()
         self.next_token = 0
-        self.held: list[dict[int, tuple[int, int, int]]] = [{} for _ in range(self.num_workers)]
-        self.rows: dict[int, int] = {}  # token -> rows the driver's replay received (since it got its token)
-        self.last_replays: list[SharedReplay] = []  # the per-slot replays of the last training phase
-        self.added = [0] * n  # rows each slot's evaluations stored since the last training phase
+        self.held: list[dict[int, tuple]] = [{} for _ in range(self.num_workers)]
         self.on_phase_submitted: Callable[[str, list], None] | None = None
         try:
             if self.owns_ray:
@@ -314,50 +299,30 @@ class RayExecutor:
         by_slot = {}
         for w, results in self._run("evaluate", workers, submit).items():
             by_slot.update(zip(mine[w], results))
-        for slot, result in by_slot.items():  # what the driver stores (SEARL.evaluate): every step, one row
-            self.added[slot] += len(result.transitions["rewards"])
         return [by_slot[s] for s in slots]
 
     def _token(self, replay: SharedReplay) -> int:
         if replay not in self.tokens:
             self.tokens[replay] = self.next_token
-            self.rows[self.next_token] = 0
             self.next_token += 1
         return self.tokens[replay]
-
-    def _count_rows(self) -> None:
-        """Credit the rows the last evaluations stored to the replays they went to (those of the last phase)."""
-        for slot, replay in enumerate(self.last_replays):
-            if replay in self.tokens:
-                self.rows[self.tokens[replay]] += self.added[slot]
-        self.added = [0] * len(self.added)
 
     def _updates(self, w: int, needed: dict[int, SharedReplay]) -> list[tuple]:
         """What worker ``w``'s mirrors of ``needed`` (token -> driver replay) lack."""
         updates = []
         for token, replay in needed.items():
             held = self.held[w].get(token)
-            if held is not None:
-                rows, pos, size = held
-                n = self.rows[token] - rows
-                consistent = (
-                    0 <= n < replay.capacity
-                    and (pos + n) % replay.capacity == replay.pos
-                    and min(size + n, replay.capacity) == replay.size
-                )
-                if consistent:
-                    if n:
-                        idx = (pos + np.arange(n)) % replay.capacity
-                        updates.append((token, "rows", pos, {f: getattr(replay, f)[idx] for f in replay.fields}))
-                    continue
-            updates.append((token, "full", replay_spec(replay), replay.state()))
+            changes = None if held is None else replay.changes_since(held)
+            if changes is None:
+                updates.append((token, "full", (replay.spec(), replay.state())))
+            elif len(changes["rows"]["rewards"]):
+                updates.append((token, "changes", changes))
         return updates
 
     def train(self, agents: Sequence[Any], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
         ray = self.ray
         shared = isinstance(replay, SharedReplay)
         replays = member_replays(replay, len(agents))
-        self._count_rows()
         tokens = [self._token(r) for r in replays]
         states = [agent.state() for agent in agents]
         workers = [w for w in range(self.num_workers) if self.slots[w]]
@@ -366,7 +331,7 @@ class RayExecutor:
             ws = self.slots[w]
             needed = {tokens[s]: replays[s] for s in ws}
             updates = self._updates(w, needed)
-            payload = ray.put(updates) if any(kind == "full" for _, kind, _, _ in updates) else updates
+            payload = ray.put(updates) if any(kind == "full" for _, kind, _ in updates) else updates
             args = (list(needed), payload, [states[s] for s in ws], [tokens[s] for s in ws], shared, steps)
             return self.actors[w].train.remote(*args, [int(seeds[s]) for s in ws])
 
@@ -374,20 +339,16 @@ class RayExecutor:
         stats: list[TrainStats | None] = [None] * len(agents)
         for w, (trained, worker_stats) in results.items():
             ws = self.slots[w]
-            self.held[w] = {tokens[s]: (self.rows[tokens[s]], replays[s].pos, replays[s].size) for s in ws}
+            self.held[w] = {tokens[s]: replays[s].cursor() for s in ws}
             for s, state, stat in zip(ws, trained, worker_stats):
                 load_weights(agents[s], state)
                 stats[s] = stat
-        self.last_replays = list(replays)
         return stats  # type: ignore[return-value]
 
     def replays_replaced(self) -> None:
         """Every mirror is re-sent whole before the next training phase."""
         self.held = [{} for _ in range(self.num_workers)]
         self.tokens = weakref.WeakKeyDictionary()
-        self.rows = {}
-        self.last_replays = []
-        self.added = [0] * len(self.added)
 
     def close(self) -> None:
         ray = self.ray
