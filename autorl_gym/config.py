@@ -121,7 +121,9 @@ class RunConfig:
     the run starts, and the resolved name is recorded), ``"sequential"`` (the readable reference, one member after
     another), ``"stacked"`` (members of one depth in one autograd computation; the GPU path) or ``"fused"`` (the
     stacked update with hand-written gradients and C kernels; CPU only, builds in about a second). Same results up
-    to float rounding. DQN members train with the reference (``"auto"`` resolves to ``"sequential"`` for DQN)."""
+    to float rounding. For DQN ``"auto"`` is ``"sequential"``; ``"stacked"`` stacks same-depth MLP members (faster
+    while the networks are small, slower once they deepen; measured in benchmarks/README.md) and ``"fused"`` is
+    refused."""
     keep_freed_memory: bool = False
     """Ask glibc's allocator (process-wide) to keep freed blocks for reuse: measured, a quarter of a ``stacked``
     training phase went to page faults without it (benchmarks/README.md)."""
@@ -299,6 +301,10 @@ class DQNConfig:
     """Lowest atom of the C51 support."""
     v_max: float = 10.0
     """Highest atom of the C51 support."""
+    reward_clip: float | None = None
+    """Each reward is clipped to ``[-reward_clip, reward_clip]`` before it goes into the replay (the DQN convention on
+    Atari, and the original code's ``ClipRewardEnv``: the C51 support of +-10 assumes it). ``None``: 1 on Atari tasks,
+    off elsewhere; 0: off. Fitness and every reported return are the game's own, unclipped score."""
     epsilon: float = 0.0
     """Epsilon-greedy probability while collecting experience (on top of the noisy layers; with ``noisy=false``
     it must be > 0, e.g. 0.05)."""

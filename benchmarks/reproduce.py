@@ -39,6 +39,9 @@ sys.path.insert(0, str(ROOT))
 
 from autorl_gym.app.run_directory import RunDirectory  # noqa: E402
 
+ATARI = ["--budget", "30000", "--dqn-batch-size", "32", "--min-train-steps", "50", "--actor-lr", "1e-4",
+         "--replay-capacity", "30000", "--test-episodes", "3"]  # fmt: skip
+
 # Per task: each method's options. SEARL and its ablation use the paper's loop at a CPU population size; random
 # search trains `trials` agents alone; PBT the same population without sharing.
 TASKS: dict[str, dict[str, list[str]]] = {
@@ -68,6 +71,12 @@ TASKS: dict[str, dict[str, list[str]]] = {
         "searl": ["--method", "searl", "--population-size", "4", "--budget", "15000"],
         "single": ["--method", "single", "--budget", "15000"],
     },
+    # Pixels at a CPU budget: both at Nature DQN's replay ratio (batch 32, one update per 4 interactions: SEARL's 4
+    # members each train 1/16 of the population's frames), the original code's learning rate 1e-4; 3 test games.
+    "ALE/RoadRunner-v5": {
+        "searl": ["--method", "searl", "--population-size", "4", *ATARI, "--train-fraction", "0.0625"],
+        "single": ["--method", "single", *ATARI, "--train-fraction", "0.25", "--test-every", "3"],
+    },
 }
 """Budgets for about 90 minutes of the whole table on 2 cores (``--jobs 2``, seeds 0-2): SEARL with 4 members; the
 single agent with half SEARL's interactions (the target SEARL must reach); random search (4 trials of the single
@@ -78,9 +87,11 @@ def expected_updates(task: str, method: str) -> float:
     """Gradient updates a run does (its cost), for scheduling the longest first."""
     options = TASKS[task][method]
     budget = float(options[options.index("--budget") + 1])
-    if method in ("searl", "no-shared-replay"):  # each member: train_fraction 0.5 x the population's frames
-        return budget * 0.5 * float(options[options.index("--population-size") + 1])
-    return budget
+    fraction = float(options[options.index("--train-fraction") + 1]) if "--train-fraction" in options else None
+    cost = 30.0 if task.startswith("ALE/") else 1.0  # a CNN update costs some 30 MLP ones
+    if method in ("searl", "no-shared-replay"):  # each member: train_fraction (0.5) x the population's frames
+        return cost * budget * (fraction or 0.5) * float(options[options.index("--population-size") + 1])
+    return cost * budget * (fraction or 1.0)
 
 
 METHODS = ("searl", "no-shared-replay", "single", "random-search", "pbt")

@@ -76,17 +76,18 @@ def resolve_trainer(name: str, device: str | torch.device, algorithm: str = "td3
     """The concrete backend for ``trainer=name`` on ``device``.
 
     ``"auto"``: ``"fused"`` on a CPU where the kernels build, else ``"stacked"`` (the
-    reason is logged); for DQN always ``"sequential"`` (the stacked backends implement the TD3
-    update). A concrete name is returned as it is, after checking it can run there: ``"fused"``
-    needs a CPU and a C++ compiler (one clear error otherwise).
+    reason is logged); for DQN ``"sequential"`` (the reference; ``"stacked"`` is the DQN stack of
+    :mod:`~autorl_gym.trainers.dqn_stacked`, which pays only while the networks are small: see
+    benchmarks/README.md). A concrete name is returned as it is, after checking it can run there:
+    ``"fused"`` needs a CPU and a C++ compiler (one clear error otherwise).
     """
     if name not in ("auto", *BACKENDS):
         raise ValueError(f"invalid trainer={name!r}: must be one of {('auto', *BACKENDS)}")
     on_cpu = check_device(device).type == "cpu"
     if algorithm == "dqn":
-        if name not in ("auto", "sequential"):
-            raise ValueError(f"invalid trainer={name!r} for algorithm='dqn': DQN trains with 'sequential' ('auto')")
-        return "sequential"
+        if name == "fused":
+            raise ValueError("invalid trainer='fused' for algorithm='dqn': DQN trains with 'sequential' or 'stacked'")
+        return "sequential" if name == "auto" else name
     if name == "fused":
         if not on_cpu:
             raise ValueError(f"invalid trainer='fused' for device={str(device)!r}: its kernels run on the CPU only")
@@ -134,8 +135,10 @@ def _backend(name: str, cfg: TD3Config, algorithm: str, dqn_cfg, cuda_graphs: bo
     if algorithm == "dqn":
         from autorl_gym.config import DQNConfig
         from autorl_gym.trainers.dqn import DQNTrainer
+        from autorl_gym.trainers.dqn_stacked import StackedDQNTrainer
 
-        return DQNTrainer(dqn_cfg if dqn_cfg is not None else DQNConfig())
+        dqn_cfg = dqn_cfg if dqn_cfg is not None else DQNConfig()
+        return StackedDQNTrainer(dqn_cfg) if name == "stacked" else DQNTrainer(dqn_cfg)
     if name == "sequential":
         from autorl_gym.trainers.sequential import SequentialTrainer
 
