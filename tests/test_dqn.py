@@ -196,6 +196,8 @@ def test_noisy_linear_forward_is_the_factorised_formula():
     weight = layer.weight + layer.weight_sigma * torch.outer(eps_out, eps_in)
     bias = layer.bias + layer.bias_sigma * eps_out
     torch.testing.assert_close(layer(x), x @ weight.T + bias)
+    for rows in (1, 3, NoisyLinear.FACTORISED_ROWS):  # few rows (acting) never form the matrix: the same map
+        torch.testing.assert_close(layer(x[:rows]), x[:rows] @ weight.T + bias)
     layer.clear_noise()
     assert torch.equal(layer(x), nn.functional.linear(x, layer.weight, layer.bias))
 
