@@ -121,8 +121,8 @@ class RunConfig:
     the run starts, and the resolved name is recorded), ``"sequential"`` (the readable reference, one member after
     another), ``"stacked"`` (members of one depth in one autograd computation; the GPU path) or ``"fused"`` (the
     stacked update with hand-written gradients and C kernels; CPU only, builds in about a second). Same results up
-    to float rounding. For DQN ``"auto"`` is ``"sequential"``; ``"stacked"`` stacks same-depth MLP members (faster
-    while the networks are small, slower once they deepen; measured in benchmarks/README.md) and ``"fused"`` is
+    to float rounding. For DQN, ``"stacked"`` stacks same-depth MLP members and ``"auto"`` picks it from 10 members on
+    (pixel members and smaller populations: ``"sequential"``; measured in benchmarks/README.md); ``"fused"`` is
     refused."""
     keep_freed_memory: bool = False
     """Ask glibc's allocator (process-wide) to keep freed blocks for reuse: measured, a quarter of a ``stacked``

@@ -192,7 +192,11 @@ class SEARLEnv(gym.Env):
         # Resolved once, here: the config (config.yaml, checkpoints) then names the algorithm and backend that run.
         self.config.run.algorithm = algorithms[self.config.run.task]
         self.config.run.trainer = resolve_trainer(
-            self.config.run.trainer, self.config.run.device, self.config.run.algorithm
+            self.config.run.trainer,
+            self.config.run.device,
+            self.config.run.algorithm,
+            self.config.population.population_size,
+            self.pixels,
         )
         p, m, r = self.config.population, self.config.mutation, self.config.run
         n, layers, history = p.population_size, p.max_layers, r.fitness_history

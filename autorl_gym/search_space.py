@@ -13,6 +13,11 @@ units          128 ... 384 (uniform integers)        64 ... 500 (uniform integer
 Actor and critic draw their
 learning rates independently; every hidden layer draws its own size; the run's caps (``max_layers``,
 ``max_units``, ``lr_min``, ``lr_max``) bound every range.
+
+Random search for DQN (Rainbow) draws from the paper's appendix-I table instead: the same learning rates and
+activations, an MLP head of 1-3 layers of 64-384 units (:data:`DQN_RANDOM_SEARCH_SPACE`) and, on pixel tasks, a
+CNN torso (:data:`DQN_CNN_SPACE`) of 1-3 layers of 64-384 channels (capped by ``max_channels``), kernels in
+{3, 4, 5} and the stride table's strides for its depth (in {1, 2, 4}, product 8; a single layer has 8).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from autorl_gym.cnn import KERNEL_CHOICES, STRIDE_TABLE
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
 
 
@@ -39,6 +45,34 @@ PBT_SPACE = SearchSpace(layers=(1, 2), units=(128, 384))
 """The PBT column of the paper's appendix D: where PBT and ``init_hyperparameters="random"`` start."""
 RANDOM_SEARCH_SPACE = SearchSpace(layers=(1, 3), units=(64, 500))
 """The random-search column of the paper's appendix D (wider: its configurations never change)."""
+DQN_RANDOM_SEARCH_SPACE = SearchSpace(layers=(1, 3), units=(64, 384))
+"""Random search for DQN, the MLP part of the paper's appendix-I table."""
+
+
+@dataclass(frozen=True)
+class CNNSearchSpace:
+    """Ranges of a convolutional torso (inclusive): depth, channels of each layer, kernel sizes."""
+
+    layers: tuple[int, int] = (1, 3)
+    channels: tuple[int, int] = (64, 384)
+    kernels: tuple[int, ...] = KERNEL_CHOICES
+
+
+DQN_CNN_SPACE = CNNSearchSpace()
+"""Random search for DQN on pixels, the CNN part of the paper's appendix-I table."""
+
+
+def sample_cnn(space: CNNSearchSpace, rng: np.random.Generator, cfg: SEARLConfig) -> dict[str, Any]:
+    """One torso from ``space`` within ``cfg``'s caps (``max_conv_layers``, ``max_channels``): ``cnn_channels``,
+    ``cnn_kernels``, ``cnn_strides`` (:data:`~autorl_gym.cnn.STRIDE_TABLE`'s for the depth). Draws, in this order:
+    the depth, each layer's channels, each layer's kernel."""
+    p = cfg.population
+    layers = int(rng.integers(space.layers[0], min(space.layers[1], p.max_conv_layers) + 1))
+    high = min(space.channels[1], p.max_channels)
+    low = min(space.channels[0], high)
+    channels = [int(rng.integers(low, high + 1)) for _ in range(layers)]
+    kernels = [int(space.kernels[int(rng.integers(len(space.kernels)))]) for _ in range(layers)]
+    return {"cnn_channels": channels, "cnn_kernels": kernels, "cnn_strides": list(STRIDE_TABLE[layers])}
 
 
 def sample_hyperparameters(space: SearchSpace, rng: np.random.Generator, cfg: SEARLConfig) -> dict[str, Any]:

@@ -19,9 +19,17 @@ from autorl_gym import SEARLEnv
 from autorl_gym.app.cli import main
 from autorl_gym.app.random_search import read_trials, trial_plan
 from autorl_gym.app.runner import RunDirectory
+from autorl_gym.cnn import EvolvableCNN
 from autorl_gym.config import EXPLORE_OPERATORS, METHODS, SEARLConfig
 from autorl_gym.replay import SharedReplay
-from autorl_gym.search_space import PBT_SPACE, RANDOM_SEARCH_SPACE, sample_hyperparameters
+from autorl_gym.search_space import (
+    DQN_CNN_SPACE,
+    DQN_RANDOM_SEARCH_SPACE,
+    PBT_SPACE,
+    RANDOM_SEARCH_SPACE,
+    sample_cnn,
+    sample_hyperparameters,
+)
 from autorl_gym.searl import SEARL
 from autorl_gym.selection import truncation_select
 from autorl_gym.trainers import make_trainer
@@ -202,7 +210,7 @@ def test_member_train_frames_is_a_members_share():
 
 
 # ------------------------------------------------------------------ the spaces
-@pytest.mark.parametrize("space", [PBT_SPACE, RANDOM_SEARCH_SPACE])
+@pytest.mark.parametrize("space", [PBT_SPACE, RANDOM_SEARCH_SPACE, DQN_RANDOM_SEARCH_SPACE])
 def test_sampled_configurations_cover_their_space_and_keep_the_caps(space):
     cfg = SEARLConfig()
     rng = np.random.default_rng(0)
@@ -217,6 +225,30 @@ def test_sampled_configurations_cover_their_space_and_keep_the_caps(space):
     capped = SEARLConfig.from_kwargs(max_layers=1, max_units=100, hidden_sizes=[64])
     assert all(len(s["hidden_sizes"]) == 1 and max(s["hidden_sizes"]) <= 100
                for s in (sample_hyperparameters(space, rng, capped) for _ in range(50)))  # fmt: skip
+
+
+def test_sampled_torsos_cover_appendix_i_build_and_keep_the_caps():
+    cfg = SEARLConfig()
+    rng = np.random.default_rng(1)
+    torsos = [sample_cnn(DQN_CNN_SPACE, rng, cfg) for _ in range(300)]
+    assert {len(t["cnn_channels"]) for t in torsos} == {1, 2, 3}
+    channels = [c for t in torsos for c in t["cnn_channels"]]
+    assert 64 <= min(channels) < 80 and 240 < max(channels) <= cfg.population.max_channels  # 384 capped at 256
+    assert {k for t in torsos for k in t["cnn_kernels"]} == {3, 4, 5}
+    for t in torsos[:40]:
+        assert math.prod(t["cnn_strides"]) == 8 and len(t["cnn_strides"]) == len(t["cnn_kernels"])
+        EvolvableCNN(4, (84, 84), t["cnn_channels"], t["cnn_kernels"], t["cnn_strides"])  # builds and runs
+    capped = SEARLConfig.from_kwargs(max_conv_layers=2, max_channels=96)
+    assert all(len(t["cnn_channels"]) <= 2 and max(t["cnn_channels"]) <= 96
+               for t in (sample_cnn(DQN_CNN_SPACE, rng, capped) for _ in range(50)))  # fmt: skip
+
+
+def test_random_search_draws_dqn_trials_from_appendix_i():
+    cfg = SEARLConfig.from_kwargs(task="CartPole-v1", method="random-search", trials=30, budget=30000)
+    plan = trial_plan(cfg)
+    assert max(u for t in plan for u in t["hidden_sizes"]) <= 384 and not any("cnn_channels" in t for t in plan)
+    td3 = trial_plan(SEARLConfig.from_kwargs(task="Pendulum-v1", method="random-search", trials=30, budget=30000))
+    assert max(u for t in td3 for u in t["hidden_sizes"]) > 384  # appendix D's 64..500
 
 
 # ------------------------------------------------------------------ the config

@@ -1,9 +1,9 @@
-"""Random search (``--method random-search``): ``trials`` configurations, each one TD3 agent trained alone.
+"""Random search (``--method random-search``): ``trials`` configurations, each one agent trained alone.
 
 Each trial's configuration is drawn from the paper's appendix-D random-search space
-(:data:`~autorl_gym.search_space.RANDOM_SEARCH_SPACE`) and trained with fixed hyperparameters for
-``budget // trials`` interactions: it is a ``method="single"`` run of its own, on the same TD3 code, evaluation
-and interaction counting as SEARL. The run directory holds::
+(:data:`~autorl_gym.search_space.RANDOM_SEARCH_SPACE`; for DQN appendix I's, with a CNN torso on pixels) and
+trained with fixed hyperparameters for ``budget // trials`` interactions: it is a ``method="single"`` run of its
+own, on the same agent code, evaluation and interaction counting as SEARL. The run directory holds::
 
     config.yaml        the method's config (budget: all trials together)
     trials/trial_000/  one complete run directory per trial (config, logs, checkpoints, best_agent.pt)
@@ -30,10 +30,18 @@ from typing import Any
 
 import numpy as np
 
+from autorl_gym.algorithms import resolve_algorithm
 from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory
 from autorl_gym.checkpoint import atomic_write
 from autorl_gym.config import SEARLConfig
-from autorl_gym.search_space import RANDOM_SEARCH_SPACE, sample_hyperparameters
+from autorl_gym.evaluation import is_pixels, make_task
+from autorl_gym.search_space import (
+    DQN_CNN_SPACE,
+    DQN_RANDOM_SEARCH_SPACE,
+    RANDOM_SEARCH_SPACE,
+    sample_cnn,
+    sample_hyperparameters,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -57,9 +65,17 @@ def trial_plan(cfg: SEARLConfig) -> list[dict[str, Any]]:
     """Every trial's seed and hyperparameters, drawn up front from the run's seed (so trial k never depends on
     how the others went)."""
     rng = np.random.default_rng([cfg.experiment.seed, 0x52534541])  # a stream of its own ("RSEA")
+    probe = make_task(cfg.run.task)
+    try:
+        dqn = resolve_algorithm(cfg.run.algorithm, cfg.run.task, probe.action_space) == "dqn"
+        pixels = is_pixels(probe.observation_space)
+    finally:
+        probe.close()
     plan = []
-    for index in range(cfg.experiment.trials):
-        hyperparameters = sample_hyperparameters(RANDOM_SEARCH_SPACE, rng, cfg)
+    for index in range(cfg.experiment.trials):  # DQN: the appendix-I space (and a torso on pixels)
+        hyperparameters = sample_hyperparameters(DQN_RANDOM_SEARCH_SPACE if dqn else RANDOM_SEARCH_SPACE, rng, cfg)
+        if dqn and pixels:
+            hyperparameters.update(sample_cnn(DQN_CNN_SPACE, rng, cfg))
         plan.append({"trial": index, "seed": int(rng.integers(2**31)), **hyperparameters})
     return plan
 
@@ -70,7 +86,8 @@ def trial_config(cfg: SEARLConfig, trial: dict[str, Any], out: Path) -> SEARLCon
     data = cfg.to_dict()
     data["experiment"].update(method="single", seed=trial["seed"], out=str(out), trials=1)
     data["run"]["budget"] = cfg.run.budget // cfg.experiment.trials
-    data["population"].update({k: trial[k] for k in ("hidden_sizes", "activation", "actor_lr", "critic_lr")})
+    names = ("hidden_sizes", "activation", "actor_lr", "critic_lr", "cnn_channels", "cnn_kernels", "cnn_strides")
+    data["population"].update({k: trial[k] for k in names if k in trial})
     return SEARLConfig.from_dict(data)
 
 

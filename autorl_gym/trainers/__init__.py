@@ -72,14 +72,24 @@ def check_device(device: str | torch.device) -> torch.device:
     return parsed
 
 
-def resolve_trainer(name: str, device: str | torch.device, algorithm: str = "td3") -> str:
+DQN_STACK_MIN_MEMBERS = 10
+"""``trainer="auto"`` stacks DQN members (``"stacked"``) from this population size on, else trains them with the
+reference: measured on CartPole-sized members (benchmarks/dqn_speed.py, benchmarks/README.md), a stack of 4 members
+is 1.5-2.1x faster while they are [128] but 0.85-1.0x once they have deepened and mixed their activations; from 10
+members on it is faster in every measured population."""
+
+
+def resolve_trainer(
+    name: str, device: str | torch.device, algorithm: str = "td3", population_size: int | None = None,
+    pixels: bool = False,
+) -> str:  # fmt: skip
     """The concrete backend for ``trainer=name`` on ``device``.
 
     ``"auto"``: ``"fused"`` on a CPU where the kernels build, else ``"stacked"`` (the
-    reason is logged); for DQN ``"sequential"`` (the reference; ``"stacked"`` is the DQN stack of
-    :mod:`~autorl_gym.trainers.dqn_stacked`, which pays only while the networks are small: see
-    benchmarks/README.md). A concrete name is returned as it is, after checking it can run there:
-    ``"fused"`` needs a CPU and a C++ compiler (one clear error otherwise).
+    reason is logged); for DQN ``"stacked"`` (:mod:`~autorl_gym.trainers.dqn_stacked`) for vector observations and
+    at least :data:`DQN_STACK_MIN_MEMBERS` members (``population_size``), else ``"sequential"`` (pixel members, with
+    a convolutional torso, always train with the reference). A concrete name is returned as it is, after checking
+    it can run there: ``"fused"`` needs a CPU and a C++ compiler (one clear error otherwise).
     """
     if name not in ("auto", *BACKENDS):
         raise ValueError(f"invalid trainer={name!r}: must be one of {('auto', *BACKENDS)}")
@@ -87,7 +97,11 @@ def resolve_trainer(name: str, device: str | torch.device, algorithm: str = "td3
     if algorithm == "dqn":
         if name == "fused":
             raise ValueError("invalid trainer='fused' for algorithm='dqn': DQN trains with 'sequential' or 'stacked'")
-        return "sequential" if name == "auto" else name
+        if name == "auto":
+            large = population_size is not None and population_size >= DQN_STACK_MIN_MEMBERS
+            name = "stacked" if large and not pixels else "sequential"
+            logger.info("trainer='auto' resolved to %r for DQN (%s members)", name, population_size)
+        return name
     if name == "fused":
         if not on_cpu:
             raise ValueError(f"invalid trainer='fused' for device={str(device)!r}: its kernels run on the CPU only")
