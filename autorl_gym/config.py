@@ -121,7 +121,7 @@ class RunConfig:
     the run starts, and the resolved name is recorded), ``"sequential"`` (the readable reference, one member after
     another), ``"stacked"`` (members of one depth in one autograd computation; the GPU path) or ``"fused"`` (the
     stacked update with hand-written gradients and C kernels; CPU only, builds in about a second). Same results up
-    to float rounding. For DQN, ``"stacked"`` stacks same-depth MLP members and ``"auto"`` picks it from 10 members on
+    to float rounding. For DQN, ``"stacked"`` stacks same-depth MLP members and ``"auto"`` picks it from 20 members on
     (pixel members and smaller populations: ``"sequential"``; measured in benchmarks/README.md); ``"fused"`` is
     refused."""
     keep_freed_memory: bool = False

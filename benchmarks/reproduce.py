@@ -70,6 +70,7 @@ TASKS: dict[str, dict[str, list[str]]] = {
     "CartPole-v1": {
         "searl": ["--method", "searl", "--population-size", "4", "--budget", "15000"],
         "single": ["--method", "single", "--budget", "15000"],
+        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "15000", "--test-every", "2"],
     },
     # Pixels at a CPU budget: both at Nature DQN's replay ratio (batch 32, one update per 4 interactions: SEARL's 4
     # members each train 1/16 of the population's frames), the original code's learning rate 1e-4; 3 test games.

@@ -115,7 +115,7 @@ def test_the_trainer_groups_by_depth_and_uses_per_member_replays():
 def test_the_backend_is_chosen_for_dqn_and_fused_is_refused():
     assert resolve_trainer("stacked", "cpu", "dqn") == "stacked"
     assert resolve_trainer("auto", "cpu", "dqn", population_size=4) == "sequential"  # measured: small stacks lose
-    assert resolve_trainer("auto", "cpu", "dqn", population_size=10) == "stacked"
+    assert resolve_trainer("auto", "cpu", "dqn", population_size=20) == "stacked"
     assert resolve_trainer("auto", "cpu", "dqn", population_size=20, pixels=True) == "sequential"
     assert make_trainer("stacked", None, "cpu", "dqn", DQNConfig()).name == "stacked"
     with pytest.raises(ValueError, match="invalid trainer='fused' for algorithm='dqn'"):

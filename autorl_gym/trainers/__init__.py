@@ -72,11 +72,11 @@ def check_device(device: str | torch.device) -> torch.device:
     return parsed
 
 
-DQN_STACK_MIN_MEMBERS = 10
+DQN_STACK_MIN_MEMBERS = 20
 """``trainer="auto"`` stacks DQN members (``"stacked"``) from this population size on, else trains them with the
 reference: measured on CartPole-sized members (benchmarks/dqn_speed.py, benchmarks/README.md), a stack of 4 members
-is 1.5-2.1x faster while they are [128] but 0.85-1.0x once they have deepened and mixed their activations; from 10
-members on it is faster in every measured population."""
+is 1.5-2.1x faster while they are [128] but 0.85-1.0x once they have deepened and mixed their activations; one of
+20 was faster in every measured population (1.2-3.7x). Sizes in between were not measured."""
 
 
 def resolve_trainer(
