@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 
 from autorl_gym.app.run_directory import RunDirectory  # noqa: E402
 
-ATARI = ["--budget", "8000", "--dqn-batch-size", "32", "--min-train-steps", "50", "--actor-lr", "1e-4",
-         "--replay-capacity", "8000", "--test-episodes", "3"]  # fmt: skip
+ATARI = ["--budget", "24000", "--dqn-batch-size", "32", "--min-train-steps", "50", "--actor-lr", "1e-4",
+         "--replay-capacity", "24000", "--test-episodes", "3"]  # fmt: skip
 
 # Per task: each method's options. SEARL and its ablation use the paper's loop at a CPU population size; random
 # search trains `trials` agents alone; PBT the same population without sharing.
