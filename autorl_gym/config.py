@@ -332,8 +332,8 @@ class ExperimentConfig:
     it applies the method's preset
     (``METHOD_PRESETS``, see the README); ``budget`` is always the whole method's."""
     trials: int = 20
-    """Random search: configurations sampled from the paper's appendix-D space, each trained with ``budget /
-    trials`` interactions."""
+    """Random search: configurations sampled from the paper's appendix-D space (DQN: appendix I's), each trained
+    with ``budget / trials`` interactions."""
     seed: int = 0
     """Seed of the run: the meta-env's ``reset(seed=...)`` and the controller's generator."""
     controller: str = "uniform"
