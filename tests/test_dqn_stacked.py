@@ -34,7 +34,7 @@ def filled_replay(seed: int = 0, n: int = 300) -> SharedReplay:
     return replay
 
 
-def agents_for(cfg: DQNConfig, members=MEMBERS) -> list[DQNAgent]:
+def agents_for(cfg: DQNConfig, members=MEMBERS, layer_norm: bool = True) -> list[DQNAgent]:
     return [
         DQNAgent(
             OBS,
@@ -45,6 +45,7 @@ def agents_for(cfg: DQNConfig, members=MEMBERS) -> list[DQNAgent]:
             generator=torch.Generator().manual_seed(i),
             dueling=cfg.dueling,
             noisy=cfg.noisy,
+            layer_norm=layer_norm,
             distributional=cfg.distributional,
             atoms=cfg.atoms,
             v_min=-5,
@@ -83,6 +84,18 @@ def test_stacked_phase_equals_the_reference_for_every_rainbow_switch(dueling, no
         assert g.critic_loss == pytest.approx(w.critic_loss, abs=1e-5) and g.steps == w.steps == 25
         assert not g.diverged
         assert not any(getattr(layer, "noise_on", False) for net in a.networks.values() for layer in net.linears)
+
+
+def test_stacked_phase_without_layer_norm_equals_the_reference():
+    cfg = DQNConfig(dqn_batch_size=16, atoms=11)
+    replay = filled_replay(2)
+    stacked = agents_for(cfg, layer_norm=False)
+    reference = [copy.deepcopy(a) for a in stacked]
+    for a, s in zip(reference, range(4)):
+        train_dqn(a, replay, 15, cfg, s)
+    train_dqn_stacked(stacked, replay, 15, cfg, list(range(4)))
+    for a, b in zip(stacked, reference):
+        assert_same_weights(a, b)
 
 
 def test_the_gradient_clip_binds_per_member():
