@@ -76,7 +76,7 @@ DQN_STACK_MIN_MEMBERS = 20
 """``trainer="auto"`` stacks DQN members (``"stacked"``) from this population size on, else trains them with the
 reference: measured on CartPole-sized members (benchmarks/dqn_speed.py, benchmarks/README.md), a stack of 4 members
 is 1.5-2.1x faster while they are [128] but 0.85-1.0x once they have deepened and mixed their activations; one of
-20 was faster in every measured population (1.2-3.7x). Sizes in between were not measured."""
+20 was faster in every measured population (1.2-3.7x); one of 10 mixed ones was 0.94x on 1 thread."""
 
 
 def resolve_trainer(
