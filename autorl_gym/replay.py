@@ -132,13 +132,13 @@ class SharedReplay:
     # ---------------------------------------------------------------- mirrors
     def cursor(self) -> tuple:
         """What a mirror of this buffer holds after a sync: pass it to :meth:`changes_since` at the next one."""
-        return (id(self), self.loads, self.written, self.pos, self.size)
+        return (id(self), self.loads, self.written, self.pos)
 
     def changes_since(self, cursor: tuple) -> dict | None:
         """What turns a mirror at ``cursor`` into a copy of this buffer now (:meth:`apply_changes`): the rows
         written since, in ring order; ``None`` where that is not possible (another buffer, a load since, the
         ring lapped): send the whole :meth:`state` then."""
-        owner, loads, written, pos, _ = cursor[:5]
+        owner, loads, written, pos = cursor[:4]
         n = self.written - written
         if owner != id(self) or loads != self.loads or not 0 <= n < self.capacity:
             return None
@@ -255,13 +255,19 @@ class FrameReplay(SharedReplay):
         rows = dict(zip(("actions", "rewards", "terminated", "discounts"), [action, reward, terminated, *rest]))
         self._write({**rows, "obs_frames": serials[:, :k], "next_obs_frames": serials[:, k:], "first_frame": first})
 
+    def _slots(self, start: int, stop: int) -> np.ndarray:
+        """Where the frames of serial numbers ``start .. stop - 1`` live in the ring."""
+        return np.arange(start, stop) % self.frame_capacity
+
     def _store_frames(self, new: np.ndarray, keep_from: int) -> None:
         """Append ``new`` frames; frames from serial ``keep_from`` on must survive (the ring grows if needed)."""
         need = self.frame_count + len(new) - keep_from
         if need > self.frame_capacity:
             self._resize(max(need, self.frame_capacity + self.frame_capacity // 2), keep_from)
-        serial = self.frame_count + np.arange(len(new))
-        self.frames[serial % self.frame_capacity] = new
+        self._append_frames(new)
+
+    def _append_frames(self, new: np.ndarray) -> None:
+        self.frames[self._slots(self.frame_count, self.frame_count + len(new))] = new
         self.frame_count += len(new)
 
     def _resize(self, frame_capacity: int, keep_from: int) -> None:
@@ -271,25 +277,25 @@ class FrameReplay(SharedReplay):
         frames[keep % frame_capacity] = self.frames[keep % self.frame_capacity]
         self.frames, self.frame_capacity = frames, int(frame_capacity)
 
+    def _stacks(self, name: str, idx: np.ndarray) -> np.ndarray:
+        """The stacks of frames that field ``name`` (``obs_frames`` or ``next_obs_frames``) refers to at ``idx``."""
+        return np.take(self.frames, np.take(getattr(self, name), idx, axis=0) % self.frame_capacity, axis=0)
+
     def gather(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         names = ("actions", "rewards", "terminated") + (("discounts",) if self.discrete else ())
         out = {name: np.take(getattr(self, name), idx, axis=0) for name in names}
-        for key, name in (("obs", "obs_frames"), ("next_obs", "next_obs_frames")):
-            serials = np.take(getattr(self, name), idx, axis=0)
-            out[key] = np.take(self.frames, serials % self.frame_capacity, axis=0)
-        return out
+        return {**out, "obs": self._stacks("obs_frames", idx), "next_obs": self._stacks("next_obs_frames", idx)}
 
     def observations(self, idx: np.ndarray) -> np.ndarray:
-        return np.take(self.frames, np.take(self.obs_frames, idx, axis=0) % self.frame_capacity, axis=0)
+        return self._stacks("obs_frames", idx)
 
     def state(self) -> dict:
         """The transitions' fields (filled part) and the live frames in serial order, plus the counters."""
-        keep = np.arange(self.live_frame, self.frame_count)
         return {
             **super().state(),
             "frame_capacity": self.frame_capacity,
             "frame_count": self.frame_count,
-            "frames": self.frames[keep % self.frame_capacity],
+            "frames": self.frames[self._slots(self.live_frame, self.frame_count)],
         }
 
     def load_state(self, state: dict) -> None:
@@ -306,7 +312,7 @@ class FrameReplay(SharedReplay):
         self.frame_capacity = int(state["frame_capacity"])
         self.frames = np.zeros((self.frame_capacity, *self.frames.shape[1:]), dtype=np.uint8)
         self.frame_count = count
-        self.frames[np.arange(self.live_frame, count) % self.frame_capacity] = frames
+        self.frames[self._slots(self.live_frame, count)] = frames
 
     def spec(self) -> tuple:
         return ("frames", self.capacity, self.obs_shape, self.action_shape, self.discrete, self.frame_capacity)
@@ -318,17 +324,16 @@ class FrameReplay(SharedReplay):
         changes = super().changes_since(cursor)
         if changes is None:
             return None
-        serial = np.arange(cursor[5], self.frame_count)
-        if len(serial) > self.frame_capacity:
+        frames_then = cursor[-1]
+        if self.frame_count - frames_then > self.frame_capacity:
             return None
-        return {**changes, "frame_capacity": self.frame_capacity, "frames": self.frames[serial % self.frame_capacity]}
+        frames = self.frames[self._slots(frames_then, self.frame_count)]
+        return {**changes, "frame_capacity": self.frame_capacity, "frames": frames}
 
     def apply_changes(self, changes: dict) -> None:
         if changes["frame_capacity"] != self.frame_capacity:
             self._resize(changes["frame_capacity"], self.live_frame)
-        serial = self.frame_count + np.arange(len(changes["frames"]))
-        self.frames[serial % self.frame_capacity] = changes["frames"]
-        self.frame_count += len(changes["frames"])
+        self._append_frames(changes["frames"])
         super().apply_changes(changes)
 
 

@@ -86,29 +86,24 @@ def test_stacked_phase_equals_the_reference_for_every_rainbow_switch(dueling, no
         assert not any(getattr(layer, "noise_on", False) for net in a.networks.values() for layer in net.linears)
 
 
-def test_stacked_phase_without_layer_norm_equals_the_reference():
-    cfg = DQNConfig(dqn_batch_size=16, atoms=11)
-    replay = filled_replay(2)
-    stacked = agents_for(cfg, layer_norm=False)
+def assert_stacked_phase_matches(cfg: DQNConfig, replay: SharedReplay, steps: int, layer_norm: bool = True) -> None:
+    """Members 0-3 (seeds 0-3) trained stacked and one by one with the reference end with the same weights."""
+    stacked = agents_for(cfg, layer_norm=layer_norm)
     reference = [copy.deepcopy(a) for a in stacked]
     for a, s in zip(reference, range(4)):
-        train_dqn(a, replay, 15, cfg, s)
-    train_dqn_stacked(stacked, replay, 15, cfg, list(range(4)))
+        train_dqn(a, replay, steps, cfg, s)
+    train_dqn_stacked(stacked, replay, steps, cfg, list(range(4)))
     for a, b in zip(stacked, reference):
         assert_same_weights(a, b)
+
+
+def test_stacked_phase_without_layer_norm_equals_the_reference():
+    assert_stacked_phase_matches(DQNConfig(dqn_batch_size=16, atoms=11), filled_replay(2), 15, layer_norm=False)
 
 
 def test_the_gradient_clip_binds_per_member():
     """A tiny clip binds for every member (each one's own global norm), and the stack still equals the reference."""
-    cfg = DQNConfig(dqn_batch_size=16, atoms=11, dqn_grad_clip=0.01)
-    replay = filled_replay(1)
-    stacked = agents_for(cfg)
-    reference = [copy.deepcopy(a) for a in stacked]
-    for a, s in zip(reference, range(4)):
-        train_dqn(a, replay, 10, cfg, s)
-    train_dqn_stacked(stacked, replay, 10, cfg, list(range(4)))
-    for a, b in zip(stacked, reference):
-        assert_same_weights(a, b)
+    assert_stacked_phase_matches(DQNConfig(dqn_batch_size=16, atoms=11, dqn_grad_clip=0.01), filled_replay(1), 10)
 
 
 def test_the_trainer_groups_by_depth_and_uses_per_member_replays():

@@ -63,6 +63,8 @@ class GroupedTrainer:
     """
 
     name = "grouped"
+    reference = staticmethod(train_td3)
+    """The phase of a member that trains alone (the reference update)."""
     AUTO_CHUNK_FLOATS: int | None = None
     AUTO_MAX_WIDTH: int | None = None
     AUTO_MAX_PADDING: float | None = None
@@ -148,7 +150,7 @@ class GroupedTrainer:
         for members in self.chunks(agents):
             if len(members) == 1:  # nothing to stack: the reference update is the fastest
                 i = members[0]
-                stats[i] = train_td3(agents[i], replays[i], steps, self.cfg, seeds[i])
+                stats[i] = self.reference(agents[i], replays[i], steps, self.cfg, seeds[i])
                 continue
             chunk = [agents[i] for i in members]
             chunk_stats = self.train_chunk(chunk, [replays[i] for i in members], steps, [seeds[i] for i in members])

@@ -18,7 +18,6 @@ Pixel members (a convolutional torso) are not stacked: they train with the refer
 
 from __future__ import annotations
 
-from collections import defaultdict
 from collections.abc import Sequence
 
 import torch
@@ -28,8 +27,9 @@ from autorl_gym.algorithms.dqn import DQNAgent, categorical_projection
 from autorl_gym.config import DQNConfig
 from autorl_gym.networks import _draw_device, _scale_noise
 from autorl_gym.stacking import StackedMLP
+from autorl_gym.trainers.base import GroupedTrainer
 from autorl_gym.trainers.dqn import train_dqn
-from autorl_gym.trainers.phase import Replays, TrainStats, member_replays, phase_stats, stacked_draws
+from autorl_gym.trainers.phase import Replays, TrainStats, phase_stats, stacked_draws
 from autorl_gym.trainers.stacked import BatchedAdam
 
 
@@ -43,6 +43,7 @@ class NoisyStack:
     def __init__(self, nets: Sequence[nn.Module], device: torch.device, noisy: bool) -> None:
         self.nets = list(nets)
         self.stack = StackedMLP(nets, device)
+        self.order = torch.tensor(self.stack.order, device=device)  # stack position -> caller index
         self.noisy = noisy
         depth = self.stack.depth
         per_layer = 4 if self.stack.layer_norm else 2
@@ -63,12 +64,16 @@ class NoisyStack:
                 p.requires_grad_(True)
         self.params = [*self.stack.params, *self.sigmas]
         self.n_mean = len(self.stack.params)
-        # Where each member's scaled noise goes in the padded per-layer (eps_in, eps_out) buffers: one flat index
-        # per drawn number, member by member (caller order), layer by layer, in_features then out_features.
+        if noisy:
+            self._noise_layout(device)
+
+    def _noise_layout(self, device: torch.device) -> None:
+        """Where each member's scaled noise goes in the padded per-layer (eps_in, eps_out) buffers: one flat index
+        per drawn number, member by member (caller order), layer by layer, in_features then out_features."""
         offsets, total = [], 0
         for fan_in, fan_out in self.sizes:
-            offsets.append((total, total + len(nets) * fan_in))
-            total += len(nets) * (fan_in + fan_out)
+            offsets.append((total, total + len(self.nets) * fan_in))
+            total += len(self.nets) * (fan_in + fan_out)
         self.noise_numel = total
         index = []
         self.draw_sizes = []
@@ -122,7 +127,7 @@ class NoisyStack:
         """Per member (caller order) sum of squares of ``tensors`` (laid out as :attr:`params`)."""
         sq = sum(t.reshape(t.shape[0], -1).square().sum(dim=1) for t in tensors)
         out = torch.empty_like(sq)
-        out[torch.tensor(self.stack.order, device=sq.device)] = sq
+        out[self.order] = sq
         return out
 
 
@@ -200,7 +205,7 @@ def train_dqn_stacked(
             norm = sum(online[name].member_sums(by_name[name]) for name in names).sqrt()
             coef = (cfg.dqn_grad_clip / (norm + 1e-6)).clamp(max=1.0)
             for name in names:
-                scale = coef[torch.tensor(online[name].stack.order, device=device)]
+                scale = coef[online[name].order]  # in stack order, as StackedMLP.permute
                 by_name[name] = [g * scale.reshape(-1, *([1] * (g.dim() - 1))) for g in by_name[name]]
         for name in names:
             optimizers[name].step(by_name[name])
@@ -215,34 +220,22 @@ def train_dqn_stacked(
     return phase_stats(agents, steps, loss_sum, torch.zeros(m, device=device), 0)
 
 
-class StackedDQNTrainer:
+class StackedDQNTrainer(GroupedTrainer):
     """``trainer="stacked"`` for DQN: MLP members of one depth trained in one stack (:func:`train_dqn_stacked`);
-    a member alone, or one with a convolutional torso, trains with the reference :func:`train_dqn`."""
+    a member alone, or members with a convolutional torso, train with the reference :func:`train_dqn`."""
 
     name = "stacked"
+    reference = staticmethod(train_dqn)
 
     def __init__(self, cfg: DQNConfig) -> None:
-        self.cfg = cfg
+        super().__init__(cfg, chunk_floats=None, max_width=None, max_padding=None)  # one stack per depth
 
-    def train(self, agents: Sequence[DQNAgent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
-        replays = member_replays(replay, len(agents))
-        stats: list[TrainStats | None] = [None] * len(agents)
-        groups: dict[int, list[int]] = defaultdict(list)
-        for i, agent in enumerate(agents):
-            if agent.torso is None:
-                groups[len(agent.hidden_sizes)].append(i)
-            else:
-                stats[i] = train_dqn(agent, replays[i], steps, self.cfg, seeds[i])
-        for members in groups.values():
-            if len(members) == 1:
-                i = members[0]
-                stats[i] = train_dqn(agents[i], replays[i], steps, self.cfg, seeds[i])
-                continue
-            chunk = [agents[i] for i in members]
-            shared = all(replays[i] is replays[members[0]] for i in members)
-            chunk_replay = replays[members[0]] if shared else [replays[i] for i in members]
-            for i, s in zip(
-                members, train_dqn_stacked(chunk, chunk_replay, steps, self.cfg, [seeds[i] for i in members])
-            ):
-                stats[i] = s
-        return stats  # type: ignore[return-value]
+    def chunks(self, agents: Sequence[DQNAgent]) -> list[list[int]]:
+        if any(agent.torso is not None for agent in agents):  # pixel members: not stacked
+            return [[i] for i in range(len(agents))]
+        return super().chunks(agents)
+
+    def train_chunk(
+        self, agents: Sequence[DQNAgent], replay: Replays, steps: int, seeds: Sequence[int]
+    ) -> list[TrainStats]:
+        return train_dqn_stacked(agents, replay, steps, self.cfg, seeds)
