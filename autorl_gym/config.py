@@ -297,10 +297,15 @@ class DQNConfig:
     """C51: a categorical return distribution on ``atoms`` fixed atoms in [v_min, v_max]."""
     atoms: int = 51
     """Atoms of the C51 support."""
-    v_min: float = -10.0
-    """Lowest atom of the C51 support."""
-    v_max: float = 10.0
-    """Highest atom of the C51 support."""
+    v_min: float | None = None
+    """Lowest atom of the C51 support; ``None`` (with ``v_max``): chosen from the task (:func:`c51_support`)."""
+    v_max: float | None = None
+    """Highest atom of the C51 support; ``None`` (with ``v_min``): chosen from the task. Where rewards are clipped
+    (``reward_clip``, Atari) it is Rainbow's and the original code's [-10, 10]; where they are not, the support is
+    the discounted return the task's rewards can reach: the per-step rewards seen in the start evaluation (every
+    member's, counted as interactions like any other) times ``sum_{k < H} dqn_gamma^k`` for the task's time limit
+    ``H``. On CartPole (reward 1, ``H`` 500) that is [0, 99.3]; a fixed [-10, 10] there puts every state more than
+    ~11 steps from failure at the top atom for every action."""
     reward_clip: float | None = None
     """Each reward is clipped to ``[-reward_clip, reward_clip]`` before it goes into the replay (the DQN convention on
     Atari, and the original code's ``ClipRewardEnv``: the C51 support of +-10 assumes it). ``None``: 1 on Atari tasks,

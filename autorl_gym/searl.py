@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from autorl_gym.algorithms import TD3Agent, resolve_algorithm
+from autorl_gym.algorithms.dqn import CLIPPED_SUPPORT, c51_support, discounted_horizon
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import is_atari, is_pixels, make_task, store
 from autorl_gym.executors import Executor, make_executor
@@ -95,6 +96,23 @@ class SEARL:
         clip = cfg.dqn.reward_clip
         self.reward_clip: float = float(clip) if clip is not None else (1.0 if is_atari(cfg.run.task) else 0.0)
         """DQN's rewards are clipped to ``[-reward_clip, reward_clip]`` in the replay (0: not; ``reward_clip``)."""
+        spec = first_task.spec
+        self.task_horizon: int | None = spec.max_episode_steps if spec is not None else None
+        """The task's time limit (``None``: none), which bounds its discounted returns."""
+        d = cfg.dqn
+        self.support_from_rewards: bool = (
+            self.algorithm == "dqn" and d.distributional and d.v_min is None and self.reward_clip == 0
+        )
+        """Whether C51's support is chosen from the start evaluation's rewards (:func:`c51_support`)."""
+        if d.v_min is not None:
+            self.c51_range: tuple[float, float] = (float(d.v_min), float(d.v_max))
+        else:  # clipped rewards: Rainbow's [-10, 10] for a clip of 1; the start placeholder otherwise
+            scale = self.reward_clip if self.reward_clip > 0 else 1.0
+            self.c51_range = (CLIPPED_SUPPORT[0] * scale, CLIPPED_SUPPORT[1] * scale)
+        """The C51 support ``(v_min, v_max)`` of this run's DQN agents (see ``DQNConfig.v_min``)."""
+        self.reward_range: tuple[float, float] = (math.inf, -math.inf)
+        """The smallest and largest per-step reward of the latest evaluation (before any clipping)."""
+        self._support_warned = False
         if self.pixels and self.algorithm != "dqn":
             raise ValueError(f"task {cfg.run.task!r} has pixel observations {obs_space}: only DQN has a CNN torso")
         if self.algorithm == "dqn":
@@ -189,8 +207,8 @@ class SEARL:
                 noisy_std=d.noisy_std,
                 distributional=d.distributional,
                 atoms=d.atoms,
-                v_min=d.v_min,
-                v_max=d.v_max,
+                v_min=self.c51_range[0],
+                v_max=self.c51_range[1],
                 pixels=self._torso_settings() if self.pixels else None,
             )
         return TD3Agent(
@@ -245,6 +263,12 @@ class SEARL:
         member_seeds = [int(seeds[s]) for s in runnable]
         results = self.executor.evaluate(runnable, agents, member_seeds, run.min_eval_steps, noise, random_actions)
         by_slot = dict(zip(runnable, results))
+        rewards = [r.transitions["rewards"] for r in results if len(r.transitions["rewards"])]
+        self.reward_range = (
+            (float(min(np.min(r) for r in rewards)), float(max(np.max(r) for r in rewards)))
+            if rewards
+            else (math.inf, -math.inf)
+        )
         frames = 0
         self.eval_errors = {}
         for slot, member in enumerate(self.population):
@@ -319,6 +343,34 @@ class SEARL:
             member.age += 1
         return stats
 
+    def choose_support(self) -> None:
+        """Put every member's C51 atoms on the support the start evaluation's rewards call for
+        (:func:`~autorl_gym.algorithms.dqn.c51_support`; ``DQNConfig.v_min``), before anything has trained."""
+        low, high = self.reward_range
+        self.c51_range, how = c51_support(low, high, self.cfg.dqn.dqn_gamma, self.task_horizon)
+        logger.info("%s on %s", how, self.cfg.run.task)
+        for member in self.population:
+            member.agent.set_support(*self.c51_range)
+
+    def _check_support(self) -> None:
+        """Warn once where an evaluation's rewards reach past what the chosen C51 support can hold: its targets
+        are then clamped at the support's ends (set ``v_min``/``v_max`` to a wider one)."""
+        if not self.support_from_rewards or self._support_warned:
+            return
+        weight = discounted_horizon(self.cfg.dqn.dqn_gamma, self.task_horizon)
+        low, high = self.reward_range
+        if weight is None or not (low < self.c51_range[0] / weight - 1e-6 or high > self.c51_range[1] / weight + 1e-6):
+            return
+        self._support_warned = True
+        logger.warning(
+            "rewards in [%g, %g] in generation %d reach past the C51 support [%.4g, %.4g] chosen from the start "
+            "evaluation's rewards; returns beyond it are clamped to its ends (set v_min and v_max)",
+            low,
+            high,
+            self.generation_count + 1,
+            *self.c51_range,
+        )
+
     SATURATION_STATES = 1000
 
     @torch.no_grad()
@@ -390,6 +442,9 @@ class SEARL:
         for name in self.RNG_NAMES:
             getattr(self, name).bit_generator.state = state["rngs"][name]
         self.population = [Individual.from_state(m, self.cfg.run.device) for m in members]
+        if self.algorithm == "dqn" and self.population:
+            first = self.population[0].agent
+            self.c51_range = (first.v_min, first.v_max)
         if state["replay"] is not None:
             saved = state["replay"]
             shared = self.cfg.run.shared_replay
@@ -435,6 +490,8 @@ class SEARL:
             raise RuntimeError("SEARL.start() was already called for this run")
         t0 = time.perf_counter()
         frames = self.evaluate(random_actions=self.cfg.run.random_warmup)
+        if self.support_from_rewards:
+            self.choose_support()
         self.measure_saturation()
         t1 = time.perf_counter()
         records = [
@@ -472,6 +529,7 @@ class SEARL:
         for slot in sorted(diverged):
             logger.warning("member %d diverged during training; its fitness is -inf", self.population[slot].id)
         frames = self.evaluate(skip=diverged)
+        self._check_support()
         if frames == 0:  # no member acted: nothing can change any more
             raised = len(self.eval_errors)
             raise RuntimeError(

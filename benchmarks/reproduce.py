@@ -27,10 +27,12 @@ import argparse
 import json
 import math
 import os
+import shlex
 import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -107,15 +109,16 @@ def finished(path: Path) -> bool:
     return (path / "done.json").exists()
 
 
-def run_one(out: Path, task: str, method: str, seed: int) -> dict:
-    """Run (or resume, or skip) one (task, method, seed); returns its wall time."""
+def run_one(out: Path, task: str, method: str, seed: int, options: Sequence[str] = ()) -> dict:
+    """Run (or resume, or skip) one (task, method, seed), with ``options`` after the task's own (``--options``:
+    a variant, e.g. another C51 support); returns its wall time."""
     path = run_dir(out, task, method, seed)
     if finished(path):
         return json.loads((path / "done.json").read_text())
     if RunDirectory(path).has_run():
         cmd = ["resume", str(path)]
     else:
-        cmd = ["run", "--task", task, *TASKS[task][method], "--seed", str(seed), "--torch-threads", "1",
+        cmd = ["run", "--task", task, *TASKS[task][method], *options, "--seed", str(seed), "--torch-threads", "1",
                "--out", str(path)]  # fmt: skip
     start = time.perf_counter()
     child = subprocess.Popen([sys.executable, "-m", "autorl_gym", *cmd, "--verbosity", "quiet"], cwd=ROOT)
@@ -204,6 +207,12 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time (each on 1 torch thread)")
     parser.add_argument("--report-only", action="store_true", help="only the tables and figures of finished runs")
+    parser.add_argument(
+        "--options",
+        default="",
+        help="more `autorl-gym run` options for every run, after the task's own (a variant: give it its own --out), "
+        "e.g. --options='--v-min -10 --v-max 10'",
+    )
     args = parser.parse_args()
     out = args.out.resolve()
     if not args.report_only:
@@ -216,7 +225,8 @@ def main() -> None:
         ]
         jobs.sort(key=lambda job: -expected_updates(job[0], job[1]))  # longest first: the two cores end together
         with ThreadPoolExecutor(args.jobs) as pool:
-            for done in pool.map(lambda job: run_one(out, *job), jobs):
+            options = shlex.split(args.options)
+            for done in pool.map(lambda job: run_one(out, *job, options=options), jobs):
                 cpu = done.get("cpu_s", math.nan) / 60
                 print(f"{done['task']} {done['method']} seed {done['seed']}: {done['wall_s'] / 60:.1f} min wall, "
                       f"{cpu:.1f} min CPU", flush=True)  # fmt: skip

@@ -361,12 +361,19 @@ def test_ray_keeps_its_files_in_the_run_directory_and_removes_them_on_close(ray_
 # ------------------------------------------------------ ray: a two-node cluster
 @pytest.mark.ray
 @pytest.mark.timeout(300)
-def test_ray_on_a_two_node_cluster_gives_the_serial_result(ray_down, serial_result):
+def test_ray_on_a_two_node_cluster_gives_the_serial_result(ray_down, serial_result, monkeypatch):
     """A simulated cluster of two 1-CPU nodes (one worker each: a worker takes one CPU), joined by address: the
-    same result as the serial run. The cluster is shut down whatever happens."""
+    same result as the serial run. The cluster is shut down whatever happens.
+
+    Hermetic: ``Cluster`` writes its address to ``ray_current_cluster`` in Ray's default temporary folder
+    (``$RAY_TMPDIR/ray``, else ``$TMPDIR/ray`` or ``/tmp/ray``) without creating that folder, so a machine where
+    no earlier Ray run left it failed here. The test points ``RAY_TMPDIR`` at a folder of its own (made, then
+    removed), so nothing outside it is read or left behind."""
     from ray.cluster_utils import Cluster
 
     temp = tempfile.mkdtemp(prefix="arl-cluster-", dir="/tmp" if os.path.isdir("/tmp") else None)
+    monkeypatch.setenv("RAY_TMPDIR", temp)
+    os.makedirs(os.path.join(temp, "ray"))  # Ray's default temporary folder under RAY_TMPDIR
     # no auth token written to ~/.ray where this Ray would make one for a test cluster
     no_token = {"enable_token_auth": False} if "enable_token_auth" in inspect.signature(Cluster).parameters else {}
     cluster = None

@@ -15,6 +15,7 @@ step, top to bottom. The phase loop lives in :mod:`autorl_gym.trainers.dqn`.
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import torch
@@ -192,6 +193,15 @@ class DQNAgent:
             setattr(agent, name, net)
         return agent.to(device)
 
+    def set_support(self, v_min: float, v_max: float) -> None:
+        """Put the C51 atoms on ``[v_min, v_max]`` (before the first training phase: the logits keep their
+        meaning only as atom indices)."""
+        if not float(v_min) < float(v_max):
+            raise ValueError(f"invalid C51 support: v_min={v_min!r} must be < v_max={v_max!r}")
+        self.v_min, self.v_max = float(v_min), float(v_max)
+        if self.distributional:
+            self.support = torch.linspace(self.v_min, self.v_max, self.atoms, device=self.device)
+
     def parameters_finite(self) -> bool:
         """Whether every weight (means and noise scales) of every network is finite."""
         nets = [*self.networks.values(), *([self.torso] if self.torso is not None else [])]
@@ -333,6 +343,44 @@ def n_step_transitions(transitions: dict[str, np.ndarray], n: int, gamma: float)
 
 
 # -------------------------------------------------------------------- C51
+CLIPPED_SUPPORT: tuple[float, float] = (-10.0, 10.0)
+"""The C51 support where rewards are clipped to [-1, 1] (Rainbow's, and the original SEARL code's)."""
+
+
+def discounted_horizon(gamma: float, horizon: int | None) -> float | None:
+    """``sum_{k < horizon} gamma^k``: the most a return can weigh a per-step reward bound (``None``: unbounded,
+    ``gamma = 1`` without a time limit)."""
+    if horizon is None:
+        return None if gamma >= 1 else 1.0 / (1.0 - gamma)
+    return float(horizon) if gamma >= 1 else (1.0 - gamma ** int(horizon)) / (1.0 - gamma)
+
+
+def c51_support(
+    reward_low: float, reward_high: float, gamma: float, horizon: int | None
+) -> tuple[tuple[float, float], str]:
+    """The C51 support for a task whose rewards are not clipped, from the per-step rewards seen in
+    ``[reward_low, reward_high]``, and one line saying how it was chosen.
+
+    Every discounted return of an episode of at most ``horizon`` steps (the task's time limit) whose rewards lie
+    in that range lies in ``[min(reward_low, 0), max(reward_high, 0)] x sum_{k < horizon} gamma^k`` (0 included:
+    an episode may end at once), and so does every n-step target built from them. Where nothing bounds the
+    returns (no reward but 0 seen, or ``gamma = 1`` without a time limit) it falls back to
+    :data:`CLIPPED_SUPPORT`.
+    """
+    weight = discounted_horizon(gamma, horizon)
+    seen = f"per-step rewards seen in [{reward_low:g}, {reward_high:g}]"
+    low, high = min(float(reward_low), 0.0), max(float(reward_high), 0.0)
+    if weight is None or not (math.isfinite(low) and math.isfinite(high)) or low == high:
+        why = "no time limit and gamma = 1" if weight is None else seen
+        return CLIPPED_SUPPORT, f"C51 support {list(CLIPPED_SUPPORT)} (the clipped-reward default: {why})"
+    support = (low * weight, high * weight)
+    steps = "unlimited" if horizon is None else f"{horizon}-step"
+    return support, (
+        f"C51 support [{support[0]:.4g}, {support[1]:.4g}]: {seen}, with 0, x {weight:.4g} (the sum of gamma^k "
+        f"over the task's {steps} episodes)"
+    )
+
+
 def categorical_projection(
     next_probs: torch.Tensor,
     rewards: torch.Tensor,
