@@ -63,7 +63,8 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(d.n_step >= 1, "n_step", d.n_step, ">= 1")
     check(d.noisy_std > 0, "noisy_std", d.noisy_std, "> 0")
     check(d.atoms >= 2, "atoms", d.atoms, ">= 2")
-    check((d.v_min is None) == (d.v_max is None), "v_min", d.v_min, f"set together with v_max ({d.v_max}), or both None")
+    both = f"set together with v_max ({d.v_max}), or both None (chosen from the task)"
+    check((d.v_min is None) == (d.v_max is None), "v_min", d.v_min, both)
     check(d.v_min is None or d.v_min < d.v_max, "v_min", d.v_min, f"< v_max ({d.v_max})")
     check(0 <= d.epsilon <= 1, "epsilon", d.epsilon, "a probability in [0, 1]")
     check(d.reward_clip is None or d.reward_clip >= 0, "reward_clip", d.reward_clip, ">= 0 (0: off) or None (auto)")
