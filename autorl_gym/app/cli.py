@@ -76,16 +76,21 @@ class _ListType(click.ParamType):
 NONE = "__none__"  # an explicit "none" on the command line, told apart from "option not given"
 
 
-class _OptionalInt(click.ParamType):
-    name = "INT|none"
+class _OptionalNumber(click.ParamType):
+    """An int or a float (``kind``), or ``none``."""
+
+    def __init__(self, kind: type) -> None:
+        self.kind = kind
+        self.name = f"{'INT' if kind is int else 'FLOAT'}|none"
 
     def convert(self, value, param, ctx):
         if str(value).lower() in ("none", "null", NONE):
             return NONE
         try:
-            return int(value)
+            return self.kind(value)
         except ValueError:
-            self.fail(f"{value!r} is not an integer or 'none'", param, ctx)
+            what = "an integer" if self.kind is int else "a number"
+            self.fail(f"{value!r} is not {what} or 'none'", param, ctx)
 
 
 class _OptionalStr(click.ParamType):
@@ -105,7 +110,7 @@ def _option_for(name: str, hint: Any, default: Any, doc: str):
         return click.option(flag, name, type=_ListType(typing.get_args(hint)[0]), default=None, help=help_text)
     if origin is not None:  # Optional[...]
         inner = [a for a in typing.get_args(hint) if a is not type(None)][0]
-        kind = _OptionalInt() if inner is int else _OptionalStr()
+        kind = _OptionalNumber(inner) if inner in (int, float) else _OptionalStr()
         return click.option(flag, name, type=kind, default=None, help=help_text)
     kind = {int: click.INT, float: click.FLOAT, str: click.STRING}[hint]
     return click.option(flag, name, type=kind, default=None, help=help_text)
