@@ -209,6 +209,8 @@ class EvolvableCNN(nn.Module):
         kernels, strides = [*self.kernels, NEW_LAYER_KERNEL], STRIDE_TABLE[depth]
         if not _fits(self.input_hw, kernels, strides):
             return self._record(before, "none", reason=f"input_hw={list(self.input_hw)} too small for {depth} layers")
+        if any(k < s for k, s in zip(kernels, strides)):  # an old kernel would skip pixels at its new stride
+            return self._record(before, "none", reason=f"kernels {kernels} below the strides {list(strides)}")
         generator = _torch_generator(rng)
         old_strides, ref = self.strides, self.convs[-1].weight
         size = self.channels[-1]
@@ -293,7 +295,7 @@ class EvolvableCNN(nn.Module):
         options = []
         for k in KERNEL_CHOICES:
             kernels = self.kernels
-            if k != kernels[layer]:
+            if k != kernels[layer] and k >= self.strides[layer]:  # a kernel below its stride skips pixels
                 kernels[layer] = k
                 if _fits(self.input_hw, kernels, self.strides):
                     options.append(k)

@@ -86,38 +86,75 @@ def mutate_activation(agent: TD3Agent, rng: np.random.Generator, cfg: MutationCo
     return _record("activation", **changes)
 
 
-TORSO_SHARE = 0.5
-"""For a pixel DQN, the architecture operator's probability of changing the convolutional torso (a new conv layer,
-more channels or another kernel size, uniformly) instead of the MLP head."""
+PIXEL_ARCHITECTURE_CHANGES: tuple[tuple[str, float], ...] = (
+    ("add_layer", 0.10),
+    ("cnn_add_layer", 0.10),
+    ("cnn_change_kernel", 0.10),
+    ("cnn_add_channels", 0.35),
+    ("add_nodes", 0.35),
+)
+"""For a pixel DQN, what the architecture operator changes and how often (the original code's split): a new MLP
+layer, a new conv layer, another kernel size, more channels, more MLP nodes."""
+PIXEL_FALLBACK: tuple[str, ...] = ("cnn_add_channels", "add_nodes", "add_layer", "cnn_change_kernel", "cnn_add_layer")
+"""Where the drawn change cannot apply (a cap, or no room in the input), the others in this order: more channels
+first, as the original code falls back to adding channels."""
 
 
-def mutate_architecture(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
-    """Grow actor and critics the same way: a new layer (p=``new_layer_prob``) or more nodes (a pixel DQN: with
-    probability ``TORSO_SHARE`` its convolutional torso instead, see ``DQNAgent.mutate_torso``).
-
-    A new layer copies the last hidden layer's size and is appended after it.
-    Otherwise a hidden layer with room under the cap gains 16, 32 or 64 nodes
-    (``new_node_choices``; fewer if the cap is closer). At the layer cap, nodes
-    are added instead; at every cap the record says ``change: "none"``.
-    """
-    if getattr(agent, "torso", None) is not None and rng.random() < TORSO_SHARE:  # a pixel DQN: CNN or MLP head
-        return _record("architecture", **agent.mutate_torso(rng))
+def _grow_head(
+    agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig, want_layer: bool | None = None
+) -> dict[str, Any]:
+    """Grow every MLP of ``agent`` alike: a new layer where ``want_layer`` (``None``: drawn with
+    ``new_layer_prob``) or where no layer has room, else more nodes (or a new layer at the layer cap);
+    ``change: "none"`` only at every cap."""
     nets = list(agent.networks.values())
     actor = agent.policy_net
     generator = _torch_generator(rng)
-    want_layer = rng.random() < cfg.new_layer_prob
+    if want_layer is None:
+        want_layer = bool(rng.random() < cfg.new_layer_prob)
     with_room = [i for i in range(len(actor.hidden)) if actor.room(i) > 0]
     if actor.can_add_layer() and (want_layer or not with_room):
         for net in nets:
             net.add_layer(init=cfg.new_layer_init, generator=generator)
-        return _record("architecture", change="add_layer", layer=len(actor.hidden) - 1, size=actor.hidden_sizes[-1])
+        return {"change": "add_layer", "layer": len(actor.hidden) - 1, "size": actor.hidden_sizes[-1]}
     if not with_room:
-        return _record("architecture", change="none", reason="at max_layers and max_units")
+        return {"change": "none", "reason": "at max_layers and max_units"}
     layer = with_room[int(rng.integers(len(with_room)))]
     nodes = min(int(cfg.new_node_choices[int(rng.integers(len(cfg.new_node_choices)))]), actor.room(layer))
     for net in nets:
         net.add_nodes(layer, nodes, scale=cfg.new_weight_scale, generator=generator)
-    return _record("architecture", change="add_nodes", layer=layer, nodes=nodes)
+    return {"change": "add_nodes", "layer": layer, "nodes": nodes}
+
+
+def _pixel_change(agent: TD3Agent, change: str, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+    if change.startswith("cnn_"):
+        return agent.mutate_torso(rng, change.removeprefix("cnn_"))
+    return _grow_head(agent, rng, cfg, want_layer=change == "add_layer")
+
+
+def mutate_architecture(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+    """Grow actor and critics the same way: a new layer (p=``new_layer_prob``) or more nodes; a pixel DQN draws
+    from :data:`PIXEL_ARCHITECTURE_CHANGES` (its convolutional torso or its MLP head, see
+    ``DQNAgent.mutate_torso``).
+
+    A new layer copies the last hidden layer's size and is appended after it.
+    Otherwise a hidden layer with room under the cap gains 16, 32 or 64 nodes
+    (``new_node_choices``; fewer if the cap is closer). At the layer cap, nodes
+    are added instead; a pixel DQN's change that cannot apply falls back to the
+    others (:data:`PIXEL_FALLBACK`, each refusal listed under ``refused``). Only at
+    every cap does the record say ``change: "none"``.
+    """
+    if getattr(agent, "torso", None) is None:
+        return _record("architecture", **_grow_head(agent, rng, cfg))
+    u = rng.random()
+    bounds = np.cumsum([share for _, share in PIXEL_ARCHITECTURE_CHANGES])
+    drawn = PIXEL_ARCHITECTURE_CHANGES[min(int(np.searchsorted(bounds, u, side="right")), len(bounds) - 1)][0]
+    refused = []
+    for change in (drawn, *(c for c in PIXEL_FALLBACK if c != drawn)):
+        record = _pixel_change(agent, change, rng, cfg)
+        if not record["change"].endswith("none"):
+            return _record("architecture", **record, **({"refused": refused} if refused else {}))
+        refused.append({"change": change, "reason": record["reason"]})
+    return _record("architecture", change="none", reason="at every cap of the torso and the head", refused=refused)
 
 
 def mutate_hyperparameter(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:

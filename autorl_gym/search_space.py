@@ -16,18 +16,22 @@ learning rates independently; every hidden layer draws its own size; the run's c
 
 Random search for DQN (Rainbow) draws from the paper's appendix-I table instead: the same learning rates and
 activations, an MLP head of 1-3 layers of 64-384 units (:data:`DQN_RANDOM_SEARCH_SPACE`) and, on pixel tasks, a
-CNN torso (:data:`DQN_CNN_SPACE`) of 1-3 layers of 64-384 channels (capped by ``max_channels``), kernels in
-{3, 4, 5} and the stride table's strides for its depth (in {1, 2, 4}, product 8; a single layer has 8).
+CNN torso (:data:`DQN_CNN_SPACE`) of 1-3 layers of 64-384 channels (capped by ``max_channels``), strides in
+{1, 2, 4} whose product is 8 (a single layer has 8) and kernels in {3, 4, 5} no smaller than their layer's stride
+(a single layer's is 8), so that every layer's windows cover its input: a kernel smaller than its stride skips
+pixels between windows, and a 1-layer torso of stride 8 with a kernel of at most 5 would see 35 % of the screen.
 """
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from autorl_gym.cnn import KERNEL_CHOICES, STRIDE_TABLE
+from autorl_gym.cnn import KERNEL_CHOICES, START_KERNEL, STRIDE_CHOICES, STRIDE_PRODUCT
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
 
 
@@ -62,17 +66,39 @@ DQN_CNN_SPACE = CNNSearchSpace()
 """Random search for DQN on pixels, the CNN part of the paper's appendix-I table."""
 
 
+def stride_choices(layers: int) -> list[tuple[int, ...]]:
+    """Every stride sequence of ``layers`` layers the torso allows: each in {1, 2, 4}, product 8 (``(8,)`` for one
+    layer), in lexicographic order."""
+    if layers == 1:
+        return [(STRIDE_PRODUCT,)]
+    return [s for s in itertools.product(STRIDE_CHOICES, repeat=layers) if math.prod(s) == STRIDE_PRODUCT]
+
+
+def kernel_choices(space: CNNSearchSpace, stride: int) -> list[int]:
+    """The kernels of ``space`` a layer of ``stride`` may have: those at least as large as the stride (its
+    windows then leave no pixel between them); a stride larger than every kernel of the space (a single layer's
+    8) gets the 8x8 start kernel."""
+    fitting = [int(k) for k in space.kernels if k >= stride]
+    return fitting or [START_KERNEL]
+
+
 def sample_cnn(space: CNNSearchSpace, rng: np.random.Generator, cfg: SEARLConfig) -> dict[str, Any]:
     """One torso from ``space`` within ``cfg``'s caps (``max_conv_layers``, ``max_channels``): ``cnn_channels``,
-    ``cnn_kernels``, ``cnn_strides`` (:data:`~autorl_gym.cnn.STRIDE_TABLE`'s for the depth). Draws, in this order:
-    the depth, each layer's channels, each layer's kernel."""
+    ``cnn_kernels``, ``cnn_strides``. Draws, in this order: the depth, each layer's channels, the strides (uniform
+    among :func:`stride_choices` of the depth), each layer's kernel (uniform among :func:`kernel_choices` of its
+    stride): every layer's kernel covers its stride."""
     p = cfg.population
     layers = int(rng.integers(space.layers[0], min(space.layers[1], p.max_conv_layers) + 1))
     high = min(space.channels[1], p.max_channels)
     low = min(space.channels[0], high)
     channels = [int(rng.integers(low, high + 1)) for _ in range(layers)]
-    kernels = [int(space.kernels[int(rng.integers(len(space.kernels)))]) for _ in range(layers)]
-    return {"cnn_channels": channels, "cnn_kernels": kernels, "cnn_strides": list(STRIDE_TABLE[layers])}
+    options = stride_choices(layers)
+    strides = options[int(rng.integers(len(options)))]
+    kernels = []
+    for stride in strides:
+        fitting = kernel_choices(space, stride)
+        kernels.append(fitting[int(rng.integers(len(fitting)))])
+    return {"cnn_channels": channels, "cnn_kernels": kernels, "cnn_strides": list(strides)}
 
 
 def sample_hyperparameters(space: SearchSpace, rng: np.random.Generator, cfg: SEARLConfig) -> dict[str, Any]:

@@ -498,7 +498,10 @@ class SEARL:
             self._record(slot, m, {"operator": "init", "code": -1, "argument": {}}, None)
             for slot, m in enumerate(self.population)
         ]
-        selected = self.select()
+        # PBT (truncation selection) exploits only members that have trained: the start population, whose
+        # fitness is that of untrained (or random-action) episodes, goes on whole to its first training phase.
+        truncation = self.cfg.population.selection == "truncation"
+        selected = list(range(len(self.population))) if truncation else self.select()
         t2 = time.perf_counter()
         self.started = True
         self.last_frames = frames

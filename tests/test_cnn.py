@@ -316,3 +316,54 @@ def test_arch_round_trip_rebuilds_the_shape_and_loads_the_state():
     x = frames(n=1)
     with torch.no_grad():
         assert torch.equal(rebuilt(x), net(x))
+
+
+# ------------------------------------------------------- the architecture operator on a pixel DQN
+def pixel_agent(channels, kernels, strides, hidden=(32,), max_channels=64, max_units=64, max_layers=3):
+    from autorl_gym.algorithms.dqn import DQNAgent
+
+    torso = {"in_channels": FRAMES, "input_hw": list(HW), "channels": channels, "kernels": kernels,
+             "strides": strides, "max_conv_layers": 6, "max_channels": max_channels}  # fmt: skip
+    return DQNAgent(0, 3, list(hidden), max_units=max_units, max_layers=max_layers, pixels=torso,
+                    generator=torch.Generator().manual_seed(0))  # fmt: skip
+
+
+def test_architecture_on_a_six_layer_torso_always_changes_something():
+    """Regression: at max_conv_layers a drawn new conv layer returned "none" with no fallback (12 % of draws were
+    no-ops) although the head and the channels had room. Now it falls back (more channels first, as the
+    original), names what it refused, and only every cap at once gives "none"."""
+    from autorl_gym.config import MutationConfig
+    from autorl_gym.mutation import mutate_architecture
+
+    six = dict(channels=[16] * 6, kernels=[3] * 6, strides=list(STRIDE_TABLE[6]))
+    rng = np.random.default_rng(0)
+    changes, fallbacks = [], 0
+    for _ in range(300):
+        agent = pixel_agent(**six)
+        record = mutate_architecture(agent, rng, MutationConfig())["argument"]
+        changes.append(record["change"])
+        if record.get("refused"):
+            fallbacks += 1
+            assert record["refused"][0]["change"] == "cnn_add_layer" and record["change"] == "cnn_add_channels"
+    assert "none" not in changes and fallbacks > 10
+    # the original code's split: 10 % MLP layer, 10 % conv layer, 10 % kernel, 35 % channels, 35 % MLP nodes
+    counts = {c: changes.count(c) / len(changes) for c in set(changes)}
+    assert 0.35 < counts["cnn_add_channels"] < 0.6 and 0.25 < counts["add_nodes"] < 0.45, counts
+    assert set(counts) == {"add_layer", "cnn_change_kernel", "cnn_add_channels", "add_nodes"}
+
+    full = pixel_agent([8], [8], [8], hidden=(8, 8), max_channels=8, max_units=8, max_layers=2)
+    full.torso.max_conv_layers = 1
+    record = mutate_architecture(full, np.random.default_rng(1), MutationConfig())["argument"]
+    assert record["change"] == "none" and len(record["refused"]) == 5
+
+
+def test_no_mutation_makes_a_kernel_smaller_than_its_stride():
+    """change_kernel skips sizes below the layer's stride, and add_layer refuses strides that would outgrow an
+    old kernel: a kernel smaller than its stride leaves pixels between its windows unseen."""
+    net = make_net(channels=[8, 8, 8], kernels=[4, 3, 4], strides=[1, 2, 4])
+    for seed in range(20):
+        record = net.change_kernel(np.random.default_rng(seed), layer=2)
+        assert all(k >= s for k, s in zip(net.kernels, net.strides)), record
+    small = make_net(channels=[8, 8], kernels=[3, 3], strides=[2, 4])
+    record = small.add_layer(np.random.default_rng(0))
+    assert record["change"] == "none" and "below the strides" in record["reason"]

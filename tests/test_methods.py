@@ -19,7 +19,7 @@ from autorl_gym import SEARLEnv
 from autorl_gym.app.cli import main
 from autorl_gym.app.random_search import read_trials, trial_plan
 from autorl_gym.app.runner import RunDirectory
-from autorl_gym.cnn import EvolvableCNN
+from autorl_gym.cnn import EvolvableCNN, check_layers
 from autorl_gym.config import EXPLORE_OPERATORS, METHODS, SEARLConfig
 from autorl_gym.replay import SharedReplay
 from autorl_gym.search_space import (
@@ -88,6 +88,24 @@ def test_pbt_controller_explores_only_the_copies(tmp_path):
     assert set(actions[:, 3].tolist()) == explore_codes
     with pytest.raises(ValueError, match="teleport"):
         PBTExplorePolicy(env.action_space, operators=["teleport"])
+
+
+def test_pbt_first_exploits_after_the_first_training_phase():
+    """Regression: PBT's start replaced members on the fitness of untrained (random-action) episodes. Now the start
+    population goes on whole (no copies, the same ids, so the controller explores nothing), and the first
+    truncation comes after the first training phase."""
+    env = SEARLEnv(**{**TINY, "selection": "truncation", "truncation_fraction": 0.5, "shared_replay": False})
+    policy = PBTExplorePolicy(env.action_space, seed=0)
+    obs, info = env.reset(seed=0)
+    start_ids = [r["id"] for r in info["records"]]
+    assert info["selected"] == list(range(len(start_ids)))
+    assert [m.id for m in env.unwrapped.searl.population] == start_ids
+    first = policy(obs, info)
+    assert (first == 0).all()  # nothing was copied: every member trains as it started
+    obs, _, _, _, info = env.step(first)
+    assert [r["id"] for r in info["records"]] == start_ids  # the start members trained, then were selected
+    assert sorted(set(info["selected"])) != list(range(len(start_ids)))  # the first exploit: the bottom replaced
+    assert any(policy(obs, info) != 0)
 
 
 # ------------------------------------------------------------ per-member replays
@@ -234,13 +252,48 @@ def test_sampled_torsos_cover_appendix_i_build_and_keep_the_caps():
     assert {len(t["cnn_channels"]) for t in torsos} == {1, 2, 3}
     channels = [c for t in torsos for c in t["cnn_channels"]]
     assert 64 <= min(channels) < 80 and 240 < max(channels) <= cfg.population.max_channels  # 384 capped at 256
-    assert {k for t in torsos for k in t["cnn_kernels"]} == {3, 4, 5}
+    assert {k for t in torsos for k in t["cnn_kernels"]} == {3, 4, 5, 8}  # 8: a single layer's, for its stride 8
     for t in torsos[:40]:
         assert math.prod(t["cnn_strides"]) == 8 and len(t["cnn_strides"]) == len(t["cnn_kernels"])
         EvolvableCNN(4, (84, 84), t["cnn_channels"], t["cnn_kernels"], t["cnn_strides"])  # builds and runs
     capped = SEARLConfig.from_kwargs(max_conv_layers=2, max_channels=96)
     assert all(len(t["cnn_channels"]) <= 2 and max(t["cnn_channels"]) <= 96
                for t in (sample_cnn(DQN_CNN_SPACE, rng, capped) for _ in range(50)))  # fmt: skip
+
+
+def covered(size: int, kernels: list[int], strides: list[int]) -> np.ndarray:
+    """Which of ``size`` input positions along one axis reach some output of a torso (no padding): the union of
+    the windows of every output position, traced back layer by layer."""
+    sizes = [size]
+    for k, s in zip(kernels, strides):
+        sizes.append((sizes[-1] - k) // s + 1)
+    reach = np.ones(sizes[-1], dtype=bool)
+    for layer in reversed(range(len(kernels))):
+        k, s = kernels[layer], strides[layer]
+        below = np.zeros(sizes[layer], dtype=bool)
+        for i in np.flatnonzero(reach):
+            below[i * s : i * s + k] = True
+        reach = below
+    return reach
+
+
+def test_sampled_torsos_see_the_whole_screen():
+    """Regression: kernels were drawn from {3, 4, 5} whatever the stride, so 54 % of torsos had a kernel below its
+    stride and skipped pixels (a 1-layer torso, stride 8 and kernel <= 5, saw 35 % of the screen). Now every
+    layer's kernel covers its stride, the strides multiply to 8, and along each axis the pixels that reach the
+    features are one run from the first, short of the end by less than the total stride."""
+    cfg = SEARLConfig()
+    rng = np.random.default_rng(3)
+    torsos = [sample_cnn(DQN_CNN_SPACE, rng, cfg) for _ in range(3000)]
+    assert len({tuple(t["cnn_strides"]) for t in torsos}) == 1 + 2 + 7  # every allowed stride sequence is drawn
+    for t in torsos:
+        kernels, strides = t["cnn_kernels"], t["cnn_strides"]
+        assert all(k >= s for k, s in zip(kernels, strides)) and math.prod(strides) == 8, t
+        check_layers(t["cnn_channels"], kernels, strides, cfg.population.max_conv_layers, 384)
+        reach = covered(84, kernels, strides)
+        seen = int(reach.sum())
+        assert reach[:seen].all() and seen > 84 - 8, t
+    assert covered(84, [5], [8]).mean() ** 2 < 0.36  # what the old draw gave a 1-layer torso
 
 
 def test_random_search_draws_dqn_trials_from_appendix_i():

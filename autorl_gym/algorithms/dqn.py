@@ -210,13 +210,17 @@ class DQNAgent:
     # ------------------------------------------------------------- mutation
     TORSO_CHANGES: tuple[str, ...] = ("add_layer", "add_channels", "change_kernel")
 
-    def mutate_torso(self, rng: np.random.Generator) -> dict:
-        """One of the torso's changes (uniform among :attr:`TORSO_CHANGES`); when it changes the number of
-        features, every stream's first layer is adapted (:func:`~autorl_gym.cnn.adapt_linear_input`: the old
-        columns kept). Returns the torso's record with ``change`` prefixed ``cnn_``."""
+    def mutate_torso(self, rng: np.random.Generator, change: str | None = None) -> dict:
+        """One of the torso's changes (``change``, or uniform among :attr:`TORSO_CHANGES`); when it changes the
+        number of features, every stream's first layer is adapted (:func:`~autorl_gym.cnn.adapt_linear_input`:
+        the old columns kept). Returns the torso's record with ``change`` prefixed ``cnn_`` (``cnn_none`` with a
+        ``reason`` where it could not apply: nothing changed)."""
         if self.torso is None:
             raise ValueError("mutate_torso: this agent has no convolutional torso (not a pixel task)")
-        change = self.TORSO_CHANGES[int(rng.integers(len(self.TORSO_CHANGES)))]
+        if change is None:
+            change = self.TORSO_CHANGES[int(rng.integers(len(self.TORSO_CHANGES)))]
+        elif change not in self.TORSO_CHANGES:
+            raise ValueError(f"invalid torso change={change!r}: must be one of {self.TORSO_CHANGES}")
         record = getattr(self.torso, change)(rng)
         before, after = record["out_features"]
         if before != after:
