@@ -321,6 +321,9 @@ class DQNConfig:
     """Polyak factor of the soft target update after every DQN step."""
     dqn_grad_clip: float = 10.0
     """Global gradient-norm clip of each DQN step (0: off)."""
+    dqn_new_node_choices: tuple[int, ...] = (8, 16, 32)
+    """Nodes the architecture operator adds to a DQN member's hidden layer (the paper's appendix I; TD3 members use
+    ``new_node_choices``)."""
 
 
 VERBOSITIES: tuple[str, ...] = ("quiet", "normal", "verbose")

@@ -35,10 +35,10 @@ def mutate_noop(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) 
 
 
 def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
-    """Perturb a subset of the ACTOR's weight matrices (ERL, Khadka & Tumer 2018, Algorithm 3); for DQN, of the
-    advantage (or Q) network's (``agent.policy_net``).
+    """Perturb a subset of the ACTOR's weight matrices (ERL, Khadka & Tumer 2018, Algorithm 3); for DQN, of every
+    stream's (``agent.gaussian_networks``; a noisy layer's means, not its noise scales).
 
-    As the original code: ``k`` of the actor's ``L`` weight matrices (not biases, not LayerNorm),
+    As the original code: ``k`` of the ``L`` weight matrices (not biases, not LayerNorm),
     ``k`` uniform in ``1..L``, are picked without replacement. In each, ``c`` distinct entries are
     drawn, ``c`` uniform in ``1..ceil(gaussian_fraction * size)`` (at least one: an operator that
     may change nothing would cost a controller its choice for nothing). Each entry gets, with
@@ -46,8 +46,7 @@ def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConf
     N(0, 1) value, otherwise noise of std ``gaussian_std * |w|``; results are clipped to
     +-``weight_clip``.
     """
-    actor = agent.policy_net
-    matrices = [layer.weight for layer in actor.hidden] + [actor.out.weight]
+    matrices = [layer.weight for net in agent.gaussian_networks for layer in (*net.hidden, net.out)]
     how_many = int(rng.integers(1, len(matrices) + 1))
     chosen = sorted(int(k) for k in rng.choice(len(matrices), size=how_many, replace=False))
     entries = 0
@@ -73,16 +72,19 @@ def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConf
 
 
 def mutate_activation(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
-    """Each network (TD3: actor, critic_1, critic_2; DQN: value, advantage or q) independently switches to a
-    different activation."""
+    """Switch to a different activation: each TD3 network (actor, critic_1, critic_2) draws its own; a DQN agent
+    draws one for its whole Q-function (every stream and a pixel agent's torso: ``SHARED_ACTIVATION``), as the
+    original code."""
     changes = {}
     torso = getattr(agent, "torso", None)  # a pixel DQN's convolutional torso switches too
     nets = {**agent.networks, **({"cnn": torso} if torso is not None else {})}
+    shared = None
     for name, net in nets.items():
-        choices = [a for a in ACTIVATIONS if a != net.activation]
-        new = choices[int(rng.integers(len(choices)))]
-        net.set_activation(new)
-        changes[name] = new
+        if shared is None or not agent.SHARED_ACTIVATION:
+            choices = [a for a in ACTIVATIONS if a != net.activation]
+            shared = choices[int(rng.integers(len(choices)))]
+        net.set_activation(shared)
+        changes[name] = shared
     return _record("activation", **changes)
 
 

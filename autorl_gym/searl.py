@@ -14,6 +14,7 @@ layer over this class; a script can drive it directly::
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -142,6 +143,12 @@ class SEARL:
         """The concrete training backend (``"auto"`` resolved): sequential, stacked or fused."""
         self.executor: Executor = make_executor(cfg, trainer, self.algorithm, first_task)
         """Runs the evaluation and training phases (``executor``: in-process, or on Ray workers)."""
+        self.mutation_cfg = (
+            dataclasses.replace(cfg.mutation, new_node_choices=cfg.dqn.dqn_new_node_choices)
+            if self.algorithm == "dqn"
+            else cfg.mutation
+        )
+        """The mutation settings of this run's algorithm (DQN: ``dqn_new_node_choices`` nodes)."""
         self.generation_count = 0
         self.interactions = 0
         self.last_frames = 0  # frames of the latest evaluation: the next training phase's size
@@ -317,10 +324,10 @@ class SEARL:
         records = []
         for slot, (member, code) in enumerate(zip(self.population, operator_codes)):
             if slot == 0 and not self.cfg.population.mutate_elite:
-                record = mutate(member.agent, 0, self.mutate_rng, self.cfg.mutation)
+                record = mutate(member.agent, 0, self.mutate_rng, self.mutation_cfg)
                 record["argument"] = {"reason": "elite is not mutated (mutate_elite=False)"}
             else:
-                record = mutate(member.agent, int(code), self.mutate_rng, self.cfg.mutation)
+                record = mutate(member.agent, int(code), self.mutate_rng, self.mutation_cfg)
             member.last_operator = record["code"]
             member.last_mutation = record
             records.append(record)

@@ -73,6 +73,10 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(d.dqn_batch_size >= 1, "dqn_batch_size", d.dqn_batch_size, ">= 1")
     check(0 < d.dqn_tau <= 1, "dqn_tau", d.dqn_tau, "in (0, 1]")
     check(d.dqn_grad_clip >= 0, "dqn_grad_clip", d.dqn_grad_clip, ">= 0 (0: no clip)")
+    choices = d.dqn_new_node_choices
+    check(
+        len(choices) > 0 and all(n >= 1 for n in choices), "dqn_new_node_choices", choices, "a non-empty list of >= 1"
+    )
     e = cfg.experiment
     check(e.method in METHODS, "method", e.method, f"one of {list(METHODS)}")
     alone = e.method in ("single", "random-search")  # one agent trained alone, with fixed hyperparameters

@@ -14,6 +14,7 @@ from autorl_gym import SEARLEnv
 from autorl_gym.app.cli import main
 from autorl_gym.app.runner import RunDirectory, load_best_agent
 from autorl_gym.config import SEARLConfig
+from autorl_gym.mutation import mutate_activation, mutate_architecture, mutate_gaussian
 from autorl_gym.searl import SEARL
 
 TINY_DQN = dict(
@@ -171,3 +172,35 @@ def test_cli_run_of_searl_dqn_on_cartpole_then_evaluate_and_show(tmp_path, flags
     assert result.exit_code == 0 and "hidden sizes" in result.output
     result = CliRunner().invoke(main, ["resume", str(tmp_path / "run"), "--budget", "2200", "--verbosity", "quiet"])
     assert result.exit_code == 0, result.output
+
+
+def test_dqn_mutations_follow_the_paper_and_the_original_code():
+    """DQN's operators where they differ from TD3's: nodes from the paper's {8, 16, 32} (appendix I); one new
+    activation for the whole Q-function (the original code's); the gaussian operator's matrices drawn from every
+    stream (the original perturbs every matrix of the network), means only."""
+    env = SEARLEnv(task="CartPole-v1", population_size=2, hidden_sizes=[16], min_eval_steps=20, budget=400)
+    env.reset(seed=0)
+    searl = env.unwrapped.searl
+    agent = searl.population[0].agent
+    rng = np.random.default_rng(0)
+    nodes = set()
+    for _ in range(40):
+        record = mutate_architecture(agent.clone(), rng, searl.mutation_cfg)["argument"]
+        if record["change"] == "add_nodes":
+            nodes.add(record["nodes"])
+    assert nodes == {8, 16, 32}
+    for seed in range(5):
+        record = mutate_activation(agent.clone(), np.random.default_rng(seed), searl.mutation_cfg)["argument"]
+        assert len(set(record.values())) == 1 and set(record) == {"value", "advantage"}
+    sigmas = {name: [p.detach().clone() for n, p in net.named_parameters() if "sigma" in n]
+              for name, net in agent.networks.items()}  # fmt: skip
+    touched = set()
+    for seed in range(30):
+        copy = agent.clone()
+        mutate_gaussian(copy, np.random.default_rng(seed), searl.mutation_cfg)
+        for name, net in copy.networks.items():
+            if any(not torch.equal(a, b) for a, b in zip(net.parameters(), agent.networks[name].parameters())):
+                touched.add(name)
+            assert all(torch.equal(a, b) for a, b in
+                       zip([p for n, p in net.named_parameters() if "sigma" in n], sigmas[name]))  # fmt: skip
+    assert touched == {"value", "advantage"}

@@ -55,6 +55,9 @@ class DQNAgent:
     """
 
     LEARNING_RATES: tuple[str, ...] = ("actor_lr",)
+    SHARED_ACTIVATION = True
+    """The activation operator draws one new activation for the whole Q-function (every stream and the torso), as
+    the original code: they compute one function together."""
 
     def __init__(
         self,
@@ -120,6 +123,12 @@ class DQNAgent:
     def policy_net(self) -> EvolvableMLP:
         """The network the gaussian operator perturbs and whose sizes the architecture operator reads."""
         return self.advantage if self.dueling else self.q
+
+    @property
+    def gaussian_networks(self) -> list[EvolvableMLP]:
+        """The networks whose weight matrices (the noisy layers' means) the gaussian operator may perturb: every
+        stream's, as the original code perturbs every matrix of the network."""
+        return list(self.networks.values())
 
     @property
     def critic_lr(self) -> float:

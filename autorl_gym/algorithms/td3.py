@@ -66,6 +66,13 @@ class TD3Agent:
 
     LEARNING_RATES: tuple[str, ...] = ("actor_lr", "critic_lr")
     """The learning rates the hyperparameter operator may change."""
+    SHARED_ACTIVATION = False
+    """The activation operator draws a new activation for each network on its own (actor, each critic)."""
+
+    @property
+    def gaussian_networks(self) -> list[EvolvableMLP]:
+        """The networks whose weight matrices the gaussian operator may perturb: the actor's (ERL's, the paper's)."""
+        return [self.actor]
 
     # ------------------------------------------------------------ structure
     @property
