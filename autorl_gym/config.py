@@ -105,6 +105,11 @@ class RunConfig:
     """F of ``train_fraction``: ``"population"`` (the frames the whole population collected this generation: SEARL)
     or ``"member"`` (a member's own share, the population's frames / N: with j = 1 one update per own interaction,
     as TD3 alone, random search and PBT)."""
+    reset_learner: bool = True
+    """Re-create every member's target networks and Adam optimisers at the start of each training phase (SEARL's
+    rule, the paper's and the original code's: a mutation may have changed the networks). False: keep them from
+    phase to phase, as TD3 or DQN alone do (checkpointed with the member; a mutation other than ``noop`` or
+    ``hyperparameter`` re-creates them); needs the ``sequential`` trainer (``auto`` picks it)."""
     shared_replay: bool = True
     """One replay memory for the whole population (SEARL). False: each member keeps its own, filled only with its
     lineage's transitions, and a copy made by selection inherits a copy of its parent's (PBT; the paper's key

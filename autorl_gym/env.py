@@ -197,6 +197,7 @@ class SEARLEnv(gym.Env):
             self.config.run.algorithm,
             self.config.population.population_size,
             self.pixels,
+            keep_learner=not self.config.run.reset_learner,
         )
         p, m, r = self.config.population, self.config.mutation, self.config.run
         n, layers, history = p.population_size, p.max_layers, r.fitness_history

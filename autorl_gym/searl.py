@@ -27,6 +27,7 @@ import torch
 
 from autorl_gym.algorithms import TD3Agent, resolve_algorithm
 from autorl_gym.algorithms.dqn import CLIPPED_SUPPORT, c51_support, discounted_horizon
+from autorl_gym.algorithms.learner import after_mutation
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import is_atari, is_pixels, make_task, store
 from autorl_gym.executors import Executor, make_executor
@@ -137,7 +138,14 @@ class SEARL:
         if cfg.run.keep_freed_memory:
             keep_freed_memory()
         trainer = make_trainer(
-            cfg.run.trainer, cfg.td3, cfg.run.device, self.algorithm, cfg.dqn, cfg.run.cuda_graphs, cfg.run.tf32
+            cfg.run.trainer,
+            cfg.td3,
+            cfg.run.device,
+            self.algorithm,
+            cfg.dqn,
+            cfg.run.cuda_graphs,
+            cfg.run.tf32,
+            keep_learner=not cfg.run.reset_learner,
         )
         self.trainer_backend: str = trainer.name
         """The concrete training backend (``"auto"`` resolved): sequential, stacked or fused."""
@@ -328,6 +336,7 @@ class SEARL:
                 record["argument"] = {"reason": "elite is not mutated (mutate_elite=False)"}
             else:
                 record = mutate(member.agent, int(code), self.mutate_rng, self.mutation_cfg)
+            after_mutation(member.agent, record["operator"])  # a kept learner outlives no change to the networks
             member.last_operator = record["code"]
             member.last_mutation = record
             records.append(record)
@@ -402,7 +411,8 @@ class SEARL:
     def state(self, include_replay: bool = True) -> dict[str, Any]:
         """Everything needed to continue this run exactly: population, counters, RNG states, replay.
 
-        Optimiser and target networks are not saved: SEARL re-creates them at
+        Optimiser and target networks are saved only where a member keeps them
+        (``reset_learner=False``, in its agent's state): SEARL re-creates them at
         the start of every training phase. The inner tasks have no state to
         save either: every episode starts from ``reset(seed=...)`` with a seed
         from the evaluation RNG, and evaluations always end with an episode.

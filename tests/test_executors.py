@@ -225,6 +225,16 @@ def serial_result():
 
 @pytest.mark.ray
 @pytest.mark.timeout(300)
+def test_ray_keeps_the_learners_as_the_serial_run(ray_down):
+    """reset_learner=False: the workers train on the members' kept targets and Adam moments and send them back,
+    so the run (its checkpointable state, learners included) equals the serial one."""
+    serial = run(reset_learner=False, **RAY_EXACT)
+    assert any(m["agent"]["learner"] is not None for m in serial["state"]["population"])
+    assert_same(run(executor="ray", num_workers=2, reset_learner=False, **RAY_EXACT), serial)
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(300)
 def test_ray_gives_the_serial_result(ray_down, serial_result):
     """2 workers, 4 members, 2 generations: the same records, selections and final weights, RNGs and replay."""
     assert_same(run(executor="ray", num_workers=2, **RAY_EXACT), serial_result)

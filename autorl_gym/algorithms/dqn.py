@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from autorl_gym.algorithms.learner import learner_state, restore_learner
 from autorl_gym.algorithms.td3 import ADAM_KWARGS
 from autorl_gym.cnn import EvolvableCNN, adapt_linear_input
 from autorl_gym.config import DQNConfig
@@ -112,6 +113,8 @@ class DQNAgent:
         self.actor_lr = float(actor_lr)
         self.device = torch.device(device)
         self.support = torch.linspace(self.v_min, self.v_max, self.atoms) if self.distributional else None
+        self.learner: DQNLearner | None = None
+        """The learner kept from the last training phase (``RunConfig.reset_learner=False``), else ``None``."""
         self.to(self.device)
 
     # ------------------------------------------------------------ structure
@@ -185,6 +188,7 @@ class DQNAgent:
             "weights": {
                 name: {k: v.detach().cpu().clone() for k, v in net.state_dict().items()} for name, net in nets.items()
             },
+            "learner": None if self.learner is None else learner_state(self.learner),
         }
 
     @classmethod
@@ -200,7 +204,14 @@ class DQNAgent:
             net = EvolvableMLP(**state["arch"][name])
             net.load_state_dict(state["weights"][name])
             setattr(agent, name, net)
-        return agent.to(device)
+        agent.to(device)
+        if state.get("learner") is not None:
+            agent.learner = restore_learner(agent, state["learner"])
+        return agent
+
+    def make_learner(self) -> DQNLearner:
+        """A fresh learner: target networks copied from the current networks, new Adam optimisers."""
+        return DQNLearner(self)
 
     def set_support(self, v_min: float, v_max: float) -> None:
         """Put the C51 atoms on ``[v_min, v_max]`` (before the first training phase: the logits keep their
@@ -428,7 +439,8 @@ def categorical_projection(
 
 # -------------------------------------------------------------------- learning
 class DQNLearner:
-    """The state of one training phase: target networks and the optimiser, re-created from the agent."""
+    """The state of a training phase: target networks and the optimiser, made from the agent (SEARL makes them
+    anew every phase; :mod:`~autorl_gym.algorithms.learner` keeps them where ``reset_learner`` is off)."""
 
     def __init__(self, agent: DQNAgent) -> None:
         self.agent = agent
@@ -439,6 +451,14 @@ class DQNLearner:
         self.online_params = [p for net in self.online for p in net.parameters()]
         self.target_params = [p for net in self.targets for p in net.parameters()]
         self.optimizer = torch.optim.Adam(self.online_params, lr=agent.actor_lr, **ADAM_KWARGS)
+
+    @property
+    def optimizers(self) -> list[torch.optim.Optimizer]:
+        return [self.optimizer]
+
+    def learning_rates(self) -> list[float]:
+        """The agent's current rate of :attr:`optimizers`' one optimiser."""
+        return [self.agent.actor_lr]
 
 
 def dqn_update(

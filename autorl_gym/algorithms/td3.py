@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from autorl_gym.algorithms.learner import learner_state, restore_learner
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import EvolvableMLP
 
@@ -58,6 +59,8 @@ class TD3Agent:
         self.actor_lr = float(actor_lr)
         self.critic_lr = float(critic_lr)
         self.device = torch.device(device)
+        self.learner: TD3Learner | None = None
+        """The learner kept from the last training phase (``RunConfig.reset_learner=False``), else ``None``."""
         self.action_low = torch.as_tensor(low, device=self.device)
         self.action_high = torch.as_tensor(high, device=self.device)
         self.action_scale = (self.action_high - self.action_low) / 2.0
@@ -112,6 +115,7 @@ class TD3Agent:
                 name: {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
                 for name, net in self.networks.items()
             },
+            "learner": None if self.learner is None else learner_state(self.learner),
         }
 
     @classmethod
@@ -134,7 +138,14 @@ class TD3Agent:
             net = EvolvableMLP(**arch[name])
             net.load_state_dict(state["weights"][name])
             setattr(agent, name, net)
-        return agent.to(device)
+        agent.to(device)
+        if state.get("learner") is not None:
+            agent.learner = restore_learner(agent, state["learner"])
+        return agent
+
+    def make_learner(self) -> TD3Learner:
+        """A fresh learner: target networks copied from the current networks, new Adam optimisers."""
+        return TD3Learner(self)
 
     def parameters_finite(self) -> bool:
         """Whether every weight of every network is finite."""
@@ -172,7 +183,8 @@ ADAM_KWARGS = {"fused": True}
 
 
 class TD3Learner:
-    """The state of one training phase: target networks and optimisers, re-created from the agent."""
+    """The state of a training phase: target networks and optimisers, made from the agent (SEARL makes them anew
+    every phase; :mod:`~autorl_gym.algorithms.learner` keeps them where ``reset_learner`` is off)."""
 
     def __init__(self, agent: TD3Agent) -> None:
         self.agent = agent
@@ -187,6 +199,14 @@ class TD3Learner:
         self.targets = [self.actor_target, self.critic_1_target, self.critic_2_target]
         self.online_params = [p for net in self.online for p in net.parameters()]
         self.target_params = [p for net in self.targets for p in net.parameters()]
+
+    @property
+    def optimizers(self) -> list[torch.optim.Optimizer]:
+        return [self.actor_optimizer, self.critic_optimizer]
+
+    def learning_rates(self) -> list[float]:
+        """The agent's current rate of each of :attr:`optimizers`."""
+        return [self.agent.actor_lr, self.agent.critic_lr]
 
 
 def td3_update(

@@ -29,6 +29,7 @@ from typing import Any
 
 import torch
 
+from autorl_gym.algorithms.learner import restore_learner
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import Rollout, make_task
 from autorl_gym.executors import RAY_MISSING
@@ -104,13 +105,15 @@ def import_ray():
 
 
 def load_weights(agent: Any, state: dict[str, Any]) -> None:
-    """Copy the weights of ``state`` (an agent's ``state()`` of the same architecture) into ``agent`` in place."""
+    """Copy the weights of ``state`` (an agent's ``state()`` of the same architecture) into ``agent`` in place, and
+    the learner it kept (``reset_learner=False``; else it keeps none)."""
     nets = dict(agent.networks)
     torso = getattr(agent, "torso", None)
     if torso is not None:
         nets["torso"] = torso
     for name, weights in state["weights"].items():
         nets[name].load_state_dict(weights)
+    agent.learner = None if state.get("learner") is None else restore_learner(agent, state["learner"])
 
 
 class Worker:
@@ -124,7 +127,14 @@ class Worker:
         self.lockstep = lockstep
         self.envs = {slot: make_task(self.task) for slot in slots}
         self.trainer = make_trainer(
-            trainer_name, cfg.td3, self.device, algorithm, cfg.dqn, cfg.run.cuda_graphs, cfg.run.tf32
+            trainer_name,
+            cfg.td3,
+            self.device,
+            algorithm,
+            cfg.dqn,
+            cfg.run.cuda_graphs,
+            cfg.run.tf32,
+            keep_learner=not cfg.run.reset_learner,
         )
         self.mirrors: dict[int, SharedReplay] = {}
 
@@ -164,7 +174,7 @@ class Worker:
         agents = [agent_from_state(state, self.device) for state in agent_states]
         replays = self.mirrors[tokens[0]] if shared else [self.mirrors[t] for t in tokens]
         stats = self.trainer.train(agents, replays, steps, seeds)
-        return [{"weights": agent.state()["weights"]} for agent in agents], stats
+        return [{k: agent.state()[k] for k in ("weights", "learner")} for agent in agents], stats
 
     def close(self) -> None:
         for env in self.envs.values():

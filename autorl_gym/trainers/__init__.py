@@ -81,7 +81,7 @@ is 1.5-2.1x faster while they are [128] but 0.85-1.0x once they have deepened an
 
 def resolve_trainer(
     name: str, device: str | torch.device, algorithm: str = "td3", population_size: int | None = None,
-    pixels: bool = False,
+    pixels: bool = False, keep_learner: bool = False,
 ) -> str:  # fmt: skip
     """The concrete backend for ``trainer=name`` on ``device``.
 
@@ -89,11 +89,20 @@ def resolve_trainer(
     reason is logged); for DQN ``"stacked"`` (:mod:`~autorl_gym.trainers.dqn_stacked`) for vector observations and
     at least :data:`DQN_STACK_MIN_MEMBERS` members (``population_size``), else ``"sequential"`` (pixel members, with
     a convolutional torso, always train with the reference). A concrete name is returned as it is, after checking
-    it can run there: ``"fused"`` needs a CPU and a C++ compiler (one clear error otherwise).
+    it can run there: ``"fused"`` needs a CPU and a C++ compiler (one clear error otherwise). ``keep_learner``
+    (``reset_learner=False``): only the reference keeps a member's targets and optimisers between phases, so
+    ``"auto"`` is ``"sequential"`` and another concrete name is refused.
     """
     if name not in ("auto", *BACKENDS):
         raise ValueError(f"invalid trainer={name!r}: must be one of {('auto', *BACKENDS)}")
     on_cpu = check_device(device).type == "cpu"
+    if keep_learner:
+        if name not in ("auto", "sequential"):
+            raise ValueError(
+                f"invalid trainer={name!r} with reset_learner=False: only 'sequential' keeps the members' target "
+                "networks and optimisers between training phases"
+            )
+        return "sequential"
     if algorithm == "dqn":
         if name == "fused":
             raise ValueError("invalid trainer='fused' for algorithm='dqn': DQN trains with 'sequential' or 'stacked'")
@@ -123,12 +132,15 @@ def make_trainer(
     dqn_cfg=None,
     cuda_graphs: bool = True,
     tf32: bool = False,
+    keep_learner: bool = False,
 ) -> Trainer:
     """The backend called ``name`` (see ``RunConfig.trainer``; ``"auto"`` is resolved for ``device``); for
     ``algorithm="dqn"`` the DQN reference trainer with ``dqn_cfg`` (a ``DQNConfig``). ``cuda_graphs``: the stacked
     backend's CUDA graphs (``RunConfig.cuda_graphs``); ``tf32``: any backend's CUDA matmuls in TF32
-    (``RunConfig.tf32``)."""
-    trainer = _backend(resolve_trainer(name, device, algorithm), cfg, algorithm, dqn_cfg, cuda_graphs)
+    (``RunConfig.tf32``); ``keep_learner``: the reference keeps each member's targets and optimisers between
+    phases (``RunConfig.reset_learner=False``)."""
+    resolved = resolve_trainer(name, device, algorithm, keep_learner=keep_learner)
+    trainer = _backend(resolved, cfg, algorithm, dqn_cfg, cuda_graphs, keep_learner)
     parsed = check_device(device)
     return TF32Trainer(trainer, parsed) if tf32 and parsed.type == "cuda" else trainer
 
@@ -145,18 +157,18 @@ class TF32Trainer:
             return self.trainer.train(agents, replay, steps, seeds)
 
 
-def _backend(name: str, cfg: TD3Config, algorithm: str, dqn_cfg, cuda_graphs: bool) -> Trainer:
+def _backend(name: str, cfg: TD3Config, algorithm: str, dqn_cfg, cuda_graphs: bool, keep_learner: bool) -> Trainer:
     if algorithm == "dqn":
         from autorl_gym.config import DQNConfig
         from autorl_gym.trainers.dqn import DQNTrainer
         from autorl_gym.trainers.dqn_stacked import StackedDQNTrainer
 
         dqn_cfg = dqn_cfg if dqn_cfg is not None else DQNConfig()
-        return StackedDQNTrainer(dqn_cfg) if name == "stacked" else DQNTrainer(dqn_cfg)
+        return StackedDQNTrainer(dqn_cfg) if name == "stacked" else DQNTrainer(dqn_cfg, keep_learner)
     if name == "sequential":
         from autorl_gym.trainers.sequential import SequentialTrainer
 
-        return SequentialTrainer(cfg)
+        return SequentialTrainer(cfg, keep_learner)
     if name == "stacked":
         from autorl_gym.trainers.stacked import StackedTrainer
 

@@ -7,14 +7,17 @@ import math
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.dqn import DQNAgent, DQNLearner, dqn_update
+from autorl_gym.algorithms.dqn import DQNAgent, dqn_update
+from autorl_gym.algorithms.learner import phase_learner
 from autorl_gym.config import DQNConfig
 from autorl_gym.replay import SharedReplay
 from autorl_gym.trainers.phase import DRAW_BLOCK, TrainStats, batch_to_torch
 from autorl_gym.trainers.sequential import SequentialTrainer
 
 
-def train_dqn(agent: DQNAgent, replay: SharedReplay, steps: int, cfg: DQNConfig, seed: int) -> TrainStats:
+def train_dqn(
+    agent: DQNAgent, replay: SharedReplay, steps: int, cfg: DQNConfig, seed: int, keep: bool = False
+) -> TrainStats:
     """One SEARL training phase of ``steps`` DQN updates with batches from ``replay``.
 
     ``seed`` fixes everything random: ``np.random.default_rng(seed)`` draws the
@@ -22,9 +25,10 @@ def train_dqn(agent: DQNAgent, replay: SharedReplay, steps: int, cfg: DQNConfig,
     ``DRAW_BLOCK`` updates, as :func:`~autorl_gym.trainers.phase.phase_draws`)
     and ``torch.Generator().manual_seed(seed)`` the NoisyNet noise of every
     update. ``replay.gather`` must give ``obs, actions, rewards, next_obs,
-    terminated, discounts``. The agent is left noise-free.
+    terminated, discounts``. The agent is left noise-free. ``keep``: continue with the agent's kept target networks
+    and optimiser (see :func:`~autorl_gym.trainers.sequential.train_td3`).
     """
-    learner = DQNLearner(agent)
+    learner = phase_learner(agent, keep)
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(int(seed))
     loss_sum = torch.zeros((), device=agent.device)
@@ -48,5 +52,5 @@ class DQNTrainer(SequentialTrainer):
 
     phase = staticmethod(train_dqn)
 
-    def __init__(self, cfg: DQNConfig) -> None:
-        self.cfg = cfg
+    def __init__(self, cfg: DQNConfig, keep_learner: bool = False) -> None:
+        super().__init__(cfg, keep_learner)

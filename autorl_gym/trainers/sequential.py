@@ -7,20 +7,24 @@ from collections.abc import Sequence
 
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, TD3Learner, td3_update
+from autorl_gym.algorithms.learner import phase_learner
+from autorl_gym.algorithms.td3 import TD3Agent, td3_update
 from autorl_gym.config import TD3Config
 from autorl_gym.replay import SharedReplay
 from autorl_gym.trainers.phase import Replays, TrainStats, batch_to_torch, member_replays, phase_draws, phase_stats
 
 
-def train_td3(agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config, seed: int) -> TrainStats:
+def train_td3(
+    agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config, seed: int, keep: bool = False
+) -> TrainStats:
     """One SEARL training phase of ``steps`` TD3 updates with batches from ``replay``.
 
     ``seed`` fixes the batch indices and the target-policy noise (see
     :func:`phase_draws`), so the result does not depend on which trainer
-    backend ran it.
+    backend ran it. ``keep``: continue with the agent's kept target networks and optimisers and keep them for
+    the next phase (:func:`~autorl_gym.algorithms.learner.phase_learner`), else fresh ones (SEARL's rule).
     """
-    learner = TD3Learner(agent)
+    learner = phase_learner(agent, keep)
     action_dim = agent.action_scale.numel()
     critic_sum = torch.zeros((), device=agent.device)
     actor_sum = torch.zeros((), device=agent.device)
@@ -44,9 +48,12 @@ class SequentialTrainer:
     name = "sequential"
     phase = staticmethod(train_td3)
 
-    def __init__(self, cfg: TD3Config) -> None:
+    def __init__(self, cfg: TD3Config, keep_learner: bool = False) -> None:
         self.cfg = cfg
+        self.keep_learner = keep_learner
+        """Keep each member's target networks and optimisers between phases (``RunConfig.reset_learner=False``)."""
 
     def train(self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
         replays = member_replays(replay, len(agents))
-        return [self.phase(a, r, steps, self.cfg, seed) for a, r, seed in zip(agents, replays, seeds)]
+        keep = self.keep_learner
+        return [self.phase(a, r, steps, self.cfg, seed, keep) for a, r, seed in zip(agents, replays, seeds)]
