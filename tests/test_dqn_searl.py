@@ -11,6 +11,7 @@ from tiny import max_weight_diff
 
 from agents import CONTROLLERS, LearnedMutationPolicy, make_controller
 from autorl_gym import SEARLEnv
+from autorl_gym.algorithms.dqn import CLIPPED_SUPPORT, c51_support
 from autorl_gym.app.cli import main
 from autorl_gym.app.runner import RunDirectory, load_best_agent
 from autorl_gym.config import SEARLConfig
@@ -204,3 +205,62 @@ def test_dqn_mutations_follow_the_paper_and_the_original_code():
             assert all(torch.equal(a, b) for a, b in
                        zip([p for n, p in net.named_parameters() if "sigma" in n], sigmas[name]))  # fmt: skip
     assert touched == {"value", "advantage"}
+
+
+# ------------------------------------------------------------------ the C51 support
+def test_c51_support_bounds_every_return_of_the_task():
+    """Per-step rewards in [lo, hi] and episodes of at most H steps: every discounted return (and so every n-step
+    target) lies in [min(lo, 0), max(hi, 0)] x sum_{k<H} gamma^k; no information (no reward but 0, or gamma 1
+    without a limit) falls back to Rainbow's [-10, 10]."""
+    (low, high), line = c51_support(1.0, 1.0, 0.99, 500)
+    assert low == 0.0 and high == pytest.approx((1 - 0.99**500) / 0.01) and "[0, 99.34]" in line
+    assert sum(0.99**k for k in range(500)) <= high + 1e-9  # CartPole's best return fits
+    assert c51_support(-1.0, 0.5, 0.9, None)[0] == pytest.approx((-10.0, 5.0))  # no time limit: 1 / (1 - gamma)
+    assert c51_support(0.0, 0.0, 0.99, 200)[0] == CLIPPED_SUPPORT
+    assert c51_support(1.0, 1.0, 1.0, None)[0] == CLIPPED_SUPPORT
+
+
+def test_cartpole_gets_a_support_its_returns_fit_and_explicit_ones_are_kept(caplog):
+    """Regression: with the fixed [-10, 10] on CartPole (reward 1 per step) the 3-step target of any state more
+    than ~11 steps from failure was clamped at v_max for every action. Now the start evaluation's rewards choose
+    [0, 99.3] for every member, before anything trains; explicit bounds, and clipped rewards, are kept."""
+    env = SEARLEnv(**TINY_DQN)
+    with caplog.at_level("INFO", logger="autorl_gym.searl"):
+        env.reset(seed=0)
+    assert "C51 support [0, 99.34]" in caplog.text
+    for member in env.searl.population:
+        agent = member.agent
+        assert (agent.v_min, agent.v_max) == pytest.approx((0.0, 99.343), abs=1e-3)
+        assert agent.support[0] == 0.0 and agent.support[-1] == pytest.approx(99.343, abs=1e-3)
+    env.step(np.zeros(TINY_DQN["population_size"], dtype=np.int64))  # trains on it; the clone keeps it
+    assert env.searl.population[0].agent.v_max == pytest.approx(99.343, abs=1e-3)
+    explicit = SEARLEnv(**TINY_DQN, v_min=-5.0, v_max=5.0)
+    explicit.reset(seed=0)
+    assert {(m.agent.v_min, m.agent.v_max) for m in explicit.searl.population} == {(-5.0, 5.0)}
+    clipped = SEARLEnv(**TINY_DQN, reward_clip=2.0)
+    clipped.reset(seed=0)
+    assert {(m.agent.v_min, m.agent.v_max) for m in clipped.searl.population} == {(-20.0, 20.0)}
+    with pytest.raises(ValueError, match="invalid v_min=-5.0: must be set together with v_max"):
+        SEARLEnv(**TINY_DQN, v_min=-5.0)
+
+
+def test_rewards_past_the_chosen_support_are_warned_about_once(caplog):
+    env = SEARLEnv(**TINY_DQN)
+    env.reset(seed=0)
+    searl = env.searl
+    searl.c51_range = (0.0, 10.0)  # as if the start evaluation had seen rewards of at most ~0.1
+    with caplog.at_level("WARNING", logger="autorl_gym.searl"):
+        env.step(np.zeros(TINY_DQN["population_size"], dtype=np.int64))
+        env.step(np.zeros(TINY_DQN["population_size"], dtype=np.int64))
+    assert caplog.text.count("reach past the C51 support [0, 10]") == 1
+
+
+def test_optional_float_options_parse_as_numbers():
+    """Regression: --v-min, --v-max and --reward-clip (float or none) reached the config as strings."""
+    result = CliRunner().invoke(main, ["config", "--task", "CartPole-v1", "--v-min", "-10", "--v-max", "10.5",
+                                       "--reward-clip", "none"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    cfg = SEARLConfig.from_yaml(result.output)
+    assert (cfg.dqn.v_min, cfg.dqn.v_max, cfg.dqn.reward_clip) == (-10.0, 10.5, None)
+    bad = CliRunner().invoke(main, ["config", "--v-min", "ten"])
+    assert bad.exit_code != 0 and "'ten' is not a number or 'none'" in bad.output
