@@ -162,8 +162,9 @@ def run_recording_buffers(**settings):
         for slot, member in enumerate(searl.population):
             replay = searl.replays[slot]
             start = before[slot] if not searl.cfg.run.shared_replay else None
-            if start is not None:
-                stored[member.id] = replay.obs[start : len(replay)].copy()
+            if start is not None:  # a member evaluated twice (PBT's start population trains whole) adds its rows
+                rows = replay.obs[start : len(replay)].copy()
+                stored[member.id] = np.concatenate([stored[member.id], rows]) if member.id in stored else rows
             parents[member.id] = member.parent_id
         return frames
 
