@@ -129,3 +129,25 @@ def test_a_bad_learner_in_a_checkpoint_is_one_clear_error(tmp_path):
     torch.save(data, path)
     with pytest.raises(CheckpointError, match="target network 0"):
         SEARLEnv.load(path)
+
+
+def test_a_run_keeps_learners_in_its_checkpoints_not_in_the_agent_to_take_home(tmp_path):
+    """`autorl-gym run --no-reset-learner`: the checkpoints carry the learners (for an exact resume), while
+    best_agent.pt is the agent alone (it acts; nothing trains on it)."""
+    from click.testing import CliRunner
+
+    from autorl_gym.app.cli import main
+    from autorl_gym.app.runner import RunDirectory, load_best_agent
+
+    out = tmp_path / "run"
+    args = ["run", "--task", "Pendulum-v1", "--population-size", "2", "--min-eval-steps", "50", "--hidden-sizes",
+            "8", "--min-train-steps", "10", "--train-fraction", "0.05", "--budget", "500", "--test-episodes", "1",
+            "--no-reset-learner", "--verbosity", "quiet", "--out", str(out)]  # fmt: skip
+    result = CliRunner().invoke(main, args, catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    checkpoint = RunDirectory(out).checkpoint_files()[0]
+    env = SEARLEnv.load(checkpoint)
+    assert env.config.run.reset_learner is False and env.trainer_backend == "sequential"
+    assert all(m.agent.learner is not None for m in env.searl.population)
+    agent, _ = load_best_agent(out / "best_agent.pt")
+    assert agent.learner is None

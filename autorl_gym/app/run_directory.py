@@ -78,7 +78,7 @@ def save_best_agent(path: Path, env: SEARLEnv, member, generation: int, interact
             "test_std": float(np.std(returns)),
             "test_episodes": len(returns),
             "hyperparameters": member.hyperparameters(),
-            "agent": member.agent.state(),
+            "agent": {**member.agent.state(), "learner": None},  # to act, not to train on: no targets or Adam
         },
     )
 
