@@ -1,9 +1,12 @@
 """Inner off-policy algorithms that SEARL tunes: TD3 for continuous actions, Rainbow-style DQN for discrete ones.
 
 Both agents offer what the rest of SEARL uses: ``networks`` (name -> :class:`~autorl_gym.networks.EvolvableMLP`,
-grown and re-activated by the operators), ``policy_net`` (the network the gaussian operator perturbs),
-``LEARNING_RATES`` (what the hyperparameter operator may change), ``actor_lr``/``critic_lr``, ``hidden_sizes``,
-``act(obs, noise, rng)`` (``noise=None``: noise-free), ``clone``, ``state``/``from_state``.
+grown and re-activated by the operators), ``policy_net`` (whose sizes the architecture operator reads),
+``gaussian_networks`` (whose weight matrices the gaussian operator perturbs), ``SHARED_ACTIVATION`` (one new
+activation for all networks, or one each), ``LEARNING_RATES`` (what the hyperparameter operator may change),
+``actor_lr``/``critic_lr``, ``hidden_sizes``, ``act(obs, noise, rng)`` (``noise=None``: noise-free), ``clone``,
+``state``/``from_state``, ``make_learner()`` and ``learner`` (the target networks and optimisers of a training
+phase, kept between phases only with ``reset_learner=False``: :mod:`~autorl_gym.algorithms.learner`).
 """
 
 from __future__ import annotations

@@ -48,9 +48,10 @@ class DQNAgent:
     is its expectation.
 
     For the rest of the system a DQN agent looks like a TD3 agent:
-    :attr:`policy_net` is the network the gaussian operator perturbs and the
-    architecture operator reads the sizes from (``advantage`` or ``q``),
-    :attr:`LEARNING_RATES` the learning rates the hyperparameter operator may
+    :attr:`policy_net` is the network the architecture operator reads the
+    sizes from (``advantage`` or ``q``), :attr:`gaussian_networks` those the
+    gaussian operator perturbs (every stream), :attr:`LEARNING_RATES` the
+    learning rates the hyperparameter operator may
     change, and :attr:`critic_lr` a read-only alias of :attr:`actor_lr` (the
     Q-networks' one Adam learning rate) for records that show both.
     """
@@ -124,7 +125,7 @@ class DQNAgent:
 
     @property
     def policy_net(self) -> EvolvableMLP:
-        """The network the gaussian operator perturbs and whose sizes the architecture operator reads."""
+        """The network whose sizes the architecture operator reads (every stream has them)."""
         return self.advantage if self.dueling else self.q
 
     @property

@@ -84,7 +84,7 @@ class TD3Agent:
 
     @property
     def policy_net(self) -> EvolvableMLP:
-        """The network the gaussian operator perturbs and the architecture operator reads sizes from: the actor."""
+        """The network the architecture operator reads sizes from: the actor (also :attr:`gaussian_networks`)."""
         return self.actor
 
     def to(self, device: str | torch.device) -> TD3Agent:
