@@ -210,6 +210,55 @@ class _Episode:
         return Rollout(returns=self.returns, steps=self.steps, transitions=transitions, error=self.error)
 
 
+NON_FINITE_FIELDS: tuple[tuple[str, str], ...] = (
+    ("obs", "observations"), ("next_obs", "observations"), ("actions", "actions"), ("rewards", "rewards"),
+)  # fmt: skip
+
+
+def without_non_finite(result: Rollout) -> tuple[Rollout, str | None]:
+    """``result`` without the episodes in which an observation, action or reward was NaN or infinite, and a line
+    saying what was dropped (``None`` where nothing was).
+
+    Such values never enter a replay: one NaN among a batch's targets makes every member that samples it diverge.
+    The episodes that hold them are left out of the transitions and of the fitness (the mean return of the clean
+    episodes; ``-inf`` where none is left); the steps stay counted, as they were spent.
+    """
+    t = result.transitions
+    rows = len(t["rewards"])
+    if rows == 0:
+        return result, None
+    bad = np.zeros(rows, dtype=bool)
+    what: list[str] = []
+    for key, name in NON_FINITE_FIELDS:
+        values = t[key]
+        if not np.issubdtype(values.dtype, np.floating):
+            continue  # frames (uint8) and discrete actions (int64) cannot be
+        broken = ~np.isfinite(values.reshape(rows, -1)).all(axis=1)
+        if broken.any():
+            bad |= broken
+            if name not in what:
+                what.append(name)
+    if not bad.any():
+        return result, None
+    ends = (t["terminated"] != 0) | (t["truncated"] != 0)
+    episode = np.concatenate([[0], np.cumsum(ends)[:-1]])  # each row's episode, in rollout order
+    dropped = np.unique(episode[bad])
+    keep = ~np.isin(episode, dropped)
+    returns = [r for k, r in enumerate(result.returns) if k not in set(dropped.tolist())]
+    episodes = int(episode[-1]) + 1
+    line = (
+        f"non-finite {', '.join(what)} in {int(bad.sum())} of {rows} steps: {len(dropped)} of {episodes} episodes "
+        "left out of the replay and of the fitness"
+    )
+    clean = Rollout(
+        returns=returns,
+        steps=result.steps,
+        transitions={k: v[keep] for k, v in t.items()},
+        error=result.error,
+    )
+    return clean, line
+
+
 def rollout_lockstep(
     agents: Sequence[TD3Agent],
     envs: Sequence[gym.Env],

@@ -29,14 +29,14 @@ from autorl_gym.algorithms import TD3Agent, resolve_algorithm
 from autorl_gym.algorithms.dqn import CLIPPED_SUPPORT, c51_support, discounted_horizon
 from autorl_gym.algorithms.learner import after_mutation
 from autorl_gym.config import SEARLConfig
-from autorl_gym.evaluation import is_atari, is_pixels, make_task, store
+from autorl_gym.evaluation import is_atari, is_pixels, make_task, store, without_non_finite
 from autorl_gym.executors import Executor, make_executor
 from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.population import Individual, check_agent_state
 from autorl_gym.replay import FrameReplay, SharedReplay, check_replay_memory
 from autorl_gym.search_space import PBT_SPACE, sample_hyperparameters
 from autorl_gym.selection import tournament_select, truncation_select
-from autorl_gym.trainers import make_trainer
+from autorl_gym.trainers import TrainStats, make_trainer
 from autorl_gym.trainers.base import keep_freed_memory
 
 logger = logging.getLogger(__name__)
@@ -161,6 +161,8 @@ class SEARL:
         self.interactions = 0
         self.last_frames = 0  # frames of the latest evaluation: the next training phase's size
         self.eval_errors: dict[int, str] = {}  # slot -> exception text of the latest evaluation
+        self.eval_non_finite: dict[int, str] = {}  # slot -> what of its latest evaluation was non-finite, dropped
+        self._non_finite_warned = False
         self.next_id = 0
         self.population: list[Individual] = [self._new_individual() for _ in range(n)]
         self.started = False
@@ -267,7 +269,10 @@ class SEARL:
 
         A member in ``skip`` (diverged in training) or whose weights are not
         finite is not run: its fitness is ``-inf``. So is a member whose task
-        raised; its task copy is replaced. Returns the environment steps taken.
+        raised; its task copy is replaced. An episode in which an observation,
+        action or reward was not finite is left out of the replay and of the
+        fitness (:func:`~autorl_gym.evaluation.without_non_finite`; a warning
+        names the member). Returns the environment steps taken.
         """
         run = self.cfg.run
         # One generator per member, so both evaluators draw exactly the same numbers.
@@ -277,6 +282,25 @@ class SEARL:
         noise = self.cfg.dqn.epsilon if self.algorithm == "dqn" else run.exploration_noise
         member_seeds = [int(seeds[s]) for s in runnable]
         results = self.executor.evaluate(runnable, agents, member_seeds, run.min_eval_steps, noise, random_actions)
+        self.eval_non_finite = {}
+        cleaned = []
+        for slot, result in zip(runnable, results):
+            result, dropped = without_non_finite(result)
+            cleaned.append(result)
+            if dropped is not None:
+                self.eval_non_finite[slot] = dropped
+                fitness = "fitness -inf" if not result.returns else f"fitness from {len(result.returns)} clean episodes"
+                logger.warning("member %d: %s (%s)", self.population[slot].id, dropped, fitness)
+        results = cleaned
+        if runnable and all(not r.returns and s in self.eval_non_finite for s, r in zip(runnable, results)):
+            if not self._non_finite_warned:
+                self._non_finite_warned = True
+                logger.warning(
+                    "every episode of every member held non-finite values (generation %d of %s): nothing of it "
+                    "entered a replay; the budget goes on to the members that can act",
+                    self.generation_count + (1 if self.started else 0),
+                    self.cfg.run.task,
+                )
         by_slot = dict(zip(runnable, results))
         rewards = [r.transitions["rewards"] for r in results if len(r.transitions["rewards"])]
         self.reward_range = (
@@ -351,12 +375,32 @@ class SEARL:
         return max(run.min_train_steps, int(run.train_fraction * frames))
 
     def train(self, steps: int) -> list:
-        """Train every member for ``steps`` TD3 updates from its replay (the shared one; per-member seeds)."""
+        """Train every member for ``steps`` TD3 updates from its replay (the shared one; per-member seeds).
+
+        A member whose replay is still empty (every transition it could learn from was non-finite) skips the
+        phase: 0 steps, losses ``nan``, not diverged; its age does not grow."""
         seeds = [int(s) for s in self.train_rng.integers(2**62, size=len(self.population))]
-        replay = self.replays[0] if self.cfg.run.shared_replay else self.replays
-        stats = self.executor.train([m.agent for m in self.population], replay, steps, seeds)
-        for member in self.population:
-            member.age += 1
+        shared = self.cfg.run.shared_replay
+        ready = [slot for slot in range(len(self.population)) if len(self.replays[slot])]
+        stats: list = [TrainStats(steps=0, critic_loss=math.nan, actor_loss=math.nan, diverged=False)] * len(
+            self.population
+        )
+        if len(ready) < len(self.population):
+            logger.warning(
+                "%d of %d members have no transitions to learn from yet: they skip this training phase",
+                len(self.population) - len(ready),
+                len(self.population),
+            )
+        if ready:
+            agents = [self.population[slot].agent for slot in ready]
+            replay = self.replays[0] if shared else [self.replays[slot] for slot in ready]
+            whole = len(ready) == len(self.population)
+            trained = self.executor.train(
+                agents, replay, steps, [seeds[slot] for slot in ready], None if whole else ready
+            )
+            for slot, stat in zip(ready, trained):
+                stats[slot] = stat
+                self.population[slot].age += 1
         return stats
 
     def choose_support(self) -> None:
@@ -567,6 +611,7 @@ class SEARL:
             record["train_steps"] = steps
             record["diverged"] = bool(stats[slot].diverged)
             record["error"] = self.eval_errors.get(slot)
+            record["non_finite"] = self.eval_non_finite.get(slot)
             record["critic_loss"] = float(stats[slot].critic_loss)
             records.append(record)
         selected = self.select()

@@ -416,3 +416,26 @@ def test_an_unreachable_ray_address_is_one_clear_error():
     with pytest.raises(ValueError, match="cannot reach"):
         check_reachable("ray://127.0.0.1:1", timeout=2)
     check_reachable("auto")  # left to Ray
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_ray_trains_a_subset_of_the_slots_as_the_serial_executor(ray_down):
+    """A member with an empty own replay skips the phase (SEARL.train passes the others' slots): on Ray the other
+    members train exactly as serially."""
+
+    def trained(executor: str):
+        cfg = SEARLConfig.from_kwargs(**{**SMALL, **RAY_EXACT}, shared_replay=False, executor=executor, num_workers=2)
+        searl = SEARL(cfg, seed=3)
+        try:
+            searl.start()
+            searl.replays[2] = searl.replays[2].__class__(cfg.run.replay_capacity, (3,), (1,))  # nothing to learn
+            stats = searl.train(30)
+            return [m.agent.state()["weights"] for m in searl.population], [s.steps for s in stats]
+        finally:
+            searl.close()
+
+    serial_weights, serial_steps = trained("serial")
+    ray_weights, ray_steps = trained("ray")
+    assert serial_steps == ray_steps and serial_steps[2] == 0 and all(s > 0 for i, s in enumerate(ray_steps) if i != 2)
+    assert_same(ray_weights, serial_weights)

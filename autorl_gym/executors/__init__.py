@@ -49,9 +49,17 @@ class Executor(Protocol):
         ``slots[i]``'s task copy with ``numpy.random.default_rng(seeds[i])``. A task copy that raised is replaced."""
         ...
 
-    def train(self, agents: Sequence[Any], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
-        """Train ``agents`` (the whole population, in slot order) in place, ``steps`` updates each, member ``i``
-        with ``seeds[i]`` from ``replay`` (one shared replay, or one per member)."""
+    def train(
+        self,
+        agents: Sequence[Any],
+        replay: Replays,
+        steps: int,
+        seeds: Sequence[int],
+        slots: Sequence[int] | None = None,
+    ) -> list[TrainStats]:
+        """Train ``agents`` in place, ``steps`` updates each, member ``i`` with ``seeds[i]`` from ``replay`` (one
+        shared replay, or one per member). ``slots``: the population slots ``agents`` are (in order; ``None``:
+        the whole population, in slot order)."""
         ...
 
     def replays_replaced(self) -> None:

@@ -329,30 +329,39 @@ class RayExecutor:
                 updates.append((token, "changes", changes))
         return updates
 
-    def train(self, agents: Sequence[Any], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
+    def train(
+        self,
+        agents: Sequence[Any],
+        replay: Replays,
+        steps: int,
+        seeds: Sequence[int],
+        slots: Sequence[int] | None = None,
+    ) -> list[TrainStats]:
         ray = self.ray
         shared = isinstance(replay, SharedReplay)
         replays = member_replays(replay, len(agents))
         tokens = [self._token(r) for r in replays]
         states = [agent.state() for agent in agents]
-        workers = [w for w in range(self.num_workers) if self.slots[w]]
+        index = {slot: i for i, slot in enumerate(range(len(agents)) if slots is None else slots)}  # slot -> list
+        mine = [[s for s in self.slots[w] if s in index] for w in range(self.num_workers)]
+        workers = [w for w in range(self.num_workers) if mine[w]]
 
         def submit(w: int):
-            ws = self.slots[w]
-            needed = {tokens[s]: replays[s] for s in ws}
+            ws = [index[s] for s in mine[w]]
+            needed = {tokens[i]: replays[i] for i in ws}
             updates = self._updates(w, needed)
             payload = ray.put(updates) if any(kind == "full" for _, kind, _ in updates) else updates
-            args = (list(needed), payload, [states[s] for s in ws], [tokens[s] for s in ws], shared, steps)
-            return self.actors[w].train.remote(*args, [int(seeds[s]) for s in ws])
+            args = (list(needed), payload, [states[i] for i in ws], [tokens[i] for i in ws], shared, steps)
+            return self.actors[w].train.remote(*args, [int(seeds[i]) for i in ws])
 
         results = self._run("train", workers, submit)
         stats: list[TrainStats | None] = [None] * len(agents)
         for w, (trained, worker_stats) in results.items():
-            ws = self.slots[w]
-            self.held[w] = {tokens[s]: replays[s].cursor() for s in ws}
-            for s, state, stat in zip(ws, trained, worker_stats):
-                load_weights(agents[s], state)
-                stats[s] = stat
+            ws = [index[s] for s in mine[w]]
+            self.held[w] = {tokens[i]: replays[i].cursor() for i in ws}
+            for i, state, stat in zip(ws, trained, worker_stats):
+                load_weights(agents[i], state)
+                stats[i] = stat
         return stats  # type: ignore[return-value]
 
     def replays_replaced(self) -> None:

@@ -77,7 +77,14 @@ class SerialExecutor:
                 replace_task(self.envs, slot, self.task)
         return results
 
-    def train(self, agents: Sequence[Any], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
+    def train(
+        self,
+        agents: Sequence[Any],
+        replay: Replays,
+        steps: int,
+        seeds: Sequence[int],
+        slots: Sequence[int] | None = None,
+    ) -> list[TrainStats]:
         return self.trainer.train(agents, replay, steps, seeds)
 
     def replays_replaced(self) -> None:
