@@ -6,7 +6,9 @@ from __future__ import annotations
 import difflib
 import math
 import numbers
+import os
 import reprlib
+import stat
 import types
 import typing
 from typing import Any
@@ -77,6 +79,21 @@ def coerce_scalar(name: str, value: Any, kind: type) -> Any:
 MAX_CONFIG_BYTES = 1_000_000
 
 
+def read_config_text(path: str | os.PathLike, where: str) -> str:
+    """The text of the config file ``path``, read bounded (:data:`MAX_CONFIG_BYTES`), from a regular file only (a
+    FIFO would block the reader, ``/dev/zero`` never end); one ``ValueError`` naming ``where`` otherwise."""
+    try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise ValueError(f"{where} is not a regular file")
+        with open(path, encoding="utf-8") as f:
+            text = f.read(MAX_CONFIG_BYTES + 1)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read {where}: {exc}") from exc
+    if len(text) > MAX_CONFIG_BYTES:
+        raise ValueError(f"{where} is larger than {MAX_CONFIG_BYTES:,} bytes; a config is a few kB")
+    return text
+
+
 def load_yaml(text: str, where: str) -> Any:
     """``yaml.safe_load`` that refuses aliases (a few hundred bytes of them expand to gigabytes, and a config
     needs none) and duplicate keys (the later one would silently win)."""
@@ -89,10 +106,20 @@ def load_yaml(text: str, where: str) -> Any:
             return super().compose_node(parent, index)
 
         def construct_mapping(self, node, deep=False):
-            keys = [self.construct_object(key, deep=True) for key, _ in node.value]
-            duplicates = sorted({str(k) for k in keys if keys.count(k) > 1})
+            seen: set = set()
+            duplicates: set[str] = set()
+            for key_node, _ in node.value:  # one pass: a set, not a count per key (20k keys took 11 s)
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    hash(key)
+                    marker = (True, key)
+                except TypeError:  # an unhashable (list or mapping) key: compared by its text
+                    marker = (False, repr(key))
+                if marker in seen:
+                    duplicates.add(str(key))
+                seen.add(marker)
             if duplicates:
-                raise yaml.YAMLError(f"duplicate keys {duplicates} ({node.start_mark})")
+                raise yaml.YAMLError(f"duplicate keys {bounded(str(sorted(duplicates)))} ({node.start_mark})")
             return super().construct_mapping(node, deep)
 
     try:

@@ -23,7 +23,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from autorl_gym.coercion import MAX_CONFIG_BYTES, coerce, load_yaml, shown, suggest
+from autorl_gym.coercion import MAX_CONFIG_BYTES, coerce, load_yaml, read_config_text, shown, suggest
 
 ACTIVATIONS: tuple[str, ...] = ("relu", "elu", "tanh")
 OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", "hyperparameter")
@@ -499,12 +499,8 @@ class SEARLConfig:
         if "\n" in source:
             text, where = source, "config text"
         else:
-            where = f"config file {source!r}"
-            try:
-                with open(source, encoding="utf-8") as f:
-                    text = f.read(MAX_CONFIG_BYTES + 1)  # bounded: /dev/zero is not read to the end
-            except (OSError, UnicodeDecodeError) as exc:
-                raise ValueError(f"cannot read {where}: {exc}") from exc
+            where = f"config file {shown(source)}"
+            text = read_config_text(source, where)  # bounded, a regular file only
         if len(text) > MAX_CONFIG_BYTES:
             raise ValueError(f"{where} is larger than {MAX_CONFIG_BYTES:,} bytes; a config is a few kB")
         data = load_yaml(text, where)

@@ -637,9 +637,13 @@ def test_hostile_config_files_give_one_bounded_error_quickly(tmp_path, text, nee
     assert needle in result.stdout and len(result.stdout) < 1000
 
 
-def test_a_config_device_stream_is_not_read_to_the_end():
+def test_a_config_device_stream_is_not_read_to_the_end(tmp_path):
+    with pytest.raises(ValueError, match="config file '/dev/zero' is not a regular file"):
+        SEARLConfig.from_yaml("/dev/zero")  # not read at all
+    big = tmp_path / "big.yaml"
+    big.write_text("run:\n" + "#" * 1_000_001)
     with pytest.raises(ValueError, match="larger than 1,000,000 bytes"):
-        SEARLConfig.from_yaml("/dev/zero")
+        SEARLConfig.from_yaml(str(big))
 
 
 def test_resume_budget_zero_is_refused(tmp_path):
@@ -680,3 +684,34 @@ def test_a_full_disk_is_one_line_naming_the_path(tmp_path):
     assert "No space left on device" in result.stderr and str(run) in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert not list(run.glob(".*.tmp-*"))  # the failed temporary file was cleaned up
+
+
+# ------------------------------------------------------------------ every YAML file read the same bounded way
+def test_the_duplicate_key_check_is_one_pass():
+    """Regression: duplicates were counted per key (quadratic: 20k keys took 11 s, 110k keys 746 s). Now one pass
+    over the keys; duplicates are still found, unhashable (list) keys included."""
+    from autorl_gym.coercion import load_yaml
+
+    many = load_yaml("".join(f"k{i}: {i}\n" for i in range(20_000)), "text")
+    assert len(many) == 20_000 and many["k19999"] == 19_999
+    with pytest.raises(ValueError, match=r"duplicate keys \['\[1, 2\]', 'a'\]"):
+        load_yaml("a: 1\nb: 2\na: 3\n[1, 2]: 1\n[1, 2]: 2\n", "text")
+
+
+def test_plot_reads_config_yaml_as_every_config_is(tmp_path):
+    """Regression: `plot` read a run's config.yaml with plain yaml.safe_load (an alias bomb took 4.2 GB and 64 s)
+    and a FIFO there made it hang. Now the one bounded reader: the title falls back to the directory's name."""
+    from autorl_gym.app.run_logs import _task_name
+
+    run_dir = RunDirectory(tmp_path / "bomb")
+    run_dir.path.mkdir()
+    run_dir.config.write_text(BOMB)
+    assert _task_name(run_dir) == "bomb"
+    fifo_dir = RunDirectory(tmp_path / "fifo")
+    fifo_dir.path.mkdir()
+    os.mkfifo(fifo_dir.config)
+    assert _task_name(fifo_dir) == "fifo"  # returns at once: nothing opens the FIFO
+    with pytest.raises(ValueError, match="is not a regular file"):
+        SEARLConfig.from_yaml(str(fifo_dir.config))
+    run_dir.config.write_text("run:\n  task: CartPole-v1\n")
+    assert _task_name(run_dir) == "CartPole-v1"

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from autorl_gym.app.run_directory import RunDirectory
+from autorl_gym.coercion import load_yaml, read_config_text
 
 
 @dataclass
@@ -115,12 +116,12 @@ def load_logs(run_dir: str | Path | RunDirectory) -> RunLogs:
 
 
 def _task_name(rd: RunDirectory) -> str:
+    """The task named in the run's ``config.yaml``, read as every config is (bounded, a regular file, no aliases:
+    :func:`~autorl_gym.coercion.load_yaml`); the directory's name where it cannot be read."""
     try:
-        import yaml
-
-        with open(rd.config, encoding="utf-8") as f:
-            return str(yaml.safe_load(f)["run"]["task"])
-    except (OSError, KeyError, TypeError, ValueError):  # a missing or foreign config only costs the title
+        where = f"config file {str(rd.config)!r}"
+        return str(load_yaml(read_config_text(rd.config, where), where)["run"]["task"])
+    except (KeyError, TypeError, ValueError):  # a missing or foreign config only costs the title
         return rd.path.name
 
 
