@@ -27,12 +27,14 @@ class CheckpointError(RuntimeError):
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:
-    """Write ``path`` via ``write(file)`` into a temp file + fsync + rename; the folder is created if needed."""
+    """Write ``path`` via ``write(file)`` into a temp file + fsync + rename; the folder is created if needed. The
+    rename replaces a link at ``path`` instead of writing through it, and the temporary file is made new."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        with open(tmp, "wb") as f:
+        tmp.unlink(missing_ok=True)  # a leftover (or a planted link) is removed, never written through
+        with os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644), "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())

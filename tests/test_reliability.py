@@ -20,6 +20,7 @@ import torch
 
 import autorl_gym
 from autorl_gym import SEARLEnv
+from autorl_gym.app.run_directory import RunLinkError, _append
 from autorl_gym.app.runner import RunDirectory, load_latest, run_experiment
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from autorl_gym.config import SEARLConfig
@@ -715,3 +716,56 @@ def test_plot_reads_config_yaml_as_every_config_is(tmp_path):
         SEARLConfig.from_yaml(str(fifo_dir.config))
     run_dir.config.write_text("run:\n  task: CartPole-v1\n")
     assert _task_name(run_dir) == "CartPole-v1"
+
+
+# ------------------------------------------------------------------ nothing in a run directory is followed out of it
+def test_a_linked_lock_is_refused_and_the_linked_file_is_untouched(tmp_path):
+    """Regression: with `.lock` a symbolic link to a user's file, `run --out` and `resume` truncated that file and
+    wrote their PID line into it. Now both refuse with one line; the file keeps its bytes."""
+    precious = tmp_path / "thesis.txt"
+    precious.write_text("three years of work\n")
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    (fresh / ".lock").symlink_to(precious)
+    done = cli("run", *CLI_ARGS, "--out", str(fresh))
+    assert done.returncode != 0 and ".lock' is a symbolic link" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    run = tiny_run(tmp_path / "run", budget="600")
+    (run / ".lock").unlink()
+    (run / ".lock").symlink_to(precious)
+    done = cli("resume", str(run), "--budget", "1200")
+    assert done.returncode != 0 and "is a symbolic link" in done.stderr
+    assert precious.read_text() == "three years of work\n"
+
+
+def test_a_dangling_log_link_creates_nothing_and_a_linked_plots_folder_is_refused(tmp_path):
+    """A dangling link in place of lineage.jsonl would have created its target; a linked plots/ received the PNGs
+    elsewhere. Both refused with one line, nothing written outside the run directory."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    (fresh / "lineage.jsonl").symlink_to(outside / "created.jsonl")
+    done = cli("run", *CLI_ARGS, "--out", str(fresh))
+    assert done.returncode != 0 and "lineage.jsonl' is a symbolic link" in done.stderr
+    assert not (outside / "created.jsonl").exists()
+    with pytest.raises(RunLinkError, match="is a symbolic link"):  # the opener itself, should a link appear later
+        _append(fresh / "lineage.jsonl")
+    run = tiny_run(tmp_path / "run", budget="600")
+    (run / "plots").symlink_to(outside, target_is_directory=True)
+    done = cli("plot", str(run))
+    assert done.returncode != 0 and "plots' is a symbolic link" in done.stderr
+    assert list(outside.iterdir()) == []
+
+
+def test_an_atomic_write_replaces_a_link_and_never_writes_through_a_planted_temporary_one(tmp_path):
+    from autorl_gym.checkpoint import atomic_write
+
+    target = tmp_path / "target.txt"
+    target.write_text("keep")
+    link = tmp_path / "file.txt"
+    link.symlink_to(target)
+    planted = tmp_path / f".file.txt.tmp-{os.getpid()}"
+    planted.symlink_to(target)
+    atomic_write(link, lambda f: f.write(b"new"))
+    assert target.read_text() == "keep" and not link.is_symlink() and link.read_text() == "new"

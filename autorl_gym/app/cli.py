@@ -256,20 +256,17 @@ def plot(run_dirs: tuple[str, ...], out_dir: str | None) -> None:
     random search shows its best trial). Run plot on each RUN_DIR alone for its own plots.
     """
     from autorl_gym.app.plots import RUNS_HYPERPARAMETERS_FILE, plot_run, plot_runs_hyperparameters
+    from autorl_gym.app.run_directory import RunDirectory, RunLinkError
 
-    if len(run_dirs) == 1:
-        source = _agents_directory(run_dirs[0])
-        try:
-            paths = plot_run(source, out_dir if out_dir is not None else Path(run_dirs[0]) / "plots")
-        except (FileNotFoundError, ImportError) as exc:
-            _fail(exc)
-        for path in paths:
-            click.echo(str(path))
-        return
-    out = Path(out_dir) if out_dir is not None else Path(run_dirs[0]) / "plots"
-    try:
+    try:  # the default: the (first) run directory's own plots/, never through a link
+        out = Path(out_dir) if out_dir is not None else RunDirectory(run_dirs[0]).own_folder("plots")
+        if len(run_dirs) == 1:
+            paths = plot_run(_agents_directory(run_dirs[0]), out)
+            for path in paths:
+                click.echo(str(path))
+            return
         path = plot_runs_hyperparameters(list(run_dirs), out / RUNS_HYPERPARAMETERS_FILE)
-    except (FileNotFoundError, ImportError) as exc:
+    except (FileNotFoundError, ImportError, RunLinkError) as exc:
         _fail(exc)
     click.echo(str(path))
 

@@ -69,8 +69,11 @@ def plot_run(run_dir: str | Path | RunDirectory, out_dir: str | Path | None = No
     """
     load_matplotlib()
     run = load_logs(run_dir)
-    out = Path(out_dir) if out_dir is not None else run_directory(run_dir).path / "plots"
-    out.mkdir(parents=True, exist_ok=True)
+    if out_dir is None:  # the run directory's own plots/, never through a link (RunLinkError)
+        out = run_directory(run_dir).own_folder("plots")
+    else:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
     drawers = (_draw_elite_return, _draw_hyperparameters, _draw_operators, _draw_lineage)
     return [save(draw(run), out / name) for draw, name in zip(drawers, PLOT_FILES)]
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import io
 import json
 import logging
@@ -31,6 +32,7 @@ import numpy as np
 
 from autorl_gym.algorithms import agent_from_state
 from autorl_gym.checkpoint import CheckpointError, atomic_write, load_checkpoint, save_checkpoint
+from autorl_gym.coercion import shown
 from autorl_gym.env import SEARLEnv
 from autorl_gym.executors.ray_executor import RAY_TEMP_DIR
 
@@ -91,6 +93,28 @@ def load_best_agent(path: str | Path) -> tuple[Any, dict[str, Any]]:
     return agent_from_state(data["agent"]), {k: v for k, v in data.items() if k != "agent"}
 
 
+class RunLinkError(RuntimeError):
+    """An entry of a run directory is a symbolic link: a run never follows one out of its directory."""
+
+
+def _entries(folder: Path) -> list[Path]:
+    return list(folder.iterdir()) if folder.is_dir() and not folder.is_symlink() else []
+
+
+def _append(path: Path, newline: str | None = None):
+    """``path`` opened for appending text, created if missing, never through a symbolic link (one
+    ``RunLinkError``: a dangling link would otherwise create its target)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            raise
+        raise RunLinkError(
+            f"{str(path)!r} is a symbolic link: nothing in a run directory is followed out of it; remove the link"
+        ) from None
+    return os.fdopen(fd, "a", encoding="utf-8", newline=newline)
+
+
 class RunDirectory:
     """The files of one run directory (see the module docstring)."""
 
@@ -145,6 +169,34 @@ class RunDirectory:
 
         return sorted(p.name for p in self.path.iterdir() if not own(p.name)) if self.path.is_dir() else []
 
+    def check_links(self) -> None:
+        """Refuse (one ``RunLinkError``) a run directory in which any entry a run reads or writes is a symbolic
+        link: nothing in a run directory is followed out of it (a ``.lock`` linked to a user's file would be
+        truncated, a linked ``plots/`` written elsewhere). The files are also opened without following links."""
+        if self.path.is_symlink():
+            return  # the directory itself may be reached through a link the user made; its entries may not
+        names = (*self.OWN_FILES, ".lock")
+        inner = [self.checkpoints / p.name for p in _entries(self.checkpoints)] + [
+            self.trials / p.name for p in _entries(self.trials)
+        ]
+        for entry in [self.path / name for name in names] + inner:
+            if entry.is_symlink():
+                raise RunLinkError(
+                    f"{str(entry)!r} is a symbolic link (to {shown(os.readlink(entry))}): nothing in a run directory "
+                    "is followed out of it; remove the link"
+                )
+
+    def own_folder(self, name: str) -> Path:
+        """The run directory's folder ``name`` (``plots``, ``tensorboard``), made if missing; refused if a link."""
+        folder = self.path / name
+        if folder.is_symlink():
+            raise RunLinkError(
+                f"{str(folder)!r} is a symbolic link (to {shown(os.readlink(folder))}): nothing in a run directory "
+                "is followed out of it; remove the link"
+            )
+        folder.mkdir(parents=True, exist_ok=True)
+        return folder
+
     def check_new_run(self) -> None:
         """Refuse (FileExistsError) a directory that holds a run or files autorl-gym did not write."""
         if self.has_run():
@@ -171,11 +223,20 @@ class RunDirectory:
         """Hold an OS lock on the directory (``.lock``, ``flock``): it dies with its process, so a kill leaves
         no stale lock. A second holder gets one RuntimeError naming the first."""
         self.path.mkdir(parents=True, exist_ok=True)
+        self.check_links()
         if fcntl is None:  # pragma: no cover
             logger.warning("no flock on this platform: %s is not locked against a second process", self.path)
             yield
             return
-        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:  # never through a link: a .lock linked to a user's file would be truncated
+            fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as exc:
+            if exc.errno != errno.ELOOP:
+                raise
+            raise RunLinkError(
+                f"{str(self.path / '.lock')!r} is a symbolic link: nothing in a run directory is followed out of it; "
+                "remove the link"
+            ) from None
         try:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -196,14 +257,14 @@ class RunDirectory:
 
     def append_progress(self, row: dict[str, Any]) -> None:
         new = not self.progress.exists()
-        with open(self.progress, "a", newline="", encoding="utf-8") as f:
+        with _append(self.progress, newline="") as f:
             writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
             if new:
                 writer.writeheader()
             writer.writerow(row)
 
     def append_lineage(self, generation: int, records: list[dict[str, Any]]) -> None:
-        with open(self.lineage, "a", encoding="utf-8") as f:
+        with _append(self.lineage) as f:
             for record in records:
                 f.write(json.dumps({"generation": generation, **record}, allow_nan=True) + "\n")
 

@@ -246,4 +246,4 @@ def _tensorboard(run_dir: RunDirectory):
         raise ImportError(
             "tensorboard=True needs the tensorboard package: pip install 'autorl-gym[tensorboard]'"
         ) from exc
-    return SummaryWriter(str(run_dir.path / "tensorboard"))
+    return SummaryWriter(str(run_dir.own_folder("tensorboard")))
