@@ -26,6 +26,11 @@ class CheckpointError(RuntimeError):
     """A checkpoint that cannot be used: missing, corrupted, truncated, unsafe or of another format."""
 
 
+class ImportRefusedError(CheckpointError):
+    """A checkpoint names a task (``module:Env``) whose making would import a module, and imports were not
+    allowed: not a damaged file (``resume`` does not fall back to an older one), a run to read back on purpose."""
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:
     """Write ``path`` via ``write(file)`` into a temp file + fsync + rename; the folder is created if needed. The
     rename replaces a link at ``path`` instead of writing through it, and the temporary file is made new."""

@@ -13,10 +13,10 @@ import numpy as np
 from gymnasium import spaces
 
 from autorl_gym.algorithms import resolve_algorithm
-from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from autorl_gym.checkpoint import CheckpointError, ImportRefusedError, load_checkpoint, save_checkpoint
 from autorl_gym.coercion import bounded
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
-from autorl_gym.evaluation import is_pixels, make_task
+from autorl_gym.evaluation import is_pixels, make_task, refuse_imports
 from autorl_gym.mutation import OPERATORS
 from autorl_gym.networks import ACTIVATION_IDS
 from autorl_gym.replay import check_replay_memory
@@ -375,6 +375,8 @@ class SEARLEnv(gym.Env):
             )
         try:
             config = cls._checkpoint_config(data, allow_imports)
+        except ImportRefusedError:
+            raise
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(
                 f"checkpoint {str(path)!r} has an unusable config: {bounded(f'{type(exc).__name__}: {exc}')}"
@@ -395,13 +397,10 @@ class SEARLEnv(gym.Env):
         if isinstance(config, dict) and config.get("run", {}).get("trainer") == "batched":  # before 0.2: "auto"
             config = {**config, "run": {**config["run"], "trainer": "auto"}}
         cfg = SEARLConfig.from_dict(config)
-        tasks = [cfg.run.task, *cfg.run.task_pool, data["task"]]
-        importing = [t for t in tasks if not isinstance(t, str) or ":" in t]
-        if importing and not allow_imports:
-            raise ValueError(
-                f"task id(s) {importing[:3]} would import a module when the task is made; loading a checkpoint "
-                "runs no code unless SEARLEnv.load(..., allow_imports=True) is given for a checkpoint you trust"
-            )
+        try:
+            refuse_imports([cfg.run.task, *cfg.run.task_pool, data["task"]], "the checkpoint", allow_imports)
+        except ValueError as exc:
+            raise ImportRefusedError(str(exc)) from None
         return cfg
 
     def _restore(self, data: dict[str, Any], path) -> None:

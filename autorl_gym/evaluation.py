@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent, add_exploration_noise
+from autorl_gym.coercion import shown
 from autorl_gym.replay import SharedReplay
 from autorl_gym.stacking import StackedMLP
 
@@ -18,6 +19,22 @@ ATARI_FRAME_SKIP, ATARI_SCREEN, ATARI_STACK = 4, 84, 4
 
 def is_atari(task: str) -> bool:
     return task.startswith("ALE/")
+
+
+def refuse_imports(tasks, where: str, allow_imports: bool = False) -> None:
+    """Refuse (one ``ValueError``) task ids read from a file (``where``) that would import a module when the task
+    is made (Gymnasium imports ``module`` for ``module:Env``), unless ``allow_imports``: every file of a run
+    directory is data, and only a caller who trusts it opts in (``--allow-imports``)."""
+    tasks = list(tasks)
+    if not all(isinstance(t, str) for t in tasks):  # damage, not an import
+        raise TypeError(f"task ids {shown(tasks[:3])} in {where} must be strings")
+    importing = [t for t in tasks if ":" in t]
+    if importing and not allow_imports:
+        raise ValueError(
+            f"task id(s) {shown(importing[:3])} in {where} would import a module when the task is made; reading a "
+            "run's files runs no code unless you opt in for a run you trust (--allow-imports; API: "
+            "allow_imports=True)"
+        )
 
 
 def make_task(task: str) -> gym.Env:

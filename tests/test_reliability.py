@@ -769,3 +769,36 @@ def test_an_atomic_write_replaces_a_link_and_never_writes_through_a_planted_temp
     planted.symlink_to(target)
     atomic_write(link, lambda f: f.write(b"new"))
     assert target.read_text() == "keep" and not link.is_symlink() and link.read_text() == "new"
+
+
+def test_a_run_on_a_module_task_is_only_read_back_with_allow_imports(tmp_path):
+    """Regression: `evaluate` built the task named inside best_agent.pt and a random-search `resume` the task of
+    config.yaml's trial plan, importing a module found beside the run. Every file of a run directory is data:
+    `resume`, `show` and `evaluate` refuse a module:Env task with one line unless `--allow-imports` is given, and
+    then they work."""
+    marker = tmp_path / "IMPORTED"
+    (tmp_path / "evilmod.py").write_text(f"open({str(marker)!r}, 'a').write('imported\\n')\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    task = ["--task", "evilmod:Pendulum-v1"]
+    args = [a for a in CLI_ARGS if a not in ("--task", "Pendulum-v1")]
+    runs = {
+        "searl": [*task, *[a if a != "2800" else "600" for a in args], "--test-episodes", "1"],
+        "random-search": [*task, "--method", "random-search", "--trials", "2", "--budget", "800",
+                          "--min-eval-steps", "200", "--hidden-sizes", "8", "--min-train-steps", "10",
+                          "--test-episodes", "1", "--torch-threads", "1", "--verbosity", "quiet"],
+    }  # fmt: skip
+    for name, options in runs.items():
+        done = cli("run", *options, "--out", str(tmp_path / name), env=env)
+        assert done.returncode == 0, done.stderr  # the user's own task id, given on the command line: imported
+    marker.unlink()
+    refusals = [("resume", "searl", "--budget", "1200"), ("resume", "random-search"), ("show", "searl"),
+                ("evaluate", "searl", "--episodes", "1"), ("evaluate", "searl", "--agent", "elite")]  # fmt: skip
+    for command, name, *more in refusals:
+        done = cli(command, str(tmp_path / name), *more, env=env)
+        assert done.returncode != 0 and "would import a module" in done.stderr and "--allow-imports" in done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1, (command, done.stderr)
+        assert not marker.exists(), command  # nothing was imported
+    done = cli("evaluate", str(tmp_path / "searl"), "--episodes", "1", "--allow-imports", env=env)
+    assert done.returncode == 0 and marker.exists(), done.stderr
+    done = cli("resume", str(tmp_path / "searl"), "--budget", "1200", "--allow-imports", env=env)
+    assert done.returncode == 0, done.stderr

@@ -201,6 +201,16 @@ def run(config_file: str | None, **overrides: Any) -> None:
     _report(result)
 
 
+_allow_imports_option = click.option(
+    "--allow-imports",
+    is_flag=True,
+    help="Let a task id of the form module:Env read from the run's files import its module (only for a run you "
+    "trust; without it, reading a run directory runs no code).",
+)
+"""The one way to resume, show or evaluate a run started on a ``module:Env`` task (``resume``, ``show``,
+``evaluate``)."""
+
+
 @main.command()
 @click.argument("run_dir", type=click.Path(exists=True, file_okay=False))
 @click.option(
@@ -210,7 +220,8 @@ def run(config_file: str | None, **overrides: Any) -> None:
     help="Raise the interaction budget to run longer than planned.",
 )
 @click.option("--verbosity", type=click.Choice(["quiet", "normal", "verbose"]), default=None)
-def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
+@_allow_imports_option
+def resume(run_dir: str, budget: int | None, verbosity: str | None, allow_imports: bool) -> None:
     """Continue the run in RUN_DIR from its newest usable checkpoint."""
     from autorl_gym.app.runner import RunDirectory, run_experiment
     from autorl_gym.checkpoint import CheckpointError
@@ -223,7 +234,8 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None) -> None:
             changes["verbosity"] = verbosity
         cfg = SEARLConfig.from_kwargs(cfg, **changes)
         _setup_logging(cfg.experiment.verbosity)
-        result = run_experiment(cfg, resume=True, **({"budget": budget} if budget is not None else {}))
+        overrides = {"budget": budget} if budget is not None else {}
+        result = run_experiment(cfg, resume=True, allow_imports=allow_imports, **overrides)
     except (CheckpointError, OSError, RuntimeError, TypeError, ValueError) as exc:
         _fail(exc)
     _report(result)
@@ -274,7 +286,8 @@ def plot(run_dirs: tuple[str, ...], out_dir: str | None) -> None:
 @main.command()
 @_run_dirs_argument
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text (several runs: the list of rows).")
-def show(run_dirs: tuple[str, ...], as_json: bool) -> None:
+@_allow_imports_option
+def show(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
     """Show the elite of RUN_DIR's newest checkpoint: hyperparameters, architecture and lineage.
 
     With several RUN_DIRs, a table of their final elites' architectures (paper table 4): one row per run (task,
@@ -282,14 +295,14 @@ def show(run_dirs: tuple[str, ...], as_json: bool) -> None:
     validated return; a random search shows its best trial), then mean +- std of layers and units per (task, label).
     """
     if len(run_dirs) > 1:
-        _show_runs(run_dirs, as_json)
+        _show_runs(run_dirs, as_json, allow_imports)
         return
     from autorl_gym.app.runner import load_best_agent, load_latest
     from autorl_gym.checkpoint import CheckpointError
 
     rd = _agents_directory(run_dirs[0])
     try:
-        env, path = load_latest(rd)
+        env, path = load_latest(rd, allow_imports)
     except CheckpointError as exc:
         _fail(exc)
     searl = env.searl
@@ -350,12 +363,12 @@ def show(run_dirs: tuple[str, ...], as_json: bool) -> None:
         )
 
 
-def _show_runs(run_dirs: tuple[str, ...], as_json: bool) -> None:
+def _show_runs(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
     """The several-runs view of ``show``: a table of the final elites and a summary per (task, label)."""
     from autorl_gym.app.compare import CompareError, elite_architectures, format_elite_table
 
     try:
-        rows = elite_architectures(run_dirs)
+        rows = elite_architectures(run_dirs, allow_imports)
     except CompareError as exc:
         raise click.ClickException(str(exc)) from None
     if as_json:
@@ -388,26 +401,28 @@ def _ancestry(rd, member_id: int | None) -> list[dict[str, Any]]:
     show_default=True,
     help="best: the best validated agent of the run (best_agent.pt); elite: the newest checkpoint's elite.",
 )
-def evaluate(run_dir: str, episodes: int, seed: int, agent: str) -> None:
+@_allow_imports_option
+def evaluate(run_dir: str, episodes: int, seed: int, agent: str, allow_imports: bool) -> None:
     """Test an agent of RUN_DIR without exploration noise; print mean and std of the returns."""
     from autorl_gym.app.runner import RunDirectory, load_best_agent, load_latest
     from autorl_gym.checkpoint import CheckpointError
-    from autorl_gym.evaluation import make_task, rollout
+    from autorl_gym.evaluation import make_task, refuse_imports, rollout
 
     rd = RunDirectory(run_dir)
     try:
         if agent == "best" and rd.best_agent.exists():
             tested, meta = load_best_agent(rd.best_agent)
             task_id = meta["task"]
+            refuse_imports([task_id], repr(str(rd.best_agent)), allow_imports)  # before the task is made
             what = f"best validated agent (id {meta['member_id']}, generation {meta['generation']}, best_agent.pt)"
         else:
             if agent == "best":
                 click.echo(f"{rd.best_agent.name} not found (validation off?): testing the newest elite instead")
-            env, path = load_latest(_agents_directory(run_dir))
+            env, path = load_latest(_agents_directory(run_dir), allow_imports)
             tested, task_id = env.searl.population[0].agent, env.task
             what = f"elite id {env.searl.population[0].id} from {path.name}"
             env.close()
-    except CheckpointError as exc:
+    except (CheckpointError, ValueError) as exc:
         _fail(exc)
     task = make_task(task_id)
     result = rollout(tested, task, np.random.default_rng(seed), min_steps=0, noise=None, min_episodes=episodes)

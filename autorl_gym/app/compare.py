@@ -392,7 +392,7 @@ def draw_comparison(curves: Sequence[Curve], path: str | Path) -> Path:
 # ---- the final elites of several runs (``autorl-gym show DIR DIR...``, paper table 4) ------------------------------
 
 
-def elite_architectures(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
+def elite_architectures(paths: Iterable[str | Path], allow_imports: bool = False) -> list[dict[str, Any]]:
     """One row per run directory: its final elite (the newest checkpoint's slot 0) and last validated return.
 
     A random search shows its best trial's elite (:func:`~autorl_gym.app.run_logs.agents_directory`);
@@ -412,7 +412,7 @@ def elite_architectures(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
             raise CompareError(f"{where} has no config.yaml (not a run directory)")
         try:
             cfg = SEARLConfig.from_yaml(str(rd.config))
-            env, checkpoint = load_latest(agents_directory(rd))
+            env, checkpoint = load_latest(agents_directory(rd), allow_imports)
         except (CheckpointError, TypeError, ValueError) as exc:
             raise CompareError(f"{where}: {exc}") from exc
         elite = env.searl.population[0]

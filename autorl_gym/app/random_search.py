@@ -130,11 +130,12 @@ def read_trials(run_dir: RunDirectory) -> list[dict[str, Any]]:
     return out
 
 
-def run_random_search(cfg: SEARLConfig, resume: bool = False, **resume_overrides: Any):
+def run_random_search(cfg: SEARLConfig, resume: bool = False, allow_imports: bool = False, **resume_overrides: Any):
     """Run (or continue) a random search until every trial has spent its share of the budget.
 
     :param cfg: a ``method="random-search"`` config; ``experiment.out`` is needed (the trials live there).
     :param resume: continue the search in ``experiment.out``.
+    :param allow_imports: on ``resume``, the trials' ``module:Env`` task ids may import their module.
     :param resume_overrides: not supported (each trial's budget is fixed by the search's); refused if given.
     """
     from autorl_gym.app.runner import RunResult, run_experiment
@@ -162,7 +163,9 @@ def run_random_search(cfg: SEARLConfig, resume: bool = False, **resume_overrides
                 continue
             trial_dir = run_dir.trial(trial["trial"])
             logger.info("random search: trial %d of %d: %s", trial["trial"] + 1, len(plan), trial)
-            result = run_experiment(trial_cfg, resume=trial_dir.path.is_dir() and trial_dir.has_run())
+            result = run_experiment(
+                trial_cfg, resume=trial_dir.path.is_dir() and trial_dir.has_run(), allow_imports=allow_imports
+            )
             finished[trial["trial"]] = {
                 **trial,
                 "generations": result.generations,

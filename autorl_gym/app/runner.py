@@ -33,10 +33,10 @@ from autorl_gym.app.run_directory import (  # noqa: F401 - re-exported: the run 
     load_best_agent,
     save_best_agent,
 )
-from autorl_gym.checkpoint import CheckpointError
+from autorl_gym.checkpoint import CheckpointError, ImportRefusedError
 from autorl_gym.config import SEARLConfig
 from autorl_gym.env import SEARLEnv
-from autorl_gym.evaluation import make_task, noise_free_returns
+from autorl_gym.evaluation import make_task, noise_free_returns, refuse_imports
 from autorl_gym.searl import fitness_summary
 
 logger = logging.getLogger(__name__)
@@ -71,12 +71,15 @@ def load_controller_state(policy: Any, state: Any) -> None:
         policy.load_state_dict(state)
 
 
-def load_latest(run_dir: RunDirectory, **overrides: Any) -> tuple[SEARLEnv, Path]:
-    """The newest checkpoint of ``run_dir`` that loads; damaged ones are skipped with a warning."""
+def load_latest(run_dir: RunDirectory, allow_imports: bool = False, **overrides: Any) -> tuple[SEARLEnv, Path]:
+    """The newest checkpoint of ``run_dir`` that loads; damaged ones are skipped with a warning. ``allow_imports``:
+    a ``module:Env`` task id in it may import its module (``SEARLEnv.load``; only for a run you trust)."""
     errors = []
     for path in run_dir.checkpoint_files():
         try:
-            return SEARLEnv.load(path, **overrides), path
+            return SEARLEnv.load(path, allow_imports=allow_imports, **overrides), path
+        except ImportRefusedError:  # not damage: every checkpoint of the run names the same task
+            raise
         except CheckpointError as exc:
             logger.warning("skipping checkpoint %s: %s", path, exc)
             errors.append(f"{path.name}: {exc}")
@@ -84,7 +87,9 @@ def load_latest(run_dir: RunDirectory, **overrides: Any) -> tuple[SEARLEnv, Path
     raise CheckpointError(f"no usable checkpoint in {str(run_dir.checkpoints)!r}: {detail}")
 
 
-def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: Any) -> RunResult:
+def run_experiment(
+    cfg: SEARLConfig, resume: bool = False, allow_imports: bool = False, **resume_overrides: Any
+) -> RunResult:
     """Run (or, with ``resume``, continue) the experiment ``cfg`` describes until its budget is spent.
 
     Everything (task, device, sizes, controller) is validated before anything is written, and the
@@ -92,13 +97,17 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
 
     :param cfg: the whole run's config; ``cfg.experiment.out`` is the run directory (or None).
     :param resume: continue from the newest usable checkpoint in ``cfg.experiment.out``.
+    :param allow_imports: on ``resume``, a ``module:Env`` task id read from the run's files (its config, its
+        checkpoints) may import its module; refused otherwise (a run directory's files are data).
     :param resume_overrides: settings a resume may change (``SEARLEnv.RESUMABLE_OVERRIDES``, e.g. a larger budget).
     """
     exp = cfg.experiment
+    if resume:
+        refuse_imports([cfg.run.task, *cfg.run.task_pool], "the run's config", allow_imports)
     if exp.method == "random-search":  # trials of single agents, each a run of its own
         from autorl_gym.app.random_search import run_random_search
 
-        return run_random_search(cfg, resume, **resume_overrides)
+        return run_random_search(cfg, resume, allow_imports, **resume_overrides)
     run_dir = RunDirectory(exp.out) if exp.out is not None else None
     if resume and run_dir is None:
         raise ValueError("resume needs a run directory (experiment.out)")
@@ -109,10 +118,12 @@ def run_experiment(cfg: SEARLConfig, resume: bool = False, **resume_overrides: A
         if run_dir is not None:
             run_dir.check_new_run()  # before the lock file is written, too
     with run_dir.locked() if run_dir is not None else contextlib.nullcontext():
-        return _run(cfg, run_dir, fresh, resume_overrides)
+        return _run(cfg, run_dir, fresh, resume_overrides, allow_imports)
 
 
-def _run(cfg: SEARLConfig, run_dir: RunDirectory | None, fresh, resume_overrides: dict[str, Any]) -> RunResult:
+def _run(
+    cfg: SEARLConfig, run_dir: RunDirectory | None, fresh, resume_overrides: dict[str, Any], allow_imports: bool
+) -> RunResult:
     """The body of :func:`run_experiment`, with the run directory locked: ``fresh`` is the (env, controller)
     of a new run, ``None`` to resume."""
     exp = cfg.experiment
@@ -120,7 +131,7 @@ def _run(cfg: SEARLConfig, run_dir: RunDirectory | None, fresh, resume_overrides
     start = time.perf_counter()
     if resume:
         run_dir.remove_temporary_files()
-        env, path = load_latest(run_dir, **resume_overrides)
+        env, path = load_latest(run_dir, allow_imports, **resume_overrides)
         extra = env.checkpoint_extra or {}
         policy = make_controller(exp, env)
         load_controller_state(policy, extra.get("controller"))
