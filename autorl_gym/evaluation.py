@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -35,6 +36,24 @@ def refuse_imports(tasks, where: str, allow_imports: bool = False) -> None:
             "run's files runs no code unless you opt in for a run you trust (--allow-imports; API: "
             "allow_imports=True)"
         )
+
+
+def check_agent_fits(agent: Any, env: gym.Env, task: str) -> None:
+    """One ``ValueError`` where ``agent`` cannot act in ``env`` (a saved agent and the task it names): the kind of
+    action space, the number of actions or action dimensions, the observation's size or frame shape."""
+    obs_shape, space = tuple(env.observation_space.shape), env.action_space
+    if hasattr(agent, "n_actions"):  # a DQN agent: one Q-value per discrete action
+        if not isinstance(space, gym.spaces.Discrete) or int(space.n) != agent.n_actions:
+            raise ValueError(f"a DQN agent of {agent.n_actions} actions cannot act in {task!r} ({space})")
+        torso = agent.torso
+        sees = (torso.in_channels, *torso.input_hw) if torso is not None else (agent.obs_dim,)
+        if sees != (obs_shape if torso is not None else (int(np.prod(obs_shape)),)):
+            raise ValueError(f"the agent reads observations of shape {list(sees)}, {task!r} gives {list(obs_shape)}")
+        return
+    if not isinstance(space, gym.spaces.Box) or agent.actor.out_dim != int(np.prod(space.shape)):
+        raise ValueError(f"a TD3 agent of {agent.actor.out_dim} action dimensions cannot act in {task!r} ({space})")
+    if agent.actor.in_dim != int(np.prod(obs_shape)):
+        raise ValueError(f"the agent reads {agent.actor.in_dim} observation values, {task!r} gives {list(obs_shape)}")
 
 
 def make_task(task: str) -> gym.Env:

@@ -6,7 +6,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from autorl_gym.algorithms import TD3Agent, agent_from_state
-from autorl_gym.config import ACTIVATIONS, SEARLConfig
+from autorl_gym.coercion import shown
+from autorl_gym.config import ACTIVATIONS, MAX_LAYERS, MAX_UNITS, SEARLConfig
 
 
 @dataclass
@@ -113,3 +114,76 @@ def check_agent_state(
         lr = float(agent[name])
         if not m.lr_min <= lr <= m.lr_max:
             raise ValueError(f"{name}={lr!r} outside [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
+
+
+AGENT_NETWORKS: dict[str, tuple[frozenset[str], ...]] = {
+    "td3": (frozenset({"actor", "critic_1", "critic_2"}),),
+    "dqn": (frozenset({"value", "advantage"}), frozenset({"q"})),
+}
+"""The networks a saved agent of each kind may hold."""
+
+
+def _int_in(value: Any, low: int, high: int, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ValueError(f"{what} {shown(value)}: must be an integer in {low}..{high:,}")
+    return value
+
+
+def check_agent_file(agent: Any) -> None:
+    """A saved agent (``state()``, as ``best_agent.pt`` holds it), checked before anything is built: its kind, its
+    networks, every size against the code's limits (``MAX_LAYERS``, ``MAX_UNITS``: not the caps the file itself
+    names) and its weights' memory against this machine's. One ``ValueError`` names the first bad entry."""
+    if not isinstance(agent, dict):
+        raise ValueError(f"the agent is a {type(agent).__name__}, not a mapping")
+    kind = agent.get("kind", "td3")
+    if kind not in AGENT_NETWORKS:
+        raise ValueError(f"agent kind {shown(kind)}: must be one of {sorted(AGENT_NETWORKS)}")
+    arch = agent.get("arch")
+    if not isinstance(arch, dict) or frozenset(arch) not in AGENT_NETWORKS[kind]:
+        names = sorted(arch) if isinstance(arch, dict) else arch
+        raise ValueError(
+            f"networks {shown(names)}: a {kind.upper()} agent has {[sorted(n) for n in AGENT_NETWORKS[kind]]}"
+        )
+    params = 0
+    for name, net in arch.items():
+        if not isinstance(net, dict):
+            raise ValueError(f"network {name!r} is not a mapping")
+        sizes = net.get("hidden_sizes")
+        if not isinstance(sizes, list) or not 1 <= len(sizes) <= MAX_LAYERS:
+            raise ValueError(f"{name} hidden sizes {shown(sizes)}: 1 to {MAX_LAYERS} layers")
+        widths = [_int_in(net.get("in_dim"), 1, MAX_UNITS, f"{name} in_dim")]
+        widths += [_int_in(h, 1, MAX_UNITS, f"{name} hidden size") for h in sizes]
+        widths.append(_int_in(net.get("out_dim"), 1, MAX_UNITS, f"{name} out_dim"))
+        _int_in(net.get("max_layers"), 1, MAX_LAYERS, f"{name} max_layers")
+        _int_in(net.get("max_units"), 1, MAX_UNITS, f"{name} max_units")
+        if net.get("activation") not in ACTIVATIONS:
+            raise ValueError(f"{name} activation {shown(net.get('activation'))}: must be one of {ACTIVATIONS}")
+        scale = 2 if net.get("noisy") else 1  # a noisy layer's means and noise scales
+        params += sum(scale * (a * b + b) + 2 * b for a, b in zip(widths, widths[1:]))
+    torso = agent.get("pixels") if kind == "dqn" else None
+    if torso is not None:
+        from autorl_gym.cnn import check_layers
+
+        if not isinstance(torso, dict):
+            raise ValueError("the agent's torso settings are not a mapping")
+        try:
+            check_layers(torso.get("channels"), torso.get("kernels"), torso.get("strides"),
+                         _int_in(torso.get("max_conv_layers"), 1, 6, "max_conv_layers"),
+                         _int_in(torso.get("max_channels"), 1, MAX_UNITS, "max_channels"))  # fmt: skip
+        except TypeError as exc:
+            raise ValueError(f"the agent's torso: {exc}") from None
+        channels = [_int_in(torso.get("in_channels"), 1, MAX_UNITS, "torso in_channels"), *torso["channels"]]
+        params += sum(a * b * k * k + b for a, b, k in zip(channels, channels[1:], torso["kernels"]))
+        hw = torso.get("input_hw")
+        if not isinstance(hw, list) or len(hw) != 2:
+            raise ValueError(f"torso input_hw {shown(hw)}: must be [height, width]")
+        for n in hw:
+            _int_in(n, 1, MAX_UNITS, "torso input_hw")
+    if kind == "dqn":
+        _int_in(agent.get("n_actions"), 1, MAX_UNITS, "n_actions")
+        _int_in(agent.get("atoms"), 2 if agent.get("distributional") else 1, MAX_UNITS, "atoms")
+    from autorl_gym.replay import physical_memory
+
+    need, have = 4 * params, physical_memory()
+    if need > have // 2:
+        raise ValueError(f"the agent's networks need {need / 2**30:.1f} GiB, more than half this machine's memory")

@@ -21,7 +21,7 @@ import torch
 import autorl_gym
 from autorl_gym import SEARLEnv
 from autorl_gym.app.run_directory import RunLinkError, _append
-from autorl_gym.app.runner import RunDirectory, load_latest, run_experiment
+from autorl_gym.app.runner import RunDirectory, load_best_agent, load_latest, run_experiment
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from autorl_gym.config import SEARLConfig
 
@@ -802,3 +802,53 @@ def test_a_run_on_a_module_task_is_only_read_back_with_allow_imports(tmp_path):
     assert done.returncode == 0 and marker.exists(), done.stderr
     done = cli("resume", str(tmp_path / "searl"), "--budget", "1200", "--allow-imports", env=env)
     assert done.returncode == 0, done.stderr
+
+
+# ------------------------------------------------------------------ best_agent.pt is checked as a checkpoint is
+@pytest.fixture(scope="module")
+def best_agent_run(tmp_path_factory) -> Path:
+    return tiny_run(tmp_path_factory.mktemp("best") / "run", budget="600")
+
+
+def damaged_best_agent(run: Path, tmp_path: Path, damage) -> Path:
+    data = torch.load(run / "best_agent.pt", weights_only=True)
+    damage(data)
+    copy = tmp_path / "run"
+    if not copy.exists():
+        import shutil
+
+        shutil.copytree(run, copy)
+    save_checkpoint(copy / "best_agent.pt", {k: v for k, v in data.items() if k not in ("format", "version")})
+    return copy
+
+
+@pytest.mark.parametrize(
+    "damage, needle",
+    [
+        (lambda d: d["agent"]["arch"]["actor"].update(hidden_sizes=[10**8]), "hidden size 100000000"),
+        (lambda d: d["agent"]["arch"]["critic_1"].update(hidden_sizes=[65_536] * 3), "more than half this machine"),
+        (lambda d: d["agent"].update(kind="sac"), "agent kind 'sac'"),
+        (lambda d: d["agent"]["arch"].pop("critic_2"), "networks"),
+        (lambda d: d.pop("task"), "missing ['task']"),
+        (lambda d: d["agent"]["arch"]["actor"].update(hidden_sizes=[16]), "size mismatch"),  # weights of [8]
+        (lambda d: d["agent"]["arch"]["actor"].update(activation="sigmoid"), "activation 'sigmoid'"),
+    ],
+    ids=["huge", "over-memory", "kind", "networks", "keys", "shape", "activation"],
+)
+def test_a_malformed_best_agent_is_one_checkpoint_error(best_agent_run, tmp_path, damage, needle):
+    """Regression: best_agent.pt was not checked at all (a member of 10^8 units reached 4.9 GB before a
+    traceback). Now every fault is one CheckpointError, and `evaluate` and `show` say it in one line."""
+    run = damaged_best_agent(best_agent_run, tmp_path, damage)
+    with pytest.raises(CheckpointError, match=re.escape(needle)):
+        load_best_agent(run / "best_agent.pt")
+    done = cli("evaluate", str(run), "--episodes", "1")
+    assert done.returncode != 0 and "is malformed" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_evaluate_refuses_a_best_agent_that_cannot_act_in_its_task(best_agent_run, tmp_path):
+    run = damaged_best_agent(best_agent_run, tmp_path, lambda d: d.update(task="MountainCarContinuous-v0"))
+    done = cli("evaluate", str(run), "--episodes", "1")
+    assert done.returncode != 0 and "the agent reads 3 observation values" in done.stderr
+    run = damaged_best_agent(best_agent_run, tmp_path, lambda d: d.update(task="CartPole-v1"))
+    done = cli("evaluate", str(run), "--episodes", "1")
+    assert done.returncode != 0 and "cannot act in 'CartPole-v1'" in done.stderr

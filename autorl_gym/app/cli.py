@@ -406,7 +406,7 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str, allow_imports: 
     """Test an agent of RUN_DIR without exploration noise; print mean and std of the returns."""
     from autorl_gym.app.runner import RunDirectory, load_best_agent, load_latest
     from autorl_gym.checkpoint import CheckpointError
-    from autorl_gym.evaluation import make_task, refuse_imports, rollout
+    from autorl_gym.evaluation import check_agent_fits, make_task, refuse_imports, rollout
 
     rd = RunDirectory(run_dir)
     try:
@@ -424,7 +424,11 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str, allow_imports: 
             env.close()
     except (CheckpointError, ValueError) as exc:
         _fail(exc)
-    task = make_task(task_id)
+    try:
+        task = make_task(task_id)
+        check_agent_fits(tested, task, task_id)
+    except ValueError as exc:
+        _fail(exc)
     result = rollout(tested, task, np.random.default_rng(seed), min_steps=0, noise=None, min_episodes=episodes)
     task.close()
     returns = np.array(result.returns)

@@ -32,9 +32,10 @@ import numpy as np
 
 from autorl_gym.algorithms import agent_from_state
 from autorl_gym.checkpoint import CheckpointError, atomic_write, load_checkpoint, save_checkpoint
-from autorl_gym.coercion import shown
+from autorl_gym.coercion import bounded, shown
 from autorl_gym.env import SEARLEnv
 from autorl_gym.executors.ray_executor import RAY_TEMP_DIR
+from autorl_gym.population import check_agent_file
 
 try:
     import fcntl
@@ -85,12 +86,30 @@ def save_best_agent(path: Path, env: SEARLEnv, member, generation: int, interact
     )
 
 
+BEST_AGENT_FIELDS = ("task", "generation", "interactions", "member_id", "test_return", "agent")
+
+
 def load_best_agent(path: str | Path) -> tuple[Any, dict[str, Any]]:
-    """The agent of a ``best_agent.pt`` and its metadata (task, generation, test return...)."""
+    """The agent of a ``best_agent.pt`` and its metadata (task, generation, test return...).
+
+    Checked as a checkpoint is, before anything is built (:func:`~autorl_gym.population.check_agent_file`: kind,
+    networks, sizes against the code's limits, memory); any fault is one ``CheckpointError`` naming the file."""
     data = load_checkpoint(path)
     if data.get("kind") != BEST_AGENT_FORMAT:
         raise CheckpointError(f"{str(path)!r} is not an autorl-gym best-agent file")
-    return agent_from_state(data["agent"]), {k: v for k, v in data.items() if k != "agent"}
+    try:
+        missing = [k for k in BEST_AGENT_FIELDS if k not in data]
+        if missing:
+            raise KeyError(f"missing {missing}")
+        if not isinstance(data["task"], str):
+            raise TypeError(f"task {shown(data['task'])} is not a Gymnasium id")
+        check_agent_file(data["agent"])
+        agent = agent_from_state(data["agent"])
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
+        raise CheckpointError(
+            f"best-agent file {str(path)!r} is malformed: {bounded(' '.join(f'{type(exc).__name__}: {exc}'.split()))}"
+        ) from None
+    return agent, {k: v for k, v in data.items() if k != "agent"}
 
 
 class RunLinkError(RuntimeError):
