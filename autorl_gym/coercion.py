@@ -126,3 +126,5 @@ def load_yaml(text: str, where: str) -> Any:
         return yaml.load(text, Loader=Loader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         raise ValueError(f"{where} is not a valid config: {bounded(str(exc))}") from exc
+    except RecursionError:  # thousands of nested brackets: no config is nested deeper than its sections
+        raise ValueError(f"{where} is not a valid config: nested too deeply") from None

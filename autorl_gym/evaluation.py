@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent, add_exploration_noise
-from autorl_gym.coercion import shown
+from autorl_gym.coercion import bounded, shown
 from autorl_gym.replay import SharedReplay
 from autorl_gym.stacking import StackedMLP
 
@@ -70,7 +70,7 @@ def make_task(task: str) -> gym.Env:
         else:
             env = gym.make(task)
     except gym.error.Error as exc:  # NameNotFound, VersionNotFound, DependencyNotInstalled...
-        raise ValueError(f"unknown or unavailable task {task!r}: {exc}") from exc
+        raise ValueError(f"unknown or unavailable task {shown(task)}: {bounded(str(exc))}") from exc
     check_task_spaces(task, env)
     return env
 

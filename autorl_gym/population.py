@@ -179,9 +179,16 @@ def check_agent_file(agent: Any) -> None:
             raise ValueError(f"torso input_hw {shown(hw)}: must be [height, width]")
         for n in hw:
             _int_in(n, 1, MAX_UNITS, "torso input_hw")
-    if kind == "dqn":
-        _int_in(agent.get("n_actions"), 1, MAX_UNITS, "n_actions")
-        _int_in(agent.get("atoms"), 2 if agent.get("distributional") else 1, MAX_UNITS, "atoms")
+    if kind == "dqn":  # the top-level sizes build the agent's placeholder: they must be its networks' own
+        actions = _int_in(agent.get("n_actions"), 1, MAX_UNITS, "n_actions")
+        width = _int_in(agent.get("atoms"), 2, MAX_UNITS, "atoms") if agent.get("distributional") else 1
+        head = arch.get("advantage", arch.get("q"))
+        if head["out_dim"] != actions * width or ("value" in arch and arch["value"]["out_dim"] != width):
+            raise ValueError(f"n_actions={actions} and atoms={agent.get('atoms')} do not match the networks' outputs")
+        if agent.get("hidden_sizes") != head["hidden_sizes"]:
+            raise ValueError(f"hidden_sizes {shown(agent.get('hidden_sizes'))} are not the networks' own")
+        if torso is None and any(net["in_dim"] != agent.get("obs_dim") for net in arch.values()):
+            raise ValueError(f"obs_dim {shown(agent.get('obs_dim'))} is not the networks' input")
     from autorl_gym.replay import physical_memory
 
     need, have = 4 * params, physical_memory()

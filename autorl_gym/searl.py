@@ -32,7 +32,7 @@ from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import is_atari, is_pixels, make_task, store, without_non_finite
 from autorl_gym.executors import Executor, make_executor
 from autorl_gym.mutation import OPERATORS, mutate
-from autorl_gym.population import Individual, check_agent_state
+from autorl_gym.population import Individual, check_agent_file, check_agent_state
 from autorl_gym.replay import FrameReplay, SharedReplay, check_replay_memory
 from autorl_gym.search_space import PBT_SPACE, sample_hyperparameters
 from autorl_gym.selection import tournament_select, truncation_select
@@ -493,7 +493,8 @@ class SEARL:
         n = self.cfg.population.population_size
         if not isinstance(members, list) or len(members) != n:
             raise ValueError(f"a population of {len(members)} members, the config has population_size={n}")
-        for member in members:
+        for member in members:  # the code's limits and the machine's memory first, then the run's caps and task
+            check_agent_file(member["agent"])
             check_agent_state(member["agent"], self.cfg, self.expected_networks(), self.algorithm)
         self.generation_count = counters["generation"]
         self.interactions = counters["interactions"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -264,3 +266,28 @@ def test_optional_float_options_parse_as_numbers():
     assert (cfg.dqn.v_min, cfg.dqn.v_max, cfg.dqn.reward_clip) == (-10.0, 10.5, None)
     bad = CliRunner().invoke(main, ["config", "--v-min", "ten"])
     assert bad.exit_code != 0 and "'ten' is not a number or 'none'" in bad.output
+
+
+@pytest.mark.parametrize(
+    "damage, needle",
+    [
+        (lambda a: a.update(atoms=10**8), "atoms 100000000"),
+        (lambda a: a.update(n_actions=60_000, atoms=60_000), "do not match the networks' outputs"),
+        (lambda a: a.update(hidden_sizes=[65_536] * 3), "are not the networks' own"),
+        (lambda a: a.update(obs_dim=10**5), "obs_dim 100000"),
+        (lambda a: [net.update(max_units=10**9) for net in a["arch"].values()], "max_units 1000000000"),
+    ],
+    ids=["atoms", "actions", "hidden", "obs", "own-caps"],
+)
+def test_a_dqn_checkpoint_is_checked_against_the_code_limits_before_building(tmp_path, damage, needle):
+    """Regression: DQN's top-level sizes (atoms, actions, input width, hidden sizes) and the caps a file names for
+    itself were unchecked (4.1 GB loaded, then a shape error after 22 s). Now one CheckpointError, at once."""
+    from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+
+    env = SEARLEnv(**TINY_DQN)
+    env.reset(seed=0)
+    data = load_checkpoint(env.save(tmp_path / "good.pt"))
+    damage(data["searl"]["population"][1]["agent"])
+    save_checkpoint(tmp_path / "bad.pt", {k: v for k, v in data.items() if k not in ("format", "version")})
+    with pytest.raises(CheckpointError, match=re.escape(needle)):
+        SEARLEnv.load(tmp_path / "bad.pt")

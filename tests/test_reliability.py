@@ -852,3 +852,12 @@ def test_evaluate_refuses_a_best_agent_that_cannot_act_in_its_task(best_agent_ru
     run = damaged_best_agent(best_agent_run, tmp_path, lambda d: d.update(task="CartPole-v1"))
     done = cli("evaluate", str(run), "--episodes", "1")
     assert done.returncode != 0 and "cannot act in 'CartPole-v1'" in done.stderr
+
+
+def test_deep_yaml_and_huge_task_ids_give_one_bounded_line():
+    """Regression: thousands of nested brackets gave a RecursionError traceback; a 30,000-character task id was
+    printed whole (a 120 KB line)."""
+    with pytest.raises(ValueError, match="nested too deeply"):
+        SEARLConfig.from_yaml("run:\n  task: " + "[" * 20_000 + "]" * 20_000 + "\n")
+    done = cli("run", "--task", "x" * 30_000, "--budget", "1000", "--verbosity", "quiet")
+    assert done.returncode != 0 and len(done.stderr) < 2_000 and len(done.stderr.strip().splitlines()) == 1

@@ -30,6 +30,7 @@ from typing import Any
 import torch
 
 from autorl_gym.algorithms.learner import restore_learner
+from autorl_gym.coercion import bounded, shown
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import Rollout, make_task
 from autorl_gym.executors import RAY_MISSING
@@ -196,7 +197,7 @@ def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
     try:
         socket.create_connection((host, int(port)), timeout=timeout).close()
     except OSError as exc:
-        raise ValueError(f"cannot reach the Ray cluster at ray_address={address!r}: {exc}") from None
+        raise ValueError(f"cannot reach the Ray cluster at ray_address={shown(address)}: {bounded(str(exc))}") from None
 
 
 class RayExecutor:
