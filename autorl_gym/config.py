@@ -78,6 +78,10 @@ MAX_POPULATION = 10_000
 MAX_LAYERS = 64
 MAX_UNITS = 65_536
 MAX_THREADS = 4096
+MAX_N_STEP = 1_000  # Rainbow uses 3; the n-step loop runs n times over every rollout
+MAX_FITNESS_HISTORY = 1_000  # observation columns per member
+MAX_ATOMS = 10_000  # C51 uses 51; outputs per action
+MAX_BATCH = 1_000_000  # transitions per gradient step
 
 
 @dataclass

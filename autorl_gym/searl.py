@@ -33,7 +33,7 @@ from autorl_gym.evaluation import is_atari, is_pixels, make_task, store, without
 from autorl_gym.executors import Executor, make_executor
 from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.population import Individual, check_agent_file, check_agent_state
-from autorl_gym.replay import FrameReplay, SharedReplay, check_replay_memory
+from autorl_gym.replay import FrameReplay, SharedReplay, check_replay_memory, physical_memory
 from autorl_gym.search_space import PBT_SPACE, sample_hyperparameters
 from autorl_gym.selection import tournament_select, truncation_select
 from autorl_gym.trainers import TrainStats, make_trainer
@@ -131,6 +131,7 @@ class SEARL:
             replay_buffers(cfg),
             pixels=self.pixels,
         )
+        self._check_network_memory()
         # The replay each slot learns from and stores into: one object N times (shared), or one per slot.
         self.replays: list[SharedReplay] = (
             [self._new_replay()] * n if cfg.run.shared_replay else [self._new_replay() for _ in range(n)]
@@ -168,6 +169,43 @@ class SEARL:
         self.started = False
 
     # -------------------------------------------------------------- helpers
+    NETWORK_COPIES = 5
+    """Copies of every weight a member holds at once while it trains: the weights, the target networks, Adam's
+    two moments, and a clone made by selection."""
+
+    def _check_network_memory(self) -> None:
+        """Refuse (one ``ValueError`` with the numbers) a population whose start networks cannot fit in this
+        machine's memory: their weights times :data:`NETWORK_COPIES` and one batch's activations per network,
+        estimated from the sizes before anything is built (hidden sizes of 65,536 x 3 would try 17 GB)."""
+        p, d = self.cfg.population, self.cfg.dqn
+        hidden = list(p.hidden_sizes)
+        if p.init_hyperparameters == "random":  # drawn from the PBT space: count its largest
+            hidden = [min(PBT_SPACE.units[1], p.max_units)] * min(PBT_SPACE.layers[1], p.max_layers)
+        if self.algorithm == "dqn":
+            width = d.atoms if d.distributional else 1
+            features = self.obs_dim
+            if self.pixels:
+                from autorl_gym.cnn import spatial_sizes
+
+                h, w = spatial_sizes(self.obs_shape[1:], p.cnn_kernels, p.cnn_strides)[-1]
+                features = int(p.cnn_channels[-1]) * h * w
+            outputs = [self.n_actions * width] + ([width] if d.dueling else [])
+            nets = [[features, *hidden, out] for out in outputs]
+            scale, batch = (2 if d.noisy else 1), d.dqn_batch_size
+        else:
+            act = self.action_low.size
+            nets = [[self.obs_dim, *hidden, act]] + [[self.obs_dim + act, *hidden, 1]] * 2
+            scale, batch = 1, self.cfg.td3.batch_size
+        params = sum(scale * (a * b + b) for net in nets for a, b in zip(net, net[1:]))
+        activations = sum(batch * sum(net) for net in nets) * 3  # forward, backward, the target's forward
+        need = 4 * (params * self.NETWORK_COPIES + activations) * p.population_size
+        have = physical_memory()
+        if need > have:
+            raise ValueError(
+                f"invalid hidden_sizes={hidden} for population_size={p.population_size} on {self.cfg.run.task}: "
+                f"the networks need about {need / 2**30:.1f} GiB to train, this machine has {have / 2**30:.1f} GiB"
+            )
+
     def _new_replay(self) -> SharedReplay:
         if self.pixels:  # DQN on frame stacks: uint8 frames, each stored once
             return FrameReplay(self.cfg.run.replay_capacity, self.obs_shape, (), discrete=True)

@@ -10,7 +10,11 @@ from autorl_gym.config import (
     ALGORITHMS,
     EVALUATORS,
     INIT_HYPERPARAMETERS,
+    MAX_ATOMS,
+    MAX_BATCH,
+    MAX_FITNESS_HISTORY,
     MAX_LAYERS,
+    MAX_N_STEP,
     MAX_POPULATION,
     MAX_THREADS,
     MAX_UNITS,
@@ -43,7 +47,8 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
     threads_ok = r.torch_threads is None or 1 <= r.torch_threads <= MAX_THREADS
     check(threads_ok, "torch_threads", r.torch_threads, f"None or 1 to {MAX_THREADS}")
-    check(r.fitness_history >= 1, "fitness_history", r.fitness_history, ">= 1")
+    check(1 <= r.fitness_history <= MAX_FITNESS_HISTORY, "fitness_history", r.fitness_history,
+          f"1 to {MAX_FITNESS_HISTORY:,}")  # fmt: skip
     check(r.executor in EXECUTORS, "executor", r.executor, f"one of {EXECUTORS}")
     check(1 <= r.num_workers <= MAX_POPULATION, "num_workers", r.num_workers, f"1 to {MAX_POPULATION}")
     address_ok = r.ray_address is None or (isinstance(r.ray_address, str) and r.ray_address.strip() != "")
@@ -60,9 +65,9 @@ def validate_config(cfg: SEARLConfig) -> None:
         raise ValueError(f"{exc} (the pixel torso's cnn_channels, cnn_kernels, cnn_strides, max_conv_layers)") from None
     d = cfg.dqn
     check(r.algorithm in ALGORITHMS, "algorithm", r.algorithm, f"one of {ALGORITHMS}")
-    check(d.n_step >= 1, "n_step", d.n_step, ">= 1")
+    check(1 <= d.n_step <= MAX_N_STEP, "n_step", d.n_step, f"1 to {MAX_N_STEP:,}")
     check(d.noisy_std > 0, "noisy_std", d.noisy_std, "> 0")
-    check(d.atoms >= 2, "atoms", d.atoms, ">= 2")
+    check(2 <= d.atoms <= MAX_ATOMS, "atoms", d.atoms, f"2 to {MAX_ATOMS:,}")
     both = f"set together with v_max ({d.v_max}), or both None (chosen from the task)"
     check((d.v_min is None) == (d.v_max is None), "v_min", d.v_min, both)
     check(d.v_min is None or d.v_min < d.v_max, "v_min", d.v_min, f"< v_max ({d.v_max})")
@@ -70,7 +75,7 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(d.reward_clip is None or d.reward_clip >= 0, "reward_clip", d.reward_clip, ">= 0 (0: off) or None (auto)")
     check(d.noisy or d.epsilon > 0, "epsilon", d.epsilon, "> 0 when noisy=false (nothing else would explore)")
     check(0 <= d.dqn_gamma <= 1, "dqn_gamma", d.dqn_gamma, "in [0, 1]")
-    check(d.dqn_batch_size >= 1, "dqn_batch_size", d.dqn_batch_size, ">= 1")
+    check(1 <= d.dqn_batch_size <= MAX_BATCH, "dqn_batch_size", d.dqn_batch_size, f"1 to {MAX_BATCH:,}")
     check(0 < d.dqn_tau <= 1, "dqn_tau", d.dqn_tau, "in (0, 1]")
     check(d.dqn_grad_clip >= 0, "dqn_grad_clip", d.dqn_grad_clip, ">= 0 (0: no clip)")
     choices = d.dqn_new_node_choices
@@ -133,7 +138,7 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(t.policy_noise >= 0, "policy_noise", t.policy_noise, ">= 0")
     check(t.noise_clip >= 0, "noise_clip", t.noise_clip, ">= 0")
     check(t.policy_delay >= 1, "policy_delay", t.policy_delay, ">= 1")
-    check(t.batch_size >= 1, "batch_size", t.batch_size, ">= 1")
+    check(1 <= t.batch_size <= MAX_BATCH, "batch_size", t.batch_size, f"1 to {MAX_BATCH:,}")
     check(t.preactivation_penalty >= 0, "preactivation_penalty", t.preactivation_penalty, ">= 0")
     check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
     check(

@@ -550,8 +550,14 @@ def test_a_task_id_that_imports_a_module_is_refused_on_load(tmp_path, monkeypatc
 @pytest.mark.parametrize(
     "damage, needle",
     [
-        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["critic_1"].update(hidden_sizes=[10**8]), "caps"),
-        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(in_dim=10**7), "the task needs"),
+        # refused by the code's limits before the run's caps or the task are consulted
+        (
+            lambda d: d["searl"]["population"][0]["agent"]["arch"]["critic_1"].update(hidden_sizes=[10**8]),
+            "hidden size 100000000: must be an integer in 1..65,536",
+        ),
+        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["critic_1"].update(hidden_sizes=[600]), "caps"),
+        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(in_dim=10**7), "in_dim 10000000"),
+        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(in_dim=7), "the task needs"),
         (lambda d: d["searl"].update(population=d["searl"]["population"] * 1000), "population_size=3"),
         (lambda d: d["searl"].update(population=[]), "population_size=3"),
         (lambda d: d["searl"]["population"][1]["agent"].update(actor_lr=-0.1), "actor_lr=-0.1"),
@@ -861,3 +867,25 @@ def test_deep_yaml_and_huge_task_ids_give_one_bounded_line():
         SEARLConfig.from_yaml("run:\n  task: " + "[" * 20_000 + "]" * 20_000 + "\n")
     done = cli("run", "--task", "x" * 30_000, "--budget", "1000", "--verbosity", "quiet")
     assert done.returncode != 0 and len(done.stderr) < 2_000 and len(done.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "settings, needle",
+    [
+        (dict(task="Pendulum-v1", hidden_sizes=[65_536] * 3, max_units=65_536), "GiB to train, this machine has"),
+        (dict(task="CartPole-v1", atoms=10_000, hidden_sizes=[4096] * 2, max_units=4096), "GiB to train"),
+        (dict(task="CartPole-v1", n_step=10**9), "invalid n_step=1000000000: must be 1 to 1,000"),
+        (dict(task="CartPole-v1", fitness_history=10**9), "invalid fitness_history=1000000000"),
+        (dict(task="CartPole-v1", atoms=10**8), "invalid atoms=100000000: must be 2 to 10,000"),
+        (dict(task="Pendulum-v1", batch_size=10**8, replay_capacity=10**8), "invalid batch_size=100000000"),
+    ],
+    ids=["td3-networks", "dqn-networks", "n-step", "history", "atoms", "batch"],
+)
+def test_sizes_inside_the_caps_that_cannot_run_are_refused_before_anything_is_built(settings, needle):
+    """Regression: --n-step 1e9 hung in the n-step loop, --fitness-history 1e9 asked for 7.45 GiB, hidden sizes of
+    65,536 x 3 tried 17 GB, --atoms 1e8 51 GB: each now has its bound, and the start networks' memory is
+    estimated against the machine's before they are built."""
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        SEARLEnv(**settings, population_size=4, budget=10_000).reset(seed=0)
+    assert time.perf_counter() - start < 30  # refused, not attempted
