@@ -381,7 +381,15 @@ class SEARLEnv(gym.Env):
             raise CheckpointError(
                 f"checkpoint {str(path)!r} has an unusable config: {bounded(f'{type(exc).__name__}: {exc}')}"
             ) from exc
-        env = cls(SEARLConfig.from_kwargs(config, **overrides))  # a bad override: ValueError, as documented
+        try:
+            env = cls(SEARLConfig.from_kwargs(config, **overrides))
+        except ValueError as exc:  # the user's override (ValueError, as documented), or the checkpoint's own config
+            if overrides and cls._builds(config):
+                raise
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} has a config that cannot run here: {bounded(str(exc))} (a resume may "
+                f"override {', '.join(cls.RESUMABLE_OVERRIDES)})"
+            ) from exc
         try:
             env._restore(data, path)
         except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
@@ -390,6 +398,15 @@ class SEARLEnv(gym.Env):
                 f"checkpoint {str(path)!r} is malformed: {bounded(f'{type(exc).__name__}: {exc}')}"
             ) from exc
         return env
+
+    @classmethod
+    def _builds(cls, config: SEARLConfig) -> bool:
+        """Whether an env of ``config`` can be made here (its device, sizes and backends)."""
+        try:
+            cls(config).close()
+        except ValueError:
+            return False
+        return True
 
     @staticmethod
     def _checkpoint_config(data: dict[str, Any], allow_imports: bool) -> SEARLConfig:

@@ -558,6 +558,9 @@ def test_a_task_id_that_imports_a_module_is_refused_on_load(tmp_path, monkeypatc
         (lambda d: d["searl"]["population"][0]["agent"]["arch"]["critic_1"].update(hidden_sizes=[600]), "caps"),
         (lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(in_dim=10**7), "in_dim 10000000"),
         (lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(in_dim=7), "the task needs"),
+        # a config that cannot run on this machine is the checkpoint's fault, not the caller's: fall back
+        (lambda d: d["config"]["run"].update(device="cuda"), "cannot run here: invalid device='cuda'"),
+        (lambda d: d["config"]["run"].update(replay_capacity=10**12), "cannot run here"),
         (lambda d: d["searl"].update(population=d["searl"]["population"] * 1000), "population_size=3"),
         (lambda d: d["searl"].update(population=[]), "population_size=3"),
         (lambda d: d["searl"]["population"][1]["agent"].update(actor_lr=-0.1), "actor_lr=-0.1"),
@@ -889,3 +892,17 @@ def test_sizes_inside_the_caps_that_cannot_run_are_refused_before_anything_is_bu
     with pytest.raises(ValueError, match=re.escape(needle)):
         SEARLEnv(**settings, population_size=4, budget=10_000).reset(seed=0)
     assert time.perf_counter() - start < 30  # refused, not attempted
+
+
+def test_resume_may_move_a_run_to_another_device(tmp_path):
+    """`resume --device cpu` continues a run whose checkpoints were written for a device this machine lacks."""
+    run = tiny_run(tmp_path / "run", budget="600")
+    for path in RunDirectory(run).checkpoint_files():
+        data = load_checkpoint(path)
+        data["config"]["run"]["device"] = "cuda"
+        save_checkpoint(path, {k: v for k, v in data.items() if k not in ("format", "version")})
+    done = cli("resume", str(run), "--budget", "1200")  # each checkpoint skipped with a warning, then one error
+    assert done.returncode != 0 and "no usable checkpoint" in done.stderr.splitlines()[-1]
+    assert "cannot run here" in done.stderr
+    done = cli("resume", str(run), "--budget", "1200", "--device", "cpu")
+    assert done.returncode == 0, done.stderr

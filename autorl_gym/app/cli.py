@@ -220,8 +220,9 @@ _allow_imports_option = click.option(
     help="Raise the interaction budget to run longer than planned.",
 )
 @click.option("--verbosity", type=click.Choice(["quiet", "normal", "verbose"]), default=None)
+@click.option("--device", default=None, help="Continue on another torch device (e.g. cpu for a run started on cuda).")
 @_allow_imports_option
-def resume(run_dir: str, budget: int | None, verbosity: str | None, allow_imports: bool) -> None:
+def resume(run_dir: str, budget: int | None, verbosity: str | None, device: str | None, allow_imports: bool) -> None:
     """Continue the run in RUN_DIR from its newest usable checkpoint."""
     from autorl_gym.app.runner import RunDirectory, run_experiment
     from autorl_gym.checkpoint import CheckpointError
@@ -234,7 +235,9 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None, allow_import
             changes["verbosity"] = verbosity
         cfg = SEARLConfig.from_kwargs(cfg, **changes)
         _setup_logging(cfg.experiment.verbosity)
-        overrides = {"budget": budget} if budget is not None else {}
+        overrides = {k: v for k, v in (("budget", budget), ("device", device)) if v is not None}
+        if device is not None:  # the run's config says where it runs; the checkpoints are rebuilt there
+            cfg = SEARLConfig.from_kwargs(cfg, device=device)
         result = run_experiment(cfg, resume=True, allow_imports=allow_imports, **overrides)
     except (CheckpointError, OSError, RuntimeError, TypeError, ValueError) as exc:
         _fail(exc)
