@@ -906,3 +906,27 @@ def test_resume_may_move_a_run_to_another_device(tmp_path):
     assert "cannot run here" in done.stderr
     done = cli("resume", str(run), "--budget", "1200", "--device", "cpu")
     assert done.returncode == 0, done.stderr
+
+
+def test_logs_are_read_bounded_from_regular_files_only(tmp_path):
+    """Regression: progress.csv linked to /dev/zero reached a MemoryError at 5.5 GB, a 368 MB CSV given to compare
+    took 9.7 GB, a FIFO as progress.csv made resume and plot hang. Now one line each, at once."""
+    run = tiny_run(tmp_path / "run", budget="600")
+    rd = RunDirectory(run)
+    (run / "progress.csv").rename(tmp_path / "progress.csv")
+    os.mkfifo(run / "progress.csv")
+    for command in (("plot", str(run)), ("compare", str(run), "--out", str(tmp_path / "c.png"))):
+        done = cli(*command, timeout=60)  # returns at once (compare: "has no progress.csv", the file check)
+        assert done.returncode != 0 and "progress.csv" in done.stderr and len(done.stderr.splitlines()) == 1
+    (run / "progress.csv").unlink()
+    with open(run / "progress.csv", "wb") as f:  # a sparse file larger than any progress log
+        f.truncate(65 * 2**20)
+    with pytest.raises(ValueError, match=r"is 68,157,440 bytes: a run's progress.csv is a regular file of at most"):
+        rd.read_progress()
+    (run / "progress.csv").unlink()
+    (run / "progress.csv").symlink_to("/dev/zero")
+    with pytest.raises(RuntimeError, match="is a symbolic link"):
+        rd.read_progress()
+    (run / "progress.csv").unlink()
+    os.replace(tmp_path / "progress.csv", run / "progress.csv")
+    assert rd.read_progress()  # and a regular log reads as before

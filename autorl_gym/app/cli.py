@@ -281,7 +281,7 @@ def plot(run_dirs: tuple[str, ...], out_dir: str | None) -> None:
                 click.echo(str(path))
             return
         path = plot_runs_hyperparameters(list(run_dirs), out / RUNS_HYPERPARAMETERS_FILE)
-    except (FileNotFoundError, ImportError, RunLinkError) as exc:
+    except (FileNotFoundError, ImportError, RunLinkError, ValueError) as exc:  # ValueError: a log unreadable as one
         _fail(exc)
     click.echo(str(path))
 
@@ -310,7 +310,10 @@ def show(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
         _fail(exc)
     searl = env.searl
     elite = searl.population[0]
-    lineage = _ancestry(rd, elite.parent_id) if rd.lineage.exists() else []
+    try:
+        lineage = _ancestry(rd, elite.parent_id) if rd.lineage.exists() else []
+    except (RuntimeError, ValueError) as exc:  # a lineage that is not a regular file, too large, or a link
+        _fail(exc)
     summary = {
         "checkpoint": str(path),
         "task": env.task,

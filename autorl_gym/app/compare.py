@@ -184,7 +184,10 @@ def load_run(path: str | Path) -> ComparedRun:
         cfg = SEARLConfig.from_yaml(str(rd.config))
     except (TypeError, ValueError) as exc:
         raise CompareError(f"{where}: {exc}") from exc
-    rows = sorted(rd.read_progress(), key=lambda r: r["interactions"])
+    try:
+        rows = sorted(rd.read_progress(), key=lambda r: r["interactions"])
+    except (RuntimeError, ValueError) as exc:  # a log that is not a regular file, too large, or a link
+        raise CompareError(f"{where}: {exc}") from exc
     rows = [r for r in rows if math.isfinite(r["interactions"]) and r["interactions"] > 0]
     x = np.array([r["interactions"] for r in rows], dtype=float)
     y = np.array([r.get("elite_test_return", math.nan) for r in rows], dtype=float)

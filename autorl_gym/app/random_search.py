@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from autorl_gym.algorithms import resolve_algorithm
-from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory
+from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory, open_log
 from autorl_gym.checkpoint import atomic_write
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import is_pixels, make_task
@@ -115,7 +115,7 @@ def read_trials(run_dir: RunDirectory) -> list[dict[str, Any]]:
     """The finished trials of ``trials.csv`` (numbers as numbers, ``hidden_sizes`` as a list)."""
     if not run_dir.trials_csv.exists():
         return []
-    with open(run_dir.trials_csv, newline="", encoding="utf-8") as f:
+    with open_log(run_dir.trials_csv) as f:
         rows = list(csv.DictReader(f))
     out = []
     for row in rows:

@@ -24,6 +24,7 @@ import logging
 import math
 import os
 import socket
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -114,6 +115,36 @@ def load_best_agent(path: str | Path) -> tuple[Any, dict[str, Any]]:
 
 class RunLinkError(RuntimeError):
     """An entry of a run directory is a symbolic link: a run never follows one out of its directory."""
+
+
+class RunFileError(ValueError):
+    """A log of a run directory that cannot be read as one: not a regular file, or larger than a log of its kind
+    grows (read whole, it would take memory without bound)."""
+
+
+LOG_LIMITS: dict[str, int] = {"progress.csv": 64 * 2**20, "lineage.jsonl": 256 * 2**20, "trials.csv": 16 * 2**20}
+"""The largest log of each kind read (bytes): a progress row is some 300 bytes (64 MiB: 200,000 generations), a
+lineage record some 700 (256 MiB: 380,000 member-generations), a trial line some 250."""
+
+
+def open_log(path: Path):
+    """A run's log opened for reading: never through a symbolic link, a regular file only (a FIFO would block,
+    ``/dev/zero`` never end), at most :data:`LOG_LIMITS` bytes. One ``RunFileError`` (or ``RunLinkError``)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)  # a FIFO opens at once, then is refused
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            raise
+        raise RunLinkError(
+            f"{str(path)!r} is a symbolic link: nothing in a run directory is followed out of it; remove the link"
+        ) from None
+    info = os.fstat(fd)
+    limit = LOG_LIMITS.get(path.name, max(LOG_LIMITS.values()))
+    if not stat.S_ISREG(info.st_mode) or info.st_size > limit:
+        os.close(fd)
+        why = "is not a regular file" if not stat.S_ISREG(info.st_mode) else f"is {info.st_size:,} bytes"
+        raise RunFileError(f"{str(path)!r} {why}: a run's {path.name} is a regular file of at most {limit:,} bytes")
+    return os.fdopen(fd, encoding="utf-8", newline="")
 
 
 def _entries(folder: Path) -> list[Path]:
@@ -312,7 +343,7 @@ class RunDirectory:
 
     def _progress_rows(self) -> list[dict[str, str]]:
         """The whole rows of ``progress.csv`` as text; a torn row (fewer fields: a short write) is dropped."""
-        with open(self.progress, newline="", encoding="utf-8") as f:
+        with open_log(self.progress) as f:
             rows = list(csv.DictReader(f))
         whole = [r for r in rows if None not in r.values() and (r.get("generation") or "").isdigit()]
         if len(whole) < len(rows):
@@ -333,7 +364,7 @@ class RunDirectory:
         """The records of ``lineage.jsonl``; a torn line (a short write, e.g. the last one of a killed run) is
         dropped with a warning, so what is whole is recovered."""
         records, torn = [], 0
-        with open(self.lineage, encoding="utf-8") as f:
+        with open_log(self.lineage) as f:
             for line in f:
                 if not line.strip():
                     continue
