@@ -90,7 +90,7 @@ def test_run_writes_every_output(run_dir):
     assert checkpoints[0].name == f"gen_{len(rows) - 1:06d}.pt"
 
 
-def test_resume_continues_a_finished_run_with_a_larger_budget(run_dir, tmp_path):
+def test_resume_continues_a_finished_run_with_a_larger_budget(run_dir, tmp_path, caplog):
     import shutil
 
     copy = tmp_path / "continued"
@@ -100,6 +100,11 @@ def test_resume_continues_a_finished_run_with_a_larger_budget(run_dir, tmp_path)
     assert result.exit_code == 0, result.output
     rows = list(csv.DictReader(open(copy / "progress.csv")))
     assert len(rows) > before and int(rows[-1]["interactions"]) >= 1800
+    # resuming it again, finished: it says so and reports its last validated return, not nan
+    with caplog.at_level("WARNING", logger="autorl_gym.app.runner"):
+        again = invoke("resume", str(copy), "--verbosity", "quiet")
+    assert again.exit_code == 0 and "is finished" in caplog.text and "larger --budget" in caplog.text
+    assert f"elite test return {float(rows[-1]['elite_test_return']):.2f}" in again.output
 
 
 def test_resumed_bandit_run_equals_an_uninterrupted_one(tmp_path):

@@ -405,6 +405,13 @@ def test_random_search_end_to_end_counts_every_trial_and_resumes_exactly(tmp_pat
             assert t[key] == before[t["trial"]][key] or (math.isnan(t[key]) and math.isnan(before[t["trial"]][key]))
     refused = invoke("resume", tmp_path / "rs", "--budget", "5000")
     assert refused.exit_code != 0 and "cannot be resumed with ['budget']" in refused.output
+    # Regression: killed between a trial's end and its trials.csv line, the finished trial came back with a
+    # final_test_return of nan; now its result is read back from its logs
+    run_dir.trials_csv.write_text("\n".join(lines[:2]) + "\n")  # trial 1 finished, its line lost
+    result = invoke("resume", tmp_path / "rs", "--verbosity", "quiet")
+    assert result.exit_code == 0, result.output
+    last = read_trials(run_dir)[1]
+    assert math.isfinite(last["final_test_return"]) and last["final_test_return"] == before[1]["final_test_return"]
 
 
 @pytest.mark.parametrize(

@@ -152,6 +152,18 @@ def _run(
     writer = _tensorboard(run_dir) if (exp.tensorboard and run_dir is not None) else None
     bar = _progress_bar(cfg, info["interactions"], disable=exp.verbosity == "quiet")
     last_test = last_std = math.nan
+    if resume:  # what the run last logged stands until it logs again (a finished run: its final result)
+        validated = [r for r in run_dir.read_progress() if math.isfinite(r["elite_test_return"])]
+        if validated:
+            last_test, last_std = validated[-1]["elite_test_return"], validated[-1]["elite_test_std"]
+        if env.terminated:
+            logger.warning(
+                "%s is finished: its budget of %d interactions is spent (%d); resume with a larger --budget to "
+                "extend it",
+                run_dir.path,
+                env.config.run.budget,
+                info["interactions"],
+            )
 
     def record(info: dict[str, Any]) -> None:
         nonlocal last_test, last_std, best_test
