@@ -450,3 +450,34 @@ def test_make_controller_passes_the_operator_subset_to_pbt():
     env = SEARLEnv(**TINY)
     policy = make_controller("pbt", env, seed=0, operators=["hyperparameter"])
     assert set(np.concatenate([policy(None, {"selected": [0, 0, 0, 0]}) for _ in range(10)]).tolist()) == {0, 4}
+
+
+@pytest.mark.parametrize(
+    "edit, needle",
+    [
+        (lambda rows: rows[1].update(trial="7"), "is not one of the plan's trials 0..1"),
+        (lambda rows: rows[1].update(trial="0"), "or is there twice"),
+        (lambda rows: rows[1].update(training_return="1e300"), "training_return 1e+300: not a return"),
+        (lambda rows: rows[1].update(actor_lr="0.5"), "other hyperparameters or another seed"),
+        (lambda rows: rows[1].update(interactions="99999999"), "spent 99,999,999 interactions"),
+        (lambda rows: rows[1].update(seed="x"), "line 3"),
+        (lambda rows: [row.pop("training_return") for row in rows], "training_return"),
+    ],
+    ids=["phantom", "twice", "huge", "hyperparameters", "interactions", "not-a-number", "missing-column"],
+)
+def test_trials_csv_is_checked_against_the_plan(tmp_path, edit, needle):
+    """Regression: missing columns gave a traceback; huge numbers and a phantom trial index were accepted and
+    changed which trial is "best". Now trials.csv is checked like every run file: one line naming the fault."""
+    args = [*CLI_TINY, "--method", "random-search", "--trials", "2", "--budget", "1200", "--max-units", "16",
+            "--max-layers", "2", "--hidden-sizes", "8"]  # fmt: skip
+    assert invoke("run", *args, "--out", tmp_path / "rs").exit_code == 0
+    run_dir = RunDirectory(tmp_path / "rs")
+    with open(run_dir.trials_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    edit(rows)
+    with open(run_dir.trials_csv, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    result = invoke("resume", tmp_path / "rs", "--verbosity", "quiet")
+    assert result.exit_code != 0 and needle in result.output and len(result.output.strip().splitlines()) == 1

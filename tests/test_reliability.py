@@ -930,3 +930,17 @@ def test_logs_are_read_bounded_from_regular_files_only(tmp_path):
     (run / "progress.csv").unlink()
     os.replace(tmp_path / "progress.csv", run / "progress.csv")
     assert rd.read_progress()  # and a regular log reads as before
+
+
+@pytest.mark.parametrize("key", ["fitness", "operator", "parent_id", "slot", "id"])
+def test_lineage_records_missing_a_key_are_dropped_not_a_traceback(tmp_path, key):
+    """Regression: a lineage record without one of its keys made `plot` or `show` raise a KeyError or TypeError.
+    Now such a record is dropped with a warning, as a torn line is."""
+    run = tiny_run(tmp_path / "run", budget="600")
+    records = RunDirectory(run).read_lineage()
+    records[-1].pop(key)
+    (run / "lineage.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    assert len(RunDirectory(run).read_lineage()) == len(records) - 1
+    for command in ("plot", "show"):
+        done = cli(command, str(run))
+        assert done.returncode == 0, (command, done.stderr)

@@ -281,7 +281,7 @@ def plot(run_dirs: tuple[str, ...], out_dir: str | None) -> None:
                 click.echo(str(path))
             return
         path = plot_runs_hyperparameters(list(run_dirs), out / RUNS_HYPERPARAMETERS_FILE)
-    except (FileNotFoundError, ImportError, RunLinkError, ValueError) as exc:  # ValueError: a log unreadable as one
+    except (ImportError, OSError, RunLinkError, ValueError) as exc:  # OSError: e.g. a read-only directory
         _fail(exc)
     click.echo(str(path))
 

@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 
 from autorl_gym.algorithms import resolve_algorithm
-from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory, open_log
+from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory, RunFileError, open_log
 from autorl_gym.checkpoint import atomic_write
+from autorl_gym.coercion import shown
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import is_pixels, make_task
 from autorl_gym.search_space import (
@@ -118,16 +119,47 @@ def read_trials(run_dir: RunDirectory) -> list[dict[str, Any]]:
     with open_log(run_dir.trials_csv) as f:
         rows = list(csv.DictReader(f))
     out = []
-    for row in rows:
+    for line, row in enumerate(rows, start=2):
         if None in row.values() or not (row.get("trial") or "").isdigit():
             continue  # a torn line
-        parsed: dict[str, Any] = {"hidden_sizes": json.loads(row["hidden_sizes"]), "activation": row["activation"]}
-        for key in ("trial", "seed", "generations", "interactions"):
-            parsed[key] = int(row[key])
-        for key in ("actor_lr", "critic_lr", "training_return", "final_test_return", "best_test_return"):
-            parsed[key] = float(row[key]) if row[key] else math.nan
+        try:
+            parsed: dict[str, Any] = {"hidden_sizes": json.loads(row["hidden_sizes"]), "activation": row["activation"]}
+            for key in ("trial", "seed", "generations", "interactions"):
+                parsed[key] = int(row[key])
+            for key in ("actor_lr", "critic_lr", "training_return", "final_test_return", "best_test_return"):
+                parsed[key] = float(row[key]) if row[key] else math.nan
+        except (KeyError, TypeError, ValueError) as exc:  # a missing column, a value that is not a number
+            raise RunFileError(f"{str(run_dir.trials_csv)!r} line {line}: {shown(str(exc))}") from None
         out.append(parsed)
     return out
+
+
+def check_trials(run_dir: RunDirectory, finished: list[dict[str, Any]], plan: list[dict[str, Any]], cfg) -> None:
+    """Every line of ``trials.csv`` against the search's plan, as every other run file is checked: a trial of
+    the plan, once, with the plan's seed and hyperparameters, at most its share of the budget plus one
+    generation, finite returns (or none). One ``RunFileError`` names the first bad line; a phantom trial or a
+    huge return would otherwise decide which trial is "best"."""
+    share = cfg.run.budget // cfg.experiment.trials
+    limit = 2 * share + cfg.run.min_eval_steps * 10  # a trial ends with its last whole generation
+    seen: set[int] = set()
+    for trial in finished:
+        where = f"{str(run_dir.trials_csv)!r}: trial {trial['trial']}"
+        if not 0 <= trial["trial"] < len(plan) or trial["trial"] in seen:
+            raise RunFileError(f"{where} is not one of the plan's trials 0..{len(plan) - 1}, or is there twice")
+        seen.add(trial["trial"])
+        planned = plan[trial["trial"]]
+        same = (
+            trial["seed"] == planned["seed"]
+            and all(trial[k] == planned[k] for k in ("hidden_sizes", "activation"))
+            and all(math.isclose(trial[k], planned[k], rel_tol=1e-9) for k in ("actor_lr", "critic_lr"))
+        )
+        if not same:
+            raise RunFileError(f"{where} has other hyperparameters or another seed than the search's plan")
+        if not (0 <= trial["interactions"] <= limit and 0 <= trial["generations"] <= limit):
+            raise RunFileError(f"{where} spent {trial['interactions']:,} interactions, its share is {share:,}")
+        for key in ("training_return", "final_test_return", "best_test_return"):
+            if trial[key] == math.inf or (math.isfinite(trial[key]) and abs(trial[key]) > 1e15):  # -inf: none
+                raise RunFileError(f"{where} has {key} {trial[key]!r}: not a return")
 
 
 def run_random_search(cfg: SEARLConfig, resume: bool = False, allow_imports: bool = False, **resume_overrides: Any):
@@ -157,7 +189,9 @@ def run_random_search(cfg: SEARLConfig, resume: bool = False, allow_imports: boo
         if not resume:
             run_dir.prepare_new_run()
             cfg.to_yaml(run_dir.config)
-        finished = {t["trial"]: t for t in read_trials(run_dir)}
+        rows = read_trials(run_dir)
+        check_trials(run_dir, rows, plan, cfg)
+        finished = {t["trial"]: t for t in rows}
         for trial, trial_cfg in zip(plan, configs):
             if trial["trial"] in finished:
                 continue

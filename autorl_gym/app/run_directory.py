@@ -113,6 +113,24 @@ def load_best_agent(path: str | Path) -> tuple[Any, dict[str, Any]]:
     return agent, {k: v for k, v in data.items() if k != "agent"}
 
 
+LINEAGE_KEYS: dict[str, tuple[type, ...]] = {
+    "generation": (int,),
+    "slot": (int,),
+    "id": (int,),
+    "parent_id": (int, type(None)),
+    "operator": (str,),
+    "fitness": (int, float),
+}
+"""What every record of ``lineage.jsonl`` holds (and its types), for ``show`` and ``plot`` to rely on."""
+
+
+def _whole_record(record: Any) -> bool:
+    return isinstance(record, dict) and all(
+        isinstance(record.get(key, ...), kinds) and not isinstance(record.get(key), bool)
+        for key, kinds in LINEAGE_KEYS.items()
+    )
+
+
 class RunLinkError(RuntimeError):
     """An entry of a run directory is a symbolic link: a run never follows one out of its directory."""
 
@@ -373,12 +391,12 @@ class RunDirectory:
                 except json.JSONDecodeError:
                     torn += 1
                     continue
-                if isinstance(record, dict) and "generation" in record:
+                if _whole_record(record):
                     records.append(record)
                 else:
                     torn += 1
         if torn:
-            logger.warning("%s: dropped %d torn line(s)", self.lineage, torn)
+            logger.warning("%s: dropped %d torn or incomplete line(s)", self.lineage, torn)
         return records
 
     def remove_temporary_files(self) -> None:
