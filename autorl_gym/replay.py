@@ -309,7 +309,16 @@ class FrameReplay(SharedReplay):
         count = int(state["frame_count"])
         if frames.shape[1:] != self.frames.shape[1:] or len(frames) != count - self.live_frame:
             raise ValueError(f"replay frames have shape {frames.shape}, expected ({count - self.live_frame}, H, W)")
-        self.frame_capacity = int(state["frame_capacity"])
+        frame_capacity = int(state["frame_capacity"])
+        # each transition's two stacks hold at most 2 x stack frames; the ring grows by half when it must
+        most = 3 * self.capacity * self.obs_shape[0] + len(frames)
+        need = frame_capacity * int(np.prod(self.frames.shape[1:]))
+        if not len(frames) <= frame_capacity <= most or need > physical_memory():
+            raise ValueError(
+                f"replay frame_capacity={frame_capacity:,}: must hold its {len(frames):,} frames and be at most "
+                f"{most:,} for {self.capacity:,} transitions, in this machine's memory ({need / 2**30:.1f} GiB)"
+            )
+        self.frame_capacity = frame_capacity
         self.frames = np.zeros((self.frame_capacity, *self.frames.shape[1:]), dtype=np.uint8)
         self.frame_count = count
         self.frames[self._slots(self.live_frame, count)] = frames

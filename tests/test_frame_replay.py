@@ -154,3 +154,15 @@ def test_bad_shapes_get_one_clear_error():
     with pytest.raises(ValueError, match=r"observations of shape \(3, 6, 5\)"):
         bad = np.zeros((2, 3, H, W), np.uint8)
         replay.add(bad, np.zeros(2, np.int64), np.zeros(2), bad, np.zeros(2), np.ones(2))
+
+
+def test_a_state_with_a_frame_capacity_it_cannot_have_is_one_error():
+    """Regression: an Atari checkpoint's frame capacity of 10^9 gave a raw MemoryError (and no fallback to an
+    older checkpoint). The capacity must hold the live frames and stay within what the ring can grow to."""
+    rng = np.random.default_rng(2)
+    replay = FrameReplay(30, SHAPE, frame_capacity=16)
+    add([replay], rollout(rng, [9, 4]))
+    state = replay.state()
+    for bad in (10**9, len(state["frames"]) - 1):
+        with pytest.raises(ValueError, match=f"replay frame_capacity={bad:,}: must hold its"):
+            FrameReplay(30, SHAPE).load_state({**state, "frame_capacity": bad})
