@@ -6,6 +6,7 @@ import csv
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -944,3 +945,28 @@ def test_lineage_records_missing_a_key_are_dropped_not_a_traceback(tmp_path, key
     for command in ("plot", "show"):
         done = cli(command, str(run))
         assert done.returncode == 0, (command, done.stderr)
+
+
+def test_a_non_numeric_log_value_and_an_unwritable_plot_folder_are_one_line(tmp_path, monkeypatch):
+    """Regression: `compare` on a non-numeric value and `plot` into a read-only directory gave tracebacks."""
+    from click.testing import CliRunner
+
+    import autorl_gym.app.plots as plots
+    from autorl_gym.app.cli import main
+
+    run = tiny_run(tmp_path / "run", budget="600")
+    text = (run / "progress.csv").read_text().splitlines()
+    header, row = text[0].split(","), text[1].split(",")
+    row[header.index("interactions")] = "many"
+    bad = tmp_path / "bad"
+    shutil.copytree(run, bad)
+    (bad / "progress.csv").write_text("\n".join([text[0], ",".join(row), *text[2:]]) + "\n")
+    done = cli("compare", str(bad), "--out", str(tmp_path / "c.png"))
+    assert done.returncode != 0 and "'many'" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+    def read_only(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(run / "plots" / "elite_return.png"))
+
+    monkeypatch.setattr(plots, "save", read_only)  # root may write anywhere: the refusal the OS would give
+    result = CliRunner().invoke(main, ["plot", str(run)])
+    assert result.exit_code != 0 and "PermissionError" in result.output and "Traceback" not in result.output
