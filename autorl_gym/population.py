@@ -7,7 +7,7 @@ from typing import Any
 
 from autorl_gym.algorithms import TD3Agent, agent_from_state
 from autorl_gym.coercion import shown
-from autorl_gym.config import ACTIVATIONS, MAX_LAYERS, MAX_UNITS, SEARLConfig
+from autorl_gym.config import ACTIVATIONS, MAX_ATOMS, MAX_LAYERS, MAX_UNITS, SEARLConfig
 
 
 @dataclass
@@ -123,6 +123,11 @@ AGENT_NETWORKS: dict[str, tuple[frozenset[str], ...]] = {
 """The networks a saved agent of each kind may hold."""
 
 
+MAX_DIM = 2**31 - 1
+"""A network's input or output width is bounded by memory (the estimate below), not by ``MAX_UNITS``: a task's
+observation, or a pixel torso's features, may be wider than any hidden layer."""
+
+
 def _int_in(value: Any, low: int, high: int, what: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
         raise ValueError(f"{what} {shown(value)}: must be an integer in {low}..{high:,}")
@@ -144,25 +149,10 @@ def check_agent_file(agent: Any) -> None:
         raise ValueError(
             f"networks {shown(names)}: a {kind.upper()} agent has {[sorted(n) for n in AGENT_NETWORKS[kind]]}"
         )
-    params = 0
-    for name, net in arch.items():
-        if not isinstance(net, dict):
-            raise ValueError(f"network {name!r} is not a mapping")
-        sizes = net.get("hidden_sizes")
-        if not isinstance(sizes, list) or not 1 <= len(sizes) <= MAX_LAYERS:
-            raise ValueError(f"{name} hidden sizes {shown(sizes)}: 1 to {MAX_LAYERS} layers")
-        widths = [_int_in(net.get("in_dim"), 1, MAX_UNITS, f"{name} in_dim")]
-        widths += [_int_in(h, 1, MAX_UNITS, f"{name} hidden size") for h in sizes]
-        widths.append(_int_in(net.get("out_dim"), 1, MAX_UNITS, f"{name} out_dim"))
-        _int_in(net.get("max_layers"), 1, MAX_LAYERS, f"{name} max_layers")
-        _int_in(net.get("max_units"), 1, MAX_UNITS, f"{name} max_units")
-        if net.get("activation") not in ACTIVATIONS:
-            raise ValueError(f"{name} activation {shown(net.get('activation'))}: must be one of {ACTIVATIONS}")
-        scale = 2 if net.get("noisy") else 1  # a noisy layer's means and noise scales
-        params += sum(scale * (a * b + b) + 2 * b for a, b in zip(widths, widths[1:]))
+    params, features = 0, None
     torso = agent.get("pixels") if kind == "dqn" else None
-    if torso is not None:
-        from autorl_gym.cnn import check_layers
+    if torso is not None:  # first: its output is what the streams read
+        from autorl_gym.cnn import check_layers, spatial_sizes
 
         if not isinstance(torso, dict):
             raise ValueError("the agent's torso settings are not a mapping")
@@ -172,16 +162,40 @@ def check_agent_file(agent: Any) -> None:
                          _int_in(torso.get("max_channels"), 1, MAX_UNITS, "max_channels"))  # fmt: skip
         except TypeError as exc:
             raise ValueError(f"the agent's torso: {exc}") from None
-        channels = [_int_in(torso.get("in_channels"), 1, MAX_UNITS, "torso in_channels"), *torso["channels"]]
-        params += sum(a * b * k * k + b for a, b, k in zip(channels, channels[1:], torso["kernels"]))
         hw = torso.get("input_hw")
         if not isinstance(hw, list) or len(hw) != 2:
             raise ValueError(f"torso input_hw {shown(hw)}: must be [height, width]")
         for n in hw:
             _int_in(n, 1, MAX_UNITS, "torso input_hw")
+        sizes = spatial_sizes(hw, torso["kernels"], torso["strides"])
+        if len(sizes) != len(torso["kernels"]) + 1:
+            raise ValueError(f"torso input_hw {hw} too small for its kernels and strides")
+        channels = [_int_in(torso.get("in_channels"), 1, MAX_UNITS, "torso in_channels"), *torso["channels"]]
+        params += sum(a * b * k * k + b for a, b, k in zip(channels, channels[1:], torso["kernels"]))
+        features = channels[-1] * sizes[-1][0] * sizes[-1][1]
+    for name, net in arch.items():
+        if not isinstance(net, dict):
+            raise ValueError(f"network {name!r} is not a mapping")
+        sizes = net.get("hidden_sizes")
+        if not isinstance(sizes, list) or not 1 <= len(sizes) <= MAX_LAYERS:
+            raise ValueError(f"{name} hidden sizes {shown(sizes)}: 1 to {MAX_LAYERS} layers")
+        if features is None:
+            widths = [_int_in(net.get("in_dim"), 1, MAX_DIM, f"{name} in_dim")]
+        elif net.get("in_dim") != features:  # a pixel stream reads the torso's features, however many
+            raise ValueError(f"{name} in_dim {shown(net.get('in_dim'))}: the torso gives {features:,} features")
+        else:
+            widths = [features]
+        widths += [_int_in(h, 1, MAX_UNITS, f"{name} hidden size") for h in sizes]
+        widths.append(_int_in(net.get("out_dim"), 1, MAX_DIM, f"{name} out_dim"))
+        _int_in(net.get("max_layers"), 1, MAX_LAYERS, f"{name} max_layers")
+        _int_in(net.get("max_units"), 1, MAX_UNITS, f"{name} max_units")
+        if net.get("activation") not in ACTIVATIONS:
+            raise ValueError(f"{name} activation {shown(net.get('activation'))}: must be one of {ACTIVATIONS}")
+        scale = 2 if net.get("noisy") else 1  # a noisy layer's means and noise scales
+        params += sum(scale * (a * b + b) + 2 * b for a, b in zip(widths, widths[1:]))
     if kind == "dqn":  # the top-level sizes build the agent's placeholder: they must be its networks' own
-        actions = _int_in(agent.get("n_actions"), 1, MAX_UNITS, "n_actions")
-        width = _int_in(agent.get("atoms"), 2, MAX_UNITS, "atoms") if agent.get("distributional") else 1
+        actions = _int_in(agent.get("n_actions"), 1, MAX_DIM, "n_actions")
+        width = _int_in(agent.get("atoms"), 2, MAX_ATOMS, "atoms") if agent.get("distributional") else 1
         head = arch.get("advantage", arch.get("q"))
         if head["out_dim"] != actions * width or ("value" in arch and arch["value"]["out_dim"] != width):
             raise ValueError(f"n_actions={actions} and atoms={agent.get('atoms')} do not match the networks' outputs")

@@ -557,8 +557,13 @@ def test_a_task_id_that_imports_a_module_is_refused_on_load(tmp_path, monkeypatc
             "hidden size 100000000: must be an integer in 1..65,536",
         ),
         (lambda d: d["searl"]["population"][0]["agent"]["arch"]["critic_1"].update(hidden_sizes=[600]), "caps"),
-        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(in_dim=10**7), "in_dim 10000000"),
-        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(in_dim=7), "the task needs"),
+        (lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(in_dim=10**7), "the task needs"),
+        (
+            lambda d: d["searl"]["population"][0]["agent"]["arch"]["actor"].update(
+                in_dim=2**31 - 1, hidden_sizes=[512]
+            ),
+            "GiB, more than half this machine's memory",
+        ),  # 4 TiB
         # a config that cannot run on this machine is the checkpoint's fault, not the caller's: fall back
         (lambda d: d["config"]["run"].update(device="cuda"), "cannot run here: invalid device='cuda'"),
         (lambda d: d["config"]["run"].update(replay_capacity=10**12), "cannot run here"),
@@ -836,7 +841,7 @@ def damaged_best_agent(run: Path, tmp_path: Path, damage) -> Path:
     "damage, needle",
     [
         (lambda d: d["agent"]["arch"]["actor"].update(hidden_sizes=[10**8]), "hidden size 100000000"),
-        (lambda d: d["agent"]["arch"]["critic_1"].update(hidden_sizes=[65_536] * 3), "more than half this machine"),
+        (lambda d: d["agent"]["arch"]["critic_1"].update(hidden_sizes=[65_536] * 64), "more than half this machine"),
         (lambda d: d["agent"].update(kind="sac"), "agent kind 'sac'"),
         (lambda d: d["agent"]["arch"].pop("critic_2"), "networks"),
         (lambda d: d.pop("task"), "missing ['task']"),
@@ -877,7 +882,7 @@ def test_deep_yaml_and_huge_task_ids_give_one_bounded_line():
     "settings, needle",
     [
         (dict(task="Pendulum-v1", hidden_sizes=[65_536] * 3, max_units=65_536), "GiB to train, this machine has"),
-        (dict(task="CartPole-v1", atoms=10_000, hidden_sizes=[4096] * 2, max_units=4096), "GiB to train"),
+        (dict(task="CartPole-v1", atoms=10_000, hidden_sizes=[65_536] * 2, max_units=65_536), "GiB to train"),
         (dict(task="CartPole-v1", n_step=10**9), "invalid n_step=1000000000: must be 1 to 1,000"),
         (dict(task="CartPole-v1", fitness_history=10**9), "invalid fitness_history=1000000000"),
         (dict(task="CartPole-v1", atoms=10**8), "invalid atoms=100000000: must be 2 to 10,000"),
