@@ -272,7 +272,7 @@ def test_optional_float_options_parse_as_numbers():
     "damage, needle",
     [
         (lambda a: a.update(atoms=10**8), "atoms 100000000: must be an integer in 2..10,000"),
-        (lambda a: a.update(n_actions=60_000, atoms=60_000), "do not match the networks' outputs"),
+        (lambda a: a.update(n_actions=60_000, atoms=5_000), "do not match the networks' outputs"),
         (lambda a: a.update(hidden_sizes=[65_536] * 3), "are not the networks' own"),
         (lambda a: a.update(obs_dim=10**5), "obs_dim 100000"),
         (lambda a: [net.update(max_units=10**9) for net in a["arch"].values()], "max_units 1000000000"),
