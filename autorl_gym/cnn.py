@@ -93,6 +93,13 @@ def spatial_sizes(input_hw: Sequence[int], kernels: Sequence[int], strides: Sequ
     return sizes
 
 
+def torso_features(input_hw: Sequence[int], channels: Sequence[int], kernels: Sequence[int], strides) -> int:
+    """The flattened output size of a torso of these settings (last channels x height x width), computed without
+    building it."""
+    h, w = spatial_sizes(input_hw, kernels, strides)[-1]
+    return int(channels[-1]) * h * w
+
+
 def _fits(input_hw: Sequence[int], kernels: Sequence[int], strides: Sequence[int]) -> bool:
     return len(spatial_sizes(input_hw, kernels, strides)) == len(kernels) + 1
 
@@ -157,8 +164,7 @@ class EvolvableCNN(nn.Module):
     @property
     def out_features(self) -> int:
         """The flattened output size: last channels x height x width."""
-        h, w = self.output_hw
-        return self.channels[-1] * h * w
+        return torso_features(self.input_hw, self.channels, self.kernels, self.strides)
 
     def arch(self) -> dict:
         """Everything needed to rebuild this network's shape (weights excluded): ``EvolvableCNN(**arch)``."""

@@ -280,7 +280,8 @@ def without_non_finite(result: Rollout) -> tuple[Rollout, str | None]:
     episode = np.concatenate([[0], np.cumsum(ends)[:-1]])  # each row's episode, in rollout order
     dropped = np.unique(episode[bad])
     keep = ~np.isin(episode, dropped)
-    returns = [r for k, r in enumerate(result.returns) if k not in set(dropped.tolist())]
+    gone = set(dropped.tolist())
+    returns = [r for k, r in enumerate(result.returns) if k not in gone]
     episodes = int(episode[-1]) + 1
     line = (
         f"non-finite {', '.join(what)} in {int(bad.sum())} of {rows} steps: {len(dropped)} of {episodes} episodes "

@@ -110,6 +110,14 @@ class NoisyLinear(nn.Linear):
         return f"{super().extra_repr()}, noisy_std={self.noisy_std}"
 
 
+def mlp_parameter_count(widths: Sequence[int], noisy: bool = False, norm_every_layer: bool = False) -> int:
+    """The weights of an MLP of layer widths ``widths`` (input, hidden..., output), counted without building it:
+    each linear layer's matrix and bias (twice for a noisy layer: means and noise scales), and with
+    ``norm_every_layer`` a LayerNorm's gain and shift for every layer's outputs (an upper bound of the norms)."""
+    scale = 2 if noisy else 1
+    return sum(scale * (a * b + b) + (2 * b if norm_every_layer else 0) for a, b in zip(widths, widths[1:]))
+
+
 class EvolvableMLP(nn.Module):
     """MLP ``in -> [Linear -> LayerNorm? -> act] x L -> Linear -> out_act?``.
 

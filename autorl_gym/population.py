@@ -8,6 +8,7 @@ from typing import Any
 from autorl_gym.algorithms import TD3Agent, agent_from_state
 from autorl_gym.coercion import shown
 from autorl_gym.config import ACTIVATIONS, MAX_ATOMS, MAX_LAYERS, MAX_UNITS, SEARLConfig
+from autorl_gym.networks import mlp_parameter_count
 
 
 @dataclass
@@ -152,7 +153,7 @@ def check_agent_file(agent: Any) -> None:
     params, features = 0, None
     torso = agent.get("pixels") if kind == "dqn" else None
     if torso is not None:  # first: its output is what the streams read
-        from autorl_gym.cnn import check_layers, spatial_sizes
+        from autorl_gym.cnn import check_layers, spatial_sizes, torso_features
 
         if not isinstance(torso, dict):
             raise ValueError("the agent's torso settings are not a mapping")
@@ -172,7 +173,7 @@ def check_agent_file(agent: Any) -> None:
             raise ValueError(f"torso input_hw {hw} too small for its kernels and strides")
         channels = [_int_in(torso.get("in_channels"), 1, MAX_UNITS, "torso in_channels"), *torso["channels"]]
         params += sum(a * b * k * k + b for a, b, k in zip(channels, channels[1:], torso["kernels"]))
-        features = channels[-1] * sizes[-1][0] * sizes[-1][1]
+        features = torso_features(hw, channels, torso["kernels"], torso["strides"])
     for name, net in arch.items():
         if not isinstance(net, dict):
             raise ValueError(f"network {name!r} is not a mapping")
@@ -191,8 +192,7 @@ def check_agent_file(agent: Any) -> None:
         _int_in(net.get("max_units"), 1, MAX_UNITS, f"{name} max_units")
         if net.get("activation") not in ACTIVATIONS:
             raise ValueError(f"{name} activation {shown(net.get('activation'))}: must be one of {ACTIVATIONS}")
-        scale = 2 if net.get("noisy") else 1  # a noisy layer's means and noise scales
-        params += sum(scale * (a * b + b) + 2 * b for a, b in zip(widths, widths[1:]))
+        params += mlp_parameter_count(widths, noisy=bool(net.get("noisy")), norm_every_layer=True)
     if kind == "dqn":  # the top-level sizes build the agent's placeholder: they must be its networks' own
         actions = _int_in(agent.get("n_actions"), 1, MAX_DIM, "n_actions")
         width = _int_in(agent.get("atoms"), 2, MAX_ATOMS, "atoms") if agent.get("distributional") else 1

@@ -32,6 +32,7 @@ from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import is_atari, is_pixels, make_task, store, without_non_finite
 from autorl_gym.executors import Executor, make_executor
 from autorl_gym.mutation import OPERATORS, mutate
+from autorl_gym.networks import mlp_parameter_count
 from autorl_gym.population import Individual, check_agent_file, check_agent_state
 from autorl_gym.replay import FrameReplay, SharedReplay, check_replay_memory, physical_memory
 from autorl_gym.search_space import PBT_SPACE, sample_hyperparameters
@@ -185,18 +186,17 @@ class SEARL:
             width = d.atoms if d.distributional else 1
             features = self.obs_dim
             if self.pixels:
-                from autorl_gym.cnn import spatial_sizes
+                from autorl_gym.cnn import torso_features
 
-                h, w = spatial_sizes(self.obs_shape[1:], p.cnn_kernels, p.cnn_strides)[-1]
-                features = int(p.cnn_channels[-1]) * h * w
+                features = torso_features(self.obs_shape[1:], p.cnn_channels, p.cnn_kernels, p.cnn_strides)
             outputs = [self.n_actions * width] + ([width] if d.dueling else [])
             nets = [[features, *hidden, out] for out in outputs]
-            scale, batch = (2 if d.noisy else 1), d.dqn_batch_size
+            noisy, batch = d.noisy, d.dqn_batch_size
         else:
             act = self.action_low.size
             nets = [[self.obs_dim, *hidden, act]] + [[self.obs_dim + act, *hidden, 1]] * 2
-            scale, batch = 1, self.cfg.td3.batch_size
-        params = sum(scale * (a * b + b) for net in nets for a, b in zip(net, net[1:]))
+            noisy, batch = False, self.cfg.td3.batch_size
+        params = sum(mlp_parameter_count(net, noisy=noisy) for net in nets)
         activations = sum(batch * sum(net) for net in nets) * 3  # forward, backward, the target's forward
         need = 4 * (params * self.NETWORK_COPIES + activations) * p.population_size
         have = physical_memory()

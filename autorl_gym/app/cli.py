@@ -236,8 +236,6 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None, device: str 
         cfg = SEARLConfig.from_kwargs(cfg, **changes)
         _setup_logging(cfg.experiment.verbosity)
         overrides = {k: v for k, v in (("budget", budget), ("device", device)) if v is not None}
-        if device is not None:  # the run's config says where it runs; the checkpoints are rebuilt there
-            cfg = SEARLConfig.from_kwargs(cfg, device=device)
         result = run_experiment(cfg, resume=True, allow_imports=allow_imports, **overrides)
     except (CheckpointError, OSError, RuntimeError, TypeError, ValueError) as exc:
         _fail(exc)

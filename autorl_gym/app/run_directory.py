@@ -145,17 +145,33 @@ LOG_LIMITS: dict[str, int] = {"progress.csv": 64 * 2**20, "lineage.jsonl": 256 *
 lineage record some 700 (256 MiB: 380,000 member-generations), a trial line some 250."""
 
 
-def open_log(path: Path):
-    """A run's log opened for reading: never through a symbolic link, a regular file only (a FIFO would block,
-    ``/dev/zero`` never end), at most :data:`LOG_LIMITS` bytes. One ``RunFileError`` (or ``RunLinkError``)."""
+def _link_error(path: Path, target: str | None = None) -> RunLinkError:
+    to = f" (to {shown(target)})" if target is not None else ""
+    return RunLinkError(
+        f"{str(path)!r} is a symbolic link{to}: nothing in a run directory is followed out of it; remove the link"
+    )
+
+
+def _refuse_link(path: Path) -> None:
+    """One ``RunLinkError`` where ``path`` is a symbolic link (naming its target)."""
+    if path.is_symlink():
+        raise _link_error(path, os.readlink(path))
+
+
+def _open_own(path: Path, flags: int) -> int:
+    """``os.open(path, flags)`` never through a symbolic link: one ``RunLinkError`` where ``path`` is one."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)  # a FIFO opens at once, then is refused
+        return os.open(path, flags | os.O_NOFOLLOW, 0o644)
     except OSError as exc:
         if exc.errno != errno.ELOOP:
             raise
-        raise RunLinkError(
-            f"{str(path)!r} is a symbolic link: nothing in a run directory is followed out of it; remove the link"
-        ) from None
+        raise _link_error(path) from None
+
+
+def open_log(path: Path):
+    """A run's log opened for reading: never through a symbolic link, a regular file only (a FIFO would block,
+    ``/dev/zero`` never end), at most :data:`LOG_LIMITS` bytes. One ``RunFileError`` (or ``RunLinkError``)."""
+    fd = _open_own(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO opens at once, then is refused
     info = os.fstat(fd)
     limit = LOG_LIMITS.get(path.name, max(LOG_LIMITS.values()))
     if not stat.S_ISREG(info.st_mode) or info.st_size > limit:
@@ -172,14 +188,7 @@ def _entries(folder: Path) -> list[Path]:
 def _append(path: Path, newline: str | None = None):
     """``path`` opened for appending text, created if missing, never through a symbolic link (one
     ``RunLinkError``: a dangling link would otherwise create its target)."""
-    try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o644)
-    except OSError as exc:
-        if exc.errno != errno.ELOOP:
-            raise
-        raise RunLinkError(
-            f"{str(path)!r} is a symbolic link: nothing in a run directory is followed out of it; remove the link"
-        ) from None
+    fd = _open_own(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
     return os.fdopen(fd, "a", encoding="utf-8", newline=newline)
 
 
@@ -248,20 +257,12 @@ class RunDirectory:
             self.trials / p.name for p in _entries(self.trials)
         ]
         for entry in [self.path / name for name in names] + inner:
-            if entry.is_symlink():
-                raise RunLinkError(
-                    f"{str(entry)!r} is a symbolic link (to {shown(os.readlink(entry))}): nothing in a run directory "
-                    "is followed out of it; remove the link"
-                )
+            _refuse_link(entry)
 
     def own_folder(self, name: str) -> Path:
         """The run directory's folder ``name`` (``plots``, ``tensorboard``), made if missing; refused if a link."""
         folder = self.path / name
-        if folder.is_symlink():
-            raise RunLinkError(
-                f"{str(folder)!r} is a symbolic link (to {shown(os.readlink(folder))}): nothing in a run directory "
-                "is followed out of it; remove the link"
-            )
+        _refuse_link(folder)
         folder.mkdir(parents=True, exist_ok=True)
         return folder
 
@@ -296,15 +297,7 @@ class RunDirectory:
             logger.warning("no flock on this platform: %s is not locked against a second process", self.path)
             yield
             return
-        try:  # never through a link: a .lock linked to a user's file would be truncated
-            fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
-        except OSError as exc:
-            if exc.errno != errno.ELOOP:
-                raise
-            raise RunLinkError(
-                f"{str(self.path / '.lock')!r} is a symbolic link: nothing in a run directory is followed out of it; "
-                "remove the link"
-            ) from None
+        fd = _open_own(self.path / ".lock", os.O_RDWR | os.O_CREAT)  # a .lock linked to a user's file: refused
         try:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -175,7 +175,8 @@ class Worker:
         agents = [agent_from_state(state, self.device) for state in agent_states]
         replays = self.mirrors[tokens[0]] if shared else [self.mirrors[t] for t in tokens]
         stats = self.trainer.train(agents, replays, steps, seeds)
-        return [{k: agent.state()[k] for k in ("weights", "learner")} for agent in agents], stats
+        states = [agent.state() for agent in agents]
+        return [{"weights": state["weights"], "learner": state["learner"]} for state in states], stats
 
     def close(self) -> None:
         for env in self.envs.values():
