@@ -74,7 +74,9 @@ that is not given in the same place (the same ``from_kwargs`` call, the same YAM
 
 # Bounds on sizes that pass every other check but cannot run (a population of 10^7 builds 10^7 task copies
 # before anything fails; 10^8 units allocate gigabytes): far above the paper's 20 members and 500 units.
-MAX_POPULATION = 10_000
+# A population is bounded lower than by memory alone: every member is built and plays its first evaluation
+# before the budget can refuse a start evaluation that overspends it, so the cap bounds that wasted work too.
+MAX_POPULATION = 1_000
 MAX_LAYERS = 64
 MAX_UNITS = 65_536
 MAX_THREADS = 4096

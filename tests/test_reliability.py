@@ -900,6 +900,18 @@ def test_sizes_inside_the_caps_that_cannot_run_are_refused_before_anything_is_bu
     assert time.perf_counter() - start < 30  # refused, not attempted
 
 
+def test_a_population_too_large_to_start_within_reason_is_refused_at_once():
+    """Regression: a population of 10,000 built every member (101 s, 2.5 GB) and played its start evaluation
+    before the budget refused it; the population is now capped, so the refusal costs nothing."""
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match=re.escape("invalid population_size=10000: must be 2 to 1000")):
+        SEARLEnv(task="Pendulum-v1", population_size=10_000, budget=10**9)
+    done = cli("run", "--population-size", "10000", "--budget", "1000000000", "--verbosity", "quiet")
+    assert done.returncode != 0 and "population_size=10000" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert time.perf_counter() - start < 30
+
+
 def test_resume_may_move_a_run_to_another_device(tmp_path):
     """`resume --device cpu` continues a run whose checkpoints were written for a device this machine lacks."""
     run = tiny_run(tmp_path / "run", budget="600")
