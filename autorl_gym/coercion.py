@@ -32,6 +32,13 @@ def check(ok: bool, name: str, value: Any, allowed: str) -> None:
         raise ValueError(f"invalid {name}={shown(value)}: must be {allowed}")
 
 
+def int_in(value: Any, low: int, high: int, what: str) -> int:
+    """``value`` if it is an integer (not a bool) in ``low..high``; one ``ValueError`` naming ``what`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ValueError(f"{what} {shown(value)}: must be an integer in {low}..{high:,}")
+    return value
+
+
 def suggest(key: str, valid: Any) -> str:
     close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
     return f"; did you mean {close[0]!r}?" if close else f"; valid names: {', '.join(sorted(valid))}"

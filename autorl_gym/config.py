@@ -23,67 +23,37 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from autorl_gym.choices import (  # noqa: F401 - re-exported: the configuration's names and bounds
+    ACTIVATIONS,
+    ALGORITHM_MODULES,
+    ALGORITHMS,
+    EVALUATORS,
+    EXECUTORS,
+    EXPLORE_OPERATORS,
+    INIT_HYPERPARAMETERS,
+    MAX_ATOMS,
+    MAX_BATCH,
+    MAX_DIM,
+    MAX_FITNESS_HISTORY,
+    MAX_LAYERS,
+    MAX_N_STEP,
+    MAX_POPULATION,
+    MAX_THREADS,
+    MAX_UNITS,
+    METHOD_PRESETS,
+    METHODS,
+    NEW_LAYER_INITS,
+    OPERATORS,
+    RAY_MISSING,
+    RENAMED_VALUES,
+    REWARDS,
+    SELECTIONS,
+    TRAIN_FRAMES,
+    TRAINERS,
+    VERBOSITIES,
+    renamed,
+)
 from autorl_gym.coercion import MAX_CONFIG_BYTES, coerce, load_yaml, read_config_text, shown, suggest
-
-ACTIVATIONS: tuple[str, ...] = ("relu", "elu", "tanh")
-OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", "hyperparameter")
-"""Mutation operator names; the index is the meta-env's action value."""
-REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
-TRAINERS: tuple[str, ...] = ("auto", "sequential", "stacked", "fused")
-ALGORITHMS: tuple[str, ...] = ("auto", "td3", "dqn")
-EVALUATORS: tuple[str, ...] = ("batched", "sequential")
-NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
-INIT_HYPERPARAMETERS: tuple[str, ...] = ("fixed", "random")
-SELECTIONS: tuple[str, ...] = ("tournament", "truncation")
-TRAIN_FRAMES: tuple[str, ...] = ("population", "member")
-METHODS: tuple[str, ...] = ("searl", "pbt", "random-search", "single")
-"""The HPO methods of ``autorl-gym run --method`` (the paper's comparisons)."""
-METHOD_ALIASES: dict[str, str] = {"td3": "single"}
-"""Older names of methods, read as the current ones (configs written before the rename still load)."""
-EXPLORE_OPERATORS: tuple[str, ...] = ("activation", "architecture", "hyperparameter")
-"""What modified PBT's explore step draws from: SEARL's operators without weight noise (and without noop)."""
-METHOD_PRESETS: dict[str, dict] = {
-    "searl": {},
-    "pbt": {
-        "shared_replay": False,
-        "selection": "truncation",
-        "init_hyperparameters": "random",
-        "controller": "pbt",
-        "operators": EXPLORE_OPERATORS,
-        "train_frames": "member",
-        "train_fraction": 1.0,
-        "min_eval_steps": 1000,
-    },
-    "random-search": {
-        "population_size": 1,
-        "controller": "noop",
-        "train_fraction": 1.0,
-        "test_every": 10,
-        "checkpoint_every": 10,
-    },
-    "single": {
-        "population_size": 1,
-        "controller": "noop",
-        "train_fraction": 1.0,
-        "test_every": 10,
-        "checkpoint_every": 10,
-    },
-}
-"""The settings each method brings (flat field names). Setting ``method`` applies its preset to every setting
-that is not given in the same place (the same ``from_kwargs`` call, the same YAML file); what is given wins."""
-
-# Bounds on sizes that pass every other check but cannot run (a population of 10^7 builds 10^7 task copies
-# before anything fails; 10^8 units allocate gigabytes): far above the paper's 20 members and 500 units.
-# A population is bounded lower than by memory alone: every member is built and plays its first evaluation
-# before the budget can refuse a start evaluation that overspends it, so the cap bounds that wasted work too.
-MAX_POPULATION = 1_000
-MAX_LAYERS = 64
-MAX_UNITS = 65_536
-MAX_THREADS = 4096
-MAX_N_STEP = 1_000  # Rainbow uses 3; the n-step loop runs n times over every rollout
-MAX_FITNESS_HISTORY = 1_000  # observation columns per member
-MAX_ATOMS = 10_000  # C51 uses 51; outputs per action
-MAX_BATCH = 1_000_000  # transitions per gradient step
 
 
 @dataclass
@@ -131,16 +101,16 @@ class RunConfig:
     """Training backend: ``"auto"`` (``"fused"`` on a CPU with a C++ compiler, else ``"stacked"``; resolved once when
     the run starts, and the resolved name is recorded), ``"sequential"`` (the readable reference, one member after
     another), ``"stacked"`` (members of one depth in one autograd computation; the GPU path) or ``"fused"`` (the
-    stacked update with hand-written gradients and C kernels; CPU only, builds in about a second). Same results up
+    stacked update with hand-written gradients and C kernels; CPU only, built once per machine). Same results up
     to float rounding. For DQN, ``"stacked"`` stacks same-depth MLP members and ``"auto"`` picks it from 20 members on
     (pixel members and smaller populations: ``"sequential"``; measured in benchmarks/README.md); ``"fused"`` is
     refused."""
     keep_freed_memory: bool = False
-    """Ask glibc's allocator (process-wide) to keep freed blocks for reuse: measured, a quarter of a ``stacked``
-    training phase went to page faults without it (benchmarks/README.md)."""
-    evaluator: str = "batched"
-    """Evaluation backend: ``"batched"`` (members step their tasks in lockstep, one stacked actor pass per step) or
-    ``"sequential"`` (member by member)."""
+    """Ask glibc's allocator (process-wide) to keep freed blocks for reuse: a ``stacked`` training phase spends a large
+    share of its time in page faults without it (benchmarks/README.md)."""
+    evaluator: str = "lockstep"
+    """Evaluation backend: ``"lockstep"`` (members step their tasks in lockstep, one stacked actor pass per step,
+    where the algorithm allows it: TD3) or ``"sequential"`` (member by member)."""
     reward: str = "improvement"
     """Meta-reward: ``"improvement"`` (change of the best fitness), ``"best"`` (best fitness), ``"mean_improvement"``
     (change of the mean fitness)."""
@@ -161,7 +131,7 @@ class RunConfig:
     """Where the evaluation and training phases run: ``"serial"`` (in this process) or ``"ray"`` (a fixed pool of
     ``num_workers`` Ray actors, each holding the slots ``slot % num_workers`` with their own task copies and a mirror
     of the replay; the ``ray`` extra). Phases run with explicit per-member seeds, so the executor never changes a
-    result: bit for bit with ``trainer="sequential"`` and ``evaluator="sequential"``; the batched evaluator and the
+    result: bit for bit with ``trainer="sequential"`` and ``evaluator="sequential"``; the lockstep evaluator and the
     stacked trainers stack each worker's members only, equal up to float rounding. Ray workers run on the CPU with
     ``torch_threads`` threads each (``None``: 1)."""
     num_workers: int = 2
@@ -337,9 +307,6 @@ class DQNConfig:
     ``new_node_choices``)."""
 
 
-VERBOSITIES: tuple[str, ...] = ("quiet", "normal", "verbose")
-
-
 @dataclass
 class ExperimentConfig:
     """How a whole run is driven and recorded (used by ``autorl-gym run``; the meta-env ignores it)."""
@@ -349,7 +316,7 @@ class ExperimentConfig:
     selection, explore by SEARL's operators), ``"random-search"`` (``trials`` configurations, each one agent
     trained alone), ``"single"`` (one agent of this config trained alone: single TD3 or DQN, the baseline). Setting
     it applies the method's preset
-    (``METHOD_PRESETS``, see the README); ``budget`` is always the whole method's."""
+    (``METHOD_PRESETS``, see docs/methods.md); ``budget`` is always the whole method's."""
     trials: int = 20
     """Random search: configurations sampled from the paper's appendix-D space (DQN: appendix I's), each trained
     with ``budget / trials`` interactions."""
@@ -387,15 +354,9 @@ class ExperimentConfig:
 
 def method_preset(method: Any) -> dict[str, Any]:
     """The flat settings ``method`` brings (``METHOD_PRESETS``); one ValueError for an unknown method."""
-    method = METHOD_ALIASES.get(method, method) if isinstance(method, str) else method
     if method not in METHODS:
-        raise ValueError(f"invalid method={shown(method)}: must be one of {list(METHODS)}")
+        raise ValueError(renamed("method", method, METHODS))
     return dict(METHOD_PRESETS[method])
-
-
-def canonical_method(method: Any) -> Any:
-    """The current name of ``method`` (``METHOD_ALIASES``: ``"td3"`` is read as ``"single"``)."""
-    return METHOD_ALIASES.get(method, method) if isinstance(method, str) else method
 
 
 SECTIONS: dict[str, type] = {
@@ -444,7 +405,7 @@ class SEARLConfig:
             raise TypeError(f"config must be a SEARLConfig, a dict or None, got {type(config).__name__}")
         sections = cls.field_sections()
         if "method" in kwargs:  # the method's preset first, so that what is given with it wins
-            kwargs = {**method_preset(kwargs["method"]), **kwargs, "method": canonical_method(kwargs["method"])}
+            kwargs = {**method_preset(kwargs["method"]), **kwargs}
         for key, value in kwargs.items():
             if key not in sections:
                 raise TypeError(f"unknown setting {key!r}{suggest(key, sections)}")
@@ -459,8 +420,7 @@ class SEARLConfig:
             raise TypeError(f"config must be a mapping of sections, got {type(data).__name__}")
         cfg = cls()
         method = data.get("experiment", {}).get("method") if isinstance(data.get("experiment"), dict) else None
-        if method is not None:  # an older name is read as the current one; the preset fills what is not said
-            data = {**data, "experiment": {**data["experiment"], "method": canonical_method(method)}}
+        if method is not None:  # the preset fills what is not said
             given = {k for values in data.values() if isinstance(values, dict) for k in values}
             sections = cls.field_sections()
             for key, value in method_preset(method).items():

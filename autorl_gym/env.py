@@ -12,16 +12,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from autorl_gym.algorithms import resolve_algorithm
+from autorl_gym.algorithms import TaskSpec, resolve_run
 from autorl_gym.checkpoint import CheckpointError, ImportRefusedError, load_checkpoint, save_checkpoint
 from autorl_gym.coercion import bounded
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
-from autorl_gym.evaluation import is_pixels, make_task, refuse_imports
+from autorl_gym.evaluation import refuse_imports
 from autorl_gym.mutation import OPERATORS
 from autorl_gym.networks import ACTIVATION_IDS
 from autorl_gym.replay import check_replay_memory
-from autorl_gym.searl import SEARL, GenerationResult, fitness_summary, replay_buffers
-from autorl_gym.trainers import resolve_trainer
+from autorl_gym.searl import SEARL, GenerationResult, fitness_summary, replay_count
 from autorl_gym.validation import budget_rule
 
 logger = logging.getLogger(__name__)
@@ -164,41 +163,30 @@ class SEARLEnv(gym.Env):
     def __init__(self, config: SEARLConfig | dict | None = None, **kwargs: Any) -> None:
         super().__init__()
         self.config = SEARLConfig.from_kwargs(config, **kwargs)
-        algorithms, pixels = {}, {}
+        resolved = {}
         for task in (self.config.run.task, *self.config.run.task_pool):
-            probe = make_task(task)  # fail now, clearly, on a bad task or a replay that cannot fit
-            obs_shape, act_dim = probe.observation_space.shape, int(np.prod(probe.action_space.shape))
-            try:
-                algorithms[task] = resolve_algorithm(self.config.run.algorithm, task, probe.action_space)
-                pixels[task] = is_pixels(probe.observation_space)
-            finally:
-                probe.close()
-            if pixels[task] and algorithms[task] != "dqn":
-                raise ValueError(f"task {task!r} has pixel observations: only DQN has a CNN torso (algorithm='dqn')")
+            spec = TaskSpec.probe(task)  # fail now, clearly, on a bad task or a replay that cannot fit
+            algorithm, trainer = resolve_run(self.config, spec)
+            resolved[task] = (algorithm.name, spec.pixels)
             check_replay_memory(
                 self.config.run.replay_capacity,
-                obs_shape,
-                max(act_dim, 1),
+                spec.obs_shape,
+                spec.action_dim,
                 task,
-                replay_buffers(self.config),
-                pixels=pixels[task],
+                replay_count(self.config),
+                pixels=spec.pixels,
             )
-        if len(set(algorithms.values())) > 1 or len(set(pixels.values())) > 1:
-            raise ValueError(
-                f"invalid task_pool: its tasks need different agents ({algorithms}, pixels {pixels}); use one kind"
-            )
-        self.pixels = pixels[self.config.run.task]
+            if task == self.config.run.task:
+                first = (algorithm, trainer, spec)
+        if len(set(resolved.values())) > 1:
+            kinds = {task: f"{name}{' (pixels)' if pixels else ''}" for task, (name, pixels) in resolved.items()}
+            raise ValueError(f"invalid task_pool: its tasks need different agents ({kinds}); use one kind")
+        algorithm, trainer, spec = first
+        self.pixels = spec.pixels
         """Whether the inner task has pixel observations (then the observation has the ``cnn_*`` keys)."""
-        # Resolved once, here: the config (config.yaml, checkpoints) then names the algorithm and backend that run.
-        self.config.run.algorithm = algorithms[self.config.run.task]
-        self.config.run.trainer = resolve_trainer(
-            self.config.run.trainer,
-            self.config.run.device,
-            self.config.run.algorithm,
-            self.config.population.population_size,
-            self.pixels,
-            keep_learner=not self.config.run.reset_learner,
-        )
+        # Resolved once, here (the rule of SEARL itself, autorl_gym.algorithms.resolve_run): the config
+        # (config.yaml, checkpoints) then names the algorithm and backend that run.
+        self.config.run.algorithm, self.config.run.trainer = algorithm.name, trainer
         p, m, r = self.config.population, self.config.mutation, self.config.run
         n, layers, history = p.population_size, p.max_layers, r.fitness_history
         self.n_ops = len(OPERATORS)
@@ -410,10 +398,7 @@ class SEARLEnv(gym.Env):
 
     @staticmethod
     def _checkpoint_config(data: dict[str, Any], allow_imports: bool) -> SEARLConfig:
-        config = data["config"]
-        if isinstance(config, dict) and config.get("run", {}).get("trainer") == "batched":  # before 0.2: "auto"
-            config = {**config, "run": {**config["run"], "trainer": "auto"}}
-        cfg = SEARLConfig.from_dict(config)
+        cfg = SEARLConfig.from_dict(data["config"])
         try:
             refuse_imports([cfg.run.task, *cfg.run.task_pool, data["task"]], "the checkpoint", allow_imports)
         except ValueError as exc:

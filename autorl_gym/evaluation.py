@@ -4,22 +4,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent, add_exploration_noise
-from autorl_gym.coercion import bounded, shown
-from autorl_gym.replay import SharedReplay
+from autorl_gym.algorithms.base import Agent
+from autorl_gym.algorithms.td3 import add_exploration_noise
+from autorl_gym.coercion import shown
 from autorl_gym.stacking import StackedMLP
-
-ATARI_FRAME_SKIP, ATARI_SCREEN, ATARI_STACK = 4, 84, 4
-
-
-def is_atari(task: str) -> bool:
-    return task.startswith("ALE/")
+from autorl_gym.tasks import TaskSpec, is_pixels, make_task
 
 
 def refuse_imports(tasks, where: str, allow_imports: bool = False) -> None:
@@ -38,78 +32,12 @@ def refuse_imports(tasks, where: str, allow_imports: bool = False) -> None:
         )
 
 
-def check_agent_fits(agent: Any, env: gym.Env, task: str) -> None:
+def check_agent_fits(agent: Agent, env: gym.Env, task: str) -> None:
     """One ``ValueError`` where ``agent`` cannot act in ``env`` (a saved agent and the task it names): the kind of
     action space, the number of actions or action dimensions, the observation's size or frame shape."""
-    obs_shape, space = tuple(env.observation_space.shape), env.action_space
-    if hasattr(agent, "n_actions"):  # a DQN agent: one Q-value per discrete action
-        if not isinstance(space, gym.spaces.Discrete) or int(space.n) != agent.n_actions:
-            raise ValueError(f"a DQN agent of {agent.n_actions} actions cannot act in {task!r} ({space})")
-        torso = agent.torso
-        sees = (torso.in_channels, *torso.input_hw) if torso is not None else (agent.obs_dim,)
-        if sees != (obs_shape if torso is not None else (int(np.prod(obs_shape)),)):
-            raise ValueError(f"the agent reads observations of shape {list(sees)}, {task!r} gives {list(obs_shape)}")
-        return
-    if not isinstance(space, gym.spaces.Box) or agent.actor.out_dim != int(np.prod(space.shape)):
-        raise ValueError(f"a TD3 agent of {agent.actor.out_dim} action dimensions cannot act in {task!r} ({space})")
-    if agent.actor.in_dim != int(np.prod(obs_shape)):
-        raise ValueError(f"the agent reads {agent.actor.in_dim} observation values, {task!r} gives {list(obs_shape)}")
+    from autorl_gym.algorithms import get_algorithm
 
-
-def make_task(task: str) -> gym.Env:
-    """``gymnasium.make(task)`` with one clear error for unknown ids or spaces neither TD3 nor DQN handles.
-
-    An Atari id (``ALE/Pong-v5``; the ``atari`` extra: ale-py ships the ROMs) gets Gymnasium's standard
-    preprocessing: the base game without its own frame skip, ``AtariPreprocessing`` (frame skip 4 with max
-    pooling, up to 30 no-op starts, grayscale, 84x84) and ``FrameStackObservation`` of 4: observations are
-    ``(4, 84, 84)`` uint8 stacks.
-    """
-    try:
-        if is_atari(task):
-            env = _make_atari(task)
-        else:
-            env = gym.make(task)
-    except gym.error.Error as exc:  # NameNotFound, VersionNotFound, DependencyNotInstalled...
-        raise ValueError(f"unknown or unavailable task {shown(task)}: {bounded(str(exc))}") from exc
-    check_task_spaces(task, env)
-    return env
-
-
-def _make_atari(task: str) -> gym.Env:
-    try:
-        import ale_py
-    except ImportError as exc:
-        raise ValueError(f"task {task!r} needs ale-py: pip install 'autorl-gym[atari]'") from exc
-    gym.register_envs(ale_py)
-    from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
-
-    env = gym.make(task, frameskip=1)  # the wrapper skips frames (with max pooling)
-    env = AtariPreprocessing(env, frame_skip=ATARI_FRAME_SKIP, screen_size=ATARI_SCREEN, grayscale_obs=True)
-    return FrameStackObservation(env, ATARI_STACK)
-
-
-def is_pixels(space: gym.Space) -> bool:
-    """Whether observations are stacks of frames ``(C, H, W)`` uint8 (for the CNN torso), not a vector."""
-    return isinstance(space, gym.spaces.Box) and len(space.shape) == 3 and space.dtype == np.uint8
-
-
-def check_task_spaces(task: str, env: gym.Env) -> None:
-    """TD3 needs a bounded ``Box`` action space, DQN a ``Discrete`` one; both a ``Box`` observation space."""
-    act, obs = env.action_space, env.observation_space
-    if isinstance(act, gym.spaces.Discrete):
-        pass
-    elif not isinstance(act, gym.spaces.Box):
-        env.close()
-        raise ValueError(
-            f"task {task!r} has action space {act}: TD3 needs a continuous gymnasium.spaces.Box, DQN a "
-            "gymnasium.spaces.Discrete action space"
-        )
-    elif not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
-        env.close()
-        raise ValueError(f"task {task!r} has an unbounded action space {act}; TD3 needs finite bounds")
-    if not isinstance(obs, gym.spaces.Box):
-        env.close()
-        raise ValueError(f"task {task!r} has observation space {obs}, but the MLP agents need a gymnasium.spaces.Box")
+    get_algorithm(agent.KIND).check_fits(agent, TaskSpec.from_env(task, env))
 
 
 @dataclass
@@ -131,7 +59,7 @@ class Rollout:
 
 
 def rollout(
-    agent: TD3Agent,
+    agent: Agent,
     env: gym.Env,
     rng: np.random.Generator,
     min_steps: int,
@@ -297,7 +225,7 @@ def without_non_finite(result: Rollout) -> tuple[Rollout, str | None]:
 
 
 def rollout_lockstep(
-    agents: Sequence[TD3Agent],
+    agents: Sequence[Agent],
     envs: Sequence[gym.Env],
     rngs: Sequence[np.random.Generator],
     min_steps: int,
@@ -345,33 +273,14 @@ def rollout_lockstep(
     return [e.result() for e in episodes]
 
 
-def store(
-    replay: SharedReplay, result: Rollout, n_step: int = 1, gamma: float = 0.99, reward_clip: float = 0.0
-) -> None:
-    """A rollout's transitions into ``replay``; a discrete (DQN) replay gets them as ``n_step`` transitions (each
-    within its episode, see :func:`autorl_gym.algorithms.dqn.n_step_transitions`), each reward first clipped to
-    ``[-reward_clip, reward_clip]`` where that is > 0 (``DQNConfig.reward_clip``; the rollout's returns, the
-    fitness, are not)."""
-    t = result.transitions
-    if replay.discrete:
-        from autorl_gym.algorithms.dqn import n_step_transitions
-
-        if reward_clip > 0:
-            t = {**t, "rewards": np.clip(t["rewards"], -reward_clip, reward_clip)}
-        n = n_step_transitions(t, n_step, gamma)
-        replay.add(n["obs"], n["actions"], n["rewards"], n["next_obs"], n["terminated"], n["discounts"])
-        return
-    replay.add(t["obs"], t["actions"], t["rewards"], t["next_obs"], t["terminated"])
-
-
-def noise_free_returns(agent: TD3Agent, env: gym.Env, episodes: int, rng: np.random.Generator) -> list[float]:
+def noise_free_returns(agent: Agent, env: gym.Env, episodes: int, rng: np.random.Generator) -> list[float]:
     """The returns of ``episodes`` noise-free episodes from fresh seeds of ``rng`` (for validation and reporting:
     nothing is stored, nothing counted); ``[nan]`` if the task raised."""
     result = rollout(agent, env, rng, min_steps=0, noise=None, min_episodes=episodes)
     return list(result.returns) if result.error is None and result.returns else [float("nan")]
 
 
-def noise_free_return(agent: TD3Agent, env: gym.Env, episodes: int, rng: np.random.Generator) -> float:
+def noise_free_return(agent: Agent, env: gym.Env, episodes: int, rng: np.random.Generator) -> float:
     """Mean of :func:`noise_free_returns`."""
     return float(np.mean(noise_free_returns(agent, env, episodes, rng)))
 
@@ -384,5 +293,4 @@ __all__ = [
     "noise_free_returns",
     "rollout",
     "rollout_lockstep",
-    "store",
 ]

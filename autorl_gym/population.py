@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from autorl_gym.algorithms import TD3Agent, agent_from_state
-from autorl_gym.coercion import shown
-from autorl_gym.config import ACTIVATIONS, MAX_ATOMS, MAX_LAYERS, MAX_UNITS, SEARLConfig
+from autorl_gym.algorithms import Agent, agent_from_state, get_algorithm, kind_of
+from autorl_gym.coercion import int_in, shown
+from autorl_gym.config import ACTIVATIONS, ALGORITHM_MODULES, MAX_DIM, MAX_LAYERS, MAX_UNITS, SEARLConfig
 from autorl_gym.networks import mlp_parameter_count
 
 
@@ -29,7 +29,7 @@ class Individual:
     id: int
     parent_id: int | None
     generation: int
-    agent: TD3Agent  # or a DQNAgent: the same interface (autorl_gym.algorithms)
+    agent: Agent
     fitness: float | None = None
     fitness_history: list[float] = field(default_factory=list)
     age: int = 0
@@ -90,13 +90,13 @@ class Individual:
 
 
 def check_agent_state(
-    agent: dict[str, Any], cfg: SEARLConfig, expected: dict[str, tuple[int | None, int]], kind: str = "td3"
+    agent: dict[str, Any], cfg: SEARLConfig, expected: dict[str, tuple[int | None, int]], kind: str
 ) -> None:
     """A saved agent's (``state()``) kind, networks, shapes, activations and learning rates, checked against the
     config's caps and the task's dimensions (``expected``: network name -> (in, out)) before anything is built; a
     ``ValueError`` names the first bad one."""
     p, m = cfg.population, cfg.mutation
-    saved_kind = agent.get("kind", "td3")
+    saved_kind = kind_of(agent)
     if saved_kind != kind:
         raise ValueError(f"a {saved_kind.upper()} agent, the run's algorithm is {kind!r}")
     if sorted(agent["arch"]) != sorted(expected):
@@ -111,28 +111,10 @@ def check_agent_state(
             raise ValueError(f"{name} hidden sizes {sizes[:8]} outside the caps ({p.max_layers} x {p.max_units})")
         if arch["activation"] not in ACTIVATIONS or bool(arch["layer_norm"]) != p.layer_norm:
             raise ValueError(f"{name} activation {arch['activation']!r} / layer_norm {arch['layer_norm']!r}")
-    for name in ("actor_lr",) if kind == "dqn" else ("actor_lr", "critic_lr"):
+    for name in get_algorithm(kind).learning_rates:
         lr = float(agent[name])
         if not m.lr_min <= lr <= m.lr_max:
             raise ValueError(f"{name}={lr!r} outside [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
-
-
-AGENT_NETWORKS: dict[str, tuple[frozenset[str], ...]] = {
-    "td3": (frozenset({"actor", "critic_1", "critic_2"}),),
-    "dqn": (frozenset({"value", "advantage"}), frozenset({"q"})),
-}
-"""The networks a saved agent of each kind may hold."""
-
-
-MAX_DIM = 2**31 - 1
-"""A network's input or output width is bounded by memory (the estimate below), not by ``MAX_UNITS``: a task's
-observation, or a pixel torso's features, may be wider than any hidden layer."""
-
-
-def _int_in(value: Any, low: int, high: int, what: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-        raise ValueError(f"{what} {shown(value)}: must be an integer in {low}..{high:,}")
-    return value
 
 
 def check_agent_file(agent: Any) -> None:
@@ -141,17 +123,18 @@ def check_agent_file(agent: Any) -> None:
     names) and its weights' memory against this machine's. One ``ValueError`` names the first bad entry."""
     if not isinstance(agent, dict):
         raise ValueError(f"the agent is a {type(agent).__name__}, not a mapping")
-    kind = agent.get("kind", "td3")
-    if kind not in AGENT_NETWORKS:
-        raise ValueError(f"agent kind {shown(kind)}: must be one of {sorted(AGENT_NETWORKS)}")
+    kind = kind_of(agent)
+    if kind not in ALGORITHM_MODULES:
+        raise ValueError(f"agent kind {shown(kind)}: must be one of {sorted(ALGORITHM_MODULES)}")
+    algorithm = get_algorithm(kind)
     arch = agent.get("arch")
-    if not isinstance(arch, dict) or frozenset(arch) not in AGENT_NETWORKS[kind]:
+    if not isinstance(arch, dict) or frozenset(arch) not in algorithm.agent_networks:
         names = sorted(arch) if isinstance(arch, dict) else arch
         raise ValueError(
-            f"networks {shown(names)}: a {kind.upper()} agent has {[sorted(n) for n in AGENT_NETWORKS[kind]]}"
+            f"networks {shown(names)}: a {kind.upper()} agent has {[sorted(n) for n in algorithm.agent_networks]}"
         )
     params, features = 0, None
-    torso = agent.get("pixels") if kind == "dqn" else None
+    torso = agent.get("pixels") if algorithm.pixels else None
     if torso is not None:  # first: its output is what the streams read
         from autorl_gym.cnn import check_layers, spatial_sizes, torso_features
 
@@ -159,19 +142,19 @@ def check_agent_file(agent: Any) -> None:
             raise ValueError("the agent's torso settings are not a mapping")
         try:
             check_layers(torso.get("channels"), torso.get("kernels"), torso.get("strides"),
-                         _int_in(torso.get("max_conv_layers"), 1, 6, "max_conv_layers"),
-                         _int_in(torso.get("max_channels"), 1, MAX_UNITS, "max_channels"))  # fmt: skip
+                         int_in(torso.get("max_conv_layers"), 1, 6, "max_conv_layers"),
+                         int_in(torso.get("max_channels"), 1, MAX_UNITS, "max_channels"))  # fmt: skip
         except TypeError as exc:
             raise ValueError(f"the agent's torso: {exc}") from None
         hw = torso.get("input_hw")
         if not isinstance(hw, list) or len(hw) != 2:
             raise ValueError(f"torso input_hw {shown(hw)}: must be [height, width]")
         for n in hw:
-            _int_in(n, 1, MAX_UNITS, "torso input_hw")
+            int_in(n, 1, MAX_UNITS, "torso input_hw")
         sizes = spatial_sizes(hw, torso["kernels"], torso["strides"])
         if len(sizes) != len(torso["kernels"]) + 1:
             raise ValueError(f"torso input_hw {hw} too small for its kernels and strides")
-        channels = [_int_in(torso.get("in_channels"), 1, MAX_UNITS, "torso in_channels"), *torso["channels"]]
+        channels = [int_in(torso.get("in_channels"), 1, MAX_UNITS, "torso in_channels"), *torso["channels"]]
         params += sum(a * b * k * k + b for a, b, k in zip(channels, channels[1:], torso["kernels"]))
         features = torso_features(hw, channels, torso["kernels"], torso["strides"])
     for name, net in arch.items():
@@ -181,28 +164,19 @@ def check_agent_file(agent: Any) -> None:
         if not isinstance(sizes, list) or not 1 <= len(sizes) <= MAX_LAYERS:
             raise ValueError(f"{name} hidden sizes {shown(sizes)}: 1 to {MAX_LAYERS} layers")
         if features is None:
-            widths = [_int_in(net.get("in_dim"), 1, MAX_DIM, f"{name} in_dim")]
+            widths = [int_in(net.get("in_dim"), 1, MAX_DIM, f"{name} in_dim")]
         elif net.get("in_dim") != features:  # a pixel stream reads the torso's features, however many
             raise ValueError(f"{name} in_dim {shown(net.get('in_dim'))}: the torso gives {features:,} features")
         else:
             widths = [features]
-        widths += [_int_in(h, 1, MAX_UNITS, f"{name} hidden size") for h in sizes]
-        widths.append(_int_in(net.get("out_dim"), 1, MAX_DIM, f"{name} out_dim"))
-        _int_in(net.get("max_layers"), 1, MAX_LAYERS, f"{name} max_layers")
-        _int_in(net.get("max_units"), 1, MAX_UNITS, f"{name} max_units")
+        widths += [int_in(h, 1, MAX_UNITS, f"{name} hidden size") for h in sizes]
+        widths.append(int_in(net.get("out_dim"), 1, MAX_DIM, f"{name} out_dim"))
+        int_in(net.get("max_layers"), 1, MAX_LAYERS, f"{name} max_layers")
+        int_in(net.get("max_units"), 1, MAX_UNITS, f"{name} max_units")
         if net.get("activation") not in ACTIVATIONS:
             raise ValueError(f"{name} activation {shown(net.get('activation'))}: must be one of {ACTIVATIONS}")
         params += mlp_parameter_count(widths, noisy=bool(net.get("noisy")), norm_every_layer=True)
-    if kind == "dqn":  # the top-level sizes build the agent's placeholder: they must be its networks' own
-        actions = _int_in(agent.get("n_actions"), 1, MAX_DIM, "n_actions")
-        width = _int_in(agent.get("atoms"), 2, MAX_ATOMS, "atoms") if agent.get("distributional") else 1
-        head = arch.get("advantage", arch.get("q"))
-        if head["out_dim"] != actions * width or ("value" in arch and arch["value"]["out_dim"] != width):
-            raise ValueError(f"n_actions={actions} and atoms={agent.get('atoms')} do not match the networks' outputs")
-        if agent.get("hidden_sizes") != head["hidden_sizes"]:
-            raise ValueError(f"hidden_sizes {shown(agent.get('hidden_sizes'))} are not the networks' own")
-        if torso is None and any(net["in_dim"] != agent.get("obs_dim") for net in arch.values()):
-            raise ValueError(f"obs_dim {shown(agent.get('obs_dim'))} is not the networks' input")
+    algorithm.check_saved_agent(agent)
     from autorl_gym.replay import physical_memory
 
     need, have = 4 * params, physical_memory()

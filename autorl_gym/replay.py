@@ -7,7 +7,7 @@ import os
 import numpy as np
 
 
-class SharedReplay:
+class ReplayMemory:
     """Preallocated ring buffer of transitions ``(obs, action, reward, next_obs, terminated)``.
 
     ``terminated`` is the true end of an episode; a time-limit truncation is
@@ -123,7 +123,7 @@ class SharedReplay:
         """What :func:`replay_from_spec` builds an empty twin of this buffer from."""
         return ("vectors", self.capacity, self.obs_shape, self.action_shape, self.discrete, self.obs_dtype.str)
 
-    def copy(self) -> SharedReplay:
+    def copy(self) -> ReplayMemory:
         """An independent buffer of the same capacity with the same transitions and write position."""
         twin = replay_from_spec(self.spec())
         twin.load_state(self.state())
@@ -163,12 +163,12 @@ class SharedReplay:
 
     def gather(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """Transitions at ``idx`` (any shape of integer indices)."""
-        # np.take copies whole rows; measured about 2.5x faster than fancy indexing for (20, 100) indices.
+        # np.take copies whole rows, faster than fancy indexing (benchmarks/README.md).
         return {name: np.take(getattr(self, name), idx, axis=0) for name in self.fields}
 
 
-class FrameReplay(SharedReplay):
-    """A :class:`SharedReplay` of pixel observations that stores every frame once.
+class FrameReplay(ReplayMemory):
+    """A :class:`ReplayMemory` of pixel observations that stores every frame once.
 
     An observation is a stack ``(k, H, W)`` of uint8 frames (Atari: the last 4
     screens), and consecutive observations share ``k - 1`` of them; storing each
@@ -179,7 +179,7 @@ class FrameReplay(SharedReplay):
     frame of the batch once (equal bytes, exactly). With a frame stack, a step
     adds one frame: about ``H * W`` bytes per transition instead of ``2k H W``.
     :meth:`gather` gives exactly the stacks that were added, and the transitions
-    kept, their slots and the sampling are those of :class:`SharedReplay`: only
+    kept, their slots and the sampling are those of :class:`ReplayMemory`: only
     the memory differs.
 
     The ring of frames keeps every frame a live transition refers to: it grows
@@ -346,12 +346,12 @@ class FrameReplay(SharedReplay):
         super().apply_changes(changes)
 
 
-def replay_from_spec(spec: tuple) -> SharedReplay:
-    """An empty replay of the kind and shapes ``spec`` (a replay's :meth:`~SharedReplay.spec`) describes."""
+def replay_from_spec(spec: tuple) -> ReplayMemory:
+    """An empty replay of the kind and shapes ``spec`` (a replay's :meth:`~ReplayMemory.spec`) describes."""
     kind, capacity, obs_shape, action_shape, discrete, last = spec
     if kind == "frames":
         return FrameReplay(capacity, obs_shape, action_shape, discrete, frame_capacity=last)
-    return SharedReplay(capacity, obs_shape, action_shape, discrete, np.dtype(last))
+    return ReplayMemory(capacity, obs_shape, action_shape, discrete, np.dtype(last))
 
 
 def physical_memory() -> int:

@@ -14,7 +14,6 @@ layer over this class; a script can drive it directly::
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import time
@@ -25,19 +24,18 @@ from typing import Any
 import numpy as np
 import torch
 
-from autorl_gym.algorithms import TD3Agent, resolve_algorithm
-from autorl_gym.algorithms.dqn import CLIPPED_SUPPORT, c51_support, discounted_horizon
+from autorl_gym.algorithms import Algorithm, TaskSpec, resolve_run
 from autorl_gym.algorithms.learner import after_mutation
 from autorl_gym.config import SEARLConfig
-from autorl_gym.evaluation import is_atari, is_pixels, make_task, store, without_non_finite
+from autorl_gym.evaluation import make_task, without_non_finite
 from autorl_gym.executors import Executor, make_executor
 from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.networks import mlp_parameter_count
 from autorl_gym.population import Individual, check_agent_file, check_agent_state
-from autorl_gym.replay import FrameReplay, SharedReplay, check_replay_memory, physical_memory
+from autorl_gym.replay import ReplayMemory, check_replay_memory, physical_memory
 from autorl_gym.search_space import PBT_SPACE, sample_hyperparameters
 from autorl_gym.selection import tournament_select, truncation_select
-from autorl_gym.trainers import TrainStats, make_trainer
+from autorl_gym.trainers import TrainStats
 from autorl_gym.trainers.base import keep_freed_memory
 
 logger = logging.getLogger(__name__)
@@ -57,7 +55,7 @@ class GenerationResult:
     """Wall time (s) of each phase."""
 
 
-def replay_buffers(cfg: SEARLConfig) -> int:
+def replay_count(cfg: SEARLConfig) -> int:
     """How many replay memories a run of ``cfg`` keeps: 1 shared, or one per member (``shared_replay=False``)."""
     return 1 if cfg.run.shared_replay else cfg.population.population_size
 
@@ -81,83 +79,51 @@ class SEARL:
 
     def __init__(self, cfg: SEARLConfig, seed: int) -> None:
         cfg.validate()
-        self.cfg = cfg
         if cfg.run.torch_threads is not None:
             torch.set_num_threads(cfg.run.torch_threads)
         root = np.random.default_rng(seed)
         self.init_rng, self.eval_rng, self.select_rng, self.mutate_rng, self.train_rng = root.spawn(5)
         n = cfg.population.population_size
         first_task = make_task(cfg.run.task)  # its spaces; then the executor's (serial: slot 0's copy)
-        space = first_task.action_space
-        self.algorithm: str = resolve_algorithm(cfg.run.algorithm, cfg.run.task, space)
-        """The inner algorithm (``"auto"`` resolved by the task's action space): ``"td3"`` or ``"dqn"``."""
-        obs_space = first_task.observation_space
-        self.obs_dim = int(np.prod(obs_space.shape))
-        self.pixels: bool = is_pixels(obs_space)
-        """Frame stacks ``(C, H, W)`` uint8 (the DQN agents get a convolutional torso), else vectors."""
-        self.obs_shape = tuple(obs_space.shape) if self.pixels else (self.obs_dim,)
-        clip = cfg.dqn.reward_clip
-        self.reward_clip: float = float(clip) if clip is not None else (1.0 if is_atari(cfg.run.task) else 0.0)
-        """DQN's rewards are clipped to ``[-reward_clip, reward_clip]`` in the replay (0: not; ``reward_clip``)."""
-        spec = first_task.spec
-        self.task_horizon: int | None = spec.max_episode_steps if spec is not None else None
-        """The task's time limit (``None``: none), which bounds its discounted returns."""
-        d = cfg.dqn
-        self.support_from_rewards: bool = (
-            self.algorithm == "dqn" and d.distributional and d.v_min is None and self.reward_clip == 0
-        )
-        """Whether C51's support is chosen from the start evaluation's rewards (:func:`c51_support`)."""
-        if d.v_min is not None:
-            self.c51_range: tuple[float, float] = (float(d.v_min), float(d.v_max))
-        else:  # clipped rewards: Rainbow's [-10, 10] for a clip of 1; the start placeholder otherwise
-            scale = self.reward_clip if self.reward_clip > 0 else 1.0
-            self.c51_range = (CLIPPED_SUPPORT[0] * scale, CLIPPED_SUPPORT[1] * scale)
-        """The C51 support ``(v_min, v_max)`` of this run's DQN agents (see ``DQNConfig.v_min``)."""
+        try:
+            self.spec: TaskSpec = TaskSpec.from_env(cfg.run.task, first_task)
+            """The task, probed once."""
+            algorithm, trainer = resolve_run(cfg, self.spec)
+        except Exception:
+            first_task.close()
+            raise
+        if (cfg.run.algorithm, cfg.run.trainer) != (algorithm.name, trainer):  # record what runs, not "auto"
+            cfg = SEARLConfig.from_dict(cfg.to_dict())
+            cfg.run.algorithm, cfg.run.trainer = algorithm.name, trainer
+        self.cfg = cfg
+        """The run's settings, with ``algorithm`` and ``trainer`` resolved."""
+        self.algorithm: Algorithm = algorithm(cfg, self.spec)
+        """The inner algorithm (``"auto"`` resolved by the task's action space): :mod:`autorl_gym.algorithms`."""
         self.reward_range: tuple[float, float] = (math.inf, -math.inf)
         """The smallest and largest per-step reward of the latest evaluation (before any clipping)."""
-        self._support_warned = False
-        if self.pixels and self.algorithm != "dqn":
-            raise ValueError(f"task {cfg.run.task!r} has pixel observations {obs_space}: only DQN has a CNN torso")
-        if self.algorithm == "dqn":
-            self.n_actions = int(space.n)
-            self.action_low = self.action_high = np.zeros(0, np.float32)
-        else:
-            self.action_low = space.low.astype(np.float32).reshape(-1)
-            self.action_high = space.high.astype(np.float32).reshape(-1)
         check_replay_memory(
             cfg.run.replay_capacity,
-            self.obs_shape,
-            max(self.action_low.size, 1),
+            self.spec.obs_shape,
+            self.spec.action_dim,
             cfg.run.task,
-            replay_buffers(cfg),
-            pixels=self.pixels,
+            replay_count(cfg),
+            pixels=self.spec.pixels,
         )
         self._check_network_memory()
         # The replay each slot learns from and stores into: one object N times (shared), or one per slot.
-        self.replays: list[SharedReplay] = (
-            [self._new_replay()] * n if cfg.run.shared_replay else [self._new_replay() for _ in range(n)]
+        self.replays: list[ReplayMemory] = (
+            [self.algorithm.new_replay()] * n
+            if cfg.run.shared_replay
+            else [self.algorithm.new_replay() for _ in range(n)]
         )
         if cfg.run.keep_freed_memory:
             keep_freed_memory()
-        trainer = make_trainer(
-            cfg.run.trainer,
-            cfg.td3,
-            cfg.run.device,
-            self.algorithm,
-            cfg.dqn,
-            cfg.run.cuda_graphs,
-            cfg.run.tf32,
-            keep_learner=not cfg.run.reset_learner,
-        )
+        trainer = self.algorithm.make_trainer()
         self.trainer_backend: str = trainer.name
         """The concrete training backend (``"auto"`` resolved): sequential, stacked or fused."""
         self.executor: Executor = make_executor(cfg, trainer, self.algorithm, first_task)
         """Runs the evaluation and training phases (``executor``: in-process, or on Ray workers)."""
-        self.mutation_cfg = (
-            dataclasses.replace(cfg.mutation, new_node_choices=cfg.dqn.dqn_new_node_choices)
-            if self.algorithm == "dqn"
-            else cfg.mutation
-        )
+        self.mutation_cfg = self.algorithm.mutation_cfg
         """The mutation settings of this run's algorithm (DQN: ``dqn_new_node_choices`` nodes)."""
         self.generation_count = 0
         self.interactions = 0
@@ -169,6 +135,15 @@ class SEARL:
         self.population: list[Individual] = [self._new_individual() for _ in range(n)]
         self.started = False
 
+    @property
+    def pixels(self) -> bool:
+        """Frame stacks ``(C, H, W)`` uint8 (the DQN agents get a convolutional torso), else vectors."""
+        return self.spec.pixels
+
+    @property
+    def obs_dim(self) -> int:
+        return self.spec.obs_dim
+
     # -------------------------------------------------------------- helpers
     NETWORK_COPIES = 5
     """Copies of every weight a member holds at once while it trains: the weights, the target networks, Adam's
@@ -178,24 +153,11 @@ class SEARL:
         """Refuse (one ``ValueError`` with the numbers) a population whose start networks cannot fit in this
         machine's memory: their weights times :data:`NETWORK_COPIES` and one batch's activations per network,
         estimated from the sizes before anything is built (hidden sizes of 65,536 x 3 would try 17 GB)."""
-        p, d = self.cfg.population, self.cfg.dqn
+        p = self.cfg.population
         hidden = list(p.hidden_sizes)
         if p.init_hyperparameters == "random":  # drawn from the PBT space: count its largest
             hidden = [min(PBT_SPACE.units[1], p.max_units)] * min(PBT_SPACE.layers[1], p.max_layers)
-        if self.algorithm == "dqn":
-            width = d.atoms if d.distributional else 1
-            features = self.obs_dim
-            if self.pixels:
-                from autorl_gym.cnn import torso_features
-
-                features = torso_features(self.obs_shape[1:], p.cnn_channels, p.cnn_kernels, p.cnn_strides)
-            outputs = [self.n_actions * width] + ([width] if d.dueling else [])
-            nets = [[features, *hidden, out] for out in outputs]
-            noisy, batch = d.noisy, d.dqn_batch_size
-        else:
-            act = self.action_low.size
-            nets = [[self.obs_dim, *hidden, act]] + [[self.obs_dim + act, *hidden, 1]] * 2
-            noisy, batch = False, self.cfg.td3.batch_size
+        nets, noisy, batch = self.algorithm.network_widths(hidden)
         params = sum(mlp_parameter_count(net, noisy=noisy) for net in nets)
         activations = sum(batch * sum(net) for net in nets) * 3  # forward, backward, the target's forward
         need = 4 * (params * self.NETWORK_COPIES + activations) * p.population_size
@@ -206,15 +168,8 @@ class SEARL:
                 f"the networks need about {need / 2**30:.1f} GiB to train, this machine has {have / 2**30:.1f} GiB"
             )
 
-    def _new_replay(self) -> SharedReplay:
-        if self.pixels:  # DQN on frame stacks: uint8 frames, each stored once
-            return FrameReplay(self.cfg.run.replay_capacity, self.obs_shape, (), discrete=True)
-        if self.algorithm == "dqn":  # integer actions, n-step transitions
-            return SharedReplay(self.cfg.run.replay_capacity, self.obs_shape, (), discrete=True)
-        return SharedReplay(self.cfg.run.replay_capacity, (self.obs_dim,), (self.action_low.size,))
-
     @property
-    def replay(self) -> SharedReplay:
+    def replay(self) -> ReplayMemory:
         """The shared replay memory (with ``shared_replay=False``: slot 0's, the elite's own)."""
         return self.replays[0]
 
@@ -234,50 +189,14 @@ class SEARL:
 
     def _new_individual(self) -> Individual:
         generator = torch.Generator().manual_seed(int(self.init_rng.integers(2**62)))
-        ind = Individual(id=self.next_id, parent_id=None, generation=0, agent=self._new_agent(generator))
+        ind = Individual(
+            id=self.next_id,
+            parent_id=None,
+            generation=0,
+            agent=self.algorithm.new_agent(self._start_hyperparameters(), generator),
+        )
         self.next_id += 1
         return ind
-
-    def _new_agent(self, generator: torch.Generator):
-        """A start agent of this run's algorithm (its hyperparameters: :meth:`_start_hyperparameters`)."""
-        p = self.cfg.population
-        if self.algorithm == "dqn":
-            from autorl_gym.algorithms.dqn import DQNAgent
-
-            d = self.cfg.dqn
-            start = self._start_hyperparameters()
-            return DQNAgent(
-                self.obs_dim,
-                self.n_actions,
-                start["hidden_sizes"],
-                activation=start["activation"],
-                layer_norm=p.layer_norm,
-                actor_lr=start["actor_lr"],
-                max_layers=p.max_layers,
-                max_units=p.max_units,
-                generator=generator,
-                device=self.cfg.run.device,
-                dueling=d.dueling,
-                noisy=d.noisy,
-                noisy_std=d.noisy_std,
-                distributional=d.distributional,
-                atoms=d.atoms,
-                v_min=self.c51_range[0],
-                v_max=self.c51_range[1],
-                pixels=self._torso_settings() if self.pixels else None,
-            )
-        return TD3Agent(
-            self.obs_dim,
-            self.action_low,
-            self.action_high,
-            layer_norm=p.layer_norm,
-            **self._start_hyperparameters(),
-            max_layers=p.max_layers,
-            max_units=p.max_units,
-            generator=generator,
-            device=self.cfg.run.device,
-            critic_output_scale=p.critic_output_scale,
-        )
 
     @property
     def trainer(self):
@@ -317,7 +236,7 @@ class SEARL:
         seeds = self.eval_rng.integers(2**63 - 1, size=len(self.population))
         runnable = [s for s, m in enumerate(self.population) if s not in skip and m.agent.parameters_finite()]
         agents = [self.population[s].agent for s in runnable]
-        noise = self.cfg.dqn.epsilon if self.algorithm == "dqn" else run.exploration_noise
+        noise = self.algorithm.exploration
         member_seeds = [int(seeds[s]) for s in runnable]
         results = self.executor.evaluate(runnable, agents, member_seeds, run.min_eval_steps, noise, random_actions)
         self.eval_non_finite = {}
@@ -354,7 +273,7 @@ class SEARL:
                 member.fitness = float("-inf")
             else:
                 if len(result.transitions["rewards"]):
-                    store(self.replays[slot], result, self.cfg.dqn.n_step, self.cfg.dqn.dqn_gamma, self.reward_clip)
+                    self.algorithm.store(self.replays[slot], result)
                 member.fitness = result.fitness
                 frames += result.steps
                 if result.error is not None:
@@ -420,7 +339,7 @@ class SEARL:
         seeds = [int(s) for s in self.train_rng.integers(2**62, size=len(self.population))]
         shared = self.cfg.run.shared_replay
         ready = [slot for slot in range(len(self.population)) if len(self.replays[slot])]
-        stats: list = [TrainStats(steps=0, critic_loss=math.nan, actor_loss=math.nan, diverged=False)] * len(
+        stats: list = [TrainStats(steps=0, value_loss=math.nan, actor_loss=math.nan, diverged=False)] * len(
             self.population
         )
         if len(ready) < len(self.population):
@@ -441,34 +360,6 @@ class SEARL:
                 self.population[slot].age += 1
         return stats
 
-    def choose_support(self) -> None:
-        """Put every member's C51 atoms on the support the start evaluation's rewards call for
-        (:func:`~autorl_gym.algorithms.dqn.c51_support`; ``DQNConfig.v_min``), before anything has trained."""
-        low, high = self.reward_range
-        self.c51_range, how = c51_support(low, high, self.cfg.dqn.dqn_gamma, self.task_horizon)
-        logger.info("%s on %s", how, self.cfg.run.task)
-        for member in self.population:
-            member.agent.set_support(*self.c51_range)
-
-    def _check_support(self) -> None:
-        """Warn once where an evaluation's rewards reach past what the chosen C51 support can hold: its targets
-        are then clamped at the support's ends (set ``v_min``/``v_max`` to a wider one)."""
-        if not self.support_from_rewards or self._support_warned:
-            return
-        weight = discounted_horizon(self.cfg.dqn.dqn_gamma, self.task_horizon)
-        low, high = self.reward_range
-        if weight is None or not (low < self.c51_range[0] / weight - 1e-6 or high > self.c51_range[1] / weight + 1e-6):
-            return
-        self._support_warned = True
-        logger.warning(
-            "rewards in [%g, %g] in generation %d reach past the C51 support [%.4g, %.4g] chosen from the start "
-            "evaluation's rewards; returns beyond it are clamped to its ends (set v_min and v_max)",
-            low,
-            high,
-            self.generation_count + 1,
-            *self.c51_range,
-        )
-
     SATURATION_STATES = 1000
 
     @torch.no_grad()
@@ -477,7 +368,7 @@ class SEARL:
         spaced, so no RNG is drawn) whose action lies within 1 % of the bounds (``|tanh| > 0.98``). A saturated
         tanh has next to no gradient, so an actor at 1 cannot learn its way back. DQN has no bounded actor: its
         members' saturation stays 0."""
-        if self.algorithm == "dqn":
+        if not self.algorithm.measures_saturation:
             return
         for member, replay in zip(self.population, self.replays):
             size = len(replay)
@@ -533,7 +424,7 @@ class SEARL:
             raise ValueError(f"a population of {len(members)} members, the config has population_size={n}")
         for member in members:  # the code's limits and the machine's memory first, then the run's caps and task
             check_agent_file(member["agent"])
-            check_agent_state(member["agent"], self.cfg, self.expected_networks(), self.algorithm)
+            check_agent_state(member["agent"], self.cfg, self.algorithm.expected_networks(), self.algorithm.name)
         self.generation_count = counters["generation"]
         self.interactions = counters["interactions"]
         self.next_id = counters["next_id"]
@@ -542,9 +433,7 @@ class SEARL:
         for name in self.RNG_NAMES:
             getattr(self, name).bit_generator.state = state["rngs"][name]
         self.population = [Individual.from_state(m, self.cfg.run.device) for m in members]
-        if self.algorithm == "dqn" and self.population:
-            first = self.population[0].agent
-            self.c51_range = (first.v_min, first.v_max)
+        self.algorithm.restored(self.population)
         if state["replay"] is not None:
             saved = state["replay"]
             shared = self.cfg.run.shared_replay
@@ -555,34 +444,6 @@ class SEARL:
                 replay.load_state({k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in replay_state.items()})
             self.executor.replays_replaced()
 
-    def _torso_settings(self) -> dict[str, Any]:
-        """The start torso of a pixel DQN member (the config's channels, kernels, strides and caps)."""
-        p = self.cfg.population
-        channels, height, width = self.obs_shape
-        return {
-            "in_channels": channels,
-            "input_hw": [height, width],
-            "channels": list(p.cnn_channels),
-            "kernels": list(p.cnn_kernels),
-            "strides": list(p.cnn_strides),
-            "max_conv_layers": p.max_conv_layers,
-            "max_channels": p.max_channels,
-        }
-
-    def expected_networks(self) -> dict[str, tuple[int | None, int]]:
-        """Each network's (inputs, outputs) for this task and algorithm (what a loaded agent is checked against;
-        inputs ``None``: a pixel DQN's streams read its torso's features, whose number evolves)."""
-        if self.algorithm == "dqn":
-            d = self.cfg.dqn
-            atoms = d.atoms if d.distributional else 1
-            inputs = None if self.pixels else self.obs_dim
-            if d.dueling:
-                return {"value": (inputs, atoms), "advantage": (inputs, self.n_actions * atoms)}
-            return {"q": (inputs, self.n_actions * atoms)}
-        act_dim = self.action_low.size
-        critic = (self.obs_dim + act_dim, 1)
-        return {"actor": (self.obs_dim, act_dim), "critic_1": critic, "critic_2": critic}
-
     # ----------------------------------------------------------- generation
     def start(self) -> GenerationResult:
         """Evaluate the start population and select; call once before :meth:`generation`."""
@@ -590,8 +451,7 @@ class SEARL:
             raise RuntimeError("SEARL.start() was already called for this run")
         t0 = time.perf_counter()
         frames = self.evaluate(random_actions=self.cfg.run.random_warmup)
-        if self.support_from_rewards:
-            self.choose_support()
+        self.algorithm.after_start_evaluation(self.population, self.reward_range)
         self.measure_saturation()
         t1 = time.perf_counter()
         records = [
@@ -632,7 +492,7 @@ class SEARL:
         for slot in sorted(diverged):
             logger.warning("member %d diverged during training; its fitness is -inf", self.population[slot].id)
         frames = self.evaluate(skip=diverged)
-        self._check_support()
+        self.algorithm.after_evaluation(self.reward_range, self.generation_count + 1)
         if frames == 0:  # no member acted: nothing can change any more
             raised = len(self.eval_errors)
             raise RuntimeError(
@@ -651,7 +511,7 @@ class SEARL:
             record["diverged"] = bool(stats[slot].diverged)
             record["error"] = self.eval_errors.get(slot)
             record["non_finite"] = self.eval_non_finite.get(slot)
-            record["critic_loss"] = float(stats[slot].critic_loss)
+            record["value_loss"] = float(stats[slot].value_loss)
             records.append(record)
         selected = self.select()
         t4 = time.perf_counter()

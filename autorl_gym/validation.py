@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
+from typing import TYPE_CHECKING
 
-from autorl_gym.coercion import check
-from autorl_gym.config import (
+from autorl_gym.choices import (
     ACTIVATIONS,
     ALGORITHMS,
     EVALUATORS,
+    EXECUTORS,
     INIT_HYPERPARAMETERS,
     MAX_ATOMS,
     MAX_BATCH,
@@ -21,14 +22,18 @@ from autorl_gym.config import (
     METHODS,
     NEW_LAYER_INITS,
     OPERATORS,
+    RAY_MISSING,
     REWARDS,
     SELECTIONS,
     TRAIN_FRAMES,
     TRAINERS,
     VERBOSITIES,
-    SEARLConfig,
+    renamed,
 )
-from autorl_gym.executors import EXECUTORS, RAY_MISSING
+from autorl_gym.coercion import check
+
+if TYPE_CHECKING:
+    from autorl_gym.config import SEARLConfig
 
 
 def validate_config(cfg: SEARLConfig) -> None:
@@ -43,7 +48,8 @@ def validate_config(cfg: SEARLConfig) -> None:
     batch = max(t.batch_size, cfg.dqn.dqn_batch_size)
     check(r.replay_capacity >= batch, "replay_capacity", r.replay_capacity, f">= the batch sizes ({batch})")
     check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
-    check(r.evaluator in EVALUATORS, "evaluator", r.evaluator, f"one of {EVALUATORS}")
+    if r.evaluator not in EVALUATORS:
+        raise ValueError(renamed("evaluator", r.evaluator, EVALUATORS))
     check(r.reward in REWARDS, "reward", r.reward, f"one of {REWARDS}")
     threads_ok = r.torch_threads is None or 1 <= r.torch_threads <= MAX_THREADS
     check(threads_ok, "torch_threads", r.torch_threads, f"None or 1 to {MAX_THREADS}")

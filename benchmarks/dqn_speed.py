@@ -31,7 +31,7 @@ from trainer_speed import matmul_gflops, timed_rate  # noqa: E402
 
 from autorl_gym.algorithms.dqn import DQNAgent  # noqa: E402
 from autorl_gym.config import DQNConfig  # noqa: E402
-from autorl_gym.replay import SharedReplay  # noqa: E402
+from autorl_gym.replay import ReplayMemory  # noqa: E402
 from autorl_gym.trainers.dqn import DQNTrainer  # noqa: E402
 from autorl_gym.trainers.dqn_stacked import StackedDQNTrainer  # noqa: E402
 
@@ -80,9 +80,9 @@ def from_lineage(lineage: Path, points: int, cfg: DQNConfig) -> list[tuple[int, 
     return out
 
 
-def replay_of(size: int = 20_000) -> SharedReplay:
+def replay_of(size: int = 20_000) -> ReplayMemory:
     rng = np.random.default_rng(0)
-    replay = SharedReplay(size, (OBS,), (), discrete=True)
+    replay = ReplayMemory(size, (OBS,), (), discrete=True)
     replay.add(
         rng.normal(size=(size, OBS)).astype(np.float32), rng.integers(0, ACTIONS, size),
         rng.normal(size=size).astype(np.float32), rng.normal(size=(size, OBS)).astype(np.float32),

@@ -1,4 +1,4 @@
-"""The pixel replay: whole frame stacks (``SharedReplay`` of uint8) against frames stored once (``FrameReplay``).
+"""The pixel replay: whole frame stacks (``ReplayMemory`` of uint8) against frames stored once (``FrameReplay``).
 
 Fills both with the same episodes of Atari-shaped stacks (4 x 84 x 84, one new screen per step, as
 ``FrameStackObservation`` makes them), as n-step transitions the way a SEARL-DQN rollout is stored, and prints the
@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from autorl_gym.algorithms.dqn import n_step_transitions
-from autorl_gym.replay import FrameReplay, SharedReplay, transition_bytes
+from autorl_gym.replay import FrameReplay, ReplayMemory, transition_bytes
 
 SHAPE = (4, 84, 84)
 
@@ -35,7 +35,7 @@ def rollout(rng: np.random.Generator, length: int) -> dict[str, np.ndarray]:
     }  # fmt: skip
 
 
-def stored_bytes(replay: SharedReplay) -> int:
+def stored_bytes(replay: ReplayMemory) -> int:
     """Bytes of the filled arrays: every field, and for ``FrameReplay`` the frames written so far."""
     total = sum(getattr(replay, name)[: len(replay)].nbytes for name in replay.fields)
     if isinstance(replay, FrameReplay):
@@ -52,7 +52,7 @@ def main() -> None:
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     replays = {
-        "whole stacks (SharedReplay, uint8)": SharedReplay(args.transitions, SHAPE, (), True, np.uint8),
+        "whole stacks (ReplayMemory, uint8)": ReplayMemory(args.transitions, SHAPE, (), True, np.uint8),
         "frames once (FrameReplay)": FrameReplay(args.transitions, SHAPE),
     }
     add_s: dict[str, list[float]] = {name: [] for name in replays}

@@ -148,7 +148,7 @@ def time_backends(agents, replay, steps: int, repeats: int) -> dict[str, float]:
 def time_evaluation(agents, task: str) -> float:
     """Seconds of one generation's evaluation work for ``agents`` on ``task`` with the paper's settings: every member
     steps its own task copy for at least 1,000 steps in lockstep (whole episodes, exploration noise 0.1, as
-    ``evaluator="batched"``), then the elite is validated on 10 noise-free episodes (``test_episodes``)."""
+    ``evaluator="lockstep"``), then the elite is validated on 10 noise-free episodes (``test_episodes``)."""
     envs = [make_task(task) for _ in agents]
     rngs = [np.random.default_rng(i) for i in range(len(agents))]
     start = time.perf_counter()

@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=1, help="runs of each executor, interleaved")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--trainer", default=None, help="the config's trainer (default: auto)")
-    parser.add_argument("--evaluator", default=None, help="the config's evaluator (default: batched)")
+    parser.add_argument("--evaluator", default=None, help="the config's evaluator (default: lockstep)")
     parser.add_argument(
         "--torch-threads", type=int, default=None, help="torch threads (default: torch's own serially, 1 per worker)"
     )

@@ -101,7 +101,7 @@ def main() -> None:
                     arg = record["argument"] if phase == 1 else ""
                     print(
                         f"{operator:>18} {name:>10} {seed:>4} {phase:>5} {sat:>9.2f} {pre:>8.1f} "
-                        f"{stats.critic_loss:>11.1f} {ret:>8.1f}  {arg}",
+                        f"{stats.value_loss:>11.1f} {ret:>8.1f}  {arg}",
                         flush=True,
                     )
 

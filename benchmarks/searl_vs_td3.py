@@ -26,8 +26,8 @@ import torch
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.app.runner import RunDirectory, run_experiment
 from autorl_gym.config import SEARLConfig
-from autorl_gym.evaluation import make_task, noise_free_return, rollout, store
-from autorl_gym.replay import SharedReplay
+from autorl_gym.evaluation import make_task, noise_free_return, rollout
+from autorl_gym.replay import ReplayMemory
 from autorl_gym.trainers.sequential import train_td3
 
 
@@ -43,11 +43,12 @@ def single_td3(task: str, budget: int, seed: int, min_eval_steps: int, test_epis
         cfg.population.hidden_sizes,
         generator=torch.Generator().manual_seed(seed),
     )
-    replay = SharedReplay(cfg.run.replay_capacity, (obs_dim,), (agent.action_low.numel(),))
+    replay = ReplayMemory(cfg.run.replay_capacity, (obs_dim,), (agent.action_low.numel(),))
     interactions, curve = 0, []
     while interactions < budget:
         result = rollout(agent, env, rng, min_eval_steps, cfg.run.exploration_noise)
-        store(replay, result)
+        t = result.transitions
+        replay.add(t["obs"], t["actions"], t["rewards"], t["next_obs"], t["terminated"])
         interactions += result.steps
         train_td3(agent, replay, result.steps, cfg.td3, int(rng.integers(2**62)))
         curve.append(

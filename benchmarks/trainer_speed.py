@@ -29,7 +29,7 @@ from torch import nn
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
 from autorl_gym.evaluation import make_task, rollout, rollout_lockstep
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import ReplayMemory
 from autorl_gym.trainers.fused import FusedTrainer
 from autorl_gym.trainers.sequential import SequentialTrainer
 from autorl_gym.trainers.stacked import StackedTrainer
@@ -55,8 +55,8 @@ def architectures(n: int) -> dict[str, tuple[list[list[int]], list[str]]]:
     }
 
 
-def make_replay(rng: np.random.Generator) -> SharedReplay:
-    replay = SharedReplay(20_000, (OBS_DIM,), (ACT_DIM,))
+def make_replay(rng: np.random.Generator) -> ReplayMemory:
+    replay = ReplayMemory(20_000, (OBS_DIM,), (ACT_DIM,))
     n = 20_000
     replay.add(
         rng.normal(size=(n, OBS_DIM)),

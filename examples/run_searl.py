@@ -17,11 +17,10 @@ import logging
 import time
 
 import gymnasium as gym
-import numpy as np
 
 import autorl_gym  # noqa: F401  (registers autorl_gym/SEARL-v0)
 from agents import UniformMutationPolicy
-from autorl_gym.evaluation import make_task, noise_free_returns
+from autorl_gym.elite import EliteValidator
 
 
 def main() -> None:
@@ -51,17 +50,11 @@ def main() -> None:
         replay_capacity=args.replay_capacity or (100_000 if args.task.startswith("ALE/") else 1_000_000),
     )
     policy = UniformMutationPolicy(env.action_space, seed=args.seed)
-    test_task = make_task(args.task)
-    best = {"return_": -float("inf")}
+    # The elite of every generation on fresh noise-free episodes; the validator keeps the best (validator.best_agent).
+    validator = EliteValidator(args.task, args.test_episodes, seed=args.seed)
 
     def validate(info) -> str:
-        """Test the elite (slot 0) on fresh noise-free episodes; keep a copy of the best one."""
-        elite = env.unwrapped.searl.population[0]
-        rng = np.random.default_rng([args.seed, info["generation"]])  # apart from the run's own generators
-        test = float(np.mean(noise_free_returns(elite.agent, test_task, args.test_episodes, rng)))
-        if test > best["return_"]:
-            best.update(return_=test, generation=info["generation"], agent=elite.agent.clone())
-            best.update(elite.hyperparameters())
+        test = validator(env.unwrapped.searl.population[0], info["generation"]).mean
         return (
             f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  "
             f"best fitness {info['best_fitness']:9.1f}  elite test {test:8.1f}  ({time.perf_counter() - start:5.0f} s)"
@@ -75,12 +68,13 @@ def main() -> None:
     while not terminated:
         obs, reward, terminated, truncated, info = env.step(policy(obs, info))
         print(validate(info) + "  ops " + ",".join(r["operator"][:4] for r in info["records"]))
+    best = validator.best_hyperparameters
     print(
-        f"\nbest validated agent (best['agent']): generation {best['generation']}, noise-free return "
-        f"{best['return_']:.1f} over {args.test_episodes} episodes; hidden {best['hidden_sizes']}, activations "
+        f"\nbest validated agent (validator.best_agent): generation {validator.best_generation}, noise-free return "
+        f"{validator.best_return:.1f} over {args.test_episodes} episodes; hidden {best['hidden_sizes']}, activations "
         f"{best['activation']}, actor lr {best['actor_lr']:.2e}, critic lr {best['critic_lr']:.2e}"
     )
-    test_task.close()
+    validator.close()
     env.close()
 
 

@@ -12,29 +12,17 @@ import torch
 pytest.importorskip("ale_py")
 pytest.importorskip("cv2")
 
+from tiny import TINY_ATARI
+
 from autorl_gym import SEARLEnv  # noqa: E402
 from autorl_gym.config import SEARLConfig  # noqa: E402
-
-TINY_ATARI = dict(
-    task="ALE/Pong-v5",
-    population_size=2,
-    hidden_sizes=[16],
-    min_eval_steps=50,
-    budget=50_000,
-    train_fraction=0.002,
-    min_train_steps=4,
-    dqn_batch_size=8,
-    atoms=11,
-    replay_capacity=20_000,
-    torch_threads=1,
-)
 
 
 def test_one_atari_generation_with_cnn_mutations_then_an_exact_resume(tmp_path):
     env = SEARLEnv(**TINY_ATARI)
     assert env.pixels and env.config.run.algorithm == "dqn"
     obs, info = env.reset(seed=0)
-    assert env.searl.reward_clip == 1.0  # reward_clip=None: the Atari convention (CartPole's stays 0)
+    assert env.searl.algorithm.reward_clip == 1.0  # reward_clip=None: the Atari convention (CartPole's stays 0)
     assert env.observation_space.contains(obs)
     assert obs["cnn_layers"].tolist() == [2, 2] and obs["cnn_strides"][0, :2].tolist() == [4, 2]
     replay = env.searl.replay

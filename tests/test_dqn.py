@@ -19,9 +19,9 @@ from autorl_gym.algorithms.dqn import (
     dqn_update,
     n_step_transitions,
 )
-from autorl_gym.config import DQNConfig
+from autorl_gym.config import DQNConfig, SEARLConfig
 from autorl_gym.networks import EvolvableMLP, NoisyLinear
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import ReplayMemory
 from autorl_gym.trainers.dqn import DQNTrainer, train_dqn
 
 OBS_DIM, N_ACTIONS = 4, 3
@@ -151,14 +151,21 @@ def test_n_step_with_n_1_gives_the_transitions_back_and_long_n_the_episode_retur
 
 
 def test_store_clips_the_rewards_of_the_replay_only():
-    from autorl_gym.evaluation import Rollout, store
+    from autorl_gym.algorithms import TaskSpec
+    from autorl_gym.algorithms.dqn_algorithm import DQN
+    from autorl_gym.evaluation import Rollout
 
+    spec = TaskSpec.probe("CartPole-v1")
+    clipping, raw_rewards = (
+        DQN(SEARLConfig.from_kwargs(task="CartPole-v1", n_step=1, dqn_gamma=0.9, reward_clip=clip), spec)
+        for clip in (1.0, 0.0)
+    )
     data = rollout()
     data["rewards"] = data["rewards"] * 100.0 - 300.0  # -200..600: far outside [-1, 1]
     result = Rollout(returns=[1234.0], steps=9, transitions=data)
-    clipped, raw = (SharedReplay(20, (2,), (), discrete=True) for _ in range(2))
-    store(clipped, result, n_step=1, gamma=0.9, reward_clip=1.0)
-    store(raw, result, n_step=1, gamma=0.9)
+    clipped, raw = (ReplayMemory(20, (2,), (), discrete=True) for _ in range(2))
+    clipping.store(clipped, result)
+    raw_rewards.store(raw, result)
     np.testing.assert_array_equal(clipped.rewards[:9], np.sign(data["rewards"]))
     np.testing.assert_array_equal(raw.rewards[:9], data["rewards"])
     assert result.fitness == 1234.0 and data["rewards"].max() == 600.0  # the rollout itself is untouched
@@ -594,9 +601,9 @@ def test_update_is_deterministic_per_generator_seed():
 
 
 # ----------------------------------------------------------------- the trainer
-def dqn_replay(n=300, seed=0) -> SharedReplay:
+def dqn_replay(n=300, seed=0) -> ReplayMemory:
     g = np.random.default_rng(seed)
-    replay = SharedReplay(1000, (OBS_DIM,), (), discrete=True)
+    replay = ReplayMemory(1000, (OBS_DIM,), (), discrete=True)
     replay.add(
         g.normal(size=(n, OBS_DIM)),
         g.integers(0, N_ACTIONS, n),
@@ -617,13 +624,13 @@ def test_trainer_trains_each_member_from_its_own_replay_deterministically():
     members = [base.clone(), base.clone()]
     stats = DQNTrainer(TRAIN_CFG).train(members, replays, 30, [5, 5])
     assert [s.steps for s in stats] == [30, 30]
-    assert all(s.actor_loss == 0.0 and not s.diverged and math.isfinite(s.critic_loss) for s in stats)
+    assert all(s.actor_loss == 0.0 and not s.diverged and math.isfinite(s.value_loss) for s in stats)
     assert max_diff(weights(members[0]), weights(members[1])) > 0  # different data, same seed
     for member, replay, stat in zip(members, replays, stats):
         alone = base.clone()
         again = train_dqn(alone, replay, 30, TRAIN_CFG, 5)  # the same member trained on its replay alone
         assert max_diff(weights(alone), weights(member)) == 0
-        assert again.critic_loss == stat.critic_loss
+        assert again.value_loss == stat.value_loss
         assert not any(l.noise_on for net in member.networks.values() for l in net.linears)  # left noise-free
 
 
@@ -640,7 +647,7 @@ def test_train_dqn_is_the_documented_loop_of_updates():
         for idx in replay.sample_indices((block, 8), rng):
             losses.append(float(dqn_update(learner, as_torch(replay.gather(idx)), cfg, g)))
     assert max_diff(weights(trained), weights(reference)) == 0
-    assert stats.steps == 105 and stats.critic_loss == pytest.approx(np.mean(losses), rel=1e-5)
+    assert stats.steps == 105 and stats.value_loss == pytest.approx(np.mean(losses), rel=1e-5)
 
 
 def test_trainer_shared_replay_seeds_and_divergence():

@@ -9,7 +9,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 from gymnasium.utils.env_checker import check_env
-from tiny import max_weight_diff
+from tiny import TINY_DQN, max_weight_diff
 
 from agents import CONTROLLERS, LearnedMutationPolicy, make_controller
 from autorl_gym import SEARLEnv
@@ -19,19 +19,6 @@ from autorl_gym.app.runner import RunDirectory, load_best_agent
 from autorl_gym.config import SEARLConfig
 from autorl_gym.mutation import mutate_activation, mutate_architecture, mutate_gaussian
 from autorl_gym.searl import SEARL
-
-TINY_DQN = dict(
-    task="CartPole-v1",
-    population_size=3,
-    hidden_sizes=[16],
-    min_eval_steps=50,
-    budget=1500,
-    train_fraction=0.1,
-    min_train_steps=20,
-    dqn_batch_size=32,
-    atoms=11,
-    torch_threads=1,
-)
 
 
 def weights(env: SEARLEnv) -> list[torch.Tensor]:
@@ -44,7 +31,7 @@ def test_a_discrete_task_gets_dqn_members_and_the_same_meta_env():
     env = SEARLEnv(**TINY_DQN)
     assert env.config.run.algorithm == "dqn" and env.trainer_backend == "sequential"  # both "auto"s, resolved
     obs, info = env.reset(seed=0)
-    assert env.searl.reward_clip == 0.0  # reward_clip=None: off on a task that is not Atari
+    assert env.searl.algorithm.reward_clip == 0.0  # reward_clip=None: off on a task that is not Atari
     assert set(obs) == set(env.observation_space.spaces) and env.observation_space.contains(obs)
     assert env.action_space == SEARLEnv(task="Pendulum-v1", population_size=3).action_space  # the same five codes
     agent = env.searl.population[0].agent
@@ -227,7 +214,7 @@ def test_cartpole_gets_a_support_its_returns_fit_and_explicit_ones_are_kept(capl
     than ~11 steps from failure was clamped at v_max for every action. Now the start evaluation's rewards choose
     [0, 99.3] for every member, before anything trains; explicit bounds, and clipped rewards, are kept."""
     env = SEARLEnv(**TINY_DQN)
-    with caplog.at_level("INFO", logger="autorl_gym.searl"):
+    with caplog.at_level("INFO", logger="autorl_gym.algorithms.dqn_algorithm"):
         env.reset(seed=0)
     assert "C51 support [0, 99.34]" in caplog.text
     for member in env.searl.population:
@@ -250,8 +237,8 @@ def test_rewards_past_the_chosen_support_are_warned_about_once(caplog):
     env = SEARLEnv(**TINY_DQN)
     env.reset(seed=0)
     searl = env.searl
-    searl.c51_range = (0.0, 10.0)  # as if the start evaluation had seen rewards of at most ~0.1
-    with caplog.at_level("WARNING", logger="autorl_gym.searl"):
+    searl.algorithm.c51_range = (0.0, 10.0)  # as if the start evaluation had seen rewards of at most ~0.1
+    with caplog.at_level("WARNING", logger="autorl_gym.algorithms.dqn_algorithm"):
         env.step(np.zeros(TINY_DQN["population_size"], dtype=np.int64))
         env.step(np.zeros(TINY_DQN["population_size"], dtype=np.int64))
     assert caplog.text.count("reach past the C51 support [0, 10]") == 1

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
+from autorl_gym.algorithms import get_algorithm
 from autorl_gym.algorithms.dqn import DQNAgent
-from autorl_gym.config import DQNConfig
-from autorl_gym.replay import SharedReplay
-from autorl_gym.trainers import make_trainer, resolve_trainer
+from autorl_gym.config import DQNConfig, SEARLConfig
+from autorl_gym.replay import ReplayMemory
+from autorl_gym.searl import SEARL
 from autorl_gym.trainers.dqn import train_dqn
 from autorl_gym.trainers.dqn_stacked import StackedDQNTrainer, train_dqn_stacked
 
@@ -20,9 +21,9 @@ OBS, ACTIONS = 4, 3
 MEMBERS = [([16], "relu"), ([24], "tanh"), ([16], "relu"), ([20], "elu")]  # mixed widths and activations
 
 
-def filled_replay(seed: int = 0, n: int = 300) -> SharedReplay:
+def filled_replay(seed: int = 0, n: int = 300) -> ReplayMemory:
     rng = np.random.default_rng(seed)
-    replay = SharedReplay(500, (OBS,), (), discrete=True)
+    replay = ReplayMemory(500, (OBS,), (), discrete=True)
     replay.add(
         rng.normal(size=(n, OBS)).astype(np.float32),
         rng.integers(0, ACTIONS, n),
@@ -81,12 +82,12 @@ def test_stacked_phase_equals_the_reference_for_every_rainbow_switch(dueling, no
     got = train_dqn_stacked(stacked, replay, 25, cfg, seeds)
     for a, b, g, w in zip(stacked, reference, got, want):
         assert_same_weights(a, b)
-        assert g.critic_loss == pytest.approx(w.critic_loss, abs=1e-5) and g.steps == w.steps == 25
+        assert g.value_loss == pytest.approx(w.value_loss, abs=1e-5) and g.steps == w.steps == 25
         assert not g.diverged
         assert not any(getattr(layer, "noise_on", False) for net in a.networks.values() for layer in net.linears)
 
 
-def assert_stacked_phase_matches(cfg: DQNConfig, replay: SharedReplay, steps: int, layer_norm: bool = True) -> None:
+def assert_stacked_phase_matches(cfg: DQNConfig, replay: ReplayMemory, steps: int, layer_norm: bool = True) -> None:
     """Members 0-3 (seeds 0-3) trained stacked and one by one with the reference end with the same weights."""
     stacked = agents_for(cfg, layer_norm=layer_norm)
     reference = [copy.deepcopy(a) for a in stacked]
@@ -117,17 +118,22 @@ def test_the_trainer_groups_by_depth_and_uses_per_member_replays():
     got = StackedDQNTrainer(cfg).train(stacked, replays, 12, seeds)
     for a, b, g, w in zip(stacked, reference, got, want):
         assert_same_weights(a, b)
-        assert g.critic_loss == pytest.approx(w.critic_loss, abs=1e-5)
+        assert g.value_loss == pytest.approx(w.value_loss, abs=1e-5)
 
 
 def test_the_backend_is_chosen_for_dqn_and_fused_is_refused():
-    assert resolve_trainer("stacked", "cpu", "dqn") == "stacked"
-    assert resolve_trainer("auto", "cpu", "dqn", population_size=4) == "sequential"  # measured: small stacks lose
-    assert resolve_trainer("auto", "cpu", "dqn", population_size=20) == "stacked"
-    assert resolve_trainer("auto", "cpu", "dqn", population_size=20, pixels=True) == "sequential"
-    assert make_trainer("stacked", None, "cpu", "dqn", DQNConfig()).name == "stacked"
+    resolve = get_algorithm("dqn").resolve_trainer
+    assert resolve("stacked", "cpu", 4, False, keep_learner=False) == "stacked"
+    assert resolve("auto", "cpu", 4, False, keep_learner=False) == "sequential"  # measured: small stacks lose
+    assert resolve("auto", "cpu", 20, False, keep_learner=False) == "stacked"
+    assert resolve("auto", "cpu", 20, True, keep_learner=False) == "sequential"
+    assert resolve("auto", "cpu", 20, False, keep_learner=True) == "sequential"
+    cfg = SEARLConfig.from_kwargs(task="CartPole-v1", population_size=20)
+    searl = SEARL(cfg, seed=0)
+    assert searl.cfg.run.trainer == "stacked" and searl.trainer.name == "stacked"
+    searl.close()
     with pytest.raises(ValueError, match="invalid trainer='fused' for algorithm='dqn'"):
-        resolve_trainer("fused", "cpu", "dqn")
+        resolve("fused", "cpu", 4, False, keep_learner=False)
 
 
 def test_a_searl_dqn_generation_with_the_stacked_backend_matches_the_reference():

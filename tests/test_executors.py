@@ -10,25 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tiny import tiny
 
 from autorl_gym.app.run_directory import RunDirectory
-from autorl_gym.config import SEARLConfig
+from autorl_gym.config import RAY_MISSING, SEARLConfig
 from autorl_gym.evaluation import make_task, rollout, rollout_lockstep
-from autorl_gym.executors import RAY_MISSING
 from autorl_gym.executors.ray_executor import MAX_SOCKET_PATH, RAY_TEMP_DIR, SOCKET_TAIL, ray_temp_dir
 from autorl_gym.executors.serial import SerialExecutor
 from autorl_gym.searl import SEARL
 from autorl_gym.trainers import make_trainer
 
-SMALL = dict(
-    task="Pendulum-v1",
-    population_size=4,
-    hidden_sizes=[8],
-    min_eval_steps=50,
-    train_fraction=0.05,
-    min_train_steps=20,
-    trainer="sequential",
-)
+SMALL = tiny(population_size=4, trainer="sequential")
 
 
 def assert_same(a, b, path="") -> None:
@@ -104,9 +96,9 @@ def run(generations: int = 2, on_start=None, **kwargs) -> dict:
 
 
 # ------------------------------------------------------------------ serial
-@pytest.mark.parametrize("evaluator", ["batched", "sequential"])
+@pytest.mark.parametrize("evaluator", ["lockstep", "sequential"])
 def test_serial_evaluate_is_the_direct_rollouts(evaluator):
-    """SEARL.evaluate through the serial executor = today's rollout_lockstep (TD3, batched) or member-by-member
+    """SEARL.evaluate through the serial executor = today's rollout_lockstep (TD3, lockstep) or member-by-member
     rollouts with the same per-member seeds: same fitness, same transitions in the replay."""
     searl = SEARL(SEARLConfig.from_kwargs(**SMALL, evaluator=evaluator), seed=5)
     try:
@@ -120,7 +112,7 @@ def test_serial_evaluate_is_the_direct_rollouts(evaluator):
     seeds = rng.integers(2**63 - 1, size=len(agents))
     rngs = [np.random.default_rng(int(s)) for s in seeds]
     envs = [make_task("Pendulum-v1") for _ in agents]
-    if evaluator == "batched":
+    if evaluator == "lockstep":
         expected = rollout_lockstep(agents, envs, rngs, 50, 0.1)
     else:
         expected = [rollout(a, e, r, 50, 0.1) for a, e, r in zip(agents, envs, rngs)]
@@ -157,7 +149,7 @@ def test_serial_train_is_the_trainer():
         stats = searl.train(20)
         seeds = [int(s) for s in rng.integers(2**62, size=len(agents))]
         expected = make_trainer("sequential", searl.cfg.td3).train(agents, searl.replay, 20, seeds)
-        assert [s.critic_loss for s in stats] == [s.critic_loss for s in expected]
+        assert [s.value_loss for s in stats] == [s.value_loss for s in expected]
         for member, agent in zip(searl.population, agents):
             assert_same(member.agent.state()["weights"], agent.state()["weights"])
     finally:
@@ -213,7 +205,7 @@ def ray_down():
         ray.shutdown()
 
 
-# Bit for bit needs the sequential evaluator too: the batched one stacks each worker's actors (2 here, not 4),
+# Bit for bit needs the sequential evaluator too: the lockstep one stacks each worker's actors (2 here, not 4),
 # which changes float rounding in the stacked forward pass.
 RAY_EXACT = dict(evaluator="sequential")
 
@@ -244,10 +236,10 @@ def test_ray_gives_the_serial_result(ray_down, serial_result):
 @pytest.mark.ray
 @pytest.mark.timeout(300)
 def test_ray_with_the_default_backends_matches_serial_within_float_tolerance(ray_down):
-    """The default trainer (fused, or stacked without a compiler) and the batched evaluator stack each worker's
+    """The default trainer (fused, or stacked without a compiler) and the lockstep evaluator stack each worker's
     members only, so the run differs from the serial one by float rounding: the same selections and operators,
     fitness and weights within 1e-3 after 2 generations."""
-    defaults = dict(trainer="auto", evaluator="batched")
+    defaults = dict(trainer="auto", evaluator="lockstep")
     serial = run(**defaults)
     ray_run = run(executor="ray", num_workers=2, **defaults)
     assert ray_run["selected"] == serial["selected"]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from autorl_gym.algorithms.dqn import n_step_transitions
-from autorl_gym.replay import FrameReplay, SharedReplay, replay_from_spec, transition_bytes
+from autorl_gym.replay import FrameReplay, ReplayMemory, replay_from_spec, transition_bytes
 
 STACK, H, W = 4, 6, 5
 SHAPE = (STACK, H, W)
@@ -42,7 +42,7 @@ def add(replays, batch, n=3):
         replay.add(t["obs"], t["actions"], t["rewards"], t["next_obs"], t["terminated"], t["discounts"])
 
 
-def assert_same(a: SharedReplay, b: SharedReplay) -> None:
+def assert_same(a: ReplayMemory, b: ReplayMemory) -> None:
     """The two replays hold the same transitions in the same slots and sample the same batches."""
     assert (len(a), a.pos) == (len(b), b.pos)
     everything = np.arange(len(a))
@@ -60,7 +60,7 @@ def assert_same(a: SharedReplay, b: SharedReplay) -> None:
 @pytest.mark.parametrize("noise_frames", [False, True])
 def test_gather_equals_whole_stacks_through_wrap_around_and_growth(noise_frames):
     rng = np.random.default_rng(0)
-    whole = SharedReplay(40, SHAPE, (), discrete=True, obs_dtype=np.uint8)
+    whole = ReplayMemory(40, SHAPE, (), discrete=True, obs_dtype=np.uint8)
     frames = FrameReplay(40, SHAPE, frame_capacity=2 * STACK)  # far too small: the ring must grow
     for _ in range(12):  # 12 rollouts of 1-3 episodes: the ring of 40 transitions laps several times
         add([whole, frames], rollout(rng, rng.integers(1, 12, size=rng.integers(1, 4)), noise_frames))
@@ -115,9 +115,9 @@ def test_copy_is_independent():
 def test_a_mirror_kept_by_changes_equals_the_replay(pixels):
     rng = np.random.default_rng(4)
     if pixels:
-        replay: SharedReplay = FrameReplay(40, SHAPE, frame_capacity=12)
+        replay: ReplayMemory = FrameReplay(40, SHAPE, frame_capacity=12)
     else:
-        replay = SharedReplay(40, SHAPE, (), discrete=True, obs_dtype=np.uint8)
+        replay = ReplayMemory(40, SHAPE, (), discrete=True, obs_dtype=np.uint8)
     add([replay], rollout(rng, [6]))
     mirror = replay_from_spec(replay.spec())
     mirror.load_state(replay.state())
@@ -139,7 +139,7 @@ def test_a_mirror_kept_by_changes_equals_the_replay(pixels):
 
 def test_a_state_of_whole_stacks_is_refused_clearly():
     rng = np.random.default_rng(5)
-    whole = SharedReplay(20, SHAPE, (), discrete=True, obs_dtype=np.uint8)
+    whole = ReplayMemory(20, SHAPE, (), discrete=True, obs_dtype=np.uint8)
     add([whole], rollout(rng, [5]))
     with pytest.raises(ValueError, match="whole observation stacks"):
         FrameReplay(20, SHAPE).load_state(whole.state())

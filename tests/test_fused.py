@@ -271,7 +271,7 @@ def test_stacked_phases_match_sequential(depth, layer_norm, block, grad_clip, ph
         assert f.hidden_sizes == original.hidden_sizes
     for s, f in zip(seq_stats, fus_stats):
         assert f.steps == 12 and not f.diverged
-        assert f.critic_loss == pytest.approx(s.critic_loss, rel=1e-4)
+        assert f.value_loss == pytest.approx(s.value_loss, rel=1e-4)
         assert f.actor_loss == pytest.approx(s.actor_loss, rel=1e-4, abs=1e-6)
     if grad_clip is not None:  # the clamp really acted in the reference
         unclipped = [a.clone() for a in agents]

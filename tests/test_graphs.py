@@ -113,7 +113,7 @@ def test_capture_and_replay_compute_exactly_the_eager_phase(monkeypatch):
     # Per stack: 3 + 3 warm-ups, the two capturing steps replay at once, so 13 - 6 = 7 replays in all.
     assert sum(g.replays for g in cuda.graphs) == 2 * (STEPS - 2 * graphs.WARMUP)
     assert weight_diff(eager, graphed) == 0.0
-    assert [s.critic_loss for s in eager_stats] == [s.critic_loss for s in graphed_stats]
+    assert [s.value_loss for s in eager_stats] == [s.value_loss for s in graphed_stats]
     assert [s.actor_loss for s in eager_stats] == [s.actor_loss for s in graphed_stats]
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
-from tiny import agents_from_specs, max_weight_diff
+from tiny import agents_from_specs, max_weight_diff, tiny
 
 from agents import PBTExplorePolicy, make_controller
 from agents.pbt import copied_slots
@@ -21,7 +21,7 @@ from autorl_gym.app.random_search import read_trials, trial_plan
 from autorl_gym.app.runner import RunDirectory
 from autorl_gym.cnn import EvolvableCNN, check_layers
 from autorl_gym.config import EXPLORE_OPERATORS, METHODS, SEARLConfig
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import ReplayMemory
 from autorl_gym.search_space import (
     DQN_CNN_SPACE,
     DQN_RANDOM_SEARCH_SPACE,
@@ -35,16 +35,7 @@ from autorl_gym.selection import truncation_select
 from autorl_gym.trainers import make_trainer
 from autorl_gym.trainers.phase import stacked_draws
 
-TINY = dict(
-    task="Pendulum-v1",
-    population_size=4,
-    hidden_sizes=[8],
-    min_eval_steps=50,
-    budget=3000,
-    train_fraction=0.05,
-    min_train_steps=20,
-    torch_threads=1,
-)
+TINY = tiny(population_size=4, budget=3000)
 CLI_TINY = [
     "--task", "Pendulum-v1", "--hidden-sizes", "8", "--min-eval-steps", "50", "--min-train-steps", "20",
     "--train-fraction", "0.05", "--torch-threads", "1", "--test-episodes", "1", "--verbosity", "quiet",
@@ -113,7 +104,7 @@ def filled_replays(values, size=300):
     """One replay per member whose every observation equals the member's value."""
     replays = []
     for value in values:
-        replay = SharedReplay(1000, (3,), (2,))
+        replay = ReplayMemory(1000, (3,), (2,))
         obs = np.full((size, 3), value, dtype=np.float32)
         replay.add(obs, np.zeros((size, 2)), np.zeros(size), obs, np.zeros(size))
         replays.append(replay)
@@ -133,7 +124,7 @@ def test_every_backend_trains_on_per_member_replays_as_the_reference(backend):
     rng = np.random.default_rng(0)
     replays = []
     for _ in specs:  # different data per member
-        replay = SharedReplay(500, (3,), (2,))
+        replay = ReplayMemory(500, (3,), (2,))
         n = 400
         replay.add(rng.normal(size=(n, 3)), rng.uniform(-1, 1, (n, 2)), rng.normal(size=n), rng.normal(size=(n, 3)),
                    (rng.uniform(size=n) < 0.05).astype(np.float32))  # fmt: skip
@@ -315,10 +306,14 @@ def test_each_method_brings_its_preset_and_what_is_given_wins():
     assert pbt.run.min_eval_steps == 300  # given with the method: wins over the preset's 1000
     single = SEARLConfig.from_kwargs(method="single")
     assert single.population.population_size == 1 and single.experiment.controller == "noop"
-    assert SEARLConfig.from_kwargs(method="td3") == single  # the method's old name is read as the new one
+    with pytest.raises(ValueError, match="'td3' is now called 'single'"):  # a renamed value: one error naming it
+        SEARLConfig.from_kwargs(method="td3")
     old = single.to_dict()
     old["experiment"]["method"] = "td3"
-    assert SEARLConfig.from_dict(old).experiment.method == "single"
+    with pytest.raises(ValueError, match="'td3' is now called 'single'"):
+        SEARLConfig.from_dict(old)
+    with pytest.raises(ValueError, match="invalid evaluator='batched'.*'batched' is now called 'lockstep'"):
+        SEARLConfig.from_kwargs(evaluator="batched")
     searl = SEARLConfig.from_kwargs()
     assert searl.experiment.method == "searl" and searl.run.shared_replay and searl.population.selection == "tournament"
     for method in METHODS:  # every method round-trips through YAML, exactly

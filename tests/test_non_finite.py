@@ -133,5 +133,5 @@ def test_members_without_transitions_skip_training_and_the_rest_train(shared_rep
     if shared_replay:
         assert all(s.steps == 20 for s in stats)
     else:
-        assert stats[0].steps == 20 and stats[1].steps == 0 and np.isnan(stats[1].critic_loss)
+        assert stats[0].steps == 20 and stats[1].steps == 0 and np.isnan(stats[1].value_loss)
         assert searl.population[0].age == 1 and searl.population[1].age == 0

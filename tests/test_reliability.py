@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from tiny import tiny
 
 import autorl_gym
 from autorl_gym import SEARLEnv
@@ -26,16 +27,7 @@ from autorl_gym.app.runner import RunDirectory, load_best_agent, load_latest, ru
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from autorl_gym.config import SEARLConfig
 
-TINY = dict(
-    task="Pendulum-v1",
-    population_size=3,
-    budget=50_000,
-    min_eval_steps=50,
-    hidden_sizes=[8],
-    min_train_steps=20,
-    train_fraction=0.05,
-    torch_threads=1,
-)
+TINY = tiny(population_size=3, budget=50_000)
 ACTIONS = np.random.default_rng(0).integers(0, 5, size=(5, 3))
 
 
@@ -244,7 +236,7 @@ class BrokenResetPendulum(gym.Wrapper):
         raise RuntimeError("cannot start the simulator")
 
 
-@pytest.mark.parametrize("evaluator", ["batched", "sequential"])
+@pytest.mark.parametrize("evaluator", ["lockstep", "sequential"])
 def test_task_that_raises_in_its_first_reset_penalises_only_that_member(evaluator):
     env = SEARLEnv(**{**TINY, "evaluator": evaluator})
     env.reset(seed=4)
@@ -257,7 +249,7 @@ def test_task_that_raises_in_its_first_reset_penalises_only_that_member(evaluato
     assert not isinstance(env.searl.envs[1], BrokenResetPendulum)  # the broken copy was replaced
 
 
-@pytest.mark.parametrize("evaluator", ["batched", "sequential"])
+@pytest.mark.parametrize("evaluator", ["lockstep", "sequential"])
 def test_task_that_raises_penalises_only_that_member(evaluator):
     env = SEARLEnv(**{**TINY, "evaluator": evaluator})
     env.reset(seed=4)

@@ -1,16 +1,16 @@
-"""SharedReplay: a ring buffer of (obs, action, reward, next_obs, terminated)."""
+"""ReplayMemory: a ring buffer of (obs, action, reward, next_obs, terminated)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import ReplayMemory
 
 OBS_SHAPE, ACT_SHAPE = (3,), (2,)
 
 
-def sample(replay: SharedReplay, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+def sample(replay: ReplayMemory, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """A uniform batch, as every trainer draws one (indices, then one gather)."""
     return replay.gather(replay.sample_indices(n, rng))
 
@@ -26,11 +26,11 @@ def transitions(values) -> tuple[np.ndarray, ...]:
     return obs, action, reward, next_obs, terminated
 
 
-def add_values(replay: SharedReplay, values) -> None:
+def add_values(replay: ReplayMemory, values) -> None:
     replay.add(*transitions(values))
 
 
-def stored_values(replay: SharedReplay) -> np.ndarray:
+def stored_values(replay: ReplayMemory) -> np.ndarray:
     """The value of each valid slot, read from obs, with every field checked for consistency."""
     v = replay.obs[: replay.size, 0]
     np.testing.assert_array_equal(replay.obs[: replay.size], np.repeat(v[:, None], 3, axis=1))
@@ -42,7 +42,7 @@ def stored_values(replay: SharedReplay) -> np.ndarray:
 
 
 def test_new_replay_is_empty():
-    replay = SharedReplay(5, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(5, OBS_SHAPE, ACT_SHAPE)
     assert len(replay) == 0 and replay.size == 0 and replay.pos == 0
     assert replay.capacity == 5
     assert replay.obs.shape == (5, 3) and replay.actions.shape == (5, 2)
@@ -51,11 +51,11 @@ def test_new_replay_is_empty():
 @pytest.mark.parametrize("capacity", [0, -3])
 def test_bad_capacity_raises(capacity):
     with pytest.raises(ValueError, match=f"capacity={capacity}"):
-        SharedReplay(capacity, OBS_SHAPE, ACT_SHAPE)
+        ReplayMemory(capacity, OBS_SHAPE, ACT_SHAPE)
 
 
 def test_single_transition_add():
-    replay = SharedReplay(5, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(5, OBS_SHAPE, ACT_SHAPE)
     replay.add(np.array([1.0, 2.0, 3.0]), np.array([0.1, -0.2]), 1.5, np.array([4.0, 5.0, 6.0]), True)
     assert len(replay) == 1 and replay.pos == 1
     np.testing.assert_array_equal(replay.obs[0], [1, 2, 3])
@@ -68,7 +68,7 @@ def test_single_transition_add():
 
 
 def test_batch_add_sets_size_and_pos():
-    replay = SharedReplay(5, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(5, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, [10, 11, 12])
     assert len(replay) == 3 and replay.pos == 3
     np.testing.assert_array_equal(stored_values(replay), [10, 11, 12])
@@ -77,7 +77,7 @@ def test_batch_add_sets_size_and_pos():
 
 
 def test_wrap_around_overwrites_oldest():
-    replay = SharedReplay(5, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(5, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, [0, 1, 2, 3])
     add_values(replay, [4, 5, 6])  # 5 and 6 wrap onto slots 0 and 1
     assert len(replay) == 5 and replay.pos == 2
@@ -88,7 +88,7 @@ def test_wrap_around_overwrites_oldest():
 
 
 def test_wrap_around_with_single_adds():
-    replay = SharedReplay(3, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(3, OBS_SHAPE, ACT_SHAPE)
     for v in range(7):
         obs, action, reward, next_obs, term = transitions([v])
         replay.add(obs[0], action[0], float(reward[0]), next_obs[0], float(term[0]))
@@ -97,7 +97,7 @@ def test_wrap_around_with_single_adds():
 
 
 def test_batch_larger_than_capacity_keeps_newest():
-    replay = SharedReplay(4, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(4, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, [100, 101])
     add_values(replay, list(range(10)))  # only 6, 7, 8, 9 survive
     assert len(replay) == 4
@@ -110,7 +110,7 @@ def test_batch_larger_than_capacity_keeps_newest():
 
 
 def test_sampling_only_returns_filled_indices():
-    replay = SharedReplay(100, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(100, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, [1, 2, 3])
     rng = np.random.default_rng(0)
     idx = replay.sample_indices(1000, rng)
@@ -122,19 +122,19 @@ def test_sampling_only_returns_filled_indices():
 
 
 def test_indices_of_any_shape_gather_whole_transitions():
-    replay = SharedReplay(100, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(100, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, [1, 2, 3, 4])
     idx = replay.sample_indices((5, 7), np.random.default_rng(1))
     assert idx.shape == (5, 7)
     batch = replay.gather(idx)
-    for name in SharedReplay.FIELDS:
+    for name in ReplayMemory.FIELDS:
         field = getattr(replay, name)
         assert batch[name].shape == (5, 7, *field.shape[1:])
         np.testing.assert_array_equal(batch[name], field[idx])
 
 
 def test_sample_batch_fields_match_and_are_float32():
-    replay = SharedReplay(10, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(10, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, range(10))
     batch = sample(replay, 32, np.random.default_rng(1))
     assert set(batch) == {"obs", "actions", "rewards", "next_obs", "terminated"}
@@ -149,7 +149,7 @@ def test_sample_batch_fields_match_and_are_float32():
 
 
 def test_same_seed_same_batch():
-    replay = SharedReplay(50, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(50, OBS_SHAPE, ACT_SHAPE)
     add_values(replay, range(50))
     a = sample(replay, 16, np.random.default_rng(123))
     b = sample(replay, 16, np.random.default_rng(123))
@@ -160,6 +160,6 @@ def test_same_seed_same_batch():
 
 
 def test_empty_sample_raises():
-    replay = SharedReplay(5, OBS_SHAPE, ACT_SHAPE)
+    replay = ReplayMemory(5, OBS_SHAPE, ACT_SHAPE)
     with pytest.raises(ValueError, match="empty"):
         sample(replay, 4, np.random.default_rng(0))

@@ -72,7 +72,7 @@ def test_stacked_backends_match_sequential(layer_norm, block, option, backend, m
         assert max_weight_diff(s, b) < 1e-5
         assert s.hidden_sizes == b.hidden_sizes
     for s, b in zip(seq_stats, bat_stats):
-        assert s.critic_loss == pytest.approx(b.critic_loss, rel=1e-4)
+        assert s.value_loss == pytest.approx(b.value_loss, rel=1e-4)
         assert s.actor_loss == pytest.approx(b.actor_loss, rel=1e-4, abs=1e-6)
         assert not b.diverged
     if option is not None:  # in the reference, the option changed every member's training
@@ -342,7 +342,7 @@ def test_stacked_backends_match_sequential_at_the_papers_wide_sizes(backend):
         assert max_weight_diff(s, original) > 1e-4
         assert max_weight_diff(s, b) < 5e-5
     for s, b in zip(seq_stats, bat_stats):
-        assert s.critic_loss == pytest.approx(b.critic_loss, rel=1e-4)
+        assert s.value_loss == pytest.approx(b.value_loss, rel=1e-4)
         assert s.actor_loss == pytest.approx(b.actor_loss, rel=1e-4, abs=1e-6)
 
 

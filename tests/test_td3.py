@@ -11,7 +11,7 @@ from torch import nn
 
 from autorl_gym.algorithms.td3 import TD3Agent, TD3Learner, td3_update
 from autorl_gym.config import TD3Config
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import ReplayMemory
 from autorl_gym.trainers.phase import batch_to_torch
 from autorl_gym.trainers.sequential import train_td3
 
@@ -36,8 +36,8 @@ def random_batch(n=100, seed=0, terminated=None) -> dict[str, np.ndarray]:
     }
 
 
-def filled_replay(n=500, seed=0) -> SharedReplay:
-    replay = SharedReplay(1000, (OBS_DIM,), (2,))
+def filled_replay(n=500, seed=0) -> ReplayMemory:
+    replay = ReplayMemory(1000, (OBS_DIM,), (2,))
     b = random_batch(n, seed)
     replay.add(b["obs"], b["actions"], b["rewards"], b["next_obs"], b["terminated"])
     return replay
@@ -218,7 +218,7 @@ def test_train_td3_same_seed_is_deterministic():
     assert_states_equal(states(a), states(b))
     assert sa == sb
     assert sa.steps == 20 and not sa.diverged
-    assert np.isfinite(sa.critic_loss) and np.isfinite(sa.actor_loss)
+    assert np.isfinite(sa.value_loss) and np.isfinite(sa.actor_loss)
     assert not torch.equal(a.actor.out.weight, c.actor.out.weight)
 
 
@@ -234,7 +234,7 @@ def test_train_td3_changes_weights_and_keeps_learning_rates():
 
 
 def test_train_td3_reports_divergence_without_crashing():
-    replay = SharedReplay(200, (OBS_DIM,), (2,))
+    replay = ReplayMemory(200, (OBS_DIM,), (2,))
     b = random_batch(200, seed=0)
     b["rewards"][:] = np.float32(1e38)  # squared error overflows to inf
     replay.add(b["obs"], b["actions"], b["rewards"], b["next_obs"], b["terminated"])

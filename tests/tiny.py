@@ -4,7 +4,52 @@ import numpy as np
 import torch
 
 from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import ReplayMemory
+
+TINY_TD3 = dict(
+    task="Pendulum-v1",
+    hidden_sizes=[8],
+    min_eval_steps=50,
+    train_fraction=0.05,
+    min_train_steps=20,
+    torch_threads=1,
+)
+"""What most tests' TD3 runs share: one 8-unit layer, short evaluations, a few gradient steps, one thread."""
+
+
+def tiny(**overrides) -> dict:
+    """:data:`TINY_TD3` with ``overrides`` (a population size, a budget...)."""
+    return {**TINY_TD3, **overrides}
+
+
+TINY_DQN = dict(
+    task="CartPole-v1",
+    population_size=3,
+    hidden_sizes=[16],
+    min_eval_steps=50,
+    budget=1500,
+    train_fraction=0.1,
+    min_train_steps=20,
+    dqn_batch_size=32,
+    atoms=11,
+    torch_threads=1,
+)
+"""A tiny Rainbow-DQN run on CartPole."""
+
+TINY_ATARI = dict(
+    task="ALE/Pong-v5",
+    population_size=2,
+    hidden_sizes=[16],
+    min_eval_steps=50,
+    budget=50_000,
+    train_fraction=0.002,
+    min_train_steps=4,
+    dqn_batch_size=8,
+    atoms=11,
+    replay_capacity=20_000,
+    torch_threads=1,
+)
+"""A tiny pixel run (frame stacks, a CNN torso) on Pong."""
 
 # 2 members, 200-step Pendulum episodes: the start evaluation and about 2 generations.
 TINY_META_EPISODE = dict(
@@ -37,10 +82,10 @@ def agents_from_specs(specs, layer_norm: bool = True, seed: int = 0) -> list[TD3
     return agents
 
 
-def make_replay(n: int = 2000, seed: int = 0) -> SharedReplay:
+def make_replay(n: int = 2000, seed: int = 0) -> ReplayMemory:
     """A replay of ``n`` random transitions (3-d observations, actions within LOW..HIGH)."""
     rng = np.random.default_rng(seed)
-    replay = SharedReplay(4000, (3,), (2,))
+    replay = ReplayMemory(4000, (3,), (2,))
     replay.add(
         rng.normal(size=(n, 3)),
         rng.uniform(LOW, HIGH, size=(n, 2)),

@@ -1,59 +1,89 @@
-"""Inner off-policy algorithms that SEARL tunes: TD3 for continuous actions, Rainbow-style DQN for discrete ones.
+"""Inner off-policy algorithms that SEARL tunes, found in one registry: TD3 for continuous actions, Rainbow-style
+DQN for discrete ones.
 
-Both agents offer what the rest of SEARL uses: ``networks`` (name -> :class:`~autorl_gym.networks.EvolvableMLP`,
-grown and re-activated by the operators), ``policy_net`` (whose sizes the architecture operator reads),
-``gaussian_networks`` (whose weight matrices the gaussian operator perturbs), ``SHARED_ACTIVATION`` (one new
-activation for all networks, or one each), ``LEARNING_RATES`` (what the hyperparameter operator may change),
-``actor_lr``/``critic_lr``, ``hidden_sizes``, ``act(obs, noise, rng)`` (``noise=None``: noise-free), ``clone``,
-``state``/``from_state``, ``make_learner()`` and ``learner`` (the target networks and optimisers of a training
-phase, kept between phases only with ``reset_learner=False``: :mod:`~autorl_gym.algorithms.learner`).
+The registry is ``ALGORITHM_MODULES`` in :mod:`autorl_gym.config` (name -> the module whose ``ALGORITHM`` is an
+:class:`~autorl_gym.algorithms.base.Algorithm`); :mod:`autorl_gym.algorithms.base` says what a new algorithm must
+provide. Everything outside the algorithm modules works through :func:`get_algorithm` and the
+:class:`~autorl_gym.algorithms.base.Agent` protocol.
 """
 
 from __future__ import annotations
 
+import functools
+import importlib
 from typing import Any
 
 import gymnasium as gym
 
-from autorl_gym.algorithms.td3 import TD3Agent, TD3Learner, td3_update
+from autorl_gym.algorithms.base import Agent, Algorithm, TaskSpec
+from autorl_gym.config import ALGORITHM_MODULES, ALGORITHMS
 
-ALGORITHM_SPACES = {"td3": "a continuous gymnasium.spaces.Box", "dqn": "a gymnasium.spaces.Discrete"}
+
+@functools.cache
+def get_algorithm(name: str) -> type[Algorithm]:
+    """The algorithm registered as ``name`` (one ``ValueError`` naming the registered ones otherwise)."""
+    if name not in ALGORITHM_MODULES:
+        raise ValueError(f"invalid algorithm={name!r}: must be one of {ALGORITHMS}")
+    return importlib.import_module(ALGORITHM_MODULES[name]).ALGORITHM
 
 
 def algorithm_for(space: gym.Space) -> str | None:
-    """The algorithm a task's action space calls for: ``"td3"`` (Box), ``"dqn"`` (Discrete), else None."""
-    if isinstance(space, gym.spaces.Box):
-        return "td3"
-    if isinstance(space, gym.spaces.Discrete):
-        return "dqn"
+    """The algorithm ``"auto"`` picks for a task's action space (the first in the registry that handles it), or
+    None."""
+    for name in ALGORITHM_MODULES:
+        algorithm = get_algorithm(name)
+        if algorithm.auto and algorithm.handles(space):
+            return name
     return None
 
 
-def resolve_algorithm(name: str, task: str, space: gym.Space) -> str:
+def resolve_algorithm(name: str, task: str, space: gym.Space) -> type[Algorithm]:
     """``algorithm=name`` for ``task`` with action space ``space``: ``"auto"`` picks by the space; a concrete name
     is checked against it (one ValueError naming both otherwise)."""
-    fits = algorithm_for(space)
     if name == "auto":
+        fits = algorithm_for(space)
         if fits is None:
             raise ValueError(f"task {task!r} has action space {space}: no algorithm here handles it")
-        return fits
-    if name not in ALGORITHM_SPACES:
-        raise ValueError(f"invalid algorithm={name!r}: must be one of {('auto', *ALGORITHM_SPACES)}")
-    if fits != name:
+        return get_algorithm(fits)
+    algorithm = get_algorithm(name)
+    if not algorithm.handles(space):
+        fits = algorithm_for(space)
         raise ValueError(
-            f"invalid algorithm={name!r} for task {task!r}: {name.upper()} needs {ALGORITHM_SPACES[name]} action "
-            f"space, the task has {space}" + (f"; use algorithm={fits!r} or 'auto'" if fits else "")
+            f"invalid algorithm={name!r} for task {task!r}: {name.upper()} needs {algorithm.space_description} "
+            f"action space, the task has {space}" + (f"; use algorithm={fits!r} or 'auto'" if fits else "")
         )
-    return name
+    return algorithm
 
 
-def agent_from_state(state: dict[str, Any], device: str = "cpu") -> Any:
-    """Rebuild a TD3 or DQN agent from its ``state()`` (a DQN state says ``kind: dqn``)."""
-    if state.get("kind") == "dqn":
-        from autorl_gym.algorithms.dqn import DQNAgent
+def resolve_run(cfg, spec: TaskSpec) -> tuple[type[Algorithm], str]:
+    """The algorithm and the concrete trainer backend a run of ``cfg`` on the task of ``spec`` uses: the one rule
+    of :class:`~autorl_gym.searl.SEARL` and :class:`~autorl_gym.env.SEARLEnv` (``"auto"`` resolved once)."""
+    run = cfg.run
+    algorithm = resolve_algorithm(run.algorithm, spec.task, spec.action_space)
+    algorithm.check_task(spec)
+    trainer = algorithm.resolve_trainer(
+        run.trainer, run.device, cfg.population.population_size, spec.pixels, keep_learner=not run.reset_learner
+    )
+    return algorithm, trainer
 
-        return DQNAgent.from_state(state, device)
-    return TD3Agent.from_state(state, device)
+
+def kind_of(state: dict[str, Any]) -> Any:
+    """The algorithm a saved agent names (``kind``; an agent saved without one is TD3's)."""
+    return state.get("kind", "td3")
 
 
-__all__ = ["TD3Agent", "TD3Learner", "agent_from_state", "algorithm_for", "resolve_algorithm", "td3_update"]
+def agent_from_state(state: dict[str, Any], device: str = "cpu") -> Agent:
+    """Rebuild an agent of any registered algorithm from its ``state()`` (:func:`kind_of`)."""
+    return get_algorithm(kind_of(state)).agent_from_state(state, device)
+
+
+__all__ = [
+    "Agent",
+    "Algorithm",
+    "TaskSpec",
+    "agent_from_state",
+    "algorithm_for",
+    "get_algorithm",
+    "kind_of",
+    "resolve_run",
+]

@@ -56,6 +56,8 @@ class DQNAgent:
     Q-networks' one Adam learning rate) for records that show both.
     """
 
+    KIND = "dqn"
+    """The registry name of its algorithm (a saved agent's ``kind``)."""
     LEARNING_RATES: tuple[str, ...] = ("actor_lr",)
     SHARED_ACTIVATION = True
     """The activation operator draws one new activation for the whole Q-function (every stream and the torso), as
@@ -183,7 +185,7 @@ class DQNAgent:
         (the current noise is not part of it: a rebuilt agent is noise-free)."""
         nets = {**self.networks, **({"torso": self.torso} if self.torso is not None else {})}
         return {
-            "kind": "dqn",
+            "kind": self.KIND,
             **self.settings(),
             "arch": {name: net.arch() for name, net in self.networks.items()},
             "weights": {

@@ -67,6 +67,8 @@ class TD3Agent:
         self.action_bias = (self.action_high + self.action_low) / 2.0
         self.to(self.device)
 
+    KIND = "td3"
+    """The registry name of its algorithm (a saved agent's ``kind``)."""
     LEARNING_RATES: tuple[str, ...] = ("actor_lr", "critic_lr")
     """The learning rates the hyperparameter operator may change."""
     SHARED_ACTIVATION = False
@@ -106,6 +108,7 @@ class TD3Agent:
     def state(self) -> dict:
         """Plain data (shapes, activations, learning rates) and CPU tensors that rebuild this agent exactly."""
         return {
+            "kind": self.KIND,
             "arch": {name: net.arch() for name, net in self.networks.items()},
             "actor_lr": self.actor_lr,
             "critic_lr": self.critic_lr,

@@ -133,7 +133,7 @@ def _type_name(hint: Any) -> str:
 
 
 def config_reference() -> str:
-    """The configuration reference as Markdown, generated from the dataclasses (the README embeds it)."""
+    """The configuration reference as Markdown, generated from the dataclasses (docs/configuration.md embeds it)."""
     lines = []
     current = None
     for section, name, hint, default, doc in config_fields():

@@ -25,24 +25,18 @@ import io
 import json
 import logging
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from autorl_gym.algorithms import resolve_algorithm
-from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory, RunFileError, open_log
+from autorl_gym.algorithms import TaskSpec, resolve_algorithm
+from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory, RunFileError, RunResult, open_log
 from autorl_gym.checkpoint import atomic_write
 from autorl_gym.coercion import shown
 from autorl_gym.config import SEARLConfig
-from autorl_gym.evaluation import is_pixels, make_task
-from autorl_gym.search_space import (
-    DQN_CNN_SPACE,
-    DQN_RANDOM_SEARCH_SPACE,
-    RANDOM_SEARCH_SPACE,
-    sample_cnn,
-    sample_hyperparameters,
-)
+from autorl_gym.search_space import sample_cnn, sample_hyperparameters
 
 logger = logging.getLogger(__name__)
 
@@ -66,17 +60,13 @@ def trial_plan(cfg: SEARLConfig) -> list[dict[str, Any]]:
     """Every trial's seed and hyperparameters, drawn up front from the run's seed (so trial k never depends on
     how the others went)."""
     rng = np.random.default_rng([cfg.experiment.seed, 0x52534541])  # a stream of its own ("RSEA")
-    probe = make_task(cfg.run.task)
-    try:
-        dqn = resolve_algorithm(cfg.run.algorithm, cfg.run.task, probe.action_space) == "dqn"
-        pixels = is_pixels(probe.observation_space)
-    finally:
-        probe.close()
+    spec = TaskSpec.probe(cfg.run.task)
+    algorithm = resolve_algorithm(cfg.run.algorithm, spec.task, spec.action_space)
     plan = []
-    for index in range(cfg.experiment.trials):  # DQN: the appendix-I space (and a torso on pixels)
-        hyperparameters = sample_hyperparameters(DQN_RANDOM_SEARCH_SPACE if dqn else RANDOM_SEARCH_SPACE, rng, cfg)
-        if dqn and pixels:
-            hyperparameters.update(sample_cnn(DQN_CNN_SPACE, rng, cfg))
+    for index in range(cfg.experiment.trials):  # the algorithm's space (and a torso on pixels)
+        hyperparameters = sample_hyperparameters(algorithm.random_search_space, rng, cfg)
+        if spec.pixels:
+            hyperparameters.update(sample_cnn(algorithm.cnn_search_space, rng, cfg))
         plan.append({"trial": index, "seed": int(rng.integers(2**31)), **hyperparameters})
     return plan
 
@@ -162,16 +152,22 @@ def check_trials(run_dir: RunDirectory, finished: list[dict[str, Any]], plan: li
                 raise RunFileError(f"{where} has {key} {trial[key]!r}: not a return")
 
 
-def run_random_search(cfg: SEARLConfig, resume: bool = False, allow_imports: bool = False, **resume_overrides: Any):
+def run_random_search(
+    cfg: SEARLConfig,
+    run_trial: Callable[..., RunResult],
+    resume: bool = False,
+    allow_imports: bool = False,
+    **resume_overrides: Any,
+) -> RunResult:
     """Run (or continue) a random search until every trial has spent its share of the budget.
 
     :param cfg: a ``method="random-search"`` config; ``experiment.out`` is needed (the trials live there).
+    :param run_trial: runs one trial's single-agent config (:func:`autorl_gym.app.runner.run_experiment`), as
+        ``run_trial(trial_cfg, resume=..., allow_imports=...)``.
     :param resume: continue the search in ``experiment.out``.
     :param allow_imports: on ``resume``, the trials' ``module:Env`` task ids may import their module.
     :param resume_overrides: not supported (each trial's budget is fixed by the search's); refused if given.
     """
-    from autorl_gym.app.runner import RunResult, run_experiment
-
     exp = cfg.experiment
     if exp.out is None:
         raise ValueError("method='random-search' needs a run directory (experiment.out): every trial is kept there")
@@ -197,7 +193,7 @@ def run_random_search(cfg: SEARLConfig, resume: bool = False, allow_imports: boo
                 continue
             trial_dir = run_dir.trial(trial["trial"])
             logger.info("random search: trial %d of %d: %s", trial["trial"] + 1, len(plan), trial)
-            result = run_experiment(
+            result = run_trial(
                 trial_cfg, resume=trial_dir.path.is_dir() and trial_dir.has_run(), allow_imports=allow_imports
             )
             finished[trial["trial"]] = {

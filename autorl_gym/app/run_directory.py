@@ -26,6 +26,7 @@ import os
 import socket
 import stat
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +130,18 @@ def _whole_record(record: Any) -> bool:
         isinstance(record.get(key, ...), kinds) and not isinstance(record.get(key), bool)
         for key, kinds in LINEAGE_KEYS.items()
     )
+
+
+@dataclass
+class RunResult:
+    """Summary of a finished run."""
+
+    generations: int
+    interactions: int
+    best_fitness: float
+    elite_test_return: float
+    best_test_return: float
+    out: Path | None
 
 
 class RunLinkError(RuntimeError):

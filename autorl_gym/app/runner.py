@@ -20,38 +20,25 @@ import contextlib
 import logging
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from autorl_gym.app.run_directory import (  # noqa: F401 - re-exported: the run directory's API
     BEST_AGENT,
     CSV_FIELDS,
     RunDirectory,
+    RunResult,
     load_best_agent,
     save_best_agent,
 )
 from autorl_gym.checkpoint import CheckpointError, ImportRefusedError
 from autorl_gym.config import SEARLConfig
+from autorl_gym.elite import EliteValidator
 from autorl_gym.env import SEARLEnv
-from autorl_gym.evaluation import make_task, noise_free_returns, refuse_imports
+from autorl_gym.evaluation import refuse_imports
 from autorl_gym.searl import fitness_summary
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass
-class RunResult:
-    """Summary of a finished run."""
-
-    generations: int
-    interactions: int
-    best_fitness: float
-    elite_test_return: float
-    best_test_return: float
-    out: Path | None
 
 
 def make_controller(exp, env: SEARLEnv):
@@ -107,7 +94,7 @@ def run_experiment(
     if exp.method == "random-search":  # trials of single agents, each a run of its own
         from autorl_gym.app.random_search import run_random_search
 
-        return run_random_search(cfg, resume, allow_imports, **resume_overrides)
+        return run_random_search(cfg, run_experiment, resume, allow_imports, **resume_overrides)
     run_dir = RunDirectory(exp.out) if exp.out is not None else None
     if resume and run_dir is None:
         raise ValueError("resume needs a run directory (experiment.out)")
@@ -148,7 +135,7 @@ def _run(
         obs, info = env.reset(seed=exp.seed)
         wall_offset = 0.0
         best_test = -math.inf
-    test_env = make_task(env.task) if exp.test_episodes > 0 else None
+    validator = EliteValidator(env.task, exp.test_episodes, exp.seed, exp.test_every, best_test)
     writer = _tensorboard(run_dir) if (exp.tensorboard and run_dir is not None) else None
     bar = _progress_bar(cfg, info["interactions"], disable=exp.verbosity == "quiet")
     last_test = last_std = math.nan
@@ -170,16 +157,13 @@ def _run(
         generation = info["generation"]
         t0 = time.perf_counter()
         elite = env.searl.population[0]
-        due = generation % exp.test_every == 0 or env.terminated
         last_test = last_std = math.nan  # a generation without validation says so (best_test_return carries on)
-        if test_env is not None and due:
-            # fresh episode seeds, apart from the run's own RNGs: validation never changes the run
-            rng = np.random.default_rng([exp.seed, generation])
-            returns = noise_free_returns(elite.agent, test_env, exp.test_episodes, rng)
-            last_test, last_std = float(np.mean(returns)), float(np.std(returns))
-            if run_dir is not None and last_test > best_test:
-                save_best_agent(run_dir.best_agent, env, elite, generation, info["interactions"], returns)
-            best_test = max(best_test, last_test)
+        validation = validator(elite, generation, env.terminated)
+        if validation is not None:
+            last_test, last_std = validation.mean, validation.std
+            if run_dir is not None and validation.improved:
+                save_best_agent(run_dir.best_agent, env, elite, generation, info["interactions"], validation.returns)
+            best_test = validator.best_return
         best, mean, median = fitness_summary(info["records"])
         timings = env.last_timings
         row = {
@@ -233,8 +217,7 @@ def _run(
         bar.close()
         if writer is not None:
             writer.close()
-        if test_env is not None:
-            test_env.close()
+        validator.close()
     best, _, _ = fitness_summary(info["records"])
     result = RunResult(
         generations=info["generation"],

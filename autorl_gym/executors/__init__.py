@@ -18,15 +18,13 @@ from typing import TYPE_CHECKING, Any, Protocol
 if TYPE_CHECKING:
     import gymnasium as gym
 
+    from autorl_gym.algorithms.base import Algorithm
     from autorl_gym.config import SEARLConfig
     from autorl_gym.evaluation import Rollout
     from autorl_gym.trainers import Trainer
     from autorl_gym.trainers.phase import Replays, TrainStats
 
-EXECUTORS: tuple[str, ...] = ("serial", "ray")
-"""The values of ``RunConfig.executor``."""
-
-RAY_MISSING = "executor='ray' needs ray: pip install 'autorl-gym[ray]'"
+from autorl_gym.config import EXECUTORS
 
 
 class Executor(Protocol):
@@ -69,15 +67,16 @@ class Executor(Protocol):
     def close(self) -> None: ...
 
 
-def make_executor(cfg: SEARLConfig, trainer: Trainer, algorithm: str, first_task: gym.Env) -> Executor:
-    """The executor of ``cfg.run.executor`` for a run of ``algorithm`` trained by ``trainer``.
+def make_executor(cfg: SEARLConfig, trainer: Trainer, algorithm: Algorithm, first_task: gym.Env) -> Executor:
+    """The executor of ``cfg.run.executor`` (``cfg``: ``algorithm`` and ``trainer`` resolved) for a run of
+    ``algorithm`` trained by ``trainer``.
 
     ``first_task`` is a task copy the driver made to read the spaces: the serial executor keeps it as slot 0's,
     the Ray executor closes it (its workers make their own).
     """
     run = cfg.run
     n = cfg.population.population_size
-    lockstep = run.evaluator == "batched" and algorithm != "dqn"  # DQN members act one by one (noisy layers)
+    lockstep = run.evaluator == "lockstep" and algorithm.lockstep
     if run.executor == "serial":
         from autorl_gym.executors.serial import SerialExecutor
 
@@ -86,7 +85,7 @@ def make_executor(cfg: SEARLConfig, trainer: Trainer, algorithm: str, first_task
         from autorl_gym.executors.ray_executor import RayExecutor
 
         first_task.close()
-        return RayExecutor(cfg, trainer, algorithm, lockstep)
+        return RayExecutor(cfg, trainer, lockstep)
     raise ValueError(f"invalid executor={run.executor!r}: must be one of {EXECUTORS}")
 
 

@@ -31,12 +31,11 @@ import torch
 
 from autorl_gym.algorithms.learner import restore_learner
 from autorl_gym.coercion import bounded, shown
-from autorl_gym.config import SEARLConfig
+from autorl_gym.config import RAY_MISSING, SEARLConfig
 from autorl_gym.evaluation import Rollout, make_task
-from autorl_gym.executors import RAY_MISSING
 from autorl_gym.executors.serial import evaluate_members, replace_task
-from autorl_gym.replay import SharedReplay, replay_from_spec
-from autorl_gym.trainers import Trainer, make_trainer
+from autorl_gym.replay import ReplayMemory, replay_from_spec
+from autorl_gym.trainers import Trainer
 from autorl_gym.trainers.phase import Replays, TrainStats, member_replays
 
 logger = logging.getLogger(__name__)
@@ -120,24 +119,20 @@ def load_weights(agent: Any, state: dict[str, Any]) -> None:
 class Worker:
     """One Ray actor: the task copies of its slots, the run's trainer backend and mirrors of replays (by token)."""
 
-    def __init__(self, cfg: SEARLConfig, trainer_name: str, algorithm: str, lockstep: bool, slots: list[int]):
+    def __init__(self, cfg: SEARLConfig, lockstep: bool, slots: list[int]):
+        """``cfg``: the run's, its ``algorithm`` and ``trainer`` resolved."""
+        from autorl_gym.algorithms import TaskSpec, get_algorithm
+
         threads = cfg.run.torch_threads if cfg.run.torch_threads is not None else 1
         torch.set_num_threads(threads)
         self.task = cfg.run.task
         self.device = cfg.run.device
         self.lockstep = lockstep
         self.envs = {slot: make_task(self.task) for slot in slots}
-        self.trainer = make_trainer(
-            trainer_name,
-            cfg.td3,
-            self.device,
-            algorithm,
-            cfg.dqn,
-            cfg.run.cuda_graphs,
-            cfg.run.tf32,
-            keep_learner=not cfg.run.reset_learner,
-        )
-        self.mirrors: dict[int, SharedReplay] = {}
+        first = next(iter(self.envs.values()), None)
+        spec = TaskSpec.from_env(self.task, first) if first is not None else TaskSpec.probe(self.task)
+        self.trainer = get_algorithm(cfg.run.algorithm)(cfg, spec).make_trainer()
+        self.mirrors: dict[int, ReplayMemory] = {}
 
     def ping(self) -> bool:
         return True
@@ -155,7 +150,7 @@ class Worker:
 
     def sync(self, keep: Sequence[int], updates: Sequence[tuple]) -> None:
         """Drop the mirrors not in ``keep``; apply ``updates``: ``(token, "full", (spec, state))`` (a new mirror)
-        or ``(token, "changes", changes)`` (``SharedReplay.changes_since``: what an existing mirror lacks)."""
+        or ``(token, "changes", changes)`` (``ReplayMemory.changes_since``: what an existing mirror lacks)."""
         self.mirrors = {token: m for token, m in self.mirrors.items() if token in keep}
         for token, kind, data in updates:
             if kind == "full":
@@ -211,10 +206,10 @@ class RayExecutor:
 
     name = "ray"
 
-    def __init__(self, cfg: SEARLConfig, trainer: Trainer, algorithm: str, lockstep: bool) -> None:
+    def __init__(self, cfg: SEARLConfig, trainer: Trainer, lockstep: bool) -> None:
         self.ray = ray = import_ray()
         run = cfg.run
-        self.cfg, self.trainer, self.algorithm, self.lockstep = cfg, trainer, algorithm, lockstep
+        self.cfg, self.trainer, self.lockstep = cfg, trainer, lockstep
         self.num_workers = run.num_workers
         self.owns_ray = not ray.is_initialized()
         self.actors: list = []
@@ -225,7 +220,7 @@ class RayExecutor:
         self.slots = [[s for s in range(n) if s % self.num_workers == w] for w in range(self.num_workers)]
         # Replay mirrors: a token per driver replay object; what each worker's mirror of a token holds (the
         # driver replay's cursor() at that sync).
-        self.tokens: weakref.WeakKeyDictionary[SharedReplay, int] = weakref.WeakKeyDictionary()
+        self.tokens: weakref.WeakKeyDictionary[ReplayMemory, int] = weakref.WeakKeyDictionary()
         self.next_token = 0
         self.held: list[dict[int, tuple]] = [{} for _ in range(self.num_workers)]
         self.on_phase_submitted: Callable[[str, list], None] | None = None
@@ -252,7 +247,7 @@ class RayExecutor:
             raise
 
     def _new_actor(self, w: int):
-        args = (self.cfg, self.trainer.name, self.algorithm, self.lockstep, self.slots[w])
+        args = (self.cfg, self.lockstep, self.slots[w])
         return self.remote_worker.remote(*args)
 
     def _replace(self, w: int, phase: str, error: Exception) -> None:
@@ -313,13 +308,13 @@ class RayExecutor:
             by_slot.update(zip(mine[w], results))
         return [by_slot[s] for s in slots]
 
-    def _token(self, replay: SharedReplay) -> int:
+    def _token(self, replay: ReplayMemory) -> int:
         if replay not in self.tokens:
             self.tokens[replay] = self.next_token
             self.next_token += 1
         return self.tokens[replay]
 
-    def _updates(self, w: int, needed: dict[int, SharedReplay]) -> list[tuple]:
+    def _updates(self, w: int, needed: dict[int, ReplayMemory]) -> list[tuple]:
         """What worker ``w``'s mirrors of ``needed`` (token -> driver replay) lack."""
         updates = []
         for token, replay in needed.items():
@@ -340,7 +335,7 @@ class RayExecutor:
         slots: Sequence[int] | None = None,
     ) -> list[TrainStats]:
         ray = self.ray
-        shared = isinstance(replay, SharedReplay)
+        shared = isinstance(replay, ReplayMemory)
         replays = member_replays(replay, len(agents))
         tokens = [self._token(r) for r in replays]
         states = [agent.state() for agent in agents]

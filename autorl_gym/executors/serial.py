@@ -24,7 +24,7 @@ def evaluate_members(
     lockstep: bool,
 ) -> list[Rollout]:
     """``agents[i]`` acts in ``envs[i]`` with ``numpy.random.default_rng(seeds[i])``: all tasks in lockstep
-    (:func:`~autorl_gym.evaluation.rollout_lockstep`, TD3's ``evaluator="batched"``) or one member after another
+    (:func:`~autorl_gym.evaluation.rollout_lockstep`, TD3's ``evaluator="lockstep"``) or one member after another
     (:func:`~autorl_gym.evaluation.rollout`). One generator per member, so both draw exactly the same numbers."""
     rngs = [np.random.default_rng(int(seed)) for seed in seeds]
     if lockstep and agents:
@@ -47,7 +47,7 @@ class SerialExecutor:
     :param task: the task id; one copy per slot is made from it.
     :param n: the number of slots.
     :param trainer: the run's trainer backend.
-    :param lockstep: evaluate all members' tasks in lockstep (TD3 with ``evaluator="batched"``).
+    :param lockstep: evaluate all members' tasks in lockstep (TD3 with ``evaluator="lockstep"``).
     :param first_task: an already made copy of ``task``: slot 0's.
     """
 

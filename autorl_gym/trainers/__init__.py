@@ -11,7 +11,26 @@ so a backend changes speed, never results (up to float rounding):
 * ``"fused"`` (:mod:`~autorl_gym.trainers.fused`): the stacked update with hand-written gradients and C
   kernels (:mod:`~autorl_gym.trainers.kernels`); CPU only, needs a C++ compiler.
 
-``"auto"`` is resolved once, by :func:`resolve_trainer`, when a run starts.
+``"auto"`` is resolved once, by :func:`resolve_trainer`, when a run starts. DQN's backends are
+:mod:`~autorl_gym.trainers.dqn` (the reference) and :mod:`~autorl_gym.trainers.dqn_stacked`; each algorithm
+names and builds its own (:mod:`autorl_gym.algorithms`).
+
+Changing an update
+------------------
+The readable update is the reference: :func:`autorl_gym.algorithms.td3.td3_update` (DQN:
+:func:`autorl_gym.algorithms.dqn.dqn_update`). A change of it must be made in every backend of that algorithm, or
+the tests that hold each backend to the reference fail:
+
+* TD3 stacked: :func:`~autorl_gym.trainers.stacked.critic_losses` / ``actor_losses`` (autograd), checked by
+  ``tests/test_stacked.py::test_stacked_backends_match_sequential`` and
+  ``test_stacked_backends_match_sequential_at_the_papers_wide_sizes``;
+* TD3 fused: the hand-written gradients in :mod:`~autorl_gym.trainers.fused` and the C kernels in
+  ``kernels.c`` behind their checked boundary (:mod:`~autorl_gym.trainers.kernels`), checked by
+  ``tests/test_fused.py::test_backward_matches_autograd`` and ``test_stacked_phases_match_sequential``;
+* DQN stacked: :mod:`~autorl_gym.trainers.dqn_stacked`, checked by
+  ``tests/test_dqn_stacked.py::test_stacked_phase_equals_the_reference_for_every_rainbow_switch``;
+* a CUDA-graph capture (:mod:`~autorl_gym.trainers.graphs`) replays the stacked update as it is, checked by
+  ``tests/test_graphs.py``.
 """
 
 from __future__ import annotations
@@ -19,14 +38,17 @@ from __future__ import annotations
 import functools
 import logging
 from collections.abc import Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
+from autorl_gym.devices import check_device
 from autorl_gym.trainers.graphs import matmul_precision
 from autorl_gym.trainers.phase import Replays, TrainStats
+
+if TYPE_CHECKING:
+    from autorl_gym.algorithms.base import Agent
 
 logger = logging.getLogger(__name__)
 
@@ -39,9 +61,10 @@ class Trainer(Protocol):
 
     name: str
 
-    def train(
-        self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]
-    ) -> list[TrainStats]: ...
+    def train(self, agents: Sequence[Agent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
+        """Train ``agents`` in place, ``steps`` updates each, member ``i`` with ``seeds[i]`` (its batches and
+        noise), from ``replay`` (one shared replay, or one per member)."""
+        ...
 
 
 @functools.cache
@@ -57,41 +80,13 @@ def fused_available() -> bool:
     return True
 
 
-def check_device(device: str | torch.device) -> torch.device:
-    """``device`` as a ``torch.device`` that exists here; one ValueError naming it otherwise."""
-    try:
-        parsed = torch.device(device)
-    except (RuntimeError, TypeError) as exc:
-        raise ValueError(f"invalid device={device!r}: not a torch device ({exc})") from exc
-    if parsed.type == "cuda":
-        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        if count == 0 or (parsed.index is not None and parsed.index >= count):
-            raise ValueError(f"invalid device={device!r}: this machine has {count} CUDA device(s)")
-    elif parsed.type != "cpu":
-        raise ValueError(f"invalid device={device!r}: must be 'cpu' or a CUDA device ('cuda', 'cuda:1', ...)")
-    return parsed
+def resolve_trainer(name: str, device: str | torch.device, keep_learner: bool = False) -> str:
+    """The concrete TD3 backend for ``trainer=name`` on ``device``.
 
-
-DQN_STACK_MIN_MEMBERS = 20
-"""``trainer="auto"`` stacks DQN members (``"stacked"``) from this population size on, else trains them with the
-reference: measured on CartPole-sized members (benchmarks/dqn_speed.py, benchmarks/README.md), a stack of 4 members
-is 1.5-2.1x faster while they are [128] but 0.85-1.0x once they have deepened and mixed their activations; one of
-20 was faster in every measured population (1.2-3.7x); one of 10 mixed ones was 0.94x on 1 thread."""
-
-
-def resolve_trainer(
-    name: str, device: str | torch.device, algorithm: str = "td3", population_size: int | None = None,
-    pixels: bool = False, keep_learner: bool = False,
-) -> str:  # fmt: skip
-    """The concrete backend for ``trainer=name`` on ``device``.
-
-    ``"auto"``: ``"fused"`` on a CPU where the kernels build, else ``"stacked"`` (the
-    reason is logged); for DQN ``"stacked"`` (:mod:`~autorl_gym.trainers.dqn_stacked`) for vector observations and
-    at least :data:`DQN_STACK_MIN_MEMBERS` members (``population_size``), else ``"sequential"`` (pixel members, with
-    a convolutional torso, always train with the reference). A concrete name is returned as it is, after checking
-    it can run there: ``"fused"`` needs a CPU and a C++ compiler (one clear error otherwise). ``keep_learner``
-    (``reset_learner=False``): only the reference keeps a member's targets and optimisers between phases, so
-    ``"auto"`` is ``"sequential"`` and another concrete name is refused.
+    ``"auto"``: ``"fused"`` on a CPU where the kernels build, else ``"stacked"`` (the reason is logged). A concrete
+    name is returned as it is, after checking it can run there: ``"fused"`` needs a CPU and a C++ compiler (one
+    clear error otherwise). ``keep_learner`` (``reset_learner=False``): only the reference keeps a member's targets
+    and optimisers between phases, so ``"auto"`` is ``"sequential"`` and another concrete name is refused.
     """
     if name not in ("auto", *BACKENDS):
         raise ValueError(f"invalid trainer={name!r}: must be one of {('auto', *BACKENDS)}")
@@ -103,14 +98,6 @@ def resolve_trainer(
                 "networks and optimisers between training phases"
             )
         return "sequential"
-    if algorithm == "dqn":
-        if name == "fused":
-            raise ValueError("invalid trainer='fused' for algorithm='dqn': DQN trains with 'sequential' or 'stacked'")
-        if name == "auto":
-            large = population_size is not None and population_size >= DQN_STACK_MIN_MEMBERS
-            name = "stacked" if large and not pixels else "sequential"
-            logger.info("trainer='auto' resolved to %r for DQN (%s members)", name, population_size)
-        return name
     if name == "fused":
         if not on_cpu:
             raise ValueError(f"invalid trainer='fused' for device={str(device)!r}: its kernels run on the CPU only")
@@ -128,19 +115,33 @@ def make_trainer(
     name: str,
     cfg: TD3Config,
     device: str | torch.device = "cpu",
-    algorithm: str = "td3",
-    dqn_cfg=None,
     cuda_graphs: bool = True,
     tf32: bool = False,
     keep_learner: bool = False,
 ) -> Trainer:
-    """The backend called ``name`` (see ``RunConfig.trainer``; ``"auto"`` is resolved for ``device``); for
-    ``algorithm="dqn"`` the DQN reference trainer with ``dqn_cfg`` (a ``DQNConfig``). ``cuda_graphs``: the stacked
-    backend's CUDA graphs (``RunConfig.cuda_graphs``); ``tf32``: any backend's CUDA matmuls in TF32
-    (``RunConfig.tf32``); ``keep_learner``: the reference keeps each member's targets and optimisers between
+    """The TD3 backend called ``name`` (see ``RunConfig.trainer``; ``"auto"`` is resolved for ``device``).
+    ``cuda_graphs``: the stacked backend's CUDA graphs (``RunConfig.cuda_graphs``); ``tf32``: its CUDA matmuls in
+    TF32 (``RunConfig.tf32``); ``keep_learner``: the reference keeps each member's targets and optimisers between
     phases (``RunConfig.reset_learner=False``)."""
-    resolved = resolve_trainer(name, device, algorithm, keep_learner=keep_learner)
-    trainer = _backend(resolved, cfg, algorithm, dqn_cfg, cuda_graphs, keep_learner)
+    resolved = resolve_trainer(name, device, keep_learner=keep_learner)
+    if resolved == "sequential":
+        from autorl_gym.trainers.sequential import SequentialTrainer
+
+        trainer = SequentialTrainer(cfg, keep_learner)
+    elif resolved == "stacked":
+        from autorl_gym.trainers.stacked import StackedTrainer
+
+        trainer = StackedTrainer(cfg, cuda_graphs=cuda_graphs)
+    else:
+        from autorl_gym.trainers.fused import FusedTrainer
+
+        trainer = FusedTrainer(cfg)
+    return with_precision(trainer, device, tf32)
+
+
+def with_precision(trainer: Trainer, device: str | torch.device, tf32: bool) -> Trainer:
+    """``trainer``, its training phases' CUDA matmuls and convolutions in TF32 where ``tf32`` and ``device`` is a
+    CUDA device (``RunConfig.tf32``)."""
     parsed = check_device(device)
     return TF32Trainer(trainer, parsed) if tf32 and parsed.type == "cuda" else trainer
 
@@ -157,25 +158,13 @@ class TF32Trainer:
             return self.trainer.train(agents, replay, steps, seeds)
 
 
-def _backend(name: str, cfg: TD3Config, algorithm: str, dqn_cfg, cuda_graphs: bool, keep_learner: bool) -> Trainer:
-    if algorithm == "dqn":
-        from autorl_gym.config import DQNConfig
-        from autorl_gym.trainers.dqn import DQNTrainer
-        from autorl_gym.trainers.dqn_stacked import StackedDQNTrainer
-
-        dqn_cfg = dqn_cfg if dqn_cfg is not None else DQNConfig()
-        return StackedDQNTrainer(dqn_cfg) if name == "stacked" else DQNTrainer(dqn_cfg, keep_learner)
-    if name == "sequential":
-        from autorl_gym.trainers.sequential import SequentialTrainer
-
-        return SequentialTrainer(cfg, keep_learner)
-    if name == "stacked":
-        from autorl_gym.trainers.stacked import StackedTrainer
-
-        return StackedTrainer(cfg, cuda_graphs=cuda_graphs)
-    from autorl_gym.trainers.fused import FusedTrainer
-
-    return FusedTrainer(cfg)
-
-
-__all__ = ["BACKENDS", "Trainer", "TrainStats", "fused_available", "make_trainer", "resolve_trainer"]
+__all__ = [
+    "BACKENDS",
+    "Trainer",
+    "TrainStats",
+    "check_device",
+    "fused_available",
+    "make_trainer",
+    "resolve_trainer",
+    "with_precision",
+]

@@ -27,8 +27,8 @@ def _limit(name: str, value, auto: int | None) -> int | None:
 
 
 MIN_WASTE_FLOPS = 30e6
-"""Padding waste per update below which a stack is not split by width (about the cost of one more stack's calls
-per update on our machine, 0.5 ms, at its ~60 GFLOP/s matmul rate)."""
+"""Padding waste per update below which a stack is not split by width (about what one more stack's calls cost per
+update at a CPU's matmul rate; benchmarks/README.md)."""
 
 
 def _padded_and_useful_flops(agents: Sequence[TD3Agent], batch: int) -> tuple[float, float]:
@@ -164,9 +164,8 @@ def keep_freed_memory() -> bool:
 
     The stacked updates allocate many tensors of 0.1-10 MB per step. By default
     glibc serves each from fresh pages (``mmap``) and gives them back on free, so
-    every step pays hundreds of thousands of page faults: measured, 830k minor
-    faults and 1.7 s of kernel time in a 3,000 member-update phase of the
-    autograd update, about a quarter of its time (benchmarks/README.md). It
+    every step pays page faults, a large share of a phase's time
+    (measured in benchmarks/README.md). It
     changes the allocator of the whole process, so it is opt-in
     (``RunConfig.keep_freed_memory``). Only on glibc Linux; returns whether the
     settings were applied.

@@ -10,13 +10,13 @@ import torch
 from autorl_gym.algorithms.dqn import DQNAgent, dqn_update
 from autorl_gym.algorithms.learner import phase_learner
 from autorl_gym.config import DQNConfig
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import ReplayMemory
 from autorl_gym.trainers.phase import DRAW_BLOCK, TrainStats, batch_to_torch
 from autorl_gym.trainers.sequential import SequentialTrainer
 
 
 def train_dqn(
-    agent: DQNAgent, replay: SharedReplay, steps: int, cfg: DQNConfig, seed: int, keep: bool = False
+    agent: DQNAgent, replay: ReplayMemory, steps: int, cfg: DQNConfig, seed: int, keep: bool = False
 ) -> TrainStats:
     """One SEARL training phase of ``steps`` DQN updates with batches from ``replay``.
 
@@ -41,7 +41,7 @@ def train_dqn(
     loss = float(loss_sum) / max(steps, 1)
     return TrainStats(
         steps=steps,
-        critic_loss=loss,
+        value_loss=loss,
         actor_loss=0.0,
         diverged=not (math.isfinite(loss) and agent.parameters_finite()),
     )

@@ -19,7 +19,7 @@ out by hand:
 The numbers are those of the reference :func:`~autorl_gym.trainers.sequential.train_td3`
 up to float rounding (tested within 1e-5, like the autograd update). Every kernel call goes
 through the checks of :mod:`autorl_gym.trainers.kernels`, which also builds and caches the
-library (about a second, once per machine). Their loops run on torch's OpenMP threads
+library (once per machine). Their loops run on torch's OpenMP threads
 (``torch.set_num_threads``).
 """
 
@@ -30,11 +30,11 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+import autorl_gym.trainers.kernels as kernels
 from autorl_gym.algorithms.td3 import TD3Agent
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.stacking import LN_EPS
-from autorl_gym.trainers import kernels
 from autorl_gym.trainers.base import GroupedTrainer
 from autorl_gym.trainers.phase import Replays, TrainStats, phase_stats, stacked_draws
 
@@ -319,8 +319,7 @@ class FusedTrainer(GroupedTrainer):
 
     Building it builds (or loads) the kernels, so a missing compiler or a failed build is one
     clear RuntimeError now instead of mid-run. ``"auto"``: one stack per depth and wide members
-    stacked too (measured at N=20, [400,300], one thread, interleaved: 1.65x sequential stacked,
-    1.16x with wide members alone).
+    stacked too (the faster layout in benchmarks/README.md).
     """
 
     name = "fused"

@@ -20,9 +20,8 @@ launch. :class:`GraphedSteps` does that for a training phase:
 
 Why CUDA graphs and not ``torch.compile``: a population's shapes change every
 generation (the architecture operator), so a compiled update would recompile
-every generation (on the CPU this took 32 s to 9 minutes per population,
-benchmarks/README.md), while a capture costs one eager update. This choice is
-argued, not measured on a GPU: no GPU was lent to the sessions that wrote it.
+every generation (benchmarks/README.md has what that cost on the CPU), while a
+capture costs one eager update.
 
 Where graphs cannot run (a CPU device, or a capture that fails) the phase runs
 eagerly, with the same numbers, and says so in one log line.
@@ -148,7 +147,7 @@ def matmul_precision(tf32: bool, device: torch.device) -> Iterator[None]:
 
     TF32 keeps FP32's range but rounds the matmul inputs to a 10-bit mantissa (unit roundoff 2^-11, about
     4.9e-4, against FP32's 6e-8), so a phase agrees with the FP32 reference to roughly 1e-3 relative rather than
-    the 5e-5 the FP32 backends are tested to (the expected size from the format; not measured here, no GPU).
+    the 5e-5 the FP32 backends are tested to (the expected size from the format).
     """
     if device.type != "cuda" or not tf32:
         yield

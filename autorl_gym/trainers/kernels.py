@@ -8,8 +8,8 @@ which becomes a ``ValueError`` too. The activation ids are
 :data:`autorl_gym.networks.ACTIVATION_IDS`, passed to the compiler as macros, so
 Python and C read one table.
 
-The library is compiled once per machine with the system's C++ compiler (about a
-second) into ``$AUTORL_GYM_CACHE``, else ``~/.cache/autorl_gym``, keyed by source,
+The library is compiled once per machine with the system's C++ compiler into
+``$AUTORL_GYM_CACHE``, else ``~/.cache/autorl_gym``, keyed by source,
 flags, compiler and CPU. Its loops run on torch's OpenMP threads.
 """
 

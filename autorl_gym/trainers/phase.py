@@ -13,15 +13,15 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import ReplayMemory
 
-Replays = SharedReplay | Sequence[SharedReplay]
+Replays = ReplayMemory | Sequence[ReplayMemory]
 """What a trainer samples from: one replay that every member shares, or one per member (in member order)."""
 
 
-def member_replays(replay: Replays, n: int) -> list[SharedReplay]:
+def member_replays(replay: Replays, n: int) -> list[ReplayMemory]:
     """``replay`` as one replay per member: the shared one ``n`` times, or the given list (checked: ``n`` long)."""
-    if isinstance(replay, SharedReplay):
+    if isinstance(replay, ReplayMemory):
         return [replay] * n
     replays = list(replay)
     if len(replays) != n:
@@ -34,8 +34,10 @@ class TrainStats:
     """What one member's training phase did."""
 
     steps: int
-    critic_loss: float
+    value_loss: float
+    """The mean loss of the value function: TD3's twin-critic loss, DQN's TD (or C51 cross-entropy) loss."""
     actor_loss: float
+    """The mean actor loss (an algorithm without an actor: 0)."""
     diverged: bool
 
 
@@ -51,7 +53,7 @@ def phase_stats(
         stats.append(
             TrainStats(
                 steps=steps,
-                critic_loss=float(critic_mean[i]),
+                value_loss=float(critic_mean[i]),
                 actor_loss=float(actor_mean[i]),
                 diverged=not (finite and agent.parameters_finite()),
             )
@@ -67,7 +69,7 @@ DRAW_BLOCK = 100  # updates whose batch indices and noise are drawn in one call
 
 
 def phase_draws(
-    replay: SharedReplay, seed: int, steps: int, batch_size: int, action_dim: int, device: torch.device
+    replay: ReplayMemory, seed: int, steps: int, batch_size: int, action_dim: int, device: torch.device
 ) -> Iterator[tuple[int, np.ndarray, torch.Tensor]]:
     """One member's random draws for a training phase of ``steps`` updates, from ``seed``.
 

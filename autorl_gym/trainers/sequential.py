@@ -10,12 +10,12 @@ import torch
 from autorl_gym.algorithms.learner import phase_learner
 from autorl_gym.algorithms.td3 import TD3Agent, td3_update
 from autorl_gym.config import TD3Config
-from autorl_gym.replay import SharedReplay
+from autorl_gym.replay import ReplayMemory
 from autorl_gym.trainers.phase import Replays, TrainStats, batch_to_torch, member_replays, phase_draws, phase_stats
 
 
 def train_td3(
-    agent: TD3Agent, replay: SharedReplay, steps: int, cfg: TD3Config, seed: int, keep: bool = False
+    agent: TD3Agent, replay: ReplayMemory, steps: int, cfg: TD3Config, seed: int, keep: bool = False
 ) -> TrainStats:
     """One SEARL training phase of ``steps`` TD3 updates with batches from ``replay``.
 

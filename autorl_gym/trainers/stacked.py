@@ -240,10 +240,8 @@ def train_td3_stacked(
 class StackedTrainer(GroupedTrainer):
     """``trainer="stacked"``: members of one depth in one stacked update, differentiated by autograd (the GPU path).
 
-    ``"auto"`` chunk cap: ``2**19`` floats on the CPU (measured at N=20, [128] mixed widths, interleaved, median
-    of 5 rounds: 599 member-updates/s with the cap vs 520 without; ``trainer_speed.py --chunks``,
-    benchmarks/README.md); none on a GPU. ``"auto"`` max width: 256 on the CPU, where wider members are
-    compute-bound and train alone.
+    ``"auto"`` chunk cap: ``2**19`` floats on the CPU (``trainer_speed.py --chunks``, benchmarks/README.md); none
+    on a GPU. ``"auto"`` max width: 256 on the CPU, where wider members are compute-bound and train alone.
 
     :param cuda_graphs: on a CUDA device, replay each update as a captured CUDA graph (same numbers; eager, with
         one log line, where it cannot run).

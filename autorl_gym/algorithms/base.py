@@ -1,0 +1,229 @@
+"""The seam between SEARL and its inner algorithms: what a task is, what an agent offers, what an algorithm provides.
+
+SEARL itself (:class:`~autorl_gym.searl.SEARL`) never asks which algorithm runs: it probes the task once
+(:class:`TaskSpec`), looks the algorithm up in the registry (``ALGORITHM_MODULES`` in :mod:`autorl_gym.config`,
+:func:`autorl_gym.algorithms.get_algorithm`) and from then on calls the run's :class:`Algorithm` object. A new
+algorithm is one module that defines ``ALGORITHM`` (a subclass of :class:`Algorithm`) and one registry entry. It
+must provide:
+
+* an agent class meeting :class:`Agent` (networks the operators grow and re-activate, learning rates the
+  hyperparameter operator changes, ``act``, ``clone``, ``state``/``from_state``, ``make_learner``);
+* the class attributes of :class:`Algorithm` (its name, the action spaces it handles, the networks a saved agent
+  holds, its trainer backends) and the methods below that raise ``NotImplementedError``;
+* at least a reference trainer backend (``"sequential"``) meeting :class:`autorl_gym.trainers.Trainer`, every other
+  backend equal to it in a test.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from autorl_gym.config import SEARLConfig
+from autorl_gym.devices import check_device
+from autorl_gym.tasks import TaskSpec
+
+if TYPE_CHECKING:
+    from autorl_gym.evaluation import Rollout
+    from autorl_gym.networks import EvolvableMLP
+    from autorl_gym.replay import ReplayMemory
+    from autorl_gym.trainers import Trainer
+
+
+class Agent(Protocol):
+    """What every inner agent offers the rest of SEARL (TD3's and DQN's agents do)."""
+
+    KIND: ClassVar[str]
+    """The registry name of its algorithm (a saved agent's ``kind``)."""
+    SHARED_ACTIVATION: ClassVar[bool]
+    """One new activation for all networks (the activation operator), or one each."""
+    LEARNING_RATES: ClassVar[tuple[str, ...]]
+    """The learning-rate attributes the hyperparameter operator may change."""
+    device: torch.device
+    learner: Any
+    """The target networks and optimisers of a training phase (:mod:`~autorl_gym.algorithms.learner`)."""
+
+    @property
+    def networks(self) -> dict[str, EvolvableMLP]:
+        """Name -> network, every one the operators grow and re-activate."""
+        ...
+
+    @property
+    def policy_net(self) -> EvolvableMLP:
+        """The network whose sizes the architecture operator reads."""
+        ...
+
+    @property
+    def gaussian_networks(self) -> list[EvolvableMLP]:
+        """The networks whose weight matrices the gaussian operator perturbs."""
+        ...
+
+    @property
+    def hidden_sizes(self) -> list[int]: ...
+
+    def act(self, obs: np.ndarray, noise: float | None, rng: np.random.Generator) -> np.ndarray:
+        """Actions for a batch of observations; ``noise=None``: noise-free."""
+        ...
+
+    def clone(self) -> Agent: ...
+
+    def state(self) -> dict[str, Any]: ...
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any], device: str | torch.device = "cpu") -> Agent: ...
+
+    def make_learner(self) -> Any: ...
+
+    def parameters_finite(self) -> bool: ...
+
+    def to(self, device: str | torch.device) -> Agent: ...
+
+
+class Algorithm:
+    """One inner algorithm of a run: built once per run with the run's resolved config and task
+    (``algorithm(cfg, spec)``), it makes the run's agents, replays and trainer, and says how they are evaluated,
+    stored, checked and restored. The class attributes and class methods describe the algorithm without a run."""
+
+    name: ClassVar[str]
+    """Its name in ``RunConfig.algorithm`` and in a saved agent's ``kind``."""
+    space_description: ClassVar[str]
+    """The action spaces it handles, in words (for errors)."""
+    auto: ClassVar[bool] = True
+    """Whether ``algorithm="auto"`` picks it for the spaces it handles (the first in the registry that does)."""
+    backends: ClassVar[tuple[str, ...]] = ("sequential",)
+    """Its trainer backends; ``"sequential"`` is the reference."""
+    agent_networks: ClassVar[tuple[frozenset[str], ...]]
+    """The sets of networks a saved agent of this kind may hold."""
+    learning_rates: ClassVar[tuple[str, ...]]
+    """The learning rates a saved agent holds (checked against ``lr_min``/``lr_max``)."""
+    lockstep: ClassVar[bool] = False
+    """Whether its members may be evaluated in lockstep (``evaluator="lockstep"``: one stacked actor pass)."""
+    pixels: ClassVar[bool] = False
+    """Whether its agents can read frame stacks (a convolutional torso)."""
+    measures_saturation: ClassVar[bool] = False
+    """Whether its agents have a bounded (tanh) actor whose saturation the observation reports."""
+    random_search_space: ClassVar[Any]
+    """The :class:`~autorl_gym.search_space.SearchSpace` random search draws its trials from (the paper's)."""
+    cnn_search_space: ClassVar[Any] = None
+    """With ``pixels``: the :class:`~autorl_gym.search_space.CNNSearchSpace` of a trial's torso."""
+
+    # ------------------------------------------------------------ without a run
+    @classmethod
+    def handles(cls, space: gym.Space) -> bool:
+        """Whether this algorithm can act in an action space like ``space``."""
+        raise NotImplementedError
+
+    @classmethod
+    def check_task(cls, spec: TaskSpec) -> None:
+        """One ``ValueError`` where this algorithm cannot run on the task (beyond its action space)."""
+        if spec.pixels and not cls.pixels:
+            raise ValueError(
+                f"task {spec.task!r} has pixel observations {spec.observation_space}: {cls.name.upper()} has no "
+                "CNN torso (algorithm='dqn' has one)"
+            )
+
+    @classmethod
+    def resolve_trainer(
+        cls, name: str, device: str | torch.device, population_size: int, pixels: bool, keep_learner: bool
+    ) -> str:
+        """The concrete backend for ``trainer=name`` (``"auto"`` resolved by this algorithm's rule), checked to run
+        here; one ``ValueError`` otherwise. Only the reference keeps members' learners between phases."""
+        check_device(device)
+        if name != "auto" and name not in cls.backends:
+            raise ValueError(
+                f"invalid trainer={name!r} for algorithm={cls.name!r}: {cls.name.upper()} trains with "
+                + " or ".join(repr(b) for b in cls.backends)
+            )
+        if keep_learner:
+            if name not in ("auto", "sequential"):
+                raise ValueError(
+                    f"invalid trainer={name!r} with reset_learner=False: only 'sequential' keeps the members' target "
+                    "networks and optimisers between training phases"
+                )
+            return "sequential"
+        return cls.auto_trainer(device, population_size, pixels) if name == "auto" else cls.check_backend(name, device)
+
+    @classmethod
+    def auto_trainer(cls, device: str | torch.device, population_size: int, pixels: bool) -> str:
+        """What ``trainer="auto"`` is for this algorithm (the reference unless a subclass measured better)."""
+        return "sequential"
+
+    @classmethod
+    def check_backend(cls, name: str, device: str | torch.device) -> str:
+        """``name`` after checking that it can run on ``device`` (one clear error otherwise)."""
+        return name
+
+    @classmethod
+    def default_exploration(cls) -> float:
+        """The exploration a trained agent acts with outside a run (``predict(deterministic=False)``): the
+        configuration's default."""
+        raise NotImplementedError
+
+    @classmethod
+    def agent_from_state(cls, state: dict[str, Any], device: str | torch.device = "cpu") -> Agent:
+        raise NotImplementedError
+
+    @classmethod
+    def check_saved_agent(cls, agent: dict[str, Any]) -> None:
+        """Checks of a saved agent beyond its networks (its top-level sizes), before anything is built."""
+
+    @classmethod
+    def check_fits(cls, agent: Agent, spec: TaskSpec) -> None:
+        """One ``ValueError`` where ``agent`` cannot act in the task of ``spec``."""
+        raise NotImplementedError
+
+    # ----------------------------------------------------------------- a run
+    def __init__(self, cfg: SEARLConfig, spec: TaskSpec) -> None:
+        self.cfg, self.spec = cfg, spec
+        self.check_task(spec)
+
+    @property
+    def mutation_cfg(self):
+        """The mutation settings of this algorithm's members."""
+        return self.cfg.mutation
+
+    @property
+    def exploration(self) -> float:
+        """The exploration setting its members act with during evaluation (noise or epsilon)."""
+        raise NotImplementedError
+
+    def new_agent(self, start: dict[str, Any], generator: torch.Generator) -> Agent:
+        """A start member with ``start``'s hidden sizes, activation and learning rates."""
+        raise NotImplementedError
+
+    def new_replay(self) -> ReplayMemory:
+        raise NotImplementedError
+
+    def make_trainer(self) -> Trainer:
+        """The run's trainer: ``cfg.run.trainer`` (already resolved) of this algorithm."""
+        raise NotImplementedError
+
+    def network_widths(self, hidden: Sequence[int]) -> tuple[list[list[int]], bool, int]:
+        """For the memory estimate before anything is built: each start network's widths (inputs, hidden sizes,
+        outputs), whether its layers are noisy, and the batch size of its updates."""
+        raise NotImplementedError
+
+    def expected_networks(self) -> dict[str, tuple[int | None, int]]:
+        """Each network's (inputs, outputs) for this task (``None`` inputs: they read a torso's evolving features)."""
+        raise NotImplementedError
+
+    def store(self, replay: ReplayMemory, result: Rollout) -> None:
+        """A rollout's transitions into ``replay``."""
+        t = result.transitions
+        replay.add(t["obs"], t["actions"], t["rewards"], t["next_obs"], t["terminated"])
+
+    def after_start_evaluation(self, population: Sequence[Any], reward_range: tuple[float, float]) -> None:
+        """Called once, after the start population's evaluation, before anything has trained."""
+
+    def after_evaluation(self, reward_range: tuple[float, float], generation: int) -> None:
+        """Called after every later evaluation with the rewards it saw."""
+
+    def restored(self, population: Sequence[Any]) -> None:
+        """Called after a checkpoint's population was loaded."""
+
+
+__all__ = ["Agent", "Algorithm", "TaskSpec"]

@@ -1,0 +1,126 @@
+"""The shape of the package: no import circles, the algorithm named only in its modules and the registry, and one
+rule for resolving a run's algorithm and trainer."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from autorl_gym.config import ALGORITHM_MODULES, SEARLConfig
+from autorl_gym.env import SEARLEnv
+from autorl_gym.searl import SEARL
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("autorl_gym", "agents")
+
+
+def modules() -> dict[str, Path]:
+    found = {}
+    for package in PACKAGES:
+        for path in (ROOT / package).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            found[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return found
+
+
+def imported(name: str, path: Path, known: dict[str, Path]) -> set[str]:
+    """Every module of ours that ``name`` imports, at module level or inside a function (``TYPE_CHECKING`` blocks
+    aside): a deferred import still closes a circle."""
+    tree = ast.parse(path.read_text())
+    typing_only = {
+        id(inner)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+        for stmt in node.body
+        for inner in ast.walk(stmt)
+    }
+    targets: set[str] = set()
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
+        if isinstance(node, ast.Import):
+            targets.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: resolve against this module's package
+                package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+                base = ".".join(package[: len(package) - node.level + 1] + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            targets.add(base)
+            targets.update(f"{base}.{alias.name}" for alias in node.names)
+    result = set()
+    for target in targets:
+        while target and target not in known:
+            target = target.rpartition(".")[0]
+        if target and target != name and not name.startswith(target + "."):  # a parent package is not a cycle
+            result.add(target)
+    return result
+
+
+def test_no_module_imports_itself_through_others():
+    known = modules()
+    graph = {name: imported(name, path, known) for name, path in known.items()}
+    circles = []
+    for start in graph:  # a path from a module back to itself
+        stack, seen = [(start, [start])], set()
+        while stack:
+            node, path = stack.pop()
+            for nxt in graph[node]:
+                if nxt == start:
+                    circles.append(path)
+                elif nxt not in seen:
+                    seen.add(nxt)
+                    stack.append((nxt, path + [nxt]))
+    assert not circles, f"import circles: {sorted({' -> '.join(c + [c[0]]) for c in circles})[:5]}"
+
+
+ALGORITHM_HOMES = ("autorl_gym/algorithms/", "autorl_gym/config.py", "autorl_gym/choices.py")
+"""Where an algorithm's name may be written: its modules and the registry (with the configuration's sections)."""
+
+
+def test_no_algorithm_is_branched_on_outside_its_modules_and_the_registry():
+    names = set(ALGORITHM_MODULES)
+    found = []
+    for path in modules().values():
+        relative = path.relative_to(ROOT).as_posix()
+        if relative.startswith(ALGORITHM_HOMES):
+            continue
+        tree = ast.parse(path.read_text())
+        docstrings = {
+            id(node.body[0].value)
+            for node in ast.walk(tree)
+            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+            and node.body
+            and isinstance(node.body[0], ast.Expr)
+        }
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and node.value in names and id(node) not in docstrings:
+                found.append(f"{relative}:{node.lineno} {node.value!r}")
+    assert not found, f"algorithm names outside the algorithm modules and the registry: {found}"
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        dict(task="CartPole-v1", population_size=20),  # DQN: "auto" stacks from 20 members on
+        dict(task="CartPole-v1", population_size=3),
+        dict(task="Pendulum-v1", population_size=3),
+        dict(task="Pendulum-v1", population_size=3, reset_learner=False),
+    ],
+    ids=["dqn-20", "dqn-3", "td3", "td3-kept-learner"],
+)
+def test_searl_and_the_env_resolve_the_same_algorithm_and_trainer(settings):
+    """The one rule (:func:`autorl_gym.algorithms.resolve_run`): ``SEARL(cfg)`` without Gymnasium trains with the
+    backend ``SEARLEnv`` does for the same config, and records the resolved names in its config."""
+    cfg = SEARLConfig.from_kwargs(**settings, budget=100_000)
+    env = SEARLEnv(cfg)
+    searl = SEARL(cfg, seed=0)
+    try:
+        assert cfg.run.algorithm == "auto" and cfg.run.trainer == "auto"  # the caller's config is not changed
+        assert (searl.cfg.run.algorithm, searl.cfg.run.trainer) == (env.config.run.algorithm, env.trainer_backend)
+        assert searl.trainer_backend == env.trainer_backend and searl.algorithm.name == env.config.run.algorithm
+    finally:
+        searl.close()
+        env.close()
