@@ -14,7 +14,7 @@ from autorl_gym.app.cli import config_reference, main
 from autorl_gym.app.runner import RunDirectory
 from autorl_gym.config import SEARLConfig
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+CONFIG_REFERENCE_PAGE = Path(__file__).resolve().parents[1] / "docs" / "configuration.md"
 TINY = [
     "--task",
     "Pendulum-v1",
@@ -163,12 +163,13 @@ def test_config_command_round_trips():
     assert cfg.run.task == "Hopper-v5" and cfg.population.population_size == 6
 
 
-def test_readme_config_reference_matches_the_dataclasses():
-    text = README.read_text()
+def test_docs_config_reference_matches_the_dataclasses():
+    text = CONFIG_REFERENCE_PAGE.read_text()
     match = re.search(r"<!-- config-reference:start -->\n(.*?)<!-- config-reference:end -->", text, re.S)
-    assert match, "README.md lacks the config-reference markers"
+    assert match, "docs/configuration.md lacks the config-reference markers"
     assert match.group(1).strip() == config_reference().strip(), (
-        "README's configuration reference is out of date: paste the output of `autorl-gym config --reference`"
+        "docs/configuration.md's configuration reference is out of date: paste the output of "
+        "`python -m autorl_gym config --reference` between its markers"
     )
 
 
