@@ -89,8 +89,9 @@ class SEARLEnv(gym.Env):
     |-----------------|----------|------------------------------|---------------------------------------------------------------|
     | `fitness`       | (N, H)   | [-20, 20]                    | symlog of the lineage's last H fitness values, newest first (padded with the oldest) |
     | `fitness_rank`  | (N,)     | [0, 1]                       | rank of the slot's fitness in the population (1 = best)       |
-    | `actor_lr`      | (N,)     | [log10 lr_min, log10 lr_max] | log10 of the actor learning rate (DQN: the Q-network's)       |
-    | `critic_lr`     | (N,)     | [log10 lr_min, log10 lr_max] | log10 of the critic learning rate (DQN: the same as actor_lr) |
+    | `actor_lr`      | (N,)     | [log10 lr_min, log10 lr_max] | TD3: log10 of the actor learning rate                         |
+    | `critic_lr`     | (N,)     | [log10 lr_min, log10 lr_max] | TD3: log10 of the critic learning rate                        |
+    | `lr`            | (N,)     | [log10 lr_min, log10 lr_max] | DQN (instead of the two): log10 of its one learning rate      |
     | `num_layers`    | (N,)     | [1, L]                       | hidden layers                                                 |
     | `layer_sizes`   | (N, L)   | [0, max_units]               | units per hidden layer, 0-padded (actor and critics share it) |
     | `activation`    | (N, 3)   | [0, 2]                       | activation id of actor, critic 1, critic 2 (DQN: value, advantage, advantage; 0 relu, 1 elu, 2 tanh) |
@@ -116,7 +117,7 @@ class SEARLEnv(gym.Env):
     ## Starting State
 
     ``reset(seed=..., options=None)`` builds ``population_size`` identical-shape agents
-    (``hidden_sizes``, ``activation``, lr ``actor_lr``/``critic_lr``, fresh
+    (``hidden_sizes``, ``activation``, lr ``actor_lr``/``critic_lr`` (DQN: ``actor_lr``), fresh
     weights), an empty replay, evaluates them once and selects. Every internal
     RNG (initial weights, evaluation seeds and noise, selection, mutation,
     replay sampling, TD3 noise) is spawned from ``self.np_random``, so the
@@ -138,8 +139,8 @@ class SEARLEnv(gym.Env):
     (int), ``records`` (one dict per slot for the members just evaluated:
     ``slot``, ``id``, ``parent_id``, ``operator``, ``code``, ``argument``,
     ``fitness``, ``parent_fitness``, ``hidden_sizes``, ``activation``,
-    ``actor_lr``, ``critic_lr``, and after a step ``train_steps``,
-    ``diverged``, ``critic_loss``, ``saturation``), ``selected`` (for each new slot, the slot
+    the learning rates (TD3: ``actor_lr``, ``critic_lr``; DQN: ``lr``), and after a step ``train_steps``,
+    ``diverged``, ``value_loss``, ``saturation``), ``selected`` (for each new slot, the slot
     index of the record it was copied from). Wall-clock time of each phase is
     in ``env.unwrapped.last_timings`` and the ``autorl_gym`` logs, not in info.
 
@@ -187,6 +188,8 @@ class SEARLEnv(gym.Env):
         # Resolved once, here (the rule of SEARL itself, autorl_gym.algorithms.resolve_run): the config
         # (config.yaml, checkpoints) then names the algorithm and backend that run.
         self.config.run.algorithm, self.config.run.trainer = algorithm.name, trainer
+        self.learning_rates: tuple[str, ...] = algorithm.learning_rates
+        """The learning rates the observation shows (one key each): TD3 ``actor_lr``, ``critic_lr``; DQN ``lr``."""
         p, m, r = self.config.population, self.config.mutation, self.config.run
         n, layers, history = p.population_size, p.max_layers, r.fitness_history
         self.n_ops = len(OPERATORS)
@@ -200,8 +203,7 @@ class SEARLEnv(gym.Env):
             {
                 "fitness": box(-FITNESS_CLIP, FITNESS_CLIP, (n, history)),
                 "fitness_rank": box(0.0, 1.0, (n,)),
-                "actor_lr": box(lr_low, lr_high, (n,)),
-                "critic_lr": box(lr_low, lr_high, (n,)),
+                **{name: box(lr_low, lr_high, (n,)) for name in self.learning_rates},
                 "num_layers": box(1, layers, (n,)),
                 "layer_sizes": box(0, p.max_units, (n, layers)),
                 "activation": box(0, len(ACTIVATIONS) - 1, (n, 3)),
@@ -489,8 +491,7 @@ class SEARLEnv(gym.Env):
         obs = {
             "fitness": np.clip(symlog(fitness), -FITNESS_CLIP, FITNESS_CLIP),
             "fitness_rank": rank,
-            "actor_lr": np.log10([a.actor_lr for a in agents]),
-            "critic_lr": np.log10([a.critic_lr for a in agents]),
+            **{name: np.log10([getattr(a, name) for a in agents]) for name in self.learning_rates},
             "num_layers": np.array([len(a.hidden_sizes) for a in agents]),
             "layer_sizes": sizes,
             "activation": np.array([activation_ids(a) for a in agents]),

@@ -42,7 +42,7 @@ class SEARLParallelEnv(ParallelEnv):
 
     A ``Dict`` per agent: its own row of every per-slot field of the
     ``SEARLEnv`` observation (``fitness`` (H,), ``fitness_rank``,
-    ``actor_lr``, ``critic_lr``, ``num_layers``, ``layer_sizes`` (L,),
+    the learning rates (TD3 ``actor_lr``, ``critic_lr``; DQN ``lr``), ``num_layers``, ``layer_sizes`` (L,),
     ``activation`` (3,), ``age``, ``last_operator``; scalars as shape
     ``(1,)``), the global fields (``generation``, ``budget_spent``,
     ``replay_fill``), ``slot`` (its index) and ``population_fitness`` (2,):

@@ -79,8 +79,7 @@ class Individual:
         hyperparameters = {
             "hidden_sizes": a.hidden_sizes,
             "activation": {name: net.activation for name, net in a.networks.items()},
-            "actor_lr": a.actor_lr,
-            "critic_lr": a.critic_lr,
+            **{name: getattr(a, name) for name in a.LEARNING_RATES},  # TD3: actor_lr, critic_lr; DQN: lr
         }
         torso = getattr(a, "torso", None)
         if torso is not None:  # a pixel DQN's convolutional torso

@@ -346,7 +346,7 @@ FLAGS = [dict(dueling=d, noisy=n, distributional=c) for d in BOTH for n in BOTH 
 
 @pytest.mark.parametrize("flags", FLAGS, ids=lambda f: "-".join(k for k, v in f.items() if v) or "plain")
 def test_agent_shapes_and_state_round_trip(flags):
-    agent = make_agent((16, 8), actor_lr=3e-4, layer_norm=False, max_units=600, noisy_std=0.3, atoms=11,
+    agent = make_agent((16, 8), lr=3e-4, layer_norm=False, max_units=600, noisy_std=0.3, atoms=11,
                        v_min=-5.0, v_max=7.0, **flags)  # fmt: skip
     agent.networks[next(iter(agent.networks))].set_activation("tanh")
     names = ("value", "advantage") if flags["dueling"] else ("q",)
@@ -395,13 +395,9 @@ def test_dueling_combines_value_and_mean_centred_advantage_per_atom():
 
 
 def test_agent_interface_for_the_operators():
-    agent = make_agent(actor_lr=2e-4)
-    assert DQNAgent.LEARNING_RATES == ("actor_lr",)
-    assert agent.critic_lr == 2e-4
-    agent.actor_lr = 5e-4
-    assert agent.critic_lr == 5e-4
-    with pytest.raises(AttributeError):
-        agent.critic_lr = 1e-3
+    agent = make_agent(lr=2e-4)
+    assert DQNAgent.LEARNING_RATES == ("lr",) and agent.lr == 2e-4
+    assert not hasattr(agent, "actor_lr") and not hasattr(agent, "critic_lr")  # one rate, under its own name
     assert agent.hidden_sizes == [16]
     twin = agent.clone()
     with torch.no_grad():
@@ -472,7 +468,7 @@ def bandit_batch(n=128, seed=0) -> dict[str, torch.Tensor]:
 
 @pytest.mark.parametrize("distributional", [True, False])
 def test_updates_learn_a_known_one_step_target(distributional):
-    agent = DQNAgent(OBS_DIM, 2, [32], actor_lr=3e-3, distributional=distributional, generator=gen(0))
+    agent = DQNAgent(OBS_DIM, 2, [32], lr=3e-3, distributional=distributional, generator=gen(0))
     learner = DQNLearner(agent)
     batch = bandit_batch()
     g = gen(0)
@@ -489,7 +485,7 @@ def test_updates_learn_a_known_one_step_target(distributional):
 @pytest.mark.parametrize("distributional", [True, False])
 def test_updates_bootstrap_to_the_fixed_point_with_the_discounts(distributional):
     """One state, reward 1 forever, discounts 0.5 (never terminated): Q = 1 / (1 - 0.5) = 2 for every action."""
-    agent = DQNAgent(OBS_DIM, 2, [16], actor_lr=3e-3, distributional=distributional, noisy=False, generator=gen(0))
+    agent = DQNAgent(OBS_DIM, 2, [16], lr=3e-3, distributional=distributional, noisy=False, generator=gen(0))
     learner = DQNLearner(agent)
     obs = torch.ones(32, OBS_DIM)
     batch = dict(obs=obs, actions=torch.arange(32) % 2, rewards=torch.ones(32), next_obs=obs,
@@ -507,7 +503,7 @@ def constant_q_agent(online_next, target_next, online_obs, distributional):
     ``online_obs`` on observations, ``online_next`` / ``target_next`` (online / target) on next observations
     (the online network's bias is switched between them with the input's first feature)."""
     agent = make_agent((8,), noisy=False, dueling=False, distributional=distributional, atoms=5, v_min=-2.0,
-                       v_max=2.0, layer_norm=False, actor_lr=1e-12)  # fmt: skip
+                       v_max=2.0, layer_norm=False, lr=1e-12)  # fmt: skip
     learner = DQNLearner(agent)
     net, target = agent.q, learner.target_networks["q"]
     with torch.no_grad():

@@ -42,7 +42,7 @@ def agents_for(cfg: DQNConfig, members=MEMBERS, layer_norm: bool = True) -> list
             ACTIONS,
             hidden,
             activation=act,
-            actor_lr=1e-3 * (i + 1),
+            lr=1e-3 * (i + 1),
             generator=torch.Generator().manual_seed(i),
             dueling=cfg.dueling,
             noisy=cfg.noisy,

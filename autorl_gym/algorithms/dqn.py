@@ -28,7 +28,7 @@ from autorl_gym.config import DQNConfig
 from autorl_gym.networks import EvolvableMLP
 
 SETTINGS: tuple[str, ...] = (
-    "obs_dim", "n_actions", "hidden_sizes", "activation", "layer_norm", "actor_lr", "max_layers", "max_units",
+    "obs_dim", "n_actions", "hidden_sizes", "activation", "layer_norm", "lr", "max_layers", "max_units",
     "dueling", "noisy", "noisy_std", "distributional", "atoms", "v_min", "v_max", "pixels",
 )  # fmt: skip
 """The :class:`DQNAgent` constructor's settings that :meth:`DQNAgent.state` records (all but generator, device)."""
@@ -47,18 +47,17 @@ class DQNAgent:
     spaced values in ``[v_min, v_max]``), softmaxed over the atoms; the Q-value
     is its expectation.
 
-    For the rest of the system a DQN agent looks like a TD3 agent:
+    For the rest of the system a DQN agent is an :class:`~autorl_gym.algorithms.base.Agent`:
     :attr:`policy_net` is the network the architecture operator reads the
     sizes from (``advantage`` or ``q``), :attr:`gaussian_networks` those the
-    gaussian operator perturbs (every stream), :attr:`LEARNING_RATES` the
-    learning rates the hyperparameter operator may
-    change, and :attr:`critic_lr` a read-only alias of :attr:`actor_lr` (the
-    Q-networks' one Adam learning rate) for records that show both.
+    gaussian operator perturbs (every stream), :attr:`LEARNING_RATES` the one
+    learning rate the hyperparameter operator may change, :attr:`lr` (the
+    Q-networks' one Adam optimiser's).
     """
 
     KIND = "dqn"
     """The registry name of its algorithm (a saved agent's ``kind``)."""
-    LEARNING_RATES: tuple[str, ...] = ("actor_lr",)
+    LEARNING_RATES: tuple[str, ...] = ("lr",)
     SHARED_ACTIVATION = True
     """The activation operator draws one new activation for the whole Q-function (every stream and the torso), as
     the original code: they compute one function together."""
@@ -70,7 +69,7 @@ class DQNAgent:
         hidden_sizes,
         activation: str = "relu",
         layer_norm: bool = True,
-        actor_lr: float = 1e-3,
+        lr: float = 1e-3,
         max_layers: int = 3,
         max_units: int = 500,
         generator: torch.Generator | None = None,
@@ -113,7 +112,7 @@ class DQNAgent:
         else:
             self.network_names = ("q",)
             self.q = EvolvableMLP(features, self.n_actions * width, hidden_sizes, **net)
-        self.actor_lr = float(actor_lr)
+        self.lr = float(lr)
         self.device = torch.device(device)
         self.support = torch.linspace(self.v_min, self.v_max, self.atoms) if self.distributional else None
         self.learner: DQNLearner | None = None
@@ -135,11 +134,6 @@ class DQNAgent:
         """The networks whose weight matrices (the noisy layers' means) the gaussian operator may perturb: every
         stream's, as the original code perturbs every matrix of the network."""
         return list(self.networks.values())
-
-    @property
-    def critic_lr(self) -> float:
-        """Read-only alias of :attr:`actor_lr`: DQN has one optimiser."""
-        return self.actor_lr
 
     @property
     def hidden_sizes(self) -> list[int]:
@@ -167,7 +161,7 @@ class DQNAgent:
             "hidden_sizes": self.hidden_sizes,
             "activation": self.policy_net.activation,
             "layer_norm": self.layer_norm,
-            "actor_lr": self.actor_lr,
+            "lr": self.lr,
             "max_layers": self.max_layers,
             "max_units": self.max_units,
             "dueling": self.dueling,
@@ -453,7 +447,7 @@ class DQNLearner:
         self.targets = list(self.target_networks.values()) + ([self.target_torso] if agent.torso is not None else [])
         self.online_params = [p for net in self.online for p in net.parameters()]
         self.target_params = [p for net in self.targets for p in net.parameters()]
-        self.optimizer = torch.optim.Adam(self.online_params, lr=agent.actor_lr, **ADAM_KWARGS)
+        self.optimizer = torch.optim.Adam(self.online_params, lr=agent.lr, **ADAM_KWARGS)
 
     @property
     def optimizers(self) -> list[torch.optim.Optimizer]:
@@ -461,7 +455,7 @@ class DQNLearner:
 
     def learning_rates(self) -> list[float]:
         """The agent's current rate of :attr:`optimizers`' one optimiser."""
-        return [self.agent.actor_lr]
+        return [self.agent.lr]
 
 
 def dqn_update(

@@ -63,6 +63,8 @@ class DQN(Algorithm):
     @classmethod
     def check_saved_agent(cls, agent: dict[str, Any]) -> None:
         """The top-level sizes build the agent's placeholder: they must be its networks' own."""
+        if "lr" not in agent:
+            raise ValueError("the DQN agent has no 'lr' (its one learning rate, once saved as 'actor_lr')")
         arch = agent["arch"]
         actions = int_in(agent.get("n_actions"), 1, MAX_DIM, "n_actions")
         width = int_in(agent.get("atoms"), 2, MAX_ATOMS, "atoms") if agent.get("distributional") else 1
@@ -121,7 +123,7 @@ class DQN(Algorithm):
             start["hidden_sizes"],
             activation=start["activation"],
             layer_norm=p.layer_norm,
-            actor_lr=start["actor_lr"],
+            lr=start["actor_lr"],  # the config's actor_lr: the Q-networks' start rate
             max_layers=p.max_layers,
             max_units=p.max_units,
             generator=generator,

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 from autorl_gym.app.plot_style import (
     ACTOR_COLOR,
@@ -228,12 +229,27 @@ def _draw_elite_return(run: RunLogs):
     return fig
 
 
+LEARNING_RATE_LABELS = {"actor_lr": "actor learning rate", "critic_lr": "critic learning rate", "lr": "learning rate"}
+"""The learning rates a run's records may hold (TD3: actor and critic; DQN: its one) and their axis labels."""
+
+
+def learning_rates(*lineages: list[dict[str, Any]]) -> list[str]:
+    """The learning rates the records of these runs hold, in :data:`LEARNING_RATE_LABELS` order."""
+    present = {key for lineage in lineages for record in lineage[:1] for key in record}
+    return [key for key in LEARNING_RATE_LABELS if key in present] or ["actor_lr", "critic_lr"]
+
+
+def _rate(key: str):
+    return lambda r: number(r.get(key))
+
+
 def _draw_hyperparameters(run: RunLogs):
-    fig, axes = figure(8.0, 8.0, nrows=3, sharex=True)
+    rates = learning_rates(run.lineage)
+    fig, axes = figure(8.0, 8.0 if len(rates) > 1 else 6.0, nrows=1 + len(rates), sharex=True)
+    colors = (ACTOR_COLOR, CRITIC_COLOR)
     panels = (
         ("total hidden nodes", total_units, NODES_COLOR, False),
-        ("actor learning rate", lambda r: number(r.get("actor_lr")), ACTOR_COLOR, True),
-        ("critic learning rate", lambda r: number(r.get("critic_lr")), CRITIC_COLOR, True),
+        *((LEARNING_RATE_LABELS[key], _rate(key), colors[i % 2], True) for i, key in enumerate(rates)),
     )
     ancestry = elite_ancestry(run.lineage)
     for ax, (label, value, color, log) in zip(axes, panels):
@@ -286,10 +302,10 @@ def _log_axis(ax) -> None:
 
 
 def _draw_runs_hyperparameters(runs: list[tuple[str, RunLogs]]):
-    fig, axes = figure(9.0, 10.0 + 0.15 * len(runs), nrows=4, sharex=True)
+    rates = learning_rates(*(run.lineage for _, run in runs))
+    fig, axes = figure(9.0, 10.0 + 0.15 * len(runs), nrows=2 + len(rates), sharex=True)
     panels = (
-        ("actor learning rate", lambda r: number(r.get("actor_lr")), True),
-        ("critic learning rate", lambda r: number(r.get("critic_lr")), True),
+        *((LEARNING_RATE_LABELS[key], _rate(key), True) for key in rates),
         ("hidden layers", layer_count, False),
         ("total hidden units", total_units, False),
     )

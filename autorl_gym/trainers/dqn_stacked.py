@@ -141,7 +141,7 @@ def train_dqn_stacked(
     names = first.network_names
     online = {name: NoisyStack([getattr(a, name) for a in agents], device, first.noisy) for name in names}
     target = {name: [p.detach().clone() for p in stack.params] for name, stack in online.items()}
-    lr = torch.tensor([a.actor_lr for a in agents], device=device)
+    lr = torch.tensor([a.lr for a in agents], device=device)
     optimizers = {name: BatchedAdam(stack.params, stack.stack.permute(lr)) for name, stack in online.items()}
     generators = [torch.Generator().manual_seed(int(seed)) for seed in seeds]
     width = first.atoms if first.distributional else 1
