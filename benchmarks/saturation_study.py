@@ -61,7 +61,7 @@ def main() -> None:
     parser.add_argument("--settings", nargs="+", default=["default"], help="NAME or NAME=field=value,field=value")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--phases", type=int, default=4)
-    parser.add_argument("--steps", type=int, default=800, help="updates per phase (the issue's run: 0.5 x 1,600)")
+    parser.add_argument("--steps", type=int, default=800, help="updates per phase (the collapse run: 0.5 x 1,600)")
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()

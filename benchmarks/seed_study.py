@@ -20,7 +20,7 @@ not the time, is the point, and it does not depend on how many runs share the ma
     # first evaluation: random actions (the original) or the untrained actors with noise
     python benchmarks/seed_study.py --out runs/warmup --task Pendulum-v1 --budget 20000 --seeds 0 1 2 3 4 \
         --variant "random=--random-warmup" --variant "actors=--no-random-warmup"
-    # the issue's collapse command, before and after
+    # the collapse command, before and after
     python benchmarks/seed_study.py --out runs/collapse_after --budget 80000 --seeds 0 1 2 3 4 5 6 7 8 9
 """
 
