@@ -15,6 +15,7 @@ from autorl_gym.env import SEARLEnv
 from autorl_gym.mutation import OPERATOR_CODES, OPERATORS
 from autorl_gym.parallel_env import SEARLParallelEnv
 from autorl_gym.searl import SEARL
+from autorl_gym.trained import TrainedAgent, load_agent
 
 __version__ = "0.1.0"
 
@@ -29,6 +30,8 @@ __all__ = [
     "SEARLEnv",
     "SEARLParallelEnv",
     "TD3Config",
+    "TrainedAgent",
+    "load_agent",
 ]
 
 if "autorl_gym/SEARL-v0" not in registry:

@@ -66,8 +66,9 @@ class RunConfig:
     """If non-empty, every ``reset()`` draws its inner task uniformly from these ids (meta-training across tasks);
     ``reset(options={"task": id})`` overrides both."""
     budget: int = 2_000_000
-    """Total environment interactions of the whole run (all members counted); the meta-episode terminates once it is
-    spent."""
+    """Total environment interactions of the whole run (all members counted), in whole generations: the run (the
+    meta-episode) ends with the generation in which the budget is spent, so the last one may overshoot it by up to
+    one generation's interactions (every member plays whole episodes)."""
     min_eval_steps: int = 250
     """Each member acts for at least this many steps and at least one full episode per evaluation."""
     exploration_noise: float = 0.1
@@ -125,8 +126,9 @@ class RunConfig:
     """On a CUDA device: the training phase's matmuls and convolutions (every backend, TD3 and DQN) in TF32 (a 10-bit
     mantissa: faster on Ampere and later, about 1e-3 relative error instead of FP32's rounding). Off: plain FP32."""
     torch_threads: int | None = None
-    """If set, ``torch.set_num_threads(torch_threads)`` when a run starts (process-wide); ``None`` leaves torch's
-    setting."""
+    """``torch.set_num_threads`` when a run starts (process-wide). ``None``: the cores the machine's load leaves free
+    when the process's first run starts, at most torch's default (one on a busy machine, where more threads make
+    small networks many times slower; measured in benchmarks/README.md)."""
     executor: str = "serial"
     """Where the evaluation and training phases run: ``"serial"`` (in this process) or ``"ray"`` (a fixed pool of
     ``num_workers`` Ray actors, each holding the slots ``slot % num_workers`` with their own task copies and a mirror
@@ -161,9 +163,9 @@ class PopulationConfig:
     layer_norm: bool = True
     """LayerNorm after each hidden linear layer (as the original code)."""
     actor_lr: float = 1e-3
-    """Start Adam learning rate of the actor."""
+    """Start Adam learning rate of the actor (DQN: of its Q-networks, its one learning rate ``lr``)."""
     critic_lr: float = 1e-3
-    """Start Adam learning rate of the critics."""
+    """Start Adam learning rate of the critics (TD3; DQN has none)."""
     max_layers: int = 3
     """Cap on the number of hidden layers."""
     max_units: int = 500
@@ -331,7 +333,8 @@ class ExperimentConfig:
     controller_path: str | None = None
     """Directory of a saved ``LearnedMutationPolicy``, for ``controller="learned"``."""
     out: str | None = None
-    """Run directory (config, CSV, lineage, checkpoints); ``None`` writes nothing."""
+    """Run directory (config, CSV, lineage, checkpoints, the best agent). ``autorl-gym run`` without one makes a new
+    one under ``runs/`` (named after the task, the method and the time); in the API ``None`` writes nothing."""
     checkpoint_every: int = 1
     """Write a checkpoint every this many generations (0: never)."""
     keep_checkpoints: int = 3
@@ -346,7 +349,11 @@ class ExperimentConfig:
     """Validate the elite every this many generations (and after the last); the test episodes cost wall time, not
     interactions."""
     tensorboard: bool = False
-    """Also write TensorBoard scalars under ``out/tensorboard`` (needs the ``tensorboard`` package)."""
+    """Also log to TensorBoard under ``out/tensorboard`` (the ``tensorboard`` extra): every column of
+    ``progress.csv``, the elite's hyperparameters, and histograms of the population's."""
+    wandb: bool = False
+    """Also log to Weights & Biases (the ``wandb`` extra) what TensorBoard gets; ``WANDB_MODE=offline`` keeps the run
+    in ``out/wandb`` to sync later."""
     verbosity: str = "normal"
     """``quiet`` (no progress bar), ``normal`` (progress bar), ``verbose`` (progress bar and a log line per
     generation)."""

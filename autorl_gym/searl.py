@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,6 +27,7 @@ import torch
 from autorl_gym.algorithms import Algorithm, TaskSpec, resolve_run
 from autorl_gym.algorithms.learner import after_mutation
 from autorl_gym.config import SEARLConfig
+from autorl_gym.devices import default_threads
 from autorl_gym.evaluation import make_task, without_non_finite
 from autorl_gym.executors import Executor, make_executor
 from autorl_gym.mutation import OPERATORS, mutate
@@ -79,8 +80,7 @@ class SEARL:
 
     def __init__(self, cfg: SEARLConfig, seed: int) -> None:
         cfg.validate()
-        if cfg.run.torch_threads is not None:
-            torch.set_num_threads(cfg.run.torch_threads)
+        torch.set_num_threads(cfg.run.torch_threads if cfg.run.torch_threads is not None else default_threads())
         root = np.random.default_rng(seed)
         self.init_rng, self.eval_rng, self.select_rng, self.mutate_rng, self.train_rng = root.spawn(5)
         n = cfg.population.population_size
@@ -134,6 +134,9 @@ class SEARL:
         self.next_id = 0
         self.population: list[Individual] = [self._new_individual() for _ in range(n)]
         self.started = False
+        self.on_phase: Callable[[str], None] | None = None
+        """Called with ``"mutate"``, ``"train"``, ``"evaluate"`` or ``"select"`` as a generation enters each phase
+        (a progress bar's hook; it must not change the run)."""
 
     @property
     def pixels(self) -> bool:
@@ -482,8 +485,10 @@ class SEARL:
         parent_fitness = [m.fitness for m in self.population]
         before = [m.hyperparameters() for m in self.population]
         t0 = time.perf_counter()
+        self._phase("mutate")
         mutations = self.mutate(codes)
         t1 = time.perf_counter()
+        self._phase("train")
         steps = self.train_steps(self.last_frames)
         stats = self.train(steps)
         self.measure_saturation()  # of the networks that are evaluated next, on the replay they trained on
@@ -491,6 +496,7 @@ class SEARL:
         diverged = frozenset(slot for slot, stat in enumerate(stats) if stat.diverged)
         for slot in sorted(diverged):
             logger.warning("member %d diverged during training; its fitness is -inf", self.population[slot].id)
+        self._phase("evaluate")
         frames = self.evaluate(skip=diverged)
         self.algorithm.after_evaluation(self.reward_range, self.generation_count + 1)
         if frames == 0:  # no member acted: nothing can change any more
@@ -513,12 +519,17 @@ class SEARL:
             record["non_finite"] = self.eval_non_finite.get(slot)
             record["value_loss"] = float(stats[slot].value_loss)
             records.append(record)
+        self._phase("select")
         selected = self.select()
         t4 = time.perf_counter()
         self.last_frames = frames
         timings = {"mutate": t1 - t0, "train": t2 - t1, "evaluate": t3 - t2, "select": t4 - t3}
         self._log(timings)
         return GenerationResult(records=records, selected=selected, frames=frames, timings=timings)
+
+    def _phase(self, name: str) -> None:
+        if self.on_phase is not None:
+            self.on_phase(name)
 
     def _record(self, slot: int, member: Individual, mutation: dict, parent_fitness: float | None) -> dict:
         return {

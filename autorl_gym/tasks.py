@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -75,26 +77,58 @@ class TaskSpec:
         return int(np.prod(self.action_space.shape)) if isinstance(self.action_space, gym.spaces.Box) else 1
 
 
-def make_task(task: str) -> gym.Env:
+def make_task(task: str, render_mode: str | None = None) -> gym.Env:
     """``gymnasium.make(task)`` with one clear error for unknown ids or spaces neither TD3 nor DQN handles.
 
     An Atari id (``ALE/Pong-v5``; the ``atari`` extra: ale-py ships the ROMs) gets Gymnasium's standard
     preprocessing: the base game without its own frame skip, ``AtariPreprocessing`` (frame skip 4 with max
     pooling, up to 30 no-op starts, grayscale, 84x84) and ``FrameStackObservation`` of 4: observations are
-    ``(4, 84, 84)`` uint8 stacks.
+    ``(4, 84, 84)`` uint8 stacks. ``render_mode`` is Gymnasium's (``"rgb_array"`` to record a video).
     """
     try:
         if is_atari(task):
-            env = _make_atari(task)
+            env = _make_atari(task, render_mode)
         else:
-            env = gym.make(task)
+            with _quiet_dependency_warnings():
+                env = gym.make(task, **({"render_mode": render_mode} if render_mode else {}))
     except gym.error.Error as exc:  # NameNotFound, VersionNotFound, DependencyNotInstalled...
         raise ValueError(f"unknown or unavailable task {shown(task)}: {bounded(str(exc))}") from exc
     check_task_spaces(task, env)
     return env
 
 
-def _make_atari(task: str) -> gym.Env:
+DEPENDENCY_NOISE: tuple[str, ...] = ("compiler attribute 'settotalmass' is deprecated",)
+"""Warnings a dependency prints for every copy of a task, about its own files, that a user can do nothing about
+(MuJoCo's for the ``settotalmass`` of Gymnasium's HalfCheetah, Hopper... models): not shown."""
+
+
+@contextlib.contextmanager
+def _quiet_dependency_warnings():
+    """While a task is made: MuJoCo's warnings of :data:`DEPENDENCY_NOISE` are dropped, any other goes on to
+    the handler there was (MuJoCo's own, which prints it, where there was none)."""
+    try:
+        import mujoco
+    except ImportError:  # pragma: no cover - mujoco is a dependency of gymnasium[mujoco]
+        yield
+        return
+    previous = mujoco.get_mju_user_warning()
+
+    def handler(message: str) -> None:
+        if any(noise in message for noise in DEPENDENCY_NOISE):
+            return
+        if previous is not None:
+            previous(message)
+        else:
+            print(f"WARNING: {message}", file=sys.stderr)
+
+    mujoco.set_mju_user_warning(handler)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def _make_atari(task: str, render_mode: str | None = None) -> gym.Env:
     try:
         import ale_py
     except ImportError as exc:
@@ -102,7 +136,7 @@ def _make_atari(task: str) -> gym.Env:
     gym.register_envs(ale_py)
     from gymnasium.wrappers import AtariPreprocessing, FrameStackObservation
 
-    env = gym.make(task, frameskip=1)  # the wrapper skips frames (with max pooling)
+    env = gym.make(task, frameskip=1, render_mode=render_mode)  # the wrapper skips frames (with max pooling)
     env = AtariPreprocessing(env, frame_skip=ATARI_FRAME_SKIP, screen_size=ATARI_SCREEN, grayscale_obs=True)
     return FrameStackObservation(env, ATARI_STACK)
 

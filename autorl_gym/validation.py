@@ -161,6 +161,9 @@ def validate_config(cfg: SEARLConfig) -> None:
     ops_ok = len(e.operators) > 0 and len(set(e.operators)) == len(e.operators) and set(e.operators) <= set(OPERATORS)
     check(ops_ok, "operators", list(e.operators), f"a non-empty subset of {list(OPERATORS)}, each once")
     check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
+    for flag, module, extra in (("tensorboard", "tensorboard", "tensorboard"), ("wandb", "wandb", "wandb")):
+        if getattr(e, flag) and importlib.util.find_spec(module) is None:  # one line now, not a traceback mid-run
+            raise ValueError(f"{flag}=True needs the {module} package: pip install 'autorl-gym[{extra}]'")
     check(isinstance(e.controller, str) and e.controller != "", "controller", e.controller, "a controller name")
     min_generation = p.population_size * r.min_eval_steps
     if e.method == "random-search":  # every trial needs more than one generation of its own

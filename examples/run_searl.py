@@ -34,7 +34,9 @@ def main() -> None:
         "--replay-capacity", type=int, default=None, help="default: 1,000,000; 100,000 for Atari (56 kB each)"
     )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--torch-threads", type=int, default=1, help="small networks train fastest on one thread")
+    parser.add_argument(
+        "--torch-threads", type=int, default=None, help="default: the cores the machine's load leaves free"
+    )
     parser.add_argument("--test-episodes", type=int, default=5, help="noise-free episodes that test each elite")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")

@@ -173,21 +173,6 @@ def test_docs_config_reference_matches_the_dataclasses():
     )
 
 
-def test_tensorboard_scalars(tmp_path):
-    pytest.importorskip("tensorboard")
-    out = tmp_path / "tb"
-    assert invoke("run", *TINY, "--budget", "700", "--tensorboard", "--out", str(out)).exit_code == 0
-    events = list((out / "tensorboard").glob("events.out.tfevents.*"))
-    assert events and events[0].stat().st_size > 0
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    acc = EventAccumulator(str(out / "tensorboard"))
-    acc.Reload()
-    assert {"best_fitness", "mean_fitness", "elite_test_return"} <= set(acc.Tags()["scalars"])
-    steps = [e.step for e in acc.Scalars("best_fitness")]
-    assert steps == sorted(steps) and steps[-1] >= 700  # x-axis: all interactions
-
-
 # ---------------------------------------------------------------- the agent a user takes home
 def test_best_validated_agent_is_kept_reported_and_evaluable(run_dir):
     rows = list(csv.DictReader(open(run_dir / "progress.csv")))

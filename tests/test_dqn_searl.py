@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
@@ -79,10 +80,10 @@ def test_every_operator_acts_on_a_dqn_member():
     grown = searl.population[2].agent
     assert records[2]["operator"] == "architecture" and grown.hidden_sizes != before[2].hidden_sizes
     assert len({tuple(net.hidden_sizes) for net in grown.networks.values()}) == 1  # value and advantage alike
-    lr = searl.population[0].agent.actor_lr
+    lr = searl.population[0].agent.lr
     record = searl.mutate([4, 0, 0])[0]
-    assert record["argument"]["name"] == "actor_lr"
-    assert searl.population[0].agent.actor_lr == pytest.approx(lr * record["argument"]["factor"])
+    assert record["argument"]["name"] == "lr"
+    assert searl.population[0].agent.lr == pytest.approx(lr * record["argument"]["factor"])
     searl.train(25)  # every mutated member still trains
     assert all(m.agent.parameters_finite() for m in searl.population)
 
@@ -160,6 +161,10 @@ def test_cli_run_of_searl_dqn_on_cartpole_then_evaluate_and_show(tmp_path, flags
     assert result.exit_code == 0 and "CartPole-v1" in result.output
     result = CliRunner().invoke(main, ["show", str(tmp_path / "run")], catch_exceptions=False)
     assert result.exit_code == 0 and "hidden sizes" in result.output
+    run = str(tmp_path / "run")
+    result = CliRunner().invoke(main, ["show", run, run, "--json"], catch_exceptions=False)  # across runs
+    rows = json.loads(result.output)
+    assert result.exit_code == 0 and all(r["activation"] in ("relu", "elu", "tanh") for r in rows)  # not None
     result = CliRunner().invoke(main, ["resume", str(tmp_path / "run"), "--budget", "2200", "--verbosity", "quiet"])
     assert result.exit_code == 0, result.output
 
@@ -263,8 +268,9 @@ def test_optional_float_options_parse_as_numbers():
         (lambda a: a.update(hidden_sizes=[65_536] * 3), "are not the networks' own"),
         (lambda a: a.update(obs_dim=10**5), "obs_dim 100000"),
         (lambda a: [net.update(max_units=10**9) for net in a["arch"].values()], "max_units 1000000000"),
+        (lambda a: a.update(actor_lr=a.pop("lr")), "no 'lr' (its one learning rate, once saved as 'actor_lr')"),
     ],
-    ids=["atoms", "actions", "hidden", "obs", "own-caps"],
+    ids=["atoms", "actions", "hidden", "obs", "own-caps", "old-lr-name"],
 )
 def test_a_dqn_checkpoint_is_checked_against_the_code_limits_before_building(tmp_path, damage, needle):
     """Regression: DQN's top-level sizes (atoms, actions, input width, hidden sizes) and the caps a file names for

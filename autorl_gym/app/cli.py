@@ -7,6 +7,7 @@ Every config field is an option of ``run`` (``population_size`` ->
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -17,9 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import click
+import cloup
 import numpy as np
 
-from autorl_gym.config import SECTIONS, SEARLConfig
+from autorl_gym import __version__
+from autorl_gym.config import ALGORITHM_MODULES, SECTIONS, SEARLConfig
 
 
 def _field_help(klass: type) -> dict[str, str]:
@@ -105,20 +108,48 @@ def _option_for(name: str, hint: Any, default: Any, doc: str):
     help_text = f"{plain_text(doc)} [default: {default!r}]"
     origin = typing.get_origin(hint)
     if hint is bool:
-        return click.option(f"{flag}/--no-{flag[2:]}", name, default=None, help=help_text)
+        return cloup.option(f"{flag}/--no-{flag[2:]}", name, default=None, help=help_text)
     if origin is tuple:
-        return click.option(flag, name, type=_ListType(typing.get_args(hint)[0]), default=None, help=help_text)
+        return cloup.option(flag, name, type=_ListType(typing.get_args(hint)[0]), default=None, help=help_text)
     if origin is not None:  # Optional[...]
         inner = [a for a in typing.get_args(hint) if a is not type(None)][0]
         kind = _OptionalNumber(inner) if inner in (int, float) else _OptionalStr()
-        return click.option(flag, name, type=kind, default=None, help=help_text)
+        return cloup.option(flag, name, type=kind, default=None, help=help_text)
     kind = {int: click.INT, float: click.FLOAT, str: click.STRING}[hint]
-    return click.option(flag, name, type=kind, default=None, help=help_text)
+    return cloup.option(flag, name, type=kind, default=None, help=help_text)
+
+
+COMMON = ("task", "budget", "method", "population_size", "hidden_sizes", "out", "seed", "controller", "device")
+"""The settings most runs change: the first group of ``run --help``."""
+EXECUTION = (
+    "trainer", "evaluator", "executor", "num_workers", "ray_address", "torch_threads", "cuda_graphs", "tf32",
+    "keep_freed_memory",
+)  # fmt: skip
+HELP_GROUPS: tuple[tuple[str, str], ...] = (
+    ("Run", "common"),
+    ("Population", "population"),
+    ("Evaluation and training", "run"),
+    ("Mutation", "mutation"),
+    *((name.upper(), name) for name in ALGORITHM_MODULES if name in SECTIONS),  # each algorithm's own section
+    ("Execution", "execution"),
+    ("Logging, validation and checkpoints", "experiment"),
+)
+"""The headings of ``run --help`` (and ``config --help``), in order, and which settings each holds: the common
+ones, the execution ones, else the settings of a config section."""
+
+
+def help_group(section: str, name: str) -> str:
+    """The ``HELP_GROUPS`` key a setting is listed under."""
+    return "common" if name in COMMON else "execution" if name in EXECUTION else section
 
 
 def _config_options(func):
-    for _section, name, hint, default, doc in reversed(config_fields()):
-        func = _option_for(name, hint, default, doc)(func)
+    fields = config_fields()
+    for title, key in reversed(HELP_GROUPS):
+        chosen = [f for f in fields if help_group(f[0], f[1]) == key]
+        if key == "common":  # in the order of COMMON
+            chosen.sort(key=lambda f: COMMON.index(f[1]))
+        func = cloup.option_group(title, *[_option_for(*f[1:]) for f in chosen])(func)
     return func
 
 
@@ -172,13 +203,14 @@ _run_dirs_argument = click.argument(
 """One or more run directories (``plot``, ``show``, ``compare``)."""
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 120})
+@cloup.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 120})
+@cloup.version_option(__version__, "-V", "--version", prog_name="autorl-gym")
 def main() -> None:
     """autorl-gym: SEARL as a Gymnasium meta-environment. Start with `autorl-gym run --help`."""
 
 
 @main.command()
-@click.option(
+@cloup.option(
     "--config",
     "config_file",
     type=click.Path(exists=True, dir_okay=False),
@@ -186,19 +218,43 @@ def main() -> None:
 )
 @_config_options
 def run(config_file: str | None, **overrides: Any) -> None:
-    """Run SEARL until the interaction budget is spent.
+    """Run SEARL until the interaction budget is spent, in a run directory (--out; by default a new one under
+    runs/, named after the task, the method and the time).
 
-    Example: autorl-gym run --task HalfCheetah-v5 --population-size 20 --budget 2000000 --out runs/cheetah
+    \b
+    Examples:
+      autorl-gym run --task Pendulum-v1 --population-size 4 --budget 40000    # a few minutes on a laptop CPU
+      autorl-gym run --task HalfCheetah-v5 --budget 2000000 --out runs/cheetah  # the paper's scale: most of a day
     """
     cfg = _resolve_config(config_file, overrides)
+    if cfg.experiment.out is None:
+        from autorl_gym.app.run_directory import default_run_directory
+
+        cfg = SEARLConfig.from_kwargs(cfg, out=str(default_run_directory(cfg)))
     _setup_logging(cfg.experiment.verbosity)
     from autorl_gym.app.runner import run_experiment
 
-    try:
-        result = run_experiment(cfg)
-    except (OSError, RuntimeError, ValueError) as exc:  # FileExistsError and filesystem errors are OSErrors
-        _fail(exc)
+    click.echo(f"run directory: {cfg.experiment.out}")
+    with _interrupt_hint(cfg.experiment.out):
+        try:
+            result = run_experiment(cfg)
+        except (ImportError, OSError, RuntimeError, ValueError) as exc:  # filesystem errors are OSErrors
+            _fail(exc)
     _report(result)
+
+
+@contextlib.contextmanager
+def _interrupt_hint(out: str):
+    """Ctrl-C ends a run with one line saying how to go on with it (exit status 130)."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        click.echo(
+            f"\ninterrupted: {out} keeps every generation up to its newest checkpoint; continue with "
+            f"`autorl-gym resume {out}`",
+            err=True,
+        )
+        sys.exit(130)
 
 
 _allow_imports_option = click.option(
@@ -236,8 +292,9 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None, device: str 
         cfg = SEARLConfig.from_kwargs(cfg, **changes)
         _setup_logging(cfg.experiment.verbosity)
         overrides = {k: v for k, v in (("budget", budget), ("device", device)) if v is not None}
-        result = run_experiment(cfg, resume=True, allow_imports=allow_imports, **overrides)
-    except (CheckpointError, OSError, RuntimeError, TypeError, ValueError) as exc:
+        with _interrupt_hint(run_dir):
+            result = run_experiment(cfg, resume=True, allow_imports=allow_imports, **overrides)
+    except (CheckpointError, ImportError, OSError, RuntimeError, TypeError, ValueError) as exc:
         _fail(exc)
     _report(result)
 
@@ -347,7 +404,7 @@ def show(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
         f"actor saturation {e['saturation']:.2f}"
     )
     click.echo(f"  hidden sizes {e['hidden_sizes']}, activations {e['activation']}")
-    click.echo(f"  actor lr {e['actor_lr']:.3g}, critic lr {e['critic_lr']:.3g}")
+    click.echo(f"  {learning_rates_text(e)}")
     best = summary["best_agent"]
     if best is not None:
         click.echo(
@@ -356,15 +413,19 @@ def show(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
             f"+- {best['test_std']:.2f} over {best['test_episodes']} episodes ({rd.best_agent.name})"
         )
         hp = best["hyperparameters"]
-        click.echo(
-            f"  hidden sizes {hp['hidden_sizes']}, actor lr {hp['actor_lr']:.3g}, critic lr {hp['critic_lr']:.3g}"
-        )
+        click.echo(f"  hidden sizes {hp['hidden_sizes']}, {learning_rates_text(hp)}")
     click.echo("lineage (newest first):")
     for step in lineage:
         click.echo(
             f"  gen {step['generation']:4d}  id {step['id']:5d}  {step['operator']:<14} {json.dumps(step['argument'])}"
             f"  fitness {step['fitness']:.2f}"
         )
+
+
+def learning_rates_text(hyperparameters: dict[str, Any]) -> str:
+    """A member's learning rates as ``show`` prints them: TD3 ``actor lr 0.001, critic lr 0.002``, DQN ``lr 0.001``."""
+    rates = [(k, v) for k, v in hyperparameters.items() if k == "lr" or k.endswith("_lr")]
+    return ", ".join(f"{k.replace('_', ' ')} {float(v):.3g}" for k, v in rates)
 
 
 def _show_runs(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
@@ -405,8 +466,15 @@ def _ancestry(rd, member_id: int | None) -> list[dict[str, Any]]:
     show_default=True,
     help="best: the best validated agent of the run (best_agent.pt); elite: the newest checkpoint's elite.",
 )
+@click.option(
+    "--video",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Record every episode as an MP4 in this folder (Gymnasium's RecordVideo; the video extra), where the task "
+    "renders frames.",
+)
 @_allow_imports_option
-def evaluate(run_dir: str, episodes: int, seed: int, agent: str, allow_imports: bool) -> None:
+def evaluate(run_dir: str, episodes: int, seed: int, agent: str, video: str | None, allow_imports: bool) -> None:
     """Test an agent of RUN_DIR without exploration noise; print mean and std of the returns."""
     from autorl_gym.app.runner import RunDirectory, load_best_agent, load_latest
     from autorl_gym.checkpoint import CheckpointError
@@ -429,9 +497,11 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str, allow_imports: 
     except (CheckpointError, ValueError) as exc:
         _fail(exc)
     try:
-        task = make_task(task_id)
+        task = make_task(task_id, render_mode="rgb_array" if video else None)
         check_agent_fits(tested, task, task_id)
-    except ValueError as exc:
+        if video:
+            task = _recording(task, task_id, video)
+    except (ImportError, ValueError) as exc:
         _fail(exc)
     result = rollout(tested, task, np.random.default_rng(seed), min_steps=0, noise=None, min_episodes=episodes)
     task.close()
@@ -440,6 +510,24 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str, allow_imports: 
         f"{task_id}: {what}: return {returns.mean():.2f} +- {returns.std():.2f} "
         f"over {episodes} noise-free episodes (min {returns.min():.2f}, max {returns.max():.2f})"
     )
+    if video:
+        for path in sorted(Path(video).glob("*.mp4")):
+            click.echo(str(path))
+
+
+def _recording(task, task_id: str, folder: str):
+    """``task`` wrapped to record every episode into ``folder``; one clear error where it cannot."""
+    import importlib.util
+
+    if importlib.util.find_spec("moviepy") is None:
+        raise ImportError("--video needs moviepy: pip install 'autorl-gym[video]'")
+    if task.render_mode != "rgb_array":
+        task.close()
+        raise ValueError(f"task {task_id!r} does not render frames (render_mode='rgb_array'): no video to record")
+    from gymnasium.wrappers import RecordVideo
+
+    prefix = re.sub(r"[^A-Za-z0-9._-]+", "_", task_id)
+    return RecordVideo(task, folder, episode_trigger=lambda episode: True, name_prefix=prefix, disable_logger=True)
 
 
 def _png(ctx, param, value: str) -> str:

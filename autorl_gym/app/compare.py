@@ -437,10 +437,10 @@ def elite_architectures(paths: Iterable[str | Path], allow_imports: bool = False
                 "hidden_sizes": sizes,
                 "layers": len(sizes),
                 "mean_units": float(np.mean(sizes)),
-                "activation": hp["activation"].get("actor"),
+                # the policy's: TD3's actor; DQN's networks share one activation (a torso's is "cnn")
+                "activation": hp["activation"].get("actor", next(iter(hp["activation"].values()), None)),
                 "activations": hp["activation"],
-                "actor_lr": float(hp["actor_lr"]),
-                "critic_lr": float(hp["critic_lr"]),
+                "learning_rates": {k: float(v) for k, v in hp.items() if k == "lr" or k.endswith("_lr")},
                 "elite_test_return": float(tested[-1]) if tested else None,
             }
         )
@@ -483,8 +483,8 @@ def _columns(table: list[list[str]], numeric: set[int]) -> str:
 
 def format_elite_table(rows: list[dict[str, Any]]) -> str:
     """:func:`elite_architectures` rows and their :func:`architecture_summary` as text."""
-    header = ["run", "task", "method", "gen", "hidden sizes", "layers", "mean units", "activation", "actor lr"]
-    header += ["critic lr", "test return"]
+    header = ["run", "task", "method", "gen", "hidden sizes", "layers", "mean units", "activation"]
+    header += ["learning rates", "test return"]
     table = [header]
     for r in rows:
         test = r["elite_test_return"]
@@ -498,12 +498,11 @@ def format_elite_table(rows: list[dict[str, Any]]) -> str:
                 str(r["layers"]),
                 f"{r['mean_units']:.1f}",
                 str(r["activation"]),
-                f"{r['actor_lr']:.3g}",
-                f"{r['critic_lr']:.3g}",
+                " ".join(f"{k}={v:.3g}" for k, v in r["learning_rates"].items()),
                 "-" if test is None else f"{test:.2f}",
             ]
         )
-    lines = [_columns(table, {3, 5, 6, 8, 9, 10}), "", "per task and method (mean +- std over runs):"]
+    lines = [_columns(table, {3, 5, 6, 9}), "", "per task and method (mean +- std over runs):"]
     for s in architecture_summary(rows):
         lines.append(
             f"  {s['task']}  {s['label']}: {s['runs']} run{'s' if s['runs'] != 1 else ''}, "

@@ -23,8 +23,10 @@ import json
 import logging
 import math
 import os
+import re
 import socket
 import stat
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,6 +68,23 @@ CSV_FIELDS = (
 )
 
 BEST_AGENT = "best_agent.pt"
+RUNS = "runs"
+"""Where ``autorl-gym run`` makes a run directory when none is given (``--out``), under the working directory."""
+
+
+def default_run_directory(cfg, root: str | os.PathLike = RUNS) -> Path:
+    """A new run directory's path for ``cfg``: ``root/<task>-<method>-<date>-<time>`` (``-2``, ``-3``... where
+    that exists), so that runs never collide. Nothing is made: the run makes it once its config is checked."""
+    task = re.sub(r"[^A-Za-z0-9._-]+", "_", cfg.run.task)[:80]
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / f"{task}-{cfg.experiment.method}-{stamp}"
+    path, n = base, 1
+    while path.exists() or path.is_symlink():
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    return path
+
+
 BEST_AGENT_FORMAT = "autorl-gym best agent"
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -136,8 +137,9 @@ def _run(
         wall_offset = 0.0
         best_test = -math.inf
     validator = EliteValidator(env.task, exp.test_episodes, exp.seed, exp.test_every, best_test)
-    writer = _tensorboard(run_dir) if (exp.tensorboard and run_dir is not None) else None
+    logs = _logs(cfg, run_dir)
     bar = _progress_bar(cfg, info["interactions"], disable=exp.verbosity == "quiet")
+    env.searl.on_phase = bar.on_phase
     last_test = last_std = math.nan
     if resume:  # what the run last logged stands until it logs again (a finished run: its final result)
         validated = [r for r in run_dir.read_progress() if math.isfinite(r["elite_test_return"])]
@@ -194,17 +196,15 @@ def _run(
                 }
                 env.save(run_dir.checkpoint_path(generation), include_replay=exp.save_replay, extra=extra)
                 run_dir.prune(exp.keep_checkpoints)
-        if writer is not None:
-            for key in ("best_fitness", "mean_fitness", "elite_test_return"):
-                writer.add_scalar(key, row[key], info["interactions"])
+        for log in logs:
+            log.log(row, env.searl.population, info["interactions"])
         if exp.verbosity == "verbose":
             logger.info(
                 "generation %d: %s",
                 generation,
                 {k: row[k] for k in ("interactions", "best_fitness", "elite_test_return")},
             )
-        bar.update(info["interactions"] - bar.n)
-        bar.set_postfix(gen=generation, best=f"{best:.1f}", test=f"{last_test:.1f}")
+        bar.advance(info["interactions"], generation, best, last_test)
 
     if not resume:
         record(info)
@@ -215,8 +215,8 @@ def _run(
             record(info)
     finally:
         bar.close()
-        if writer is not None:
-            writer.close()
+        for log in logs:
+            log.close()
         validator.close()
     best, _, _ = fitness_summary(info["records"])
     result = RunResult(
@@ -231,25 +231,84 @@ def _run(
     return result
 
 
-def _progress_bar(cfg: SEARLConfig, initial: int, disable: bool):
-    from tqdm.auto import tqdm
-
-    return tqdm(
-        total=cfg.run.budget,
-        initial=initial,
-        unit="step",
-        desc=f"{cfg.experiment.method} {cfg.run.task}"
-        + (f" {Path(cfg.experiment.out).name}" if cfg.experiment.out else ""),
-        disable=disable,
-        dynamic_ncols=True,
+def _progress_bar(cfg: SEARLConfig, initial: int, disable: bool) -> RunProgress:
+    return RunProgress(
+        cfg.run.budget,
+        initial,
+        f"{cfg.experiment.method} {cfg.run.task}" + (f" {Path(cfg.experiment.out).name}" if cfg.experiment.out else ""),
+        disable,
     )
 
 
-def _tensorboard(run_dir: RunDirectory):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError as exc:  # pragma: no cover - depends on the optional extra
-        raise ImportError(
-            "tensorboard=True needs the tensorboard package: pip install 'autorl-gym[tensorboard]'"
-        ) from exc
-    return SummaryWriter(str(run_dir.own_folder("tensorboard")))
+class RunProgress:
+    """The progress bar of a run: interactions against the budget (100 % at the end, also where the last generation
+    overshoots it), and, every second, the phase the run is in and how long it has taken, so that a long training
+    phase is seen to move."""
+
+    TICK_S = 1.0
+
+    def __init__(self, budget: int, initial: int, desc: str, disable: bool) -> None:
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(total=budget, initial=initial, unit="step", desc=desc, disable=disable, dynamic_ncols=True)
+        self.lock = threading.Lock()
+        self.summary = ""
+        self.phase: tuple[str, float] | None = None
+        self.done = threading.Event()
+        self.ticker = None
+        if not disable:
+            self.ticker = threading.Thread(target=self._tick, name="progress", daemon=True)
+            self.ticker.start()
+
+    @property
+    def n(self) -> int:
+        return self.bar.n
+
+    def on_phase(self, phase: str) -> None:
+        """SEARL entered ``phase`` (``"mutate"``, ``"train"``, ``"evaluate"``, ``"select"``)."""
+        with self.lock:
+            self.phase = (phase, time.perf_counter())
+            self._show()
+
+    def advance(self, interactions: int, generation: int, best: float, test: float) -> None:
+        with self.lock:
+            if interactions > self.bar.total:  # the last generation overshot: the bar ends at 100 %, not without one
+                self.bar.total = interactions
+            self.bar.update(interactions - self.bar.n)
+            self.summary = f"gen={generation}, best={best:.1f}, test={test:.1f}"
+            self.phase = None
+            self._show()
+
+    def _show(self) -> None:
+        text = self.summary
+        if self.phase is not None:
+            phase, since = self.phase
+            text += f"{', ' if text else ''}{phase} {time.perf_counter() - since:.0f}s"
+        self.bar.set_postfix_str(text, refresh=True)
+
+    def _tick(self) -> None:
+        while not self.done.wait(self.TICK_S):
+            with self.lock:
+                if self.phase is not None:
+                    self._show()
+
+    def close(self) -> None:
+        self.done.set()
+        if self.ticker is not None:
+            self.ticker.join()
+        self.bar.close()
+
+
+def _logs(cfg: SEARLConfig, run_dir: RunDirectory | None) -> list:
+    """The run's TensorBoard and Weights & Biases logs, as its config asks (only with a run directory)."""
+    exp = cfg.experiment
+    if run_dir is None:
+        return []
+    from autorl_gym.app.loggers import TensorBoardLog, WandbLog
+
+    logs: list = []
+    if exp.tensorboard:
+        logs.append(TensorBoardLog(run_dir.own_folder("tensorboard")))
+    if exp.wandb:
+        logs.append(WandbLog(run_dir.path, run_dir.path.name, cfg.to_dict()))
+    return logs
