@@ -159,3 +159,15 @@ def test_the_readme_shows_how_to_load_the_agent():
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert 'agent = autorl_gym.load_agent("runs/pendulum")' in readme
     assert "agent.predict(observation, deterministic=True)" in readme
+
+
+def test_each_distinct_warning_of_the_cli_shows_once():
+    import logging
+
+    from autorl_gym.app.cli import OnceFilter
+
+    once = OnceFilter()
+    records = [logging.LogRecord("autorl_gym.searl", logging.WARNING, "", 0, msg, (), None)
+               for msg in ("member 3 diverged", "member 3 diverged", "member 4 diverged")]  # fmt: skip
+    info = logging.LogRecord("autorl_gym.searl", logging.INFO, "", 0, "generation 1", (), None)
+    assert [once.filter(r) for r in records] == [True, False, True] and once.filter(info) and once.filter(info)

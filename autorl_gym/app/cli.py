@@ -178,9 +178,30 @@ def config_reference() -> str:
     return "\n".join(lines).strip() + "\n"
 
 
+class OnceFilter(logging.Filter):
+    """Lets each distinct warning (logger and message) through once: a message repeated for every member or
+    generation says nothing new the second time."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: set[tuple[str, str]] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.WARNING:
+            return True
+        key = (record.name, record.getMessage())
+        if key in self.seen:
+            return False
+        self.seen.add(key)
+        return True
+
+
 def _setup_logging(verbosity: str) -> None:
     level = {"quiet": logging.WARNING, "normal": logging.WARNING, "verbose": logging.INFO}[verbosity]
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, OnceFilter) for f in handler.filters):
+            handler.addFilter(OnceFilter())
 
 
 def _fail(exc: Exception) -> None:
