@@ -24,6 +24,9 @@ whose record has ``out_features[0] != out_features[1]`` the head's first layer m
 small (the function is then nearly kept after ``add_channels``, not after the other two).
 
 The caller scales the input: ``forward`` takes float frames already divided by 255.
+
+The torso, its five mutations and the checks of its shapes live together in this one file (longer than most):
+a mutation and the check of what it may make must not drift apart.
 """
 
 from __future__ import annotations

@@ -15,6 +15,9 @@ exactly one field. Defaults are the paper's TD3 configuration (appendix F).
 All validation lives in :meth:`SEARLConfig.validate`, so every bad value gets
 one clear ``ValueError``/``TypeError`` naming the field, the value and what is
 allowed.
+
+Every setting and its docstring is in this one file (longer than most): the configuration reference and
+the CLI's options are generated from it.
 """
 
 from __future__ import annotations

@@ -1,4 +1,8 @@
-"""SEARLEnv: SEARL as a Gymnasium meta-environment (one step = one generation)."""
+"""SEARLEnv: SEARL as a Gymnasium meta-environment (one step = one generation).
+
+The class docstring is the meta-environment's manual (``help(SEARLEnv)``), which makes this file longer
+than most.
+"""
 
 from __future__ import annotations
 

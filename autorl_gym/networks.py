@@ -93,8 +93,8 @@ class NoisyLinear(nn.Linear):
     FACTORISED_ROWS = 16
     """Inputs of at most this many rows (acting: one observation) skip forming the noisy weight matrix: ``x @
     weight.T + ((x * eps_in) @ weight_sigma.T) * eps_out``, the same map (equal up to float rounding) at two
-    matrix-vector products instead of three passes over ``in x out`` weights (an Atari head's first layer: 1.4 ms
-    -> 0.1 ms a step on our CPU). Larger batches (training) form the matrix: one matmul instead of two."""
+    matrix-vector products instead of three passes over ``in x out`` weights (much faster for an Atari head's
+    first layer; benchmarks/README.md). Larger batches (training) form the matrix: one matmul instead of two."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.noise_on:

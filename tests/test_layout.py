@@ -124,3 +124,24 @@ def test_searl_and_the_env_resolve_the_same_algorithm_and_trainer(settings):
     finally:
         searl.close()
         env.close()
+
+
+@pytest.mark.parametrize(
+    "damage, needle",
+    [
+        (lambda c: c["run"].update(evaluator="batched"), "'batched' is now called 'lockstep'"),
+        (lambda c: c["experiment"].update(method="td3"), "'td3' is now called 'single'"),
+    ],
+    ids=["evaluator", "method"],
+)
+def test_a_checkpoint_with_a_renamed_value_is_one_error_naming_the_new_name(tmp_path, damage, needle):
+    from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+
+    env = SEARLEnv(task="Pendulum-v1", population_size=2, hidden_sizes=[8], min_eval_steps=50, budget=2000)
+    env.reset(seed=0)
+    data = load_checkpoint(env.save(tmp_path / "new.pt"))
+    env.close()
+    damage(data["config"])
+    save_checkpoint(tmp_path / "old.pt", {k: v for k, v in data.items() if k not in ("format", "version")})
+    with pytest.raises(CheckpointError, match=needle):
+        SEARLEnv.load(tmp_path / "old.pt")

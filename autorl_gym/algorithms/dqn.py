@@ -10,6 +10,9 @@ Q-learning is a setting of the update (:class:`~autorl_gym.config.DQNConfig`).
 re-created from the current networks, a fresh Adam optimiser: the architecture
 may have changed since the last phase), and :func:`dqn_update` is one gradient
 step, top to bottom. The phase loop lives in :mod:`autorl_gym.trainers.dqn`.
+
+The whole Rainbow-style agent and its update are in this one file (longer than most), to be read top to
+bottom as the reference the stacked backend is tested against.
 """
 
 from __future__ import annotations

@@ -3,6 +3,8 @@
 Every config field is an option of ``run`` (``population_size`` ->
 ``--population-size``), generated from the dataclasses in
 :mod:`autorl_gym.config`, so the CLI never falls out of step with them.
+
+Every command is in this one file (longer than most); each is short, and the options are generated.
 """
 
 from __future__ import annotations

@@ -16,6 +16,9 @@ x outside a run's curve that run does not count (the CSV's ``runs``).
 
 The computation (:func:`load_runs`, :func:`group_runs`, :func:`aggregate`, :func:`first_crossing`,
 :func:`write_csv`, :func:`summary_rows`) needs no matplotlib; :func:`draw_comparison` draws the figure.
+
+Reading the runs, labelling and grouping them, the curves, the figure and the tables are in this one
+file (longer than most): the fair comparison is one procedure.
 """
 
 from __future__ import annotations

@@ -17,6 +17,8 @@ Non-finite fitness (a diverged member's ``nan`` or ``-inf``) is left out of
 every curve. matplotlib is the optional extra ``plot``; it is imported only
 here, and figures are drawn on the Agg canvas without ``pyplot``, so plotting
 never switches the caller's matplotlib backend.
+
+Every figure of a run is in this one file (longer than most): they share their data, colours and axes.
 """
 
 from __future__ import annotations

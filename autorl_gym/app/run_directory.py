@@ -11,6 +11,9 @@
     tensorboard/       scalars, if ``tensorboard`` is on
     .lock              held (flock) by the one process running in the directory
     .ray/              the files of the Ray instance an ``executor="ray"`` run started, while it runs
+
+Every file of a run directory, how it is opened without following links and how it is read bounded live
+in this one file (longer than most), so that no file of a run is read or written another way.
 """
 
 from __future__ import annotations
