@@ -16,6 +16,7 @@ TRAINERS: tuple[str, ...] = ("auto", "sequential", "stacked", "fused")
 ALGORITHM_MODULES: dict[str, str] = {
     "td3": "autorl_gym.algorithms.td3_algorithm",
     "dqn": "autorl_gym.algorithms.dqn_algorithm",
+    "sac": "autorl_gym.algorithms.sac",
 }
 """The algorithm registry: each name of ``RunConfig.algorithm`` and the module whose ``ALGORITHM`` implements it
 (:class:`autorl_gym.algorithms.base.Algorithm`). In this order ``"auto"`` tries them on a task's action space. A new

@@ -99,8 +99,9 @@ class RunConfig:
     replay_capacity: int = 1_000_000
     """Capacity (transitions) of the shared replay memory."""
     algorithm: str = "auto"
-    """The inner algorithm: ``"td3"`` (a ``Box`` action space), ``"dqn"`` (a ``Discrete`` one) or ``"auto"``
-    (chosen by the task's action space; resolved once when the run starts, and the resolved name is recorded)."""
+    """The inner algorithm: ``"td3"`` (a ``Box`` action space), ``"sac"`` (a ``Box`` one), ``"dqn"`` (a ``Discrete``
+    one) or ``"auto"`` (chosen by the task's action space: TD3 or DQN; resolved once when the run starts, and the
+    resolved name is recorded)."""
     trainer: str = "auto"
     """Training backend: ``"auto"`` (``"fused"`` on a CPU with a C++ compiler, else ``"stacked"``; resolved once when
     the run starts, and the resolved name is recorded), ``"sequential"`` (the readable reference, one member after
@@ -313,6 +314,31 @@ class DQNConfig:
 
 
 @dataclass
+class SACConfig:
+    """SAC's settings (``algorithm="sac"``; Haarnoja et al., 2018, v2): Stable-Baselines3's defaults. Its members'
+    architecture, activation and start actor and critic learning rates are the population's."""
+
+    sac_batch_size: int = 256
+    """Transitions per SAC gradient step."""
+    sac_gamma: float = 0.99
+    """Discount factor of SAC's targets."""
+    sac_tau: float = 0.005
+    """Polyak factor of SAC's target critics, every update."""
+    alpha_lr: float = 3e-4
+    """Start Adam learning rate of the entropy coefficient (``log_alpha``; the hyperparameter operator may change
+    it, as the actor's and the critics')."""
+    init_alpha: float = 1.0
+    """The entropy coefficient ``alpha`` a new member starts with (tuned from there towards the target entropy)."""
+    target_entropy: float | None = None
+    """The entropy the coefficient is tuned towards; ``None``: ``-|A|``, minus the action dimensions."""
+
+    @property
+    def batch_size(self) -> int:
+        """``sac_batch_size`` (under the name the grouped trainers read)."""
+        return self.sac_batch_size
+
+
+@dataclass
 class ExperimentConfig:
     """How a whole run is driven and recorded (used by ``autorl-gym run``; the meta-env ignores it)."""
 
@@ -375,6 +401,7 @@ SECTIONS: dict[str, type] = {
     "mutation": MutationConfig,
     "td3": TD3Config,
     "dqn": DQNConfig,
+    "sac": SACConfig,
     "experiment": ExperimentConfig,
 }
 
@@ -388,6 +415,7 @@ class SEARLConfig:
     mutation: MutationConfig = field(default_factory=MutationConfig)
     td3: TD3Config = field(default_factory=TD3Config)
     dqn: DQNConfig = field(default_factory=DQNConfig)
+    sac: SACConfig = field(default_factory=SACConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
 
     # ------------------------------------------------------------------ build

@@ -101,15 +101,32 @@ def sample_cnn(space: CNNSearchSpace, rng: np.random.Generator, cfg: SEARLConfig
     return {"cnn_channels": channels, "cnn_kernels": kernels, "cnn_strides": list(strides)}
 
 
+def space_bounds(space: SearchSpace, cfg: SEARLConfig) -> tuple[tuple[int, int], tuple[int, int], tuple[float, float]]:
+    """``space``'s ranges of depth, units per layer and learning rate within ``cfg``'s caps (inclusive)."""
+    p, m = cfg.population, cfg.mutation
+    high = min(space.units[1], p.max_units)
+    layers = (space.layers[0], min(space.layers[1], p.max_layers))
+    return layers, (min(space.units[0], high), high), (max(space.lr[0], m.lr_min), min(space.lr[1], m.lr_max))
+
+
+def suggest_hyperparameters(space: SearchSpace, trial: Any, cfg: SEARLConfig) -> dict[str, Any]:
+    """:func:`sample_hyperparameters`'s configuration, asked of an Optuna ``trial`` (``--method tpe``): the same
+    space, depth, units per layer, both learning rates (log-uniform) and the activation."""
+    (l_low, l_high), (u_low, u_high), (lr_low, lr_high) = space_bounds(space, cfg)
+    layers = trial.suggest_int("layers", l_low, l_high)
+    sizes = [trial.suggest_int(f"units_{i}", u_low, u_high) for i in range(layers)]
+    actor_lr = trial.suggest_float("actor_lr", lr_low, lr_high, log=True)
+    critic_lr = trial.suggest_float("critic_lr", lr_low, lr_high, log=True)
+    activation = trial.suggest_categorical("activation", list(space.activations))
+    return {"hidden_sizes": sizes, "activation": activation, "actor_lr": actor_lr, "critic_lr": critic_lr}
+
+
 def sample_hyperparameters(space: SearchSpace, rng: np.random.Generator, cfg: SEARLConfig) -> dict[str, Any]:
     """One configuration from ``space`` within ``cfg``'s caps: ``hidden_sizes``, ``activation``, ``actor_lr``,
     ``critic_lr``. Draws, in this order: the depth, each layer's units, both learning rates, the activation."""
-    p, m = cfg.population, cfg.mutation
-    layers = int(rng.integers(space.layers[0], min(space.layers[1], p.max_layers) + 1))
-    high = min(space.units[1], p.max_units)
-    low = min(space.units[0], high)
+    (l_low, l_high), (low, high), (lr_low, lr_high) = space_bounds(space, cfg)
+    layers = int(rng.integers(l_low, l_high + 1))
     sizes = [int(rng.integers(low, high + 1)) for _ in range(layers)]
-    lr_low, lr_high = max(space.lr[0], m.lr_min), min(space.lr[1], m.lr_max)
     actor_lr, critic_lr = np.exp(rng.uniform(np.log(lr_low), np.log(lr_high), size=2))
     activation = space.activations[int(rng.integers(len(space.activations)))]
     return {"hidden_sizes": sizes, "activation": activation, "actor_lr": float(actor_lr), "critic_lr": float(critic_lr)}

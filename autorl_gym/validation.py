@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 from typing import TYPE_CHECKING
 
 from autorl_gym.choices import (
@@ -69,6 +70,14 @@ def validate_config(cfg: SEARLConfig) -> None:
         check_layers(p.cnn_channels, p.cnn_kernels, p.cnn_strides, p.max_conv_layers, p.max_channels)
     except ValueError as exc:  # name the config fields
         raise ValueError(f"{exc} (the pixel torso's cnn_channels, cnn_kernels, cnn_strides, max_conv_layers)") from None
+    sac = cfg.sac
+    check(1 <= sac.sac_batch_size <= MAX_BATCH, "sac_batch_size", sac.sac_batch_size, f"1 to {MAX_BATCH:,}")
+    check(0 <= sac.sac_gamma <= 1, "sac_gamma", sac.sac_gamma, "in [0, 1]")
+    check(0 < sac.sac_tau <= 1, "sac_tau", sac.sac_tau, "in (0, 1]")
+    check(sac.alpha_lr > 0, "alpha_lr", sac.alpha_lr, "> 0")
+    check(sac.init_alpha > 0 and math.isfinite(sac.init_alpha), "init_alpha", sac.init_alpha, "a finite number > 0")
+    te = sac.target_entropy
+    check(te is None or math.isfinite(te), "target_entropy", te, "None (-|A|) or a finite number")
     d = cfg.dqn
     check(r.algorithm in ALGORITHMS, "algorithm", r.algorithm, f"one of {ALGORITHMS}")
     check(1 <= d.n_step <= MAX_N_STEP, "n_step", d.n_step, f"1 to {MAX_N_STEP:,}")

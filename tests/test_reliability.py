@@ -834,7 +834,7 @@ def damaged_best_agent(run: Path, tmp_path: Path, damage) -> Path:
     [
         (lambda d: d["agent"]["arch"]["actor"].update(hidden_sizes=[10**8]), "hidden size 100000000"),
         (lambda d: d["agent"]["arch"]["critic_1"].update(hidden_sizes=[65_536] * 64), "more than half this machine"),
-        (lambda d: d["agent"].update(kind="sac"), "agent kind 'sac'"),
+        (lambda d: d["agent"].update(kind="ppo"), "agent kind 'ppo'"),
         (lambda d: d["agent"]["arch"].pop("critic_2"), "networks"),
         (lambda d: d.pop("task"), "missing ['task']"),
         (lambda d: d["agent"]["arch"]["actor"].update(hidden_sizes=[16]), "size mismatch"),  # weights of [8]

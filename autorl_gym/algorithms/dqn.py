@@ -209,6 +209,13 @@ class DQNAgent:
             agent.learner = restore_learner(agent, state["learner"])
         return agent
 
+    def trained_state(self) -> dict:
+        """Nothing but the weights and the learner changes in a training phase."""
+        return {}
+
+    def load_trained_state(self, state: dict) -> None:
+        """Nothing to take over (see :meth:`trained_state`)."""
+
     def make_learner(self) -> DQNLearner:
         """A fresh learner: target networks copied from the current networks, new Adam optimisers."""
         return DQNLearner(self)

@@ -231,8 +231,14 @@ def _draw_elite_return(run: RunLogs):
     return fig
 
 
-LEARNING_RATE_LABELS = {"actor_lr": "actor learning rate", "critic_lr": "critic learning rate", "lr": "learning rate"}
-"""The learning rates a run's records may hold (TD3: actor and critic; DQN: its one) and their axis labels."""
+LEARNING_RATE_LABELS = {
+    "actor_lr": "actor learning rate",
+    "critic_lr": "critic learning rate",
+    "alpha_lr": "entropy coefficient learning rate",
+    "lr": "learning rate",
+}
+"""The learning rates a run's records may hold (TD3: actor and critic; SAC: and its entropy coefficient's; DQN:
+its one) and their axis labels."""
 
 
 def learning_rates(*lineages: list[dict[str, Any]]) -> list[str]:
@@ -248,10 +254,10 @@ def _rate(key: str):
 def _draw_hyperparameters(run: RunLogs):
     rates = learning_rates(run.lineage)
     fig, axes = figure(8.0, 8.0 if len(rates) > 1 else 6.0, nrows=1 + len(rates), sharex=True)
-    colors = (ACTOR_COLOR, CRITIC_COLOR)
+    colors = (ACTOR_COLOR, CRITIC_COLOR, NODES_COLOR)
     panels = (
         ("total hidden nodes", total_units, NODES_COLOR, False),
-        *((LEARNING_RATE_LABELS[key], _rate(key), colors[i % 2], True) for i, key in enumerate(rates)),
+        *((LEARNING_RATE_LABELS[key], _rate(key), colors[i % 3], True) for i, key in enumerate(rates)),
     )
     ancestry = elite_ancestry(run.lineage)
     for ax, (label, value, color, log) in zip(axes, panels):

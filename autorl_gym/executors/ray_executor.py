@@ -113,6 +113,7 @@ def load_weights(agent: Any, state: dict[str, Any]) -> None:
         nets["torso"] = torso
     for name, weights in state["weights"].items():
         nets[name].load_state_dict(weights)
+    agent.load_trained_state(state.get("trained", {}))  # what else training changed (SAC: its log_alpha)
     agent.learner = None if state.get("learner") is None else restore_learner(agent, state["learner"])
 
 
@@ -171,7 +172,11 @@ class Worker:
         replays = self.mirrors[tokens[0]] if shared else [self.mirrors[t] for t in tokens]
         stats = self.trainer.train(agents, replays, steps, seeds)
         states = [agent.state() for agent in agents]
-        return [{"weights": state["weights"], "learner": state["learner"]} for state in states], stats
+        trained = [agent.trained_state() for agent in agents]
+        return [
+            {"weights": state["weights"], "learner": state["learner"], "trained": extra}
+            for state, extra in zip(states, trained)
+        ], stats
 
     def close(self) -> None:
         for env in self.envs.values():

@@ -1,0 +1,99 @@
+"""SAC at equal interactions: SEARL-SAC (a population), one SAC agent of this package, and Stable-Baselines3's SAC.
+
+For each seed, each method spends ``--budget`` environment interactions on ``--task``; the result is the
+noise-free return of its final agent over 10 episodes of fresh seeds (SB3: its final model, deterministic; this
+package: the run's best validated agent, ``best_agent.pt``, and its last validated elite). Printed: one row per
+method and seed, then the median and the range over seeds.
+
+- ``sb3``: ``stable_baselines3.SAC("MlpPolicy", env)`` with every default (``pip install stable-baselines3``).
+- ``single``: ``--method single --algorithm sac`` with SB3's network and rates (``[256, 256]``, no LayerNorm,
+  3e-4) and one update per interaction.
+- ``searl``: default SEARL with ``--algorithm sac`` (``--population-size``, the paper's loop and defaults).
+
+    python benchmarks/sac_vs_sb3.py --task Pendulum-v1 --budget 12000 --seeds 0 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from autorl_gym.app.runner import run_experiment
+from autorl_gym.config import SEARLConfig
+from autorl_gym.evaluation import make_task, noise_free_returns
+from autorl_gym.trained import load_agent
+
+
+def sb3_return(task: str, budget: int, seed: int) -> float:
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", gym.make(task), seed=seed, verbose=0, device="cpu")
+    model.learn(total_timesteps=budget)
+    env = gym.make(task)
+    returns = []
+    for episode in range(10):
+        obs, _ = env.reset(seed=10_000 + 100 * seed + episode)
+        done, total = False, 0.0
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+def ours_return(task: str, budget: int, seed: int, method: str, population: int, out: Path) -> tuple[float, float]:
+    """(the best validated agent's return on 10 fresh episodes, the last validated elite's)."""
+    settings = dict(task=task, algorithm="sac", budget=budget, seed=seed, out=str(out), verbosity="quiet")
+    if method == "single":
+        settings.update(method="single", hidden_sizes=[256, 256], layer_norm=False, actor_lr=3e-4, critic_lr=3e-4)
+    else:
+        settings.update(population_size=population)
+    result = run_experiment(SEARLConfig.from_kwargs(**settings))
+    agent = load_agent(out).agent
+    env = make_task(task)
+    returns = noise_free_returns(agent, env, 10, np.random.default_rng([seed, 10_000]))
+    env.close()
+    return float(np.mean(returns)), float(result.elite_test_return)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="Pendulum-v1")
+    parser.add_argument("--budget", type=int, default=12_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--population-size", type=int, default=4)
+    parser.add_argument("--methods", nargs="+", default=["sb3", "single", "searl"], choices=["sb3", "single", "searl"])
+    args = parser.parse_args()
+    finals: dict[str, list[float]] = {m: [] for m in args.methods}
+    print(f"{args.task}, {args.budget:,} interactions per method and seed")
+    print("| method | seed | final return (10 noise-free episodes) | last validated elite | wall s |")
+    print("|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in args.seeds:
+            for method in args.methods:
+                start = time.perf_counter()
+                if method == "sb3":
+                    final, last = sb3_return(args.task, args.budget, seed), float("nan")
+                else:
+                    out = Path(tmp) / f"{method}-{seed}"
+                    final, last = ours_return(args.task, args.budget, seed, method, args.population_size, out)
+                finals[method].append(final)
+                wall = time.perf_counter() - start
+                print(f"| {method} | {seed} | {final:.1f} | {last:.1f} | {wall:.0f} |", flush=True)
+    print()
+    print("| method | median final return | range over seeds |")
+    print("|---|---|---|")
+    for method, values in finals.items():
+        print(f"| {method} | {statistics.median(values):.1f} | {min(values):.1f} .. {max(values):.1f} |")
+
+
+if __name__ == "__main__":
+    main()
