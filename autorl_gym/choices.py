@@ -32,7 +32,7 @@ NEW_LAYER_INITS: tuple[str, ...] = ("fresh", "identity")
 INIT_HYPERPARAMETERS: tuple[str, ...] = ("fixed", "random")
 SELECTIONS: tuple[str, ...] = ("tournament", "truncation")
 TRAIN_FRAMES: tuple[str, ...] = ("population", "member")
-METHODS: tuple[str, ...] = ("searl", "pbt", "random-search", "single")
+METHODS: tuple[str, ...] = ("searl", "pbt", "random-search", "tpe", "single")
 """The HPO methods of ``autorl-gym run --method`` (the paper's comparisons)."""
 EXPLORE_OPERATORS: tuple[str, ...] = ("activation", "architecture", "hyperparameter")
 """What modified PBT's explore step draws from: SEARL's operators without weight noise (and without noop)."""
@@ -49,6 +49,13 @@ METHOD_PRESETS: dict[str, dict] = {
         "min_eval_steps": 1000,
     },
     "random-search": {
+        "population_size": 1,
+        "controller": "noop",
+        "train_fraction": 1.0,
+        "test_every": 10,
+        "checkpoint_every": 10,
+    },
+    "tpe": {
         "population_size": 1,
         "controller": "noop",
         "train_fraction": 1.0,

@@ -345,12 +345,13 @@ class ExperimentConfig:
     method: str = "searl"
     """The HPO method (the paper's comparisons): ``"searl"``, ``"pbt"`` (modified PBT: own replays, truncation
     selection, explore by SEARL's operators), ``"random-search"`` (``trials`` configurations, each one agent
-    trained alone), ``"single"`` (one agent of this config trained alone: single TD3 or DQN, the baseline). Setting
-    it applies the method's preset
+    trained alone), ``"tpe"`` (Optuna's TPE over the same space, poor trials stopped by its Hyperband pruner, every
+    interaction counted; the ``tpe`` extra), ``"single"`` (one agent of this config trained alone: single TD3, SAC
+    or DQN, the baseline). Setting it applies the method's preset
     (``METHOD_PRESETS``, see docs/methods.md); ``budget`` is always the whole method's."""
     trials: int = 20
     """Random search: configurations sampled from the paper's appendix-D space (DQN: appendix I's), each trained
-    with ``budget / trials`` interactions."""
+    with ``budget / trials`` interactions. TPE: each trial has at most ``budget / trials`` (a pruned one less)."""
     seed: int = 0
     """Seed of the run: the meta-env's ``reset(seed=...)`` and the controller's generator."""
     controller: str = "uniform"

@@ -99,7 +99,7 @@ def validate_config(cfg: SEARLConfig) -> None:
     )
     e = cfg.experiment
     check(e.method in METHODS, "method", e.method, f"one of {list(METHODS)}")
-    alone = e.method in ("single", "random-search")  # one agent trained alone, with fixed hyperparameters
+    alone = e.method in ("single", "random-search", "tpe")  # one agent trained alone, with fixed hyperparameters
     if alone:
         check(p.population_size == 1, "population_size", p.population_size, f"1 for method={e.method!r} (one agent)")
         check(e.controller == "noop", "controller", e.controller, f"'noop' for method={e.method!r} (fixed settings)")
@@ -175,14 +175,17 @@ def validate_config(cfg: SEARLConfig) -> None:
             raise ValueError(f"{flag}=True needs the {module} package: pip install 'autorl-gym[{extra}]'")
     check(isinstance(e.controller, str) and e.controller != "", "controller", e.controller, "a controller name")
     min_generation = p.population_size * r.min_eval_steps
-    if e.method == "random-search":  # every trial needs more than one generation of its own
+    if e.method in ("random-search", "tpe"):  # every trial needs more than one generation of its own
         check(
             r.budget // e.trials > min_generation,
             "budget",
             r.budget,
             f"more than trials x min_eval_steps = {e.trials * min_generation}: each of the {e.trials} trials gets "
-            f"budget / trials interactions, and {budget_rule(f'at least min_eval_steps = {min_generation}')}",
+            f"(at most) budget / trials interactions, and "
+            f"{budget_rule(f'at least min_eval_steps = {min_generation}')}",
         )
+    if e.method == "tpe" and importlib.util.find_spec("optuna") is None:
+        raise ValueError("method='tpe' needs optuna: pip install 'autorl-gym[tpe]'")
     else:
         check(
             r.budget > min_generation,

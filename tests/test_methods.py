@@ -386,7 +386,7 @@ def test_random_search_end_to_end_counts_every_trial_and_resumes_exactly(tmp_pat
     for command in (["show"], ["plot"], ["evaluate", "--agent", "elite", "--episodes", "1"]):  # the best trial's
         result = invoke(*command, tmp_path / "rs")
         assert result.exit_code == 0, result.output
-        assert f"random search: its best trial, {run_dir.trial(best['trial']).path}" in result.output
+        assert f"a search of trials: its best trial, {run_dir.trial(best['trial']).path}" in result.output
     # a search killed after its first trial continues with the second, to the same result
     lines = run_dir.trials_csv.read_text().splitlines()
     run_dir.trials_csv.write_text("\n".join(lines[:2]) + "\n")

@@ -329,7 +329,7 @@ def _agents_directory(run_dir: str):
 
     rd = agents_directory(run_dir)
     if Path(rd.path) != Path(run_dir):
-        click.echo(f"random search: its best trial, {rd.path}")
+        click.echo(f"a search of trials: its best trial, {rd.path}")
     return rd
 
 

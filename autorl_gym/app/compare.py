@@ -164,7 +164,7 @@ def run_label(cfg: SEARLConfig) -> str:
     values = _flat(cfg)
     parts = [method]
     skipped = IGNORED_FIELDS | {"task", "method", "trials"}
-    if method == "random-search":
+    if method in ("random-search", "tpe"):
         parts.append(f"trials={cfg.experiment.trials}")
         skipped |= RANDOM_SEARCH_SAMPLED
     for name in cfg.field_sections():

@@ -71,12 +71,13 @@ def trial_plan(cfg: SEARLConfig) -> list[dict[str, Any]]:
     return plan
 
 
-def trial_config(cfg: SEARLConfig, trial: dict[str, Any], out: Path) -> SEARLConfig:
+def trial_config(cfg: SEARLConfig, trial: dict[str, Any], out: Path, budget: int | None = None) -> SEARLConfig:
     """The ``method="single"`` config of one trial: the search's settings with the trial's hyperparameters, seed,
-    share of the budget and directory (every other setting as the search's, no preset applied over them)."""
+    share of the budget (``budget``, else ``budget / trials``) and directory (every other setting as the search's,
+    no preset applied over them)."""
     data = cfg.to_dict()
     data["experiment"].update(method="single", seed=trial["seed"], out=str(out), trials=1)
-    data["run"]["budget"] = cfg.run.budget // cfg.experiment.trials
+    data["run"]["budget"] = budget if budget is not None else cfg.run.budget // cfg.experiment.trials
     names = ("hidden_sizes", "activation", "actor_lr", "critic_lr", "cnn_channels", "cnn_kernels", "cnn_strides")
     data["population"].update({k: trial[k] for k in names if k in trial})
     return SEARLConfig.from_dict(data)

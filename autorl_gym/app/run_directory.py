@@ -164,6 +164,8 @@ class RunResult:
     elite_test_return: float
     best_test_return: float
     out: Path | None
+    stopped: bool = False
+    """Whether it stopped before its budget because ``on_generation`` asked (a pruned trial)."""
 
 
 class RunLinkError(RuntimeError):

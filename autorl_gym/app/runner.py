@@ -21,6 +21,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -76,7 +77,11 @@ def load_latest(run_dir: RunDirectory, allow_imports: bool = False, **overrides:
 
 
 def run_experiment(
-    cfg: SEARLConfig, resume: bool = False, allow_imports: bool = False, **resume_overrides: Any
+    cfg: SEARLConfig,
+    resume: bool = False,
+    allow_imports: bool = False,
+    on_generation: Callable[[dict[str, Any]], bool] | None = None,
+    **resume_overrides: Any,
 ) -> RunResult:
     """Run (or, with ``resume``, continue) the experiment ``cfg`` describes until its budget is spent.
 
@@ -87,6 +92,8 @@ def run_experiment(
     :param resume: continue from the newest usable checkpoint in ``cfg.experiment.out``.
     :param allow_imports: on ``resume``, a ``module:Env`` task id read from the run's files (its config, its
         checkpoints) may import its module; refused otherwise (a run directory's files are data).
+    :param on_generation: called with each generation's ``progress.csv`` row once it is logged (and
+        checkpointed); a true return stops the run there (``RunResult.stopped``: a pruned trial of ``tpe``).
     :param resume_overrides: settings a resume may change (``SEARLEnv.RESUMABLE_OVERRIDES``, e.g. a larger budget).
     """
     exp = cfg.experiment
@@ -96,6 +103,10 @@ def run_experiment(
         from autorl_gym.app.random_search import run_random_search
 
         return run_random_search(cfg, run_experiment, resume, allow_imports, **resume_overrides)
+    if exp.method == "tpe":  # the same, trials drawn by Optuna's TPE and stopped by its pruner
+        from autorl_gym.app.tpe import run_tpe
+
+        return run_tpe(cfg, run_experiment, resume, allow_imports, **resume_overrides)
     run_dir = RunDirectory(exp.out) if exp.out is not None else None
     if resume and run_dir is None:
         raise ValueError("resume needs a run directory (experiment.out)")
@@ -106,11 +117,16 @@ def run_experiment(
         if run_dir is not None:
             run_dir.check_new_run()  # before the lock file is written, too
     with run_dir.locked() if run_dir is not None else contextlib.nullcontext():
-        return _run(cfg, run_dir, fresh, resume_overrides, allow_imports)
+        return _run(cfg, run_dir, fresh, resume_overrides, allow_imports, on_generation)
 
 
 def _run(
-    cfg: SEARLConfig, run_dir: RunDirectory | None, fresh, resume_overrides: dict[str, Any], allow_imports: bool
+    cfg: SEARLConfig,
+    run_dir: RunDirectory | None,
+    fresh,
+    resume_overrides: dict[str, Any],
+    allow_imports: bool,
+    on_generation: Callable[[dict[str, Any]], bool] | None = None,
 ) -> RunResult:
     """The body of :func:`run_experiment`, with the run directory locked: ``fresh`` is the (env, controller)
     of a new run, ``None`` to resume."""
@@ -205,14 +221,16 @@ def _run(
                 {k: row[k] for k in ("interactions", "best_fitness", "elite_test_return")},
             )
         bar.advance(info["interactions"], generation, best, last_test)
+        return on_generation is not None and bool(on_generation(row))
 
-    if not resume:
-        record(info)
+    stopped = False
     terminated = env.terminated
     try:
-        while not terminated:
+        if not resume:
+            stopped = record(info)
+        while not terminated and not stopped:
             obs, _, terminated, _, info = env.step(policy(obs, info))
-            record(info)
+            stopped = record(info)
     finally:
         bar.close()
         for log in logs:
@@ -226,6 +244,7 @@ def _run(
         elite_test_return=last_test,
         best_test_return=best_test,
         out=run_dir.path if run_dir else None,
+        stopped=stopped and not terminated,
     )
     env.close()
     return result
