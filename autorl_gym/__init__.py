@@ -37,4 +37,9 @@ __all__ = [
 if "autorl_gym/SEARL-v0" not in registry:
     # The env enforces its own contract (action checks, reset-before-step); the
     # passive checker would only repeat it and warn about our float32 Dict rows.
-    register(id="autorl_gym/SEARL-v0", entry_point="autorl_gym.env:SEARLEnv", disable_env_checker=True)
+    register(
+        id="autorl_gym/SEARL-v0",
+        entry_point="autorl_gym.env:SEARLEnv",
+        vector_entry_point="autorl_gym.vector_env:SEARLVectorEnv",  # gym.make_vec: runs stepped together
+        disable_env_checker=True,
+    )

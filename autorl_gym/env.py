@@ -293,12 +293,19 @@ class SEARLEnv(gym.Env):
         return self.searl.cfg.run.task if self.searl is not None else self.config.run.task
 
     def step(self, action):
+        codes = self.start_step(action)
+        return self.finish_step(self.searl.generation(codes))
+
+    def start_step(self, action) -> np.ndarray:
+        """The first half of :meth:`step`: the checks, and ``action`` as one operator code per slot."""
         if self.searl is None:
             raise RuntimeError("call reset() before step()")
         if self._terminated:
             raise RuntimeError("the interaction budget is spent (terminated=True); call reset() to start a new run")
-        codes = self._check_action(action)
-        result = self.searl.generation(codes)
+        return self._check_action(action)
+
+    def finish_step(self, result: GenerationResult):
+        """The second half of :meth:`step`: the generation's ``result`` as Gymnasium's step tuple."""
         best, mean = self._best_and_mean(result)
         reward = self._reward(best, mean)
         self._best, self._mean = best, mean

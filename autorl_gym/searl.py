@@ -58,6 +58,36 @@ class GenerationResult:
     """Wall time (s) of each phase."""
 
 
+@dataclass
+class TrainRequest:
+    """A training phase to run: ``agents`` (in slot order) from ``replay``, ``steps`` updates, per-member
+    ``seeds``; ``slots`` are the population slots of ``agents`` (``None``: all)."""
+
+    agents: list
+    replay: Any
+    steps: int
+    seeds: list[int]
+    slots: list[int] | None
+
+    def run(self, executor: Executor) -> list[TrainStats]:
+        return executor.train(self.agents, self.replay, self.steps, self.seeds, self.slots)
+
+
+@dataclass
+class EvaluateRequest:
+    """An evaluation to run: ``agents[i]`` in slot ``slots[i]``'s task copy with ``seeds[i]``."""
+
+    slots: list[int]
+    agents: list
+    seeds: list[int]
+    min_steps: int
+    noise: float | None
+    random_actions: bool
+
+    def run(self, executor: Executor) -> list:
+        return executor.evaluate(self.slots, self.agents, self.seeds, self.min_steps, self.noise, self.random_actions)
+
+
 def replay_count(cfg: SEARLConfig) -> int:
     """How many replay memories a run of ``cfg`` keeps: 1 shared, or one per member (``shared_replay=False``)."""
     return 1 if cfg.run.shared_replay else cfg.population.population_size
@@ -236,6 +266,10 @@ class SEARL:
         fitness (:func:`~autorl_gym.evaluation.without_non_finite`; a warning
         names the member). Returns the environment steps taken.
         """
+        return self._drive(self._evaluate(random_actions, skip))
+
+    def _evaluate(self, random_actions: bool, skip: frozenset[int]):
+        """:meth:`evaluate` as a phase that yields its :class:`EvaluateRequest` and gets its rollouts back."""
         run = self.cfg.run
         # One generator per member, so both evaluators draw exactly the same numbers.
         seeds = self.eval_rng.integers(2**63 - 1, size=len(self.population))
@@ -243,7 +277,7 @@ class SEARL:
         agents = [self.population[s].agent for s in runnable]
         noise = self.algorithm.exploration
         member_seeds = [int(seeds[s]) for s in runnable]
-        results = self.executor.evaluate(runnable, agents, member_seeds, run.min_eval_steps, noise, random_actions)
+        results = yield EvaluateRequest(runnable, agents, member_seeds, run.min_eval_steps, noise, random_actions)
         self.eval_non_finite = {}
         cleaned = []
         for slot, result in zip(runnable, results):
@@ -337,10 +371,14 @@ class SEARL:
         return max(run.min_train_steps, int(run.train_fraction * frames))
 
     def train(self, steps: int) -> list:
-        """Train every member for ``steps`` TD3 updates from its replay (the shared one; per-member seeds).
+        """Train every member for ``steps`` updates from its replay (the shared one; per-member seeds).
 
         A member whose replay is still empty (every transition it could learn from was non-finite) skips the
         phase: 0 steps, losses ``nan``, not diverged; its age does not grow."""
+        return self._drive(self._train(steps))
+
+    def _train(self, steps: int):
+        """:meth:`train` as a phase that yields its :class:`TrainRequest` (if any member can train)."""
         seeds = [int(s) for s in self.train_rng.integers(2**62, size=len(self.population))]
         shared = self.cfg.run.shared_replay
         ready = [slot for slot in range(len(self.population)) if len(self.replays[slot])]
@@ -357,7 +395,7 @@ class SEARL:
             agents = [self.population[slot].agent for slot in ready]
             replay = self.replays[0] if shared else [self.replays[slot] for slot in ready]
             whole = len(ready) == len(self.population)
-            trained = self.executor.train(
+            trained = yield TrainRequest(
                 agents, replay, steps, [seeds[slot] for slot in ready], None if whole else ready
             )
             for slot, stat in zip(ready, trained):
@@ -454,8 +492,12 @@ class SEARL:
         """Evaluate the start population and select; call once before :meth:`generation`."""
         if self.started:
             raise RuntimeError("SEARL.start() was already called for this run")
+        return self._drive(self._start())
+
+    def _start(self):
+        """:meth:`start` as a phase generator (its evaluation yields a request)."""
         t0 = time.perf_counter()
-        frames = self.evaluate(random_actions=self.cfg.run.random_warmup)
+        frames = yield from self._evaluate(self.cfg.run.random_warmup, frozenset())
         self.algorithm.after_start_evaluation(self.population, self.reward_range)
         self.measure_saturation()
         t1 = time.perf_counter()
@@ -476,6 +518,13 @@ class SEARL:
 
     def generation(self, operator_codes: Sequence[int]) -> GenerationResult:
         """mutate (per ``operator_codes``) -> train -> evaluate -> select."""
+        return self._drive(self.generation_phases(operator_codes))
+
+    def generation_phases(self, operator_codes: Sequence[int]):
+        """:meth:`generation` as a generator of its two heavy phases: it yields a :class:`TrainRequest` (where a
+        member can train) and an :class:`EvaluateRequest`, takes each one's results back by ``send``, and returns
+        the :class:`GenerationResult`. :meth:`generation` runs the requests on this run's executor; the vectorised
+        meta-environment runs many runs' requests together (:mod:`autorl_gym.vector_env`)."""
         if not self.started:
             raise RuntimeError("call SEARL.start() before SEARL.generation()")
         n = len(self.population)
@@ -492,14 +541,14 @@ class SEARL:
         t1 = time.perf_counter()
         self._phase("train")
         steps = self.train_steps(self.last_frames)
-        stats = self.train(steps)
+        stats = yield from self._train(steps)
         self.measure_saturation()  # of the networks that are evaluated next, on the replay they trained on
         t2 = time.perf_counter()
         diverged = frozenset(slot for slot, stat in enumerate(stats) if stat.diverged)
         for slot in sorted(diverged):
             logger.warning("member %d diverged during training; its fitness is -inf", self.population[slot].id)
         self._phase("evaluate")
-        frames = self.evaluate(skip=diverged)
+        frames = yield from self._evaluate(False, diverged)
         self.algorithm.after_evaluation(self.reward_range, self.generation_count + 1)
         if frames == 0:  # no member acted: nothing can change any more
             raised = len(self.eval_errors)
@@ -528,6 +577,15 @@ class SEARL:
         timings = {"mutate": t1 - t0, "train": t2 - t1, "evaluate": t3 - t2, "select": t4 - t3}
         self._log(timings)
         return GenerationResult(records=records, selected=selected, frames=frames, timings=timings)
+
+    def _drive(self, phases):
+        """Run a phase generator to its end, each request on this run's executor."""
+        try:
+            request = next(phases)
+            while True:
+                request = phases.send(request.run(self.executor))
+        except StopIteration as done:
+            return done.value
 
     def _phase(self, name: str) -> None:
         if self.on_phase is not None:

@@ -145,11 +145,11 @@ def run_recording_buffers(**settings):
     searl = SEARL(SEARLConfig.from_kwargs(**{**TINY, **settings}), seed=0)
     stored: dict[int, np.ndarray] = {}  # member id -> the observations its evaluation stored
     parents: dict[int, int | None] = {}
-    original = searl.evaluate
+    original = searl._evaluate  # the evaluation phase of start() and of every generation
 
     def evaluate(*args, **kwargs):
         before = [len(r) for r in searl.replays]
-        frames = original(*args, **kwargs)
+        frames = yield from original(*args, **kwargs)
         for slot, member in enumerate(searl.population):
             replay = searl.replays[slot]
             start = before[slot] if not searl.cfg.run.shared_replay else None
@@ -159,7 +159,7 @@ def run_recording_buffers(**settings):
             parents[member.id] = member.parent_id
         return frames
 
-    searl.evaluate = evaluate
+    searl._evaluate = evaluate
     searl.start()
     codes = np.random.default_rng(1)
     while searl.interactions < searl.cfg.run.budget:

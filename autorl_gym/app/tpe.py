@@ -28,7 +28,7 @@ import numpy as np
 
 from autorl_gym.algorithms import TaskSpec, resolve_algorithm
 from autorl_gym.app.random_search import FAIR_FIELDS, _write_csv, trial_config
-from autorl_gym.app.run_directory import RunDirectory, RunResult, open_log
+from autorl_gym.app.run_directory import RunDirectory, RunResult
 from autorl_gym.checkpoint import atomic_write
 from autorl_gym.config import SEARLConfig
 from autorl_gym.search_space import suggest_hyperparameters
@@ -240,14 +240,6 @@ def _result(run_dir: RunDirectory, study) -> RunResult:
         best_test_return=best["best_test_return"],
         out=run_dir.path,
     )
-
-
-def read_study_trials(run_dir: RunDirectory) -> list[dict[str, Any]]:
-    """``trials.csv`` of a TPE search as rows (for tests and tools)."""
-    import csv
-
-    with open_log(run_dir.trials_csv) as f:
-        return list(csv.DictReader(f))
 
 
 __all__ = ["OPTUNA_MISSING", "run_tpe"]

@@ -1,0 +1,174 @@
+"""``gym.make_vec("autorl_gym/SEARL-v0", num_envs=M)``: M SEARL runs stepping in lockstep, their heavy phases run
+together.
+
+Each ``step(actions)`` (``actions`` of shape ``(M, N)``) is one generation of every run. Each run is a
+:class:`~autorl_gym.env.SEARLEnv` of its own (its seed, replay, population, task copies); their generations are
+driven phase by phase (:meth:`~autorl_gym.searl.SEARL.generation_phases`), and the phases of all runs are run as
+one computation each: every member of every run trains in one call of the training backend (each member from its
+own run's replay, with the seed its run drew for it), and every member evaluates in one lockstep rollout (where
+the algorithm allows it). A run's result is the one the same ``SEARLEnv`` gives alone: exactly with
+``trainer="sequential"`` and ``evaluator="sequential"``, up to the backend's float rounding otherwise (the stacked
+backends stack other members together).
+
+Gymnasium 1.x semantics: a batched ``Dict`` observation space, ``autoreset_mode`` ``NEXT_STEP`` (the step after a
+run terminated resets it: with its next seed and, with a ``task_pool``, its next task; that step's action for it is
+ignored), one ``info`` dict of per-run arrays (Gymnasium's ``_key`` masks included).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
+
+from autorl_gym.config import SEARLConfig
+from autorl_gym.env import SEARLEnv
+from autorl_gym.executors.serial import evaluate_members, replace_task
+from autorl_gym.searl import EvaluateRequest, TrainRequest
+from autorl_gym.trainers.phase import member_replays
+
+
+class SEARLVectorEnv(VectorEnv):
+    """M SEARL runs as one Gymnasium vector environment.
+
+    :param num_envs: M, the number of runs.
+    :param config: every run's settings (a ``SEARLConfig``, a dict or ``None``), with flat keyword overrides as
+        :class:`~autorl_gym.env.SEARLEnv` takes them. The runs share one configuration; the in-process executor
+        only (``executor="serial"``).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, config: SEARLConfig | dict | None = None, **kwargs: Any) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"invalid num_envs={num_envs!r}: must be a positive integer")
+        kwargs.pop("max_episode_steps", None)  # Gymnasium's make_vec passes the spec's (none for a meta-episode)
+        first = SEARLEnv(config, **kwargs)
+        if first.config.run.executor != "serial":
+            first.close()
+            raise ValueError(
+                f"invalid executor={first.config.run.executor!r} for a vector env: its runs share one process "
+                "(executor='serial')"
+            )
+        self.envs: list[SEARLEnv] = [first] + [SEARLEnv(first.config) for _ in range(num_envs - 1)]
+        self.num_envs = num_envs
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+
+    @property
+    def config(self) -> SEARLConfig:
+        return self.envs[0].config
+
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
+        """Reset every run: ``seed`` an int (run i gets ``seed + i``), one seed per run, or ``None``."""
+        seeds = self._seeds(seed)
+        observations, infos = [], {}
+        for i, (env, s) in enumerate(zip(self.envs, seeds)):
+            obs, info = env.reset(seed=s, options=options)
+            observations.append(obs)
+            infos = self._add_info(infos, info, i)
+        self._needs_reset[:] = False
+        return self._batch(observations), infos
+
+    def _seeds(self, seed) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, (int, np.integer)):
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"invalid seed: {len(seeds)} seeds for {self.num_envs} runs")
+        return seeds
+
+    def step(self, actions):
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs, *self.single_action_space.shape):
+            raise ValueError(
+                f"invalid actions of shape {list(actions.shape)}: must be (num_envs, population_size) = "
+                f"{[self.num_envs, *self.single_action_space.shape]}"
+            )
+        resetting = [i for i in range(self.num_envs) if self._needs_reset[i]]
+        stepping = [i for i in range(self.num_envs) if not self._needs_reset[i]]
+        codes = {i: self.envs[i].start_step(actions[i]) for i in stepping}  # every check before anything runs
+        phases = {i: self.envs[i].searl.generation_phases(codes[i]) for i in stepping}
+        results = self._run_phases(phases)
+        observations = [None] * self.num_envs
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        infos: dict[str, Any] = {}
+        for i in stepping:
+            obs, reward, term, trunc, info = self.envs[i].finish_step(results[i])
+            observations[i], rewards[i], terminated[i], truncated[i] = obs, reward, term, trunc
+            infos = self._add_info(infos, info, i)
+        for i in resetting:  # NEXT_STEP autoreset: the step after its end starts the run's next meta-episode
+            observations[i], info = self.envs[i].reset()
+            infos = self._add_info(infos, info, i)
+        self._needs_reset = terminated | truncated
+        return self._batch(observations), rewards, terminated, truncated, infos
+
+    def _run_phases(self, phases: dict[int, Any]) -> dict[int, Any]:
+        """Drive every run's generation: each round, all pending training requests in one backend call (per
+        number of steps), else all evaluation requests in one rollout; returns each run's result."""
+        pending = {i: next(gen) for i, gen in phases.items()}
+        results: dict[int, Any] = {}
+        while pending:
+            trains = {i: r for i, r in pending.items() if isinstance(r, TrainRequest)}
+            answers = self._train(trains) if trains else self._evaluate(pending)
+            for i, answer in answers.items():
+                try:
+                    pending[i] = phases[i].send(answer)
+                except StopIteration as done:
+                    results[i] = done.value
+                    del pending[i]
+        return results
+
+    def _train(self, requests: dict[int, TrainRequest]) -> dict[int, list]:
+        answers: dict[int, list] = {}
+        trainer = self.envs[0].searl.trainer
+        for steps in sorted({r.steps for r in requests.values()}):
+            group = [(i, r) for i, r in requests.items() if r.steps == steps]
+            agents = [a for _, r in group for a in r.agents]
+            replays = [m for _, r in group for m in member_replays(r.replay, len(r.agents))]
+            seeds = [s for _, r in group for s in r.seeds]
+            stats = trainer.train(agents, replays, steps, seeds)
+            start = 0
+            for i, r in group:
+                answers[i] = stats[start : start + len(r.agents)]
+                start += len(r.agents)
+        return answers
+
+    def _evaluate(self, requests: dict[int, EvaluateRequest]) -> dict[int, list]:
+        first = next(iter(requests.values()))
+        envs, agents, seeds, owners = [], [], [], []
+        for i, r in requests.items():
+            executor = self.envs[i].searl.executor
+            envs += [executor.envs[s] for s in r.slots]
+            agents += r.agents
+            seeds += r.seeds
+            owners += [(i, s) for s in r.slots]
+        lockstep = self.envs[0].searl.executor.lockstep
+        rollouts = evaluate_members(envs, agents, seeds, first.min_steps, first.noise, first.random_actions, lockstep)
+        answers: dict[int, list] = {i: [] for i in requests}
+        for (i, slot), rollout in zip(owners, rollouts):
+            if rollout.error is not None:
+                replace_task(self.envs[i].searl.executor.envs, slot, self.envs[i].searl.executor.task)
+            answers[i].append(rollout)
+        return answers
+
+    def _batch(self, observations: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        out = create_empty_array(self.single_observation_space, self.num_envs)
+        return concatenate(self.single_observation_space, observations, out)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for env in self.envs:
+            env.close()
+
+
+__all__ = ["SEARLVectorEnv"]

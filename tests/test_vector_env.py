@@ -1,0 +1,99 @@
+"""gym.make_vec("autorl_gym/SEARL-v0", num_envs=M): M runs in lockstep, each the run SEARLEnv gives alone."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import autorl_gym  # noqa: F401 - registers the env and its vector entry point
+from autorl_gym import SEARLEnv
+from autorl_gym.vector_env import SEARLVectorEnv
+
+TINY = dict(task="Pendulum-v1", population_size=3, hidden_sizes=[8], min_eval_steps=50, budget=2400,
+            train_fraction=0.05, min_train_steps=20, torch_threads=1)  # fmt: skip
+EXACT = dict(trainer="sequential", evaluator="sequential")
+SEEDS = [5, 6, 7]
+
+
+def alone(seed: int, actions, **settings) -> list:
+    env = SEARLEnv(**{**TINY, **settings})
+    obs, _ = env.reset(seed=seed)
+    steps = [(obs, 0.0, False)]
+    for action in actions:
+        obs, reward, terminated, _, info = env.step(action)
+        steps.append((obs, reward, terminated, [r["fitness"] for r in info["records"]]))
+        if terminated:
+            break
+    env.close()
+    return steps
+
+
+@pytest.mark.parametrize("settings, exact", [(EXACT, True), ({}, False)], ids=["reference", "default-backends"])
+def test_run_i_is_the_run_searl_env_gives_alone(settings, exact):
+    """Reference backends: the same observations, rewards and fitness exactly; the default (stacked or fused
+    training, lockstep evaluation) stacks other members together: equal up to float rounding, tested to 1e-3
+    relative on the fitness in the first generations (a rounding difference can change a later selection)."""
+    venv = gym.make_vec("autorl_gym/SEARL-v0", num_envs=3, **TINY, **settings)
+    assert isinstance(venv, SEARLVectorEnv) and venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    actions = np.random.default_rng(0).integers(0, 5, size=(2 if not exact else 4, 3, 3))
+    obs, _ = venv.reset(seed=SEEDS)
+    batched = [(obs, None, None)]
+    for a in actions:
+        obs, reward, terminated, truncated, info = venv.step(a)
+        batched.append((obs, reward, terminated, info["records"]))
+    for i, seed in enumerate(SEEDS):
+        single = alone(seed, actions[:, i], **settings)
+        for k, step in enumerate(single):
+            for key, value in step[0].items():
+                if exact:
+                    np.testing.assert_array_equal(value, batched[k][0][key][i], err_msg=key)
+                else:
+                    np.testing.assert_allclose(value, batched[k][0][key][i], rtol=1e-3, atol=1e-3, err_msg=key)
+            if k:
+                fitness = [r["fitness"] for r in batched[k][3][i]]
+                if exact:
+                    assert step[1] == batched[k][1][i] and step[2] == batched[k][2][i] and step[3] == fitness
+                else:
+                    np.testing.assert_allclose(step[3], fitness, rtol=1e-3)
+    venv.close()
+
+
+def test_spaces_and_the_checks_that_apply_to_vector_envs():
+    venv = SEARLVectorEnv(num_envs=2, **TINY, **EXACT)
+    single = SEARLEnv(**TINY)
+    assert venv.single_observation_space == single.observation_space
+    assert venv.action_space.shape == (2, 3) and venv.single_action_space == single.action_space
+    obs, info = venv.reset(seed=0)
+    assert venv.observation_space.contains(obs) and info["generation"].shape == (2,)
+    for _ in range(2):
+        obs, reward, terminated, truncated, info = venv.step(venv.action_space.sample())
+        assert venv.observation_space.contains(obs)
+        assert reward.shape == terminated.shape == truncated.shape == (2,) and not truncated.any()
+    with pytest.raises(ValueError, match=r"invalid actions of shape \[3\]: must be \(num_envs, population_size\)"):
+        venv.step(np.zeros(3, dtype=np.int64))
+    with pytest.raises(ValueError, match="invalid num_envs=0"):
+        SEARLVectorEnv(num_envs=0, **TINY)
+    venv.close()
+    single.close()
+
+
+def test_a_finished_run_restarts_on_the_next_step_with_its_next_seed():
+    venv = SEARLVectorEnv(num_envs=2, **{**TINY, "budget": 1200}, **EXACT)
+    venv.reset(seed=[1, 2])
+    terminated = np.zeros(2, dtype=bool)
+    steps = 0
+    while not terminated.all() and steps < 20:
+        _, _, terminated, _, info = venv.step(np.zeros((2, 3), dtype=np.int64))
+        steps += 1
+    assert terminated.all()
+    obs, reward, terminated, _, info = venv.step(np.zeros((2, 3), dtype=np.int64))  # the autoreset step
+    assert (info["generation"] == 0).all() and (reward == 0).all() and not terminated.any()
+    assert (obs["generation"] == 0).all()
+    venv.close()
+
+
+def test_the_ray_executor_is_refused_with_one_line():
+    with pytest.raises(ValueError, match="invalid executor='ray' for a vector env"):
+        SEARLVectorEnv(num_envs=2, **TINY, executor="ray")
