@@ -34,6 +34,17 @@ if TYPE_CHECKING:
     from autorl_gym.trainers import Trainer
 
 
+def kept_learner_trainer(name: str) -> str:
+    """The backend for ``trainer=name`` with ``reset_learner=False``: only the reference keeps the members' target
+    networks and optimisers between phases, so ``"auto"`` is ``"sequential"`` and another name is refused."""
+    if name not in ("auto", "sequential"):
+        raise ValueError(
+            f"invalid trainer={name!r} with reset_learner=False: only 'sequential' keeps the members' target "
+            "networks and optimisers between training phases"
+        )
+    return "sequential"
+
+
 class Agent(Protocol):
     """What every inner agent offers the rest of SEARL (TD3's and DQN's agents do)."""
 
@@ -148,12 +159,7 @@ class Algorithm:
                 + " or ".join(repr(b) for b in cls.backends)
             )
         if keep_learner:
-            if name not in ("auto", "sequential"):
-                raise ValueError(
-                    f"invalid trainer={name!r} with reset_learner=False: only 'sequential' keeps the members' target "
-                    "networks and optimisers between training phases"
-                )
-            return "sequential"
+            return kept_learner_trainer(name)
         return cls.auto_trainer(device, population_size, pixels) if name == "auto" else cls.check_backend(name, device)
 
     @classmethod

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.learner import learner_state, restore_learner
+from autorl_gym.algorithms.learner import learner_state, restore_networks
 from autorl_gym.algorithms.td3 import ADAM_KWARGS
 from autorl_gym.cnn import EvolvableCNN, adapt_linear_input
 from autorl_gym.config import DQNConfig
@@ -200,14 +200,7 @@ class DQNAgent:
         agent = cls(**{k: state.get(k) for k in SETTINGS})
         if agent.torso is not None:
             agent.torso.load_state_dict(state["weights"]["torso"])
-        for name in agent.network_names:
-            net = EvolvableMLP(**state["arch"][name])
-            net.load_state_dict(state["weights"][name])
-            setattr(agent, name, net)
-        agent.to(device)
-        if state.get("learner") is not None:
-            agent.learner = restore_learner(agent, state["learner"])
-        return agent
+        return restore_networks(agent, state, agent.network_names, device)
 
     def trained_state(self) -> dict:
         """Nothing but the weights and the learner changes in a training phase."""

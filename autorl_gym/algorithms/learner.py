@@ -44,6 +44,21 @@ def after_mutation(agent: Any, operator: str) -> None:
         agent.learner = None
 
 
+def restore_networks(agent: Any, state: dict[str, Any], names, device: Any) -> Any:
+    """``agent`` (a placeholder of the saved shape) with the networks ``names`` of an agent's ``state()`` rebuilt
+    from their saved architecture and weights, moved to ``device``, and the learner it kept, if any."""
+    from autorl_gym.networks import EvolvableMLP
+
+    for name in names:
+        net = EvolvableMLP(**state["arch"][name])
+        net.load_state_dict(state["weights"][name])
+        setattr(agent, name, net)
+    agent.to(device)
+    if state.get("learner") is not None:
+        agent.learner = restore_learner(agent, state["learner"])
+    return agent
+
+
 def restore_learner(agent: Any, state: Any) -> Any:
     """A learner of ``agent`` holding ``state`` (a :func:`learner_state`, checked by :func:`load_learner_state`)."""
     learner = agent.make_learner()

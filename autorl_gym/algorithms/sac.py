@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from autorl_gym.algorithms.base import Algorithm
-from autorl_gym.algorithms.learner import phase_learner, restore_learner
+from autorl_gym.algorithms.learner import phase_learner, restore_networks
 from autorl_gym.algorithms.td3 import ADAM_KWARGS, TD3Agent, critic_input
 from autorl_gym.config import SACConfig
 from autorl_gym.networks import EvolvableMLP
@@ -127,14 +127,7 @@ class SACAgent(TD3Agent):
             max_layers=actor["max_layers"],
             max_units=actor["max_units"],
         )
-        for name in ("actor", "critic_1", "critic_2"):
-            net = EvolvableMLP(**arch[name])
-            net.load_state_dict(state["weights"][name])
-            setattr(agent, name, net)
-        agent.to(device)
-        if state.get("learner") is not None:
-            agent.learner = restore_learner(agent, state["learner"])
-        return agent
+        return restore_networks(agent, state, ("actor", "critic_1", "critic_2"), device)
 
     def trained_state(self) -> dict:
         """A training phase also tunes the entropy coefficient."""

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.learner import learner_state, restore_learner
+from autorl_gym.algorithms.learner import learner_state, restore_networks
 from autorl_gym.config import TD3Config
 from autorl_gym.networks import EvolvableMLP
 
@@ -137,14 +137,7 @@ class TD3Agent:
             max_layers=actor["max_layers"],
             max_units=actor["max_units"],
         )
-        for name in ("actor", "critic_1", "critic_2"):
-            net = EvolvableMLP(**arch[name])
-            net.load_state_dict(state["weights"][name])
-            setattr(agent, name, net)
-        agent.to(device)
-        if state.get("learner") is not None:
-            agent.learner = restore_learner(agent, state["learner"])
-        return agent
+        return restore_networks(agent, state, ("actor", "critic_1", "critic_2"), device)
 
     def trained_state(self) -> dict:
         """Nothing but the weights and the learner changes in a training phase."""

@@ -227,17 +227,18 @@ def _rankable(value: float) -> float:
     return value if math.isfinite(value) else -math.inf
 
 
-def _record(run_dir: RunDirectory, finished: dict[int, dict[str, Any]], trials: int) -> None:
-    """Rewrite trials.csv, the fair curve (progress.csv) and best_agent.pt from the finished trials."""
-    rows = [{**t, "hidden_sizes": json.dumps(list(t["hidden_sizes"]))} for _, t in sorted(finished.items())]
-    _write_csv(run_dir.trials_csv, TRIAL_FIELDS, rows)
-    best = _best(finished)
-    best_dir = run_dir.trial(best["trial"])
+def write_best_trial(run_dir: RunDirectory, trial: int, fair_x: Callable[[int], int], end: int | None = None) -> None:
+    """The search's ``progress.csv`` (the best trial's rows, ``interactions`` put on the search's fair x-axis by
+    ``fair_x``; with ``end``, one last row there, where the search went on past the trial) and ``best_agent.pt``
+    (the best trial's), each written atomically."""
+    best_dir = run_dir.trial(trial)
     fair = [
-        {**row, "interactions": int(row["interactions"]) * trials, "trial": best["trial"],
+        {**row, "interactions": fair_x(int(row["interactions"])), "trial": trial,
          "trial_interactions": int(row["interactions"])}
         for row in best_dir.read_progress()
     ]  # fmt: skip
+    if end is not None and fair and end > fair[-1]["interactions"]:
+        fair.append({**fair[-1], "interactions": end})  # the search went on; its best stood
     for row in fair:  # read back as floats: integers again
         for key in ("generation", "elite_id"):
             row[key] = int(row[key]) if math.isfinite(row[key]) else ""
@@ -245,6 +246,14 @@ def _record(run_dir: RunDirectory, finished: dict[int, dict[str, Any]], trials: 
     if best_dir.best_agent.exists():
         data = best_dir.best_agent.read_bytes()
         atomic_write(run_dir.best_agent, lambda f: f.write(data))
+
+
+def _record(run_dir: RunDirectory, finished: dict[int, dict[str, Any]], trials: int) -> None:
+    """Rewrite trials.csv, the fair curve (progress.csv) and best_agent.pt from the finished trials."""
+    rows = [{**t, "hidden_sizes": json.dumps(list(t["hidden_sizes"]))} for _, t in sorted(finished.items())]
+    _write_csv(run_dir.trials_csv, TRIAL_FIELDS, rows)
+    best = _best(finished)
+    write_best_trial(run_dir, best["trial"], lambda interactions: interactions * trials)
     logger.info(
         "random search: %d of %d trials done; best so far trial %d (training return %.2f)",
         len(finished),

@@ -27,9 +27,8 @@ from typing import Any
 import numpy as np
 
 from autorl_gym.algorithms import TaskSpec, resolve_algorithm
-from autorl_gym.app.random_search import FAIR_FIELDS, _write_csv, trial_config
+from autorl_gym.app.random_search import TRIAL_FIELDS, _write_csv, trial_config, write_best_trial
 from autorl_gym.app.run_directory import RunDirectory, RunResult
-from autorl_gym.checkpoint import atomic_write
 from autorl_gym.config import SEARLConfig
 from autorl_gym.search_space import suggest_hyperparameters
 
@@ -37,20 +36,8 @@ logger = logging.getLogger(__name__)
 
 OPTUNA_MISSING = "method='tpe' needs optuna: pip install 'autorl-gym[tpe]'"  # validation's message too
 STUDY = "study.db"
-TPE_FIELDS = (
-    "trial",
-    "state",
-    "seed",
-    "hidden_sizes",
-    "activation",
-    "actor_lr",
-    "critic_lr",
-    "generations",
-    "interactions",
-    "training_return",
-    "final_test_return",
-    "best_test_return",
-)
+TPE_FIELDS = (TRIAL_FIELDS[0], "state", *TRIAL_FIELDS[1:])
+"""trials.csv of a TPE search: random search's columns and each trial's state (complete or pruned)."""
 
 
 def import_optuna():
@@ -212,21 +199,7 @@ def _record(run_dir: RunDirectory, study, cfg: SEARLConfig) -> None:
         return
     before = sum(r["interactions"] for r in rows if r["trial"] < best["trial"])
     total = sum(r["interactions"] for r in rows)
-    best_dir = run_dir.trial(best["trial"])
-    fair = [
-        {**row, "interactions": before + int(row["interactions"]), "trial": best["trial"],
-         "trial_interactions": int(row["interactions"])}
-        for row in best_dir.read_progress()
-    ]  # fmt: skip
-    if fair and total > fair[-1]["interactions"]:
-        fair.append({**fair[-1], "interactions": total})  # the search went on; its best stood
-    for row in fair:  # read back as floats: integers again
-        for key in ("generation", "elite_id"):
-            row[key] = int(row[key]) if math.isfinite(row[key]) else ""
-    _write_csv(run_dir.progress, FAIR_FIELDS, fair)
-    if best_dir.best_agent.exists():
-        data = best_dir.best_agent.read_bytes()
-        atomic_write(run_dir.best_agent, lambda f: f.write(data))
+    write_best_trial(run_dir, best["trial"], lambda interactions: before + interactions, end=total)
 
 
 def _result(run_dir: RunDirectory, study) -> RunResult:

@@ -92,12 +92,9 @@ def resolve_trainer(name: str, device: str | torch.device, keep_learner: bool = 
         raise ValueError(f"invalid trainer={name!r}: must be one of {('auto', *BACKENDS)}")
     on_cpu = check_device(device).type == "cpu"
     if keep_learner:
-        if name not in ("auto", "sequential"):
-            raise ValueError(
-                f"invalid trainer={name!r} with reset_learner=False: only 'sequential' keeps the members' target "
-                "networks and optimisers between training phases"
-            )
-        return "sequential"
+        from autorl_gym.algorithms.base import kept_learner_trainer
+
+        return kept_learner_trainer(name)
     if name == "fused":
         if not on_cpu:
             raise ValueError(f"invalid trainer='fused' for device={str(device)!r}: its kernels run on the CPU only")
