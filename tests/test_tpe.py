@@ -38,6 +38,12 @@ def test_a_search_spends_its_budget_and_reads_as_a_random_search(tmp_path):
     done = CliRunner().invoke(main, ["evaluate", str(out), "--episodes", "1"], catch_exceptions=False)
     assert done.exit_code == 0 and "best validated agent" in done.output
     assert run_label(SEARLConfig.from_yaml(str(out / "config.yaml"))).startswith("tpe trials=4 ")
+    pytest.importorskip("matplotlib")
+    done = CliRunner().invoke(main, ["plot", str(out), "--out-dir", str(tmp_path / "plots")], catch_exceptions=False)
+    assert done.exit_code == 0 and list((tmp_path / "plots").glob("*.png")), done.output
+    figure = tmp_path / "compare.png"
+    done = CliRunner().invoke(main, ["compare", str(out), "--out", str(figure)], catch_exceptions=False)
+    assert done.exit_code == 0 and figure.is_file() and "tpe trials=4" in done.output, done.output
 
 
 def test_pruned_trials_count_their_interactions_and_free_budget_for_more(tmp_path, monkeypatch):
