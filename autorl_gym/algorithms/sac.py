@@ -19,18 +19,16 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.base import Algorithm
 from autorl_gym.algorithms.learner import phase_learner, restore_networks
 from autorl_gym.algorithms.td3 import ADAM_KWARGS, TD3Agent, critic_input
+from autorl_gym.algorithms.td3_algorithm import ActorCritic
 from autorl_gym.config import SACConfig
 from autorl_gym.networks import EvolvableMLP
 from autorl_gym.replay import ReplayMemory
-from autorl_gym.search_space import RANDOM_SEARCH_SPACE
 from autorl_gym.stacking import StackedMLP
 from autorl_gym.tasks import TaskSpec
 from autorl_gym.trainers import Trainer, with_precision
@@ -348,20 +346,14 @@ class StackedSACTrainer(GroupedTrainer):
         return train_sac_stacked(agents, replay, steps, self.cfg, seeds)
 
 
-class SAC(Algorithm):
+class SAC(ActorCritic):
     """SAC members for continuous actions (``algorithm="sac"``; ``"auto"`` keeps TD3, the paper's choice)."""
 
     name = "sac"
-    space_description = "a continuous gymnasium.spaces.Box"
     auto = False
     backends = ("sequential", "stacked")
-    agent_networks = (frozenset({"actor", "critic_1", "critic_2"}),)
     learning_rates = SACAgent.LEARNING_RATES
-    random_search_space = RANDOM_SEARCH_SPACE
-
-    @classmethod
-    def handles(cls, space: gym.Space) -> bool:
-        return isinstance(space, gym.spaces.Box)
+    actor_outputs = 2  # a mean and a log-std per action dimension
 
     @classmethod
     def auto_trainer(cls, device, population_size: int, pixels: bool) -> str:
@@ -385,15 +377,6 @@ class SAC(Algorithm):
         if actor["out_dim"] % 2 or critic["in_dim"] - actor["out_dim"] // 2 != actor["in_dim"]:
             raise ValueError("the SAC actor's outputs do not match its critics' action inputs")
 
-    @classmethod
-    def check_fits(cls, agent: SACAgent, spec: TaskSpec) -> None:
-        space = spec.action_space
-        if not isinstance(space, gym.spaces.Box) or agent.act_dim != int(np.prod(space.shape)):
-            raise ValueError(f"a SAC agent of {agent.act_dim} action dimensions cannot act in {spec.task!r} ({space})")
-        if agent.actor.in_dim != spec.obs_dim:
-            reads = agent.actor.in_dim
-            raise ValueError(f"the agent reads {reads} observation values, {spec.task!r} gives {spec.obs_dim}")
-
     def __init__(self, cfg, spec: TaskSpec) -> None:
         super().__init__(cfg, spec)
         if cfg.run.replay_capacity < cfg.sac.sac_batch_size:
@@ -401,12 +384,14 @@ class SAC(Algorithm):
                 f"invalid replay_capacity={cfg.run.replay_capacity}: must be >= sac_batch_size "
                 f"({cfg.sac.sac_batch_size})"
             )
-        self.action_low = spec.action_space.low.astype(np.float32).reshape(-1)
-        self.action_high = spec.action_space.high.astype(np.float32).reshape(-1)
 
     @property
     def exploration(self) -> float:
         return 1.0  # evaluation samples the policy (exploration_noise is TD3's)
+
+    @property
+    def batch_size(self) -> int:
+        return self.cfg.sac.batch_size
 
     def new_agent(self, start: dict[str, Any], generator: torch.Generator) -> SACAgent:
         p, s = self.cfg.population, self.cfg.sac
@@ -427,9 +412,6 @@ class SAC(Algorithm):
             device=self.cfg.run.device,
         )
 
-    def new_replay(self) -> ReplayMemory:
-        return ReplayMemory(self.cfg.run.replay_capacity, (self.spec.obs_dim,), (self.action_low.size,))
-
     def make_trainer(self) -> Trainer:
         run = self.cfg.run
         if run.trainer == "stacked":
@@ -437,15 +419,6 @@ class SAC(Algorithm):
         else:
             trainer = SequentialSACTrainer(self.cfg.sac, keep_learner=not run.reset_learner)
         return with_precision(trainer, run.device, run.tf32)
-
-    def network_widths(self, hidden: Sequence[int]) -> tuple[list[list[int]], bool, int]:
-        obs, act = self.spec.obs_dim, self.action_low.size
-        return [[obs, *hidden, 2 * act]] + [[obs + act, *hidden, 1]] * 2, False, self.cfg.sac.batch_size
-
-    def expected_networks(self) -> dict[str, tuple[int | None, int]]:
-        act = self.action_low.size
-        critic = (self.spec.obs_dim + act, 1)
-        return {"actor": (self.spec.obs_dim, 2 * act), "critic_1": critic, "critic_2": critic}
 
 
 ALGORITHM = SAC

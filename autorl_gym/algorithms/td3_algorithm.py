@@ -21,21 +21,63 @@ from autorl_gym.search_space import RANDOM_SEARCH_SPACE
 from autorl_gym.trainers import BACKENDS, Trainer, make_trainer, resolve_trainer
 
 
-class TD3(Algorithm):
-    """TD3 (Fujimoto et al., 2018) members: an actor and twin critics each."""
+class ActorCritic(Algorithm):
+    """What the continuous-action algorithms share (TD3, SAC): an actor and twin critics reading the action in the
+    task's units, a ``Box`` action space, one kind of replay; the actor gives ``actor_outputs`` values per action
+    dimension (TD3 1: the action; SAC 2: a mean and a log-std)."""
 
-    name = "td3"
     space_description = "a continuous gymnasium.spaces.Box"
-    backends = BACKENDS
     agent_networks = (frozenset({"actor", "critic_1", "critic_2"}),)
-    learning_rates = TD3Agent.LEARNING_RATES
-    lockstep = True
-    measures_saturation = True
     random_search_space = RANDOM_SEARCH_SPACE
+    actor_outputs = 1
 
     @classmethod
     def handles(cls, space: gym.Space) -> bool:
         return isinstance(space, gym.spaces.Box)
+
+    @classmethod
+    def check_fits(cls, agent: Any, spec: TaskSpec) -> None:
+        space, act_dim = spec.action_space, agent.actor.out_dim // cls.actor_outputs
+        if not isinstance(space, gym.spaces.Box) or act_dim != int(np.prod(space.shape)):
+            raise ValueError(
+                f"a {cls.name.upper()} agent of {act_dim} action dimensions cannot act in {spec.task!r} ({space})"
+            )
+        if agent.actor.in_dim != spec.obs_dim:
+            shape = list(spec.observation_space.shape)
+            raise ValueError(f"the agent reads {agent.actor.in_dim} observation values, {spec.task!r} gives {shape}")
+
+    def __init__(self, cfg, spec: TaskSpec) -> None:
+        super().__init__(cfg, spec)
+        self.action_low = spec.action_space.low.astype(np.float32).reshape(-1)
+        self.action_high = spec.action_space.high.astype(np.float32).reshape(-1)
+
+    @property
+    def batch_size(self) -> int:
+        """Transitions per gradient step (for the memory estimate)."""
+        raise NotImplementedError
+
+    def new_replay(self) -> ReplayMemory:
+        return ReplayMemory(self.cfg.run.replay_capacity, (self.spec.obs_dim,), (self.action_low.size,))
+
+    def network_widths(self, hidden: Sequence[int]) -> tuple[list[list[int]], bool, int]:
+        obs, act = self.spec.obs_dim, self.action_low.size
+        actor = [obs, *hidden, self.actor_outputs * act]
+        return [actor] + [[obs + act, *hidden, 1]] * 2, False, self.batch_size
+
+    def expected_networks(self) -> dict[str, tuple[int | None, int]]:
+        act = self.action_low.size
+        critic = (self.spec.obs_dim + act, 1)
+        return {"actor": (self.spec.obs_dim, self.actor_outputs * act), "critic_1": critic, "critic_2": critic}
+
+
+class TD3(ActorCritic):
+    """TD3 (Fujimoto et al., 2018) members: an actor and twin critics each."""
+
+    name = "td3"
+    backends = BACKENDS
+    learning_rates = TD3Agent.LEARNING_RATES
+    lockstep = True
+    measures_saturation = True
 
     @classmethod
     def resolve_trainer(
@@ -53,26 +95,14 @@ class TD3(Algorithm):
     def agent_from_state(cls, state: dict[str, Any], device: str | torch.device = "cpu") -> TD3Agent:
         return TD3Agent.from_state(state, device)
 
-    @classmethod
-    def check_fits(cls, agent: TD3Agent, spec: TaskSpec) -> None:
-        space = spec.action_space
-        if not isinstance(space, gym.spaces.Box) or agent.actor.out_dim != int(np.prod(space.shape)):
-            raise ValueError(
-                f"a TD3 agent of {agent.actor.out_dim} action dimensions cannot act in {spec.task!r} ({space})"
-            )
-        if agent.actor.in_dim != spec.obs_dim:
-            shape = list(spec.observation_space.shape)
-            raise ValueError(f"the agent reads {agent.actor.in_dim} observation values, {spec.task!r} gives {shape}")
-
     # ----------------------------------------------------------------- a run
-    def __init__(self, cfg, spec: TaskSpec) -> None:
-        super().__init__(cfg, spec)
-        self.action_low = spec.action_space.low.astype(np.float32).reshape(-1)
-        self.action_high = spec.action_space.high.astype(np.float32).reshape(-1)
-
     @property
     def exploration(self) -> float:
         return self.cfg.run.exploration_noise
+
+    @property
+    def batch_size(self) -> int:
+        return self.cfg.td3.batch_size
 
     def new_agent(self, start: dict[str, Any], generator: torch.Generator) -> TD3Agent:
         p = self.cfg.population
@@ -92,23 +122,11 @@ class TD3(Algorithm):
             critic_output_scale=p.critic_output_scale,
         )
 
-    def new_replay(self) -> ReplayMemory:
-        return ReplayMemory(self.cfg.run.replay_capacity, (self.spec.obs_dim,), (self.action_low.size,))
-
     def make_trainer(self) -> Trainer:
         run = self.cfg.run
         return make_trainer(
             run.trainer, self.cfg.td3, run.device, run.cuda_graphs, run.tf32, keep_learner=not run.reset_learner
         )
-
-    def network_widths(self, hidden: Sequence[int]) -> tuple[list[list[int]], bool, int]:
-        obs, act = self.spec.obs_dim, self.action_low.size
-        return [[obs, *hidden, act]] + [[obs + act, *hidden, 1]] * 2, False, self.cfg.td3.batch_size
-
-    def expected_networks(self) -> dict[str, tuple[int | None, int]]:
-        act = self.action_low.size
-        critic = (self.spec.obs_dim + act, 1)
-        return {"actor": (self.spec.obs_dim, act), "critic_1": critic, "critic_2": critic}
 
 
 ALGORITHM = TD3

@@ -126,11 +126,15 @@ def run_tpe(
             trial_dir = run_dir.trial(index)
             trial_cfg = trial_config(cfg, plan, trial_dir.path, budget=trial.user_attrs["budget"])
 
-            def report(row: dict[str, Any], trial=trial, trial_dir=trial_dir, study=study) -> bool:
+            # the steps this trial already reported (a resumed trial reports them again): read once, then kept here
+            reported = set(study.trials[index].intermediate_values) if running else set()
+
+            def report(row: dict[str, Any], trial=trial, trial_dir=trial_dir, reported=reported) -> bool:
                 if not math.isfinite(row.get("elite_test_return", math.nan)):
                     return False  # report at the validation points only
                 step = int(row["interactions"])
-                if step not in study.trials[trial.number].intermediate_values:  # a resumed trial reports again
+                if step not in reported:
+                    reported.add(step)
                     value = training_return(trial_dir.read_progress())
                     trial.report(value if math.isfinite(value) else -1e30, step=step)
                 return trial.should_prune()
