@@ -7,10 +7,13 @@ Every controller is called as ``policy(observation, info) -> action`` (see
 * :class:`PBTExplorePolicy` - modified PBT's explore: the copies that selection made mutate, the rest do not;
 * :class:`FixedOperatorPolicy` - one operator everywhere (``"noop"``: a plain TD3 population with shared replay);
 * :class:`BanditMutationPolicy` - adaptive operator selection (UCB1 or softmax) credited with offspring fitness gains;
-* :class:`LearnedMutationPolicy` - an MLP policy trained with REINFORCE across meta-episodes.
+* :class:`SlotPolicy` - the learned controller: one network shared by every slot, trained on the vector env
+  (:func:`train_slot_policy`); ``make_controller("learned", env)`` loads the packaged one;
+* :class:`LearnedMutationPolicy` - an MLP over the whole flattened observation, trained with REINFORCE.
 
 :mod:`agents.presets` holds cheap meta-episode settings and the train/held-out task split;
-:mod:`agents.experiments` builds controllers by name, runs meta-episodes and trains a learned controller.
+:mod:`agents.experiments` builds controllers by name, runs meta-episodes and trains a learned controller;
+:mod:`agents.benchmark` is the controller benchmark (fixed tasks and seeds, rliable aggregates).
 """
 
 from agents.bandit import BanditMutationPolicy
@@ -21,6 +24,7 @@ from agents.learned import LearnedMutationPolicy
 from agents.pbt import PBTExplorePolicy
 from agents.presets import CHEAP_META_EPISODE, HELD_OUT_TASKS, TRAIN_TASKS
 from agents.reinforce import train_reinforce
+from agents.slot_policy import SlotPolicy, train_slot_policy
 from agents.uniform import UniformMutationPolicy
 
 __all__ = [
@@ -33,10 +37,12 @@ __all__ = [
     "LearnedMutationPolicy",
     "MutationPolicy",
     "PBTExplorePolicy",
+    "SlotPolicy",
     "UniformMutationPolicy",
     "make_controller",
     "run_meta_episode",
     "train_learned_controller",
     "trained_tasks",
     "train_reinforce",
+    "train_slot_policy",
 ]

@@ -547,29 +547,73 @@ def plot_report(report: Report, runs: Iterable[Mapping[str, Any]], out: str | os
 
 
 # --------------------------------------------------------------------------------------------- one call
+REPORT_FILE = "report.md"
+
+
+def benchmark(
+    controllers: Sequence[str] | Mapping[str, str | ControllerFactory],
+    out: str | os.PathLike,
+    spec: BenchmarkSpec = BENCHMARK,
+    split: str = "test",
+    workers: int = 1,
+    learned: str | None = None,
+    use_reference: bool = True,
+    plots: bool = True,
+    reps: int = 5000,
+    progress: bool = True,
+) -> tuple[Report, list[Path]]:
+    """Run ``controllers`` (:func:`run_benchmark`), add the packaged reference runs of the controllers not run
+    here (``use_reference``, the test split of an unchanged spec), aggregate, and write ``report.md``,
+    ``report.json`` and (``plots``) the figures under ``out/plots``.
+
+    :returns: the report and the paths written.
+    :raises ValueError: no ``uniform`` runs to normalise with (run ``uniform`` too, or use the reference).
+    """
+    runs = run_benchmark(controllers, out, spec, split, workers, learned, progress)
+    names = list(controllers)
+    if use_reference and split == "test":
+        extra = [r for r in reference_runs(spec) if r["controller"] not in {*names, "random"}]
+        runs += extra
+        names += list(dict.fromkeys(r["controller"] for r in extra))
+    if not any(r["controller"] == "uniform" for r in runs):
+        raise ValueError(
+            "scores are normalised by uniform SEARL's median: add 'uniform' to the controllers (packaged reference "
+            f"runs exist only for the test split of {BENCHMARK.version})"
+        )
+    report = aggregate(runs, names, spec.tasks(split), spec.seeds, reps=reps)
+    out = Path(out)
+    header = (
+        f"# Controller benchmark {spec.version}, {split} tasks\n\n"
+        f"Tasks: {', '.join(spec.tasks(split))}; seeds {list(spec.seeds)}; settings {dict(spec.settings)}.\n\n"
+    )
+    written = [out / REPORT_FILE, out / "report.json"]
+    written[0].write_text(header + report.markdown())
+    written[1].write_text(json.dumps({"spec": spec.as_dict(), "split": split, **report.to_json()}, indent=2))
+    if plots:
+        written += plot_report(report, runs, out / "plots")
+    return report, written
+
+
 def score(
     controller: ControllerFactory,
     name: str | None = None,
     out: str | os.PathLike | None = None,
     spec: BenchmarkSpec = BENCHMARK,
     workers: int = 1,
+    plots: bool = False,
     reps: int = 5000,
 ) -> Report:
-    """Score a new controller against the packaged reference runs (noop, uniform, bandit, pbt, learned).
+    """Score a new controller on the test tasks against the packaged reference runs of the shipped ones.
 
     :param controller: ``factory(env, seed) -> controller`` (a class taking ``(env, seed)`` works); picklable
-        (a module-level name) when ``workers > 1``.
-    :param out: where its runs go (default: a folder ``bench-<name>`` here); resumes when run again.
+        (defined at a module's top level) when ``workers > 1``.
+    :param out: where its runs and report go (default ``bench-<name>`` here); running again resumes.
     """
     name = name or getattr(controller, "__name__", "controller")
-    reference = reference_runs(spec)
-    if not reference:
+    if not reference_runs(spec):
         raise ValueError(f"no reference runs are packaged for {spec.version}: run the reference controllers too")
-    runs = run_benchmark({name: controller}, out or f"bench-{name}", spec, "test", workers)
-    ours = [r for r in runs if r["controller"] == name]
-    mixed = [r for r in reference if r["controller"] != name] + ours
-    names = list(dict.fromkeys(r["controller"] for r in reference if r["controller"] != "random"))
-    return aggregate(mixed, [*names, name], spec.test_tasks, spec.seeds, reps=reps)
+    report, _ = benchmark({name: controller}, out or f"bench-{name}", spec, "test", workers, plots=plots, reps=reps)
+    return report
 
 
 __all__ = [
@@ -577,6 +621,7 @@ __all__ = [
     "BenchmarkSpec",
     "Report",
     "aggregate",
+    "benchmark",
     "anytime_score",
     "plot_report",
     "random_return",

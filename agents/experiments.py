@@ -22,8 +22,13 @@ from agents.fixed import FixedOperatorPolicy
 from agents.learned import LearnedMutationPolicy
 from agents.pbt import PBTExplorePolicy
 from agents.presets import CHEAP_META_EPISODE, TRAIN_TASKS
+from agents.slot_policy import SlotPolicy, is_saved_slot_policy
 from agents.uniform import UniformMutationPolicy
 from autorl_gym import OPERATORS, SEARLEnv
+
+PACKAGED_LEARNED = Path(__file__).parent / "trained" / "slot-policy-v1"
+"""The learned controller shipped with the package (a :class:`~agents.slot_policy.SlotPolicy` trained on TD3
+populations; its training command and settings are in its ``policy.json``)."""
 
 CONTROLLERS: tuple[str, ...] = ("uniform", "pbt", "bandit", "bandit-softmax", "bandit-slot", "learned", *OPERATORS)
 """Names :func:`make_controller` knows; an operator name means :class:`FixedOperatorPolicy` (``"noop"``...)."""
@@ -36,14 +41,16 @@ def make_controller(
 
     :param name: ``"uniform"`` (SEARL), ``"pbt"`` (modified PBT's explore: only selection's copies mutate),
         ``"bandit"`` (UCB1, shared statistics), ``"bandit-softmax"``,
-        ``"bandit-slot"`` (UCB1 per slot), ``"learned"`` (needs ``learned``), or an operator name
+        ``"bandit-slot"`` (UCB1 per slot), ``"learned"`` (the packaged controller, or the one saved in
+        ``learned``), or an operator name
         (``"noop"``: a plain TD3 population with shared replay).
     :param env: the meta-env the controller will act on.
     :param seed: the controller's seed.
-    :param learned: directory of a saved :class:`LearnedMutationPolicy` (for ``"learned"``).
+    :param learned: directory of a saved :class:`~agents.slot_policy.SlotPolicy` or :class:`LearnedMutationPolicy`
+        (for ``"learned"``; ``None``: the packaged one, :data:`PACKAGED_LEARNED`).
     :param operators: the operators ``"uniform"`` (an ablation) or ``"pbt"`` (explore) draws from; ``None`` or all
         five for the others.
-    :raises ValueError: an unknown name, ``"learned"`` without a directory, or an operator subset for a
+    :raises ValueError: an unknown name, a saved controller that does not fit ``env``, or an operator subset for a
         controller other than ``"uniform"``.
     """
     space = env.action_space
@@ -62,14 +69,32 @@ def make_controller(
     if name == "bandit-slot":
         return BanditMutationPolicy(space, method="ucb", per_slot=True, seed=seed)
     if name == "learned":
-        if learned is None:
-            raise ValueError("the 'learned' controller needs the directory of a saved LearnedMutationPolicy")
-        policy = LearnedMutationPolicy.load(learned, seed=seed)
-        policy.check_env(env)
-        return policy
+        return load_learned(env, learned, seed)
     if name in OPERATORS:
         return FixedOperatorPolicy(space, name)
     raise ValueError(f"unknown controller {name!r}: must be one of {CONTROLLERS}")
+
+
+def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int | None = None) -> Any:
+    """The saved controller in ``directory`` (``None``: the packaged one), checked against ``env``'s spaces.
+
+    :raises ValueError: the directory holds no saved controller, or it does not fit ``env``.
+    """
+    path = PACKAGED_LEARNED if directory is None else Path(directory)
+    if is_saved_slot_policy(path):
+        policy: Any = SlotPolicy.load(path, seed=seed)
+    else:
+        policy = LearnedMutationPolicy.load(path, seed=seed)
+    try:
+        policy.check_env(env)
+    except ValueError as error:
+        if directory is not None:
+            raise
+        raise ValueError(
+            f"the packaged learned controller does not fit this meta-env: {error}; train one for it "
+            "(agents.train_slot_policy) and pass its directory (controller_path)"
+        ) from None
+    return policy
 
 
 def run_meta_episode(

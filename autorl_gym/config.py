@@ -355,13 +355,14 @@ class ExperimentConfig:
     seed: int = 0
     """Seed of the run: the meta-env's ``reset(seed=...)`` and the controller's generator."""
     controller: str = "uniform"
-    """Mutation controller, a name of ``agents.CONTROLLERS``: ``"uniform"`` (SEARL), the bandits, ``"learned"`` (a
-    saved controller, see ``controller_path``), or an operator name for every slot."""
+    """Mutation controller, a name of ``agents.CONTROLLERS``: ``"uniform"`` (SEARL), the bandits, ``"learned"`` (the
+    packaged learned controller, or a saved one: ``controller_path``), or an operator name for every slot."""
     operators: tuple[str, ...] = OPERATORS
     """The operators the ``uniform`` controller draws from: all five is SEARL; a subset is an ablation (e.g. ``noop,
     architecture,hyperparameter``: no gaussian and no activation mutations). For ``pbt``, what explore draws from."""
     controller_path: str | None = None
-    """Directory of a saved ``LearnedMutationPolicy``, for ``controller="learned"``."""
+    """Directory of a saved learned controller (``SlotPolicy`` or ``LearnedMutationPolicy``) for
+    ``controller="learned"``; ``None``: the packaged one."""
     out: str | None = None
     """Run directory (config, CSV, lineage, checkpoints, the best agent). ``autorl-gym run`` without one makes a new
     one under ``runs/`` (named after the task, the method and the time); in the API ``None`` writes nothing."""

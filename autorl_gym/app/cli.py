@@ -1,4 +1,4 @@
-"""The ``autorl-gym`` command line: run, resume, plot, show, compare, evaluate.
+"""The ``autorl-gym`` command line: run, resume, plot, show, compare, evaluate, bench-controllers.
 
 Every config field is an option of ``run`` (``population_size`` ->
 ``--population-size``), generated from the dataclasses in
@@ -597,6 +597,82 @@ def compare(run_dirs: tuple[str, ...], out: str, target: float | None) -> None:
     click.echo(table)
     click.echo(str(png))
     click.echo(str(csv_path))
+
+
+BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "learned")
+
+
+@main.command("bench-controllers")
+@click.argument("controllers", nargs=-1)
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Where runs, report and plots go.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Runs in parallel.")
+@click.option(
+    "--split", type=click.Choice(["test", "validation", "train"]), default="test", show_default=True, help="Tasks."
+)
+@click.option(
+    "--learned",
+    "learned_path",
+    type=click.Path(exists=True, file_okay=False),
+    help="A saved controller for 'learned' (default: the packaged one).",
+)
+@click.option("--seeds", type=click.IntRange(min=1), help="Only the first N seeds (a smaller, unversioned benchmark).")
+@click.option("--budget", type=click.IntRange(min=1), help="Interactions per run (a smaller, unversioned benchmark).")
+@click.option("--tasks", help="Comma-separated tasks instead of the split's (a smaller, unversioned benchmark).")
+@click.option(
+    "--reference/--no-reference",
+    default=True,
+    show_default=True,
+    help="Add the packaged reference runs of the controllers not run here (unchanged spec, test split).",
+)
+@click.option("--plots/--no-plots", default=True, show_default=True, help="Write the figures (needs matplotlib).")
+def bench_controllers(
+    controllers: tuple[str, ...],
+    out: str,
+    workers: int,
+    split: str,
+    learned_path: str | None,
+    seeds: int | None,
+    budget: int | None,
+    tasks: str | None,
+    reference: bool,
+    plots: bool,
+) -> None:
+    """Score mutation controllers on the controller benchmark (fixed tasks, settings and seeds).
+
+    CONTROLLERS are names of agents.CONTROLLERS (default: noop uniform bandit pbt learned). Each run is one SEARL
+    meta-episode; its score is the best validated return, normalised per task (0: a random policy, 1: uniform
+    SEARL's median), aggregated as rliable's IQM with 95 % bootstrap CIs; also an anytime score (area under the
+    best-validated curve). Runs are appended to OUT/runs.jsonl as they finish, so running again resumes. Prints
+    the report (also OUT/report.md). Needs the bench extra: pip install 'autorl-gym[bench]'.
+
+    Example: autorl-gym bench-controllers uniform bandit --out bench --workers 2
+    """
+    from agents import CONTROLLERS
+    from agents.benchmark import BENCHMARK, benchmark
+
+    names = controllers or BENCH_DEFAULT
+    unknown = [c for c in names if c not in CONTROLLERS]
+    if unknown:
+        raise click.BadParameter(f"{unknown}: must be names of {list(CONTROLLERS)}", param_hint="CONTROLLERS")
+    spec = BENCHMARK
+    if seeds is not None:
+        spec = dataclasses.replace(spec, seeds=spec.seeds[:seeds])
+    if budget is not None:
+        spec = dataclasses.replace(spec, settings={**spec.settings, "budget": budget})
+    if tasks is not None:
+        chosen = tuple(t.strip() for t in tasks.split(",") if t.strip())
+        spec = dataclasses.replace(spec, **{f"{split}_tasks": chosen})
+    if spec != BENCHMARK:
+        spec = dataclasses.replace(spec, version=f"{BENCHMARK.version}-custom")
+    try:
+        report, written = benchmark(
+            names, out, spec, split, workers, learned_path, use_reference=reference, plots=plots
+        )
+    except (ValueError, ImportError, OSError) as exc:
+        _fail(exc)
+    click.echo(report.markdown())
+    for path in written:
+        click.echo(str(path))
 
 
 @main.command()

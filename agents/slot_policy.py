@@ -1,0 +1,360 @@
+"""A learned controller with one small network shared by every slot, trained on the vectorised meta-environment.
+
+:class:`SlotPolicy` scores the five operators for each slot from that slot's row of the observation (its fitness
+history, rank, learning rates, architecture, activations, age, last operator, saturation) and the run's progress
+(budget spent, replay fill). The same weights serve every slot, so one controller acts on a population of any size
+and learns from every slot's decisions at once.
+
+:func:`train_slot_policy` trains it with a clipped policy-gradient step (PPO's surrogate, one step per decision)
+on the offspring's fitness gain (``fitness - parent_fitness`` of each slot's record, the credit the bandit
+controllers use), with a baseline per generation: the mean gain of all slots of all M runs of that round, which
+take the same task. Rounds run M meta-episodes in lockstep on :class:`~autorl_gym.vector_env.SEARLVectorEnv`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from agents.base import action_nvec
+
+FORMAT = "autorl_gym.agents.SlotPolicy"
+FORMAT_VERSION = 1
+WEIGHTS_FILE = "policy.pt"
+METADATA_FILE = "policy.json"
+RUN_KEYS = ("budget_spent", "replay_fill")
+"""The run-wide observation keys every slot sees (``generation`` is left out: ``budget_spent`` scales it)."""
+SKIPPED_KEYS = ("generation",)
+N_LAST_OPERATOR = 6  # -1 (none yet) and the five operators, one-hot
+
+
+def observation_layout(observation_space: spaces.Dict) -> list[dict[str, Any]]:
+    """The slot features of a meta-env observation space: per key its trailing shape and bounds (of slot 0)."""
+    if not isinstance(observation_space, spaces.Dict):
+        raise TypeError(f"a SlotPolicy acts on the meta-env's Dict observation, got {observation_space!r}")
+    layout = []
+    for key, space in observation_space.spaces.items():
+        if key in SKIPPED_KEYS or key == "last_operator":
+            continue
+        if not isinstance(space, spaces.Box):
+            raise TypeError(f"observation key {key!r} is not a Box")
+        per_run = key in RUN_KEYS
+        low, high = (space.low, space.high) if per_run else (space.low[0], space.high[0])
+        layout.append(
+            {
+                "key": key,
+                "per_run": per_run,
+                "shape": list(np.shape(low)),
+                "low": np.asarray(low, dtype=np.float64).reshape(-1).tolist(),
+                "high": np.asarray(high, dtype=np.float64).reshape(-1).tolist(),
+            }
+        )
+    if "last_operator" not in observation_space.spaces or "fitness_rank" not in observation_space.spaces:
+        raise ValueError("the observation space lacks the meta-env's 'last_operator' or 'fitness_rank' key")
+    return layout
+
+
+def layout_features(layout: list[dict[str, Any]]) -> int:
+    return sum(int(np.prod(item["shape"])) for item in layout) + N_LAST_OPERATOR
+
+
+class SlotNetwork(nn.Module):
+    """Slot features ``(..., features)`` -> operator logits ``(..., n_ops)``; starts near uniform."""
+
+    def __init__(self, n_features: int, n_ops: int, hidden_sizes: tuple[int, ...], generator: torch.Generator):
+        super().__init__()
+        sizes = [n_features, *hidden_sizes]
+        self.hidden = nn.ModuleList(nn.utils.skip_init(nn.Linear, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
+        self.out = nn.utils.skip_init(nn.Linear, sizes[-1], n_ops)
+        with torch.no_grad():
+            for layer in self.hidden:
+                bound = 1.0 / math.sqrt(layer.in_features)
+                layer.weight.uniform_(-bound, bound, generator=generator)
+                layer.bias.zero_()
+            self.out.weight.uniform_(-0.01, 0.01, generator=generator)
+            self.out.bias.zero_()
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        x = features
+        for layer in self.hidden:
+            x = torch.tanh(layer(x))
+        return self.out(x)
+
+
+class SlotPolicy:
+    """A controller scoring each slot's operators with one network shared by all slots.
+
+    Inputs are the slot's row of every per-slot observation key and the run-wide ``budget_spent`` and
+    ``replay_fill``, each rescaled to [-1, 1] with the observation space's bounds, and ``last_operator``
+    one-hot. Untrained it is close to uniform (SEARL's default). It acts on any population size whose
+    observation has the same per-slot keys and shapes (``max_layers``, ``fitness_history``, the algorithm's
+    learning-rate keys).
+
+    :param observation_space: a meta-env's ``Dict`` observation space (one run's, not a vector env's batch).
+    :param action_space: its ``MultiDiscrete`` action space (for the operator count).
+    :param hidden_sizes: the shared network's hidden layers (tanh).
+    :param greedy: act with each slot's most probable operator instead of sampling.
+    :param seed: seeds the policy's torch generator (weights, sampled actions) and numpy generator (training).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.MultiDiscrete,
+        hidden_sizes: Sequence[int] = (64, 64),
+        greedy: bool = False,
+        seed: int | None = None,
+        layout: list[dict[str, Any]] | None = None,
+    ) -> None:
+        nvec = action_nvec(action_space, same_operators=True)
+        if not hidden_sizes or any(int(h) < 1 for h in hidden_sizes):
+            raise ValueError(f"hidden_sizes must be one or more positive sizes, got {hidden_sizes!r}")
+        self.layout = layout if layout is not None else observation_layout(observation_space)
+        self.n_ops = int(nvec[0])
+        self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
+        self.greedy = greedy
+        self.rng = np.random.default_rng(seed)
+        self.generator = torch.Generator().manual_seed(int(self.rng.integers(2**62)))
+        self.net = SlotNetwork(layout_features(self.layout), self.n_ops, self.hidden_sizes, self.generator)
+        self.trained_episodes = 0
+        self.training: dict[str, Any] = {}
+
+    # ---------------------------------------------------------------- acting
+    def features(self, observation: dict[str, np.ndarray]) -> torch.Tensor:
+        """``(..., n_slots, features)`` for one observation or a vector env's batch of them."""
+        rank = np.asarray(observation["fitness_rank"], dtype=np.float32)
+        batch_shape = rank.shape  # (n_slots,) or (M, n_slots)
+        parts = []
+        for item in self.layout:
+            value = np.asarray(observation[item["key"]], dtype=np.float32)
+            low = np.asarray(item["low"], dtype=np.float32)
+            high = np.asarray(item["high"], dtype=np.float32)
+            if item["per_run"]:
+                value = np.broadcast_to(value.reshape(*batch_shape[:-1], 1, -1), (*batch_shape, low.size))
+            else:
+                value = value.reshape(*batch_shape, -1)
+            span = high - low
+            scaled = np.where(span > 0, 2.0 * (value - low) / np.maximum(span, 1e-12) - 1.0, 0.0)
+            parts.append(np.clip(scaled, -5.0, 5.0))
+        last = np.asarray(observation["last_operator"]).astype(np.int64).reshape(batch_shape) + 1
+        parts.append(np.eye(N_LAST_OPERATOR, dtype=np.float32)[np.clip(last, 0, N_LAST_OPERATOR - 1)])
+        return torch.from_numpy(np.concatenate(parts, axis=-1).astype(np.float32))
+
+    def logits(self, observation: dict[str, np.ndarray]) -> torch.Tensor:
+        """Operator logits ``(..., n_slots, n_ops)`` (no gradient)."""
+        with torch.no_grad():
+            return self.net(self.features(observation))
+
+    def act(self, observation: dict[str, np.ndarray], greedy: bool | None = None) -> np.ndarray:
+        """One operator code per slot (a batch of observations gives ``(M, n_slots)``)."""
+        logits = self.logits(observation)
+        if self.greedy if greedy is None else greedy:
+            return logits.argmax(dim=-1).numpy().astype(np.int64)
+        probs = torch.softmax(logits, dim=-1).reshape(-1, self.n_ops)
+        codes = torch.multinomial(probs, 1, generator=self.generator).reshape(logits.shape[:-1])
+        return codes.numpy().astype(np.int64)
+
+    def __call__(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
+        return self.act(observation)
+
+    def check_env(self, env: Any) -> None:
+        """Raise ``ValueError`` unless ``env``'s spaces fit: its slot features and operator count."""
+        nvec = action_nvec(env.action_space)
+        if np.any(nvec != self.n_ops):
+            raise ValueError(f"env action space {env.action_space} does not offer the policy's {self.n_ops} operators")
+        theirs = [(i["key"], i["shape"]) for i in observation_layout(env.observation_space)]
+        ours = [(i["key"], i["shape"]) for i in self.layout]
+        if theirs != ours:
+            raise ValueError(
+                f"env observation's slot features {theirs} differ from the policy's {ours} (another algorithm, "
+                "max_layers or fitness_history)"
+            )
+
+    # ------------------------------------------------------------ save/load
+    def save(self, directory: str | os.PathLike) -> Path:
+        """Write ``policy.pt`` (tensors only) and ``policy.json`` (layout, sizes, training record)."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        torch.save(self.net.state_dict(), directory / WEIGHTS_FILE)
+        metadata = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "n_ops": self.n_ops,
+            "layout": self.layout,
+            "hidden_sizes": list(self.hidden_sizes),
+            "greedy": self.greedy,
+            "trained_episodes": self.trained_episodes,
+            "training": self.training,
+        }
+        (directory / METADATA_FILE).write_text(json.dumps(metadata, indent=2))
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike, greedy: bool | None = None, seed: int | None = None) -> SlotPolicy:
+        """Rebuild a policy written by :meth:`save` (weights read with ``torch.load(weights_only=True)``).
+
+        :raises ValueError: the files are missing or not a saved SlotPolicy.
+        """
+        directory = Path(directory)
+        try:
+            metadata = json.loads((directory / METADATA_FILE).read_text())
+            state = torch.load(directory / WEIGHTS_FILE, map_location="cpu", weights_only=True)
+        except (OSError, json.JSONDecodeError) as error:
+            raise ValueError(f"{directory} does not hold a saved SlotPolicy: {error}") from error
+        if metadata.get("format") != FORMAT or metadata.get("version") != FORMAT_VERSION:
+            raise ValueError(f"{directory / METADATA_FILE} is not a {FORMAT} v{FORMAT_VERSION} file")
+        action_space = spaces.MultiDiscrete([int(metadata["n_ops"])])
+        policy = cls(
+            spaces.Dict(),
+            action_space,
+            metadata["hidden_sizes"],
+            bool(metadata["greedy"]) if greedy is None else greedy,
+            seed,
+            layout=metadata["layout"],
+        )
+        try:
+            policy.net.load_state_dict(state)
+        except (RuntimeError, TypeError, AttributeError) as error:
+            raise ValueError(f"{directory / WEIGHTS_FILE} does not fit its policy.json: {error}") from error
+        policy.trained_episodes = int(metadata.get("trained_episodes", 0))
+        policy.training = dict(metadata.get("training", {}))
+        return policy
+
+    def __repr__(self) -> str:
+        return f"SlotPolicy(hidden_sizes={self.hidden_sizes}, greedy={self.greedy}, episodes={self.trained_episodes})"
+
+
+def is_saved_slot_policy(directory: str | os.PathLike) -> bool:
+    """Whether ``directory`` holds a :class:`SlotPolicy` (rather than another saved controller)."""
+    try:
+        return json.loads((Path(directory) / METADATA_FILE).read_text()).get("format") == FORMAT
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return False
+
+
+# -------------------------------------------------------------------------------------------- training
+def _gains(records: list[dict[str, Any]], n_slots: int) -> np.ndarray:
+    """Each slot's offspring gain (``fitness - parent_fitness``), NaN where there is none or it is not finite."""
+    gains = np.full(n_slots, np.nan)
+    for record in records:
+        fitness, parent = record.get("fitness"), record.get("parent_fitness")
+        if fitness is not None and parent is not None and int(record.get("code", -1)) >= 0:
+            gains[int(record["slot"])] = float(fitness) - float(parent)
+    gains[~np.isfinite(gains)] = np.nan
+    return gains
+
+
+def train_slot_policy(
+    policy: SlotPolicy,
+    tasks: Sequence[str],
+    rounds: int,
+    settings: dict[str, Any],
+    num_envs: int = 8,
+    lr: float = 1e-3,
+    epochs: int = 4,
+    clip: float = 0.2,
+    entropy_coef: float = 0.01,
+    callback: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Train ``policy`` for ``rounds`` rounds of ``num_envs`` meta-episodes each, the task cycling over ``tasks``.
+
+    Each round: M runs of one task from fresh seeds (drawn from the policy's generator) in one vector env,
+    every slot's operator sampled from the policy; then ``epochs`` Adam steps on the clipped surrogate of the
+    round's decisions, the advantage of a decision being its offspring gain minus the mean gain of the round's
+    decisions at the same generation, divided by the round's standard deviation of those differences.
+
+    :param settings: the ``SEARLEnv`` keyword arguments of every run (task aside).
+    :returns: one dict per round: ``round``, ``task``, ``seeds``, ``final_best`` (per run), ``generations``,
+        ``mean_gain``, ``operator_shares`` and ``seconds``.
+    """
+    from autorl_gym.vector_env import SEARLVectorEnv
+
+    if rounds < 1 or num_envs < 1 or epochs < 1:
+        raise ValueError(f"rounds ({rounds}), num_envs ({num_envs}) and epochs ({epochs}) must be >= 1")
+    env = SEARLVectorEnv(num_envs, **{**settings, "task": tasks[0]})
+    history: list[dict[str, Any]] = []
+    optimizer = torch.optim.Adam(policy.net.parameters(), lr=lr)
+    try:
+        policy.check_env(_SingleView(env))
+        for round_index in range(rounds):
+            start = time.perf_counter()
+            task = tasks[round_index % len(tasks)]
+            seeds = [int(s) for s in policy.rng.integers(2**31 - 1, size=num_envs)]
+            obs, info = env.reset(seed=seeds, options={"task": task})
+            active = np.ones(num_envs, dtype=bool)
+            steps: list[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray]] = []
+            final = np.zeros(num_envs)
+            while active.any():
+                features = policy.features(obs)
+                actions = policy.act(obs, greedy=False)
+                obs, _, terminated, truncated, info = env.step(actions)
+                gains = np.stack([_gains(info["records"][i], actions.shape[1]) for i in range(num_envs)])
+                steps.append((features, actions, gains, active.copy()))
+                ended = active & (terminated | truncated)
+                final[ended] = np.asarray(info["best_fitness"])[ended]
+                active &= ~ended
+            feats, acts, advantages = [], [], []
+            for features, actions, gains, mask in steps:
+                valid = mask[:, None] & np.isfinite(gains)
+                if not valid.any():
+                    continue
+                centred = gains - np.mean(gains[valid])
+                feats.append(features[torch.from_numpy(valid)])
+                acts.append(torch.from_numpy(actions[valid]))
+                advantages.append(centred[valid])
+            advantage = np.concatenate(advantages)
+            scale = float(np.std(advantage))
+            advantage = torch.from_numpy((advantage / scale if scale > 0 else advantage).astype(np.float32))
+            feature_batch, action_batch = torch.cat(feats), torch.cat(acts)
+            with torch.no_grad():
+                old = torch.log_softmax(policy.net(feature_batch), -1).gather(-1, action_batch[:, None]).squeeze(-1)
+            for _ in range(epochs):
+                log_probs = torch.log_softmax(policy.net(feature_batch), -1)
+                taken = log_probs.gather(-1, action_batch[:, None]).squeeze(-1)
+                ratio = torch.exp(taken - old)
+                surrogate = torch.min(ratio * advantage, ratio.clamp(1 - clip, 1 + clip) * advantage)
+                entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+                loss = -surrogate.mean() - entropy_coef * entropy
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+            policy.trained_episodes += num_envs
+            shares = np.bincount(action_batch.numpy(), minlength=policy.n_ops) / len(action_batch)
+            entry = {
+                "round": round_index,
+                "task": task,
+                "seeds": seeds,
+                "final_best": final.tolist(),
+                "generations": len(steps),
+                "mean_gain": float(np.mean(np.concatenate([g[m[:, None] & np.isfinite(g)] for _, _, g, m in steps]))),
+                "operator_shares": shares.tolist(),
+                "entropy": float(entropy.detach()),
+                "seconds": time.perf_counter() - start,
+            }
+            history.append(entry)
+            if callback is not None:
+                callback(entry)
+    finally:
+        env.close()
+    return history
+
+
+class _SingleView:
+    """One run's spaces of a vector env (for :meth:`SlotPolicy.check_env`)."""
+
+    def __init__(self, env: Any) -> None:
+        self.observation_space = env.single_observation_space
+        self.action_space = env.single_action_space
+
+
+__all__ = ["SlotPolicy", "is_saved_slot_policy", "observation_layout", "train_slot_policy"]

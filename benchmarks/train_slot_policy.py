@@ -1,0 +1,80 @@
+"""Train the learned controller (a ``SlotPolicy``) on the controller benchmark's train tasks.
+
+Rounds of ``--num-envs`` meta-episodes of one train task each (the task cycling), run in lockstep on the vector
+env, at the benchmark's settings (``agents.benchmark.BENCHMARK``). The policy is saved after every round into
+``--out`` (so it can be stopped at any time), with this command, its settings and the per-round history in
+``policy.json``. The packaged controller (``agents/trained/slot-policy-v1``) was made by this script; its
+``policy.json`` holds the exact command.
+
+    python benchmarks/train_slot_policy.py --out /tmp/slot-policy --rounds 24 --num-envs 8
+
+Not part of CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+
+from agents.benchmark import BENCHMARK
+from agents.slot_policy import SlotPolicy, train_slot_policy
+from autorl_gym import SEARLEnv
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", required=True, help="directory of the saved policy (written after every round)")
+    parser.add_argument("--rounds", type=int, default=24)
+    parser.add_argument("--num-envs", type=int, default=8, help="meta-episodes per round, in lockstep")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--epochs", type=int, default=4, help="gradient steps per round")
+    parser.add_argument("--entropy-coef", type=float, default=0.01)
+    parser.add_argument("--hidden-sizes", type=int, nargs="+", default=[64, 64])
+    args = parser.parse_args()
+
+    settings = dict(BENCHMARK.settings)
+    probe = SEARLEnv(**{**settings, "task": BENCHMARK.train_tasks[0]})
+    policy = SlotPolicy(probe.observation_space, probe.action_space, args.hidden_sizes, seed=args.seed)
+    probe.close()
+    history: list[dict] = []
+    started = time.time()
+
+    def save(entry: dict) -> None:
+        history.append(entry)
+        policy.training = {
+            "command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
+            "benchmark": BENCHMARK.version,
+            "tasks": list(BENCHMARK.train_tasks),
+            "settings": settings,
+            "arguments": vars(args),
+            "rounds_done": len(history),
+            "seconds": time.time() - started,
+            "history": history,
+        }
+        policy.save(args.out)
+        shares = " ".join(f"{s:.2f}" for s in entry["operator_shares"])
+        print(
+            f"round {entry['round']:3d} {entry['task']:22s} gens {entry['generations']:2d} "
+            f"final best median {sorted(entry['final_best'])[len(entry['final_best']) // 2]:9.1f} "
+            f"ops [{shares}] entropy {entry['entropy']:.3f} {entry['seconds']:.0f} s",
+            flush=True,
+        )
+
+    train_slot_policy(
+        policy,
+        BENCHMARK.train_tasks,
+        args.rounds,
+        settings,
+        num_envs=args.num_envs,
+        lr=args.lr,
+        epochs=args.epochs,
+        entropy_coef=args.entropy_coef,
+        callback=save,
+    )
+
+
+if __name__ == "__main__":
+    main()
