@@ -409,7 +409,7 @@ def aggregate(
     controllers: Sequence[str],
     tasks: Sequence[str],
     seeds: Sequence[int],
-    reps: int = 5000,
+    reps: int = 2000,
     seed: int = 0,
 ) -> Report:
     """Normalise ``runs`` (they must hold ``uniform`` and ``random`` for ``tasks``) and aggregate with rliable.
@@ -470,7 +470,9 @@ def aggregate(
 
 
 # ------------------------------------------------------------------------------------------------------ plots
-def plot_report(report: Report, runs: Iterable[Mapping[str, Any]], out: str | os.PathLike) -> list[Path]:
+def plot_report(
+    report: Report, runs: Iterable[Mapping[str, Any]], out: str | os.PathLike, reps: int = 500
+) -> list[Path]:
     """Write the benchmark's figures into ``out``: IQM with 95 % CIs, performance profiles, and for every
     controller but the fixed ones its operator choice against budget spent and fitness rank."""
     try:
@@ -501,7 +503,7 @@ def plot_report(report: Report, runs: Iterable[Mapping[str, Any]], out: str | os
     taus = np.linspace(-0.5, 1.5, 81)
     fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 3.5))
     for ax, metric in zip(np.atleast_1d(axes), METRICS):
-        profiles, cis = rly.create_performance_profile(report.scores[metric], taus, reps=500)
+        profiles, cis = rly.create_performance_profile(report.scores[metric], taus, reps=reps)
         plot_utils.plot_performance_profiles(
             profiles, taus, performance_profile_cis=cis, ax=ax, xlabel=f"normalised {metric} score ($\\tau$)"
         )
@@ -559,7 +561,7 @@ def benchmark(
     learned: str | None = None,
     use_reference: bool = True,
     plots: bool = True,
-    reps: int = 5000,
+    reps: int = 2000,
     progress: bool = True,
 ) -> tuple[Report, list[Path]]:
     """Run ``controllers`` (:func:`run_benchmark`), add the packaged reference runs of the controllers not run
@@ -590,7 +592,7 @@ def benchmark(
     written[0].write_text(header + report.markdown())
     written[1].write_text(json.dumps({"spec": spec.as_dict(), "split": split, **report.to_json()}, indent=2))
     if plots:
-        written += plot_report(report, runs, out / "plots")
+        written += plot_report(report, runs, out / "plots", reps=min(reps, 500))
     return report, written
 
 
@@ -601,7 +603,7 @@ def score(
     spec: BenchmarkSpec = BENCHMARK,
     workers: int = 1,
     plots: bool = False,
-    reps: int = 5000,
+    reps: int = 2000,
 ) -> Report:
     """Score a new controller on the test tasks against the packaged reference runs of the shipped ones.
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -211,6 +212,10 @@ class SlotPolicy:
             state = torch.load(directory / WEIGHTS_FILE, map_location="cpu", weights_only=True)
         except (OSError, json.JSONDecodeError) as error:
             raise ValueError(f"{directory} does not hold a saved SlotPolicy: {error}") from error
+        except (pickle.UnpicklingError, RuntimeError) as error:  # torch's own text runs to many lines
+            raise ValueError(
+                f"{directory / WEIGHTS_FILE} is not a tensor-only file ({type(error).__name__}): refused unread"
+            ) from error
         if metadata.get("format") != FORMAT or metadata.get("version") != FORMAT_VERSION:
             raise ValueError(f"{directory / METADATA_FILE} is not a {FORMAT} v{FORMAT_VERSION} file")
         action_space = spaces.MultiDiscrete([int(metadata["n_ops"])])
@@ -252,6 +257,58 @@ def _gains(records: list[dict[str, Any]], n_slots: int) -> np.ndarray:
             gains[int(record["slot"])] = float(fitness) - float(parent)
     gains[~np.isfinite(gains)] = np.nan
     return gains
+
+
+def round_batch(
+    steps: Sequence[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray]],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A round's decisions as one batch: features, operator codes and advantages.
+
+    :param steps: per generation ``(features (M, N, F), actions (M, N), gains (M, N), active (M,))``; a decision
+        counts where its run was still going and its gain is finite.
+    :returns: the decisions' features ``(D, F)``, codes ``(D,)`` and advantages ``(D,)``: the gain minus the mean
+        gain of the same generation's decisions, over the standard deviation of all of them (unscaled if 0).
+    """
+    feats, acts, advantages = [], [], []
+    for features, actions, gains, active in steps:
+        valid = active[:, None] & np.isfinite(gains)
+        if not valid.any():
+            continue
+        feats.append(features[torch.from_numpy(valid)])
+        acts.append(torch.from_numpy(actions[valid]))
+        advantages.append(gains[valid] - np.mean(gains[valid]))
+    if not feats:
+        raise ValueError("the round made no decision with a finite offspring gain")
+    advantage = np.concatenate(advantages)
+    scale = float(np.std(advantage))
+    advantage = advantage / scale if scale > 0 else advantage
+    return torch.cat(feats), torch.cat(acts), torch.from_numpy(advantage.astype(np.float32))
+
+
+def policy_update(
+    policy: SlotPolicy,
+    optimizer: torch.optim.Optimizer,
+    features: torch.Tensor,
+    actions: torch.Tensor,
+    advantages: torch.Tensor,
+    epochs: int,
+    clip: float,
+    entropy_coef: float,
+) -> float:
+    """``epochs`` Adam steps on PPO's clipped surrogate of one batch of decisions; returns the last entropy."""
+    with torch.no_grad():
+        old = torch.log_softmax(policy.net(features), -1).gather(-1, actions[:, None]).squeeze(-1)
+    entropy = torch.zeros(())
+    for _ in range(epochs):
+        log_probs = torch.log_softmax(policy.net(features), -1)
+        ratio = torch.exp(log_probs.gather(-1, actions[:, None]).squeeze(-1) - old)
+        surrogate = torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages)
+        entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+        loss = -surrogate.mean() - entropy_coef * entropy
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return float(entropy.detach())
 
 
 def train_slot_policy(
@@ -303,31 +360,9 @@ def train_slot_policy(
                 ended = active & (terminated | truncated)
                 final[ended] = np.asarray(info["best_fitness"])[ended]
                 active &= ~ended
-            feats, acts, advantages = [], [], []
-            for features, actions, gains, mask in steps:
-                valid = mask[:, None] & np.isfinite(gains)
-                if not valid.any():
-                    continue
-                centred = gains - np.mean(gains[valid])
-                feats.append(features[torch.from_numpy(valid)])
-                acts.append(torch.from_numpy(actions[valid]))
-                advantages.append(centred[valid])
-            advantage = np.concatenate(advantages)
-            scale = float(np.std(advantage))
-            advantage = torch.from_numpy((advantage / scale if scale > 0 else advantage).astype(np.float32))
-            feature_batch, action_batch = torch.cat(feats), torch.cat(acts)
-            with torch.no_grad():
-                old = torch.log_softmax(policy.net(feature_batch), -1).gather(-1, action_batch[:, None]).squeeze(-1)
-            for _ in range(epochs):
-                log_probs = torch.log_softmax(policy.net(feature_batch), -1)
-                taken = log_probs.gather(-1, action_batch[:, None]).squeeze(-1)
-                ratio = torch.exp(taken - old)
-                surrogate = torch.min(ratio * advantage, ratio.clamp(1 - clip, 1 + clip) * advantage)
-                entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
-                loss = -surrogate.mean() - entropy_coef * entropy
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
+            feature_batch, action_batch, advantage = round_batch(steps)
+            update = (epochs, clip, entropy_coef)
+            entropy = policy_update(policy, optimizer, feature_batch, action_batch, advantage, *update)
             policy.trained_episodes += num_envs
             shares = np.bincount(action_batch.numpy(), minlength=policy.n_ops) / len(action_batch)
             entry = {
@@ -336,9 +371,9 @@ def train_slot_policy(
                 "seeds": seeds,
                 "final_best": final.tolist(),
                 "generations": len(steps),
-                "mean_gain": float(np.mean(np.concatenate([g[m[:, None] & np.isfinite(g)] for _, _, g, m in steps]))),
+                "mean_gain": float(np.nanmean([np.nanmean(g[m]) if m.any() else np.nan for _, _, g, m in steps])),
                 "operator_shares": shares.tolist(),
-                "entropy": float(entropy.detach()),
+                "entropy": entropy,
                 "seconds": time.perf_counter() - start,
             }
             history.append(entry)
@@ -357,4 +392,11 @@ class _SingleView:
         self.action_space = env.single_action_space
 
 
-__all__ = ["SlotPolicy", "is_saved_slot_policy", "observation_layout", "train_slot_policy"]
+__all__ = [
+    "SlotPolicy",
+    "is_saved_slot_policy",
+    "observation_layout",
+    "policy_update",
+    "round_batch",
+    "train_slot_policy",
+]

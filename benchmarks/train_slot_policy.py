@@ -45,7 +45,7 @@ def main() -> None:
     def save(entry: dict) -> None:
         history.append(entry)
         policy.training = {
-            "command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
+            "command": " ".join(["python", "benchmarks/train_slot_policy.py", *map(shlex.quote, sys.argv[1:])]),
             "benchmark": BENCHMARK.version,
             "tasks": list(BENCHMARK.train_tasks),
             "settings": settings,

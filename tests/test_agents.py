@@ -19,6 +19,7 @@ from agents import (
     FixedOperatorPolicy,
     LearnedMutationPolicy,
     MutationPolicy,
+    SlotPolicy,
     UniformMutationPolicy,
     make_controller,
     run_meta_episode,
@@ -332,8 +333,9 @@ def test_make_controller_builds_every_named_controller(tmp_path):
     assert isinstance(make_controller("noop", env), FixedOperatorPolicy)
     with pytest.raises(ValueError, match="unknown controller"):
         make_controller("random-search", env)
-    with pytest.raises(ValueError, match="needs the directory"):
-        make_controller("learned", env)
+    assert isinstance(make_controller("learned", env), SlotPolicy)  # no directory: the packaged controller
+    with pytest.raises(ValueError, match="does not hold"):
+        make_controller("learned", env, learned=str(tmp_path / "nothing"))
     env.close()
 
 

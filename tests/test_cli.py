@@ -223,8 +223,10 @@ def test_run_with_a_saved_learned_controller(tmp_path):
     result = invoke(*args, "--controller-path", str(tmp_path / "ctrl"))
     assert result.exit_code == 0, result.output
     assert "controller: learned" in (out / "config.yaml").read_text()
-    missing = invoke(*args[:-1], str(tmp_path / "run2"))  # no --controller-path: one clear error, nothing written
-    assert missing.exit_code != 0 and "learned" in missing.output and not (tmp_path / "run2").exists()
+    packaged = invoke(*args[:-1], str(tmp_path / "run2"))  # no --controller-path: the packaged controller
+    assert packaged.exit_code == 0, packaged.output
+    bad = invoke(*args[:-1], str(tmp_path / "run3"), "--controller-path", str(tmp_path))  # holds no controller
+    assert bad.exit_code != 0 and "does not hold" in bad.output and not (tmp_path / "run3").exists()
 
 
 def test_help_is_plain_text():

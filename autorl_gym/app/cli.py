@@ -625,6 +625,7 @@ BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "learned")
     help="Add the packaged reference runs of the controllers not run here (unchanged spec, test split).",
 )
 @click.option("--plots/--no-plots", default=True, show_default=True, help="Write the figures (needs matplotlib).")
+@click.option("--reps", type=click.IntRange(min=100), default=2000, show_default=True, help="Bootstrap replications.")
 def bench_controllers(
     controllers: tuple[str, ...],
     out: str,
@@ -636,6 +637,7 @@ def bench_controllers(
     tasks: str | None,
     reference: bool,
     plots: bool,
+    reps: int,
 ) -> None:
     """Score mutation controllers on the controller benchmark (fixed tasks, settings and seeds).
 
@@ -666,7 +668,7 @@ def bench_controllers(
         spec = dataclasses.replace(spec, version=f"{BENCHMARK.version}-custom")
     try:
         report, written = benchmark(
-            names, out, spec, split, workers, learned_path, use_reference=reference, plots=plots
+            names, out, spec, split, workers, learned_path, use_reference=reference, plots=plots, reps=reps
         )
     except (ValueError, ImportError, OSError) as exc:
         _fail(exc)

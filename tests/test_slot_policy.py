@@ -1,0 +1,138 @@
+"""The learned controller shared by every slot: features, acting, save/load, the update, training, packaging."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from agents import SlotPolicy, make_controller, train_slot_policy
+from agents.experiments import PACKAGED_LEARNED
+from agents.slot_policy import policy_update, round_batch
+from autorl_gym import SEARLEnv
+from tests.tiny import TINY_DQN, tiny
+
+SETTINGS = tiny(population_size=3, budget=1500)
+
+
+def test_an_untrained_policy_is_near_uniform_and_acts_on_any_population_size():
+    env = SEARLEnv(**SETTINGS)
+    policy = SlotPolicy(env.observation_space, env.action_space, hidden_sizes=(16,), seed=0)
+    obs, info = env.reset(seed=0)
+    features = policy.features(obs)
+    assert features.shape == (3, features.shape[1]) and torch.all(features.abs() <= 5)
+    probs = torch.softmax(policy.logits(obs), -1)
+    assert probs.shape == (3, 5) and torch.allclose(probs, torch.full((3, 5), 0.2), atol=0.02)
+    assert env.action_space.contains(policy(obs, info))
+    larger = SEARLEnv(**{**SETTINGS, "population_size": 5})
+    policy.check_env(larger)  # the same weights serve five slots
+    big_obs, big_info = larger.reset(seed=0)
+    assert larger.action_space.contains(policy(big_obs, big_info))
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}  # a vector env's batch of two runs
+    assert policy.act(batch).shape == (2, 3)
+    torch.testing.assert_close(policy.logits(batch)[1], policy.logits(obs))
+    env.close()
+    larger.close()
+
+
+def test_one_slots_features_do_not_depend_on_the_others():
+    env = SEARLEnv(**SETTINGS)
+    policy = SlotPolicy(env.observation_space, env.action_space, hidden_sizes=(16,), seed=0)
+    obs, _ = env.reset(seed=0)
+    changed = {k: v.copy() for k, v in obs.items()}
+    changed["age"][1:] += 7
+    changed["last_operator"][1:] = 3
+    torch.testing.assert_close(policy.features(changed)[0], policy.features(obs)[0])
+    assert not torch.equal(policy.features(changed)[1], policy.features(obs)[1])
+    env.close()
+
+
+def test_save_and_load_round_trip_and_refuse_other_files(tmp_path):
+    env = SEARLEnv(**SETTINGS)
+    policy = SlotPolicy(env.observation_space, env.action_space, hidden_sizes=(16,), seed=0)
+    policy.training = {"command": "x"}
+    policy.save(tmp_path / "p")
+    loaded = SlotPolicy.load(tmp_path / "p", seed=1)
+    obs, _ = env.reset(seed=2)
+    torch.testing.assert_close(loaded.logits(obs), policy.logits(obs))
+    assert loaded.training == {"command": "x"} and loaded.hidden_sizes == (16,)
+    with pytest.raises(ValueError, match="does not hold a saved SlotPolicy"):
+        SlotPolicy.load(tmp_path)
+    torch.save({"evil": object()}, tmp_path / "p" / "policy.pt")  # not tensors only: refused by weights_only
+    with pytest.raises(ValueError, match="not a tensor-only file") as refused:
+        SlotPolicy.load(tmp_path / "p")
+    assert "\n" not in str(refused.value)
+    policy.save(tmp_path / "p")
+    meta = json.loads((tmp_path / "p" / "policy.json").read_text())
+    (tmp_path / "p" / "policy.json").write_text(json.dumps({**meta, "format": "other"}))
+    with pytest.raises(ValueError, match="is not a"):
+        SlotPolicy.load(tmp_path / "p")
+    env.close()
+
+
+def test_check_env_refuses_a_population_with_other_slot_features():
+    td3 = SEARLEnv(**SETTINGS)
+    policy = SlotPolicy(td3.observation_space, td3.action_space, hidden_sizes=(8,), seed=0)
+    dqn = SEARLEnv(**TINY_DQN)
+    with pytest.raises(ValueError, match="slot features"):
+        policy.check_env(dqn)
+    td3.close()
+    dqn.close()
+
+
+def test_the_update_moves_probability_to_the_operator_with_the_larger_gain():
+    env = SEARLEnv(**SETTINGS)
+    policy = SlotPolicy(env.observation_space, env.action_space, hidden_sizes=(16,), seed=0)
+    obs, _ = env.reset(seed=0)
+    features = policy.features(obs)  # (3, F)
+    steps = []
+    for generation in range(3):  # the three slots try operators 0, 1, 2 in turn
+        codes = np.array([[(generation + slot) % 3 for slot in range(3)]])  # one run
+        gains = np.where(codes == 2, 5.0, 1.0)  # operator 2 gains more
+        steps.append((features[None], codes, gains, np.array([True])))
+    batch_features, batch_actions, advantages = round_batch(steps)
+    assert batch_features.shape[0] == 9 and torch.all(advantages[batch_actions == 2] > 0)
+    assert torch.all(advantages[batch_actions != 2] < 0)
+    before = torch.softmax(policy.logits(obs), -1)[:, 2]
+    optimizer = torch.optim.Adam(policy.net.parameters(), lr=1e-2)
+    policy_update(policy, optimizer, batch_features, batch_actions, advantages, epochs=5, clip=0.2, entropy_coef=0.0)
+    after = torch.softmax(policy.logits(obs), -1)[:, 2]
+    assert torch.all(after > before + 0.01)
+    with pytest.raises(ValueError, match="no decision"):
+        round_batch([(features[None], np.zeros((1, 3), dtype=np.int64), np.full((1, 3), np.nan), np.array([True]))])
+    env.close()
+
+
+def test_training_runs_rounds_on_the_vector_env_and_changes_the_policy():
+    env = SEARLEnv(**SETTINGS)
+    policy = SlotPolicy(env.observation_space, env.action_space, hidden_sizes=(8,), seed=0)
+    obs, _ = env.reset(seed=0)
+    before = policy.logits(obs).clone()
+    seen = []
+    history = train_slot_policy(
+        policy, ["Pendulum-v1"], rounds=1, settings=SETTINGS, num_envs=2, epochs=2, callback=seen.append
+    )
+    assert seen == history and len(history) == 1
+    entry = history[0]
+    assert entry["task"] == "Pendulum-v1" and len(entry["final_best"]) == 2 and entry["generations"] >= 1
+    assert abs(sum(entry["operator_shares"]) - 1) < 1e-9 and policy.trained_episodes == 2
+    assert not torch.equal(policy.logits(obs), before)
+    with pytest.raises(ValueError, match="must be >= 1"):
+        train_slot_policy(policy, ["Pendulum-v1"], rounds=0, settings=SETTINGS)
+    env.close()
+
+
+def test_the_packaged_learned_controller_loads_without_a_path_and_records_its_training():
+    env = SEARLEnv(**tiny(population_size=10))  # trained on 4 members, it acts on 10
+    policy = make_controller("learned", env, seed=0)
+    assert isinstance(policy, SlotPolicy)
+    obs, info = env.reset(seed=0)
+    assert env.action_space.contains(policy(obs, info))
+    training = json.loads((PACKAGED_LEARNED / "policy.json").read_text())["training"]
+    assert training["command"].startswith("python benchmarks/train_slot_policy.py")
+    assert training["tasks"] and training["rounds_done"] >= 1
+    dqn = SEARLEnv(**TINY_DQN)
+    with pytest.raises(ValueError, match="packaged learned controller does not fit"):
+        make_controller("learned", dqn)
+    env.close()
+    dqn.close()
