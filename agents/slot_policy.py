@@ -338,16 +338,20 @@ def train_slot_policy(
 
     if rounds < 1 or num_envs < 1 or epochs < 1:
         raise ValueError(f"rounds ({rounds}), num_envs ({num_envs}) and epochs ({epochs}) must be >= 1")
-    env = SEARLVectorEnv(num_envs, **{**settings, "task": tasks[0]})
+    # One vector env per task: a run that ends before the others restarts (NEXT_STEP autoreset) on its env's task.
+    envs: dict[str, SEARLVectorEnv] = {}
     history: list[dict[str, Any]] = []
     optimizer = torch.optim.Adam(policy.net.parameters(), lr=lr)
     try:
-        policy.check_env(_SingleView(env))
         for round_index in range(rounds):
             start = time.perf_counter()
             task = tasks[round_index % len(tasks)]
+            if task not in envs:
+                envs[task] = SEARLVectorEnv(num_envs, **{**settings, "task": task})
+                policy.check_env(_SingleView(envs[task]))
+            env = envs[task]
             seeds = [int(s) for s in policy.rng.integers(2**31 - 1, size=num_envs)]
-            obs, info = env.reset(seed=seeds, options={"task": task})
+            obs, info = env.reset(seed=seeds)
             active = np.ones(num_envs, dtype=bool)
             steps: list[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray]] = []
             final = np.zeros(num_envs)
@@ -380,7 +384,8 @@ def train_slot_policy(
             if callback is not None:
                 callback(entry)
     finally:
-        env.close()
+        for env in envs.values():
+            env.close()
     return history
 
 

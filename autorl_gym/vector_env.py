@@ -114,8 +114,9 @@ class SEARLVectorEnv(VectorEnv):
         return self._batch(observations), rewards, terminated, truncated, infos
 
     def _run_phases(self, phases: dict[int, Any]) -> dict[int, Any]:
-        """Drive every run's generation: each round, all pending training requests in one backend call (per
-        number of steps), else all evaluation requests in one rollout; returns each run's result."""
+        """Drive every run's generation: each round, all pending training requests in one backend call (per task
+        and number of steps), else all evaluation requests in one rollout (per task); returns each run's
+        result."""
         pending = {i: next(gen) for i, gen in phases.items()}
         results: dict[int, Any] = {}
         while pending:
@@ -129,37 +130,51 @@ class SEARLVectorEnv(VectorEnv):
                     del pending[i]
         return results
 
+    def _groups(self, requests: dict[int, Any], key=lambda request: None) -> list[list[int]]:
+        """The runs of ``requests`` that can run as one computation: the same task (so the same observation and
+        action shapes: a ``task_pool`` gives runs different tasks) and the same ``key`` of their request."""
+        groups: dict[Any, list[int]] = {}
+        for i, request in requests.items():
+            groups.setdefault((self.envs[i].task, key(request)), []).append(i)
+        return list(groups.values())
+
     def _train(self, requests: dict[int, TrainRequest]) -> dict[int, list]:
         answers: dict[int, list] = {}
         trainer = self.envs[0].searl.trainer
-        for steps in sorted({r.steps for r in requests.values()}):
-            group = [(i, r) for i, r in requests.items() if r.steps == steps]
-            agents = [a for _, r in group for a in r.agents]
-            replays = [m for _, r in group for m in member_replays(r.replay, len(r.agents))]
-            seeds = [s for _, r in group for s in r.seeds]
-            stats = trainer.train(agents, replays, steps, seeds)
+        for group in self._groups(requests, key=lambda request: request.steps):
+            agents = [a for i in group for a in requests[i].agents]
+            replays = [m for i in group for m in member_replays(requests[i].replay, len(requests[i].agents))]
+            seeds = [s for i in group for s in requests[i].seeds]
+            stats = trainer.train(agents, replays, requests[group[0]].steps, seeds)
             start = 0
-            for i, r in group:
-                answers[i] = stats[start : start + len(r.agents)]
-                start += len(r.agents)
+            for i in group:
+                answers[i] = stats[start : start + len(requests[i].agents)]
+                start += len(requests[i].agents)
         return answers
 
     def _evaluate(self, requests: dict[int, EvaluateRequest]) -> dict[int, list]:
-        first = next(iter(requests.values()))
-        envs, agents, seeds, owners = [], [], [], []
-        for i, r in requests.items():
-            executor = self.envs[i].searl.executor
-            envs += [executor.envs[s] for s in r.slots]
-            agents += r.agents
-            seeds += r.seeds
-            owners += [(i, s) for s in r.slots]
-        lockstep = self.envs[0].searl.executor.lockstep
-        rollouts = evaluate_members(envs, agents, seeds, first.min_steps, first.noise, first.random_actions, lockstep)
         answers: dict[int, list] = {i: [] for i in requests}
-        for (i, slot), rollout in zip(owners, rollouts):
-            if rollout.error is not None:
-                replace_task(self.envs[i].searl.executor.envs, slot, self.envs[i].searl.executor.task)
-            answers[i].append(rollout)
+        lockstep = self.envs[0].searl.executor.lockstep
+        # one rollout per task and rollout settings (a run just restarted may still act randomly, say)
+        for group in self._groups(
+            requests, key=lambda request: (request.min_steps, request.noise, request.random_actions)
+        ):
+            first = requests[group[0]]
+            envs, agents, seeds, owners = [], [], [], []
+            for i in group:
+                r = requests[i]
+                executor = self.envs[i].searl.executor
+                envs += [executor.envs[s] for s in r.slots]
+                agents += r.agents
+                seeds += r.seeds
+                owners += [(i, s) for s in r.slots]
+            rollouts = evaluate_members(
+                envs, agents, seeds, first.min_steps, first.noise, first.random_actions, lockstep
+            )
+            for (i, slot), rollout in zip(owners, rollouts):
+                if rollout.error is not None:
+                    replace_task(self.envs[i].searl.executor.envs, slot, self.envs[i].searl.executor.task)
+                answers[i].append(rollout)
         return answers
 
     def _batch(self, observations: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:

@@ -94,6 +94,25 @@ def test_a_finished_run_restarts_on_the_next_step_with_its_next_seed():
     venv.close()
 
 
+def test_runs_on_different_tasks_step_together_each_as_it_would_alone():
+    """A task pool (or a reset to another task) gives the runs tasks of other observation and action shapes: their
+    phases are grouped by task, and each run is still the one it would be alone."""
+    pool = ["Pendulum-v1", "InvertedPendulum-v5"]
+    venv = SEARLVectorEnv(num_envs=2, **{**TINY, "budget": 10**6})  # the default, stacking backends
+    venv.reset(seed=SEEDS[:2])
+    venv.envs[1].reset(seed=SEEDS[1], options={"task": pool[1]})
+    assert [env.task for env in venv.envs] == pool
+    actions = np.random.default_rng(1).integers(0, 5, size=(2, 2, 3))
+    fitness = []
+    for action in actions:
+        _, _, _, _, info = venv.step(action)
+        fitness.append([[r["fitness"] for r in info["records"][i]] for i in range(2)])
+    venv.close()
+    for i, task in enumerate(pool):
+        single = alone(SEEDS[i], actions[:, i], budget=10**6, task=task)
+        assert [step[3] for step in single[1:]] == [pytest.approx(f[i], rel=1e-3) for f in fitness], task
+
+
 def test_the_ray_executor_is_refused_with_one_line():
     with pytest.raises(ValueError, match="invalid executor='ray' for a vector env"):
         SEARLVectorEnv(num_envs=2, **TINY, executor="ray")
