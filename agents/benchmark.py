@@ -494,7 +494,13 @@ def plot_report(
     points = {c: np.array([report.aggregates[m][c]["iqm"] for m in METRICS]) for c in report.controllers}
     intervals = {c: np.array([report.aggregates[m][c]["iqm_ci"] for m in METRICS]).T for c in report.controllers}
     fig, _ = plot_utils.plot_interval_estimates(
-        points, intervals, metric_names=[f"IQM {m}" for m in METRICS], algorithms=report.controllers
+        points,
+        intervals,
+        metric_names=[f"IQM {m}" for m in METRICS],
+        algorithms=report.controllers,
+        subfigure_width=4.0,
+        xlabel_y_coordinate=-0.35,
+        xlabel="normalised score (0: random policy, 1: uniform SEARL)",
     )
     written.append(out / "iqm.png")
     fig.savefig(written[-1], bbox_inches="tight", dpi=120)
@@ -507,6 +513,11 @@ def plot_report(
         plot_utils.plot_performance_profiles(
             profiles, taus, performance_profile_cis=cis, ax=ax, xlabel=f"normalised {metric} score ($\\tau$)"
         )
+    handles, labels = np.atleast_1d(axes)[0].get_legend_handles_labels()
+    if not handles:  # rliable's lines carry no labels: name them in its colour order
+        handles = [plt.Line2D([], [], color=line.get_color()) for line in np.atleast_1d(axes)[0].get_lines()]
+        labels = list(report.scores[METRICS[0]])
+    np.atleast_1d(axes)[0].legend(handles, labels, loc="lower left", fontsize="small")
     fig.tight_layout()
     written.append(out / "performance_profiles.png")
     fig.savefig(written[-1], dpi=120)
@@ -520,24 +531,24 @@ def plot_report(
         if decisions.size == 0 or len(np.unique(decisions[:, 2])) < 2:
             continue  # a fixed operator: nothing to show
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
-        for ax, column, label, bins in (
-            (axes[0], 0, "budget spent", np.linspace(0, 1, 11)),
-            (axes[1], 1, "fitness rank (1 = best)", np.linspace(0, 1, 6)),
+        edges = np.linspace(0, 1, 11)
+        spent = np.clip(np.digitize(decisions[:, 0], edges[1:-1]), 0, len(edges) - 2)
+        ranks = np.round(decisions[:, 1], 3)
+        for ax, groups, positions, width, label in (
+            (axes[0], spent, (edges[:-1] + edges[1:]) / 2, 0.09, "budget spent"),
+            (axes[1], ranks, np.unique(ranks), 0.8 / max(len(np.unique(ranks)), 1), "fitness rank (1 = best)"),
         ):
-            which = np.clip(np.digitize(decisions[:, column], bins[1:-1]), 0, len(bins) - 2)
+            keys = np.arange(len(positions)) if groups is spent else positions
+            present = np.array([np.any(groups == k) for k in keys])
             shares = np.array(
-                [
-                    [
-                        np.mean(decisions[which == b, 2] == code) if np.any(which == b) else 0
-                        for b in range(len(bins) - 1)
-                    ]
-                    for code in range(len(OPERATORS))
-                ]
+                [[np.mean(decisions[groups == k, 2] == code) for k in keys[present]] for code in range(len(OPERATORS))]
             )
-            centres = (bins[:-1] + bins[1:]) / 2
-            ax.stackplot(centres, shares, labels=OPERATORS)
+            bottom = np.zeros(int(present.sum()))
+            for code, operator in enumerate(OPERATORS):
+                ax.bar(positions[present], shares[code], width, bottom=bottom, label=operator)
+                bottom += shares[code]
             ax.set_xlabel(label)
-            ax.set_xlim(bins[0], bins[-1])
+            ax.set_xlim(-0.05, 1.05)
         axes[0].set_ylabel("share of decisions")
         axes[1].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
         fig.suptitle(f"{name}: operator chosen, test tasks")

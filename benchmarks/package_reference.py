@@ -1,0 +1,62 @@
+"""Package a controller benchmark's runs as the reference scores shipped with ``agents`` (``agents/reference``).
+
+    autorl-gym bench-controllers --out bench --workers 2     # noop uniform bandit pbt learned, at controllers-v1
+    python benchmarks/package_reference.py bench             # -> agents/reference/controllers-v1.json
+
+Only complete runs of the current spec are kept (every seed of every test task per controller); floats are
+rounded to what the report prints and more, so the file stays small.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+from pathlib import Path
+
+from agents.benchmark import BENCHMARK, SPEC_FILE, read_runs, score_matrix
+
+
+def compact(run: dict) -> dict:
+    out = {k: run[k] for k in ("controller", "task", "seed") if k in run}
+    for key in ("final", "anytime", "seconds"):
+        if key in run:
+            out[key] = round(float(run[key]), 4)
+    for key in ("generations", "interactions"):
+        if key in run:
+            out[key] = int(run[key])
+    if "curve" in run:
+        out["curve"] = [[int(x), round(float(v), 3)] for x, v in run["curve"]]
+    if "decisions" in run:
+        out["decisions"] = [[round(float(s), 3), round(float(r), 3), int(c)] for s, r, c in run["decisions"]]
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("bench", help="the output directory of autorl-gym bench-controllers")
+    parser.add_argument("--out", default=str(Path(__file__).parents[1] / "agents" / "reference"))
+    args = parser.parse_args()
+    spec = json.loads((Path(args.bench) / SPEC_FILE).read_text())
+    if spec != BENCHMARK.as_dict():
+        raise SystemExit(f"{args.bench} holds runs of another spec than {BENCHMARK.version}")
+    runs = read_runs(args.bench)
+    names = sorted({r["controller"] for r in runs} - {"random"})
+    for name in names:  # every controller complete, or a clear error
+        score_matrix(runs, name, BENCHMARK.test_tasks, BENCHMARK.seeds, "final")
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    data = {
+        "spec": spec,
+        "controllers": names,
+        "made_with": "autorl-gym bench-controllers --out BENCH --workers 2; python benchmarks/package_reference.py BENCH",
+        "packaged_at_commit": commit,
+        "runs": [compact(r) for r in runs],
+    }
+    path = Path(args.out) / f"{BENCHMARK.version}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, separators=(",", ":")) + "\n")
+    print(f"{path}: {len(runs)} runs of {names}, {path.stat().st_size / 1024:.0f} KiB")
+
+
+if __name__ == "__main__":
+    main()
