@@ -248,37 +248,71 @@ def is_saved_slot_policy(directory: str | os.PathLike) -> bool:
 
 
 # -------------------------------------------------------------------------------------------- training
-def _gains(records: list[dict[str, Any]], n_slots: int) -> np.ndarray:
-    """Each slot's offspring gain (``fitness - parent_fitness``), NaN where there is none or it is not finite."""
-    gains = np.full(n_slots, np.nan)
+def _fitness(records: list[dict[str, Any]], n_slots: int) -> np.ndarray:
+    """Each slot's offspring fitness in one generation's records (NaN where missing or not finite)."""
+    fitness = np.full(n_slots, np.nan)
     for record in records:
-        fitness, parent = record.get("fitness"), record.get("parent_fitness")
-        if fitness is not None and parent is not None and int(record.get("code", -1)) >= 0:
-            gains[int(record["slot"])] = float(fitness) - float(parent)
-    gains[~np.isfinite(gains)] = np.nan
-    return gains
+        value = record.get("fitness")
+        if value is not None:
+            fitness[int(record["slot"])] = float(value)
+    fitness[~np.isfinite(fitness)] = np.nan
+    return fitness
+
+
+def lineage_credit(fitness: Sequence[np.ndarray], selected: Sequence[Sequence[int]], horizon: int) -> np.ndarray:
+    """One run's credit of every decision, ``(generations, slots)``.
+
+    The decision of slot ``s`` in generation ``t`` made an offspring; its credit is the best fitness among that
+    offspring's descendants ``horizon`` generations later (in the run's last generation if that comes sooner),
+    following selection's copies; a lineage that died out gets that generation's worst fitness (NaN: none).
+    ``horizon=0`` credits the offspring's own fitness.
+
+    :param fitness: per generation, each slot's offspring fitness (NaN: not finite).
+    :param selected: per generation, for each slot of the next population, the slot it was copied from.
+    """
+    generations, slots = len(fitness), len(fitness[0])
+    credit = np.full((generations, slots), np.nan)
+    for t in range(generations):
+        end = min(t + horizon, generations - 1)
+        values = np.asarray(fitness[end], dtype=np.float64)
+        worst = np.nanmin(values) if np.isfinite(values).any() else np.nan
+        for s in range(slots):
+            alive = {s}
+            for u in range(t, end):
+                alive = {j for j, parent in enumerate(selected[u]) if parent in alive}
+            kept = [values[j] for j in alive if np.isfinite(values[j])]
+            credit[t, s] = max(kept) if kept else worst
+    return credit
 
 
 def round_batch(
-    steps: Sequence[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray]],
+    steps: Sequence[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray, np.ndarray]], horizon: int
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """A round's decisions as one batch: features, operator codes and advantages.
 
-    :param steps: per generation ``(features (M, N, F), actions (M, N), gains (M, N), active (M,))``; a decision
-        counts where its run was still going and its gain is finite.
-    :returns: the decisions' features ``(D, F)``, codes ``(D,)`` and advantages ``(D,)``: the gain minus the mean
-        gain of the same generation's decisions, over the standard deviation of all of them (unscaled if 0).
+    :param steps: per generation ``(features (M, N, F), actions (M, N), fitness (M, N), selected (M, N), active
+        (M,))``; a run's decisions count while it was still going.
+    :param horizon: generations of :func:`lineage_credit`.
+    :returns: the decisions' features ``(D, F)``, codes ``(D,)`` and advantages ``(D,)``: a decision's lineage
+        credit minus the mean credit of its run's decisions in the same generation (so seeds and tasks of other
+        fitness levels count alike), over the standard deviation of all of them (unscaled if 0).
     """
     feats, acts, advantages = [], [], []
-    for features, actions, gains, active in steps:
-        valid = active[:, None] & np.isfinite(gains)
-        if not valid.any():
+    runs = steps[0][1].shape[0] if steps else 0
+    for i in range(runs):
+        mine = [step for step in steps if step[4][i]]
+        if not mine:
             continue
-        feats.append(features[torch.from_numpy(valid)])
-        acts.append(torch.from_numpy(actions[valid]))
-        advantages.append(gains[valid] - np.mean(gains[valid]))
+        credit = lineage_credit([step[2][i] for step in mine], [step[3][i] for step in mine], horizon)
+        for (features, actions, *_), row in zip(mine, credit):
+            valid = np.isfinite(row)
+            if valid.sum() < 2:  # nothing to compare within the generation
+                continue
+            feats.append(features[i][torch.from_numpy(valid)])
+            acts.append(torch.from_numpy(actions[i][valid]))
+            advantages.append(row[valid] - row[valid].mean())
     if not feats:
-        raise ValueError("the round made no decision with a finite offspring gain")
+        raise ValueError("the round made no two decisions with finite credit to compare")
     advantage = np.concatenate(advantages)
     scale = float(np.std(advantage))
     advantage = advantage / scale if scale > 0 else advantage
@@ -321,18 +355,21 @@ def train_slot_policy(
     epochs: int = 4,
     clip: float = 0.2,
     entropy_coef: float = 0.01,
+    horizon: int = 5,
     callback: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Train ``policy`` for ``rounds`` rounds of ``num_envs`` meta-episodes each, the task cycling over ``tasks``.
 
     Each round: M runs of one task from fresh seeds (drawn from the policy's generator) in one vector env,
     every slot's operator sampled from the policy; then ``epochs`` Adam steps on the clipped surrogate of the
-    round's decisions, the advantage of a decision being its offspring gain minus the mean gain of the round's
-    decisions at the same generation, divided by the round's standard deviation of those differences.
+    round's decisions, each credited with how its offspring's lineage fares ``horizon`` generations on
+    (:func:`lineage_credit`, :func:`round_batch`). A myopic credit (the offspring's gain over its parent, which
+    the bandit controllers use) favours operators that cost nothing now, such as ``noop``, over growing a
+    network, which pays later.
 
     :param settings: the ``SEARLEnv`` keyword arguments of every run (task aside).
     :returns: one dict per round: ``round``, ``task``, ``seeds``, ``final_best`` (per run), ``generations``,
-        ``mean_gain``, ``operator_shares`` and ``seconds``.
+        ``operator_shares``, ``entropy`` and ``seconds``.
     """
     from autorl_gym.vector_env import SEARLVectorEnv
 
@@ -353,18 +390,19 @@ def train_slot_policy(
             seeds = [int(s) for s in policy.rng.integers(2**31 - 1, size=num_envs)]
             obs, info = env.reset(seed=seeds)
             active = np.ones(num_envs, dtype=bool)
-            steps: list[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray]] = []
+            steps: list[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
             final = np.zeros(num_envs)
             while active.any():
                 features = policy.features(obs)
                 actions = policy.act(obs, greedy=False)
                 obs, _, terminated, truncated, info = env.step(actions)
-                gains = np.stack([_gains(info["records"][i], actions.shape[1]) for i in range(num_envs)])
-                steps.append((features, actions, gains, active.copy()))
+                fitness = np.stack([_fitness(info["records"][i], actions.shape[1]) for i in range(num_envs)])
+                selected = np.stack([np.asarray(info["selected"][i], dtype=np.int64) for i in range(num_envs)])
+                steps.append((features, actions, fitness, selected, active.copy()))
                 ended = active & (terminated | truncated)
                 final[ended] = np.asarray(info["best_fitness"])[ended]
                 active &= ~ended
-            feature_batch, action_batch, advantage = round_batch(steps)
+            feature_batch, action_batch, advantage = round_batch(steps, horizon)
             update = (epochs, clip, entropy_coef)
             entropy = policy_update(policy, optimizer, feature_batch, action_batch, advantage, *update)
             policy.trained_episodes += num_envs
@@ -375,7 +413,6 @@ def train_slot_policy(
                 "seeds": seeds,
                 "final_best": final.tolist(),
                 "generations": len(steps),
-                "mean_gain": float(np.nanmean([np.nanmean(g[m]) if m.any() else np.nan for _, _, g, m in steps])),
                 "operator_shares": shares.tolist(),
                 "entropy": entropy,
                 "seconds": time.perf_counter() - start,
@@ -400,6 +437,7 @@ class _SingleView:
 __all__ = [
     "SlotPolicy",
     "is_saved_slot_policy",
+    "lineage_credit",
     "observation_layout",
     "policy_update",
     "round_batch",

@@ -48,7 +48,10 @@ def main() -> None:
     data = {
         "spec": spec,
         "controllers": names,
-        "made_with": "autorl-gym bench-controllers --out BENCH --workers 2; python benchmarks/package_reference.py BENCH",
+        "made_with": [
+            "autorl-gym bench-controllers --out BENCH --workers 2",
+            "python benchmarks/package_reference.py BENCH",
+        ],
         "packaged_at_commit": commit,
         "runs": [compact(r) for r in runs],
     }

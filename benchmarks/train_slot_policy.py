@@ -32,6 +32,7 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--epochs", type=int, default=4, help="gradient steps per round")
     parser.add_argument("--entropy-coef", type=float, default=0.01)
+    parser.add_argument("--horizon", type=int, default=5, help="generations a decision's lineage is followed")
     parser.add_argument("--hidden-sizes", type=int, nargs="+", default=[64, 64])
     args = parser.parse_args()
 
@@ -72,6 +73,7 @@ def main() -> None:
         lr=args.lr,
         epochs=args.epochs,
         entropy_coef=args.entropy_coef,
+        horizon=args.horizon,
         callback=save,
     )
 

@@ -8,7 +8,7 @@ import torch
 
 from agents import SlotPolicy, make_controller, train_slot_policy
 from agents.experiments import PACKAGED_LEARNED
-from agents.slot_policy import policy_update, round_batch
+from agents.slot_policy import lineage_credit, policy_update, round_batch
 from autorl_gym import SEARLEnv
 from tests.tiny import TINY_DQN, tiny
 
@@ -80,7 +80,21 @@ def test_check_env_refuses_a_population_with_other_slot_features():
     dqn.close()
 
 
-def test_the_update_moves_probability_to_the_operator_with_the_larger_gain():
+def test_lineage_credit_follows_selections_copies():
+    fitness = [np.array([1.0, 5.0, 3.0]), np.array([2.0, 9.0, np.nan]), np.array([4.0, 6.0, 7.0])]
+    # after generation 0 slot 1's offspring fills slots 0 and 1, slot 0's fills slot 2; slot 2's dies out
+    selected = [[1, 1, 0], [2, 1, 1], [0, 1, 2]]
+    credit = lineage_credit(fitness, selected, horizon=2)
+    # generation 0, slot 0 -> slot 2 in generation 1 -> slot 0 in generation 2: fitness 4
+    # slot 1 -> slots 0, 1 -> slots 1, 2: max(6, 7); slot 2: extinct -> the worst of generation 2
+    np.testing.assert_array_equal(credit[0], [4.0, 7.0, 4.0])
+    # generation 1 (only one generation left): slot 0 extinct, slot 1 -> slots 1 and 2, slot 2 (NaN) -> slot 0
+    np.testing.assert_array_equal(credit[1], [4.0, 7.0, 4.0])
+    np.testing.assert_array_equal(credit[2], fitness[2])  # the last generation: the offspring's own fitness
+    np.testing.assert_array_equal(lineage_credit(fitness, selected, horizon=0)[0], fitness[0])
+
+
+def test_the_update_moves_probability_to_the_operator_with_the_larger_credit():
     env = SEARLEnv(**SETTINGS)
     policy = SlotPolicy(env.observation_space, env.action_space, hidden_sizes=(16,), seed=0)
     obs, _ = env.reset(seed=0)
@@ -88,9 +102,9 @@ def test_the_update_moves_probability_to_the_operator_with_the_larger_gain():
     steps = []
     for generation in range(3):  # the three slots try operators 0, 1, 2 in turn
         codes = np.array([[(generation + slot) % 3 for slot in range(3)]])  # one run
-        gains = np.where(codes == 2, 5.0, 1.0)  # operator 2 gains more
-        steps.append((features[None], codes, gains, np.array([True])))
-    batch_features, batch_actions, advantages = round_batch(steps)
+        fitness = np.where(codes == 2, 5.0, 1.0)  # operator 2's offspring are fitter
+        steps.append((features[None], codes, fitness, np.array([[0, 1, 2]]), np.array([True])))
+    batch_features, batch_actions, advantages = round_batch(steps, horizon=0)
     assert batch_features.shape[0] == 9 and torch.all(advantages[batch_actions == 2] > 0)
     assert torch.all(advantages[batch_actions != 2] < 0)
     before = torch.softmax(policy.logits(obs), -1)[:, 2]
@@ -98,8 +112,9 @@ def test_the_update_moves_probability_to_the_operator_with_the_larger_gain():
     policy_update(policy, optimizer, batch_features, batch_actions, advantages, epochs=5, clip=0.2, entropy_coef=0.0)
     after = torch.softmax(policy.logits(obs), -1)[:, 2]
     assert torch.all(after > before + 0.01)
-    with pytest.raises(ValueError, match="no decision"):
-        round_batch([(features[None], np.zeros((1, 3), dtype=np.int64), np.full((1, 3), np.nan), np.array([True]))])
+    nothing = (features[None], np.zeros((1, 3), dtype=np.int64), np.full((1, 3), np.nan), np.zeros((1, 3), int))
+    with pytest.raises(ValueError, match="no two decisions"):
+        round_batch([(*nothing, np.array([True]))], horizon=0)
     env.close()
 
 
