@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.experiments import make_controller
+from agents.experiments import load_learned, make_controller
 
 NORMALISERS = ("random", "uniform")
 
@@ -97,6 +97,16 @@ BENCHMARK = BenchmarkSpec(
 
 ControllerFactory = Callable[[Any, int], Callable]
 """``factory(env, seed) -> controller``: how :func:`run_one` builds a controller that is not a name."""
+
+
+@dataclass(frozen=True)
+class SavedController:
+    """``factory(env, seed)`` for a saved learned controller's directory (picklable: for ``workers > 1``)."""
+
+    directory: str
+
+    def __call__(self, env: Any, seed: int) -> Callable:
+        return load_learned(env, self.directory, seed)
 
 
 # ------------------------------------------------------------------------------------------------- one run
@@ -633,6 +643,7 @@ __all__ = [
     "BENCHMARK",
     "BenchmarkSpec",
     "Report",
+    "SavedController",
     "aggregate",
     "benchmark",
     "anytime_score",

@@ -28,6 +28,7 @@ from gymnasium import spaces
 from torch import nn
 
 from agents.base import action_nvec
+from agents.pbt import copied_slots
 
 FORMAT = "autorl_gym.agents.SlotPolicy"
 FORMAT_VERSION = 1
@@ -66,7 +67,18 @@ def observation_layout(observation_space: spaces.Dict) -> list[dict[str, Any]]:
 
 
 def layout_features(layout: list[dict[str, Any]]) -> int:
-    return sum(int(np.prod(item["shape"])) for item in layout) + N_LAST_OPERATOR
+    return sum(int(np.prod(item["shape"])) for item in layout) + N_LAST_OPERATOR + 1  # + the copy flag
+
+
+def copy_flags(info: dict[str, Any] | None, batch_shape: tuple[int, ...]) -> np.ndarray:
+    """Which slots selection just filled with an extra copy (``info["selected"]``, :func:`agents.pbt.copied_slots`),
+    for one run ``(n_slots,)`` or a vector env's ``(M, n_slots)``; all False without ``selected``."""
+    selected = None if info is None else info.get("selected")
+    if selected is None:
+        return np.zeros(batch_shape, dtype=bool)
+    if len(batch_shape) == 1:
+        return copied_slots(selected)
+    return np.stack([copied_slots(row) for row in selected])
 
 
 class SlotNetwork(nn.Module):
@@ -96,10 +108,11 @@ class SlotPolicy:
     """A controller scoring each slot's operators with one network shared by all slots.
 
     Inputs are the slot's row of every per-slot observation key and the run-wide ``budget_spent`` and
-    ``replay_fill``, each rescaled to [-1, 1] with the observation space's bounds, and ``last_operator``
-    one-hot. Untrained it is close to uniform (SEARL's default). It acts on any population size whose
-    observation has the same per-slot keys and shapes (``max_layers``, ``fitness_history``, the algorithm's
-    learning-rate keys).
+    ``replay_fill``, each rescaled to [-1, 1] with the observation space's bounds, ``last_operator`` one-hot,
+    and whether selection just filled the slot with an extra copy of a member (from ``info["selected"]``, as
+    the PBT controller reads it). Untrained it is close to uniform (SEARL's default). It acts on any
+    population size whose observation has the same per-slot keys and shapes (``max_layers``,
+    ``fitness_history``, the algorithm's learning-rate keys).
 
     :param observation_space: a meta-env's ``Dict`` observation space (one run's, not a vector env's batch).
     :param action_space: its ``MultiDiscrete`` action space (for the operator count).
@@ -131,8 +144,8 @@ class SlotPolicy:
         self.training: dict[str, Any] = {}
 
     # ---------------------------------------------------------------- acting
-    def features(self, observation: dict[str, np.ndarray]) -> torch.Tensor:
-        """``(..., n_slots, features)`` for one observation or a vector env's batch of them."""
+    def features(self, observation: dict[str, np.ndarray], info: dict[str, Any] | None = None) -> torch.Tensor:
+        """``(..., n_slots, features)`` for one observation or a vector env's batch of them (and its info)."""
         rank = np.asarray(observation["fitness_rank"], dtype=np.float32)
         batch_shape = rank.shape  # (n_slots,) or (M, n_slots)
         parts = []
@@ -149,16 +162,19 @@ class SlotPolicy:
             parts.append(np.clip(scaled, -5.0, 5.0))
         last = np.asarray(observation["last_operator"]).astype(np.int64).reshape(batch_shape) + 1
         parts.append(np.eye(N_LAST_OPERATOR, dtype=np.float32)[np.clip(last, 0, N_LAST_OPERATOR - 1)])
+        parts.append(np.where(copy_flags(info, batch_shape), 1.0, -1.0)[..., None])
         return torch.from_numpy(np.concatenate(parts, axis=-1).astype(np.float32))
 
-    def logits(self, observation: dict[str, np.ndarray]) -> torch.Tensor:
+    def logits(self, observation: dict[str, np.ndarray], info: dict[str, Any] | None = None) -> torch.Tensor:
         """Operator logits ``(..., n_slots, n_ops)`` (no gradient)."""
         with torch.no_grad():
-            return self.net(self.features(observation))
+            return self.net(self.features(observation, info))
 
-    def act(self, observation: dict[str, np.ndarray], greedy: bool | None = None) -> np.ndarray:
+    def act(
+        self, observation: dict[str, np.ndarray], info: dict[str, Any] | None = None, greedy: bool | None = None
+    ) -> np.ndarray:
         """One operator code per slot (a batch of observations gives ``(M, n_slots)``)."""
-        logits = self.logits(observation)
+        logits = self.logits(observation, info)
         if self.greedy if greedy is None else greedy:
             return logits.argmax(dim=-1).numpy().astype(np.int64)
         probs = torch.softmax(logits, dim=-1).reshape(-1, self.n_ops)
@@ -166,7 +182,7 @@ class SlotPolicy:
         return codes.numpy().astype(np.int64)
 
     def __call__(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
-        return self.act(observation)
+        return self.act(observation, info)
 
     def check_env(self, env: Any) -> None:
         """Raise ``ValueError`` unless ``env``'s spaces fit: its slot features and operator count."""
@@ -345,6 +361,35 @@ def policy_update(
     return float(entropy.detach())
 
 
+def pbt_targets(copies: torch.Tensor, n_ops: int, keep: float = 0.9) -> torch.Tensor:
+    """Soft targets of the PBT-explore rule (:class:`agents.PBTExplorePolicy`): a copy explores (activation,
+    architecture or hyperparameter alike), any other slot keeps going (``noop``); ``1 - keep`` of the mass is spread
+    over every operator so that the cloned policy still explores."""
+    from autorl_gym import OPERATOR_CODES
+    from autorl_gym.config import EXPLORE_OPERATORS
+
+    rule = torch.zeros(len(copies), n_ops)
+    rule[~copies, OPERATOR_CODES["noop"]] = 1.0
+    for name in EXPLORE_OPERATORS:
+        rule[copies, OPERATOR_CODES[name]] = 1.0 / len(EXPLORE_OPERATORS)
+    return keep * rule + (1 - keep) / n_ops
+
+
+def imitate(
+    policy: SlotPolicy, features: torch.Tensor, targets: torch.Tensor, steps: int = 300, lr: float = 3e-3
+) -> float:
+    """Fit the policy's operator distribution to ``targets`` ``(D, n_ops)`` on ``features`` ``(D, F)``
+    (cross-entropy, Adam, full batch); returns the last loss."""
+    optimizer = torch.optim.Adam(policy.net.parameters(), lr=lr)
+    loss = torch.zeros(())
+    for _ in range(steps):
+        loss = -(targets * torch.log_softmax(policy.net(features), -1)).sum(-1).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return float(loss.detach())
+
+
 def train_slot_policy(
     policy: SlotPolicy,
     tasks: Sequence[str],
@@ -393,8 +438,8 @@ def train_slot_policy(
             steps: list[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
             final = np.zeros(num_envs)
             while active.any():
-                features = policy.features(obs)
-                actions = policy.act(obs, greedy=False)
+                features = policy.features(obs, info)
+                actions = policy.act(obs, info, greedy=False)
                 obs, _, terminated, truncated, info = env.step(actions)
                 fitness = np.stack([_fitness(info["records"][i], actions.shape[1]) for i in range(num_envs)])
                 selected = np.stack([np.asarray(info["selected"][i], dtype=np.int64) for i in range(num_envs)])
@@ -436,9 +481,12 @@ class _SingleView:
 
 __all__ = [
     "SlotPolicy",
+    "copy_flags",
+    "imitate",
     "is_saved_slot_policy",
     "lineage_credit",
     "observation_layout",
+    "pbt_targets",
     "policy_update",
     "round_batch",
     "train_slot_policy",

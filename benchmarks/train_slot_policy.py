@@ -18,9 +18,32 @@ import shlex
 import sys
 import time
 
+import torch
+
+from agents import UniformMutationPolicy
 from agents.benchmark import BENCHMARK
-from agents.slot_policy import SlotPolicy, train_slot_policy
+from agents.slot_policy import SlotPolicy, imitate, pbt_targets, train_slot_policy
 from autorl_gym import SEARLEnv
+
+
+def clone_pbt(policy: SlotPolicy, settings: dict, generations: int, seed: int) -> dict:
+    """Start from the PBT-explore rule: collect slot features from uniform SEARL runs on the train tasks (one per
+    task, ``generations`` generations), then fit the policy to the rule's soft targets on them."""
+    features = []
+    for k, task in enumerate(BENCHMARK.train_tasks):
+        env = SEARLEnv(**{**settings, "task": task})
+        controller = UniformMutationPolicy(env.action_space, seed=seed + k)
+        obs, info = env.reset(seed=seed + k)
+        for _ in range(generations):
+            features.append(policy.features(obs, info))
+            obs, _, terminated, _, info = env.step(controller(obs, info))
+            if terminated:
+                break
+        env.close()
+    batch = torch.cat(features)
+    copies = batch[:, -1] > 0  # the copy flag is the last feature
+    loss = imitate(policy, batch, pbt_targets(copies, policy.n_ops))
+    return {"decisions": len(batch), "copies": int(copies.sum()), "loss": loss}
 
 
 def main() -> None:
@@ -34,12 +57,20 @@ def main() -> None:
     parser.add_argument("--entropy-coef", type=float, default=0.01)
     parser.add_argument("--horizon", type=int, default=5, help="generations a decision's lineage is followed")
     parser.add_argument("--hidden-sizes", type=int, nargs="+", default=[64, 64])
+    parser.add_argument(
+        "--init", choices=["uniform", "pbt"], default="uniform", help="start near uniform, or cloned from PBT's rule"
+    )
+    parser.add_argument("--init-generations", type=int, default=10, help="generations per train task to clone on")
     args = parser.parse_args()
 
     settings = dict(BENCHMARK.settings)
     probe = SEARLEnv(**{**settings, "task": BENCHMARK.train_tasks[0]})
     policy = SlotPolicy(probe.observation_space, probe.action_space, args.hidden_sizes, seed=args.seed)
     probe.close()
+    init = {"init": args.init}
+    if args.init == "pbt":
+        init.update(clone_pbt(policy, settings, args.init_generations, args.seed))
+        print(f"cloned the PBT-explore rule: {init}", flush=True)
     history: list[dict] = []
     started = time.time()
 
@@ -51,6 +82,7 @@ def main() -> None:
             "tasks": list(BENCHMARK.train_tasks),
             "settings": settings,
             "arguments": vars(args),
+            "start": init,
             "rounds_done": len(history),
             "seconds": time.time() - started,
             "history": history,
