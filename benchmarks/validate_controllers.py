@@ -4,7 +4,7 @@ Each candidate (a saved controller's directory) and uniform SEARL run the valida
 (``agents.benchmark.BENCHMARK.validation_tasks``) at the benchmark's settings for the first ``--seeds`` seeds; the
 report is the benchmark's (normalised scores, rliable IQM and CIs against uniform).
 
-    python benchmarks/validate_controllers.py --out /tmp/validation --seeds 5 h5=DIR_A h10=DIR_B
+    python benchmarks/validate_controllers.py --out /tmp/validation --seeds 5 pbt mine=DIR_A other=DIR_B
 
 Not part of CI.
 """
@@ -19,16 +19,18 @@ from agents.benchmark import BENCHMARK, SavedController, aggregate, run_benchmar
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("candidates", nargs="+", help="NAME=DIRECTORY of each saved controller")
+    parser.add_argument(
+        "candidates", nargs="+", help="NAME=DIRECTORY of each saved controller, or a shipped controller's name"
+    )
     parser.add_argument("--out", required=True)
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    candidates = dict(c.split("=", 1) for c in args.candidates)
+    candidates = {c.split("=", 1)[0]: (SavedController(c.split("=", 1)[1]) if "=" in c else c) for c in args.candidates}
     spec = dataclasses.replace(
         BENCHMARK, version=f"{BENCHMARK.version}-validation", seeds=BENCHMARK.seeds[: args.seeds]
     )
-    controllers = {"uniform": "uniform", **{name: SavedController(path) for name, path in candidates.items()}}
+    controllers = {"uniform": "uniform", **candidates}
     runs = run_benchmark(controllers, args.out, spec, "validation", args.workers)
     print(aggregate(runs, list(candidates), spec.validation_tasks, spec.seeds).markdown())
 

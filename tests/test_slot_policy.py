@@ -8,7 +8,7 @@ import torch
 
 from agents import SlotPolicy, make_controller, train_slot_policy
 from agents.experiments import PACKAGED_LEARNED
-from agents.slot_policy import lineage_credit, policy_update, round_batch
+from agents.slot_policy import copy_flags, imitate, lineage_credit, pbt_targets, policy_update, round_batch
 from autorl_gym import SEARLEnv
 from tests.tiny import TINY_DQN, tiny
 
@@ -44,6 +44,28 @@ def test_one_slots_features_do_not_depend_on_the_others():
     changed["last_operator"][1:] = 3
     torch.testing.assert_close(policy.features(changed)[0], policy.features(obs)[0])
     assert not torch.equal(policy.features(changed)[1], policy.features(obs)[1])
+    env.close()
+
+
+def test_the_copy_flag_marks_selections_extra_copies_and_cloning_pbts_rule_acts_like_it():
+    assert copy_flags({"selected": [2, 2, 0]}, (3,)).tolist() == [False, True, False]
+    assert copy_flags(None, (2, 3)).shape == (2, 3) and not copy_flags({}, (3,)).any()
+    batch = copy_flags({"selected": np.array([[0, 0, 1], [1, 2, 2]])}, (2, 3))
+    assert batch.tolist() == [[False, True, False], [False, False, True]]
+    env = SEARLEnv(**SETTINGS)
+    policy = SlotPolicy(env.observation_space, env.action_space, hidden_sizes=(16,), seed=0)
+    obs, _ = env.reset(seed=0)
+    infos = [{"selected": [0, 0, 0]}, {"selected": [0, 1, 2]}, {"selected": [1, 1, 0]}]
+    features = torch.cat([policy.features(obs, info) for info in infos])
+    copies = features[:, -1] > 0
+    assert copies.tolist() == [False, True, True, False, False, False, False, True, False]
+    targets = pbt_targets(copies, 5)
+    torch.testing.assert_close(targets.sum(-1), torch.ones(9))
+    imitate(policy, features, targets, steps=200, lr=1e-2)
+    for info in infos:
+        greedy = policy.act(obs, info, greedy=True)
+        flags = copy_flags(info, (3,))
+        assert np.all(greedy[~flags] == 0) and np.all(np.isin(greedy[flags], [2, 3, 4])), (info, greedy)
     env.close()
 
 
