@@ -53,6 +53,23 @@ def test_one_run_validates_the_elite_and_records_its_decisions():
     assert again["curve"] == run["curve"] and again["decisions"] == run["decisions"]  # seeded
 
 
+class GrowWhileYoung:
+    """A new controller as score() takes it: built with (env, seed)."""
+
+    def __init__(self, env, seed):
+        self.slots = len(env.action_space.nvec)
+
+    def __call__(self, observation, info):
+        return np.full(self.slots, 3 if observation["budget_spent"][0] < 0.5 else 4)
+
+
+def test_a_new_controller_runs_from_its_factory_under_its_own_name(tmp_path):
+    runs = run_benchmark({"grow": GrowWhileYoung}, tmp_path, TINY_SPEC, workers=2, progress=False)
+    mine = [r for r in runs if r["controller"] == "grow"]
+    assert sorted(r["seed"] for r in mine) == [0, 1]
+    assert {code for r in mine for _, _, code in r["decisions"]} <= {3, 4}
+
+
 def test_a_benchmark_resumes_and_refuses_another_spec(tmp_path):
     runs = run_benchmark(["noop"], tmp_path, TINY_SPEC, progress=False)
     assert sorted((r["controller"], r["seed"]) for r in runs) == [("noop", 0), ("noop", 1), ("random", 0)]
