@@ -180,13 +180,12 @@ def run_one(
             obs, _, terminated, truncated, info = env.step(action)
             done = bool(terminated or truncated)
             validate(done)
-        budget = int(spec.settings.get("budget", env.unwrapped.config.run.budget))
         return {
             "controller": name,
             "task": task,
             "seed": int(seed),
             "final": float(validator.best_return),
-            "anytime": anytime_score(curve, budget),
+            "anytime": anytime_score(curve, env.config.run.budget),
             "curve": curve,
             "decisions": decisions,
             "generations": int(searl.generation_count),

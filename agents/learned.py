@@ -22,6 +22,33 @@ WEIGHTS_FILE = "policy.pt"
 METADATA_FILE = "policy.json"
 
 
+def tanh_mlp(
+    n_in: int, hidden_sizes: tuple[int, ...], n_out: int, generator: torch.Generator
+) -> tuple[nn.ModuleList, nn.Linear]:
+    """The hidden layers and output layer of a learned controller's tanh MLP, drawn from ``generator``.
+
+    Hidden layers: uniform in +-1/sqrt(fan-in), zero biases; the output layer starts near zero, so an untrained
+    controller is close to uniform (SEARL's default). ``skip_init``: torch's global RNG is left untouched.
+    """
+    sizes = [n_in, *hidden_sizes]
+    hidden = nn.ModuleList(nn.utils.skip_init(nn.Linear, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
+    out = nn.utils.skip_init(nn.Linear, sizes[-1], n_out)
+    with torch.no_grad():
+        for layer in hidden:
+            bound = 1.0 / math.sqrt(layer.in_features)
+            layer.weight.uniform_(-bound, bound, generator=generator)
+            layer.bias.zero_()
+        out.weight.uniform_(-0.01, 0.01, generator=generator)
+        out.bias.zero_()
+    return hidden, out
+
+
+def tanh_mlp_forward(hidden: nn.ModuleList, out: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+    for layer in hidden:
+        x = torch.tanh(layer(x))
+    return out(x)
+
+
 class PolicyNetwork(nn.Module):
     """Flat observation -> operator logits ``(batch, n_slots, n_ops)``.
 
@@ -44,27 +71,14 @@ class PolicyNetwork(nn.Module):
         self.n_slots, self.n_ops = n_slots, n_ops
         self.register_buffer("obs_low", torch.as_tensor(obs_low, dtype=torch.float32))
         self.register_buffer("obs_high", torch.as_tensor(obs_high, dtype=torch.float32))
-        sizes = [int(self.obs_low.numel()), *hidden_sizes]
-        # skip_init: weights come from our generator, and torch's global RNG is left untouched.
-        self.hidden = nn.ModuleList(nn.utils.skip_init(nn.Linear, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
-        self.out = nn.utils.skip_init(nn.Linear, sizes[-1], n_slots * n_ops)
-        with torch.no_grad():
-            for layer in self.hidden:
-                bound = 1.0 / math.sqrt(layer.in_features)
-                layer.weight.uniform_(-bound, bound, generator=generator)
-                layer.bias.zero_()
-            self.out.weight.uniform_(-0.01, 0.01, generator=generator)
-            self.out.bias.zero_()
+        self.hidden, self.out = tanh_mlp(int(self.obs_low.numel()), hidden_sizes, n_slots * n_ops, generator)
 
     def forward(self, flat_obs: torch.Tensor) -> torch.Tensor:
         span = self.obs_high - self.obs_low
         x = torch.where(
             span > 0, 2.0 * (flat_obs - self.obs_low) / span.clamp_min(1e-12) - 1.0, torch.zeros_like(flat_obs)
         )
-        x = x.clamp(-5.0, 5.0)
-        for layer in self.hidden:
-            x = torch.tanh(layer(x))
-        return self.out(x).view(-1, self.n_slots, self.n_ops)
+        return tanh_mlp_forward(self.hidden, self.out, x.clamp(-5.0, 5.0)).view(-1, self.n_slots, self.n_ops)
 
 
 class LearnedMutationPolicy:

@@ -1,20 +1,19 @@
 """A learned controller with one small network shared by every slot, trained on the vectorised meta-environment.
 
 :class:`SlotPolicy` scores the five operators for each slot from that slot's row of the observation (its fitness
-history, rank, learning rates, architecture, activations, age, last operator, saturation) and the run's progress
-(budget spent, replay fill). The same weights serve every slot, so one controller acts on a population of any size
-and learns from every slot's decisions at once.
+history, rank, learning rates, architecture, activations, age, last operator, saturation), the run's progress
+(budget spent, replay fill) and whether selection just made the slot an extra copy. The same weights serve every
+slot, so one controller acts on a population of any size and learns from every slot's decisions at once.
 
 :func:`train_slot_policy` trains it with a clipped policy-gradient step (PPO's surrogate, one step per decision)
-on the offspring's fitness gain (``fitness - parent_fitness`` of each slot's record, the credit the bandit
-controllers use), with a baseline per generation: the mean gain of all slots of all M runs of that round, which
-take the same task. Rounds run M meta-episodes in lockstep on :class:`~autorl_gym.vector_env.SEARLVectorEnv`.
+on a lineage credit (:func:`lineage_credit`: the best fitness of the decision's offspring's descendants some
+generations later), less the mean credit of the same run's decisions in that generation. Rounds run M
+meta-episodes of one task in lockstep on :class:`~autorl_gym.vector_env.SEARLVectorEnv`.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import pickle
 import time
@@ -28,6 +27,7 @@ from gymnasium import spaces
 from torch import nn
 
 from agents.base import action_nvec
+from agents.learned import tanh_mlp, tanh_mlp_forward
 from agents.pbt import copied_slots
 
 FORMAT = "autorl_gym.agents.SlotPolicy"
@@ -86,22 +86,10 @@ class SlotNetwork(nn.Module):
 
     def __init__(self, n_features: int, n_ops: int, hidden_sizes: tuple[int, ...], generator: torch.Generator):
         super().__init__()
-        sizes = [n_features, *hidden_sizes]
-        self.hidden = nn.ModuleList(nn.utils.skip_init(nn.Linear, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
-        self.out = nn.utils.skip_init(nn.Linear, sizes[-1], n_ops)
-        with torch.no_grad():
-            for layer in self.hidden:
-                bound = 1.0 / math.sqrt(layer.in_features)
-                layer.weight.uniform_(-bound, bound, generator=generator)
-                layer.bias.zero_()
-            self.out.weight.uniform_(-0.01, 0.01, generator=generator)
-            self.out.bias.zero_()
+        self.hidden, self.out = tanh_mlp(n_features, hidden_sizes, n_ops, generator)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        x = features
-        for layer in self.hidden:
-            x = torch.tanh(layer(x))
-        return self.out(x)
+        return tanh_mlp_forward(self.hidden, self.out, features)
 
 
 class SlotPolicy:
@@ -174,7 +162,11 @@ class SlotPolicy:
         self, observation: dict[str, np.ndarray], info: dict[str, Any] | None = None, greedy: bool | None = None
     ) -> np.ndarray:
         """One operator code per slot (a batch of observations gives ``(M, n_slots)``)."""
-        logits = self.logits(observation, info)
+        return self.choose(self.logits(observation, info), greedy)
+
+    def choose(self, logits: torch.Tensor, greedy: bool | None = None) -> np.ndarray:
+        """Operator codes from logits ``(..., n_slots, n_ops)``: sampled from the policy's generator, or the most
+        probable where ``greedy``."""
         if self.greedy if greedy is None else greedy:
             return logits.argmax(dim=-1).numpy().astype(np.int64)
         probs = torch.softmax(logits, dim=-1).reshape(-1, self.n_ops)
@@ -439,7 +431,8 @@ def train_slot_policy(
             final = np.zeros(num_envs)
             while active.any():
                 features = policy.features(obs, info)
-                actions = policy.act(obs, info, greedy=False)
+                with torch.no_grad():
+                    actions = policy.choose(policy.net(features), greedy=False)
                 obs, _, terminated, truncated, info = env.step(actions)
                 fitness = np.stack([_fitness(info["records"][i], actions.shape[1]) for i in range(num_envs)])
                 selected = np.stack([np.asarray(info["selected"][i], dtype=np.int64) for i in range(num_envs)])
