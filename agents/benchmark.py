@@ -322,6 +322,18 @@ def _run_jobs(jobs, path: Path, spec: BenchmarkSpec, workers: int, learned: str 
 
 
 # ----------------------------------------------------------------------------------------------- statistics
+def require_bench_extra(plots: bool) -> None:
+    """Raise one clear ``ImportError`` unless rliable (and, for ``plots``, matplotlib) can be imported."""
+    try:
+        import rliable.library  # noqa: F401
+
+        if plots:
+            import matplotlib  # noqa: F401
+    except ImportError as error:
+        what = "rliable and matplotlib" if plots else "rliable"
+        raise ImportError(f"the controller benchmark needs {what}: pip install 'autorl-gym[bench]'") from error
+
+
 def reference_runs(spec: BenchmarkSpec = BENCHMARK) -> list[dict[str, Any]]:
     """The packaged runs of the shipped controllers at ``spec`` (empty when none are packaged for it)."""
     path = Path(__file__).parent / "reference" / f"{spec.version}.json"
@@ -426,11 +438,10 @@ def aggregate(
     :param reps: bootstrap replications.
     :param seed: seeds the bootstrap (rliable takes a ``RandomState``).
     """
-    try:
-        from rliable import library as rly
-        from rliable import metrics
-    except ImportError as error:
-        raise ImportError("the benchmark's statistics need rliable: pip install 'autorl-gym[bench]'") from error
+    require_bench_extra(plots=False)
+    from rliable import library as rly
+    from rliable import metrics
+
     runs = list(runs)
     controllers = list(dict.fromkeys(["uniform", *controllers]))
     tasks, seeds = list(tasks), [int(s) for s in seeds]
@@ -484,17 +495,14 @@ def plot_report(
 ) -> list[Path]:
     """Write the benchmark's figures into ``out``: IQM with 95 % CIs, performance profiles, and for every
     controller but the fixed ones its operator choice against budget spent and fitness rank."""
-    try:
-        import matplotlib
+    require_bench_extra(plots=True)
+    import matplotlib
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        from rliable import library as rly
-        from rliable import plot_utils
-    except ImportError as error:
-        raise ImportError("the benchmark's plots need matplotlib and rliable: pip install 'autorl-gym[bench]'") from (
-            error
-        )
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+    from rliable import plot_utils
+
     from autorl_gym import OPERATORS
 
     out = Path(out)
@@ -591,6 +599,7 @@ def benchmark(
     :returns: the report and the paths written.
     :raises ValueError: no ``uniform`` runs to normalise with (run ``uniform`` too, or use the reference).
     """
+    require_bench_extra(plots)  # before hours of runs, not after them
     runs = run_benchmark(controllers, out, spec, split, workers, learned, progress)
     names = list(controllers)
     if use_reference and split == "test":

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -157,3 +158,11 @@ def test_the_bench_command_runs_scores_plots_and_resumes(tmp_path):
     assert CliRunner().invoke(main, args).exit_code == 0 and (out / "runs.jsonl").read_text() == lines  # resumed
     bad = CliRunner().invoke(main, ["bench-controllers", "tpe", "--out", str(tmp_path / "x")])
     assert bad.exit_code != 0 and "'tpe'" in bad.output and not (tmp_path / "x").exists()
+
+
+def test_without_the_bench_extra_the_command_stops_before_any_run(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "rliable", None)  # what an environment without rliable imports
+    monkeypatch.setitem(sys.modules, "rliable.library", None)
+    result = CliRunner().invoke(main, ["bench-controllers", "uniform", "--out", str(tmp_path / "b"), "--seeds", "1"])
+    assert result.exit_code != 0 and "pip install 'autorl-gym[bench]'" in result.output
+    assert not (tmp_path / "b").exists()
