@@ -9,6 +9,12 @@ method and seed, then the median and the range over seeds.
 - ``single``: ``--method single --algorithm sac`` with SB3's network and rates (``[256, 256]``, no LayerNorm,
   3e-4) and one update per interaction.
 - ``searl``: default SEARL with ``--algorithm sac`` (``--population-size``, the paper's loop and defaults).
+- ``single-kept``, ``single-episode``, ``single-sb3``: ``single`` with one of the run loop's differences to SB3
+  removed (``VARIANTS``): the learner kept from phase to phase (``reset_learner: false``; by default SEARL's rule
+  re-creates the target critics and the Adam optimisers every training phase), training after every episode
+  instead of every 250+ steps (``min_eval_steps: 1``), and both together with SB3's 100 random steps.
+
+Every method runs on one torch thread, so that two of these scripts can share the 2-core machine.
 
     python benchmarks/sac_vs_sb3.py --task Pendulum-v1 --budget 12000 --seeds 0 1 2
 """
@@ -22,11 +28,23 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from autorl_gym.app.runner import run_experiment
 from autorl_gym.config import SEARLConfig
 from autorl_gym.evaluation import make_task, noise_free_returns
 from autorl_gym.trained import load_agent
+
+SB3_NET = dict(hidden_sizes=[256, 256], layer_norm=False, actor_lr=3e-4, critic_lr=3e-4)
+"""``single``'s network and rates: SB3's SAC defaults."""
+VARIANTS: dict[str, dict] = {
+    "single": {},
+    "single-kept": {"reset_learner": False},
+    "single-episode": {"min_eval_steps": 1},
+    "single-sb3": {"reset_learner": False, "min_eval_steps": 1, "min_train_steps": 1, "test_every": 1},
+}
+"""``single`` and its loop variants: the settings each adds to ``SB3_NET`` (``method: single``)."""
+METHODS = ["sb3", *VARIANTS, "searl"]
 
 
 def sb3_return(task: str, budget: int, seed: int) -> float:
@@ -51,9 +69,10 @@ def sb3_return(task: str, budget: int, seed: int) -> float:
 
 def ours_return(task: str, budget: int, seed: int, method: str, population: int, out: Path) -> tuple[float, float]:
     """(the best validated agent's return on 10 fresh episodes, the last validated elite's)."""
-    settings = dict(task=task, algorithm="sac", budget=budget, seed=seed, out=str(out), verbosity="quiet")
-    if method == "single":
-        settings.update(method="single", hidden_sizes=[256, 256], layer_norm=False, actor_lr=3e-4, critic_lr=3e-4)
+    settings = dict(task=task, algorithm="sac", budget=budget, seed=seed, out=str(out), verbosity="quiet",
+                    torch_threads=1)  # fmt: skip
+    if method in VARIANTS:
+        settings.update(method="single", **SB3_NET, **VARIANTS[method])
     else:
         settings.update(population_size=population)
     result = run_experiment(SEARLConfig.from_kwargs(**settings))
@@ -70,8 +89,9 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=12_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--population-size", type=int, default=4)
-    parser.add_argument("--methods", nargs="+", default=["sb3", "single", "searl"], choices=["sb3", "single", "searl"])
+    parser.add_argument("--methods", nargs="+", default=["sb3", "single", "searl"], choices=METHODS)
     args = parser.parse_args()
+    torch.set_num_threads(1)  # SB3 uses torch's default (every core) otherwise
     finals: dict[str, list[float]] = {m: [] for m in args.methods}
     print(f"{args.task}, {args.budget:,} interactions per method and seed")
     print("| method | seed | final return (10 noise-free episodes) | last validated elite | wall s |")
