@@ -14,7 +14,9 @@ Then, per task:
   other work does not inflate it; with 1 torch thread about its wall time on a quiet core);
 - the headline number: the interactions each run needed until its validated return first reached the target, the
   median final return of the single-TD3 runs, and that as a ratio to the interactions single TD3 itself needed
-  (median over TD3 seeds); runs that never reach it are counted as such.
+  (median over TD3 seeds); runs that never reach it are counted as such; and the same against SEARL's median
+  final return, as a ratio to the interactions SEARL needed (the paper's question: what does each method spend to
+  reach SEARL?).
 
 The budgets (``TASKS``) are chosen so the whole table finishes in about 90 minutes on a 2-core machine. Random
 search and PBT are given more interactions than SEARL, as in the paper (they need them): the fair curve shows what
@@ -52,6 +54,7 @@ TASKS: dict[str, dict[str, list[str]]] = {
         "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "12000"],
         "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "6000", "--test-every", "2"],
         "random-search": ["--method", "random-search", "--trials", "4", "--budget", "24000", "--test-every", "2"],
+        "tpe": ["--method", "tpe", "--trials", "4", "--budget", "24000", "--test-every", "2"],
         "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "24000"],
     },
     "InvertedDoublePendulum-v5": {
@@ -59,6 +62,7 @@ TASKS: dict[str, dict[str, list[str]]] = {
         "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "12000"],
         "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "6000", "--test-every", "2"],
         "random-search": ["--method", "random-search", "--trials", "4", "--budget", "24000", "--test-every", "2"],
+        "tpe": ["--method", "tpe", "--trials", "4", "--budget", "24000", "--test-every", "2"],
         "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "24000"],
     },
     "HalfCheetah-v5": {
@@ -66,6 +70,7 @@ TASKS: dict[str, dict[str, list[str]]] = {
         "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "30000"],
         "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "15000", "--test-every", "2"],
         "random-search": ["--method", "random-search", "--trials", "4", "--budget", "60000", "--test-every", "2"],
+        "tpe": ["--method", "tpe", "--trials", "4", "--budget", "60000", "--test-every", "2"],
         "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "60000"],
     },
     # Discrete actions: SEARL-DQN against one DQN agent of the same code (the paper's DQN defaults for both).
@@ -97,8 +102,9 @@ def expected_updates(task: str, method: str) -> float:
     return cost * budget * (fraction or 1.0)
 
 
-METHODS = ("searl", "no-shared-replay", "single", "random-search", "pbt")
-"""``single``: one agent alone with fixed settings (single TD3 with the TD3 paper's [400, 300]; single DQN)."""
+METHODS = ("searl", "no-shared-replay", "single", "random-search", "tpe", "pbt")
+"""``single``: one agent alone with fixed settings (single TD3 with the TD3 paper's [400, 300]; single DQN).
+``tpe``: Optuna's TPE with its Hyperband pruner over random search's space, trials and budget (the ``tpe`` extra)."""
 
 
 def run_dir(out: Path, task: str, method: str, seed: int) -> Path:
@@ -184,19 +190,24 @@ def report(out: Path, task: str, methods: list[str], seeds: list[int]) -> None:
             f"| {method} | {statistics.median(f):.1f} ({min(f):.1f} .. {max(f):.1f}) | "
             f"{statistics.median(spent):,.0f} | {statistics.median(walls):.1f} ({min(walls):.1f} .. {max(walls):.1f}) |"
         )
-    if "single" not in paths:
-        return
-    target = statistics.median(finals["single"])
-    single_reach = statistics.median([first_reach(curve(p), target) for p in paths["single"]])
-    print(f"\nTarget: the single agent's median final return {target:.1f}, which it reached at {single_reach:,.0f} "
+    for reference in ("single", "searl"):
+        if reference in paths:
+            reach_table(paths, finals, reference)
+
+
+def reach_table(paths: dict[str, list[Path]], finals: dict[str, list[float]], reference: str) -> None:
+    """Interactions each method needed until its validated return first reached ``reference``'s median final
+    return, and that as a ratio to the interactions ``reference`` itself needed (median over its seeds)."""
+    target = statistics.median(finals[reference])
+    own = statistics.median([first_reach(curve(p), target) for p in paths[reference]])
+    print(f"\nTarget: {reference}'s median final return {target:.1f}, which it reached at {own:,.0f} "
           "interactions (median over its seeds).\n")  # fmt: skip
-    print("| method | interactions to reach the target: median (min .. max) | ratio to the single agent |")
+    print(f"| method | interactions to reach the target: median (min .. max) | ratio to {reference} |")
     print("|---|---|---|")
     for method, runs in paths.items():
         reach = [first_reach(curve(p), target) for p in runs]
-        ratios = [r / single_reach for r in reach]
-        ratio_text = spread(ratios, ".2f")
-        print(f"| {method} | {spread(reach)} | {ratio_text} |")
+        ratios = [r / own for r in reach]
+        print(f"| {method} | {spread(reach)} | {spread(ratios, '.2f')} |")
 
 
 def main() -> None:
