@@ -82,23 +82,43 @@ def kernel_choices(space: CNNSearchSpace, stride: int) -> list[int]:
     return fitting or [START_KERNEL]
 
 
-def sample_cnn(space: CNNSearchSpace, rng: np.random.Generator, cfg: SEARLConfig) -> dict[str, Any]:
-    """One torso from ``space`` within ``cfg``'s caps (``max_conv_layers``, ``max_channels``): ``cnn_channels``,
-    ``cnn_kernels``, ``cnn_strides``. Draws, in this order: the depth, each layer's channels, the strides (uniform
-    among :func:`stride_choices` of the depth), each layer's kernel (uniform among :func:`kernel_choices` of its
-    stride): every layer's kernel covers its stride."""
+class _Draws:
+    """An Optuna trial's ``suggest_int``/``suggest_categorical`` answered from a numpy generator: one uniform integer
+    per draw, so that :func:`sample_cnn` and :func:`suggest_cnn` are one procedure."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+
+    def suggest_int(self, name: str, low: int, high: int) -> int:
+        return int(self.rng.integers(low, high + 1))
+
+    def suggest_categorical(self, name: str, choices: list) -> Any:
+        return choices[int(self.rng.integers(len(choices)))]
+
+
+def suggest_cnn(space: CNNSearchSpace, trial: Any, cfg: SEARLConfig) -> dict[str, Any]:
+    """One torso from ``space`` within ``cfg``'s caps (``max_conv_layers``, ``max_channels``), asked of an Optuna
+    ``trial`` (``--method tpe`` on pixels): ``cnn_channels``, ``cnn_kernels``, ``cnn_strides``. Asks, in this
+    order: the depth (``conv_layers``), each layer's channels, the strides (one categorical per depth over
+    :func:`stride_choices`, e.g. ``"2-4"``), each layer's kernel (one categorical per stride over
+    :func:`kernel_choices`): every layer's kernel covers its stride."""
     p = cfg.population
-    layers = int(rng.integers(space.layers[0], min(space.layers[1], p.max_conv_layers) + 1))
+    layers = trial.suggest_int("conv_layers", space.layers[0], min(space.layers[1], p.max_conv_layers))
     high = min(space.channels[1], p.max_channels)
     low = min(space.channels[0], high)
-    channels = [int(rng.integers(low, high + 1)) for _ in range(layers)]
-    options = stride_choices(layers)
-    strides = options[int(rng.integers(len(options)))]
-    kernels = []
-    for stride in strides:
-        fitting = kernel_choices(space, stride)
-        kernels.append(fitting[int(rng.integers(len(fitting)))])
-    return {"cnn_channels": channels, "cnn_kernels": kernels, "cnn_strides": list(strides)}
+    channels = [trial.suggest_int(f"channels_{i}", low, high) for i in range(layers)]
+    options = ["-".join(map(str, s)) for s in stride_choices(layers)]
+    strides = [int(s) for s in trial.suggest_categorical(f"strides_{layers}", options).split("-")]
+    kernels = [
+        int(trial.suggest_categorical(f"kernel_{i}_stride_{stride}", kernel_choices(space, stride)))
+        for i, stride in enumerate(strides)
+    ]
+    return {"cnn_channels": channels, "cnn_kernels": kernels, "cnn_strides": strides}
+
+
+def sample_cnn(space: CNNSearchSpace, rng: np.random.Generator, cfg: SEARLConfig) -> dict[str, Any]:
+    """:func:`suggest_cnn`'s torso drawn from ``rng`` (random search): each draw uniform among its choices."""
+    return suggest_cnn(space, _Draws(rng), cfg)
 
 
 def space_bounds(space: SearchSpace, cfg: SEARLConfig) -> tuple[tuple[int, int], tuple[int, int], tuple[float, float]]:

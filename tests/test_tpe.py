@@ -89,3 +89,49 @@ def test_without_optuna_it_is_one_line(tmp_path, monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "optuna" else real(name, *a))
     with pytest.raises(ValueError, match=r"^method='tpe' needs optuna: pip install 'autorl-gym\[tpe\]'$"):
         SEARLConfig.from_kwargs(**SEARCH, out=str(tmp_path / "x"))
+
+
+def test_tpe_asks_torsos_from_random_searchs_cnn_space():
+    """On pixels a trial also asks a CNN torso of appendix I's space, by the same procedure random search draws
+    from a generator (``sample_cnn`` is ``suggest_cnn`` answered by uniform draws): every depth and stride
+    sequence is asked, each kernel covers its stride, the strides multiply to 8, the caps hold, and TPE's
+    parameters are plain Optuna distributions (so its history can model them)."""
+    import math
+
+    from autorl_gym.cnn import check_layers
+    from autorl_gym.search_space import DQN_CNN_SPACE, stride_choices, suggest_cnn
+
+    cfg = SEARLConfig.from_kwargs(task="CartPole-v1", max_channels=200)
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    torsos = [suggest_cnn(DQN_CNN_SPACE, study.ask(), cfg) for _ in range(400)]
+    assert {tuple(t["cnn_strides"]) for t in torsos} == {s for n in (1, 2, 3) for s in stride_choices(n)}
+    for t in torsos:
+        assert math.prod(t["cnn_strides"]) == 8 and all(k >= s for k, s in zip(t["cnn_kernels"], t["cnn_strides"]))
+        check_layers(t["cnn_channels"], t["cnn_kernels"], t["cnn_strides"], cfg.population.max_conv_layers, 200)
+    assert max(c for t in torsos for c in t["cnn_channels"]) > 180  # up to the cap, not beyond
+    trial = study.trials[0]
+    assert {"conv_layers", "channels_0"} <= set(trial.distributions)
+
+
+def test_a_search_on_pixels_trains_each_trial_with_its_torso(tmp_path):
+    pytest.importorskip("ale_py")
+    pytest.importorskip("cv2")
+    from tiny import TINY_ATARI
+
+    from autorl_gym.search_space import DQN_CNN_SPACE, suggest_cnn
+
+    settings = {**TINY_ATARI, "population_size": 1, "budget": 3000, "min_eval_steps": 200, "max_channels": 32}
+    out = tmp_path / "tpe"
+    cfg = SEARLConfig.from_kwargs(**settings, method="tpe", trials=2, test_episodes=0, max_units=16,
+                                  verbosity="quiet", out=str(out))  # fmt: skip
+    result = run_experiment(cfg)
+    trials = rows(out)
+    assert len(trials) >= 2 and result.interactions == sum(int(t["interactions"]) for t in trials)
+    study = optuna.load_study(study_name="autorl-gym", storage=f"sqlite:///{out / 'study.db'}")
+    for trial in study.trials:  # each trial ran with the torso it asked for
+        asked = suggest_cnn(DQN_CNN_SPACE, optuna.trial.FixedTrial(trial.params), cfg)
+        run = SEARLConfig.from_yaml(str(out / "trials" / f"trial_{trial.number:03d}" / "config.yaml"))
+        p = run.population
+        assert (list(p.cnn_channels), list(p.cnn_kernels), list(p.cnn_strides)) == (
+            asked["cnn_channels"], asked["cnn_kernels"], asked["cnn_strides"],
+        )  # fmt: skip

@@ -3,14 +3,14 @@ trial one agent trained alone, every interaction of every trial (pruned ones too
 ``budget`` (the ``tpe`` extra: ``pip install 'autorl-gym[tpe]'``).
 
 Each trial draws its configuration from the same space as random search (the algorithm's appendix space,
-:mod:`autorl_gym.search_space`) through TPE, and is a ``method="single"`` run of its own, of at most
-``budget // trials`` interactions. At each of its validation points (``test_every``) it reports its training
-return so far (the mean fitness of the last tenth of its generations: the criterion random search picks by, not
-the test episodes) and Hyperband stops it there if it is unpromising; the interactions it spent stay spent. New
-trials start while the budget has room for one. The run directory is a random search's (``trials/``,
-``trials.csv``, ``progress.csv``, ``best_agent.pt``, so ``show``, ``plot``, ``evaluate`` and ``compare`` read it
-the same way) plus ``study.db``, the Optuna study (SQLite): ``resume`` continues the study where it stopped,
-the interrupted trial from its own newest checkpoint.
+:mod:`autorl_gym.search_space`, with a CNN torso on pixels) through TPE, and is a ``method="single"`` run of its
+own, of at most ``budget // trials`` interactions. At each of its validation points (``test_every``) it reports its
+training return so far (the mean fitness of the last tenth of its generations: the criterion random search picks by,
+not the test episodes) and Hyperband stops it there if it is unpromising; the interactions it spent stay spent. New
+trials start while the budget has room for one. The run directory is a random search's (``trials/``, ``trials.csv``,
+``progress.csv``, ``best_agent.pt``, so ``show``, ``plot``, ``evaluate`` and ``compare`` read it the same way) plus
+``study.db``, the Optuna study (SQLite): ``resume`` continues the study where it stopped, the interrupted trial from
+its own newest checkpoint.
 
 ``progress.csv`` is the best finished trial's curve on the search's fair x-axis: each of its rows at the
 interactions the whole search had spent when that row was logged (the trials run one after another), and one
@@ -30,7 +30,7 @@ from autorl_gym.algorithms import TaskSpec, resolve_algorithm
 from autorl_gym.app.random_search import TRIAL_FIELDS, _write_csv, trial_config, write_best_trial
 from autorl_gym.app.run_directory import RunDirectory, RunResult
 from autorl_gym.config import SEARLConfig
-from autorl_gym.search_space import suggest_hyperparameters
+from autorl_gym.search_space import suggest_cnn, suggest_hyperparameters
 
 logger = logging.getLogger(__name__)
 
@@ -89,8 +89,6 @@ def run_tpe(
         raise ValueError(f"a TPE search cannot be resumed with {sorted(resume_overrides)}: its budget is fixed")
     optuna = import_optuna()
     spec = TaskSpec.probe(cfg.run.task)
-    if spec.pixels:
-        raise ValueError(f"method='tpe' searches vector tasks only: {cfg.run.task!r} has pixel observations")
     algorithm = resolve_algorithm(cfg.run.algorithm, spec.task, spec.action_space)
     run_dir = RunDirectory(exp.out)
     if not resume:
@@ -118,6 +116,8 @@ def run_tpe(
             else:
                 break
             params = suggest_hyperparameters(algorithm.random_search_space, trial, cfg)
+            if spec.pixels:  # and a torso, from the same space as random search's
+                params.update(suggest_cnn(algorithm.cnn_search_space, trial, cfg))
             index = trial.number
             if "seed" not in trial.user_attrs:
                 trial.set_user_attr("seed", int(cfg.experiment.seed * 1000 + index))
