@@ -94,16 +94,18 @@ def member_updates_per_s(trainer, agents, replay, steps: int, repeats: int) -> f
     return statistics.median(timed_rate(trainer, agents, replay, steps, r) for r in range(repeats))
 
 
-def matmul_gflops(repeats: int) -> float:
+def matmul_gflops(repeats: int, clock=time.perf_counter) -> float:
+    """The FP32 matmul peak (1024x1024, the median of ``repeats``), per second of ``clock`` (wall time; or
+    ``time.process_time`` on a machine shared with other work)."""
     a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
     for _ in range(3):
         a @ b
     rates = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(10):
             a @ b
-        rates.append(10 * 2 * 1024**3 / (time.perf_counter() - t0) / 1e9)
+        rates.append(10 * 2 * 1024**3 / (clock() - t0) / 1e9)
     return statistics.median(rates)
 
 
