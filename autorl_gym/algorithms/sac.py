@@ -27,7 +27,6 @@ from autorl_gym.algorithms.learner import phase_learner, restore_networks
 from autorl_gym.algorithms.td3 import ADAM_KWARGS, TD3Agent, critic_input
 from autorl_gym.algorithms.td3_algorithm import ActorCritic
 from autorl_gym.config import SACConfig
-from autorl_gym.networks import EvolvableMLP
 from autorl_gym.replay import ReplayMemory
 from autorl_gym.stacking import StackedMLP
 from autorl_gym.tasks import TaskSpec
@@ -60,6 +59,8 @@ class SACAgent(TD3Agent):
 
     KIND = "sac"
     LEARNING_RATES: tuple[str, ...] = ("actor_lr", "critic_lr", "alpha_lr")
+    ACTOR_OUTPUTS = 2
+    ACTOR_OUTPUT_ACTIVATION = None
 
     def __init__(
         self,
@@ -78,23 +79,15 @@ class SACAgent(TD3Agent):
         generator: torch.Generator | None = None,
         device: str | torch.device = "cpu",
     ) -> None:
-        low = np.asarray(action_low, dtype=np.float32)
-        high = np.asarray(action_high, dtype=np.float32)
-        act_dim = int(low.size)
-        net = dict(activation=activation, layer_norm=layer_norm, max_layers=max_layers, max_units=max_units)
-        self.actor = EvolvableMLP(obs_dim, 2 * act_dim, hidden_sizes, generator=generator, **net)
-        self.critic_1 = EvolvableMLP(obs_dim + act_dim, 1, hidden_sizes, generator=generator, **net)
-        self.critic_2 = EvolvableMLP(obs_dim + act_dim, 1, hidden_sizes, generator=generator, **net)
-        self.actor_lr, self.critic_lr, self.alpha_lr = float(actor_lr), float(critic_lr), float(alpha_lr)
-        self.device = torch.device(device)
-        self.log_alpha = torch.tensor(float(log_alpha), device=self.device)
+        self.alpha_lr = float(alpha_lr)
+        self.log_alpha = torch.tensor(float(log_alpha))
         """``log`` of the entropy coefficient, learned with its own Adam (``alpha_lr``); part of the agent's state."""
+        super().__init__(
+            obs_dim, action_low, action_high, hidden_sizes, activation=activation, layer_norm=layer_norm,
+            actor_lr=actor_lr, critic_lr=critic_lr, max_layers=max_layers, max_units=max_units, generator=generator,
+            device=device, critic_output_scale=None,  # the critics' outputs as initialised (SB3's)
+        )  # fmt: skip
         self.learner: SACLearner | None = None
-        self.action_low = torch.as_tensor(low, device=self.device)
-        self.action_high = torch.as_tensor(high, device=self.device)
-        self.action_scale = (self.action_high - self.action_low) / 2.0
-        self.action_bias = (self.action_high + self.action_low) / 2.0
-        self.to(self.device)
 
     def to(self, device: str | torch.device) -> SACAgent:
         super().to(device)

@@ -43,19 +43,23 @@ class TD3Agent:
         max_units: int = 500,
         generator: torch.Generator | None = None,
         device: str | torch.device = "cpu",
-        critic_output_scale: float = 0.1,
+        critic_output_scale: float | None = 0.1,
     ) -> None:
         low = np.asarray(action_low, dtype=np.float32)
         high = np.asarray(action_high, dtype=np.float32)
         act_dim = int(low.size)
         net = dict(activation=activation, layer_norm=layer_norm, max_layers=max_layers, max_units=max_units)
-        self.actor = EvolvableMLP(obs_dim, act_dim, hidden_sizes, output_activation="tanh", generator=generator, **net)
+        self.actor = EvolvableMLP(
+            obs_dim, self.ACTOR_OUTPUTS * act_dim, hidden_sizes, output_activation=self.ACTOR_OUTPUT_ACTIVATION,
+            generator=generator, **net,
+        )  # fmt: skip
         self.critic_1 = EvolvableMLP(obs_dim + act_dim, 1, hidden_sizes, generator=generator, **net)
         self.critic_2 = EvolvableMLP(obs_dim + act_dim, 1, hidden_sizes, generator=generator, **net)
-        with torch.no_grad():  # small initial Q-values, as the original code ("output_vanish")
-            for critic in (self.critic_1, self.critic_2):
-                critic.out.weight.mul_(critic_output_scale)
-                critic.out.bias.mul_(critic_output_scale)
+        if critic_output_scale is not None:
+            with torch.no_grad():  # small initial Q-values, as the original code ("output_vanish")
+                for critic in (self.critic_1, self.critic_2):
+                    critic.out.weight.mul_(critic_output_scale)
+                    critic.out.bias.mul_(critic_output_scale)
         self.actor_lr = float(actor_lr)
         self.critic_lr = float(critic_lr)
         self.device = torch.device(device)
@@ -69,6 +73,10 @@ class TD3Agent:
 
     KIND = "td3"
     """The registry name of its algorithm (a saved agent's ``kind``)."""
+    ACTOR_OUTPUTS = 1
+    """Actor outputs per action dimension: the action (SAC's: its mean and ``log_std``)."""
+    ACTOR_OUTPUT_ACTIVATION: str | None = "tanh"
+    """The actor's output activation (tanh, scaled to the action bounds; SAC's: none, it squashes a sample)."""
     LEARNING_RATES: tuple[str, ...] = ("actor_lr", "critic_lr")
     """The learning rates the hyperparameter operator may change."""
     SHARED_ACTIVATION = False
