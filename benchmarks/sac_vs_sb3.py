@@ -1,9 +1,11 @@
 """SAC at equal interactions: SEARL-SAC (a population), one SAC agent of this package, and Stable-Baselines3's SAC.
 
 For each seed, each method spends ``--budget`` environment interactions on ``--task``; the result is the
-noise-free return of its final agent over 10 episodes of fresh seeds (SB3: its final model, deterministic; this
-package: the run's best validated agent, ``best_agent.pt``, and its last validated elite). Printed: one row per
-method and seed, then the median and the range over seeds.
+noise-free return of its final agent on the seed's ``EPISODES`` evaluation episodes, the same episodes for every
+method (SB3: its final model, deterministic; this package: the run's best validated agent, ``best_agent.pt``,
+through ``TrainedAgent.predict``). Beside it: this package's last validated elite (the run's own validation
+episodes) and the interactions spent when ``best_agent.pt`` was saved. Printed: one row per method and seed, then
+the median and the range over seeds.
 
 - ``sb3``: ``stable_baselines3.SAC("MlpPolicy", env)`` with every default (``pip install stable-baselines3``).
 - ``single``: ``--method single --algorithm sac`` with SB3's network and rates (``[256, 256]``, no LayerNorm,
@@ -32,7 +34,6 @@ import torch
 
 from autorl_gym.app.runner import run_experiment
 from autorl_gym.config import SEARLConfig
-from autorl_gym.evaluation import make_task, noise_free_returns
 from autorl_gym.trained import load_agent
 
 SB3_NET = dict(hidden_sizes=[256, 256], layer_norm=False, actor_lr=3e-4, critic_lr=3e-4)
@@ -47,15 +48,19 @@ VARIANTS: dict[str, dict] = {
 METHODS = ["sb3", *VARIANTS, "searl"]
 
 
-def sb3_return(task: str, budget: int, seed: int) -> float:
-    import gymnasium as gym
-    from stable_baselines3 import SAC
+EPISODES = 20
+"""Every method's final agent is scored on the same ``EPISODES`` noise-free episodes per seed (reset seeds
+``10_000 + 100 * seed + episode``): on Pendulum the start state alone moves a 10-episode mean by tens."""
 
-    model = SAC("MlpPolicy", gym.make(task), seed=seed, verbose=0, device="cpu")
-    model.learn(total_timesteps=budget)
+
+def episode_returns(model, task: str, seed: int) -> float:
+    """The mean return of ``model.predict(obs, deterministic=True)`` (SB3's signature, which ``TrainedAgent``
+    shares) over the seed's ``EPISODES`` evaluation episodes."""
+    import gymnasium as gym
+
     env = gym.make(task)
     returns = []
-    for episode in range(10):
+    for episode in range(EPISODES):
         obs, _ = env.reset(seed=10_000 + 100 * seed + episode)
         done, total = False, 0.0
         while not done:
@@ -64,11 +69,22 @@ def sb3_return(task: str, budget: int, seed: int) -> float:
             total += float(reward)
             done = terminated or truncated
         returns.append(total)
+    env.close()
     return float(np.mean(returns))
 
 
-def ours_return(task: str, budget: int, seed: int, method: str, population: int, out: Path) -> tuple[float, float]:
-    """(the best validated agent's return on 10 fresh episodes, the last validated elite's)."""
+def sb3_return(task: str, budget: int, seed: int) -> float:
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", gym.make(task), seed=seed, verbose=0, device="cpu")
+    model.learn(total_timesteps=budget)
+    return episode_returns(model, task, seed)
+
+
+def ours_return(task: str, budget: int, seed: int, method: str, population: int, out: Path) -> tuple[float, float, int]:
+    """(the best validated agent's return on the evaluation episodes, the last validated elite's return in the
+    run's own validation, the interactions spent when the best validated agent was saved)."""
     settings = dict(task=task, algorithm="sac", budget=budget, seed=seed, out=str(out), verbosity="quiet",
                     torch_threads=1)  # fmt: skip
     if method in VARIANTS:
@@ -76,11 +92,8 @@ def ours_return(task: str, budget: int, seed: int, method: str, population: int,
     else:
         settings.update(population_size=population)
     result = run_experiment(SEARLConfig.from_kwargs(**settings))
-    agent = load_agent(out).agent
-    env = make_task(task)
-    returns = noise_free_returns(agent, env, 10, np.random.default_rng([seed, 10_000]))
-    env.close()
-    return float(np.mean(returns)), float(result.elite_test_return)
+    best = load_agent(out)
+    return episode_returns(best, task, seed), float(result.elite_test_return), int(best.info["interactions"])
 
 
 def main() -> None:
@@ -94,20 +107,20 @@ def main() -> None:
     torch.set_num_threads(1)  # SB3 uses torch's default (every core) otherwise
     finals: dict[str, list[float]] = {m: [] for m in args.methods}
     print(f"{args.task}, {args.budget:,} interactions per method and seed")
-    print("| method | seed | final return (10 noise-free episodes) | last validated elite | wall s |")
-    print("|---|---|---|---|---|")
+    print(f"| method | seed | final return ({EPISODES} episodes) | last validated elite | best saved at | wall s |")
+    print("|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
             for method in args.methods:
                 start = time.perf_counter()
                 if method == "sb3":
-                    final, last = sb3_return(args.task, args.budget, seed), float("nan")
+                    final, last, saved = sb3_return(args.task, args.budget, seed), float("nan"), args.budget
                 else:
                     out = Path(tmp) / f"{method}-{seed}"
-                    final, last = ours_return(args.task, args.budget, seed, method, args.population_size, out)
+                    final, last, saved = ours_return(args.task, args.budget, seed, method, args.population_size, out)
                 finals[method].append(final)
                 wall = time.perf_counter() - start
-                print(f"| {method} | {seed} | {final:.1f} | {last:.1f} | {wall:.0f} |", flush=True)
+                print(f"| {method} | {seed} | {final:.1f} | {last:.1f} | {saved:,} | {wall:.0f} |", flush=True)
     print()
     print("| method | median final return | range over seeds |")
     print("|---|---|---|")
