@@ -164,9 +164,33 @@ def full_serial(m: int, task: str, seed: int) -> dict:
     return {"generations": generations, "cpu": cpu, "train_cpu": train_cpu, "flops": flops}
 
 
+def shape_gflops(rows: int, width: int, members: int, repeats: int = 7) -> float:
+    """The matmul rate at a training update's own shape: ``members`` products of ``[rows, width] @ [width, width]``
+    in one ``torch.bmm`` (a stacked backend's layer), per CPU second, the median of ``repeats``: the ceiling of
+    training's rate on these shapes, next to the 1024x1024 peak."""
+    a, b = torch.randn(members, rows, width), torch.randn(members, width, width)
+    calls = max(1, int(2e8 // (2 * members * rows * width * width)))
+    for _ in range(3):
+        torch.bmm(a, b)
+    rates = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        for _ in range(calls):
+            torch.bmm(a, b)
+        rates.append(calls * 2 * members * rows * width * width / (time.process_time() - t0) / 1e9)
+    return statistics.median(rates)
+
+
 def full_table(sizes: list[int], task: str, seed: int) -> None:
     peak = matmul_gflops(7, clock=time.process_time)
-    print(f"\n{task}, FP32 matmul peak {peak:.1f} GFLOP/s per CPU second (1024x1024, median of 7, 1 thread)\n")
+    batch, members = TD3Config().batch_size, BENCHMARK.settings["population_size"]
+    print(f"\n{task}, FP32 matmul peak {peak:.1f} GFLOP/s per CPU second (1024x1024, median of 7, 1 thread)")
+    for width in (32, 64, 128):
+        for m in sorted({1, *sizes}):
+            rate = shape_gflops(batch, width, m * members)
+            print(f"- at an update's shape, {m * members} x [{batch}, {width}] @ [{width}, {width}] in one bmm: "
+                  f"{rate:.1f} GFLOP/s ({100 * rate / peak:.0f} % of peak)")  # fmt: skip
+    print()
     print("| M | way | run-generations per CPU s | meta-episodes per CPU hour | training share | training GFLOP/s "
           "| of peak | speed-up |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|")

@@ -11,7 +11,7 @@
 // from its output y.
 //
 // Plain IEEE float arithmetic (no -ffast-math): `omp simd` and GCC/clang vector
-// extensions (16-float vectors) vectorise the loops; row sums are summed as a tree
+// extensions (vectors of the target's register width) vectorise the loops; row sums are summed as a tree
 // in a fixed order. Members (and Adam's elements) are
 // split over OpenMP threads, as many as torch uses (torch.set_num_threads). exp is
 // a vectorisable polynomial: elu and tanh come out within 1.4e-7 of float64
@@ -78,56 +78,87 @@ static inline bool with_small_k(int64_t K, F f) {
     return false;
 }
 
-// 16-float vectors (GCC/clang vector extensions: one AVX-512 register, two AVX2 ones, ...).
-typedef float v16 __attribute__((vector_size(64)));
-typedef float v8 __attribute__((vector_size(32)));
+// Vectors of the target's widest registers (GCC/clang vector extensions): 16 floats with AVX-512,
+// 8 with AVX, 4 otherwise. A vector wider than the registers is not split cleanly: with AVX2 a
+// 16-float accumulator lived on the stack and its lane sum went through integer registers, which
+// made the LayerNorm kernels several times slower (benchmarks/README.md, the vector env section).
+#if defined(__AVX512F__)
+#define LANES 16
+#elif defined(__AVX__)
+#define LANES 8
+#else
+#define LANES 4
+#endif
+typedef float vf __attribute__((vector_size(4 * LANES)));
 typedef float v4 __attribute__((vector_size(16)));
+#if LANES >= 8
+typedef float v8 __attribute__((vector_size(32)));
+#endif
+#if LANES == 16
+typedef float v16 __attribute__((vector_size(64)));
+#endif
 
-static inline v16 load16(const float* p) {
-    v16 v;
+static inline vf loadv(const float* p) {
+    vf v;
     memcpy(&v, p, sizeof v);
     return v;
 }
 
-// The sum of the 16 lanes as a tree (halves added, then quarters...); memcpy splits the
-// vector, which compilers turn into register moves (no __builtin_shufflevector: gcc >= 12 only).
+static inline void storev(float* p, vf v) { memcpy(p, &v, sizeof v); }
+
+// The sum of the lanes as a tree (halves added, then quarters...); memcpy splits a vector into
+// its halves, which compilers turn into register moves (no __builtin_shufflevector: gcc >= 12 only).
+static inline float hsum4(v4 c) { return (c[0] + c[2]) + (c[1] + c[3]); }
+#if LANES >= 8
+static inline float hsum8(v8 a) {
+    v4 lo, hi;
+    memcpy(&lo, &a, sizeof lo);
+    memcpy(&hi, (const char*)&a + sizeof lo, sizeof hi);
+    return hsum4(lo + hi);
+}
+#endif
+#if LANES == 16
 static inline float hsum16(v16 v) {
     v8 lo, hi;
     memcpy(&lo, &v, sizeof lo);
     memcpy(&hi, (const char*)&v + sizeof lo, sizeof hi);
-    const v8 a = lo + hi;
-    v4 a_lo, a_hi;
-    memcpy(&a_lo, &a, sizeof a_lo);
-    memcpy(&a_hi, (const char*)&a + sizeof a_lo, sizeof a_hi);
-    const v4 c = a_lo + a_hi;
-    return (c[0] + c[2]) + (c[1] + c[3]);
+    return hsum8(lo + hi);
+}
+#endif
+
+static inline float hsumv(vf v) {
+#if LANES == 16
+    return hsum16(v);
+#elif LANES == 8
+    return hsum8(v);
+#else
+    return hsum4(v);
+#endif
 }
 
-static inline void store16(float* p, v16 v) { memcpy(p, &v, sizeof v); }
-
 // Row sums are kept in vector registers and summed by a tree at the end: an `omp simd
-// reduction` leaves the final 16-lane sum to the compiler, which without -ffast-math adds the
-// lanes one after another (16 dependent adds per row, the kernels' largest cost per row).
+// reduction` leaves the final lane sum to the compiler, which without -ffast-math adds the
+// lanes one after another (LANES dependent adds per row, the kernels' largest cost per row).
 
 // sum_{j<n} (a[j] + b[j])
 static inline float sum_plus(const float* a, const float* b, int64_t n) {
-    v16 acc = {};
+    vf acc = {};
     int64_t j = 0;
-    for (; j + 16 <= n; j += 16) acc += load16(a + j) + load16(b + j);
-    float sum = hsum16(acc);
+    for (; j + LANES <= n; j += LANES) acc += loadv(a + j) + loadv(b + j);
+    float sum = hsumv(acc);
     for (; j < n; ++j) sum += a[j] + b[j];
     return sum;
 }
 
 // sum_{j<n} (a[j] + b[j] - m)^2
 static inline float sum_sq_centered(const float* a, const float* b, float m, int64_t n) {
-    v16 acc = {};
+    vf acc = {};
     int64_t j = 0;
-    for (; j + 16 <= n; j += 16) {
-        const v16 c = load16(a + j) + load16(b + j) - m;
+    for (; j + LANES <= n; j += LANES) {
+        const vf c = loadv(a + j) + loadv(b + j) - m;
         acc += c * c;
     }
-    float sum = hsum16(acc);
+    float sum = hsumv(acc);
     for (; j < n; ++j) {
         const float c = a[j] + b[j] - m;
         sum += c * c;
@@ -171,8 +202,8 @@ static inline float derivative(float y) {  // d act / d u, from the output y = a
 }
 
 template <int ACT>
-static inline v16 derivative_v(v16 y) {  // derivative<ACT> on 16 lanes
-    const v16 one = (v16){} + 1.0f, zero = {};
+static inline vf derivative_v(vf y) {  // derivative<ACT> on every lane
+    const vf one = (vf){} + 1.0f, zero = {};
     if (ACT == RELU) return y > zero ? one : zero;
     if (ACT == ELU) return y > zero ? one : y + one;
     return one - y * y;
@@ -184,21 +215,21 @@ template <int ACT, bool GRADS>
 static inline void row_backward_sums(const float* d, const float* out, const float* x, const float* bias,
                                      const float* g, float m, float r, int64_t n, float* dx, float* dg, float* ds,
                                      float* sum_dz, float* sum_dz_z) {
-    v16 s1 = {}, s2 = {};
+    vf s1 = {}, s2 = {};
     int64_t j = 0;
-    for (; j + 16 <= n; j += 16) {
-        const v16 du = load16(d + j) * derivative_v<ACT>(load16(out + j));
-        const v16 z = (load16(x + j) + load16(bias + j) - m) * r;
-        const v16 dz = du * load16(g + j);
+    for (; j + LANES <= n; j += LANES) {
+        const vf du = loadv(d + j) * derivative_v<ACT>(loadv(out + j));
+        const vf z = (loadv(x + j) + loadv(bias + j) - m) * r;
+        const vf dz = du * loadv(g + j);
         if (GRADS) {
-            store16(dg + j, load16(dg + j) + du * z);
-            store16(ds + j, load16(ds + j) + du);
+            storev(dg + j, loadv(dg + j) + du * z);
+            storev(ds + j, loadv(ds + j) + du);
         }
-        store16(dx + j, dz);
+        storev(dx + j, dz);
         s1 += dz;
         s2 += dz * z;
     }
-    float a = hsum16(s1), c = hsum16(s2);
+    float a = hsumv(s1), c = hsumv(s2);
     for (; j < n; ++j) {
         const float du = d[j] * derivative<ACT>(out[j]);
         const float z = (x[j] + bias[j] - m) * r;
@@ -317,15 +348,15 @@ static inline void tile_backward(const float* dy, const float* y, const float* h
 // sums in one pass over y with K vector accumulators (K a template argument, up to 8).
 template <int K>
 static inline void head_dots(const float* y, const float* w, const float* b, int64_t n, int64_t W, float* out) {
-    v16 acc[K];
-    for (int k = 0; k < K; ++k) acc[k] = (v16){};
+    vf acc[K];
+    for (int k = 0; k < K; ++k) acc[k] = (vf){};
     int64_t j = 0;
-    for (; j + 16 <= n; j += 16) {
-        const v16 yv = load16(y + j);
-        for (int k = 0; k < K; ++k) acc[k] += yv * load16(w + k * W + j);
+    for (; j + LANES <= n; j += LANES) {
+        const vf yv = loadv(y + j);
+        for (int k = 0; k < K; ++k) acc[k] += yv * loadv(w + k * W + j);
     }
     for (int k = 0; k < K; ++k) {
-        float sum = hsum16(acc[k]);
+        float sum = hsumv(acc[k]);
         for (int64_t i = j; i < n; ++i) sum += y[i] * w[k * W + i];
         out[k] = sum + b[k];
     }
@@ -346,9 +377,9 @@ static inline void head_forward(const float* y, const float* w, const float* b, 
 template <int K>
 static inline void head_grad(const float* d, const float* w, int64_t n, int64_t W, float* dy) {
     int64_t j = 0;
-    for (; j + 16 <= n; j += 16) {
-        v16 acc = d[0] * load16(w + j);
-        for (int k = 1; k < K; ++k) acc += d[k] * load16(w + k * W + j);
+    for (; j + LANES <= n; j += LANES) {
+        vf acc = d[0] * loadv(w + j);
+        for (int k = 1; k < K; ++k) acc += d[k] * loadv(w + k * W + j);
         memcpy(dy + j, &acc, sizeof acc);
     }
     for (; j < n; ++j) {
@@ -373,11 +404,11 @@ static inline void head_backward(const float* d, const float* w, int64_t n, int6
 template <int K>
 static inline void head_weight_grad_tile(const float* d, const float* y, int64_t rows, int64_t n, int64_t W, float* g) {
     int64_t j = 0;
-    for (; j + 16 <= n; j += 16) {
-        v16 yv[TILE];
-        for (int64_t t = 0; t < rows; ++t) yv[t] = load16(y + t * W + j);
+    for (; j + LANES <= n; j += LANES) {
+        vf yv[TILE];
+        for (int64_t t = 0; t < rows; ++t) yv[t] = loadv(y + t * W + j);
         for (int k = 0; k < K; ++k) {
-            v16 acc = load16(g + k * W + j);
+            vf acc = loadv(g + k * W + j);
             for (int64_t t = 0; t < rows; ++t) acc += d[t * K + k] * yv[t];
             memcpy(g + k * W + j, &acc, sizeof acc);
         }
