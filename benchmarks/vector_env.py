@@ -123,6 +123,12 @@ def counted(envs) -> CountedTraining:
     return counter
 
 
+def action_streams(m: int, seed: int) -> list[np.random.Generator]:
+    """Run i's uniform actions, the same stream whichever way it is stepped: how much a run's networks grow, and
+    so what its generations cost, depends on them (one run's last generation 1.6, another's 49 GFLOP)."""
+    return [np.random.default_rng([seed, i]) for i in range(m)]
+
+
 def full_vector(m: int, task: str, seed: int) -> dict:
     """M whole meta-episodes as one vector env: useful run-generations (those of a run's first meta-episode; a
     run that ends early is restarted and stepped along, which counts as time but not as generations)."""
@@ -130,11 +136,12 @@ def full_vector(m: int, task: str, seed: int) -> dict:
     venv = gym.make_vec("autorl_gym/SEARL-v0", num_envs=m, **settings)
     venv.reset(seed=seed)
     counter = counted(venv.envs)
-    rng = np.random.default_rng(seed)
+    rngs = action_streams(m, seed)
     finished, generations = np.zeros(m, dtype=bool), 0
     start = time.process_time()
     while not finished.all():
-        _, _, terminated, truncated, _ = venv.step(rng.integers(0, 5, size=(m, settings["population_size"])))
+        actions = np.stack([rng.integers(0, 5, size=settings["population_size"]) for rng in rngs])
+        _, _, terminated, truncated, _ = venv.step(actions)
         generations += int((~finished).sum())
         finished |= terminated | truncated
     cpu = time.process_time() - start
@@ -146,9 +153,9 @@ def full_vector(m: int, task: str, seed: int) -> dict:
 def full_serial(m: int, task: str, seed: int) -> dict:
     """The same M meta-episodes (seeds ``seed .. seed + M - 1``), one ``SEARLEnv`` after another."""
     settings = {**BENCHMARK.settings, "task": task}
-    rng = np.random.default_rng(seed)
+    rngs = action_streams(m, seed)
     generations, cpu, train_cpu, flops = 0, 0.0, 0.0, 0.0
-    for i in range(m):
+    for i, rng in enumerate(rngs):
         env = SEARLEnv(**settings)
         env.reset(seed=seed + i)
         counter = counted([env])
@@ -205,7 +212,9 @@ def full_table(sizes: list[int], task: str, seed: int) -> None:
                   f"| {gflops:.2f} | {100 * gflops / peak:.1f} % | {rate / base:.2f}x |", flush=True)  # fmt: skip
         print(
             f"<!-- M={m}: {per_episode:.1f} generations per meta-episode; median member width "
-            f"{rows['vector env']['width']:.0f} units summed over layers -->",
+            f"{rows['vector env']['width']:.0f} units summed over layers; training's useful work "
+            f"{rows['one at a time']['flops'] / 1e9:,.0f} GFLOP one at a time, "
+            f"{rows['vector env']['flops'] / 1e9:,.0f} GFLOP as a vector env -->",
             flush=True,
         )
 
