@@ -53,7 +53,7 @@ EPISODES = 20
 ``10_000 + 100 * seed + episode``): on Pendulum the start state alone moves a 10-episode mean by tens."""
 
 
-def episode_returns(model, task: str, seed: int) -> float:
+def mean_return(model, task: str, seed: int) -> float:
     """The mean return of ``model.predict(obs, deterministic=True)`` (SB3's signature, which ``TrainedAgent``
     shares) over the seed's ``EPISODES`` evaluation episodes."""
     import gymnasium as gym
@@ -79,7 +79,7 @@ def sb3_return(task: str, budget: int, seed: int) -> float:
 
     model = SAC("MlpPolicy", gym.make(task), seed=seed, verbose=0, device="cpu")
     model.learn(total_timesteps=budget)
-    return episode_returns(model, task, seed)
+    return mean_return(model, task, seed)
 
 
 def ours_return(task: str, budget: int, seed: int, method: str, population: int, out: Path) -> tuple[float, float, int]:
@@ -93,7 +93,7 @@ def ours_return(task: str, budget: int, seed: int, method: str, population: int,
         settings.update(population_size=population)
     result = run_experiment(SEARLConfig.from_kwargs(**settings))
     best = load_agent(out)
-    return episode_returns(best, task, seed), float(result.elite_test_return), int(best.info["interactions"])
+    return mean_return(best, task, seed), float(result.elite_test_return), int(best.info["interactions"])
 
 
 def main() -> None:

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.learner import phase_learner, restore_networks
+from autorl_gym.algorithms.learner import phase_learner
 from autorl_gym.algorithms.td3 import ADAM_KWARGS, TD3Agent, critic_input
 from autorl_gym.algorithms.td3_algorithm import ActorCritic
 from autorl_gym.config import SACConfig
@@ -102,23 +102,8 @@ class SACAgent(TD3Agent):
         return {**super().state(), "alpha_lr": self.alpha_lr, "log_alpha": float(self.log_alpha.detach())}
 
     @classmethod
-    def from_state(cls, state: dict, device: str | torch.device = "cpu") -> SACAgent:
-        arch = state["arch"]
-        actor = arch["actor"]
-        agent = cls(  # a placeholder of the saved shape and caps; its networks are replaced below
-            arch["critic_1"]["in_dim"] - actor["out_dim"] // 2,
-            np.asarray(state["action_low"], dtype=np.float32),
-            np.asarray(state["action_high"], dtype=np.float32),
-            actor["hidden_sizes"],
-            layer_norm=actor["layer_norm"],
-            actor_lr=state["actor_lr"],
-            critic_lr=state["critic_lr"],
-            alpha_lr=state["alpha_lr"],
-            log_alpha=state["log_alpha"],
-            max_layers=actor["max_layers"],
-            max_units=actor["max_units"],
-        )
-        return restore_networks(agent, state, ("actor", "critic_1", "critic_2"), device)
+    def saved_settings(cls, state: dict) -> dict:
+        return {"alpha_lr": state["alpha_lr"], "log_alpha": state["log_alpha"]}
 
     def trained_state(self) -> dict:
         """A training phase also tunes the entropy coefficient."""

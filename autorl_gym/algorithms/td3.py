@@ -144,8 +144,14 @@ class TD3Agent:
             critic_lr=state["critic_lr"],
             max_layers=actor["max_layers"],
             max_units=actor["max_units"],
+            **cls.saved_settings(state),
         )
         return restore_networks(agent, state, ("actor", "critic_1", "critic_2"), device)
+
+    @classmethod
+    def saved_settings(cls, state: dict) -> dict:
+        """The constructor arguments beyond TD3's that :meth:`state` wrote (SAC: its entropy coefficient)."""
+        return {}
 
     def trained_state(self) -> dict:
         """Nothing but the weights and the learner changes in a training phase."""
