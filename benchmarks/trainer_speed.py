@@ -12,6 +12,7 @@ reference point for "a TD3 update on this machine".
     python benchmarks/trainer_speed.py              # full table (~20 min on 2 cores)
     python benchmarks/trainer_speed.py --quick      # N=20, [128] mixed widths, 1 thread
     python benchmarks/trainer_speed.py --interleaved --threads 1 2 --repeats 7   # backends in turn, N=20
+    python benchmarks/trainer_speed.py --lone       # one member alone at its depth: reference vs a fused stack of 1
 """
 
 from __future__ import annotations
@@ -233,6 +234,33 @@ def compare_chunk_cap(args) -> None:
     compare_interleaved(trainers, agents, replay, args.repeats)
 
 
+LONE_SHAPES = ([32], [64], [32, 32], [64, 64], [128, 128], [128, 128, 128], [256, 256], [400, 300])
+"""A member alone at its depth, on the shapes SEARL's runs reach (a [32] start grown by the architecture operator)."""
+
+
+def compare_lone(args) -> None:
+    """One member alone (what a stacked backend meets when no other member has its depth), one thread: the
+    reference update against the fused update of a one-member stack, in turn, per shape in :data:`LONE_SHAPES`;
+    member-updates/s and useful matmul GFLOP/s (``paper_scale.update_flops``) as a share of the FP32 peak."""
+    from paper_scale import update_flops
+
+    torch.set_num_threads(1)
+    replay = make_replay(np.random.default_rng(0))
+    cfg = TD3Config()
+    peak = matmul_gflops(args.repeats)
+    print(f"FP32 matmul peak {peak:.1f} GFLOP/s (1024x1024, 1 thread)\n")
+    print("| shape | reference (updates/s) | of peak | fused, stack of 1 | of peak | speed-up |")
+    print("|---|---|---|---|---|---|")
+    for hidden in LONE_SHAPES:
+        agents = make_agents([hidden], ["relu"])
+        flops = update_flops(hidden, OBS_DIM, ACT_DIM, cfg.batch_size)
+        trainers = {"reference": (SequentialTrainer(cfg), args.seq_steps), "fused": (FusedTrainer(cfg), args.seq_steps)}
+        rates = compare_interleaved(trainers, agents, replay, args.repeats, label=f"[{hidden}] ")
+        ref, fus = rates["reference"], rates["fused"]
+        shares = [100 * rate * flops / 1e9 / peak for rate in (ref, fus)]
+        print(f"| {hidden} | {ref:,.0f} | {shares[0]:.1f} % | {fus:,.0f} | {shares[1]:.1f} % | {fus / ref:.2f}x |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=3)
@@ -252,7 +280,13 @@ def main() -> None:
         action="store_true",
         help="only compare chunk cap vs one stack per depth, autograd and fused (N=20, 1 thread)",
     )
+    parser.add_argument(
+        "--lone", action="store_true", help="only one member alone: the reference against a fused stack of one"
+    )
     args = parser.parse_args()
+    if args.lone:
+        compare_lone(args)
+        return
     if args.chunks:
         compare_chunk_cap(args)
         return

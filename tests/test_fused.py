@@ -281,21 +281,23 @@ def test_stacked_phases_match_sequential(depth, layer_norm, block, grad_clip, ph
 
 
 def test_fused_trainer_runs_each_depth_fused(monkeypatch):
-    """FusedTrainer sends each same-depth group through train_td3_fused and matches sequential."""
+    """FusedTrainer sends each same-depth group, and a member alone at its depth, through train_td3_fused (never
+    the reference) and matches sequential."""
     calls = []
     real = fused.train_td3_fused
     monkeypatch.setattr(fused, "train_td3_fused", lambda agents, *a: calls.append(len(agents)) or real(agents, *a))
+    monkeypatch.setattr(FusedTrainer, "reference", staticmethod(lambda *a: pytest.fail("reference update used")))
     replay = make_replay()
-    agents = make_agents([1, 2], True)
+    agents = make_agents([1, 2], True) + agents_from_specs([([16, 8, 24], "tanh", "relu", 1e-3, 2e-3)], True)
     seq = [a.clone() for a in agents]
     fus = [a.clone() for a in agents]
-    seeds = [1, 2, 3, 4, 5, 6]
+    seeds = [1, 2, 3, 4, 5, 6, 7]
     cfg = TD3Config(batch_size=16)
     SequentialTrainer(cfg).train(seq, replay, 6, seeds)
     trainer = FusedTrainer(cfg)
     assert trainer.name == "fused" and trainer.chunk_floats is None and trainer.max_width is None
     trainer.train(fus, replay, 6, seeds)
-    assert sorted(calls) == [3, 3]
+    assert sorted(calls) == [1, 3, 3]
     for s, f in zip(seq, fus):
         assert max_weight_diff(s, f) < 1e-5
 

@@ -45,7 +45,8 @@ def _padded_and_useful_flops(agents: Sequence[TD3Agent], batch: int) -> tuple[fl
 
 
 class GroupedTrainer:
-    """Trains members of equal depth together (one stack per chunk); a member alone trains with the reference.
+    """Trains members of equal depth together (one stack per chunk); a member alone in its chunk trains with the
+    reference, unless the backend's own update of a one-member stack is the faster (``STACK_LONE_MEMBERS``).
 
     Subclasses implement :meth:`train_chunk` (a list of same-depth agents at once) and set
     ``AUTO_CHUNK_FLOATS`` / ``AUTO_MAX_WIDTH``, the measured defaults of ``"auto"``.
@@ -68,6 +69,8 @@ class GroupedTrainer:
     AUTO_CHUNK_FLOATS: int | None = None
     AUTO_MAX_WIDTH: int | None = None
     AUTO_MAX_PADDING: float | None = None
+    STACK_LONE_MEMBERS = False
+    """Train a member alone in its chunk with :meth:`train_chunk` (a stack of one) instead of :attr:`reference`."""
 
     def __init__(
         self,
@@ -148,7 +151,7 @@ class GroupedTrainer:
         stats: list[TrainStats | None] = [None] * len(agents)
         replays = member_replays(replay, len(agents))
         for members in self.chunks(agents):
-            if len(members) == 1:  # nothing to stack: the reference update is the fastest
+            if len(members) == 1 and not self.STACK_LONE_MEMBERS:  # nothing to stack: the reference is faster
                 i = members[0]
                 stats[i] = self.reference(agents[i], replays[i], steps, self.cfg, seeds[i])
                 continue

@@ -319,13 +319,15 @@ class FusedTrainer(GroupedTrainer):
 
     Building it builds (or loads) the kernels, so a missing compiler or a failed build is one
     clear RuntimeError now instead of mid-run. ``"auto"``: one stack per depth and wide members
-    stacked too (the faster layout in benchmarks/README.md).
+    stacked too (the faster layout in benchmarks/README.md). A member alone at its depth trains as a stack of
+    one too: the fused update of one member is faster than the reference's autograd (benchmarks/README.md).
     """
 
     name = "fused"
     AUTO_CHUNK_FLOATS = None
     AUTO_MAX_WIDTH = None
     AUTO_MAX_PADDING = 1.25
+    STACK_LONE_MEMBERS = True
 
     def __init__(self, cfg: TD3Config, **options) -> None:
         """``options``: :class:`GroupedTrainer`'s ``chunk_floats``, ``max_width``, ``max_padding``."""
