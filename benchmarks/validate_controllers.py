@@ -23,13 +23,13 @@ def main() -> None:
         "candidates", nargs="+", help="NAME=DIRECTORY of each saved controller, or a shipped controller's name"
     )
     parser.add_argument("--out", required=True)
-    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1 (more than the test split's 10 allowed)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
     candidates = {c.split("=", 1)[0]: (SavedController(c.split("=", 1)[1]) if "=" in c else c) for c in args.candidates}
-    spec = dataclasses.replace(
-        BENCHMARK, version=f"{BENCHMARK.version}-validation", seeds=BENCHMARK.seeds[: args.seeds]
-    )
+    # The first N benchmark seeds, continued past its last one where N is larger (validation may use more).
+    seeds = BENCHMARK.seeds[: args.seeds] + tuple(range(max(BENCHMARK.seeds) + 1, args.seeds))
+    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-validation", seeds=seeds)
     controllers = {"uniform": "uniform", **candidates}
     runs = run_benchmark(controllers, args.out, spec, "validation", args.workers)
     print(aggregate(runs, list(candidates), spec.validation_tasks, spec.seeds).markdown())
