@@ -327,6 +327,43 @@ def round_batch(
     return torch.cat(feats), torch.cat(acts), torch.from_numpy(advantage.astype(np.float32))
 
 
+def run_batch(
+    steps: Sequence[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    outcome: np.ndarray,
+    seeds: Sequence[int],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A round's decisions credited with their run's outcome: features, operator codes and advantages.
+
+    Every decision of run ``i`` gets ``outcome[i]`` less the mean outcome of the round's runs with the same seed
+    (the same start population and task, other sampled operators), over the standard deviation of all of them.
+    Unlike :func:`round_batch`'s lineage credit, this prices what a decision does for the whole population (such
+    as the experience a member adds to the shared replay), at the cost of one number for a run's many decisions.
+
+    :param steps: as :func:`round_batch`'s.
+    :param outcome: ``(M,)`` each run's result (its best fitness at the end).
+    :param seeds: ``(M,)`` each run's seed; runs whose seed no other run shares have no baseline and are left out.
+    """
+    outcome = np.asarray(outcome, dtype=np.float64)
+    seeds = np.asarray(seeds)
+    feats, acts, advantages = [], [], []
+    for i in range(len(seeds)):
+        twins = seeds == seeds[i]
+        if twins.sum() < 2 or not np.isfinite(outcome[twins]).all():
+            continue
+        advantage = outcome[i] - outcome[twins].mean()
+        for features, actions, *_, active in steps:
+            if active[i]:
+                feats.append(features[i])
+                acts.append(torch.from_numpy(actions[i]))
+                advantages.append(np.full(len(actions[i]), advantage))
+    if not feats:
+        raise ValueError("the round has no two runs of one seed with finite outcomes to compare")
+    advantage = np.concatenate(advantages)
+    scale = float(np.std(advantage))
+    advantage = advantage / scale if scale > 0 else advantage
+    return torch.cat(feats), torch.cat(acts), torch.from_numpy(advantage.astype(np.float32))
+
+
 def policy_update(
     policy: SlotPolicy,
     optimizer: torch.optim.Optimizer,
@@ -394,6 +431,7 @@ def train_slot_policy(
     entropy_coef: float = 0.01,
     horizon: int = 5,
     callback: Callable[[dict[str, Any]], None] | None = None,
+    credit: str = "lineage",
 ) -> list[dict[str, Any]]:
     """Train ``policy`` for ``rounds`` rounds of ``num_envs`` meta-episodes each, the task cycling over ``tasks``.
 
@@ -404,7 +442,11 @@ def train_slot_policy(
     the bandit controllers use) favours operators that cost nothing now, such as ``noop``, over growing a
     network, which pays later.
 
+    ``credit="run"`` instead credits every decision with its run's best fitness at the end against the round's
+    other run of the same seed (:func:`run_batch`): the round's M runs are M / 2 seeds, each run twice.
+
     :param settings: the ``SEARLEnv`` keyword arguments of every run (task aside).
+    :param credit: ``"lineage"`` (:func:`round_batch`) or ``"run"`` (:func:`run_batch`; ``num_envs`` even).
     :returns: one dict per round: ``round``, ``task``, ``seeds``, ``final_best`` (per run), ``generations``,
         ``operator_shares``, ``entropy`` and ``seconds``.
     """
@@ -412,6 +454,10 @@ def train_slot_policy(
 
     if rounds < 1 or num_envs < 1 or epochs < 1:
         raise ValueError(f"rounds ({rounds}), num_envs ({num_envs}) and epochs ({epochs}) must be >= 1")
+    if credit not in ("lineage", "run"):
+        raise ValueError(f"invalid credit={credit!r}: must be 'lineage' or 'run'")
+    if credit == "run" and num_envs % 2:
+        raise ValueError(f"credit='run' pairs the runs of each seed: num_envs must be even, got {num_envs}")
     # One vector env per task: a run that ends before the others restarts (NEXT_STEP autoreset) on its env's task.
     envs: dict[str, SEARLVectorEnv] = {}
     history: list[dict[str, Any]] = []
@@ -424,7 +470,10 @@ def train_slot_policy(
                 envs[task] = SEARLVectorEnv(num_envs, **{**settings, "task": task})
                 policy.check_env(_SingleView(envs[task]))
             env = envs[task]
-            seeds = [int(s) for s in policy.rng.integers(2**31 - 1, size=num_envs)]
+            if credit == "run":  # each seed twice, side by side
+                seeds = [int(s) for s in np.repeat(policy.rng.integers(2**31 - 1, size=num_envs // 2), 2)]
+            else:
+                seeds = [int(s) for s in policy.rng.integers(2**31 - 1, size=num_envs)]
             obs, info = env.reset(seed=seeds)
             active = np.ones(num_envs, dtype=bool)
             steps: list[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
@@ -440,7 +489,10 @@ def train_slot_policy(
                 ended = active & (terminated | truncated)
                 final[ended] = np.asarray(info["best_fitness"])[ended]
                 active &= ~ended
-            feature_batch, action_batch, advantage = round_batch(steps, horizon)
+            if credit == "run":
+                feature_batch, action_batch, advantage = run_batch(steps, final, seeds)
+            else:
+                feature_batch, action_batch, advantage = round_batch(steps, horizon)
             update = (epochs, clip, entropy_coef)
             entropy = policy_update(policy, optimizer, feature_batch, action_batch, advantage, *update)
             policy.trained_episodes += num_envs
@@ -482,5 +534,6 @@ __all__ = [
     "pbt_targets",
     "policy_update",
     "round_batch",
+    "run_batch",
     "train_slot_policy",
 ]

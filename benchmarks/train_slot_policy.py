@@ -56,6 +56,12 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=4, help="gradient steps per round")
     parser.add_argument("--entropy-coef", type=float, default=0.01)
     parser.add_argument("--horizon", type=int, default=5, help="generations a decision's lineage is followed")
+    parser.add_argument(
+        "--credit",
+        choices=["lineage", "run"],
+        default="lineage",
+        help="a decision's lineage fitness (--horizon), or its run's final best against a run of the same seed",
+    )
     parser.add_argument("--hidden-sizes", type=int, nargs="+", default=[64, 64])
     parser.add_argument(
         "--init", choices=["uniform", "pbt"], default="uniform", help="start near uniform, or cloned from PBT's rule"
@@ -107,6 +113,7 @@ def main() -> None:
         entropy_coef=args.entropy_coef,
         horizon=args.horizon,
         callback=save,
+        credit=args.credit,
     )
 
 

@@ -8,7 +8,15 @@ import torch
 
 from agents import SlotPolicy, make_controller, train_slot_policy
 from agents.experiments import PACKAGED_LEARNED
-from agents.slot_policy import copy_flags, imitate, lineage_credit, pbt_targets, policy_update, round_batch
+from agents.slot_policy import (
+    copy_flags,
+    imitate,
+    lineage_credit,
+    pbt_targets,
+    policy_update,
+    round_batch,
+    run_batch,
+)
 from autorl_gym import SEARLEnv
 from tests.tiny import TINY_DQN, tiny
 
@@ -140,6 +148,30 @@ def test_the_update_moves_probability_to_the_operator_with_the_larger_credit():
     env.close()
 
 
+def test_run_credit_compares_each_run_with_the_other_run_of_its_seed():
+    features = torch.arange(4 * 2 * 3, dtype=torch.float32).reshape(4, 2, 3)  # 4 runs, 2 slots, 3 features
+    actions = np.array([[0, 1], [2, 3], [4, 0], [1, 2]])
+    fitness, selected = np.zeros((4, 2)), np.zeros((4, 2), dtype=np.int64)
+    steps = [
+        (features, actions, fitness, selected, np.array([True, True, True, True])),
+        (features + 100, actions, fitness, selected, np.array([True, False, True, True])),  # run 1 has ended
+    ]
+    seeds = [7, 7, 9, 9]
+    feats, acts, advantage = run_batch(steps, np.array([10.0, 4.0, -1.0, -1.0]), seeds)
+    # run 0 (two generations) beat its twin by 6, run 1 (one generation) lost by 6, the seed-9 pair tied
+    assert feats.shape == (2 * 2 + 2 + 2 * 2 + 2 * 2, 3) and len(acts) == len(advantage) == 14
+    np.testing.assert_array_equal(acts.numpy(), [0, 1, 0, 1, 2, 3, 4, 0, 4, 0, 1, 2, 1, 2])
+    run_of = np.array([0, 0, 0, 0, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3])
+    assert torch.all(advantage[run_of == 0] > 0) and torch.all(advantage[run_of == 1] < 0)
+    assert torch.all(advantage[run_of >= 2] == 0)
+    assert torch.equal(feats[4:6], features[1])  # run 1's only generation
+    # a run without a twin has no baseline; none at all is one clear error
+    _, _, lone = run_batch(steps, np.array([10.0, 4.0, -1.0, 3.0]), [7, 7, 9, 8])
+    assert len(lone) == 6
+    with pytest.raises(ValueError, match="no two runs of one seed"):
+        run_batch(steps, np.zeros(4), [1, 2, 3, 4])
+
+
 def test_training_runs_rounds_on_the_vector_env_and_changes_the_policy():
     env = SEARLEnv(**SETTINGS)
     policy = SlotPolicy(env.observation_space, env.action_space, hidden_sizes=(8,), seed=0)
@@ -156,6 +188,22 @@ def test_training_runs_rounds_on_the_vector_env_and_changes_the_policy():
     assert not torch.equal(policy.logits(obs), before)
     with pytest.raises(ValueError, match="must be >= 1"):
         train_slot_policy(policy, ["Pendulum-v1"], rounds=0, settings=SETTINGS)
+    with pytest.raises(ValueError, match="invalid credit='final'"):
+        train_slot_policy(policy, ["Pendulum-v1"], rounds=1, settings=SETTINGS, credit="final")
+    with pytest.raises(ValueError, match="num_envs must be even, got 3"):
+        train_slot_policy(policy, ["Pendulum-v1"], rounds=1, settings=SETTINGS, num_envs=3, credit="run")
+    env.close()
+
+
+def test_training_with_the_run_credit_pairs_the_seeds_and_changes_the_policy():
+    env = SEARLEnv(**SETTINGS)
+    policy = SlotPolicy(env.observation_space, env.action_space, hidden_sizes=(8,), seed=1)
+    obs, _ = env.reset(seed=0)
+    before = policy.logits(obs).clone()
+    (entry,) = train_slot_policy(policy, ["Pendulum-v1"], 1, SETTINGS, num_envs=2, epochs=2, credit="run")
+    assert entry["seeds"][0] == entry["seeds"][1]  # one start population, two runs
+    assert entry["final_best"][0] != entry["final_best"][1]  # their sampled operators made them differ
+    assert not torch.equal(policy.logits(obs), before)
     env.close()
 
 
