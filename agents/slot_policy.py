@@ -293,6 +293,19 @@ def lineage_credit(fitness: Sequence[np.ndarray], selected: Sequence[Sequence[in
     return credit
 
 
+def _batch(
+    feats: list[torch.Tensor], acts: list[torch.Tensor], advantages: list[np.ndarray], empty: str
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The decisions' features, codes and advantages as tensors, the advantages over their standard deviation
+    (unscaled if 0); ``ValueError(empty)`` where there are none."""
+    if not feats:
+        raise ValueError(empty)
+    advantage = np.concatenate(advantages)
+    scale = float(np.std(advantage))
+    advantage = advantage / scale if scale > 0 else advantage
+    return torch.cat(feats), torch.cat(acts), torch.from_numpy(advantage.astype(np.float32))
+
+
 def round_batch(
     steps: Sequence[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray, np.ndarray]], horizon: int
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -319,12 +332,7 @@ def round_batch(
             feats.append(features[i][torch.from_numpy(valid)])
             acts.append(torch.from_numpy(actions[i][valid]))
             advantages.append(row[valid] - row[valid].mean())
-    if not feats:
-        raise ValueError("the round made no two decisions with finite credit to compare")
-    advantage = np.concatenate(advantages)
-    scale = float(np.std(advantage))
-    advantage = advantage / scale if scale > 0 else advantage
-    return torch.cat(feats), torch.cat(acts), torch.from_numpy(advantage.astype(np.float32))
+    return _batch(feats, acts, advantages, "the round made no two decisions with finite credit to compare")
 
 
 def run_batch(
@@ -356,12 +364,7 @@ def run_batch(
                 feats.append(features[i])
                 acts.append(torch.from_numpy(actions[i]))
                 advantages.append(np.full(len(actions[i]), advantage))
-    if not feats:
-        raise ValueError("the round has no two runs of one seed with finite outcomes to compare")
-    advantage = np.concatenate(advantages)
-    scale = float(np.std(advantage))
-    advantage = advantage / scale if scale > 0 else advantage
-    return torch.cat(feats), torch.cat(acts), torch.from_numpy(advantage.astype(np.float32))
+    return _batch(feats, acts, advantages, "the round has no two runs of one seed with finite outcomes to compare")
 
 
 def policy_update(
