@@ -67,20 +67,37 @@ def main() -> None:
         "--init", choices=["uniform", "pbt"], default="uniform", help="start near uniform, or cloned from PBT's rule"
     )
     parser.add_argument("--init-generations", type=int, default=10, help="generations per train task to clone on")
+    parser.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="continue a policy this script saved for --rounds more rounds (its history kept; a fresh optimiser, and "
+        "run seeds drawn anew from --seed, so not the rounds an uninterrupted run would have made)",
+    )
     args = parser.parse_args()
 
     settings = dict(BENCHMARK.settings)
-    probe = SEARLEnv(**{**settings, "task": BENCHMARK.train_tasks[0]})
-    policy = SlotPolicy(probe.observation_space, probe.action_space, args.hidden_sizes, seed=args.seed)
-    probe.close()
-    init = {"init": args.init}
-    if args.init == "pbt":
-        init.update(clone_pbt(policy, settings, args.init_generations, args.seed))
-        print(f"cloned the PBT-explore rule: {init}", flush=True)
     history: list[dict] = []
+    earlier_seconds = 0.0
+    if args.resume:
+        policy = SlotPolicy.load(args.resume, seed=args.seed)
+        history = list(policy.training.get("history", []))
+        earlier_seconds = float(policy.training.get("seconds", 0.0))
+        init = {
+            **policy.training.get("start", {}),
+            "resumed": {"from": args.resume, "after_rounds": len(history), "command": policy.training.get("command")},
+        }
+    else:
+        probe = SEARLEnv(**{**settings, "task": BENCHMARK.train_tasks[0]})
+        policy = SlotPolicy(probe.observation_space, probe.action_space, args.hidden_sizes, seed=args.seed)
+        probe.close()
+        init = {"init": args.init}
+        if args.init == "pbt":
+            init.update(clone_pbt(policy, settings, args.init_generations, args.seed))
+            print(f"cloned the PBT-explore rule: {init}", flush=True)
     started = time.time()
 
     def save(entry: dict) -> None:
+        entry["round"] = len(history)
         history.append(entry)
         policy.training = {
             "command": " ".join(["python", "benchmarks/train_slot_policy.py", *map(shlex.quote, sys.argv[1:])]),
@@ -90,7 +107,7 @@ def main() -> None:
             "arguments": vars(args),
             "start": init,
             "rounds_done": len(history),
-            "seconds": time.time() - started,
+            "seconds": earlier_seconds + time.time() - started,
             "history": history,
         }
         policy.save(args.out)
