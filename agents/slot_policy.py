@@ -473,10 +473,8 @@ def train_slot_policy(
                 envs[task] = SEARLVectorEnv(num_envs, **{**settings, "task": task})
                 policy.check_env(_SingleView(envs[task]))
             env = envs[task]
-            if credit == "run":  # each seed twice, side by side
-                seeds = [int(s) for s in np.repeat(policy.rng.integers(2**31 - 1, size=num_envs // 2), 2)]
-            else:
-                seeds = [int(s) for s in policy.rng.integers(2**31 - 1, size=num_envs)]
+            twins = 2 if credit == "run" else 1  # the run credit: each seed twice, side by side
+            seeds = [int(s) for s in np.repeat(policy.rng.integers(2**31 - 1, size=num_envs // twins), twins)]
             obs, info = env.reset(seed=seeds)
             active = np.ones(num_envs, dtype=bool)
             steps: list[tuple[torch.Tensor, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []

@@ -93,8 +93,8 @@ class GroupedTrainer:
         """Member indices trained together: same depth, at most ``chunk_floats`` of critic activations.
 
         Members wider than ``max_width`` train alone (with the reference
-        update): their matmuls are large enough that stacking no longer pays
-        on a CPU (see benchmarks/README.md).
+        update, or as a stack of one where ``STACK_LONE_MEMBERS``): their matmuls
+        are large enough that stacking no longer pays on a CPU (see benchmarks/README.md).
         """
         groups: dict[int, list[int]] = defaultdict(list)
         chunks = []
