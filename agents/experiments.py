@@ -26,9 +26,10 @@ from agents.slot_policy import SlotPolicy, is_saved_slot_policy
 from agents.uniform import UniformMutationPolicy
 from autorl_gym import OPERATORS, SEARLEnv
 
-PACKAGED_LEARNED = Path(__file__).parent / "trained" / "slot-policy-v1"
+PACKAGED_LEARNED = Path(__file__).parent / "trained" / "slot-policy-v2"
 """The learned controller shipped with the package (a :class:`~agents.slot_policy.SlotPolicy` trained on TD3
-populations; its training command and settings are in its ``policy.json``)."""
+populations with the run-outcome credit; its training commands and settings are in its ``policy.json``). The
+earlier ``slot-policy-v1`` is kept in ``benchmarks/controllers/`` of the repository."""
 
 CONTROLLERS: tuple[str, ...] = ("uniform", "pbt", "bandit", "bandit-softmax", "bandit-slot", "learned", *OPERATORS)
 """Names :func:`make_controller` knows; an operator name means :class:`FixedOperatorPolicy` (``"noop"``...)."""

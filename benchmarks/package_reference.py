@@ -4,17 +4,22 @@
     python benchmarks/package_reference.py bench             # -> agents/reference/controllers-v1.json
 
 Only complete runs of the current spec are kept (every seed of every test task per controller); floats are
-rounded to what the report prints and more, so the file stays small.
+rounded to what the report prints and more, so the file stays small. The ``learned`` rows must come from the
+packaged controller (``--learned`` names another one's directory); the file records which, by the SHA-256 of its
+weights, and a test checks that it is the packaged one.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import subprocess
 from pathlib import Path
 
 from agents.benchmark import BENCHMARK, SPEC_FILE, read_runs, score_matrix
+from agents.experiments import PACKAGED_LEARNED
+from agents.slot_policy import WEIGHTS_FILE
 
 
 def compact(run: dict) -> dict:
@@ -36,6 +41,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("bench", help="the output directory of autorl-gym bench-controllers")
     parser.add_argument("--out", default=str(Path(__file__).parents[1] / "agents" / "reference"))
+    parser.add_argument("--learned", default=str(PACKAGED_LEARNED), help="the controller the learned rows ran")
     args = parser.parse_args()
     spec = json.loads((Path(args.bench) / SPEC_FILE).read_text())
     if spec != BENCHMARK.as_dict():
@@ -53,6 +59,10 @@ def main() -> None:
             "python benchmarks/package_reference.py BENCH",
         ],
         "packaged_at_commit": commit,
+        "learned": {
+            "name": Path(args.learned).name,
+            "sha256": hashlib.sha256((Path(args.learned) / WEIGHTS_FILE).read_bytes()).hexdigest(),
+        },
         "runs": [compact(r) for r in runs],
     }
     path = Path(args.out) / f"{BENCHMARK.version}.json"

@@ -3,10 +3,15 @@
 Rounds of ``--num-envs`` meta-episodes of one train task each (the task cycling), run in lockstep on the vector
 env, at the benchmark's settings (``agents.benchmark.BENCHMARK``). The policy is saved after every round into
 ``--out`` (so it can be stopped at any time), with this command, its settings and the per-round history in
-``policy.json``. The packaged controller (``agents/trained/slot-policy-v1``) was made by this script; its
-``policy.json`` holds the exact command.
+``policy.json``. The packaged controller (``agents/trained/slot-policy-v2``) was made by this script, 16 rounds
+and then 8 more with ``--resume``. Its ``policy.json`` holds both commands as they ran (``training.start.resumed``
+has the first), which asked for 40 and 24 rounds and were stopped; a round draws its run seeds when it starts, so
+asking for the rounds done is the same:
 
-    python benchmarks/train_slot_policy.py --out /tmp/slot-policy --rounds 24 --num-envs 8
+    python benchmarks/train_slot_policy.py --out DIR --rounds 16 --num-envs 8 --lr 1e-3 --epochs 4 --credit run \
+        --init pbt
+    python benchmarks/train_slot_policy.py --out DIR --resume DIR --rounds 8 --num-envs 8 --lr 1e-3 --epochs 4 \
+        --credit run --seed 1
 
 Not part of CI.
 """

@@ -6,9 +6,9 @@
 Prints a table of the final best fitness (mean +- std over seeds) and saves
 the fair-evaluation curves (best fitness against all interactions spent) to
 ``--plot`` if matplotlib is installed (``pip install matplotlib``). The
-learned controller is loaded from ``--learned``; if nothing is there, a
-small one is trained first on ``agents.TRAIN_TASKS`` (see
-``examples/train_controller.py`` for a longer training run).
+learned controller is the packaged one, or the one saved in ``--learned DIR``;
+if nothing is there, a small REINFORCE controller is trained into it first on
+``agents.TRAIN_TASKS`` (see ``examples/train_controller.py`` for a longer run).
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--budget", type=int, default=CHEAP_META_EPISODE["budget"])
     parser.add_argument(
-        "--learned", default="runs/learned_controller", help="a saved controller (trained here if missing)"
+        "--learned", metavar="DIR", help="a saved controller (trained here if missing); default: the packaged one"
     )
     parser.add_argument(
         "--train-episodes", type=int, default=9, help="meta-episodes to train the learned controller if it is missing"
@@ -65,7 +65,7 @@ def main() -> None:
     parser.add_argument("--plot", default="runs/compare_controllers.png")
     args = parser.parse_args()
 
-    if "learned" in args.controllers and not (Path(args.learned) / "policy.json").is_file():
+    if "learned" in args.controllers and args.learned and not (Path(args.learned) / "policy.json").is_file():
         print(f"no controller in {args.learned}: training one for {args.train_episodes} meta-episodes ...", flush=True)
         train_learned_controller(args.learned, episodes=args.train_episodes)
 

@@ -1,6 +1,7 @@
 """The controller benchmark: the anytime score, one run, resuming, normalising, rliable aggregates, the CLI."""
 
 import dataclasses
+import hashlib
 import json
 import math
 import sys
@@ -19,6 +20,8 @@ from agents.benchmark import (
     run_benchmark,
     run_one,
 )
+from agents.experiments import PACKAGED_LEARNED
+from agents.slot_policy import WEIGHTS_FILE
 from autorl_gym.app.cli import main
 from tests.tiny import tiny
 
@@ -136,6 +139,13 @@ def test_the_packaged_reference_covers_every_shipped_controller_at_the_current_s
     report = aggregate(runs, sorted(names - {"random"}), BENCHMARK.test_tasks, BENCHMARK.seeds, reps=200)
     assert set(report.aggregates["final"]) == names - {"random"}
     assert reference_runs(dataclasses.replace(BENCHMARK, seeds=(0,))) == []  # another spec: not comparable
+
+
+def test_the_reference_learned_rows_are_the_packaged_controllers():
+    """Swapping the packaged controller without rerunning the reference's learned rows fails here."""
+    reference = json.loads((PACKAGED_LEARNED.parents[1] / "reference" / f"{BENCHMARK.version}.json").read_text())
+    weights = hashlib.sha256((PACKAGED_LEARNED / WEIGHTS_FILE).read_bytes()).hexdigest()
+    assert reference["learned"] == {"name": PACKAGED_LEARNED.name, "sha256": weights}
 
 
 def test_the_bench_command_runs_scores_plots_and_resumes(tmp_path):
