@@ -14,7 +14,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from agents.benchmark import BENCHMARK, SavedController, aggregate, run_benchmark
+from agents.benchmark import BENCHMARK, BenchmarkSpec, SavedController, aggregate, run_benchmark
+
+
+def parse_candidates(names: list[str]) -> dict:
+    """``NAME=DIRECTORY`` (a saved controller) or a shipped controller's name, each to what the benchmark runs."""
+    return {c.split("=", 1)[0]: (SavedController(c.split("=", 1)[1]) if "=" in c else c) for c in names}
+
+
+def run_and_report(candidates: dict, out: str, spec: BenchmarkSpec, split: str, workers: int) -> str:
+    """Run uniform SEARL and ``candidates`` on ``split``'s tasks at ``spec``; the report against uniform."""
+    runs = run_benchmark({"uniform": "uniform", **candidates}, out, spec, split, workers)
+    return aggregate(runs, list(candidates), spec.tasks(split), spec.seeds).markdown()
 
 
 def main() -> None:
@@ -26,13 +37,10 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1 (more than the test split's 10 allowed)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    candidates = {c.split("=", 1)[0]: (SavedController(c.split("=", 1)[1]) if "=" in c else c) for c in args.candidates}
     # The first N benchmark seeds, continued past its last one where N is larger (validation may use more).
     seeds = BENCHMARK.seeds[: args.seeds] + tuple(range(max(BENCHMARK.seeds) + 1, args.seeds))
     spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-validation", seeds=seeds)
-    controllers = {"uniform": "uniform", **candidates}
-    runs = run_benchmark(controllers, args.out, spec, "validation", args.workers)
-    print(aggregate(runs, list(candidates), spec.validation_tasks, spec.seeds).markdown())
+    print(run_and_report(parse_candidates(args.candidates), args.out, spec, "validation", args.workers))
 
 
 if __name__ == "__main__":

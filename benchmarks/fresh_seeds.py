@@ -1,0 +1,43 @@
+"""Recheck a test-task result on seeds the reference never ran: controllers on the benchmark's test tasks with
+seeds ``--first`` .. ``--first + --seeds - 1`` (default 10-19; the reference runs seeds 0-9).
+
+The same settings and tasks as ``autorl-gym bench-controllers``, under a spec marked
+``controllers-v1-fresh-seeds``, so these runs are never mixed with the reference. A controller chosen on the
+validation task and then found better than uniform on seeds 0-9 should stay better here; this is the check.
+
+    python benchmarks/fresh_seeds.py --out /tmp/fresh learned                   # the packaged learned controller
+    python benchmarks/fresh_seeds.py --out /tmp/fresh --first 10 --seeds 10 pbt mine=DIR
+
+Not part of CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+from validate_controllers import parse_candidates, run_and_report  # this script's folder is on the path
+
+from agents.benchmark import BENCHMARK
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument(
+        "candidates", nargs="+", help="a shipped controller's name, or NAME=DIRECTORY of a saved controller"
+    )
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--first", type=int, default=max(BENCHMARK.seeds) + 1, help="the first seed")
+    parser.add_argument("--seeds", type=int, default=len(BENCHMARK.seeds), help="how many seeds")
+    parser.add_argument("--workers", type=int, default=1)
+    args = parser.parse_args()
+    if args.first < 0 or args.seeds < 1:
+        parser.error(f"--first {args.first} must be >= 0 and --seeds {args.seeds} >= 1")
+    seeds = tuple(range(args.first, args.first + args.seeds))
+    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-fresh-seeds", seeds=seeds)
+    print(f"test tasks {', '.join(spec.test_tasks)}; seeds {seeds[0]}-{seeds[-1]}\n")
+    print(run_and_report(parse_candidates(args.candidates), args.out, spec, "test", args.workers))
+
+
+if __name__ == "__main__":
+    main()
