@@ -334,9 +334,13 @@ def require_bench_extra(plots: bool) -> None:
         raise ImportError(f"the controller benchmark needs {what}: pip install 'autorl-gym[bench]'") from error
 
 
+REFERENCE_DIR = Path(__file__).parent / "reference"
+"""Where the packaged reference runs live, one ``<spec version>.json`` per benchmark version."""
+
+
 def reference_runs(spec: BenchmarkSpec = BENCHMARK) -> list[dict[str, Any]]:
     """The packaged runs of the shipped controllers at ``spec`` (empty when none are packaged for it)."""
-    path = Path(__file__).parent / "reference" / f"{spec.version}.json"
+    path = REFERENCE_DIR / f"{spec.version}.json"
     if not path.is_file():
         return []
     data = json.loads(path.read_text())
@@ -649,6 +653,7 @@ def score(
 
 __all__ = [
     "BENCHMARK",
+    "REFERENCE_DIR",
     "BenchmarkSpec",
     "Report",
     "SavedController",

@@ -17,7 +17,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from agents.benchmark import BENCHMARK, SPEC_FILE, read_runs, score_matrix
+from agents.benchmark import BENCHMARK, REFERENCE_DIR, SPEC_FILE, read_runs, score_matrix
 from agents.experiments import PACKAGED_LEARNED
 from agents.slot_policy import WEIGHTS_FILE
 
@@ -40,7 +40,7 @@ def compact(run: dict) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("bench", help="the output directory of autorl-gym bench-controllers")
-    parser.add_argument("--out", default=str(Path(__file__).parents[1] / "agents" / "reference"))
+    parser.add_argument("--out", default=str(REFERENCE_DIR))
     parser.add_argument("--learned", default=str(PACKAGED_LEARNED), help="the controller the learned rows ran")
     args = parser.parse_args()
     spec = json.loads((Path(args.bench) / SPEC_FILE).read_text())

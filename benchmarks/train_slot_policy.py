@@ -87,10 +87,11 @@ def main() -> None:
         policy = SlotPolicy.load(args.resume, seed=args.seed)
         history = list(policy.training.get("history", []))
         earlier_seconds = float(policy.training.get("seconds", 0.0))
-        init = {
-            **policy.training.get("start", {}),
-            "resumed": {"from": args.resume, "after_rounds": len(history), "command": policy.training.get("command")},
-        }
+        start = dict(policy.training.get("start", {}))
+        resumed = {"from": args.resume, "after_rounds": len(history), "command": policy.training.get("command")}
+        if "resumed" in start:  # a policy resumed before: keep that step's record too
+            resumed["earlier"] = start.pop("resumed")
+        init = {**start, "resumed": resumed}
     else:
         probe = SEARLEnv(**{**settings, "task": BENCHMARK.train_tasks[0]})
         policy = SlotPolicy(probe.observation_space, probe.action_space, args.hidden_sizes, seed=args.seed)

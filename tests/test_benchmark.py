@@ -12,6 +12,7 @@ from click.testing import CliRunner
 
 from agents.benchmark import (
     BENCHMARK,
+    REFERENCE_DIR,
     aggregate,
     anytime_score,
     random_return,
@@ -143,7 +144,7 @@ def test_the_packaged_reference_covers_every_shipped_controller_at_the_current_s
 
 def test_the_reference_learned_rows_are_the_packaged_controllers():
     """Swapping the packaged controller without rerunning the reference's learned rows fails here."""
-    reference = json.loads((PACKAGED_LEARNED.parents[1] / "reference" / f"{BENCHMARK.version}.json").read_text())
+    reference = json.loads((REFERENCE_DIR / f"{BENCHMARK.version}.json").read_text())
     weights = hashlib.sha256((PACKAGED_LEARNED / WEIGHTS_FILE).read_bytes()).hexdigest()
     assert reference["learned"] == {"name": PACKAGED_LEARNED.name, "sha256": weights}
 
