@@ -21,18 +21,18 @@ the shipped controllers are packaged (:func:`reference_runs`), so a new controll
 
     from agents.benchmark import score
 
-    report = score(MyController, workers=2)  # MyController(env, seed) -> a controller; 30 runs
+    report = score(MyController, workers=2)  # MyController(env, seed) -> a controller; 90 runs
     print(report.markdown())
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
 import time
-import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -77,7 +77,7 @@ class BenchmarkSpec:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
 
-BENCHMARK = BenchmarkSpec(
+BENCHMARK_V1 = BenchmarkSpec(
     version="controllers-v1",
     settings={
         "population_size": 4,
@@ -93,7 +93,16 @@ BENCHMARK = BenchmarkSpec(
     test_tasks=("InvertedDoublePendulum-v5", "Hopper-v5", "Pusher-v5"),
     seeds=tuple(range(10)),
 )
-"""The benchmark's current version (``controllers-v1``): about 20 generations per run, runs that learn."""
+"""The first version: 10 seeds per test task, too few to rank controllers about 0.1 apart, and the seeds on which
+the packaged learned controller was developed (kept, with its reference runs, to reproduce earlier results)."""
+
+BENCHMARK = dataclasses.replace(BENCHMARK_V1, version="controllers-v2", seeds=tuple(range(10, 40)))
+"""The benchmark's current version (``controllers-v2``): ``controllers-v1``'s tasks and settings (about 20
+generations per run, runs that learn) on 30 seeds per test task, 10-39, none of which steered how a shipped
+controller was made."""
+
+BENCHMARKS = {spec.version: spec for spec in (BENCHMARK_V1, BENCHMARK)}
+"""Every benchmark version, by name (``autorl-gym bench-controllers --benchmark``)."""
 
 ControllerFactory = Callable[[Any, int], Callable]
 """``factory(env, seed) -> controller``: how :func:`run_one` builds a controller that is not a name."""
@@ -429,6 +438,34 @@ class Report:
 METRICS = ("final", "anytime")
 
 
+@functools.cache
+def _stratified_bootstrap() -> type:
+    from rliable import library as rly
+
+    class SeededStratifiedBootstrap(rly.StratifiedBootstrap):
+        """rliable's stratified bootstrap (runs resampled within each task), its indices drawn from the generator
+        it is given: rliable 1.2's own draws them from the global ``np.random``, so that its ``random_state``
+        leaves the intervals unseeded."""
+
+        def update_indices(self) -> tuple[np.ndarray, ...]:
+            indices = self.generator.choice(self._num_items, self._args_shape, replace=True)
+            return (indices, *self._strata_indices)
+
+    return SeededStratifiedBootstrap
+
+
+def bootstrap_interval(func: Callable, scores: Sequence[np.ndarray], reps: int, seed: int) -> np.ndarray:
+    """The 95 % percentile interval of ``func(*scores)`` over ``reps`` stratified bootstrap resamples of the runs
+    (rows; every array resampled alike, which pairs them by seed), drawn from ``RandomState(seed)``: rliable's
+    ``StratifiedBootstrap`` with the draws rliable's ``np.random.seed(seed)`` would give.
+
+    :returns: ``(2, ...)``: the lower and the upper end of each of ``func``'s outputs.
+    """
+    require_bench_extra(plots=False)
+    bootstrap = _stratified_bootstrap()(*scores, seed=np.random.RandomState(seed))
+    return bootstrap.conf_int(func, reps=reps, size=0.95, method="percentile")
+
+
 def aggregate(
     runs: Iterable[Mapping[str, Any]],
     controllers: Sequence[str],
@@ -440,10 +477,9 @@ def aggregate(
     """Normalise ``runs`` (they must hold ``uniform`` and ``random`` for ``tasks``) and aggregate with rliable.
 
     :param reps: bootstrap replications.
-    :param seed: seeds the bootstrap (rliable takes a ``RandomState``).
+    :param seed: seeds the bootstrap (:func:`bootstrap_interval`): the same runs and seed give the same intervals.
     """
     require_bench_extra(plots=False)
-    from rliable import library as rly
     from rliable import metrics
 
     runs = list(runs)
@@ -459,28 +495,19 @@ def aggregate(
         scores[metric] = norm
         raw_medians[metric] = {c: np.median(m, axis=0).tolist() for c, m in raw.items()}
 
+        def iqm(x: np.ndarray) -> np.ndarray:
+            return np.array([metrics.aggregate_iqm(x)])
+
         def iqm_difference(x: np.ndarray, y: np.ndarray) -> np.ndarray:
             return np.array([metrics.aggregate_iqm(x) - metrics.aggregate_iqm(y)])
 
-        with warnings.catch_warnings():  # arch deprecates the RandomState that rliable passes it
-            warnings.simplefilter("ignore", FutureWarning)
-            iqm, iqm_ci = rly.get_interval_estimates(
-                norm,
-                lambda x: np.array([metrics.aggregate_iqm(x)]),
-                reps=reps,
-                random_state=np.random.RandomState(seed),
-            )
-            # Paired by seed: one bootstrap draw resamples the same seeds (within each task) for both.
-            diff_ci = {
-                c: rly.StratifiedBootstrap(norm[c], norm["uniform"], random_state=np.random.RandomState(seed)).conf_int(
-                    iqm_difference, reps=reps, size=0.95, method="percentile"
-                )
-                for c in controllers
-            }
+        iqm_ci = {c: bootstrap_interval(iqm, [norm[c]], reps, seed) for c in controllers}
+        # Paired by seed: one bootstrap draw resamples the same seeds (within each task) for both.
+        diff_ci = {c: bootstrap_interval(iqm_difference, [norm[c], norm["uniform"]], reps, seed) for c in controllers}
         diff = {c: iqm_difference(norm[c], norm["uniform"]) for c in controllers}
         aggregates[metric] = {
             c: {
-                "iqm": float(iqm[c][0]),
+                "iqm": float(iqm(norm[c])[0]),
                 "iqm_ci": [float(v) for v in iqm_ci[c][:, 0]],
                 "median": float(np.median(norm[c])),
                 "mean": float(np.mean(norm[c])),
@@ -530,7 +557,11 @@ def plot_report(
     taus = np.linspace(-0.5, 1.5, 81)
     fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 3.5))
     for ax, metric in zip(np.atleast_1d(axes), METRICS):
-        profiles, cis = rly.create_performance_profile(report.scores[metric], taus, reps=reps)
+        profiles = {c: rly.score_distributions(x, taus) for c, x in report.scores[metric].items()}
+        cis = {
+            c: bootstrap_interval(lambda y: rly.score_distributions(y, taus), [x], reps, seed=0)
+            for c, x in report.scores[metric].items()
+        }
         plot_utils.plot_performance_profiles(
             profiles, taus, performance_profile_cis=cis, ax=ax, xlabel=f"normalised {metric} score ($\\tau$)"
         )
@@ -613,7 +644,7 @@ def benchmark(
     if not any(r["controller"] == "uniform" for r in runs):
         raise ValueError(
             "scores are normalised by uniform SEARL's median: add 'uniform' to the controllers (packaged reference "
-            f"runs exist only for the test split of {BENCHMARK.version})"
+            f"runs exist only for the test split of {', '.join(BENCHMARKS)})"
         )
     report = aggregate(runs, names, spec.tasks(split), spec.seeds, reps=reps)
     out = Path(out)
@@ -653,12 +684,15 @@ def score(
 
 __all__ = [
     "BENCHMARK",
+    "BENCHMARKS",
+    "BENCHMARK_V1",
     "REFERENCE_DIR",
     "BenchmarkSpec",
     "Report",
     "SavedController",
     "aggregate",
     "benchmark",
+    "bootstrap_interval",
     "anytime_score",
     "plot_report",
     "random_return",

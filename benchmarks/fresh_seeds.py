@@ -1,12 +1,14 @@
 """Recheck a test-task result on seeds the reference never ran: controllers on the benchmark's test tasks with
-seeds ``--first`` .. ``--first + --seeds - 1`` (default 10-19; the reference runs seeds 0-9).
+seeds ``--first`` .. ``--first + --seeds - 1`` (default: the 30 seeds after the reference's last, 40-69 at
+``controllers-v2``, whose reference runs seeds 10-39).
 
 The same settings and tasks as ``autorl-gym bench-controllers``, under a spec marked
-``controllers-v1-fresh-seeds``, so these runs are never mixed with the reference. A controller chosen on the
-validation task and then found better than uniform on seeds 0-9 should stay better here; this is the check.
+``<version>-fresh-seeds``, so these runs are never mixed with the reference. A controller chosen on the
+validation task and then found better than uniform on the reference's seeds should stay better here; this is the
+check.
 
     python benchmarks/fresh_seeds.py --out /tmp/fresh learned                   # the packaged learned controller
-    python benchmarks/fresh_seeds.py --out /tmp/fresh --first 10 --seeds 10 pbt mine=DIR
+    python benchmarks/fresh_seeds.py --out /tmp/fresh --first 70 --seeds 10 pbt mine=DIR
 
 Not part of CI.
 """

@@ -1,12 +1,12 @@
 """Package a controller benchmark's runs as the reference scores shipped with ``agents`` (``agents/reference``).
 
-    autorl-gym bench-controllers --out bench --workers 2     # noop uniform bandit pbt learned, at controllers-v1
-    python benchmarks/package_reference.py bench             # -> agents/reference/controllers-v1.json
+    autorl-gym bench-controllers --out bench --workers 2     # noop uniform bandit pbt learned, at controllers-v2
+    python benchmarks/package_reference.py bench             # -> agents/reference/controllers-v2.json
 
-Only complete runs of the current spec are kept (every seed of every test task per controller); floats are
-rounded to what the report prints and more, so the file stays small. The ``learned`` rows must come from the
-packaged controller (``--learned`` names another one's directory); the file records which, by the SHA-256 of its
-weights, and a test checks that it is the packaged one.
+Only complete runs of a versioned spec (``agents.benchmark.BENCHMARKS``) are kept (every seed of every test task
+per controller); floats are rounded to what the report prints and more, so the file stays small. The ``learned``
+rows must come from the packaged controller (``--learned`` names another one's directory); the file records which,
+by the SHA-256 of its weights, and a test checks that it is the packaged one.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from agents.benchmark import BENCHMARK, REFERENCE_DIR, SPEC_FILE, read_runs, score_matrix
+from agents.benchmark import BENCHMARKS, REFERENCE_DIR, SPEC_FILE, read_runs, score_matrix
 from agents.experiments import PACKAGED_LEARNED
 from agents.slot_policy import WEIGHTS_FILE
 
@@ -44,18 +44,19 @@ def main() -> None:
     parser.add_argument("--learned", default=str(PACKAGED_LEARNED), help="the controller the learned rows ran")
     args = parser.parse_args()
     spec = json.loads((Path(args.bench) / SPEC_FILE).read_text())
-    if spec != BENCHMARK.as_dict():
-        raise SystemExit(f"{args.bench} holds runs of another spec than {BENCHMARK.version}")
+    versioned = BENCHMARKS.get(spec.get("version"))
+    if versioned is None or spec != versioned.as_dict():
+        raise SystemExit(f"{args.bench} holds runs of another spec than those of {', '.join(BENCHMARKS)}")
     runs = read_runs(args.bench)
     names = sorted({r["controller"] for r in runs} - {"random"})
     for name in names:  # every controller complete, or a clear error
-        score_matrix(runs, name, BENCHMARK.test_tasks, BENCHMARK.seeds, "final")
+        score_matrix(runs, name, versioned.test_tasks, versioned.seeds, "final")
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     data = {
         "spec": spec,
         "controllers": names,
         "made_with": [
-            "autorl-gym bench-controllers --out BENCH --workers 2",
+            f"autorl-gym bench-controllers --benchmark {versioned.version} --out BENCH --workers 2",
             "python benchmarks/package_reference.py BENCH",
         ],
         "packaged_at_commit": commit,
@@ -65,7 +66,7 @@ def main() -> None:
         },
         "runs": [compact(r) for r in runs],
     }
-    path = Path(args.out) / f"{BENCHMARK.version}.json"
+    path = Path(args.out) / f"{versioned.version}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, separators=(",", ":")) + "\n")
     print(f"{path}: {len(runs)} runs of {names}, {path.stat().st_size / 1024:.0f} KiB")

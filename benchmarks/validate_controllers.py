@@ -1,7 +1,7 @@
 """Choose between learned controllers on the benchmark's validation tasks (never on its test tasks).
 
 Each candidate (a saved controller's directory) and uniform SEARL run the validation tasks
-(``agents.benchmark.BENCHMARK.validation_tasks``) at the benchmark's settings for the first ``--seeds`` seeds; the
+(``agents.benchmark.BENCHMARK.validation_tasks``) at the benchmark's settings on seeds 0 .. ``--seeds`` - 1; the
 report is the benchmark's (normalised scores, rliable IQM and CIs against uniform).
 
     python benchmarks/validate_controllers.py --out /tmp/validation --seeds 5 pbt mine=DIR_A other=DIR_B
@@ -34,12 +34,12 @@ def main() -> None:
         "candidates", nargs="+", help="NAME=DIRECTORY of each saved controller, or a shipped controller's name"
     )
     parser.add_argument("--out", required=True)
-    parser.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1 (more than the test split's 10 allowed)")
+    parser.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    # The first N benchmark seeds, continued past its last one where N is larger (validation may use more).
-    seeds = BENCHMARK.seeds[: args.seeds] + tuple(range(max(BENCHMARK.seeds) + 1, args.seeds))
-    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-validation", seeds=seeds)
+    # Seeds 0 .. N-1 of the validation task whatever the test split's seeds (the runs of controllers-v1's
+    # validation, which used the same tasks, settings and seeds, stay comparable).
+    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-validation", seeds=tuple(range(args.seeds)))
     print(run_and_report(parse_candidates(args.candidates), args.out, spec, "validation", args.workers))
 
 

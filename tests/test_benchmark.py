@@ -12,9 +12,11 @@ from click.testing import CliRunner
 
 from agents.benchmark import (
     BENCHMARK,
+    BENCHMARKS,
     REFERENCE_DIR,
     aggregate,
     anytime_score,
+    bootstrap_interval,
     random_return,
     read_runs,
     reference_runs,
@@ -124,6 +126,29 @@ def test_scores_are_normalised_between_random_and_uniforms_median_and_aggregated
     assert "| better |" in report.markdown() and json.dumps(report.to_json())
 
 
+def test_the_bootstrap_is_rliables_drawn_from_its_own_seed_not_the_global_state():
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores = np.random.default_rng(0).normal(size=(10, 3))
+    other = scores + np.random.default_rng(1).normal(0.1, 0.5, size=(10, 3))
+
+    def iqm_difference(x, y):
+        return np.array([metrics.aggregate_iqm(x) - metrics.aggregate_iqm(y)])
+
+    ours = bootstrap_interval(iqm_difference, [other, scores], reps=300, seed=7)
+    np.random.seed(123)  # the global state that rliable's own draws come from: ours ignore it
+    assert np.array_equal(bootstrap_interval(iqm_difference, [other, scores], reps=300, seed=7), ours)
+    assert not np.array_equal(bootstrap_interval(iqm_difference, [other, scores], reps=300, seed=8), ours)
+    np.random.seed(7)  # rliable's StratifiedBootstrap, its global draws seeded alike: the same interval
+    reference = rly.StratifiedBootstrap(other, scores).conf_int(
+        iqm_difference, reps=300, size=0.95, method="percentile"
+    )
+    np.testing.assert_array_equal(ours, reference)
+    lo, hi = ours[:, 0]
+    assert lo < iqm_difference(other, scores)[0] < hi
+
+
 def test_aggregating_without_uniform_or_with_a_task_uniform_does_not_learn_is_one_clear_error():
     runs = synthetic_runs({"uniform": 0.0, "bandit": 1.0})
     with pytest.raises(ValueError, match="no run of 'uniform' on A with seed 10"):
@@ -133,18 +158,30 @@ def test_aggregating_without_uniform_or_with_a_task_uniform_does_not_learn_is_on
         aggregate(flat, ["bandit"], ["A", "B"], range(10), reps=100)
 
 
-def test_the_packaged_reference_covers_every_shipped_controller_at_the_current_spec():
-    runs = reference_runs()
+@pytest.mark.parametrize("spec", BENCHMARKS.values(), ids=list(BENCHMARKS))
+def test_the_packaged_reference_covers_every_shipped_controller_at_each_version(spec):
+    runs = reference_runs(spec)
     names = {r["controller"] for r in runs}
     assert {"noop", "uniform", "bandit", "pbt", "learned", "random"} <= names
-    report = aggregate(runs, sorted(names - {"random"}), BENCHMARK.test_tasks, BENCHMARK.seeds, reps=200)
+    report = aggregate(runs, sorted(names - {"random"}), spec.test_tasks, spec.seeds, reps=200)
     assert set(report.aggregates["final"]) == names - {"random"}
-    assert reference_runs(dataclasses.replace(BENCHMARK, seeds=(0,))) == []  # another spec: not comparable
+    assert reference_runs(dataclasses.replace(spec, seeds=(0,))) == []  # another spec: not comparable
 
 
-def test_the_reference_learned_rows_are_the_packaged_controllers():
+def test_the_current_version_runs_seeds_that_no_shipped_controller_was_developed_on():
+    assert BENCHMARK is BENCHMARKS["controllers-v2"] and len(BENCHMARK.seeds) == 30
+    assert not set(BENCHMARK.seeds) & set(BENCHMARKS["controllers-v1"].seeds)
+    assert (
+        dataclasses.replace(BENCHMARK, version="controllers-v1", seeds=tuple(range(10))) == BENCHMARKS["controllers-v1"]
+    )
+    option = next(p for p in main.commands["bench-controllers"].params if p.name == "version")
+    assert list(option.type.choices) == list(BENCHMARKS) and option.default == BENCHMARK.version
+
+
+@pytest.mark.parametrize("spec", BENCHMARKS.values(), ids=list(BENCHMARKS))
+def test_the_reference_learned_rows_are_the_packaged_controllers(spec):
     """Swapping the packaged controller without rerunning the reference's learned rows fails here."""
-    reference = json.loads((REFERENCE_DIR / f"{BENCHMARK.version}.json").read_text())
+    reference = json.loads((REFERENCE_DIR / f"{spec.version}.json").read_text())
     weights = hashlib.sha256((PACKAGED_LEARNED / WEIGHTS_FILE).read_bytes()).hexdigest()
     assert reference["learned"] == {"name": PACKAGED_LEARNED.name, "sha256": weights}
 
@@ -163,7 +200,7 @@ def test_the_bench_command_runs_scores_plots_and_resumes(tmp_path):
     for name in ("report.md", "report.json", "plots/iqm.png", "plots/performance_profiles.png"):
         assert (out / name).is_file(), name
     assert (out / "plots" / "operators_uniform.png").is_file() and not (out / "plots" / "operators_noop.png").exists()
-    assert json.loads((out / "spec.json").read_text())["version"] == "controllers-v1-custom"
+    assert json.loads((out / "spec.json").read_text())["version"] == "controllers-v2-custom"
     lines = (out / "runs.jsonl").read_text()
     assert len(lines.splitlines()) == 5 and lines.startswith(json.dumps(stored))
     assert CliRunner().invoke(main, args).exit_code == 0 and (out / "runs.jsonl").read_text() == lines  # resumed

@@ -615,6 +615,14 @@ BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "learned")
     type=click.Path(exists=True, file_okay=False),
     help="A saved controller for 'learned' (default: the packaged one).",
 )
+@click.option(
+    "--benchmark",
+    "version",
+    type=click.Choice(["controllers-v1", "controllers-v2"]),
+    default="controllers-v2",
+    show_default=True,
+    help="The benchmark version: its tasks, settings and seeds.",
+)
 @click.option("--seeds", type=click.IntRange(min=1), help="Only the first N seeds (a smaller, unversioned benchmark).")
 @click.option("--budget", type=click.IntRange(min=1), help="Interactions per run (a smaller, unversioned benchmark).")
 @click.option("--tasks", help="Comma-separated tasks instead of the split's (a smaller, unversioned benchmark).")
@@ -632,6 +640,7 @@ def bench_controllers(
     workers: int,
     split: str,
     learned_path: str | None,
+    version: str,
     seeds: int | None,
     budget: int | None,
     tasks: str | None,
@@ -650,13 +659,13 @@ def bench_controllers(
     Example: autorl-gym bench-controllers uniform bandit --out bench --workers 2
     """
     from agents import CONTROLLERS
-    from agents.benchmark import BENCHMARK, benchmark
+    from agents.benchmark import BENCHMARKS, benchmark
 
     names = controllers or BENCH_DEFAULT
     unknown = [c for c in names if c not in CONTROLLERS]
     if unknown:
         raise click.BadParameter(f"{unknown}: must be names of {list(CONTROLLERS)}", param_hint="CONTROLLERS")
-    spec = BENCHMARK
+    spec = versioned = BENCHMARKS[version]
     if seeds is not None:
         spec = dataclasses.replace(spec, seeds=spec.seeds[:seeds])
     if budget is not None:
@@ -664,8 +673,8 @@ def bench_controllers(
     if tasks is not None:
         chosen = tuple(t.strip() for t in tasks.split(",") if t.strip())
         spec = dataclasses.replace(spec, **{f"{split}_tasks": chosen})
-    if spec != BENCHMARK:
-        spec = dataclasses.replace(spec, version=f"{BENCHMARK.version}-custom")
+    if spec != versioned:
+        spec = dataclasses.replace(spec, version=f"{versioned.version}-custom")
     try:
         report, written = benchmark(
             names, out, spec, split, workers, learned_path, use_reference=reference, plots=plots, reps=reps
