@@ -118,6 +118,17 @@ class SavedController:
         return load_learned(env, self.directory, seed)
 
 
+@dataclass(frozen=True)
+class UniformOver:
+    """``factory(env, seed)`` for SEARL's uniform controller drawing from ``operators`` only (an operator ablation;
+    picklable: for ``workers > 1``)."""
+
+    operators: tuple[str, ...]
+
+    def __call__(self, env: Any, seed: int) -> Callable:
+        return make_controller("uniform", env, seed=seed, operators=self.operators)
+
+
 # ------------------------------------------------------------------------------------------------- one run
 def anytime_score(curve: Sequence[Sequence[float]], budget: int) -> float:
     """Mean of the best validated return so far over ``[first validation, budget]`` interactions.
@@ -690,6 +701,7 @@ __all__ = [
     "BenchmarkSpec",
     "Report",
     "SavedController",
+    "UniformOver",
     "aggregate",
     "benchmark",
     "bootstrap_interval",

@@ -5,15 +5,18 @@ import hashlib
 import json
 import math
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from gymnasium.spaces import MultiDiscrete
 
 from agents.benchmark import (
     BENCHMARK,
     BENCHMARKS,
     REFERENCE_DIR,
+    UniformOver,
     aggregate,
     anytime_score,
     bootstrap_interval,
@@ -75,6 +78,15 @@ def test_a_new_controller_runs_from_its_factory_under_its_own_name(tmp_path):
     mine = [r for r in runs if r["controller"] == "grow"]
     assert sorted(r["seed"] for r in mine) == [0, 1]
     assert {code for r in mine for _, _, code in r["decisions"]} <= {3, 4}
+
+
+def test_an_operator_ablation_never_draws_the_operator_it_removes(tmp_path):
+    without = UniformOver(("noop", "gaussian", "activation", "hyperparameter"))  # no architecture: code 3
+    runs = run_benchmark({"without-architecture": without}, tmp_path, TINY_SPEC, workers=2, progress=False)
+    codes = {code for r in runs if r["controller"] == "without-architecture" for _, _, code in r["decisions"]}
+    assert 3 not in codes and len(codes) > 1
+    with pytest.raises(ValueError, match="non-empty subset"):
+        UniformOver(("grow",))(SimpleNamespace(action_space=MultiDiscrete([5, 5])), 0)
 
 
 def test_a_benchmark_resumes_and_refuses_another_spec(tmp_path):

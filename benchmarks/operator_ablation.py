@@ -1,0 +1,46 @@
+"""Which operators matter: uniform SEARL against uniform SEARL without one operator, at the benchmark's settings.
+
+Each ablation ``without-<operator>`` draws every slot's operator uniformly from the other four
+(``agents.benchmark.UniformOver``); the report is the benchmark's (normalised scores, rliable IQM and CIs of the
+difference to uniform, paired by seed). A stateless controller can do no better than the best fixed mixture of
+operators, so an ablation far above uniform would show a controller something to learn, and ablations level
+with uniform bound what choosing operators can gain at these settings.
+
+    python benchmarks/operator_ablation.py --out /tmp/ablation --split validation --seeds 30
+
+Runs on the validation or train tasks (seeds 0 .. ``--seeds`` - 1), never the test tasks. Not part of CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+from validate_controllers import run_and_report  # this script's folder is on the path
+
+from agents.benchmark import BENCHMARK, UniformOver
+from autorl_gym import OPERATORS
+
+
+def ablations(removed: list[str]) -> dict[str, UniformOver]:
+    """``{"without-<op>": UniformOver(the other operators)}`` for each operator in ``removed``."""
+    return {f"without-{op}": UniformOver(tuple(o for o in OPERATORS if o != op)) for op in removed}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--split", choices=("validation", "train"), default="validation")
+    parser.add_argument("--seeds", type=int, default=30, help="seeds 0 .. N-1")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--remove", nargs="+", choices=OPERATORS, default=list(OPERATORS), help="one ablation each")
+    args = parser.parse_args()
+    if args.seeds < 1:
+        parser.error(f"--seeds {args.seeds} must be >= 1")
+    # The same spec as validate_controllers.py for the validation split, so its uniform runs are shared.
+    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-{args.split}", seeds=tuple(range(args.seeds)))
+    print(run_and_report(ablations(args.remove), args.out, spec, args.split, args.workers))
+
+
+if __name__ == "__main__":
+    main()
