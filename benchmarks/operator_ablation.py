@@ -8,7 +8,9 @@ with uniform bound what choosing operators can gain at these settings.
 
     python benchmarks/operator_ablation.py --out /tmp/ablation --split validation --seeds 30
 
-Runs on the validation or train tasks (seeds 0 .. ``--seeds`` - 1), never the test tasks. Not part of CI.
+Seeds ``--first`` .. ``--first + --seeds - 1`` (default 0 ..). ``--split test`` is an analysis only, never a way
+to choose a controller: with every ablation on the test tasks it measures what a controller that knew each
+task's best mixture would gain (an oracle's bound). Not part of CI.
 """
 
 from __future__ import annotations
@@ -30,15 +32,17 @@ def ablations(removed: list[str]) -> dict[str, UniformOver]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", required=True)
-    parser.add_argument("--split", choices=("validation", "train"), default="validation")
-    parser.add_argument("--seeds", type=int, default=30, help="seeds 0 .. N-1")
+    parser.add_argument("--split", choices=("validation", "train", "test"), default="validation")
+    parser.add_argument("--first", type=int, default=0, help="the first seed")
+    parser.add_argument("--seeds", type=int, default=30, help="how many seeds")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--remove", nargs="+", choices=OPERATORS, default=list(OPERATORS), help="one ablation each")
     args = parser.parse_args()
-    if args.seeds < 1:
-        parser.error(f"--seeds {args.seeds} must be >= 1")
+    if args.first < 0 or args.seeds < 1:
+        parser.error(f"--first {args.first} must be >= 0 and --seeds {args.seeds} >= 1")
     # The same spec as validate_controllers.py for the validation split, so its uniform runs are shared.
-    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-{args.split}", seeds=tuple(range(args.seeds)))
+    seeds = tuple(range(args.first, args.first + args.seeds))
+    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-{args.split}", seeds=seeds)
     print(run_and_report(ablations(args.remove), args.out, spec, args.split, args.workers))
 
 
