@@ -16,9 +16,13 @@ Not part of CI.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
-from validate_controllers import parse_candidates, run_and_report  # this script's folder is on the path
+from validate_controllers import (  # this script's folder is on the path
+    derived_spec,
+    parse_candidates,
+    run_and_report,
+    seed_range,
+)
 
 from agents.benchmark import BENCHMARK
 
@@ -33,10 +37,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=len(BENCHMARK.seeds), help="how many seeds")
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
-    if args.first < 0 or args.seeds < 1:
-        parser.error(f"--first {args.first} must be >= 0 and --seeds {args.seeds} >= 1")
-    seeds = tuple(range(args.first, args.first + args.seeds))
-    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-fresh-seeds", seeds=seeds)
+    seeds = seed_range(parser, args)
+    spec = derived_spec("fresh-seeds", seeds)
     print(f"test tasks {', '.join(spec.test_tasks)}; seeds {seeds[0]}-{seeds[-1]}\n")
     print(run_and_report(parse_candidates(args.candidates), args.out, spec, "test", args.workers))
 

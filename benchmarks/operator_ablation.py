@@ -3,24 +3,23 @@
 Each ablation ``without-<operator>`` draws every slot's operator uniformly from the other four
 (``agents.benchmark.UniformOver``); the report is the benchmark's (normalised scores, rliable IQM and CIs of the
 difference to uniform, paired by seed). A stateless controller can do no better than the best fixed mixture of
-operators, so an ablation far above uniform would show a controller something to learn, and ablations level
-with uniform bound what choosing operators can gain at these settings.
+operators; the ablations probe how far from uniform that mixture lies: one far above uniform shows a controller
+something to learn.
 
     python benchmarks/operator_ablation.py --out /tmp/ablation --split validation --seeds 30
 
 Seeds ``--first`` .. ``--first + --seeds - 1`` (default 0 ..). ``--split test`` is an analysis only, never a way
-to choose a controller: with every ablation on the test tasks it measures what a controller that knew each
-task's best mixture would gain (an oracle's bound). Not part of CI.
+to choose a controller: with every ablation on the test tasks it measures how much a controller that knew each
+task's best ablation would gain. Not part of CI.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
-from validate_controllers import run_and_report  # this script's folder is on the path
+from validate_controllers import derived_spec, run_and_report, seed_range  # this script's folder is on the path
 
-from agents.benchmark import BENCHMARK, UniformOver
+from agents.benchmark import UniformOver
 from autorl_gym import OPERATORS
 
 
@@ -38,11 +37,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--remove", nargs="+", choices=OPERATORS, default=list(OPERATORS), help="one ablation each")
     args = parser.parse_args()
-    if args.first < 0 or args.seeds < 1:
-        parser.error(f"--first {args.first} must be >= 0 and --seeds {args.seeds} >= 1")
     # The same spec as validate_controllers.py for the validation split, so its uniform runs are shared.
-    seeds = tuple(range(args.first, args.first + args.seeds))
-    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-{args.split}", seeds=seeds)
+    spec = derived_spec(args.split, seed_range(parser, args))
     print(run_and_report(ablations(args.remove), args.out, spec, args.split, args.workers))
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from collections.abc import Sequence
 
 from agents.benchmark import BENCHMARK, BenchmarkSpec, SavedController, aggregate, run_benchmark
 
@@ -20,6 +21,19 @@ from agents.benchmark import BENCHMARK, BenchmarkSpec, SavedController, aggregat
 def parse_candidates(names: list[str]) -> dict:
     """``NAME=DIRECTORY`` (a saved controller) or a shipped controller's name, each to what the benchmark runs."""
     return {c.split("=", 1)[0]: (SavedController(c.split("=", 1)[1]) if "=" in c else c) for c in names}
+
+
+def derived_spec(name: str, seeds: Sequence[int]) -> BenchmarkSpec:
+    """The benchmark's tasks and settings on ``seeds``, under version ``<version>-<name>``: such runs are never mixed
+    with the reference's, nor with another script's."""
+    return dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-{name}", seeds=tuple(seeds))
+
+
+def seed_range(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[int, ...]:
+    """Seeds ``args.first`` .. ``args.first + args.seeds - 1``; a negative first seed or no seeds is a usage error."""
+    if args.first < 0 or args.seeds < 1:
+        parser.error(f"--first {args.first} must be >= 0 and --seeds {args.seeds} >= 1")
+    return tuple(range(args.first, args.first + args.seeds))
 
 
 def run_and_report(candidates: dict, out: str, spec: BenchmarkSpec, split: str, workers: int) -> str:
@@ -39,7 +53,7 @@ def main() -> None:
     args = parser.parse_args()
     # Seeds 0 .. N-1 of the validation task whatever the test split's seeds (the runs of controllers-v1's
     # validation, which used the same tasks, settings and seeds, stay comparable).
-    spec = dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-validation", seeds=tuple(range(args.seeds)))
+    spec = derived_spec("validation", range(args.seeds))
     print(run_and_report(parse_candidates(args.candidates), args.out, spec, "validation", args.workers))
 
 
