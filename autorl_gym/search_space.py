@@ -12,7 +12,9 @@ units          128 ... 384 (uniform integers)        64 ... 500 (uniform integer
 
 Actor and critic draw their
 learning rates independently; every hidden layer draws its own size; the run's caps (``max_layers``,
-``max_units``, ``lr_min``, ``lr_max``) bound every range.
+``max_units``, ``lr_min``, ``lr_max``) bound every range. A search (random search, TPE) also draws every other
+learning rate SEARL's hyperparameter operator mutates (:func:`other_learning_rates`: SAC's entropy coefficient's
+``alpha_lr``), each on its own from the same log-uniform range.
 
 Random search for DQN (Rainbow) draws from the paper's appendix-I table instead: the same learning rates and
 activations, an MLP head of 1-3 layers of 64-384 units (:data:`DQN_RANDOM_SEARCH_SPACE`) and, on pixel tasks, a
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -129,24 +132,50 @@ def space_bounds(space: SearchSpace, cfg: SEARLConfig) -> tuple[tuple[int, int],
     return layers, (min(space.units[0], high), high), (max(space.lr[0], m.lr_min), min(space.lr[1], m.lr_max))
 
 
-def suggest_hyperparameters(space: SearchSpace, trial: Any, cfg: SEARLConfig) -> dict[str, Any]:
+SEARCHED_RATES = ("actor_lr", "critic_lr")
+"""The learning rates every configuration draws (DQN's one rate ``lr`` starts as ``actor_lr``)."""
+
+
+def other_learning_rates(learning_rates: Sequence[str]) -> tuple[str, ...]:
+    """The learning rates of an algorithm (``Algorithm.learning_rates``: those SEARL's hyperparameter operator
+    mutates) that a search draws beyond :data:`SEARCHED_RATES`, in their order: SAC's ``alpha_lr``; none for TD3
+    and DQN. Each is the start value of the config field of its name (``sac.alpha_lr``)."""
+    return tuple(name for name in learning_rates if name not in (*SEARCHED_RATES, "lr"))
+
+
+def suggest_hyperparameters(
+    space: SearchSpace, trial: Any, cfg: SEARLConfig, other_rates: Sequence[str] = ()
+) -> dict[str, Any]:
     """:func:`sample_hyperparameters`'s configuration, asked of an Optuna ``trial`` (``--method tpe``): the same
-    space, depth, units per layer, both learning rates (log-uniform) and the activation."""
+    space, depth, units per layer, both learning rates (log-uniform), the activation and then each of
+    ``other_rates`` (log-uniform in the same range)."""
     (l_low, l_high), (u_low, u_high), (lr_low, lr_high) = space_bounds(space, cfg)
     layers = trial.suggest_int("layers", l_low, l_high)
     sizes = [trial.suggest_int(f"units_{i}", u_low, u_high) for i in range(layers)]
     actor_lr = trial.suggest_float("actor_lr", lr_low, lr_high, log=True)
     critic_lr = trial.suggest_float("critic_lr", lr_low, lr_high, log=True)
     activation = trial.suggest_categorical("activation", list(space.activations))
-    return {"hidden_sizes": sizes, "activation": activation, "actor_lr": actor_lr, "critic_lr": critic_lr}
+    others = {name: trial.suggest_float(name, lr_low, lr_high, log=True) for name in other_rates}
+    return {"hidden_sizes": sizes, "activation": activation, "actor_lr": actor_lr, "critic_lr": critic_lr, **others}
 
 
-def sample_hyperparameters(space: SearchSpace, rng: np.random.Generator, cfg: SEARLConfig) -> dict[str, Any]:
+def sample_hyperparameters(
+    space: SearchSpace, rng: np.random.Generator, cfg: SEARLConfig, other_rates: Sequence[str] = ()
+) -> dict[str, Any]:
     """One configuration from ``space`` within ``cfg``'s caps: ``hidden_sizes``, ``activation``, ``actor_lr``,
-    ``critic_lr``. Draws, in this order: the depth, each layer's units, both learning rates, the activation."""
+    ``critic_lr`` and each of ``other_rates`` (:func:`other_learning_rates`). Draws, in this order: the depth, each
+    layer's units, both learning rates, the activation, each other rate (log-uniform in the same range; drawn last,
+    so that a configuration without them is drawn as before)."""
     (l_low, l_high), (low, high), (lr_low, lr_high) = space_bounds(space, cfg)
     layers = int(rng.integers(l_low, l_high + 1))
     sizes = [int(rng.integers(low, high + 1)) for _ in range(layers)]
     actor_lr, critic_lr = np.exp(rng.uniform(np.log(lr_low), np.log(lr_high), size=2))
     activation = space.activations[int(rng.integers(len(space.activations)))]
-    return {"hidden_sizes": sizes, "activation": activation, "actor_lr": float(actor_lr), "critic_lr": float(critic_lr)}
+    others = {name: float(np.exp(rng.uniform(np.log(lr_low), np.log(lr_high)))) for name in other_rates}
+    return {
+        "hidden_sizes": sizes,
+        "activation": activation,
+        "actor_lr": float(actor_lr),
+        "critic_lr": float(critic_lr),
+        **others,
+    }

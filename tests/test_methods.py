@@ -296,6 +296,54 @@ def test_random_search_draws_dqn_trials_from_appendix_i():
     assert max(u for t in td3 for u in t["hidden_sizes"]) > 384  # appendix D's 64..500
 
 
+def test_random_search_draws_every_learning_rate_searls_operator_mutates(tmp_path):
+    """Regression: random search never drew SAC's alpha_lr (the entropy coefficient's), which SEARL's
+    hyperparameter operator mutates, so every SAC trial kept the config's. Now a trial draws every learning rate
+    the algorithm declares (log-uniform in the same range), trains with it and trials.csv records it; TD3's and
+    DQN's draws and columns are as before, and a trials.csv without the column is still read."""
+    from autorl_gym.algorithms import get_algorithm
+    from autorl_gym.app.random_search import TRIAL_FIELDS, trial_fields
+    from autorl_gym.app.run_directory import load_best_agent
+    from autorl_gym.app.runner import run_experiment
+    from autorl_gym.search_space import other_learning_rates
+
+    assert other_learning_rates(get_algorithm("sac").learning_rates) == ("alpha_lr",)
+    for name in ("td3", "dqn"):
+        assert trial_fields(other_learning_rates(get_algorithm(name).learning_rates)) == TRIAL_FIELDS
+    out = tmp_path / "sac"
+    settings = dict(method="random-search", trials=2, budget=1200, max_units=16, test_episodes=1, verbosity="quiet")
+    cfg = SEARLConfig.from_kwargs(**tiny(algorithm="sac", sac_batch_size=32), **settings, out=str(out))
+    plan = trial_plan(cfg)
+    rates = [t["alpha_lr"] for t in trial_plan(SEARLConfig.from_kwargs(cfg, trials=40, budget=24000))]
+    assert 1e-5 <= min(rates) < 3e-5 and 3e-3 < max(rates) <= 5e-3  # the whole range, log-uniform
+    td3_cfg = SEARLConfig.from_kwargs(cfg, algorithm="td3")
+    td3 = trial_plan(td3_cfg)
+    assert all("alpha_lr" not in t for t in td3)
+    drawn = ("hidden_sizes", "activation", "actor_lr", "critic_lr")
+    assert [plan[0][k] for k in drawn] == [td3[0][k] for k in drawn]  # drawn last: before it, TD3's draws
+    run_dir = RunDirectory(out)
+    run_experiment(cfg)
+    with open(run_dir.trials_csv, newline="") as f:
+        header = next(csv.reader(f))
+    assert header == list(trial_fields(("alpha_lr",)))
+    for trial, planned in zip(read_trials(run_dir), plan):
+        assert trial["alpha_lr"] == pytest.approx(planned["alpha_lr"], rel=1e-12)
+        assert SEARLConfig.from_yaml(str(run_dir.trial(trial["trial"]).config)).sac.alpha_lr == planned["alpha_lr"]
+        _, meta = load_best_agent(run_dir.trial(trial["trial"]).best_agent)
+        assert meta["hyperparameters"]["alpha_lr"] == pytest.approx(planned["alpha_lr"])  # it trained with it
+    # a trials.csv of before (no alpha_lr column) is read, and a SAC search of before is not resumed silently
+    with open(run_dir.trials_csv, newline="") as f:
+        old = [{k: v for k, v in row.items() if k != "alpha_lr"} for row in csv.DictReader(f)]
+    with open(run_dir.trials_csv, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
+        writer.writeheader()
+        writer.writerows(old)
+    assert [t["trial"] for t in read_trials(run_dir)] == [0, 1]
+    result = invoke("resume", out, "--verbosity", "quiet")
+    assert result.exit_code != 0 and "trial 0 has no alpha_lr" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
 # ------------------------------------------------------------------ the config
 def test_each_method_brings_its_preset_and_what_is_given_wins():
     pbt = SEARLConfig.from_kwargs(method="pbt", min_eval_steps=300)

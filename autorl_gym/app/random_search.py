@@ -36,7 +36,7 @@ from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory, RunFileError,
 from autorl_gym.checkpoint import atomic_write
 from autorl_gym.coercion import shown
 from autorl_gym.config import SEARLConfig
-from autorl_gym.search_space import sample_cnn, sample_hyperparameters
+from autorl_gym.search_space import SEARCHED_RATES, other_learning_rates, sample_cnn, sample_hyperparameters
 
 logger = logging.getLogger(__name__)
 
@@ -56,15 +56,23 @@ TRIAL_FIELDS = (
 FAIR_FIELDS = (*CSV_FIELDS, "trial", "trial_interactions")
 
 
+def trial_fields(other_rates: tuple[str, ...], fields: tuple[str, ...] = TRIAL_FIELDS) -> tuple[str, ...]:
+    """The columns of ``trials.csv`` (``fields``) with the algorithm's other learning rates after ``critic_lr``
+    (SAC's ``alpha_lr``; TD3's and DQN's columns stay :data:`TRIAL_FIELDS`)."""
+    at = fields.index("critic_lr") + 1
+    return (*fields[:at], *other_rates, *fields[at:])
+
+
 def trial_plan(cfg: SEARLConfig) -> list[dict[str, Any]]:
     """Every trial's seed and hyperparameters, drawn up front from the run's seed (so trial k never depends on
     how the others went)."""
     rng = np.random.default_rng([cfg.experiment.seed, 0x52534541])  # a stream of its own ("RSEA")
     spec = TaskSpec.probe(cfg.run.task)
     algorithm = resolve_algorithm(cfg.run.algorithm, spec.task, spec.action_space)
+    other_rates = other_learning_rates(algorithm.learning_rates)  # every rate SEARL's operator mutates
     plan = []
     for index in range(cfg.experiment.trials):  # the algorithm's space (and a torso on pixels)
-        hyperparameters = sample_hyperparameters(algorithm.random_search_space, rng, cfg)
+        hyperparameters = sample_hyperparameters(algorithm.random_search_space, rng, cfg, other_rates)
         if spec.pixels:
             hyperparameters.update(sample_cnn(algorithm.cnn_search_space, rng, cfg))
         plan.append({"trial": index, "seed": int(rng.integers(2**31)), **hyperparameters})
@@ -74,13 +82,26 @@ def trial_plan(cfg: SEARLConfig) -> list[dict[str, Any]]:
 def trial_config(cfg: SEARLConfig, trial: dict[str, Any], out: Path, budget: int | None = None) -> SEARLConfig:
     """The ``method="single"`` config of one trial: the search's settings with the trial's hyperparameters, seed,
     share of the budget (``budget``, else ``budget / trials``) and directory (every other setting as the search's,
-    no preset applied over them)."""
+    no preset applied over them). An other learning rate of the trial (``alpha_lr``) is the start value of the
+    config field of its name (``sac.alpha_lr``)."""
     data = cfg.to_dict()
     data["experiment"].update(method="single", seed=trial["seed"], out=str(out), trials=1)
     data["run"]["budget"] = budget if budget is not None else cfg.run.budget // cfg.experiment.trials
     names = ("hidden_sizes", "activation", "actor_lr", "critic_lr", "cnn_channels", "cnn_kernels", "cnn_strides")
     data["population"].update({k: trial[k] for k in names if k in trial})
+    for name in other_rates_of(trial):
+        section = next(s for s in data.values() if isinstance(s, dict) and name in s)
+        section[name] = trial[name]
     return SEARLConfig.from_dict(data)
+
+
+def other_rates_of(trial: dict[str, Any]) -> list[str]:
+    """The learning rates a trial (a plan's, or a ``trials.csv`` line) holds beyond actor's and critic's."""
+    return [k for k in trial if k.endswith("_lr") and k not in SEARCHED_RATES and not _missing(trial[k])]
+
+
+def _missing(value: Any) -> bool:
+    return isinstance(value, float) and math.isnan(value)
 
 
 def training_return(rows: list[dict[str, Any]]) -> float:
@@ -104,7 +125,8 @@ def _write_csv(path: Path, fields: tuple[str, ...], rows: list[dict[str, Any]]) 
 
 
 def read_trials(run_dir: RunDirectory) -> list[dict[str, Any]]:
-    """The finished trials of ``trials.csv`` (numbers as numbers, ``hidden_sizes`` as a list)."""
+    """The finished trials of ``trials.csv`` (numbers as numbers, ``hidden_sizes`` as a list; a learning rate
+    column of another algorithm, ``alpha_lr``, where the file has it)."""
     if not run_dir.trials_csv.exists():
         return []
     with open_log(run_dir.trials_csv) as f:
@@ -117,7 +139,8 @@ def read_trials(run_dir: RunDirectory) -> list[dict[str, Any]]:
             parsed: dict[str, Any] = {"hidden_sizes": json.loads(row["hidden_sizes"]), "activation": row["activation"]}
             for key in ("trial", "seed", "generations", "interactions"):
                 parsed[key] = int(row[key])
-            for key in ("actor_lr", "critic_lr", "training_return", "final_test_return", "best_test_return"):
+            others = [k for k in row if k.endswith("_lr") and k not in SEARCHED_RATES]  # SAC's alpha_lr
+            for key in (*SEARCHED_RATES, *others, "training_return", "final_test_return", "best_test_return"):
                 parsed[key] = float(row[key]) if row[key] else math.nan
         except (KeyError, TypeError, ValueError) as exc:  # a missing column, a value that is not a number
             raise RunFileError(f"{str(run_dir.trials_csv)!r} line {line}: {shown(str(exc))}") from None
@@ -139,10 +162,18 @@ def check_trials(run_dir: RunDirectory, finished: list[dict[str, Any]], plan: li
             raise RunFileError(f"{where} is not one of the plan's trials 0..{len(plan) - 1}, or is there twice")
         seen.add(trial["trial"])
         planned = plan[trial["trial"]]
+        others = other_rates_of(planned)
+        rates = (*SEARCHED_RATES, *others)
+        lost = [k for k in others if _missing(trial.get(k, math.nan))]
+        if lost:
+            raise RunFileError(
+                f"{where} has no {lost[0]}: the search began before random search drew it, and cannot be resumed; "
+                "start it again in a new directory"
+            )
         same = (
             trial["seed"] == planned["seed"]
             and all(trial[k] == planned[k] for k in ("hidden_sizes", "activation"))
-            and all(math.isclose(trial[k], planned[k], rel_tol=1e-9) for k in ("actor_lr", "critic_lr"))
+            and all(math.isclose(trial[k], planned[k], rel_tol=1e-9) for k in rates)
         )
         if not same:
             raise RunFileError(f"{where} has other hyperparameters or another seed than the search's plan")
@@ -251,7 +282,7 @@ def write_best_trial(run_dir: RunDirectory, trial: int, fair_x: Callable[[int], 
 def _record(run_dir: RunDirectory, finished: dict[int, dict[str, Any]], trials: int) -> None:
     """Rewrite trials.csv, the fair curve (progress.csv) and best_agent.pt from the finished trials."""
     rows = [{**t, "hidden_sizes": json.dumps(list(t["hidden_sizes"]))} for _, t in sorted(finished.items())]
-    _write_csv(run_dir.trials_csv, TRIAL_FIELDS, rows)
+    _write_csv(run_dir.trials_csv, trial_fields(tuple(other_rates_of(rows[0]))), rows)
     best = _best(finished)
     write_best_trial(run_dir, best["trial"], lambda interactions: interactions * trials)
     logger.info(

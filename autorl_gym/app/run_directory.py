@@ -7,6 +7,7 @@
     lineage.jsonl      one line per member per generation (id, parent, operator + argument, hyperparameters, fitness)
     best_agent.pt      the best validated agent of the run
     trials/, trials.csv   random search only: one run directory per trial, one line per finished trial
+    study.db           TPE only: the Optuna study (SQLite; ``study.db-journal`` beside it while it writes)
     checkpoints/       gen_000012.pt ... the newest ``keep_checkpoints`` (atomic, weights_only-safe)
     tensorboard/       scalars, if ``tensorboard`` is on
     .lock              held (flock) by the one process running in the directory
@@ -272,6 +273,8 @@ class RunDirectory:
         "plots",
         "trials",
         "trials.csv",
+        "study.db",
+        "study.db-journal",
         RAY_TEMP_DIR,
     )
 
