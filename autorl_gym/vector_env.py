@@ -12,7 +12,8 @@ backends stack other members together).
 
 Gymnasium 1.x semantics: a batched ``Dict`` observation space, ``autoreset_mode`` ``NEXT_STEP`` (the step after a
 run terminated resets it: with its next seed and, with a ``task_pool``, its next task; that step's action for it is
-ignored), one ``info`` dict of per-run arrays (Gymnasium's ``_key`` masks included).
+ignored), partial resets (``reset(options={"reset_mask": mask})`` resets the runs where ``mask`` is True), one
+``info`` dict of per-run arrays (Gymnasium's ``_key`` masks included).
 """
 
 from __future__ import annotations
@@ -66,15 +67,44 @@ class SEARLVectorEnv(VectorEnv):
         return self.envs[0].config
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
-        """Reset every run: ``seed`` an int (run i gets ``seed + i``), one seed per run, or ``None``."""
+        """Reset every run, or with ``options={"reset_mask": mask}`` only the runs where ``mask`` is True.
+
+        :param seed: an int (run i gets ``seed + i``), one seed per run, or ``None``; a run reset with ``None``
+            draws its next seed (as ``SEARLEnv.reset()``).
+        :param options: passed to every reset run's :meth:`SEARLEnv.reset` (``"task"``), except ``"reset_mask"``:
+            Gymnasium 1.x's partial reset, a ``numpy`` bool array of shape ``(num_envs,)`` with at least one True.
+            The other runs keep their state (a run that terminated still restarts on the next step) and their
+            last observation; ``info`` holds the reset runs' entries only (its ``_key`` masks say which).
+        """
         seeds = self._seeds(seed)
+        options = dict(options or {})
+        mask = self._reset_mask(options.pop("reset_mask")) if "reset_mask" in options else None
         observations, infos = [], {}
         for i, (env, s) in enumerate(zip(self.envs, seeds)):
-            obs, info = env.reset(seed=s, options=options)
+            if mask is None or mask[i]:
+                obs, info = env.reset(seed=s, options=options)
+                infos = self._add_info(infos, info, i)
+            else:
+                obs = env.current_observation()
             observations.append(obs)
-            infos = self._add_info(infos, info, i)
-        self._needs_reset[:] = False
+        self._needs_reset[slice(None) if mask is None else mask] = False
         return self._batch(observations), infos
+
+    def _reset_mask(self, mask: Any) -> np.ndarray:
+        """``options["reset_mask"]`` checked (one clear error otherwise) before anything is reset."""
+        allowed = f"a numpy bool array of shape ({self.num_envs},) with at least one True"
+        if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_:
+            what = f"an array of dtype {mask.dtype}" if isinstance(mask, np.ndarray) else f"a {type(mask).__name__}"
+            raise TypeError(f"invalid options['reset_mask'] ({what}): must be {allowed}")
+        if mask.shape != (self.num_envs,) or not mask.any():
+            raise ValueError(f"invalid options['reset_mask']={mask.tolist()}: must be {allowed}")
+        kept = [i for i in range(self.num_envs) if not mask[i] and self.envs[i].searl is None]
+        if kept:
+            raise ValueError(
+                f"invalid options['reset_mask']={mask.tolist()}: runs {kept} were never reset (they have no state to "
+                "keep); reset every run first"
+            )
+        return mask
 
     def _seeds(self, seed) -> list[int | None]:
         if seed is None:

@@ -79,9 +79,26 @@ def test_spaces_and_the_checks_that_apply_to_vector_envs():
     single.close()
 
 
+def next_start(seed: int, **settings) -> tuple[dict, list]:
+    """The start observation and records of a ``SEARLEnv`` reset with ``seed`` and then reset again without one (its
+    next seed)."""
+    env = SEARLEnv(**{**TINY, **settings})
+    env.reset(seed=seed)
+    obs, info = env.reset()
+    env.close()
+    return obs, info["records"]
+
+
+def assert_run_is(obs, info, i: int, expected_obs: dict, expected_records: list) -> None:
+    for key, value in expected_obs.items():
+        np.testing.assert_array_equal(obs[key][i], value, err_msg=key)
+    assert info["records"][i] == expected_records
+
+
 def test_a_finished_run_restarts_on_the_next_step_with_its_next_seed():
+    """The autoreset step starts run i as ``SEARLEnv`` reset with its seed and then again without one."""
     venv = SEARLVectorEnv(num_envs=2, **{**TINY, "budget": 1200}, **EXACT)
-    venv.reset(seed=[1, 2])
+    first, _ = venv.reset(seed=[1, 2])
     terminated = np.zeros(2, dtype=bool)
     steps = 0
     while not terminated.all() and steps < 20:
@@ -91,6 +108,59 @@ def test_a_finished_run_restarts_on_the_next_step_with_its_next_seed():
     obs, reward, terminated, _, info = venv.step(np.zeros((2, 3), dtype=np.int64))  # the autoreset step
     assert (info["generation"] == 0).all() and (reward == 0).all() and not terminated.any()
     assert (obs["generation"] == 0).all()
+    for i, seed in enumerate([1, 2]):
+        assert_run_is(obs, info, i, *next_start(seed, budget=1200, **EXACT))
+        assert not np.array_equal(obs["fitness"][i], first["fitness"][i])  # a new start, not the first one again
+    venv.close()
+
+
+def test_reset_mask_resets_the_masked_runs_and_keeps_the_others():
+    """Gymnasium 1.x's partial reset: masked runs restart (with the seed given, or their next seed), the others keep
+    their state and observation and go on as they would alone; ``info`` has the reset runs' entries."""
+    venv = SEARLVectorEnv(num_envs=3, **TINY, **EXACT)
+    venv.reset(seed=SEEDS)
+    actions = np.random.default_rng(2).integers(0, 5, size=(2, 3, 3))
+    stepped, *_ = venv.step(actions[0])
+    options = {"reset_mask": np.array([True, False, True])}
+    obs, info = venv.reset(seed=[11, None, None], options=options)
+    assert list(options) == ["reset_mask"]  # the caller's options are left as they were
+    assert info["_generation"].tolist() == [True, False, True] and info["generation"][[0, 2]].tolist() == [0, 0]
+    start = SEARLEnv(**TINY, **EXACT)
+    start_obs, start_info = start.reset(seed=11)
+    start.close()
+    assert_run_is(obs, info, 0, start_obs, start_info["records"])  # the seed given
+    assert_run_is(obs, info, 2, *next_start(SEEDS[2], **EXACT))  # its next seed
+    for key, value in stepped.items():
+        np.testing.assert_array_equal(obs[key][1], value[1], err_msg=key)  # kept as it was
+    obs, _, _, _, info = venv.step(actions[1])
+    single = alone(SEEDS[1], actions[:, 1], **EXACT)
+    for key, value in single[2][0].items():
+        np.testing.assert_array_equal(obs[key][1], value, err_msg=key)  # its second generation, as alone
+    assert [r["fitness"] for r in info["records"][1]] == single[2][3]
+    venv.close()
+
+
+@pytest.mark.parametrize(
+    "mask, error, needle",
+    [
+        ([True, False], TypeError, r"\(a list\): must be a numpy bool array of shape \(2,\) with at least one True"),
+        (np.array([1, 0]), TypeError, r"\(an array of dtype int64\): must be"),
+        (np.array([True, False, True]), ValueError, r"reset_mask'\]=\[True, False, True\]: must be a numpy bool"),
+        (np.zeros(2, dtype=bool), ValueError, r"reset_mask'\]=\[False, False\]: must be a numpy bool"),
+    ],
+    ids=["list", "dtype", "shape", "none-true"],
+)
+def test_a_bad_reset_mask_is_refused_with_one_error_before_anything_resets(mask, error, needle):
+    venv = SEARLVectorEnv(num_envs=2, **TINY, **EXACT)
+    with pytest.raises(ValueError, match=r"runs \[1\] were never reset"):
+        venv.reset(options={"reset_mask": np.array([True, False])})
+    obs, _ = venv.reset(seed=0)
+    with pytest.raises(error, match=needle) as err:
+        venv.reset(options={"reset_mask": mask})
+    assert len(str(err.value).splitlines()) == 1
+    for i, env in enumerate(venv.envs):
+        for key, value in env.current_observation().items():
+            np.testing.assert_array_equal(value, obs[key][i], err_msg=key)  # nothing was reset
     venv.close()
 
 
