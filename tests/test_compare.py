@@ -25,6 +25,7 @@ from autorl_gym.app.compare import (
     load_runs,
     run_label,
     summary_rows,
+    with_algorithms,
 )
 from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory
 from autorl_gym.app.run_logs import agents_directory
@@ -75,6 +76,7 @@ def invoke(*args: str):
         ({"method": "random-search", "trials": 5, "seed": 1}, "random-search trials=5"),
         ({"method": "random-search", "hidden_sizes": (8,), "actor_lr": 1e-4}, "random-search trials=20"),  # drawn
         ({"method": "random-search", "max_units": 256}, "random-search trials=20 max_units=256"),
+        ({"method": "tpe", "algorithm": "sac", "alpha_lr": 3e-3}, "tpe trials=20"),  # alpha_lr drawn
         ({"method": "single"}, "single"),
         ({"method": "single", "hidden_sizes": (64, 64), "actor_lr": 3e-4}, "single hidden_sizes=64,64 actor_lr=0.0003"),
     ],
@@ -116,6 +118,37 @@ def test_grouping_by_task_and_label(tmp_path):
         ("Pendulum-v1", "random-search trials=4"): ["rs"],
         ("InvertedPendulum-v5", "single"): ["td3_hopper"],
     }
+
+
+def test_runs_of_different_algorithms_on_one_task_are_different_lines(tmp_path):
+    """Regression: a SAC run and TD3 runs of the same method were one line with one label. Where one task's runs
+    used several algorithms, its labels name them (a random search records ``"auto"``: what the task picks); a task
+    whose runs share one algorithm keeps its labels."""
+    rows = [(100, 1.0), (200, 2.0)]
+    made = {
+        "td3_0": {"algorithm": "td3"},
+        "td3_1": {"algorithm": "td3", "seed": 1},
+        "sac": {"algorithm": "sac"},
+        "sac_ablation": {"algorithm": "sac", "shared_replay": False},
+        "rs": {"method": "random-search", "trials": 4},  # "auto": TD3 on Pendulum
+        "dqn": {"task": "CartPole-v1", "algorithm": "dqn"},
+    }
+    paths = [make_run(tmp_path / name, rows, **settings) for name, settings in made.items()]
+    groups = group_runs(load_runs(paths))
+    assert {key: [r.name for r in runs] for key, runs in groups.items()} == {
+        ("Pendulum-v1", "searl algorithm=td3"): ["td3_0", "td3_1"],
+        ("Pendulum-v1", "searl algorithm=sac"): ["sac"],
+        ("Pendulum-v1", "searl algorithm=sac shared_replay=False"): ["sac_ablation"],
+        ("Pendulum-v1", "random-search algorithm=td3 trials=4"): ["rs"],
+        ("CartPole-v1", "searl"): ["dqn"],
+    }
+    assert [c.label for c in curves_of(load_runs(paths[:3]))] == ["searl algorithm=td3", "searl algorithm=sac"]
+    assert [c.label for c in curves_of(load_runs(paths[:2]))] == ["searl"]  # one algorithm: no change
+
+
+def test_an_auto_run_of_a_task_that_cannot_be_made_here_keeps_auto():
+    runs = [("Nowhere-v0", "searl", "auto"), ("Nowhere-v0", "searl", "sac")]
+    assert with_algorithms(runs) == ["searl algorithm=auto", "searl algorithm=sac"]
 
 
 # ---- the step-hold grid ----------------------------------------------------------------------------------------------

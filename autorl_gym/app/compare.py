@@ -4,7 +4,9 @@
 ``progress.csv`` and groups the runs into lines by (task, label). The label is the method plus every
 setting that differs from that method's preset (:func:`run_label`, e.g. ``searl shared_replay=False``,
 ``random-search trials=20``); run bookkeeping (seed, out, budget, validation schedule...,
-:data:`IGNORED_FIELDS`) never splits a line, so the seeds of one configuration form one line.
+:data:`IGNORED_FIELDS`) never splits a line, so the seeds of one configuration form one line. Where the runs of
+one task used different algorithms (TD3 and SAC on a ``Box`` task), the labels of that task name the algorithm
+too (``searl algorithm=sac``, :func:`group_runs`), so that runs of different algorithms never share a line.
 
 Every method's ``progress.csv`` is read the same way: ``interactions`` is everything the whole method
 spent so far (for random search the top-level file is already the best trial's curve against all trials'
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -46,7 +49,7 @@ IGNORED_FIELDS: frozenset[str] = frozenset(
         "verbosity",
         "torch_threads",
         "trainer",
-        "algorithm",  # fixed by the task (a mismatch is refused); recorded resolved, so it would always differ
+        "algorithm",  # recorded resolved, so it would always differ from "auto": labelled by group_runs instead
         "evaluator",
         "device",
         "cuda_graphs",
@@ -67,7 +70,7 @@ IGNORED_FIELDS: frozenset[str] = frozenset(
 )
 """Run bookkeeping: settings that do not change what is learned, so they never appear in a label."""
 
-RANDOM_SEARCH_SAMPLED: frozenset[str] = frozenset({"hidden_sizes", "activation", "actor_lr", "critic_lr"})
+RANDOM_SEARCH_SAMPLED: frozenset[str] = frozenset({"hidden_sizes", "activation", "actor_lr", "critic_lr", "alpha_lr"})
 """What each random-search trial draws from the search space, so the search's own values never reach a trial."""
 
 CSV_COLUMNS = ("task", "label", "interactions", "mean", "std", "min", "max", "runs")
@@ -89,6 +92,8 @@ class ComparedRun:
     """Interactions of every row (positive and finite), ascending."""
     returns: np.ndarray
     """``elite_test_return`` of the same rows (``nan``: not validated)."""
+    algorithm: str = "auto"
+    """The inner algorithm its ``config.yaml`` records (resolved; a random search or TPE records ``"auto"``)."""
 
     @property
     def name(self) -> str:
@@ -196,7 +201,7 @@ def load_run(path: str | Path) -> ComparedRun:
     y = np.array([r.get("elite_test_return", math.nan) for r in rows], dtype=float)
     if not np.isfinite(y).any():
         raise CompareError(f"{where}: no validated generation in progress.csv (elite_test_return is empty)")
-    return ComparedRun(rd.path, cfg.run.task, run_label(cfg), x, y)
+    return ComparedRun(rd.path, cfg.run.task, run_label(cfg), x, y, cfg.run.algorithm)
 
 
 def load_runs(paths: Iterable[str | Path]) -> list[ComparedRun]:
@@ -211,11 +216,49 @@ def load_runs(paths: Iterable[str | Path]) -> list[ComparedRun]:
 
 
 def group_runs(runs: Iterable[ComparedRun]) -> dict[tuple[str, str], list[ComparedRun]]:
-    """Runs by (task, label), in order of first appearance."""
+    """Runs by (task, label), in order of first appearance; where one task's runs used different algorithms,
+    by (task, label with the algorithm) (:func:`with_algorithms`)."""
+    runs = list(runs)
+    labels = with_algorithms([(r.task, r.label, r.algorithm) for r in runs])
     groups: dict[tuple[str, str], list[ComparedRun]] = {}
-    for run in runs:
+    for run, label in zip(runs, labels):
+        run = run if label == run.label else dataclasses.replace(run, label=label)
         groups.setdefault((run.task, run.label), []).append(run)
     return groups
+
+
+def with_algorithms(runs: Sequence[tuple[str, str, str]]) -> list[str]:
+    """The label of each ``(task, label, algorithm)``: as it is, or, where the runs of its task used more than one
+    algorithm, with ``algorithm=name`` after the method (``searl algorithm=sac shared_replay=False``). ``"auto"``
+    (what a random search or TPE records) counts as what the task's action space picks."""
+    used: dict[str, set[str]] = {}
+    for task, _, algorithm in runs:
+        used.setdefault(task, set()).add(algorithm)
+    resolved = {  # a task's action space is probed only where "auto" meets another name
+        task: {name: _auto_algorithm(task) if name == "auto" and len(names) > 1 else name for name in names}
+        for task, names in used.items()
+    }
+    mixed = {task for task, names in resolved.items() if len(set(names.values())) > 1}
+    out = []
+    for task, label, algorithm in runs:
+        if task in mixed:
+            method, _, rest = label.partition(" ")
+            label = " ".join([method, f"algorithm={resolved[task][algorithm]}", rest]).rstrip()
+        out.append(label)
+    return out
+
+
+@functools.cache
+def _auto_algorithm(task: str) -> str:
+    """What ``algorithm="auto"`` runs on ``task`` (its action space decides); ``"auto"`` where the task cannot be
+    made here."""
+    from autorl_gym.algorithms import algorithm_for
+    from autorl_gym.tasks import TaskSpec
+
+    try:
+        return algorithm_for(TaskSpec.probe(task).action_space) or "auto"
+    except ValueError:
+        return "auto"
 
 
 def common_grid(runs: Sequence[ComparedRun], points: int = GRID_POINTS) -> np.ndarray:
@@ -402,7 +445,8 @@ def elite_architectures(paths: Iterable[str | Path], allow_imports: bool = False
     """One row per run directory: its final elite (the newest checkpoint's slot 0) and last validated return.
 
     A random search shows its best trial's elite (:func:`~autorl_gym.app.run_logs.agents_directory`);
-    ``interactions`` and ``elite_test_return`` come from the run's own ``progress.csv`` (the fair curve).
+    ``interactions`` and ``elite_test_return`` come from the run's own ``progress.csv`` (the fair curve). Labels
+    name the algorithm where one task's runs used several (:func:`with_algorithms`).
 
     :raises CompareError: no ``config.yaml`` or no usable checkpoint.
     """
@@ -434,6 +478,7 @@ def elite_architectures(paths: Iterable[str | Path], allow_imports: bool = False
                 "name": rd.path.name,
                 "task": cfg.run.task,
                 "label": run_label(cfg),
+                "algorithm": cfg.run.algorithm,
                 "checkpoint": str(checkpoint),
                 "generation": generation,
                 "interactions": int(progress[-1]["interactions"]) if progress else None,
@@ -447,6 +492,8 @@ def elite_architectures(paths: Iterable[str | Path], allow_imports: bool = False
                 "elite_test_return": float(tested[-1]) if tested else None,
             }
         )
+    for row, label in zip(rows, with_algorithms([(r["task"], r["label"], r["algorithm"]) for r in rows])):
+        row["label"] = label
     return rows
 
 
