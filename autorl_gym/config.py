@@ -97,7 +97,8 @@ class RunConfig:
     min_train_steps: int = 250
     """Lower bound on a member's gradient steps per training phase."""
     replay_capacity: int = 1_000_000
-    """Capacity (transitions) of the shared replay memory."""
+    """Capacity (transitions) of the shared replay memory; at least the batch size of the run's algorithm
+    (``batch_size``, ``sac_batch_size`` or ``dqn_batch_size``)."""
     algorithm: str = "auto"
     """The inner algorithm: ``"td3"`` (a ``Box`` action space), ``"sac"`` (a ``Box`` one), ``"dqn"`` (a ``Discrete``
     one) or ``"auto"`` (chosen by the task's action space: TD3 or DQN; resolved once when the run starts, and the
@@ -281,7 +282,8 @@ class DQNConfig:
     noisy_std: float = 0.5
     """sigma_0 of the noisy layers' init (sigma = sigma_0 / sqrt(fan_in))."""
     distributional: bool = True
-    """C51: a categorical return distribution on ``atoms`` fixed atoms in [v_min, v_max]."""
+    """C51: a categorical return distribution on a fixed support of evenly spaced atoms in [v_min, v_max] (how
+    many: ``atoms``)."""
     atoms: int = 51
     """Atoms of the C51 support."""
     v_min: float | None = None
@@ -311,6 +313,11 @@ class DQNConfig:
     dqn_new_node_choices: tuple[int, ...] = (8, 16, 32)
     """Nodes the architecture operator adds to a DQN member's hidden layer (the paper's appendix I; TD3 members use
     ``new_node_choices``)."""
+
+    @property
+    def batch_size(self) -> int:
+        """``dqn_batch_size`` (under the name every algorithm's section has)."""
+        return self.dqn_batch_size
 
 
 @dataclass

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import importlib.util
 import math
 from typing import TYPE_CHECKING
@@ -46,8 +47,6 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(r.exploration_noise >= 0, "exploration_noise", r.exploration_noise, ">= 0")
     check(r.train_fraction >= 0, "train_fraction", r.train_fraction, ">= 0")
     check(r.min_train_steps >= 0, "min_train_steps", r.min_train_steps, ">= 0")
-    batch = max(t.batch_size, cfg.dqn.dqn_batch_size)
-    check(r.replay_capacity >= batch, "replay_capacity", r.replay_capacity, f">= the batch sizes ({batch})")
     check(r.trainer in TRAINERS, "trainer", r.trainer, f"one of {TRAINERS}")
     if r.evaluator not in EVALUATORS:
         raise ValueError(renamed("evaluator", r.evaluator, EVALUATORS))
@@ -128,6 +127,9 @@ def validate_config(cfg: SEARLConfig) -> None:
     for name in ("actor_lr", "critic_lr"):
         lr = getattr(p, name)
         check(m.lr_min <= lr <= m.lr_max, name, lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
+    if r.algorithm == "sac":  # its third rate: the observation shows it within the same bounds
+        lr = sac.alpha_lr
+        check(m.lr_min <= lr <= m.lr_max, "alpha_lr", lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
     for name in ("new_layer_prob", "super_mutation_prob", "reset_prob", "gaussian_fraction"):
         check(0 <= getattr(m, name) <= 1, name, getattr(m, name), "a probability in [0, 1]")
     check(
@@ -156,6 +158,8 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(1 <= t.batch_size <= MAX_BATCH, "batch_size", t.batch_size, f"1 to {MAX_BATCH:,}")
     check(t.preactivation_penalty >= 0, "preactivation_penalty", t.preactivation_penalty, ">= 0")
     check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
+    if r.algorithm != "auto":  # "auto" is checked where the task's action space resolves it (resolve_run)
+        check_replay_capacity(cfg, r.algorithm)
     check(
         p.init_hyperparameters in INIT_HYPERPARAMETERS,
         "init_hyperparameters",
@@ -168,7 +172,10 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(e.test_episodes >= 0, "test_episodes", e.test_episodes, ">= 0")
     check(e.test_every >= 1, "test_every", e.test_every, ">= 1")
     ops_ok = len(e.operators) > 0 and len(set(e.operators)) == len(e.operators) and set(e.operators) <= set(OPERATORS)
-    check(ops_ok, "operators", list(e.operators), f"a non-empty subset of {list(OPERATORS)}, each once")
+    unknown = [str(o) for o in e.operators if o not in OPERATORS]
+    close = difflib.get_close_matches(unknown[0], OPERATORS, n=1, cutoff=0.5) if unknown else []
+    hint = f"; {unknown[0]!r} is not one" + (f": did you mean {close[0]!r}?" if close else "") if unknown else ""
+    check(ops_ok, "operators", list(e.operators), f"a non-empty subset of {list(OPERATORS)}, each once{hint}")
     check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
     for flag, module, extra in (("tensorboard", "tensorboard", "tensorboard"), ("wandb", "wandb", "wandb")):
         if getattr(e, flag) and importlib.util.find_spec(module) is None:  # one line now, not a traceback mid-run
@@ -193,6 +200,15 @@ def validate_config(cfg: SEARLConfig) -> None:
             r.budget,
             budget_rule(f"at least population_size x min_eval_steps = {min_generation}"),
         )
+
+
+def check_replay_capacity(cfg: SEARLConfig, algorithm: str) -> None:
+    """One ``ValueError`` where ``replay_capacity`` is below the batch size of ``algorithm`` (a registered name, not
+    ``"auto"``): the one check of :meth:`SEARLConfig.validate` (a named algorithm) and of
+    :func:`autorl_gym.algorithms.resolve_run` (the one ``"auto"`` picks)."""
+    batch = getattr(cfg, algorithm).batch_size
+    capacity = cfg.run.replay_capacity
+    check(capacity >= batch, "replay_capacity", capacity, f">= the batch size of {algorithm.upper()} ({batch})")
 
 
 def budget_rule(first_evaluation: str) -> str:

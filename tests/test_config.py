@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from autorl_gym import SEARLEnv
 from autorl_gym.config import MutationConfig, PopulationConfig, RunConfig, SEARLConfig, TD3Config
 
 
@@ -158,7 +159,7 @@ def test_partial_dict_keeps_defaults():
         (dict(new_node_choices=[]), "new_node_choices=()"),
         (dict(lr_factors=[0.8, -1.0]), "lr_factors=(0.8, -1.0)"),
         (dict(lr_min=1e-2), "lr_min=0.01"),
-        (dict(replay_capacity=50), "replay_capacity=50"),
+        (dict(algorithm="td3", replay_capacity=50), "replay_capacity=50"),
         (dict(exploration_noise=-0.1), "exploration_noise=-0.1"),
         (dict(super_mutation_prob=0.6, reset_prob=0.6), "reset_prob=0.6"),
         (dict(gamma=float("nan")), "gamma=nan"),
@@ -203,3 +204,33 @@ def test_validate_catches_direct_mutation():
     cfg.population.population_size = 1
     with pytest.raises(ValueError, match="population_size=1"):
         cfg.validate()
+
+
+def test_replay_capacity_is_checked_against_the_batch_size_of_the_runs_own_algorithm():
+    """Regression: a TD3 run with a capacity of 100-127 was refused for DQN's batch of 128, and SAC's batch was
+    not checked here but again when its run was built (with another message): one check, the run's algorithm's."""
+    assert SEARLConfig.from_kwargs(algorithm="td3", replay_capacity=100).run.replay_capacity == 100
+    for algorithm, capacity, batch in (("dqn", 100, 128), ("sac", 200, 256)):
+        with pytest.raises(ValueError) as err:
+            SEARLConfig.from_kwargs(algorithm=algorithm, replay_capacity=capacity)
+        expected = f"invalid replay_capacity={capacity}: must be >= the batch size of {algorithm.upper()} ({batch})"
+        assert str(err.value) == expected
+    with pytest.raises(ValueError, match=r"replay_capacity=200: must be >= the batch size of SAC \(256\)"):
+        SEARLEnv(task="Pendulum-v1", algorithm="sac", replay_capacity=200)
+
+
+def test_replay_capacity_of_an_auto_algorithm_is_checked_when_the_task_resolves_it():
+    """``algorithm="auto"``: the task's action space picks the algorithm, and its batch size is the bound."""
+    SEARLEnv(task="Pendulum-v1", replay_capacity=100).close()  # TD3: batch 100
+    with pytest.raises(ValueError) as err:
+        SEARLEnv(task="CartPole-v1", replay_capacity=100)  # DQN: batch 128
+    assert str(err.value) == "invalid replay_capacity=100: must be >= the batch size of DQN (128)"
+
+
+def test_sac_alpha_lr_must_lie_within_the_learning_rate_bounds_the_observation_shows():
+    """Regression: ``alpha_lr=0.01`` was accepted, and a SAC run's observation (log10 0.01 = -2) then lay outside its
+    own ``alpha_lr`` Box ([log10 lr_min, log10 lr_max]). A TD3 run never reads it."""
+    with pytest.raises(ValueError) as err:
+        SEARLConfig.from_kwargs(algorithm="sac", alpha_lr=1e-2)
+    assert str(err.value) == "invalid alpha_lr=0.01: must be within [lr_min, lr_max] = [1e-05, 0.005]"
+    SEARLConfig.from_kwargs(algorithm="td3", lr_max=1e-4, actor_lr=1e-4, critic_lr=1e-4)  # alpha_lr 3e-4 unused
