@@ -47,20 +47,24 @@ def activation_ids(agent) -> list[int]:
 
 
 class SEARLEnv(gym.Env):
-    """SEARL (Franke et al., ICLR 2021) as a meta-environment over a population of TD3 agents (continuous
-    actions) or Rainbow-style DQN agents (discrete actions, ``algorithm``).
+    """SEARL (Franke et al., ICLR 2021) as a meta-environment over a population of TD3 or SAC agents (continuous
+    actions) or Rainbow-style DQN agents (discrete actions); ``algorithm`` says which.
 
     ## Description
 
-    A population of ``population_size`` TD3 agents shares one replay memory and
-    learns an inner Gymnasium task (``task``, any continuous-action task, e.g.
-    ``Pendulum-v1`` or ``HalfCheetah-v5``; with a discrete one, e.g.
-    ``CartPole-v1``, the agents are Rainbow-style DQN). One ``step()`` is one SEARL
+    A population of ``population_size`` agents shares one replay memory and
+    learns an inner Gymnasium task (``task``). ``algorithm="auto"`` (default)
+    picks by the task's action space: a continuous one (e.g. ``Pendulum-v1`` or
+    ``HalfCheetah-v5``) gets TD3 agents, a discrete one (e.g. ``CartPole-v1``)
+    Rainbow-style DQN agents; ``algorithm="sac"`` gives a continuous task SAC
+    agents (squashed Gaussian actor, twin critics, a learned entropy
+    coefficient). One ``step()`` is one SEARL
     generation: **mutate** every slot with the operator the action names ->
     **train** every member for ``max(min_train_steps, train_fraction * frames
-    the whole population collected in the previous evaluation)`` TD3 updates
-    from the shared replay -> **evaluate** every member (at least one full
-    episode and ``min_eval_steps`` steps, Gaussian exploration noise; every
+    the whole population collected in the previous evaluation)`` updates of its
+    algorithm from the shared replay -> **evaluate** every member (at least one full
+    episode and ``min_eval_steps`` steps; TD3 with Gaussian exploration noise,
+    SAC sampling its policy, DQN with its noisy layers and ``epsilon``; every
     transition goes into the replay) -> **select** the next population
     (tournament of ``tournament_size`` with elitism: slot 0 is the best
     member). Selected members are clones with new ids. Uniform-random actions
@@ -82,6 +86,10 @@ class SEARLEnv(gym.Env):
     | 4    | `hyperparameter` | actor or critic learning rate x0.8 or x1.2, clipped to [1e-5, 5e-3]            |
 
     With ``mutate_elite=False`` the action for slot 0 is ignored (recorded as ``noop``).
+    SAC members take the same five operators on their actor and twin critics; their
+    ``hyperparameter`` operator picks one of three rates (``actor_lr``, ``critic_lr``,
+    ``alpha_lr``: the entropy coefficient's), each with probability 1/3. DQN members'
+    operators act on the Q-function, and ``hyperparameter`` changes its one rate ``lr``.
 
     ## Observation Space
 
@@ -93,15 +101,16 @@ class SEARLEnv(gym.Env):
     |-----------------|----------|------------------------------|---------------------------------------------------------------|
     | `fitness`       | (N, H)   | [-20, 20]                    | symlog of the lineage's last H fitness values, newest first (padded with the oldest) |
     | `fitness_rank`  | (N,)     | [0, 1]                       | rank of the slot's fitness in the population (1 = best)       |
-    | `actor_lr`      | (N,)     | [log10 lr_min, log10 lr_max] | TD3: log10 of the actor learning rate                         |
-    | `critic_lr`     | (N,)     | [log10 lr_min, log10 lr_max] | TD3: log10 of the critic learning rate                        |
-    | `lr`            | (N,)     | [log10 lr_min, log10 lr_max] | DQN (instead of the two): log10 of its one learning rate      |
+    | `actor_lr`      | (N,)     | [log10 lr_min, log10 lr_max] | TD3 and SAC: log10 of the actor learning rate                 |
+    | `critic_lr`     | (N,)     | [log10 lr_min, log10 lr_max] | TD3 and SAC: log10 of the critic learning rate                |
+    | `alpha_lr`      | (N,)     | [log10 lr_min, log10 lr_max] | SAC only: log10 of the entropy coefficient's learning rate    |
+    | `lr`            | (N,)     | [log10 lr_min, log10 lr_max] | DQN (instead of those): log10 of its one learning rate        |
     | `num_layers`    | (N,)     | [1, L]                       | hidden layers                                                 |
     | `layer_sizes`   | (N, L)   | [0, max_units]               | units per hidden layer, 0-padded (actor and critics share it) |
-    | `activation`    | (N, 3)   | [0, 2]                       | activation id of actor, critic 1, critic 2 (DQN: value, advantage, advantage; 0 relu, 1 elu, 2 tanh) |
+    | `activation`    | (N, 3)   | [0, 2]                       | activation id of actor, critic 1, critic 2 (TD3 and SAC; DQN: value, advantage, advantage; 0 relu, 1 elu, 2 tanh) |
     | `age`           | (N,)     | [0, 1000]                    | training phases the slot's weights went through (clipped)     |
     | `last_operator` | (N,)     | [-1, 4]                      | operator applied in the previous generation (-1: none yet)    |
-    | `saturation`    | (N,)     | [0, 1]                       | fraction of replay states where the actor acts within 1 % of its bounds |
+    | `saturation`    | (N,)     | [0, 1]                       | TD3: fraction of replay states where the actor acts within 1 % of its bounds; SAC and DQN: always 0 (not measured) |
     | `generation`    | (1,)     | [0, 1e6]                     | generations done                                              |
     | `budget_spent`  | (1,)     | [0, 1]                       | fraction of the interaction budget spent (clipped)            |
     | `replay_fill`   | (1,)     | [0, 1]                       | fraction of the replay capacity filled (mean over own replays) |
@@ -121,10 +130,11 @@ class SEARLEnv(gym.Env):
     ## Starting State
 
     ``reset(seed=..., options=None)`` builds ``population_size`` identical-shape agents
-    (``hidden_sizes``, ``activation``, lr ``actor_lr``/``critic_lr`` (DQN: ``actor_lr``), fresh
+    (``hidden_sizes``, ``activation``, lr ``actor_lr``/``critic_lr`` (SAC: and ``alpha_lr``, with the
+    entropy coefficient ``init_alpha``; DQN: ``actor_lr``), fresh
     weights), an empty replay, evaluates them once and selects. Every internal
     RNG (initial weights, evaluation seeds and noise, selection, mutation,
-    replay sampling, TD3 noise) is spawned from ``self.np_random``, so the
+    replay sampling, TD3's target noise, SAC's policy samples) is spawned from ``self.np_random``, so the
     same seed and the same actions give the same trajectory. The inner task
     is ``task``; with ``task_pool`` set, each reset draws one of those ids;
     ``options={"task": id}`` picks one for this meta-episode (the spaces do
@@ -143,8 +153,9 @@ class SEARLEnv(gym.Env):
     (int), ``records`` (one dict per slot for the members just evaluated:
     ``slot``, ``id``, ``parent_id``, ``operator``, ``code``, ``argument``,
     ``fitness``, ``parent_fitness``, ``hidden_sizes``, ``activation``,
-    the learning rates (TD3: ``actor_lr``, ``critic_lr``; DQN: ``lr``), and after a step ``train_steps``,
-    ``diverged``, ``value_loss``, ``saturation``), ``selected`` (for each new slot, the slot
+    the learning rates (TD3: ``actor_lr``, ``critic_lr``; SAC: those and ``alpha_lr``; DQN: ``lr``), and after
+    a step ``train_steps``, ``diverged``, ``value_loss`` (TD3 and SAC: the critics' loss; DQN: its loss),
+    ``saturation``), ``selected`` (for each new slot, the slot
     index of the record it was copied from). Wall-clock time of each phase is
     in ``env.unwrapped.last_timings`` and the ``autorl_gym`` logs, not in info.
 
@@ -193,7 +204,8 @@ class SEARLEnv(gym.Env):
         # (config.yaml, checkpoints) then names the algorithm and backend that run.
         self.config.run.algorithm, self.config.run.trainer = algorithm.name, trainer
         self.learning_rates: tuple[str, ...] = algorithm.learning_rates
-        """The learning rates the observation shows (one key each): TD3 ``actor_lr``, ``critic_lr``; DQN ``lr``."""
+        """The learning rates the observation shows (one key each): TD3 ``actor_lr``, ``critic_lr``; SAC those and
+        ``alpha_lr``; DQN ``lr``."""
         p, m, r = self.config.population, self.config.mutation, self.config.run
         n, layers, history = p.population_size, p.max_layers, r.fitness_history
         self.n_ops = len(OPERATORS)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -593,3 +594,19 @@ def test_ablation_settings_are_checked(setting, needle):
 def test_ablation_settings_round_trip_through_yaml():
     cfg = SEARLConfig.from_kwargs(operators=["noop", "architecture"], init_hyperparameters="random")
     assert SEARLConfig.from_yaml(cfg.to_yaml()) == cfg
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [dict(task="Pendulum-v1"), dict(task="Pendulum-v1", algorithm="sac", sac_batch_size=32), dict(task="CartPole-v1")],
+    ids=["td3", "sac", "dqn"],
+)
+def test_every_observation_key_of_every_algorithm_is_in_the_manual_and_the_docs_page(settings):
+    """Regression: a SAC run's ``alpha_lr`` row was in neither ``help(SEARLEnv)`` nor docs/meta-environment.md."""
+    page = (Path(__file__).parents[1] / "docs" / "meta-environment.md").read_text(encoding="utf-8")
+    env = make_env(**settings, population_size=2, min_eval_steps=50, dqn_batch_size=32, atoms=11)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    for key in obs:
+        assert f"| `{key}`" in SEARLEnv.__doc__ and f"| `{key}` |" in page, key
+    env.close()
