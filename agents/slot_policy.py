@@ -66,6 +66,31 @@ def observation_layout(observation_space: spaces.Dict) -> list[dict[str, Any]]:
     return layout
 
 
+SIZED_BY = {"layer_sizes": "max_layers", "fitness": "fitness_history"}
+"""The setting whose value is the length of a slot feature."""
+
+
+def layout_difference(theirs: list[tuple[str, list[int]]], ours: list[tuple[str, list[int]]]) -> str:
+    """What differs between an env's slot features and a policy's (``(key, shape)`` pairs), in a few words, e.g.
+    ``max_layers is 2 here, 3 for the policy`` or ``lr only here; actor_lr, critic_lr only in the policy (another
+    algorithm)``."""
+    env, policy = dict(theirs), dict(ours)
+    parts = []
+    for key in (k for k in env if k in policy and env[k] != policy[k]):
+        if key in SIZED_BY and len(env[key]) == len(policy[key]) == 1:
+            parts.append(f"{SIZED_BY[key]} is {env[key][0]} here, {policy[key][0]} for the policy")
+        else:
+            parts.append(f"{key} has shape {env[key]} here, {policy[key]} in the policy")
+    only_env, only_policy = [k for k in env if k not in policy], [k for k in policy if k not in env]
+    if only_env:
+        parts.append(f"{', '.join(only_env)} only here")
+    if only_policy:
+        parts.append(f"{', '.join(only_policy)} only in the policy")
+    if only_env or only_policy:
+        parts[-1] += " (another algorithm)"
+    return "; ".join(parts) or "the same features in another order"
+
+
 def layout_features(layout: list[dict[str, Any]]) -> int:
     return sum(int(np.prod(item["shape"])) for item in layout) + N_LAST_OPERATOR + 1  # + the copy flag
 
@@ -184,10 +209,7 @@ class SlotPolicy:
         theirs = [(i["key"], i["shape"]) for i in observation_layout(env.observation_space)]
         ours = [(i["key"], i["shape"]) for i in self.layout]
         if theirs != ours:
-            raise ValueError(
-                f"env observation's slot features {theirs} differ from the policy's {ours} (another algorithm, "
-                "max_layers or fitness_history)"
-            )
+            raise ValueError(f"the observation's slot features differ: {layout_difference(theirs, ours)}")
 
     # ------------------------------------------------------------ save/load
     def save(self, directory: str | os.PathLike) -> Path:

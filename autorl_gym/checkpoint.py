@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
@@ -89,6 +90,13 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     return atomic_write(path, lambda f: torch.save(data, f))
 
 
+def _written_by_torch_save(path: Path) -> bool:
+    """Whether ``path`` starts as the zip archive ``torch.save`` writes (its local file header), as torch itself
+    tells its format from the legacy pickle one."""
+    with open(path, "rb") as f:
+        return f.read(4) == b"PK\x03\x04"
+
+
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """Read a checkpoint written by :func:`save_checkpoint`.
 
@@ -101,11 +109,17 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"no checkpoint file at {str(path)!r}")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
+    except pickle.UnpicklingError as exc:  # torch's own text runs to many lines and suggests weights_only=False
+        if not _written_by_torch_save(path):
+            raise CheckpointError(
+                f"{str(path)!r} is not an autorl-gym checkpoint or agent file: not the zip archive torch.save writes"
+            ) from None
+        found = re.search(r"GLOBAL ([\w.]+)", str(exc))
         raise CheckpointError(
-            f"refusing to load {str(path)!r}: it holds objects that are not plain data "
-            f"(loaded with weights_only=True, so no code is run): {exc}"
-        ) from exc
+            f"refusing to load {str(path)!r}: it holds objects that are not plain data"
+            + (f", e.g. {found.group(1)}" if found else "")
+            + " (read with weights_only=True, so no code is run)"
+        ) from None
     except Exception as exc:  # zip/EOF/runtime errors from a truncated or damaged file
         raise CheckpointError(
             f"checkpoint {str(path)!r} is corrupted or truncated: {type(exc).__name__}: {exc}"
