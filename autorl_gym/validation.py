@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import importlib.util
 import math
@@ -127,9 +128,6 @@ def validate_config(cfg: SEARLConfig) -> None:
     for name in ("actor_lr", "critic_lr"):
         lr = getattr(p, name)
         check(m.lr_min <= lr <= m.lr_max, name, lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
-    if r.algorithm == "sac":  # its third rate: the observation shows it within the same bounds
-        lr = sac.alpha_lr
-        check(m.lr_min <= lr <= m.lr_max, "alpha_lr", lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
     for name in ("new_layer_prob", "super_mutation_prob", "reset_prob", "gaussian_fraction"):
         check(0 <= getattr(m, name) <= 1, name, getattr(m, name), "a probability in [0, 1]")
     check(
@@ -159,7 +157,7 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(t.preactivation_penalty >= 0, "preactivation_penalty", t.preactivation_penalty, ">= 0")
     check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
     if r.algorithm != "auto":  # "auto" is checked where the task's action space resolves it (resolve_run)
-        check_replay_capacity(cfg, r.algorithm)
+        check_algorithm_settings(cfg, r.algorithm)
     check(
         p.init_hyperparameters in INIT_HYPERPARAMETERS,
         "init_hyperparameters",
@@ -202,13 +200,18 @@ def validate_config(cfg: SEARLConfig) -> None:
         )
 
 
-def check_replay_capacity(cfg: SEARLConfig, algorithm: str) -> None:
-    """One ``ValueError`` where ``replay_capacity`` is below the batch size of ``algorithm`` (a registered name, not
-    ``"auto"``): the one check of :meth:`SEARLConfig.validate` (a named algorithm) and of
-    :func:`autorl_gym.algorithms.resolve_run` (the one ``"auto"`` picks)."""
-    batch = getattr(cfg, algorithm).batch_size
+def check_algorithm_settings(cfg: SEARLConfig, algorithm: str) -> None:
+    """One ``ValueError`` where a setting of ``algorithm``'s own section (a registered name, not ``"auto"``) does not
+    fit the run: ``replay_capacity`` below its batch size, or a learning rate of its own (SAC's ``alpha_lr``) outside
+    ``[lr_min, lr_max]``, the bounds its observation shows. The one check of :meth:`SEARLConfig.validate` (a named
+    algorithm) and of :func:`autorl_gym.algorithms.resolve_run` (the one ``"auto"`` picks)."""
+    section, m = getattr(cfg, algorithm), cfg.mutation
+    batch = section.batch_size
     capacity = cfg.run.replay_capacity
     check(capacity >= batch, "replay_capacity", capacity, f">= the batch size of {algorithm.upper()} ({batch})")
+    for name in (f.name for f in dataclasses.fields(section) if f.name.endswith("_lr")):
+        lr = getattr(section, name)
+        check(m.lr_min <= lr <= m.lr_max, name, lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
 
 
 def budget_rule(first_evaluation: str) -> str:

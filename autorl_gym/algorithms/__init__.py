@@ -17,7 +17,7 @@ import gymnasium as gym
 
 from autorl_gym.algorithms.base import Agent, Algorithm, TaskSpec
 from autorl_gym.config import ALGORITHM_MODULES, ALGORITHMS
-from autorl_gym.validation import check_replay_capacity
+from autorl_gym.validation import check_algorithm_settings
 
 
 @functools.cache
@@ -61,7 +61,7 @@ def resolve_run(cfg, spec: TaskSpec) -> tuple[type[Algorithm], str]:
     of :class:`~autorl_gym.searl.SEARL` and :class:`~autorl_gym.env.SEARLEnv` (``"auto"`` resolved once)."""
     run = cfg.run
     algorithm = resolve_algorithm(run.algorithm, spec.task, spec.action_space)
-    check_replay_capacity(cfg, algorithm.name)  # a named algorithm's was checked by validate; "auto"'s is known here
+    check_algorithm_settings(cfg, algorithm.name)  # a named algorithm's were checked by validate; auto's are known here
     algorithm.check_task(spec)
     trainer = algorithm.resolve_trainer(
         run.trainer, run.device, cfg.population.population_size, spec.pixels, keep_learner=not run.reset_learner
