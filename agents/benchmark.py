@@ -6,40 +6,54 @@ generations. Its elite is validated every ``validate_every`` generations (and at
 noise-free episodes (:class:`~autorl_gym.elite.EliteValidator`, the validation ``autorl-gym run`` does; not
 counted as interactions). Two numbers per run:
 
-* ``final``: the best validated return of the run (the agent ``best_agent.pt`` would hold);
+* ``final``: the return of the best validated agent (the one ``best_agent.pt`` would hold) on
+  :attr:`BenchmarkSpec.final_episodes` fresh noise-free episodes after the run, whose seeds no validation drew
+  (``controllers-v3`` on); ``controllers-v1`` and ``-v2`` keep their first definition, the best validated return
+  itself (optimistic: the best of about 6 validations, scored on the episodes that chose it). Every run also
+  records that value as ``best_validated``;
 * ``anytime``: the mean, over the interactions from the first validation to the budget, of the best validated
   return so far: the area under the anytime curve divided by its width (sample efficiency).
 
 Scores are normalised per task, ``(x - random) / (uniform - random)``: 0 is a uniform-random action policy's mean
 return on the task (:func:`random_return`), 1 is the median of uniform SEARL's runs (the ``uniform`` controller)
-on the same seeds. Aggregates over runs and tasks are rliable's interquartile mean with stratified bootstrap 95 %
-confidence intervals, and for each controller the IQM difference to ``uniform`` (paired by seed: a seed gives
-every controller the same start population) with its interval and the probability of improvement.
+on the same seeds. A task where uniform's median does not beat the random policy is named in the report and left
+out of that metric's aggregate. Aggregates are rliable's interquartile mean with stratified bootstrap 95 %
+confidence intervals (uniform's median resampled with the runs), the IQM difference to ``uniform`` (paired by
+seed: a seed gives every controller the same start population) with its interval, and the share of seeds whose
+run beats uniform's run of the same seed.
 
-``python -m agents.benchmark --help`` (also ``autorl-gym bench-controllers``) runs it; the reference scores of
-the shipped controllers are packaged (:func:`reference_runs`), so a new controller needs only its own runs::
+A run reproduces on one machine and library, not across CPUs: the kernels' float reductions follow the CPU's
+vector width, and RL amplifies the last bits chaotically. So the baselines a score is normalised and paired by run
+on the machine that computes it, unless a spot check of packaged runs reproduces them there exactly
+(:func:`benchmark`; the report says which). ``autorl-gym bench-controllers`` runs it; a new controller is
+scored with :func:`score`::
 
     from agents.benchmark import score
 
-    report = score(MyController, workers=2)  # MyController(env, seed) -> a controller; 90 runs
+    report = score(MyController, workers=2)  # MyController(env, seed) -> a controller; the validation task
     print(report.markdown())
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import importlib
 import json
 import math
 import os
+import signal
+import sys
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from agents.experiments import load_learned, make_controller
@@ -65,6 +79,10 @@ class BenchmarkSpec:
     validation_episodes: int = 10
     random_episodes: int = 100
     """Episodes of the uniform-random action policy that set a task's 0."""
+    final_episodes: int = 0
+    """Fresh noise-free episodes on which a run's best validated agent is scored after the run (its ``final``),
+    their seeds drawn apart from every validation episode's; 0: ``final`` is the best validated return itself
+    (the first definition, kept by ``controllers-v1`` and ``-v2``)."""
 
     def tasks(self, split: str) -> tuple[str, ...]:
         """The tasks of ``split``: ``"train"``, ``"validation"`` or ``"test"``."""
@@ -74,7 +92,10 @@ class BenchmarkSpec:
         return splits[split]
 
     def as_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        data = json.loads(json.dumps(dataclasses.asdict(self)))
+        if not self.final_episodes:  # the first definition: specs written before the field existed stay equal
+            del data["final_episodes"]
+        return data
 
 
 BENCHMARK_V1 = BenchmarkSpec(
@@ -96,12 +117,17 @@ BENCHMARK_V1 = BenchmarkSpec(
 """The first version: 10 seeds per test task, too few to rank controllers about 0.1 apart, and the seeds on which
 the packaged learned controller was developed (kept, with its reference runs, to reproduce earlier results)."""
 
-BENCHMARK = dataclasses.replace(BENCHMARK_V1, version="controllers-v2", seeds=tuple(range(10, 40)))
-"""The benchmark's current version (``controllers-v2``): ``controllers-v1``'s tasks and settings (about 20
-generations per run, runs that learn) on 30 seeds per test task, 10-39, none of which steered how a shipped
-controller was made."""
+BENCHMARK_V2 = dataclasses.replace(BENCHMARK_V1, version="controllers-v2", seeds=tuple(range(10, 40)))
+"""``controllers-v1``'s tasks and settings (about 20 generations per run, runs that learn) on 30 seeds per test
+task, 10-39, none of which steered how a shipped controller was made; ``final`` is the best validated return
+(kept, with its reference runs, to reproduce earlier results)."""
 
-BENCHMARKS = {spec.version: spec for spec in (BENCHMARK_V1, BENCHMARK)}
+BENCHMARK = dataclasses.replace(BENCHMARK_V2, version="controllers-v3", final_episodes=10)
+"""The benchmark's current version (``controllers-v3``): ``controllers-v2``'s tasks, settings and seeds, a run's
+``final`` the return of its best validated agent on 10 fresh noise-free episodes (not the best of its
+validations, scored on the episodes that chose it)."""
+
+BENCHMARKS = {spec.version: spec for spec in (BENCHMARK_V1, BENCHMARK_V2, BENCHMARK)}
 """Every benchmark version, by name (``autorl-gym bench-controllers --benchmark``)."""
 
 ControllerFactory = Callable[[Any, int], Callable]
@@ -129,6 +155,31 @@ class UniformOver:
         return make_controller("uniform", env, seed=seed, operators=self.operators)
 
 
+def load_factory(target: str) -> ControllerFactory:
+    """The controller factory that ``target``, ``"module:attribute"``, names: imports ``module`` (runs its code:
+    only for code you trust). ``attribute`` may be dotted (``module:Class.build``).
+
+    :raises ValueError: ``target`` is not ``module:attribute``, the module is not found (on ``sys.path``: run from
+        its folder with ``PYTHONPATH=.``), or the attribute is missing or not callable.
+    """
+    module_name, sep, attribute = target.partition(":")
+    if not sep or not module_name or not attribute:
+        raise ValueError(f"invalid controller {target!r}: must be module:factory")
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        raise ValueError(
+            f"controller {target!r}: no module {error.name!r} (is its folder on the path? e.g. PYTHONPATH=.)"
+        ) from error
+    for part in attribute.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"controller {target!r}: {module_name} has no attribute {attribute!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ValueError(f"controller {target!r} is a {type(obj).__name__}, not a factory(env, seed)")
+    return obj
+
+
 # ------------------------------------------------------------------------------------------------- one run
 def anytime_score(curve: Sequence[Sequence[float]], budget: int) -> float:
     """Mean of the best validated return so far over ``[first validation, budget]`` interactions.
@@ -154,6 +205,33 @@ def anytime_score(curve: Sequence[Sequence[float]], budget: int) -> float:
     return area / (budget - start)
 
 
+FRESH_SEED_OFFSET = 2**31
+"""The episode seeds of a run's final score start here: every validation episode's seed is drawn below it."""
+
+
+class FreshEpisodeSeeds(gym.Wrapper):
+    """A task whose ``reset(seed=s)`` starts the episode of seed ``FRESH_SEED_OFFSET + s``: episodes that no
+    validation (seeds below the offset) plays."""
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        return self.env.reset(seed=None if seed is None else FRESH_SEED_OFFSET + int(seed), options=options)
+
+
+def final_return(agent: Any, task: str, episodes: int, seed: int) -> float:
+    """Mean return of ``agent`` on ``episodes`` fresh noise-free episodes of ``task`` (a run's ``final`` from
+    ``controllers-v3`` on), seeded from ``seed``; NaN for no agent or a task that raised."""
+    from autorl_gym.evaluation import noise_free_returns
+    from autorl_gym.tasks import make_task
+
+    if agent is None:
+        return math.nan
+    env = FreshEpisodeSeeds(make_task(task))
+    try:
+        return float(np.mean(noise_free_returns(agent, env, episodes, np.random.default_rng(seed))))
+    finally:
+        env.close()
+
+
 def run_one(
     controller: str | ControllerFactory,
     task: str,
@@ -165,7 +243,8 @@ def run_one(
 
     :param controller: a name :func:`agents.make_controller` knows, or ``factory(env, seed) -> controller``.
     :param learned: the saved controller's directory for ``"learned"`` (``None``: the packaged one).
-    :returns: ``controller``, ``task``, ``seed``, ``final``, ``anytime``, ``curve`` (``[interactions, validated
+    :returns: ``controller``, ``task``, ``seed``, ``final`` (on fresh episodes where ``spec.final_episodes``, else
+        the best validated return), ``best_validated``, ``anytime``, ``curve`` (``[interactions, validated
         return]``), ``decisions`` (``[budget spent, fitness rank, operator code]`` per slot and generation),
         ``generations``, ``interactions`` and ``seconds``.
     """
@@ -200,11 +279,16 @@ def run_one(
             obs, _, terminated, truncated, info = env.step(action)
             done = bool(terminated or truncated)
             validate(done)
+        best_validated = float(validator.best_return)
+        final = best_validated
+        if spec.final_episodes:
+            final = final_return(validator.best_agent, task, spec.final_episodes, seed)
         return {
             "controller": name,
             "task": task,
             "seed": int(seed),
-            "final": float(validator.best_return),
+            "final": final,
+            "best_validated": best_validated,
             "anytime": anytime_score(curve, env.config.run.budget),
             "curve": curve,
             "decisions": decisions,
@@ -262,29 +346,47 @@ def read_runs(path: str | os.PathLike) -> list[dict[str, Any]]:
     return runs
 
 
-def run_benchmark(
-    controllers: Mapping[str, str | ControllerFactory] | Sequence[str],
-    out: str | os.PathLike,
-    spec: BenchmarkSpec = BENCHMARK,
-    split: str = "test",
-    workers: int = 1,
-    learned: str | None = None,
-    progress: bool = True,
-) -> list[dict[str, Any]]:
-    """Run every (controller, task of ``split``, seed) not yet in ``out/runs.jsonl``; returns all runs there.
+def _seed_list(seeds: Sequence[int]) -> str:
+    seeds = list(seeds)
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return str(seeds)
 
-    Each finished run is appended to ``runs.jsonl`` at once, so an interrupted benchmark resumes where it
-    stopped. The random-policy returns of the tasks are stored as runs of controller ``"random"``.
 
-    :param controllers: names, or ``{name: name or factory}``; a factory must be picklable with ``workers > 1``.
-    :param workers: processes (each run uses one torch thread).
-    :raises ValueError: ``out`` holds runs of another spec.
+def scope(
+    spec: BenchmarkSpec, split: str, tasks: Sequence[str] | None = None, seeds: Sequence[int] | None = None
+) -> tuple[tuple[str, ...], tuple[int, ...]]:
+    """The tasks and seeds a benchmark over ``split`` runs: all of them, or the subsets ``tasks`` and ``seeds``
+    (in the spec's order).
+
+    :raises ValueError: an unknown split, a task not of the split, a seed not of the spec, or an empty subset.
     """
-    if workers < 1:
-        raise ValueError(f"invalid workers={workers!r}: must be >= 1")
-    table = dict(controllers) if isinstance(controllers, Mapping) else {c: c for c in controllers}
-    if not table:
-        raise ValueError("no controllers to run")
+    split_tasks = spec.tasks(split)
+    chosen_tasks = split_tasks
+    if tasks is not None:
+        tasks = [tasks] if isinstance(tasks, str) else list(tasks)
+        bad = [t for t in tasks if t not in split_tasks]
+        if bad or not tasks:
+            raise ValueError(
+                f"invalid tasks={bad or tasks!r}: must be a non-empty subset of the {split} tasks of {spec.version}, "
+                f"{list(split_tasks)}"
+            )
+        chosen_tasks = tuple(t for t in split_tasks if t in tasks)
+    chosen_seeds = tuple(int(s) for s in spec.seeds)
+    if seeds is not None:
+        seeds = list(seeds)
+        bad = [s for s in seeds if not isinstance(s, (int, np.integer)) or int(s) not in spec.seeds]
+        if bad or not seeds:
+            raise ValueError(
+                f"invalid seeds={bad or seeds!r}: must be a non-empty subset of {spec.version}'s seeds "
+                f"{_seed_list(spec.seeds)}"
+            )
+        chosen_seeds = tuple(int(s) for s in spec.seeds if s in {int(x) for x in seeds})
+    return chosen_tasks, chosen_seeds
+
+
+def _open(out: str | os.PathLike, spec: BenchmarkSpec) -> Path:
+    """``out``, made and holding ``spec.json``; ``ValueError`` where it holds runs of another spec."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     spec_path = out / SPEC_FILE
@@ -293,17 +395,64 @@ def run_benchmark(
             raise ValueError(f"{out} holds runs of another benchmark spec ({spec_path}); use a new directory")
     else:
         spec_path.write_text(json.dumps(spec.as_dict(), indent=2))
-    tasks = spec.tasks(split)
+    return out
+
+
+def run_benchmark(
+    controllers: Mapping[str, str | ControllerFactory] | Sequence[str],
+    out: str | os.PathLike,
+    spec: BenchmarkSpec = BENCHMARK,
+    split: str = "test",
+    workers: int = 1,
+    learned: str | None = None,
+    progress: bool = True,
+    tasks: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every (controller, task of ``split``, seed) not yet in ``out/runs.jsonl``; returns all runs there.
+
+    Each finished run is appended to ``runs.jsonl`` at once, so an interrupted benchmark resumes where it
+    stopped. The random-policy returns of the tasks are stored as runs of controller ``"random"``.
+
+    :param controllers: names, or ``{name: name or factory}``; a factory must be picklable with ``workers > 1``.
+    :param workers: processes (each run uses one torch thread).
+    :param tasks: only these tasks of the split (:func:`scope`).
+    :param seeds: only these seeds of the spec.
+    :param progress: a progress bar and time estimates on stderr.
+    :raises ValueError: ``out`` holds runs of another spec, or a bad split, task or seed.
+    """
+    if workers < 1:
+        raise ValueError(f"invalid workers={workers!r}: must be >= 1")
+    table = dict(controllers) if isinstance(controllers, Mapping) else {c: c for c in controllers}
+    if not table:
+        raise ValueError("no controllers to run")
+    tasks, seeds = scope(spec, split, tasks, seeds)
+    out = _open(out, spec)
     done = {_key(r) for r in read_runs(out)}
-    jobs: list[tuple[Any, ...]] = []
-    for task in tasks:
-        if ("random", task, 0) not in done:
-            jobs.append(("random", task, 0))
+    jobs: list[tuple[Any, ...]] = [("random", task, 0) for task in tasks if ("random", task, 0) not in done]
     for name, controller in table.items():
         for task in tasks:
-            for seed in spec.seeds:
-                if (name, task, int(seed)) not in done:
-                    jobs.append((name, task, int(seed), controller))
+            for seed in seeds:
+                if (name, task, seed) not in done:
+                    jobs.append((name, task, seed, controller))
+    if jobs:
+        _run_jobs(jobs, out / RUNS_FILE, spec, workers, learned, progress)
+    return read_runs(out)
+
+
+def _run_pairs(
+    name: str,
+    controller: str | ControllerFactory,
+    pairs: Sequence[tuple[str, int]],
+    out: Path,
+    spec: BenchmarkSpec,
+    workers: int,
+    learned: str | None,
+    progress: bool,
+) -> list[dict[str, Any]]:
+    """Run ``controller`` on the ``(task, seed)`` pairs not yet in ``out``; returns all runs there."""
+    done = {_key(r) for r in read_runs(out)}
+    jobs = [(name, task, int(seed), controller) for task, seed in pairs if (name, task, int(seed)) not in done]
     if jobs:
         _run_jobs(jobs, out / RUNS_FILE, spec, workers, learned, progress)
     return read_runs(out)
@@ -317,28 +466,163 @@ def _job(job: tuple[Any, ...], spec: BenchmarkSpec, learned: str | None) -> dict
     return {**run_one(controller, task, seed, spec, learned), "controller": name}
 
 
+def _runs(count: int) -> str:
+    return f"{count} run" if count == 1 else f"{count} runs"
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def packaged_seconds(spec: BenchmarkSpec, tasks: Sequence[str]) -> tuple[float, str] | None:
+    """The median ``seconds`` of the packaged runs made at ``spec``'s settings (on ``tasks`` where there are
+    any) and the version they are of: a time estimate made on another machine. ``None`` where none are packaged."""
+    settings = spec.as_dict()["settings"]
+    for path in sorted(REFERENCE_DIR.glob("*.json"), key=lambda p: p.stem != spec.version):
+        data = json.loads(path.read_text())
+        if data.get("spec", {}).get("settings") != settings:
+            continue
+        timed = [r for r in data.get("runs", []) if "seconds" in r]
+        chosen = [r["seconds"] for r in timed if r["task"] in tasks] or [r["seconds"] for r in timed]
+        if chosen:
+            return float(np.median(chosen)), path.stem
+    return None
+
+
+def _ignore_interrupts() -> None:
+    """A worker's initializer: Ctrl-C reaches the driver only, which stops the workers (no tracebacks from them)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    # Python < 3.14 has no public ProcessPoolExecutor.terminate_workers(): its worker processes (read before
+    # shutdown() forgets them) are stopped here, mid-run; their runs were not written and run again on resuming.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(timeout=10)
+
+
 def _run_jobs(jobs, path: Path, spec: BenchmarkSpec, workers: int, learned: str | None, progress: bool) -> None:
     from tqdm.auto import tqdm
 
+    runs = sum(1 for job in jobs if job[0] != "random")
+    tasks = sorted({job[1] for job in jobs})
     bar = tqdm(total=len(jobs), desc="benchmark runs", unit="run", disable=not progress)
 
+    def say(line: str) -> None:
+        if progress:
+            bar.write(line, file=sys.stderr)
+
+    if runs:
+        known = packaged_seconds(spec, tasks)
+        if known is None:
+            say(f"{_runs(runs)} to go with {workers} worker(s); a time estimate follows the first finished run")
+        else:
+            seconds, version = known
+            say(
+                f"{_runs(runs)} to go: about {_duration(runs * seconds / workers)} with {workers} worker(s) (the "
+                f"median packaged {version} run at these settings took {seconds:.0f} s, on another machine); "
+                "measured again after the first run"
+            )
+    timed = False
+
     def write(run: dict[str, Any]) -> None:
+        nonlocal timed
         with path.open("a") as f:
             f.write(json.dumps(run) + "\n")
         bar.update(1)
         bar.set_postfix_str(f"{run['controller']} {run['task']} seed {run['seed']}: {run['final']:.1f}")
+        if not timed and "seconds" in run:
+            timed = True
+            left = runs - 1
+            if left:
+                say(
+                    f"the first run took {run['seconds']:.0f} s here: the {_runs(left)} left need about "
+                    f"{_duration(left * run['seconds'] / workers)} with {workers} worker(s)"
+                )
 
     try:
         if workers == 1:
             for job in jobs:
                 write(_job(job, spec, learned))
             return
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_ignore_interrupts)
+        try:
             futures = [pool.submit(_job, job, spec, learned) for job in jobs]
             for future in as_completed(futures):
                 write(future.result())
+        except BaseException:  # Ctrl-C or a failed run: stop now, not after every queued run
+            _stop_workers(pool)
+            raise
+        pool.shutdown()
     finally:
         bar.close()
+
+
+# ------------------------------------------------------------------------------------------- the reference
+REFERENCE_DIR = Path(__file__).parent / "reference"
+"""Where the packaged reference runs live, one ``<spec version>.json`` per benchmark version."""
+
+REPRODUCED_FIELDS = ("final", "anytime", "curve", "decisions", "generations", "interactions")
+"""What a run must repeat, at the packaged precision, for a packaged run to count as reproduced."""
+
+
+def _reference_file(spec: BenchmarkSpec) -> dict[str, Any] | None:
+    path = REFERENCE_DIR / f"{spec.version}.json"
+    if not path.is_file():
+        return None
+    data = json.loads(path.read_text())
+    return data if data.get("spec") == spec.as_dict() else None
+
+
+def reference_runs(spec: BenchmarkSpec = BENCHMARK) -> list[dict[str, Any]]:
+    """The packaged runs of the shipped controllers at ``spec`` (empty when none are packaged for it)."""
+    data = _reference_file(spec)
+    return list(data["runs"]) if data else []
+
+
+def compact_run(run: Mapping[str, Any]) -> dict[str, Any]:
+    """``run`` as the reference packages it: floats rounded to what the report prints and more (returns to 4
+    decimals, the curve's returns and the decisions to 3), so the file stays small."""
+    out = {k: run[k] for k in ("controller", "task", "seed") if k in run}
+    for key in ("final", "best_validated", "anytime", "seconds"):
+        if key in run:
+            out[key] = round(float(run[key]), 4)
+    for key in ("generations", "interactions"):
+        if key in run:
+            out[key] = int(run[key])
+    if "curve" in run:
+        out["curve"] = [[int(x), round(float(v), 3)] for x, v in run["curve"]]
+    if "decisions" in run:
+        out["decisions"] = [[round(float(s), 3), round(float(r), 3), int(c)] for s, r, c in run["decisions"]]
+    return out
+
+
+def spot_pairs(tasks: Sequence[str], seeds: Sequence[int], count: int) -> list[tuple[str, int]]:
+    """The ``count`` ``(task, seed)`` pairs a spot check reruns: the first seeds, one task after the other."""
+    pairs = [(task, int(seed)) for seed in seeds for task in tasks]
+    return pairs[: max(int(count), 0)]
+
+
+def compare_run(here: Mapping[str, Any], packaged: Mapping[str, Any]) -> dict[str, Any]:
+    """How a run made here compares with its packaged twin: ``task``, ``seed``, ``matched`` (every one of
+    :data:`REPRODUCED_FIELDS` the package holds equal at its precision), ``differs`` (those that are not),
+    and ``final`` and ``anytime`` here and packaged."""
+    mine = compact_run(here)
+    differs = [f for f in REPRODUCED_FIELDS if f in packaged and mine.get(f) != packaged[f]]
+    result: dict[str, Any] = {"task": str(here["task"]), "seed": int(here["seed"]), "matched": not differs}
+    result["differs"] = differs
+    for key in ("final", "anytime"):
+        result[f"{key}_here"] = float(mine[key])
+        result[f"{key}_packaged"] = float(packaged[key])
+    return result
 
 
 # ----------------------------------------------------------------------------------------------- statistics
@@ -352,19 +636,6 @@ def require_bench_extra(plots: bool) -> None:
     except ImportError as error:
         what = "rliable and matplotlib" if plots else "rliable"
         raise ImportError(f"the controller benchmark needs {what}: pip install 'autorl-gym[bench]'") from error
-
-
-REFERENCE_DIR = Path(__file__).parent / "reference"
-"""Where the packaged reference runs live, one ``<spec version>.json`` per benchmark version."""
-
-
-def reference_runs(spec: BenchmarkSpec = BENCHMARK) -> list[dict[str, Any]]:
-    """The packaged runs of the shipped controllers at ``spec`` (empty when none are packaged for it)."""
-    path = REFERENCE_DIR / f"{spec.version}.json"
-    if not path.is_file():
-        return []
-    data = json.loads(path.read_text())
-    return list(data["runs"]) if data.get("spec") == spec.as_dict() else []
 
 
 def score_matrix(
@@ -385,14 +656,28 @@ def score_matrix(
 def normalisers(
     runs: Iterable[Mapping[str, Any]], tasks: Sequence[str], seeds: Sequence[int], metric: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per task: the random policy's return (0) and the median of ``uniform``'s ``metric`` (1)."""
+    """Per task: the random policy's return (0) and the median of ``uniform``'s ``metric`` (1). A task where the
+    second does not exceed the first cannot be normalised (:func:`aggregate` leaves it out)."""
     runs = list(runs)
-    low = np.array([next(r["final"] for r in runs if _key(r) == ("random", t, 0)) for t in tasks])
+    low = np.array([next(r["final"] for r in runs if _key(r) == ("random", t, 0)) for t in tasks], dtype=float)
     high = np.median(score_matrix(runs, "uniform", tasks, seeds, metric), axis=0)
-    if np.any(high - low <= 0):
-        bad = [t for t, lo, hi in zip(tasks, low, high) if hi - lo <= 0]
-        raise ValueError(f"uniform SEARL's median does not beat a random policy on {bad}: cannot normalise")
     return low, high
+
+
+def normalise(raw: np.ndarray, uniform: np.ndarray, low: np.ndarray) -> np.ndarray:
+    """``(raw - low) / (median of uniform - low)`` per task (columns); all NaN where a task's median of
+    ``uniform`` does not exceed ``low`` (a bootstrap resample in which uniform does not beat the random policy)."""
+    width = np.median(uniform, axis=0) - low
+    if not np.all(width > 0):
+        return np.full(raw.shape, np.nan)
+    return (raw - low) / width
+
+
+def paired_improvement(scores: np.ndarray, uniform: np.ndarray) -> float:
+    """The chance that a run beats uniform's run of the same seed: the share of seeds (rows) where ``scores``
+    exceeds ``uniform`` (ties count half), averaged over tasks (columns)."""
+    wins = (scores > uniform) + 0.5 * (scores == uniform)
+    return float(np.mean(np.mean(wins, axis=0)))
 
 
 @dataclass
@@ -403,24 +688,57 @@ class Report:
     tasks: list[str]
     seeds: list[int]
     scores: dict[str, dict[str, np.ndarray]]
-    """``scores[metric][controller]``: ``(seeds, tasks)`` normalised scores."""
+    """``scores[metric][controller]``: ``(seeds, tasks of kept[metric])`` normalised scores."""
     aggregates: dict[str, dict[str, dict[str, Any]]]
     """``aggregates[metric][controller]``: ``iqm``, ``iqm_ci``, ``median``, ``mean``, and against uniform
-    ``iqm_minus_uniform``, ``iqm_minus_uniform_ci``, ``p_improvement``."""
+    ``iqm_minus_uniform``, ``iqm_minus_uniform_ci``, ``p_improvement`` (the chance that a run beats uniform's run
+    of the same seed); empty for a metric no task of which could be normalised."""
     raw_medians: dict[str, dict[str, list[float]]] = field(default_factory=dict)
-    """``raw_medians[metric][controller]``: the median raw score per task."""
+    """``raw_medians[metric][controller]``: the median raw score per task (every task, left out or not)."""
+    kept: dict[str, list[str]] = field(default_factory=dict)
+    """``kept[metric]``: the tasks the metric's aggregates are over."""
+    excluded: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+    """``excluded[metric][task]``: ``uniform_median`` and ``random`` of each task left out of the metric's
+    aggregates, because uniform's median does not beat the random policy there."""
+    baselines: dict[str, Any] = field(default_factory=dict)
+    """Where the baselines came from (set by :func:`benchmark`): ``summary``, a sentence for the report, and the
+    spot check's record."""
 
     def markdown(self) -> str:
-        """The report's tables (one per metric), as in benchmarks/README."""
-        lines = []
-        for metric, rows in self.aggregates.items():
+        """The report: where the baselines came from, and one table per metric."""
+        lines = [self.baselines["summary"], ""] if self.baselines.get("summary") else []
+        for metric in self.raw_medians:
+            rows = self.aggregates.get(metric, {})
+            kept = self.kept.get(metric, self.tasks)
+            raw_head = " | ".join(f"median raw {t}" for t in self.tasks)
             lines += [
                 f"**{metric}** (normalised: 0 random policy, 1 uniform SEARL's median; {len(self.seeds)} seeds x "
-                f"{len(self.tasks)} tasks)",
+                f"{len(kept)} tasks)",
                 "",
-                "| controller | IQM [95 % CI] | median | mean | IQM - uniform [95 % CI] | P(better than uniform) | "
-                + " | ".join(f"median raw {t}" for t in self.tasks)
-                + " |",
+            ]
+            for task, values in self.excluded.get(metric, {}).items():
+                lines.append(
+                    f"Left out of the {metric} aggregate: {task}, where uniform's median "
+                    f"{values['uniform_median']:.1f} does not beat the random policy's {values['random']:.1f} (no "
+                    "normaliser)."
+                )
+            if self.excluded.get(metric):
+                lines.append("")
+            if not rows:
+                lines += [
+                    f"No {metric} aggregate: uniform's median beats the random policy on none of the tasks.",
+                    "",
+                    f"| controller | {raw_head} |",
+                    "|---" * (1 + len(self.tasks)) + "|",
+                ]
+                for name in self.controllers:
+                    raw = " | ".join(f"{v:.1f}" for v in self.raw_medians[metric][name])
+                    lines.append(f"| {name} | {raw} |")
+                lines.append("")
+                continue
+            lines += [
+                "| controller | IQM [95 % CI] | median | mean | IQM - uniform [95 % CI] | "
+                f"P(run beats uniform's run of its seed) | {raw_head} |",
                 "|---" * (6 + len(self.tasks)) + "|",
             ]
             for name in self.controllers:
@@ -440,6 +758,9 @@ class Report:
             "controllers": self.controllers,
             "tasks": self.tasks,
             "seeds": self.seeds,
+            "baselines": self.baselines,
+            "kept": self.kept,
+            "excluded": self.excluded,
             "aggregates": self.aggregates,
             "raw_medians": self.raw_medians,
             "scores": {m: {c: s.tolist() for c, s in by.items()} for m, by in self.scores.items()},
@@ -487,6 +808,12 @@ def aggregate(
 ) -> Report:
     """Normalise ``runs`` (they must hold ``uniform`` and ``random`` for ``tasks``) and aggregate with rliable.
 
+    Per metric, a task where uniform's median does not beat the random policy is left out (named in
+    :attr:`Report.excluded`). The bootstrap resamples each controller's raw scores and uniform's by the same
+    indices (paired by seed) and normalises inside each resample, so the intervals hold the normaliser's
+    uncertainty too (a resample in which a task's normaliser fails gives NaN, and an interval touched by one is
+    NaN).
+
     :param reps: bootstrap replications.
     :param seed: seeds the bootstrap (:func:`bootstrap_interval`): the same runs and seed give the same intervals.
     """
@@ -496,47 +823,87 @@ def aggregate(
     runs = list(runs)
     controllers = list(dict.fromkeys(["uniform", *controllers]))
     tasks, seeds = list(tasks), [int(s) for s in seeds]
-    scores: dict[str, dict[str, np.ndarray]] = {}
-    aggregates: dict[str, dict[str, dict[str, Any]]] = {}
-    raw_medians: dict[str, dict[str, list[float]]] = {}
+    report = Report(controllers, tasks, seeds, scores={}, aggregates={})
     for metric in METRICS:
+        everywhere = {c: score_matrix(runs, c, tasks, seeds, metric) for c in controllers}
+        report.raw_medians[metric] = {c: np.median(m, axis=0).tolist() for c, m in everywhere.items()}
         low, high = normalisers(runs, tasks, seeds, metric)
-        raw = {c: score_matrix(runs, c, tasks, seeds, metric) for c in controllers}
-        norm = {c: (m - low) / (high - low) for c, m in raw.items()}
-        scores[metric] = norm
-        raw_medians[metric] = {c: np.median(m, axis=0).tolist() for c, m in raw.items()}
-
-        def iqm(x: np.ndarray) -> np.ndarray:
-            return np.array([metrics.aggregate_iqm(x)])
-
-        def iqm_difference(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-            return np.array([metrics.aggregate_iqm(x) - metrics.aggregate_iqm(y)])
-
-        iqm_ci = {c: bootstrap_interval(iqm, [norm[c]], reps, seed) for c in controllers}
-        # Paired by seed: one bootstrap draw resamples the same seeds (within each task) for both.
-        diff_ci = {c: bootstrap_interval(iqm_difference, [norm[c], norm["uniform"]], reps, seed) for c in controllers}
-        diff = {c: iqm_difference(norm[c], norm["uniform"]) for c in controllers}
-        aggregates[metric] = {
-            c: {
-                "iqm": float(iqm(norm[c])[0]),
-                "iqm_ci": [float(v) for v in iqm_ci[c][:, 0]],
-                "median": float(np.median(norm[c])),
-                "mean": float(np.mean(norm[c])),
-                "iqm_minus_uniform": float(diff[c][0]),
-                "iqm_minus_uniform_ci": [float(v) for v in diff_ci[c][:, 0]],
-                "p_improvement": float(metrics.probability_of_improvement(norm[c], norm["uniform"])),
-            }
-            for c in controllers
+        ok = high > low  # NaN (a run whose validations all failed) is no normaliser either
+        report.kept[metric] = [t for t, k in zip(tasks, ok) if k]
+        report.excluded[metric] = {
+            t: {"uniform_median": float(h), "random": float(lo)} for t, lo, h, k in zip(tasks, low, high, ok) if not k
         }
-    return Report(controllers, tasks, seeds, scores, aggregates, raw_medians)
+        report.scores[metric], report.aggregates[metric] = {}, {}
+        if not ok.any():
+            continue
+        raw = {c: m[:, ok] for c, m in everywhere.items()}
+        zero = low[ok]
+
+        def iqm(x: np.ndarray, u: np.ndarray, zero: np.ndarray = zero) -> np.ndarray:
+            return np.array([metrics.aggregate_iqm(normalise(x, u, zero))])
+
+        def iqm_difference(x: np.ndarray, u: np.ndarray, zero: np.ndarray = zero) -> np.ndarray:
+            iqm_x = metrics.aggregate_iqm(normalise(x, u, zero))
+            return np.array([iqm_x - metrics.aggregate_iqm(normalise(u, u, zero))])
+
+        uniform = raw["uniform"]
+        for c in controllers:
+            norm = normalise(raw[c], uniform, zero)
+            report.scores[metric][c] = norm
+            # One draw resamples the same seeds (within each task) of both: paired, the normaliser resampled too.
+            interval = bootstrap_interval(iqm, [raw[c], uniform], reps, seed)
+            difference = bootstrap_interval(iqm_difference, [raw[c], uniform], reps, seed)
+            report.aggregates[metric][c] = {
+                "iqm": float(iqm(raw[c], uniform)[0]),
+                "iqm_ci": [float(v) for v in interval[:, 0]],
+                "median": float(np.median(norm)),
+                "mean": float(np.mean(norm)),
+                "iqm_minus_uniform": float(iqm_difference(raw[c], uniform)[0]),
+                "iqm_minus_uniform_ci": [float(v) for v in difference[:, 0]],
+                "p_improvement": paired_improvement(raw[c], uniform),
+            }
+    return report
 
 
 # ------------------------------------------------------------------------------------------------------ plots
+def interval_figure(report: Report):
+    """The IQM of every controller with its 95 % CI, one panel per metric that has an aggregate (a matplotlib
+    figure; :func:`plot_report` saves it as ``iqm.png``)."""
+    require_bench_extra(plots=True)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from rliable import plot_utils
+
+    shown = [m for m in METRICS if report.aggregates.get(m)]
+    points = {c: np.array([report.aggregates[m][c]["iqm"] for m in shown]) for c in report.controllers}
+    intervals = {c: np.array([report.aggregates[m][c]["iqm_ci"] for m in shown]).T for c in report.controllers}
+    fig, axes = plot_utils.plot_interval_estimates(
+        points,
+        intervals,
+        metric_names=[f"IQM {m}" for m in shown],
+        algorithms=report.controllers,
+        subfigure_width=4.0,
+        row_height=max(0.37, 1.5 / len(report.controllers)),
+        xlabel="normalised score (0: random policy, 1: uniform SEARL)",
+    )
+    # rliable sets the x-label a fixed share of the figure's height low, into the tick labels of a short figure
+    # (few controllers): it goes just below the lowest tick label instead.
+    label = fig.texts[-1]
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    lowest = min(ax.get_tightbbox(renderer).y0 for ax in np.atleast_1d(axes))
+    label.set_y(fig.transFigure.inverted().transform((0, lowest - 4))[1])
+    label.set_verticalalignment("top")
+    return fig
+
+
 def plot_report(
     report: Report, runs: Iterable[Mapping[str, Any]], out: str | os.PathLike, reps: int = 500
 ) -> list[Path]:
-    """Write the benchmark's figures into ``out``: IQM with 95 % CIs, performance profiles, and for every
-    controller but the fixed ones its operator choice against budget spent and fitness rank."""
+    """Write the benchmark's figures into ``out``: IQM with 95 % CIs, performance profiles (of the metrics with
+    an aggregate), and for every controller but the fixed ones its operator choice against budget spent and
+    fitness rank."""
     require_bench_extra(plots=True)
     import matplotlib
 
@@ -550,41 +917,33 @@ def plot_report(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    points = {c: np.array([report.aggregates[m][c]["iqm"] for m in METRICS]) for c in report.controllers}
-    intervals = {c: np.array([report.aggregates[m][c]["iqm_ci"] for m in METRICS]).T for c in report.controllers}
-    fig, _ = plot_utils.plot_interval_estimates(
-        points,
-        intervals,
-        metric_names=[f"IQM {m}" for m in METRICS],
-        algorithms=report.controllers,
-        subfigure_width=4.0,
-        xlabel_y_coordinate=-0.35,
-        xlabel="normalised score (0: random policy, 1: uniform SEARL)",
-    )
-    written.append(out / "iqm.png")
-    fig.savefig(written[-1], bbox_inches="tight", dpi=120)
-    plt.close(fig)
+    shown = [m for m in METRICS if report.aggregates.get(m)]
+    if shown:
+        fig = interval_figure(report)
+        written.append(out / "iqm.png")
+        fig.savefig(written[-1], bbox_inches="tight", dpi=120)
+        plt.close(fig)
 
-    taus = np.linspace(-0.5, 1.5, 81)
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 3.5))
-    for ax, metric in zip(np.atleast_1d(axes), METRICS):
-        profiles = {c: rly.score_distributions(x, taus) for c, x in report.scores[metric].items()}
-        cis = {
-            c: bootstrap_interval(lambda y: rly.score_distributions(y, taus), [x], reps, seed=0)
-            for c, x in report.scores[metric].items()
-        }
-        plot_utils.plot_performance_profiles(
-            profiles, taus, performance_profile_cis=cis, ax=ax, xlabel=f"normalised {metric} score ($\\tau$)"
-        )
-    handles, labels = np.atleast_1d(axes)[0].get_legend_handles_labels()
-    if not handles:  # rliable's lines carry no labels: name them in its colour order
-        handles = [plt.Line2D([], [], color=line.get_color()) for line in np.atleast_1d(axes)[0].get_lines()]
-        labels = list(report.scores[METRICS[0]])
-    np.atleast_1d(axes)[0].legend(handles, labels, loc="lower left", fontsize="small")
-    fig.tight_layout()
-    written.append(out / "performance_profiles.png")
-    fig.savefig(written[-1], dpi=120)
-    plt.close(fig)
+        taus = np.linspace(-0.5, 1.5, 81)
+        fig, axes = plt.subplots(1, len(shown), figsize=(5 * len(shown), 3.5))
+        for ax, metric in zip(np.atleast_1d(axes), shown):
+            profiles = {c: rly.score_distributions(x, taus) for c, x in report.scores[metric].items()}
+            cis = {
+                c: bootstrap_interval(lambda y: rly.score_distributions(y, taus), [x], reps, seed=0)
+                for c, x in report.scores[metric].items()
+            }
+            plot_utils.plot_performance_profiles(
+                profiles, taus, performance_profile_cis=cis, ax=ax, xlabel=f"normalised {metric} score ($\\tau$)"
+            )
+        handles, labels = np.atleast_1d(axes)[0].get_legend_handles_labels()
+        if not handles:  # rliable's lines carry no labels: name them in its colour order
+            handles = [plt.Line2D([], [], color=line.get_color()) for line in np.atleast_1d(axes)[0].get_lines()]
+            labels = list(report.scores[shown[0]])
+        np.atleast_1d(axes)[0].legend(handles, labels, loc="lower left", fontsize="small")
+        fig.tight_layout()
+        written.append(out / "performance_profiles.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
 
     runs = list(runs)
     for name in report.controllers:
@@ -614,7 +973,7 @@ def plot_report(
             ax.set_xlim(-0.05, 1.05)
         axes[0].set_ylabel("share of decisions")
         axes[1].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
-        fig.suptitle(f"{name}: operator chosen, test tasks")
+        fig.suptitle(f"{name}: operator chosen, {', '.join(report.tasks)}")
         fig.tight_layout()
         written.append(out / f"operators_{name}.png")
         fig.savefig(written[-1], dpi=120)
@@ -624,6 +983,15 @@ def plot_report(
 
 # --------------------------------------------------------------------------------------------- one call
 REPORT_FILE = "report.md"
+
+
+def _differences(checks: Sequence[Mapping[str, Any]]) -> str:
+    return "; ".join(
+        f"{c['task']} seed {c['seed']}: final {c['final_here']:.1f} here, {c['final_packaged']:.1f} packaged, "
+        f"anytime {c['anytime_here']:.1f} and {c['anytime_packaged']:.1f} ({', '.join(c['differs'])} differ)"
+        for c in checks
+        if not c["matched"]
+    )
 
 
 def benchmark(
@@ -637,38 +1005,133 @@ def benchmark(
     plots: bool = True,
     reps: int = 2000,
     progress: bool = True,
+    tasks: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+    check_runs: int = 2,
 ) -> tuple[Report, list[Path]]:
-    """Run ``controllers`` (:func:`run_benchmark`), add the packaged reference runs of the controllers not run
-    here (``use_reference``, the test split of an unchanged spec), aggregate, and write ``report.md``,
-    ``report.json`` and (``plots``) the figures under ``out/plots``.
+    """Run ``controllers`` on ``split`` (only ``tasks`` and ``seeds`` of it where given) with baselines valid
+    on this machine; aggregate, and write ``report.md``, ``report.json`` and (``plots``) the figures under
+    ``out/plots``.
+
+    The random policy always runs here. Uniform SEARL runs here too, unless packaged runs of ``spec`` cover these
+    tasks and seeds (``use_reference``) and a spot check reproduces them: ``check_runs`` packaged uniform runs
+    (:func:`spot_pairs`) run again here, and every recorded number (:data:`REPRODUCED_FIELDS`) must match at
+    the packaged precision. Then the packaged runs of uniform and of the shipped controllers not run here join the
+    report. Where any differs, uniform runs here on every task and seed and the packaged runs are left out: made on
+    another machine, they would be paired with runs made here by their start populations only. The report says
+    which was done (:attr:`Report.baselines`).
 
     :returns: the report and the paths written.
-    :raises ValueError: no ``uniform`` runs to normalise with (run ``uniform`` too, or use the reference).
+    :raises ValueError: a bad split, task, seed, ``workers`` or ``check_runs`` (before any run), or ``out``
+        holding runs of another spec.
     """
     require_bench_extra(plots)  # before hours of runs, not after them
-    runs = run_benchmark(controllers, out, spec, split, workers, learned, progress)
-    names = list(controllers)
-    if use_reference and split == "test":
-        extra = [r for r in reference_runs(spec) if r["controller"] not in {*names, "random"}]
-        runs += extra
-        names += list(dict.fromkeys(r["controller"] for r in extra))
-    if not any(r["controller"] == "uniform" for r in runs):
-        raise ValueError(
-            "scores are normalised by uniform SEARL's median: add 'uniform' to the controllers (packaged reference "
-            f"runs exist only for the test split of {', '.join(BENCHMARKS)})"
-        )
-    report = aggregate(runs, names, spec.tasks(split), spec.seeds, reps=reps)
+    table = dict(controllers) if isinstance(controllers, Mapping) else {c: c for c in controllers}
+    if not table:
+        raise ValueError("no controllers to run")
+    if "random" in table or table.get("uniform", "uniform") != "uniform":
+        raise ValueError("'random' and 'uniform' name the baselines: give the controller another name")
+    if workers < 1:
+        raise ValueError(f"invalid workers={workers!r}: must be >= 1")
+    if check_runs < 0:
+        raise ValueError(f"invalid check_runs={check_runs!r}: must be >= 0")
+    tasks, seeds = scope(spec, split, tasks, seeds)
+    data = _reference_file(spec) if use_reference else None
+    packaged = [
+        r
+        for r in (data or {}).get("runs", [])
+        if r["controller"] != "random" and r["task"] in tasks and r["seed"] in seeds
+    ]
+    covered = {_key(r) for r in packaged} >= {("uniform", t, s) for t in tasks for s in seeds}
+    local_only = "Baselines: uniform SEARL and the random policy ran on this machine"
+    baselines: dict[str, Any] = {"random": "here", "uniform": "here", "reference": None}
+    extra: list[dict[str, Any]] = []
+    if not use_reference:
+        baselines["summary"] = f"{local_only} (packaged runs not used)."
+    elif not packaged or not covered:
+        baselines["summary"] = f"{local_only}: no packaged runs of {spec.version} cover these tasks and seeds."
+    elif check_runs == 0:
+        baselines["summary"] = f"{local_only}: the packaged {spec.version} runs were not spot-checked (check_runs=0)."
+    else:
+        pairs = spot_pairs(tasks, seeds, check_runs)
+        if progress:
+            print(
+                f"spot check: {_runs(len(pairs))} of uniform packaged with {spec.version} run again here",
+                file=sys.stderr,
+            )
+        here = {
+            _key(r): r
+            for r in _run_pairs("uniform", "uniform", pairs, _open(out, spec), spec, workers, learned, progress)
+        }
+        twins = {_key(r): r for r in packaged}
+        checks = [compare_run(here[("uniform", t, s)], twins[("uniform", t, s)]) for t, s in pairs]
+        reproduced = all(c["matched"] for c in checks)
+        others = sorted({r["controller"] for r in packaged} - set(table) - {"uniform"})
+        used = (["uniform"] if "uniform" not in table else []) + others if reproduced else []
+        baselines["reference"] = {
+            "version": spec.version,
+            "packaged_at_commit": data.get("packaged_at_commit"),
+            "spot_check": checks,
+            "reproduced": reproduced,
+            "used": used,
+            "left_out": [] if reproduced else others,
+        }
+        checked = ", ".join(f"{t} seed {s}" for t, s in pairs)
+        if reproduced:
+            baselines["uniform"] = "here" if "uniform" in table else "packaged"
+            extra = [r for r in packaged if r["controller"] in used]
+            baselines["summary"] = (
+                f"Baselines: the {len(pairs)} packaged uniform runs run again here ({checked}) reproduced exactly "
+                f"(final, anytime, curve and decisions at the packaged precision), so the packaged {spec.version} "
+                f"runs of {', '.join(used) or 'no other controller'} are used (packaged at commit "
+                f"{data.get('packaged_at_commit', '?')}); the random policy ran on this machine."
+            )
+        else:
+            baselines["summary"] = (
+                f"Baselines: packaged uniform runs do not reproduce on this machine ({_differences(checks)}). "
+                f"Uniform SEARL ran here on every task and seed, and the packaged runs of "
+                f"{', '.join(others) or 'no other controller'} are left out (made on another machine, they would be "
+                "paired with these by their start populations only); the random policy ran on this machine."
+            )
+    run_here = dict(table) if baselines["uniform"] == "packaged" else {"uniform": "uniform", **table}
+    runs = run_benchmark(run_here, out, spec, split, workers, learned, progress, tasks, seeds)
+    mine = {_key(r) for r in runs}
+    runs += [r for r in extra if _key(r) not in mine]
+    names = list(dict.fromkeys([*table, *(r["controller"] for r in extra)]))
+    report = aggregate(runs, names, tasks, seeds, reps=reps)
+    report.baselines = baselines
     out = Path(out)
+    final = (
+        f"the best validated agent's mean return on {spec.final_episodes} fresh noise-free episodes"
+        if spec.final_episodes
+        else "the best validated return"
+    )
     header = (
         f"# Controller benchmark {spec.version}, {split} tasks\n\n"
-        f"Tasks: {', '.join(spec.tasks(split))}; seeds {list(spec.seeds)}; settings {dict(spec.settings)}.\n\n"
+        f"Tasks: {', '.join(tasks)}; seeds {_seed_list(seeds)}; settings {dict(spec.settings)}; final: {final}.\n\n"
     )
     written = [out / REPORT_FILE, out / "report.json"]
     written[0].write_text(header + report.markdown())
-    written[1].write_text(json.dumps({"spec": spec.as_dict(), "split": split, **report.to_json()}, indent=2))
+    record = {"spec": spec.as_dict(), "split": split, **report.to_json()}
+    written[1].write_text(json.dumps(record, indent=2))
     if plots:
         written += plot_report(report, runs, out / "plots", reps=min(reps, 500))
     return report, written
+
+
+@contextlib.contextmanager
+def stop_on_interrupt(out: str | os.PathLike, resume: str) -> Iterator[None]:
+    """Ctrl-C ends a benchmark with one line: how many finished runs ``out`` keeps and how to go on (``resume``,
+    e.g. "run the same command again"); exit status 130, no traceback."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        kept = len(read_runs(out))
+        print(
+            f"\ninterrupted: {Path(out) / RUNS_FILE} keeps its finished runs ({kept}); {resume} to go on from there",
+            file=sys.stderr,
+        )
+        raise SystemExit(130) from None
 
 
 def score(
@@ -676,20 +1139,48 @@ def score(
     name: str | None = None,
     out: str | os.PathLike | None = None,
     spec: BenchmarkSpec = BENCHMARK,
+    split: str = "validation",
+    seeds: Sequence[int] | None = None,
+    tasks: Sequence[str] | None = None,
     workers: int = 1,
     plots: bool = False,
     reps: int = 2000,
+    check_runs: int = 2,
+    progress: bool = True,
 ) -> Report:
-    """Score a new controller on the test tasks against the packaged reference runs of the shipped ones.
+    """Score a new controller against uniform SEARL and the random policy, on ``split``'s tasks.
+
+    The validation split is the default: choose between controllers there, and score the chosen one on
+    ``split="test"`` once. The baselines are valid on this machine (:func:`benchmark`: uniform runs here unless
+    packaged runs reproduce here). A time estimate is printed before the runs start (and after the first one);
+    Ctrl-C stops with one line, keeping the finished runs: calling again with the same ``out`` resumes.
 
     :param controller: ``factory(env, seed) -> controller`` (a class taking ``(env, seed)`` works); picklable
         (defined at a module's top level) when ``workers > 1``.
-    :param out: where its runs and report go (default ``bench-<name>`` here); running again resumes.
+    :param out: where its runs and report go (default ``bench-<name>`` here).
+    :param seeds: only these of ``spec``'s seeds (a quicker, noisier score).
+    :param tasks: only these of ``split``'s tasks.
+    :param check_runs: packaged uniform runs to reproduce before packaged runs are used (0: never use them).
+    :raises ValueError: a bad split, task, seed or name, in one line before any run.
     """
-    name = name or getattr(controller, "__name__", "controller")
-    if not reference_runs(spec):
-        raise ValueError(f"no reference runs are packaged for {spec.version}: run the reference controllers too")
-    report, _ = benchmark({name: controller}, out or f"bench-{name}", spec, "test", workers, plots=plots, reps=reps)
+    name = name or getattr(controller, "__name__", type(controller).__name__)
+    out = Path(out or f"bench-{name}")
+    if progress and split == "test":
+        print("scoring on the test tasks: report this score; choose between controllers on validation", file=sys.stderr)
+    with stop_on_interrupt(out, f"call score() again with out={str(out)!r}"):
+        report, _ = benchmark(
+            {name: controller},
+            out,
+            spec,
+            split,
+            workers,
+            plots=plots,
+            reps=reps,
+            progress=progress,
+            tasks=tasks,
+            seeds=seeds,
+            check_runs=check_runs,
+        )
     return report
 
 
@@ -697,20 +1188,34 @@ __all__ = [
     "BENCHMARK",
     "BENCHMARKS",
     "BENCHMARK_V1",
+    "BENCHMARK_V2",
+    "FRESH_SEED_OFFSET",
     "REFERENCE_DIR",
+    "REPRODUCED_FIELDS",
     "BenchmarkSpec",
+    "FreshEpisodeSeeds",
     "Report",
     "SavedController",
     "UniformOver",
     "aggregate",
+    "anytime_score",
     "benchmark",
     "bootstrap_interval",
-    "anytime_score",
+    "compact_run",
+    "compare_run",
+    "final_return",
+    "interval_figure",
+    "load_factory",
+    "normalise",
+    "paired_improvement",
     "plot_report",
     "random_return",
     "read_runs",
     "reference_runs",
     "run_benchmark",
     "run_one",
+    "scope",
     "score",
+    "spot_pairs",
+    "stop_on_interrupt",
 ]

@@ -1,11 +1,12 @@
-"""Recheck a test-task result on seeds the reference never ran: controllers on the benchmark's test tasks with
-seeds ``--first`` .. ``--first + --seeds - 1`` (default: the 30 seeds after the reference's last, 40-69 at
-``controllers-v2``, whose reference runs seeds 10-39).
+"""Recheck a test-task result on seeds the benchmark never ran: controllers on the benchmark's test tasks with
+seeds ``--first`` .. ``--first + --seeds - 1`` (default: the 30 seeds after the benchmark's last, 40-69 at
+``controllers-v3``, whose seeds are 10-39).
 
-The same settings and tasks as ``autorl-gym bench-controllers``, under a spec marked
-``<version>-fresh-seeds``, so these runs are never mixed with the reference. A controller chosen on the
-validation task and then found better than uniform on the reference's seeds should stay better here; this is the
-check.
+The same settings and tasks as ``autorl-gym bench-controllers`` (the current version's: the final score on fresh
+episodes), under a spec marked ``<version>-fresh-seeds``, so these runs are never mixed with the benchmark's.
+Uniform SEARL runs here too: a score's baselines are made on the machine that computes it. A controller chosen on
+the validation task and then found better than uniform on the benchmark's seeds should stay better here; this is
+the check.
 
     python benchmarks/fresh_seeds.py --out /tmp/fresh learned                   # the packaged learned controller
     python benchmarks/fresh_seeds.py --out /tmp/fresh --first 70 --seeds 10 pbt mine=DIR

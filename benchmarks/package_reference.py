@@ -1,12 +1,15 @@
 """Package a controller benchmark's runs as the reference scores shipped with ``agents`` (``agents/reference``).
 
-    autorl-gym bench-controllers --out bench --workers 2     # noop uniform bandit pbt learned, at controllers-v2
-    python benchmarks/package_reference.py bench             # -> agents/reference/controllers-v2.json
+    autorl-gym bench-controllers --out bench --workers 2   # noop uniform bandit pbt learned, at the current version
+    python benchmarks/package_reference.py bench           # -> agents/reference/<version>.json
 
 Only complete runs of a versioned spec (``agents.benchmark.BENCHMARKS``) are kept (every seed of every test task
-per controller); floats are rounded to what the report prints and more, so the file stays small. The ``learned``
-rows must come from the packaged controller (``--learned`` names another one's directory); the file records which,
-by the SHA-256 of its weights, and a test checks that it is the packaged one.
+per controller); floats are rounded as ``agents.benchmark.compact_run`` does (what the report prints and more), so
+the file stays small, and a spot check on another machine compares its runs at that precision. A reference holds
+on the machine that made it (and one whose CPU and library give the same numbers): elsewhere the spot check fails
+and the baselines run there. The ``learned`` rows must come from the packaged controller (``--learned`` names
+another one's directory); the file records which, by the SHA-256 of its weights, and a test checks that it is the
+packaged one.
 """
 
 from __future__ import annotations
@@ -17,24 +20,9 @@ import json
 import subprocess
 from pathlib import Path
 
-from agents.benchmark import BENCHMARKS, REFERENCE_DIR, SPEC_FILE, read_runs, score_matrix
+from agents.benchmark import BENCHMARKS, REFERENCE_DIR, SPEC_FILE, compact_run, read_runs, score_matrix
 from agents.experiments import PACKAGED_LEARNED
 from agents.slot_policy import WEIGHTS_FILE
-
-
-def compact(run: dict) -> dict:
-    out = {k: run[k] for k in ("controller", "task", "seed") if k in run}
-    for key in ("final", "anytime", "seconds"):
-        if key in run:
-            out[key] = round(float(run[key]), 4)
-    for key in ("generations", "interactions"):
-        if key in run:
-            out[key] = int(run[key])
-    if "curve" in run:
-        out["curve"] = [[int(x), round(float(v), 3)] for x, v in run["curve"]]
-    if "decisions" in run:
-        out["decisions"] = [[round(float(s), 3), round(float(r), 3), int(c)] for s, r, c in run["decisions"]]
-    return out
 
 
 def main() -> None:
@@ -64,7 +52,7 @@ def main() -> None:
             "name": Path(args.learned).name,
             "sha256": hashlib.sha256((Path(args.learned) / WEIGHTS_FILE).read_bytes()).hexdigest(),
         },
-        "runs": [compact(r) for r in runs],
+        "runs": [compact_run(r) for r in runs],
     }
     path = Path(args.out) / f"{versioned.version}.json"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -15,7 +15,7 @@ import argparse
 import dataclasses
 from collections.abc import Sequence
 
-from agents.benchmark import BENCHMARK, BenchmarkSpec, SavedController, aggregate, run_benchmark
+from agents.benchmark import BENCHMARK, BenchmarkSpec, SavedController, benchmark
 
 
 def parse_candidates(names: list[str]) -> dict:
@@ -24,8 +24,8 @@ def parse_candidates(names: list[str]) -> dict:
 
 
 def derived_spec(name: str, seeds: Sequence[int]) -> BenchmarkSpec:
-    """The benchmark's tasks and settings on ``seeds``, under version ``<version>-<name>``: such runs are never mixed
-    with the reference's, nor with another script's."""
+    """The current benchmark's tasks and settings (its ``final`` on fresh episodes too) on ``seeds``, under version
+    ``<version>-<name>``: such runs are never mixed with the reference's, nor with another script's."""
     return dataclasses.replace(BENCHMARK, version=f"{BENCHMARK.version}-{name}", seeds=tuple(seeds))
 
 
@@ -37,9 +37,10 @@ def seed_range(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tup
 
 
 def run_and_report(candidates: dict, out: str, spec: BenchmarkSpec, split: str, workers: int) -> str:
-    """Run uniform SEARL and ``candidates`` on ``split``'s tasks at ``spec``; the report against uniform."""
-    runs = run_benchmark({"uniform": "uniform", **candidates}, out, spec, split, workers)
-    return aggregate(runs, list(candidates), spec.tasks(split), spec.seeds).markdown()
+    """Run uniform SEARL and ``candidates`` on ``split``'s tasks at ``spec`` (all on this machine: a derived spec
+    has no packaged runs); the report against uniform, also written to ``out/report.md`` and ``report.json``."""
+    report, _ = benchmark(candidates, out, spec, split, workers, use_reference=False, plots=False)
+    return report.markdown()
 
 
 def main() -> None:
