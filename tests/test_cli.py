@@ -64,7 +64,7 @@ def test_help_of_every_command(command):
 
 
 def test_every_config_field_is_a_run_option():
-    help_text = invoke("run", "--help").output
+    help_text = invoke("run", "--help-all").output
     for section in SEARLConfig().to_dict().values():
         for name in section:
             assert "--" + name.replace("_", "-") in help_text
@@ -103,7 +103,8 @@ def test_resume_continues_a_finished_run_with_a_larger_budget(run_dir, tmp_path,
     # resuming it again, finished: it says so and reports its last validated return, not nan
     with caplog.at_level("WARNING", logger="autorl_gym.app.runner"):
         again = invoke("resume", str(copy), "--verbosity", "quiet")
-    assert again.exit_code == 0 and "is finished" in caplog.text and "larger --budget" in caplog.text
+    said = caplog.text + again.output  # a log warning, or a line on stderr (runner.py's choice)
+    assert again.exit_code == 0 and "is finished" in said and "larger --budget" in said
     assert f"elite test return {float(rows[-1]['elite_test_return']):.2f}" in again.output
 
 
@@ -230,9 +231,10 @@ def test_run_with_a_saved_learned_controller(tmp_path):
 
 
 def test_help_is_plain_text():
-    text = invoke("run", "--help").output
-    assert "``" not in text and ":mod:" not in text and ":func:" not in text
-    assert '"HalfCheetah-v5"' in text  # the literal itself stays
+    for flag in ("--help", "--help-all"):
+        text = invoke("run", flag).output
+        assert "``" not in text and ":mod:" not in text and ":func:" not in text
+        assert '"HalfCheetah-v5"' in text  # the literal itself stays
 
 
 def test_operator_subset_ablation_through_the_cli(tmp_path):
@@ -242,5 +244,201 @@ def test_operator_subset_ablation_through_the_cli(tmp_path):
     assert result.exit_code == 0, result.output
     applied = {r["operator"] for r in RunDirectory(out).read_lineage() if r["generation"] > 0}
     assert applied <= {"noop", "hyperparameter"} and applied
-    refused = invoke("run", *TINY, "--operators", "noop", "--controller", "bandit", "--out", str(tmp_path / "b"))
+    refused = invoke("run", *TINY, "--budget", "1000", "--operators", "noop", "--controller", "bandit", "--out",
+                     str(tmp_path / "b"))  # fmt: skip
     assert refused.exit_code != 0 and "uniform" in refused.output
+
+
+# ---------------------------------------------------------------- a newcomer's frictions (issue 38)
+def _help_sections(text: str) -> dict[str, str]:
+    """``--help`` text split at its headings (lines such as ``Population:``)."""
+    sections, current = {}, ""
+    for line in text.splitlines():
+        if line and not line.startswith(" ") and line.endswith(":"):
+            current = line[:-1]
+            sections[current] = ""
+        elif current:
+            sections[current] += line + "\n"
+    return sections
+
+
+def test_run_help_is_short_and_help_all_lists_every_setting():
+    from autorl_gym.app.cli import HELP_GROUPS
+
+    short = invoke("run", "--help").output
+    assert len(short.splitlines()) <= 80, len(short.splitlines())
+    assert "--help-all" in short and "--task" in short and "--budget" in short
+    named = " ".join(short.split())
+    assert all(title in named for title, _ in HELP_GROUPS[1:])  # the folded headings are named
+    assert "--batch-size" not in short and "--trainer" not in short
+    full = invoke("run", "--help-all").output
+    assert len(full.splitlines()) > 3 * len(short.splitlines())
+    assert "atoms fixed atoms" not in " ".join(full.split())  # the C51 docstring read "on atoms fixed atoms"
+
+
+def test_every_config_field_is_settable_on_the_command_line():
+    from autorl_gym.app.cli import config_fields
+
+    args = []
+    for _, name, hint, default, _ in config_fields():
+        flag = "--" + name.replace("_", "-")
+        if hint is bool:
+            args.append(flag if default else "--no-" + flag[2:])
+        elif isinstance(default, tuple):
+            args += [flag, ",".join(map(str, default))]
+        else:
+            args += [flag, "none" if default is None else str(default)]
+    result = invoke("config", *args)
+    assert result.exit_code == 0, result.output
+    assert result.output == SEARLConfig().to_yaml()
+    names = {p.name for p in main.commands["run"].params}
+    assert {name for _, name, *_ in config_fields()} <= names
+
+
+def test_options_sit_under_the_heading_they_belong_to():
+    sections = _help_sections(invoke("run", "--help-all").output)
+    method = sections["Method and controller"]
+    assert "--trials" in method and "--operators" in method and "--controller-path" in method
+    meta = sections["Meta-environment: task pool, observation, reward"]
+    assert "--task-pool" in meta and "--reward " in meta and "--fitness-history" in meta
+    logging_ = sections["Logging, validation and checkpoints"]
+    for flag in ("--trials", "--operators", "--controller-path", "--task-pool"):
+        assert flag not in logging_
+    assert "--test-episodes" in logging_ and "--checkpoint-every" in logging_
+
+
+def test_fixed_choice_options_list_their_names_and_refuse_others_with_the_closest():
+    text = invoke("run", "--help-all").output
+    for listed in (
+        "--activation [relu|elu|tanh]",
+        "--method [searl|pbt|random-search|tpe|single]",
+        "--evaluator [lockstep|sequential]",
+        "--verbosity [quiet|normal|verbose]",
+        "--operators [noop|gaussian|activation|architecture|hyperparameter],...",
+        "--controller [uniform|",
+    ):
+        assert listed in text, listed  # fmt: skip
+    cases = [
+        (["--activation", "rleu"], "invalid activation='rleu': must be one of ['relu', 'elu', 'tanh']; did you mean"),
+        (["--operators", "noop,gausian"], "'gausian' is not one of"),
+        (["--controller", "bandt"], "did you mean 'bandit'?"),
+        (["--evaluator", "batched"], "('batched' is now called 'lockstep')"),
+    ]  # fmt: skip
+    for args, needle in cases:
+        result = CliRunner().invoke(main, ["run", *TINY, "--budget", "600", *args])
+        assert result.exit_code == 2 and needle in result.output, result.output
+        error = [line for line in result.output.splitlines() if line.startswith("Error:")]
+        assert len(error) == 1 and len(error[0]) < 240, error
+    assert "did you mean 'gaussian'?" in CliRunner().invoke(main, ["run", "--operators", "noop,gausian"]).output
+    with pytest.raises(ValueError, match="'gausian' is not one: did you mean 'gaussian'"):
+        SEARLConfig.from_kwargs(operators=["noop", "gausian"])  # the API's check says it too
+
+
+def test_a_run_without_budget_or_config_refuses_and_says_why(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for args in ([], ["--task", "CartPole-v1"]):
+        result = CliRunner().invoke(main, ["run", *args])
+        assert result.exit_code == 2, result.output
+        error = [line for line in result.output.splitlines() if line.startswith("Error:")]
+        task = "CartPole-v1" if args else "Pendulum-v1"
+        assert len(error) == 1 and "no --budget given" in error[0], result.output
+        assert f"2,000,000 interactions of {task}" in error[0] and "hours" in error[0] and "--budget 40000" in error[0]
+    assert not (tmp_path / "runs").exists()  # nothing started, nothing written
+
+
+def test_printed_numbers_are_rounded(run_dir):
+    from autorl_gym import load_agent
+    from autorl_gym.app.cli import argument_text
+
+    raw = re.compile(r"\d\.\d{5,}")  # e.g. 0.0009599999999999999 or -144.98461331888464
+    for args in (["show", str(run_dir)], ["evaluate", str(run_dir), "--episodes", "1"]):
+        result = invoke(*args)
+        assert result.exit_code == 0 and not raw.search(result.output), result.output
+    assert not raw.search(repr(load_agent(run_dir)))
+    step = {"name": "actor_lr", "factor": 1.2, "old": 0.0008, "new": 0.0008 * 1.2, "sizes": [0.1 + 0.2]}
+    assert argument_text(step) == '{"name": "actor_lr", "factor": 1.2, "old": 0.0008, "new": 0.00096, "sizes": [0.3]}'
+
+
+def test_show_says_what_actor_saturation_measures(run_dir):
+    text = invoke("show", str(run_dir)).output
+    line = next(line for line in text.splitlines() if "actor saturation" in line)
+    assert re.search(r"actor saturation \d\.\d\d \(share of its action outputs on replay states within 1 % of the "
+                     r"action bounds\)", line), line  # fmt: skip
+
+
+def test_headless_rendering_uses_sdls_dummy_drivers_only_without_a_display():
+    from autorl_gym.app.cli import headless_rendering
+
+    env: dict[str, str] = {}
+    headless_rendering(env, "linux")
+    assert env == {"SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy"}
+    for given, platform in (({"DISPLAY": ":0"}, "linux"), ({"WAYLAND_DISPLAY": "wayland-0"}, "linux"), ({}, "darwin")):
+        env = dict(given)
+        headless_rendering(env, platform)
+        assert env == given
+    env = {"SDL_VIDEODRIVER": "x11"}  # the user's choice stays
+    headless_rendering(env, "linux")
+    assert env == {"SDL_VIDEODRIVER": "x11", "SDL_AUDIODRIVER": "dummy"}
+
+
+def test_evaluate_video_on_a_headless_machine_prints_no_sdl_error(run_dir, tmp_path):
+    import subprocess
+    import sys
+
+    pytest.importorskip("moviepy")
+    pytest.importorskip("pygame")
+    drop = ("DISPLAY", "WAYLAND_DISPLAY", "XDG_RUNTIME_DIR", "SDL_VIDEODRIVER", "SDL_AUDIODRIVER")
+    env = {k: v for k, v in __import__("os").environ.items() if k not in drop}
+    args = ["evaluate", str(run_dir), "--episodes", "1", "--video", str(tmp_path / "videos")]
+    done = subprocess.run([sys.executable, "-m", "autorl_gym", *args], capture_output=True, text=True, env=env,
+                          timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "XDG_RUNTIME_DIR" not in done.stderr and list((tmp_path / "videos").glob("*.mp4"))
+
+
+def test_a_learned_controller_that_does_not_fit_is_one_short_line(tmp_path):
+    args = [
+        "run",
+        *TINY,
+        "--budget",
+        "600",
+        "--controller",
+        "learned",
+        "--max-layers",
+        "2",
+        "--out",
+        str(tmp_path / "r"),
+    ]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 1
+    error = result.output.strip().splitlines()[-1]
+    assert "max_layers is 2 here, 3 for the policy" in error and len(error) < 300, error
+
+
+def test_a_file_that_is_no_agent_is_one_line_naming_it(tmp_path):
+    import torch
+
+    from autorl_gym import load_agent
+    from autorl_gym.checkpoint import CheckpointError
+
+    notes = tmp_path / "notes.md"
+    notes.write_text("# not an agent\n")
+    with pytest.raises(CheckpointError) as info:
+        load_agent(notes)
+    message = str(info.value)
+    assert "\n" not in message and "weights_only=False" not in message and "Weights only" not in message
+    assert (
+        message
+        == f"{str(notes)!r} is not an autorl-gym checkpoint or agent file: not the zip archive torch.save writes"
+    )
+
+    class Prints:
+        def __reduce__(self):
+            return (print, ("never printed",))
+
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"agent": Prints()}, pickled)
+    with pytest.raises(CheckpointError) as info:
+        load_agent(pickled)
+    message = str(info.value)
+    assert "\n" not in message and "Re-running" not in message and "e.g. print (" in message, message

@@ -3,6 +3,7 @@
 Every config field is an option of ``run`` (``population_size`` ->
 ``--population-size``), generated from the dataclasses in
 :mod:`autorl_gym.config`, so the CLI never falls out of step with them.
+``run --help`` lists the common ones and names the other headings; ``run --help-all`` lists every one.
 
 Every command is in this one file (longer than most); each is short, and the options are generated.
 """
@@ -11,11 +12,14 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import difflib
 import json
 import logging
+import os
 import re
 import sys
 import typing
+from collections.abc import MutableMapping
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +28,7 @@ import cloup
 import numpy as np
 
 from autorl_gym import __version__
+from autorl_gym import choices as allowed
 from autorl_gym.config import ALGORITHM_MODULES, SECTIONS, SEARLConfig
 
 
@@ -58,24 +63,83 @@ def config_fields() -> list[tuple[str, str, Any, Any, str]]:
     return out
 
 
+def did_you_mean(value: Any, names: Any) -> str:
+    """``"; did you mean 'x'?"`` for the name in ``names`` closest to ``value`` (difflib), else ``""``."""
+    close = difflib.get_close_matches(str(value), [str(n) for n in names], n=1, cutoff=0.5)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def _name_choices() -> dict[str, tuple[str, ...]]:
+    """The settings that take one of a fixed set of names, and the names (``--help`` lists them)."""
+    from agents.experiments import CONTROLLERS  # the application layer builds the controllers (runner.py)
+
+    return {
+        "algorithm": allowed.ALGORITHMS,
+        "trainer": allowed.TRAINERS,
+        "evaluator": allowed.EVALUATORS,
+        "executor": allowed.EXECUTORS,
+        "reward": allowed.REWARDS,
+        "train_frames": allowed.TRAIN_FRAMES,
+        "activation": allowed.ACTIVATIONS,
+        "init_hyperparameters": allowed.INIT_HYPERPARAMETERS,
+        "selection": allowed.SELECTIONS,
+        "new_layer_init": allowed.NEW_LAYER_INITS,
+        "method": allowed.METHODS,
+        "controller": CONTROLLERS,
+        "operators": allowed.OPERATORS,
+        "verbosity": allowed.VERBOSITIES,
+    }
+
+
+class _NameChoice(click.Choice):
+    """One of ``choices``; a bad value is one line naming it, the allowed ones and the closest match (and the new
+    name of a renamed value), worded as the config's own check words it."""
+
+    def __init__(self, setting: str, choices: tuple[str, ...]) -> None:
+        super().__init__(choices)
+        self.setting = setting
+
+    def convert(self, value, param, ctx):
+        if value in self.choices:
+            return value
+        message = allowed.renamed(self.setting, value, self.choices)
+        if (self.setting, value) not in allowed.RENAMED_VALUES:
+            message += did_you_mean(value, self.choices)
+        raise click.UsageError(message, ctx)
+
+
 class _ListType(click.ParamType):
-    """A comma-separated list, e.g. ``400,300``."""
+    """A comma-separated list, e.g. ``400,300``; with ``choices``, each item one of them."""
 
     name = "LIST"
 
-    def __init__(self, item: type) -> None:
+    def __init__(self, item: type, setting: str = "", choices: tuple[str, ...] | None = None) -> None:
         self.item = item
+        self.setting = setting
+        self.choices = choices
+
+    def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
+        return f"[{'|'.join(self.choices)}],..." if self.choices is not None else self.name
 
     def convert(self, value, param, ctx):
         if isinstance(value, (list, tuple)):
-            return tuple(value)
-        text = str(value).strip()
-        if text in ("", "[]"):
-            return ()
-        try:
-            return tuple(self.item(v.strip()) for v in text.strip("[]").split(","))
-        except ValueError:
-            self.fail(f"{value!r} is not a comma-separated list of {self.item.__name__}", param, ctx)
+            items = tuple(value)
+        else:
+            text = str(value).strip()
+            if text in ("", "[]"):
+                return ()
+            try:
+                items = tuple(self.item(v.strip()) for v in text.strip("[]").split(","))
+            except ValueError:
+                self.fail(f"{value!r} is not a comma-separated list of {self.item.__name__}", param, ctx)
+        for item in items:
+            if self.choices is not None and item not in self.choices:
+                raise click.UsageError(
+                    f"invalid {self.setting}={value!r}: {item!r} is not one of {list(self.choices)}"
+                    f"{did_you_mean(item, self.choices)}",
+                    ctx,
+                )
+        return items
 
 
 NONE = "__none__"  # an explicit "none" on the command line, told apart from "option not given"
@@ -105,54 +169,106 @@ class _OptionalStr(click.ParamType):
         return NONE if str(value).lower() in ("none", "null", NONE) else str(value)
 
 
-def _option_for(name: str, hint: Any, default: Any, doc: str):
+def _option_for(name: str, hint: Any, default: Any, doc: str, choices: dict[str, tuple[str, ...]]):
     flag = "--" + name.replace("_", "-")
     help_text = f"{plain_text(doc)} [default: {default!r}]"
     origin = typing.get_origin(hint)
     if hint is bool:
         return cloup.option(f"{flag}/--no-{flag[2:]}", name, default=None, help=help_text)
     if origin is tuple:
-        return cloup.option(flag, name, type=_ListType(typing.get_args(hint)[0]), default=None, help=help_text)
+        kind = _ListType(typing.get_args(hint)[0], name, choices.get(name))
+        return cloup.option(flag, name, type=kind, default=None, help=help_text)
     if origin is not None:  # Optional[...]
         inner = [a for a in typing.get_args(hint) if a is not type(None)][0]
         kind = _OptionalNumber(inner) if inner in (int, float) else _OptionalStr()
         return cloup.option(flag, name, type=kind, default=None, help=help_text)
+    if name in choices:
+        return cloup.option(flag, name, type=_NameChoice(name, choices[name]), default=None, help=help_text)
     kind = {int: click.INT, float: click.FLOAT, str: click.STRING}[hint]
     return cloup.option(flag, name, type=kind, default=None, help=help_text)
 
 
 COMMON = ("task", "budget", "method", "population_size", "hidden_sizes", "out", "seed", "controller", "device")
-"""The settings most runs change: the first group of ``run --help``."""
+"""The settings most runs change: the first group of ``run --help``, the one shown without ``--help-all``."""
+METHOD = ("trials", "operators", "controller_path")
+"""The method's and the controller's own settings (beside ``method`` and ``controller``, which are common)."""
+META_ENV = ("task_pool", "reward", "fitness_history")
+"""What the meta-environment draws its task from, observes and rewards (the controller's view of a run)."""
 EXECUTION = (
     "trainer", "evaluator", "executor", "num_workers", "ray_address", "torch_threads", "cuda_graphs", "tf32",
     "keep_freed_memory",
 )  # fmt: skip
 HELP_GROUPS: tuple[tuple[str, str], ...] = (
     ("Run", "common"),
+    ("Method and controller", "method"),
     ("Population", "population"),
     ("Evaluation and training", "run"),
     ("Mutation", "mutation"),
     *((name.upper(), name) for name in ALGORITHM_MODULES if name in SECTIONS),  # each algorithm's own section
+    ("Meta-environment: task pool, observation, reward", "meta_env"),
     ("Execution", "execution"),
     ("Logging, validation and checkpoints", "experiment"),
 )
-"""The headings of ``run --help`` (and ``config --help``), in order, and which settings each holds: the common
-ones, the execution ones, else the settings of a config section."""
+"""The headings of ``run --help-all`` (and ``config --help-all``), in order, and which settings each holds: the
+common ones, the method's, the meta-environment's, the execution ones, else the settings of a config section."""
 
 
 def help_group(section: str, name: str) -> str:
     """The ``HELP_GROUPS`` key a setting is listed under."""
-    return "common" if name in COMMON else "execution" if name in EXECUTION else section
+    for key, names in (("common", COMMON), ("method", METHOD), ("meta_env", META_ENV), ("execution", EXECUTION)):
+        if name in names:
+            return key
+    return section
+
+
+HELP_ALL = "autorl_gym.help_all"
+"""The ``ctx.meta`` key that tells a :class:`_FoldedHelpCommand` to list every option group."""
+
+
+class _FoldedHelpCommand(cloup.Command):
+    """A command whose ``--help`` lists its first option group (the common settings) and only names the others,
+    with how many settings each holds; ``--help-all`` lists every one."""
+
+    def format_params(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        if ctx.meta.get(HELP_ALL):
+            super().format_params(ctx, formatter)
+            return
+        folded = [group for group in self.option_groups[1:] if not group.hidden]
+        for group in folded:
+            group.hidden = True
+        try:
+            super().format_params(ctx, formatter)
+        finally:
+            for group in folded:
+                group.hidden = False
+        with formatter.section("More settings (each an option; --help-all lists them)"):
+            formatter.write_text(", ".join(f"{group.title} ({len(group)})" for group in folded) + ".")
+
+
+def _print_help_all(ctx: click.Context, param: click.Parameter, value: bool) -> None:
+    if not value or ctx.resilient_parsing:
+        return
+    ctx.meta[HELP_ALL] = True
+    click.echo(ctx.get_help(), color=ctx.color)
+    ctx.exit()
 
 
 def _config_options(func):
     fields = config_fields()
+    choices = _name_choices()
     for title, key in reversed(HELP_GROUPS):
         chosen = [f for f in fields if help_group(f[0], f[1]) == key]
         if key == "common":  # in the order of COMMON
             chosen.sort(key=lambda f: COMMON.index(f[1]))
-        func = cloup.option_group(title, *[_option_for(*f[1:]) for f in chosen])(func)
-    return func
+        func = cloup.option_group(title, *[_option_for(*f[1:], choices) for f in chosen])(func)
+    return click.option(
+        "--help-all",
+        is_flag=True,
+        expose_value=False,
+        is_eager=True,
+        callback=_print_help_all,
+        help="Show every setting, under its heading, and exit.",
+    )(func)
 
 
 def _type_name(hint: Any) -> str:
@@ -232,7 +348,7 @@ def main() -> None:
     """autorl-gym: SEARL as a Gymnasium meta-environment. Start with `autorl-gym run --help`."""
 
 
-@main.command()
+@main.command(cls=_FoldedHelpCommand)
 @cloup.option(
     "--config",
     "config_file",
@@ -242,7 +358,8 @@ def main() -> None:
 @_config_options
 def run(config_file: str | None, **overrides: Any) -> None:
     """Run SEARL until the interaction budget is spent, in a run directory (--out; by default a new one under
-    runs/, named after the task, the method and the time).
+    runs/, named after the task, the method and the time). Without --config, --budget must be given: the default
+    budget is the paper's scale (hours).
 
     \b
     Examples:
@@ -250,6 +367,8 @@ def run(config_file: str | None, **overrides: Any) -> None:
       autorl-gym run --task HalfCheetah-v5 --budget 2000000 --out runs/cheetah  # the paper's scale: most of a day
     """
     cfg = _resolve_config(config_file, overrides)
+    if config_file is None and overrides.get("budget") is None:
+        raise click.UsageError(default_budget_refusal(cfg))
     if cfg.experiment.out is None:
         from autorl_gym.app.run_directory import default_run_directory
 
@@ -264,6 +383,16 @@ def run(config_file: str | None, **overrides: Any) -> None:
         except (ImportError, OSError, RuntimeError, ValueError) as exc:  # filesystem errors are OSErrors
             _fail(exc)
     _report(result)
+
+
+def default_budget_refusal(cfg: SEARLConfig) -> str:
+    """Why ``run`` refuses to start without ``--budget`` (or ``--config``): the default budget, on the task, and
+    what to pass instead."""
+    budget, task = cfg.run.budget, cfg.run.task
+    return (
+        f"no --budget given: the default, {budget:,} interactions of {task}, is the paper's scale (hours); pass "
+        f"--budget N, e.g. --budget 40000 to try it (minutes), or --budget {budget} to run it"
+    )
 
 
 @contextlib.contextmanager
@@ -388,6 +517,7 @@ def show(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
         _fail(exc)
     searl = env.searl
     elite = searl.population[0]
+    measures_saturation = searl.algorithm.measures_saturation
     try:
         lineage = _ancestry(rd, elite.parent_id) if rd.lineage.exists() else []
     except (RuntimeError, ValueError) as exc:  # a lineage that is not a regular file, too large, or a link
@@ -422,10 +552,9 @@ def show(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
     click.echo(
         f"{summary['task']}: generation {summary['generation']}, {summary['interactions']:,} interactions ({path.name})"
     )
-    click.echo(
-        f"elite id {e['id']} (copy of {e['parent_id']}), fitness {e['fitness']:.2f}, trained {e['age']} phases, "
-        f"actor saturation {e['saturation']:.2f}"
-    )
+    click.echo(f"elite id {e['id']} (copy of {e['parent_id']}), fitness {e['fitness']:.2f}, trained {e['age']} phases")
+    if measures_saturation:
+        click.echo(f"  {saturation_text(e['saturation'])}")
     click.echo(f"  hidden sizes {e['hidden_sizes']}, activations {e['activation']}")
     click.echo(f"  {learning_rates_text(e)}")
     best = summary["best_agent"]
@@ -440,9 +569,34 @@ def show(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
     click.echo("lineage (newest first):")
     for step in lineage:
         click.echo(
-            f"  gen {step['generation']:4d}  id {step['id']:5d}  {step['operator']:<14} {json.dumps(step['argument'])}"
-            f"  fitness {step['fitness']:.2f}"
+            f"  gen {step['generation']:4d}  id {step['id']:5d}  {step['operator']:<14} "
+            f"{argument_text(step['argument'])}  fitness {step['fitness']:.2f}"
         )
+
+
+SATURATION_MEANING = "share of its action outputs on replay states within 1 % of the action bounds"
+"""What ``saturation`` measures (:meth:`autorl_gym.searl.SEARL.measure_saturation`), in words for ``show``."""
+
+
+def saturation_text(saturation: float) -> str:
+    """An actor's saturation as ``show`` prints it, with what it measures."""
+    return f"actor saturation {saturation:.2f} ({SATURATION_MEANING})"
+
+
+def argument_text(argument: Any) -> str:
+    """A mutation's argument as JSON with its floats to 3 significant digits (``"new": 0.00096``, not
+    ``0.0009599999999999999``)."""
+
+    def short(value: Any) -> Any:
+        if isinstance(value, float):
+            return float(f"{value:.3g}")
+        if isinstance(value, dict):
+            return {k: short(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [short(v) for v in value]
+        return value
+
+    return json.dumps(short(argument))
 
 
 def learning_rates_text(hyperparameters: dict[str, Any]) -> str:
@@ -519,6 +673,8 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str, video: str | No
             env.close()
     except (CheckpointError, ValueError) as exc:
         _fail(exc)
+    if video:
+        headless_rendering()
     try:
         task = make_task(task_id, render_mode="rgb_array" if video else None)
         check_agent_fits(tested, task, task_id)
@@ -536,6 +692,17 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str, video: str | No
     if video:
         for path in sorted(Path(video).glob("*.mp4")):
             click.echo(str(path))
+
+
+def headless_rendering(environ: MutableMapping[str, str] = os.environ, platform: str = sys.platform) -> None:
+    """Let pygame render frames off-screen where no display can be opened (Linux or a BSD with neither ``DISPLAY``
+    nor ``WAYLAND_DISPLAY``): SDL's ``dummy`` video and audio drivers, unless ``SDL_VIDEODRIVER`` or
+    ``SDL_AUDIODRIVER`` is set already. Without them SDL probes for a display server and prints an
+    ``XDG_RUNTIME_DIR`` error."""
+    if platform in ("darwin", "win32", "cygwin") or environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"):
+        return
+    environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 
 def _recording(task, task_id: str, folder: str):
@@ -602,12 +769,67 @@ def compare(run_dirs: tuple[str, ...], out: str, target: float | None) -> None:
 BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "learned")
 
 
+class _BenchmarkVersion(click.Choice):
+    """The versions of ``agents.benchmark.BENCHMARKS``, read when first needed (importing ``agents`` as the CLI
+    starts would slow every command)."""
+
+    def __init__(self) -> None:
+        super().__init__(())
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        from agents.benchmark import BENCHMARKS
+
+        return tuple(BENCHMARKS)
+
+    @choices.setter
+    def choices(self, value: Any) -> None:  # click.Choice.__init__ sets it; the getter reads the versions instead
+        pass
+
+
+def _bench_table(names: tuple[str, ...], allow_imports: bool) -> dict[str, Any]:
+    """``{name: controller name or factory}``: a name of ``agents.CONTROLLERS``, or ``module:factory`` (imported
+    only with ``--allow-imports``; named by its attribute); one ``BadParameter`` otherwise."""
+    from agents import CONTROLLERS
+    from agents.benchmark import load_factory
+
+    unknown = [c for c in names if ":" not in c and c not in CONTROLLERS]
+    if unknown:
+        raise click.BadParameter(
+            f"{unknown}: must be names of {list(CONTROLLERS)} or module:factory", param_hint="CONTROLLERS"
+        )
+    importing = [c for c in names if ":" in c]
+    if importing and not allow_imports:
+        raise click.BadParameter(
+            f"{importing} would import a module: a controller given as module:factory runs only with --allow-imports "
+            "(for code you trust)",
+            param_hint="CONTROLLERS",
+        )
+    table: dict[str, Any] = {}
+    for name in names:
+        if ":" not in name:
+            table[name] = name
+            continue
+        try:
+            factory = load_factory(name)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="CONTROLLERS") from None
+        key = name.rpartition(":")[2].rpartition(".")[2]
+        if key in table or key in CONTROLLERS or key == "random":
+            raise click.BadParameter(f"{name!r} would be named {key!r}, which is taken", param_hint="CONTROLLERS")
+        table[key] = factory
+    return table
+
+
 @main.command("bench-controllers")
 @click.argument("controllers", nargs=-1)
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Where runs, report and plots go.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Runs in parallel.")
 @click.option(
-    "--split", type=click.Choice(["test", "validation", "train"]), default="test", show_default=True, help="Tasks."
+    "--split",
+    type=click.Choice(["test", "validation", "train"]),
+    default=None,
+    help="Tasks (default: validation where a controller is given as module:factory, one in development; else test).",
 )
 @click.option(
     "--learned",
@@ -618,10 +840,9 @@ BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "learned")
 @click.option(
     "--benchmark",
     "version",
-    type=click.Choice(["controllers-v1", "controllers-v2"]),
-    default="controllers-v2",
-    show_default=True,
-    help="The benchmark version: its tasks, settings and seeds.",
+    type=_BenchmarkVersion(),
+    default=None,
+    help="The benchmark version: its tasks, settings and seeds (default: the current one, agents.benchmark.BENCHMARK).",
 )
 @click.option("--seeds", type=click.IntRange(min=1), help="Only the first N seeds (a smaller, unversioned benchmark).")
 @click.option("--budget", type=click.IntRange(min=1), help="Interactions per run (a smaller, unversioned benchmark).")
@@ -630,7 +851,20 @@ BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "learned")
     "--reference/--no-reference",
     default=True,
     show_default=True,
-    help="Add the packaged reference runs of the controllers not run here (unchanged spec, test split).",
+    help="Use the packaged runs of the benchmark version where a spot check reproduces them on this machine "
+    "(unchanged spec); otherwise uniform SEARL runs here.",
+)
+@click.option(
+    "--check-runs",
+    type=click.IntRange(min=0),
+    default=2,
+    show_default=True,
+    help="Packaged uniform runs rerun here (and compared exactly) before packaged runs are used; 0: never use them.",
+)
+@click.option(
+    "--allow-imports",
+    is_flag=True,
+    help="Let a controller given as module:factory import its module (runs its code: only for code you trust).",
 )
 @click.option("--plots/--no-plots", default=True, show_default=True, help="Write the figures (needs matplotlib).")
 @click.option("--reps", type=click.IntRange(min=100), default=2000, show_default=True, help="Bootstrap replications.")
@@ -638,34 +872,37 @@ def bench_controllers(
     controllers: tuple[str, ...],
     out: str,
     workers: int,
-    split: str,
+    split: str | None,
     learned_path: str | None,
-    version: str,
+    version: str | None,
     seeds: int | None,
     budget: int | None,
     tasks: str | None,
     reference: bool,
+    check_runs: int,
+    allow_imports: bool,
     plots: bool,
     reps: int,
 ) -> None:
     """Score mutation controllers on the controller benchmark (fixed tasks, settings and seeds).
 
-    CONTROLLERS are names of agents.CONTROLLERS (default: noop uniform bandit pbt learned). Each run is one SEARL
-    meta-episode; its score is the best validated return, normalised per task (0: a random policy, 1: uniform
-    SEARL's median), aggregated as rliable's IQM with 95 % bootstrap CIs; also an anytime score (area under the
-    best-validated curve). Runs are appended to OUT/runs.jsonl as they finish, so running again resumes. Prints
-    the report (also OUT/report.md). Needs the bench extra: pip install 'autorl-gym[bench]'.
+    CONTROLLERS are names of agents.CONTROLLERS (default: noop uniform bandit pbt learned), or module:factory for
+    a controller of your own (factory(env, seed) -> controller; with --allow-imports). Each run is one SEARL
+    meta-episode; its final score is its best validated agent's return on fresh episodes (controllers-v3 on),
+    normalised per task (0: a random policy, 1: uniform SEARL's median), aggregated as rliable's IQM with 95 %
+    bootstrap CIs; also an anytime score (area under the best-validated curve). Uniform SEARL and the random
+    policy run on this machine unless packaged runs reproduce here (the report says which). Prints the number of
+    runs and a time estimate first. Runs are appended to OUT/runs.jsonl as they finish, so running again resumes.
+    Prints the report (also OUT/report.md). Needs the bench extra: pip install 'autorl-gym[bench]'.
 
     Example: autorl-gym bench-controllers uniform bandit --out bench --workers 2
     """
-    from agents import CONTROLLERS
-    from agents.benchmark import BENCHMARKS, benchmark
+    from agents.benchmark import BENCHMARK, BENCHMARKS, benchmark, stop_on_interrupt
 
     names = controllers or BENCH_DEFAULT
-    unknown = [c for c in names if c not in CONTROLLERS]
-    if unknown:
-        raise click.BadParameter(f"{unknown}: must be names of {list(CONTROLLERS)}", param_hint="CONTROLLERS")
-    spec = versioned = BENCHMARKS[version]
+    table = _bench_table(names, allow_imports)
+    split = split or ("validation" if any(":" in c for c in names) else "test")
+    spec = versioned = BENCHMARKS[version or BENCHMARK.version]
     if seeds is not None:
         spec = dataclasses.replace(spec, seeds=spec.seeds[:seeds])
     if budget is not None:
@@ -675,18 +912,19 @@ def bench_controllers(
         spec = dataclasses.replace(spec, **{f"{split}_tasks": chosen})
     if spec != versioned:
         spec = dataclasses.replace(spec, version=f"{versioned.version}-custom")
-    try:
-        report, written = benchmark(
-            names, out, spec, split, workers, learned_path, use_reference=reference, plots=plots, reps=reps
-        )
-    except (ValueError, ImportError, OSError) as exc:
-        _fail(exc)
+    with stop_on_interrupt(out, "run the same command again"):
+        try:
+            report, written = benchmark(
+                table, out, spec, split, workers, learned_path, reference, plots, reps, check_runs=check_runs
+            )
+        except (ValueError, ImportError, OSError) as exc:
+            _fail(exc)
     click.echo(report.markdown())
     for path in written:
         click.echo(str(path))
 
 
-@main.command()
+@main.command(cls=_FoldedHelpCommand)
 @click.option("--reference", is_flag=True, help="Print the Markdown reference of every field instead.")
 @click.option(
     "--config", "config_file", type=click.Path(exists=True, dir_okay=False), help="Start from this YAML file."
