@@ -27,6 +27,18 @@ def shown(value: Any, limit: int = 120) -> str:
     return bounded(short.repr(value), limit)
 
 
+def rounded(value: Any, digits: int = 3) -> Any:
+    """``value`` with every float in it (in dicts, lists and tuples too) to ``digits`` significant digits, for
+    messages and logs (``0.00096``, not ``0.0009599999999999999``)."""
+    if isinstance(value, float):
+        return float(f"{value:.{digits}g}")
+    if isinstance(value, dict):
+        return {k: rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [rounded(v, digits) for v in value]
+    return value
+
+
 def check(ok: bool, name: str, value: Any, allowed: str) -> None:
     if not ok:
         raise ValueError(f"invalid {name}={shown(value)}: must be {allowed}")

@@ -4,7 +4,9 @@ and the method presets."""
 from __future__ import annotations
 
 import csv
+import logging
 import math
+import re
 import shutil
 
 import numpy as np
@@ -407,11 +409,15 @@ def progress(path):
         return list(csv.DictReader(f))
 
 
-def test_random_search_end_to_end_counts_every_trial_and_resumes_exactly(tmp_path):
+def test_random_search_end_to_end_counts_every_trial_and_resumes_exactly(tmp_path, caplog):
     args = [*CLI_TINY, "--method", "random-search", "--trials", "2", "--budget", "1200", "--max-units", "16",
             "--max-layers", "2", "--hidden-sizes", "8"]  # fmt: skip
-    result = invoke("run", *args, "--out", tmp_path / "rs")
+    with caplog.at_level(logging.INFO, logger="autorl_gym.app.random_search"):
+        result = invoke("run", *args, "--out", tmp_path / "rs")
     assert result.exit_code == 0, result.output
+    trial_lines = [r.getMessage() for r in caplog.records if "random search: trial" in r.getMessage()]
+    floats = [f for line in trial_lines for f in re.findall(r"\d+\.\d+", line)]
+    assert floats and all(len(f.replace(".", "").lstrip("0")) <= 3 for f in floats)  # rounded, not 17 digits
     run_dir = RunDirectory(tmp_path / "rs")
     trials = read_trials(run_dir)
     assert [t["trial"] for t in trials] == [0, 1]

@@ -29,6 +29,7 @@ import numpy as np
 
 from autorl_gym import __version__
 from autorl_gym import choices as allowed
+from autorl_gym.coercion import rounded
 from autorl_gym.config import ALGORITHM_MODULES, SECTIONS, SEARLConfig
 
 
@@ -586,17 +587,7 @@ def saturation_text(saturation: float) -> str:
 def argument_text(argument: Any) -> str:
     """A mutation's argument as JSON with its floats to 3 significant digits (``"new": 0.00096``, not
     ``0.0009599999999999999``)."""
-
-    def short(value: Any) -> Any:
-        if isinstance(value, float):
-            return float(f"{value:.3g}")
-        if isinstance(value, dict):
-            return {k: short(v) for k, v in value.items()}
-        if isinstance(value, (list, tuple)):
-            return [short(v) for v in value]
-        return value
-
-    return json.dumps(short(argument))
+    return json.dumps(rounded(argument))
 
 
 def learning_rates_text(hyperparameters: dict[str, Any]) -> str:

@@ -34,7 +34,7 @@ import numpy as np
 from autorl_gym.algorithms import TaskSpec, resolve_algorithm
 from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory, RunFileError, RunResult, open_log
 from autorl_gym.checkpoint import atomic_write
-from autorl_gym.coercion import shown
+from autorl_gym.coercion import rounded, shown
 from autorl_gym.config import SEARLConfig
 from autorl_gym.search_space import SEARCHED_RATES, other_learning_rates, sample_cnn, sample_hyperparameters
 
@@ -224,7 +224,7 @@ def run_random_search(
             if trial["trial"] in finished:
                 continue
             trial_dir = run_dir.trial(trial["trial"])
-            logger.info("random search: trial %d of %d: %s", trial["trial"] + 1, len(plan), trial)
+            logger.info("random search: trial %d of %d: %s", trial["trial"] + 1, len(plan), rounded(trial))
             result = run_trial(
                 trial_cfg, resume=trial_dir.path.is_dir() and trial_dir.has_run(), allow_imports=allow_imports
             )

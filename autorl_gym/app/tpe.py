@@ -41,7 +41,7 @@ from autorl_gym.app.random_search import (
     write_best_trial,
 )
 from autorl_gym.app.run_directory import RunDirectory, RunFileError, RunResult
-from autorl_gym.coercion import bounded, shown
+from autorl_gym.coercion import bounded, rounded, shown
 from autorl_gym.config import SEARLConfig
 from autorl_gym.search_space import other_learning_rates, suggest_cnn, suggest_hyperparameters
 
@@ -406,7 +406,7 @@ def run_tpe(
                     trial.report(value if math.isfinite(value) else NO_VALUE, step=step)
                 return trial.should_prune()
 
-            logger.info("tpe: trial %d (%s)", index, plan)
+            logger.info("tpe: trial %d (%s)", index, rounded(plan))
             result = run_trial(
                 trial_cfg,
                 resume=trial_dir.path.is_dir() and trial_dir.has_run(),
