@@ -23,7 +23,7 @@ class TrainedAgent:
     :param agent: the TD3 or DQN agent.
     :param info: what the file says of it: ``task``, ``generation``, ``interactions``, ``test_return``,
         ``hyperparameters``...
-    :param seed: seeds the exploration noise of ``predict(..., deterministic=False)``.
+    :param seed: seeds the exploration noise of ``predict`` (its default, ``deterministic=False``).
     """
 
     def __init__(self, agent: Any, info: dict[str, Any], seed: int | None = None) -> None:
@@ -46,14 +46,20 @@ class TrainedAgent:
         observation: Any,
         state: Any = None,
         episode_start: Any = None,
-        deterministic: bool = True,
+        deterministic: bool = False,
     ) -> tuple[np.ndarray, None]:
         """The action for one observation, or the actions for a batch of them (a leading batch axis).
 
-        ``deterministic=False`` adds the exploration the agent was trained with (TD3: Gaussian noise, DQN:
-        epsilon-greedy), drawn from this object's generator. ``state`` and ``episode_start`` exist for
-        Stable-Baselines3's signature: these agents have no recurrent state, and the second value returned is
-        ``None``.
+        Stable-Baselines3's signature and defaults: ``deterministic=False`` (the default) adds the exploration the
+        agent was trained with (TD3: Gaussian noise, SAC: a sample of its policy, DQN: epsilon-greedy), drawn from
+        this object's generator; pass ``deterministic=True`` for the noise-free action (what ``autorl-gym
+        evaluate`` tests). ``state`` and ``episode_start`` exist for that signature: these agents have no recurrent
+        state, and the second value returned is ``None``.
+
+        :param observation: one observation, or a batch of them.
+        :param state: unused (no recurrent state).
+        :param episode_start: unused (no recurrent state).
+        :param deterministic: the noise-free action instead of an exploring one.
         """
         obs = np.asarray(observation)
         single_ndim = 3 if self.pixels else 1
@@ -73,12 +79,19 @@ class TrainedAgent:
 
     def __repr__(self) -> str:
         ret = self.info.get("test_return")
-        return f"TrainedAgent({self.agent.KIND} on {self.task!r}, generation {self.info.get('generation')}, test {ret})"
+        test = f"{ret:.1f}" if isinstance(ret, (int, float)) else ret
+        generation = self.info.get("generation")
+        return f"TrainedAgent({self.agent.KIND} on {self.task!r}, generation {generation}, test {test})"
 
 
 def load_agent(path: str | os.PathLike, device: str = "cpu", seed: int | None = None) -> TrainedAgent:
     """Load the best validated agent of a run: ``path`` is its run directory (its ``best_agent.pt``) or an
-    agent file itself. The file is checked before anything is built; a bad one is one ``CheckpointError``."""
+    agent file itself. The file is checked before anything is built; a bad one is one ``CheckpointError``.
+
+    :param path: a run directory of ``autorl-gym run`` (or of ``examples/run_searl.py``), or a ``best_agent.pt``.
+    :param device: the torch device the agent acts on.
+    :param seed: seeds the exploration of ``predict`` (its default, ``deterministic=False``).
+    """
     from autorl_gym.app.run_directory import BEST_AGENT, load_best_agent
     from autorl_gym.checkpoint import CheckpointError
 

@@ -1,8 +1,9 @@
-"""Run default SEARL (uniform-random mutations) on a Gymnasium task and report the best validated agent.
+"""Run default SEARL (uniform-random mutations) on a Gymnasium task and keep the best validated agent.
 
 Every generation the elite is tested on noise-free episodes with fresh seeds (not counted as interactions, as the
-paper); the best of those is the agent to keep, as `autorl-gym run` keeps `best_agent.pt`. The last elite was
-selected on one noisy episode, so it can be a lucky draw: both are printed.
+paper), as many as `autorl-gym run` tests (its `test_episodes`); the best of those is the agent to keep, written to
+OUT/best_agent.pt as `autorl-gym run` writes it, for `autorl_gym.load_agent(OUT)` and `autorl-gym evaluate OUT`.
+The last elite was selected on one noisy episode, so it can be a lucky draw: every elite's test is printed.
 
 python examples/run_searl.py                       # Pendulum-v1, a few minutes on a laptop CPU
 python examples/run_searl.py --task HalfCheetah-v5 --population-size 10 --budget 1000000
@@ -15,11 +16,14 @@ from __future__ import annotations
 import argparse
 import logging
 import time
+from pathlib import Path
 
 import gymnasium as gym
 
 import autorl_gym  # noqa: F401  (registers autorl_gym/SEARL-v0)
 from agents import UniformMutationPolicy
+from autorl_gym.app.run_directory import RunDirectory, save_best_agent
+from autorl_gym.config import ExperimentConfig
 from autorl_gym.elite import EliteValidator
 
 
@@ -37,8 +41,19 @@ def main() -> None:
     parser.add_argument(
         "--torch-threads", type=int, default=None, help="default: the cores the machine's load leaves free"
     )
-    parser.add_argument("--test-episodes", type=int, default=5, help="noise-free episodes that test each elite")
+    parser.add_argument(
+        "--test-episodes",
+        type=int,
+        default=ExperimentConfig.test_episodes,
+        help="noise-free episodes that test each elite (default: as autorl-gym run, %(default)s)",
+    )
+    parser.add_argument("--out", default="runs/quickstart", help="where best_agent.pt goes (default: %(default)s)")
     args = parser.parse_args()
+    if args.test_episodes < 1:  # the agent to keep is the best validated one
+        parser.error(f"--test-episodes {args.test_episodes}: at least 1 is needed to choose the agent to keep")
+    out = RunDirectory(args.out)
+    if out.has_run():  # its best_agent.pt belongs to that run
+        parser.error(f"--out {args.out!r} holds a run of autorl-gym run: choose another directory")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
     env = gym.make(
@@ -52,14 +67,21 @@ def main() -> None:
         replay_capacity=args.replay_capacity or (100_000 if args.task.startswith("ALE/") else 1_000_000),
     )
     policy = UniformMutationPolicy(env.action_space, seed=args.seed)
-    # The elite of every generation on fresh noise-free episodes; the validator keeps the best (validator.best_agent).
+    # The elite of every generation on fresh noise-free episodes; the best one so far is written to best_agent.pt.
     validator = EliteValidator(args.task, args.test_episodes, seed=args.seed)
+    Path(args.out).mkdir(parents=True, exist_ok=True)
 
     def validate(info) -> str:
-        test = validator(env.unwrapped.searl.population[0], info["generation"]).mean
+        elite = env.unwrapped.searl.population[0]
+        test = validator(elite, info["generation"])
+        if test.improved:
+            save_best_agent(
+                out.best_agent, env.unwrapped, elite, info["generation"], info["interactions"], test.returns
+            )
         return (
             f"gen {info['generation']:3d}  interactions {info['interactions']:8,d}  "
-            f"best fitness {info['best_fitness']:9.1f}  elite test {test:8.1f}  ({time.perf_counter() - start:5.0f} s)"
+            f"best fitness {info['best_fitness']:9.1f}  elite test {test.mean:8.1f}  "
+            f"({time.perf_counter() - start:5.0f} s)"
         )
 
     start = time.perf_counter()
@@ -72,9 +94,11 @@ def main() -> None:
         print(validate(info) + "  ops " + ",".join(r["operator"][:4] for r in info["records"]))
     best = validator.best_hyperparameters
     print(
-        f"\nbest validated agent (validator.best_agent): generation {validator.best_generation}, noise-free return "
+        f"\nbest validated agent: generation {validator.best_generation}, noise-free return "
         f"{validator.best_return:.1f} over {args.test_episodes} episodes; hidden {best['hidden_sizes']}, activations "
-        f"{best['activation']}, actor lr {best['actor_lr']:.2e}, critic lr {best['critic_lr']:.2e}"
+        f"{best['activation']}, actor lr {best['actor_lr']:.2e}, critic lr {best['critic_lr']:.2e}\n"
+        f'saved to {out.best_agent}: in Python `agent = autorl_gym.load_agent("{args.out}")`, then '
+        f"`action, _ = agent.predict(observation, deterministic=True)`; test it with `autorl-gym evaluate {args.out}`"
     )
     validator.close()
     env.close()

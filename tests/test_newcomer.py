@@ -12,12 +12,13 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from tiny import TINY_DQN
+from tiny import TINY_DQN, tiny
 
 import autorl_gym
 from autorl_gym.app import runner
 from autorl_gym.app.cli import HELP_GROUPS, main
-from autorl_gym.app.runner import RunProgress
+from autorl_gym.app.runner import RecentRate, RunProgress
+from autorl_gym.config import SEARLConfig
 
 TINY = ["--task", "Pendulum-v1", "--population-size", "2", "--min-eval-steps", "50", "--hidden-sizes", "8",
         "--min-train-steps", "20", "--train-fraction", "0.05", "--torch-threads", "1", "--verbosity", "quiet",
@@ -40,7 +41,7 @@ def test_a_run_without_out_gets_a_new_directory_of_its_own_printed_first(tmp_pat
 
 
 def test_run_help_is_grouped_under_headings_with_the_common_options_first():
-    text = invoke("run", "--help").output
+    text = invoke("run", "--help-all").output
     titles = [title for title, _ in HELP_GROUPS]
     positions = [text.index(f"\n{title}:\n") for title in titles]
     assert positions == sorted(positions)
@@ -80,11 +81,72 @@ def test_ctrl_c_says_how_to_resume(tmp_path, monkeypatch):
 def test_resuming_a_finished_run_says_so_and_how_to_extend_it(tmp_path):
     out = tmp_path / "run"
     assert invoke("run", *TINY, "--budget", "800", "--out", str(out)).exit_code == 0
-    done = subprocess.run([sys.executable, "-m", "autorl_gym", "resume", str(out)], capture_output=True, text=True,
-                          timeout=120)  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    assert "is finished" in done.stderr and "larger --budget" in done.stderr
-    assert "nan" not in done.stdout and "done:" in done.stdout
+    for verbosity in ("quiet", "normal"):  # said either way, and no bar is drawn for nothing
+        done = subprocess.run([sys.executable, "-m", "autorl_gym", "resume", str(out), "--verbosity", verbosity],
+                              capture_output=True, text=True, timeout=120)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        assert done.stderr.splitlines() == [
+            f"{out} is finished at generation 1 (800 interactions): its budget of 800 interactions is spent, nothing "
+            "to do; resume with a larger --budget to extend it"
+        ]  # one line: no bar, no timestamped warning
+        assert "nan" not in done.stdout and "done:" in done.stdout
+
+
+def test_a_resume_says_where_it_resumed_from(tmp_path):
+    out = tmp_path / "run"
+    assert invoke("run", *TINY, "--budget", "800", "--out", str(out)).exit_code == 0
+    done = CliRunner().invoke(main, ["resume", str(out), "--budget", "1200", "--verbosity", "normal"])
+    assert done.exit_code == 0, done.output
+    said = [line for line in done.stderr.replace("\r", "\n").splitlines() if line.startswith("resumed")]
+    assert said == [f"resumed {out} at generation 1 (800 interactions) from {out}/checkpoints/gen_000001.pt; "
+                    "budget 1,200"]  # fmt: skip
+    assert "800/1200 [" in done.stderr  # the bar counts against the budget the resume raised
+    quiet = CliRunner().invoke(main, ["resume", str(out), "--budget", "1600", "--verbosity", "quiet"])
+    assert quiet.exit_code == 0 and "resumed" not in quiet.stderr  # quiet is quiet
+
+
+@pytest.mark.parametrize("method", ["random-search", "tpe"])
+def test_a_search_labels_each_trials_bar_with_the_search_and_the_trial(tmp_path, monkeypatch, method):
+    if method == "tpe":
+        pytest.importorskip("optuna")
+    labels = []
+
+    class Recorded(RunProgress):
+        def __init__(self, budget, initial, desc, disable, **kwargs):
+            labels.append(desc)
+            super().__init__(budget, initial, desc, True, **kwargs)
+
+    monkeypatch.setattr(runner, "RunProgress", Recorded)
+    settings = dict(method=method, trials=2, budget=1200, max_units=16, test_episodes=1, verbosity="quiet")
+    cfg = SEARLConfig.from_kwargs(**tiny(**settings), out=str(tmp_path / "search"))
+    runner.run_experiment(cfg)
+    assert labels[:2] == [f"{method} trial 0 Pendulum-v1", f"{method} trial 1 Pendulum-v1"]  # not "single"
+
+
+def test_the_eta_comes_from_the_last_generations_and_from_a_slow_one_still_running():
+    now = [0.0]
+    rate = RecentRate(window=3, clock=lambda: now[0])
+    assert rate() is None  # nothing timed yet
+    rate.generation_done(0)  # the start population: nothing to time
+    for seconds in (1, 1, 1, 1, 2, 4, 8):  # the networks grow: each generation of 1,000 interactions slower
+        now[0] += seconds
+        rate.generation_done(1000)
+    assert rate() == pytest.approx(3000 / (2 + 4 + 8))  # the last three, not the whole run's 7000 / 18
+    now[0] += 4  # the next generation is still within what the recent ones took
+    assert rate() == pytest.approx(3000 / 14)
+    now[0] += 12  # ... and now slower than any of them: it counts as it runs
+    assert rate() == pytest.approx(3000 / (4 + 8 + 16))
+
+    clock = [0.0]
+    bar = RunProgress(budget=10_000, initial=1000, desc="test", disable=False, clock=lambda: clock[0])
+    bar.advance(1000, 0, -100.0, -90.0)  # the start population, evaluated before the bar
+    for generation in range(1, 4):
+        clock[0] += 10.0 * generation  # 10 s, 20 s, 30 s per 1,000 interactions
+        bar.advance(1000 * (generation + 1), generation, -100.0, -90.0)
+    shown = bar.bar.format_dict["rate"]
+    assert shown == pytest.approx(3000 / 60)  # what the ETA is computed from: 6,000 left at 20 s per 1,000
+    assert "02:00" in str(bar.bar)  # (10,000 - 4,000) / 50 per second
+    bar.close()
 
 
 def test_the_bar_ends_at_the_budget_when_the_last_generation_overshoots():

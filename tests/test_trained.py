@@ -33,9 +33,9 @@ def test_a_run_directory_or_its_file_loads_and_predicts_one_or_a_batch(pendulum_
     obs, _ = env.reset(seed=0)
     action, state = agent.predict(obs, deterministic=True)
     assert state is None and action.shape == env.action_space.shape and env.action_space.contains(action)
-    np.testing.assert_array_equal(action, same.predict(obs)[0])  # deterministic: the same agent, the same action
+    np.testing.assert_array_equal(action, same.predict(obs, deterministic=True)[0])  # the same agent, the same action
     batch = np.stack([obs, env.observation_space.sample().astype(np.float32), obs])
-    actions, _ = agent.predict(batch)
+    actions, _ = agent.predict(batch, deterministic=True)
     assert actions.shape == (3, *env.action_space.shape)
     np.testing.assert_allclose(actions[0], action, rtol=1e-6)
     np.testing.assert_allclose(actions[2], action, rtol=1e-6)
@@ -48,7 +48,23 @@ def test_exploration_is_seeded_and_differs_from_the_deterministic_action(pendulu
     a, b = autorl_gym.load_agent(pendulum_run, seed=1), autorl_gym.load_agent(pendulum_run, seed=1)
     noisy = [a.predict(obs, deterministic=False)[0] for _ in range(3)]
     assert all(np.array_equal(x, b.predict(obs, deterministic=False)[0]) for x in noisy)
-    assert not all(np.array_equal(x, a.predict(obs)[0]) for x in noisy)
+    assert not all(np.array_equal(x, a.predict(obs, deterministic=True)[0]) for x in noisy)
+
+
+def test_predict_takes_stable_baselines3s_signature_and_explores_by_default(pendulum_run):
+    import inspect
+
+    parameters = inspect.signature(autorl_gym.TrainedAgent.predict).parameters
+    assert [(p.name, p.default) for p in list(parameters.values())[1:]] == [
+        ("observation", inspect.Parameter.empty), ("state", None), ("episode_start", None), ("deterministic", False)
+    ]  # fmt: skip
+    sb3 = pytest.importorskip("stable_baselines3")
+    theirs = inspect.signature(sb3.common.base_class.BaseAlgorithm.predict).parameters
+    assert [(p.name, p.default) for p in parameters.values()] == [(p.name, p.default) for p in theirs.values()]
+    obs = np.zeros(3, dtype=np.float32)
+    a, b = autorl_gym.load_agent(pendulum_run, seed=2), autorl_gym.load_agent(pendulum_run, seed=2)
+    np.testing.assert_array_equal(a.predict(obs)[0], b.predict(obs, deterministic=False)[0])  # the default explores
+    assert not np.array_equal(a.predict(obs)[0], a.predict(obs, deterministic=True)[0])
 
 
 def test_a_discrete_agent_returns_action_indices(tmp_path):

@@ -19,11 +19,15 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import re
+import sys
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from tqdm.auto import tqdm
 
 from autorl_gym.app.run_directory import (  # noqa: F401 - re-exported: the run directory's API
     BEST_AGENT,
@@ -81,6 +85,8 @@ def run_experiment(
     resume: bool = False,
     allow_imports: bool = False,
     on_generation: Callable[[dict[str, Any]], bool] | None = None,
+    *,
+    progress_label: str | None = None,
     **resume_overrides: Any,
 ) -> RunResult:
     """Run (or, with ``resume``, continue) the experiment ``cfg`` describes until its budget is spent.
@@ -94,6 +100,8 @@ def run_experiment(
         checkpoints) may import its module; refused otherwise (a run directory's files are data).
     :param on_generation: called with each generation's ``progress.csv`` row once it is logged (and
         checkpointed); a true return stops the run there (``RunResult.stopped``: a pruned trial of ``tpe``).
+    :param progress_label: the progress bar's label; default: the method, the task and the run directory's name
+        (a search's trials: the search and the trial, ``"tpe trial 3 Pendulum-v1"``).
     :param resume_overrides: settings a resume may change (``SEARLEnv.RESUMABLE_OVERRIDES``, e.g. a larger budget).
     """
     exp = cfg.experiment
@@ -102,11 +110,11 @@ def run_experiment(
     if exp.method == "random-search":  # trials of single agents, each a run of its own
         from autorl_gym.app.random_search import run_random_search
 
-        return run_random_search(cfg, run_experiment, resume, allow_imports, **resume_overrides)
+        return run_random_search(cfg, _trial_runner(exp.method), resume, allow_imports, **resume_overrides)
     if exp.method == "tpe":  # the same, trials drawn by Optuna's TPE and stopped by its pruner
         from autorl_gym.app.tpe import run_tpe
 
-        return run_tpe(cfg, run_experiment, resume, allow_imports, **resume_overrides)
+        return run_tpe(cfg, _trial_runner(exp.method), resume, allow_imports, **resume_overrides)
     run_dir = RunDirectory(exp.out) if exp.out is not None else None
     if resume and run_dir is None:
         raise ValueError("resume needs a run directory (experiment.out)")
@@ -117,7 +125,26 @@ def run_experiment(
         if run_dir is not None:
             run_dir.check_new_run()  # before the lock file is written, too
     with run_dir.locked() if run_dir is not None else contextlib.nullcontext():
-        return _run(cfg, run_dir, fresh, resume_overrides, allow_imports, on_generation)
+        return _run(cfg, run_dir, fresh, resume_overrides, allow_imports, on_generation, progress_label)
+
+
+def _trial_runner(search: str) -> Callable[..., RunResult]:
+    """:func:`run_experiment` for the trials of a ``search`` (``"tpe"``, ``"random-search"``): a trial's config is
+    a ``method="single"`` run in the search's ``trials/trial_003``, and its progress bar says which search and
+    trial it is (``"tpe trial 3 Pendulum-v1"``), not ``"single"``."""
+
+    def run_trial(trial_cfg: SEARLConfig, **kwargs: Any) -> RunResult:
+        name = Path(trial_cfg.experiment.out).name
+        number = re.fullmatch(r"trial_(\d+)", name)
+        label = f"{search} trial {int(number[1]) if number else name} {trial_cfg.run.task}"
+        return run_experiment(trial_cfg, progress_label=label, **kwargs)
+
+    return run_trial
+
+
+def _tell(text: str) -> None:
+    """One line for the person at the terminal, on stderr with the progress bar (which it keeps intact)."""
+    tqdm.write(text, file=sys.stderr)
 
 
 def _run(
@@ -127,6 +154,7 @@ def _run(
     resume_overrides: dict[str, Any],
     allow_imports: bool,
     on_generation: Callable[[dict[str, Any]], bool] | None = None,
+    progress_label: str | None = None,
 ) -> RunResult:
     """The body of :func:`run_experiment`, with the run directory locked: ``fresh`` is the (env, controller)
     of a new run, ``None`` to resume."""
@@ -143,7 +171,14 @@ def _run(
         run_dir.truncate_logs(info["generation"])
         wall_offset = float(extra.get("wall_time", 0.0))
         best_test = float(extra.get("best_test_return", -math.inf))
-        logger.info("resumed %s at generation %d (%d interactions)", path, info["generation"], info["interactions"])
+        where = f"generation {info['generation']} ({info['interactions']:,} interactions)"
+        if env.terminated:  # said whatever the verbosity: the command did nothing
+            _tell(
+                f"{run_dir.path} is finished at {where}: its budget of {env.config.run.budget:,} interactions is "
+                f"spent, nothing to do; resume with a larger --budget to extend it"
+            )
+        elif exp.verbosity != "quiet":
+            _tell(f"resumed {run_dir.path} at {where} from {path}; budget {env.config.run.budget:,}")
     else:
         env, policy = fresh
         if run_dir is not None:
@@ -154,21 +189,16 @@ def _run(
         best_test = -math.inf
     validator = EliteValidator(env.task, exp.test_episodes, exp.seed, exp.test_every, best_test)
     logs = _logs(cfg, run_dir)
-    bar = _progress_bar(cfg, info["interactions"], disable=exp.verbosity == "quiet")
+    # against the budget the run has now (a resume may have raised it); a finished run draws none, it only says so
+    bar = _progress_bar(
+        cfg, env.config.run.budget, info["interactions"], exp.verbosity == "quiet" or env.terminated, progress_label
+    )
     env.searl.on_phase = bar.on_phase
     last_test = last_std = math.nan
     if resume:  # what the run last logged stands until it logs again (a finished run: its final result)
         validated = [r for r in run_dir.read_progress() if math.isfinite(r["elite_test_return"])]
         if validated:
             last_test, last_std = validated[-1]["elite_test_return"], validated[-1]["elite_test_std"]
-        if env.terminated:
-            logger.warning(
-                "%s is finished: its budget of %d interactions is spent (%d); resume with a larger --budget to "
-                "extend it",
-                run_dir.path,
-                env.config.run.budget,
-                info["interactions"],
-            )
 
     def record(info: dict[str, Any]) -> None:
         nonlocal last_test, last_std, best_test
@@ -250,13 +280,68 @@ def _run(
     return result
 
 
-def _progress_bar(cfg: SEARLConfig, initial: int, disable: bool) -> RunProgress:
-    return RunProgress(
-        cfg.run.budget,
-        initial,
-        f"{cfg.experiment.method} {cfg.run.task}" + (f" {Path(cfg.experiment.out).name}" if cfg.experiment.out else ""),
-        disable,
-    )
+def _progress_bar(cfg: SEARLConfig, budget: int, initial: int, disable: bool, label: str | None = None) -> RunProgress:
+    out = cfg.experiment.out
+    default = f"{cfg.experiment.method} {cfg.run.task}" + (f" {Path(out).name}" if out else "")
+    return RunProgress(budget, initial, label or default, disable)
+
+
+class RecentRate:
+    """Interactions per second over the last ``window`` generations: the rate the progress bar's ETA assumes.
+
+    A run slows down as its networks grow (training costs grow with the networks' matrix products), so the whole
+    run's average, or an average still weighted by its first generations (tqdm's smoothing), promises too early an
+    end; the last few generations follow the growth. A generation still running that has already taken longer than the
+    recent ones counts too (as one more generation of the last one's size), so a slow generation moves the ETA
+    while it runs. It cannot foresee growth still to come: the ETA is what the remaining budget costs at the
+    current size (docs/speed.md, "What growth costs").
+
+    :param window: how many of the last generations count.
+    :param clock: seconds, monotonic (``time.perf_counter``; a test passes its own).
+    """
+
+    def __init__(self, window: int = 5, clock: Callable[[], float] = time.perf_counter) -> None:
+        if window < 1:
+            raise ValueError(f"window={window}: at least one generation is needed")
+        self.window = window
+        self.clock = clock
+        self.recent: tuple[tuple[int, float], ...] = ()
+        """(interactions, seconds) of each of the last generations, oldest first (replaced whole: read by any
+        thread)."""
+        self.since = clock()
+
+    def generation_done(self, interactions: int) -> None:
+        """A generation ended now, having spent ``interactions`` (0: nothing to time, e.g. the start population)."""
+        now = self.clock()
+        if interactions > 0:
+            self.recent = (*self.recent, (interactions, now - self.since))[-self.window :]
+        self.since = now
+
+    def __call__(self) -> float | None:
+        """Interactions per second now; ``None`` before the first timed generation."""
+        recent = self.recent
+        if not recent:
+            return None
+        running = self.clock() - self.since
+        interactions, seconds = sum(n for n, _ in recent), sum(t for _, t in recent)
+        size = recent[-1][0]
+        if running * interactions > seconds * size:  # longer than a recent generation of its size takes
+            recent = (*recent, (size, running))[-self.window :]
+            interactions, seconds = sum(n for n, _ in recent), sum(t for _, t in recent)
+        return interactions / seconds if seconds > 0 else None
+
+
+class _RecentRateBar(tqdm):
+    """A tqdm bar whose rate, and so its ETA, is :class:`RecentRate`'s instead of tqdm's smoothed one."""
+
+    recent_rate: RecentRate | None = None
+
+    @property
+    def format_dict(self):
+        shown = super().format_dict
+        if self.recent_rate is not None and not self.disable:
+            shown = {**shown, "rate": self.recent_rate()}
+        return shown
 
 
 class RunProgress:
@@ -266,10 +351,14 @@ class RunProgress:
 
     TICK_S = 1.0
 
-    def __init__(self, budget: int, initial: int, desc: str, disable: bool) -> None:
-        from tqdm.auto import tqdm
-
-        self.bar = tqdm(total=budget, initial=initial, unit="step", desc=desc, disable=disable, dynamic_ncols=True)
+    def __init__(
+        self, budget: int, initial: int, desc: str, disable: bool, clock: Callable[[], float] = time.perf_counter
+    ) -> None:
+        self.rate = RecentRate(clock=clock)
+        self.bar = _RecentRateBar(
+            total=budget, initial=initial, unit="step", desc=desc, disable=disable, dynamic_ncols=True
+        )
+        self.bar.recent_rate = self.rate
         self.lock = threading.Lock()
         self.summary = ""
         self.phase: tuple[str, float] | None = None
@@ -293,6 +382,7 @@ class RunProgress:
         with self.lock:
             if interactions > self.bar.total:  # the last generation overshot: the bar ends at 100 %, not without one
                 self.bar.total = interactions
+            self.rate.generation_done(interactions - self.bar.n)
             self.bar.update(interactions - self.bar.n)
             self.summary = f"gen={generation}, best={best:.1f}, test={test:.1f}"
             self.phase = None
