@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import re
 from pathlib import Path
 
@@ -442,3 +443,11 @@ def test_a_file_that_is_no_agent_is_one_line_naming_it(tmp_path):
         load_agent(pickled)
     message = str(info.value)
     assert "\n" not in message and "Re-running" not in message and "e.g. print (" in message, message
+
+
+def test_a_verbose_runs_log_lines_are_rounded(tmp_path, caplog):
+    with caplog.at_level(logging.INFO, logger="autorl_gym.app.runner"):
+        result = invoke("run", *TINY, "--budget", "1200", "--verbosity", "verbose", "--out", str(tmp_path / "v"))
+    assert result.exit_code == 0, result.output
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("generation ")]
+    assert lines and not any(re.search(r"\d\.\d{7,}", line) for line in lines), lines  # not 17 digits

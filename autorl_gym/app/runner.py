@@ -38,6 +38,7 @@ from autorl_gym.app.run_directory import (  # noqa: F401 - re-exported: the run 
     save_best_agent,
 )
 from autorl_gym.checkpoint import CheckpointError, ImportRefusedError
+from autorl_gym.coercion import rounded
 from autorl_gym.config import SEARLConfig
 from autorl_gym.elite import EliteValidator
 from autorl_gym.env import SEARLEnv
@@ -248,7 +249,7 @@ def _run(
             logger.info(
                 "generation %d: %s",
                 generation,
-                {k: row[k] for k in ("interactions", "best_fitness", "elite_test_return")},
+                rounded({k: row[k] for k in ("interactions", "best_fitness", "elite_test_return")}, digits=6),
             )
         bar.advance(info["interactions"], generation, best, last_test)
         return on_generation is not None and bool(on_generation(row))
