@@ -39,8 +39,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import hashlib
 import importlib
+import io
 import json
+import logging
 import math
 import os
 import signal
@@ -57,6 +60,11 @@ import gymnasium as gym
 import numpy as np
 
 from agents.experiments import load_learned, make_controller
+from autorl_gym.app.run_directory import RunDirectory, RunFileError, RunLinkError, _append, _refuse_link, open_log
+from autorl_gym.checkpoint import atomic_write
+from autorl_gym.coercion import shown
+
+logger = logging.getLogger(__name__)
 
 NORMALISERS = ("random", "uniform")
 
@@ -326,24 +334,181 @@ def random_return(task: str, episodes: int, seed: int = 0) -> float:
 # ------------------------------------------------------------------------------------------------ many runs
 RUNS_FILE = "runs.jsonl"
 SPEC_FILE = "spec.json"
+REPORT_FILE = "report.md"
 
 
 def _key(run: Mapping[str, Any]) -> tuple[str, str, int]:
     return str(run["controller"]), str(run["task"]), int(run["seed"])
 
 
-def read_runs(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """The runs in a benchmark directory's ``runs.jsonl`` (or that file); a torn last line is skipped."""
+class BenchmarkDirectoryError(ValueError):
+    """A benchmark directory that cannot be used: an entry of it is a symbolic link, or another process runs in
+    it. (A file in it that cannot be read as one, a malformed line included, is a ``RunFileError``.)"""
+
+
+BENCHMARK_FILES = (RUNS_FILE, SPEC_FILE, REPORT_FILE, "report.json", "plots")
+"""What a benchmark directory holds (with the ``.lock`` of :meth:`RunDirectory.locked`): none is followed
+through a symbolic link."""
+
+
+def spec_digest(spec: BenchmarkSpec) -> str:
+    """The digest of ``spec`` that every line of ``runs.jsonl`` records as ``spec``: a run is used only under an
+    equal spec, ``spec.json`` or not."""
+    return hashlib.sha256(json.dumps(spec.as_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _refuse_links(*paths: Path) -> None:
+    """One ``BenchmarkDirectoryError`` where any of ``paths`` is a symbolic link."""
+    try:
+        for path in paths:
+            _refuse_link(path)
+    except RunLinkError as exc:
+        raise BenchmarkDirectoryError(str(exc)) from None
+
+
+@contextlib.contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """``out`` made and held by this process (the lock of a run directory, :meth:`RunDirectory.locked`: a second
+    process is refused at once, in one line naming the first); none of its files a symbolic link."""
+    with contextlib.ExitStack() as stack:
+        try:
+            stack.enter_context(RunDirectory(out).locked())
+        except RuntimeError as exc:  # in use by another process, or a linked .lock or plots/ (RunLinkError)
+            raise BenchmarkDirectoryError(str(exc)) from None
+        _refuse_links(*(out / name for name in BENCHMARK_FILES))
+        yield
+
+
+class _RepeatedKey(ValueError):
+    pass
+
+
+def _no_repeated_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    seen: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in seen:
+            raise _RepeatedKey(f"repeats the key {shown(key)}: one value per key")
+        seen[key] = value
+    return seen
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+SCORE_FIELDS = ("final", "anytime", "best_validated", "seconds")
+"""The numbers of a run, each finite where the run has it (``final`` always; ``anytime`` but for ``random``)."""
+
+
+def _curve_point(point: Any) -> bool:
+    """Whether ``point`` is ``[interactions, validated return]`` (NaN where the validation's task raised)."""
+    return (
+        isinstance(point, list)
+        and len(point) == 2
+        and all(map(_is_number, point))
+        and math.isfinite(point[0])
+        and not math.isinf(point[1])
+    )
+
+
+def _decision(decision: Any) -> bool:
+    """Whether ``decision`` is ``[budget spent, fitness rank, operator code]``, all finite."""
+    return (
+        isinstance(decision, list) and len(decision) == 3 and all(_is_number(v) and math.isfinite(v) for v in decision)
+    )
+
+
+def _run_problem(run: Any) -> str | None:
+    """What makes ``run`` no benchmark run (``None``: nothing): the fields it must have and their types, finite
+    scores, an integer seed, a curve of ``[interactions, return or NaN]`` and decisions of three numbers."""
+    if not isinstance(run, dict):
+        return f"is a JSON {type(run).__name__}, not a run"
+    needed = ("controller", "task", "seed", "final") + (() if run.get("controller") == "random" else ("anytime",))
+    missing = [key for key in needed if key not in run]
+    if missing:
+        return f"has no {', '.join(map(repr, missing))}"
+    for key in ("controller", "task"):
+        if not isinstance(run[key], str):
+            return f"has {key} {shown(run[key])}: not a name"
+    if not isinstance(run["seed"], int) or isinstance(run["seed"], bool):
+        return f"has seed {shown(run['seed'])}: not an integer"
+    for key in SCORE_FIELDS:
+        if key in run and not (_is_number(run[key]) and math.isfinite(run[key])):
+            return f"has {key} {shown(run[key])}: not a finite number"
+    for key in ("generations", "interactions"):
+        if key in run and not (isinstance(run[key], int) and not isinstance(run[key], bool) and run[key] >= 0):
+            return f"has {key} {shown(run[key])}: not a count"
+    if "curve" in run and not (isinstance(run["curve"], list) and all(map(_curve_point, run["curve"]))):
+        return "has a curve that is not a list of [interactions, return] pairs"
+    if "decisions" in run and not (isinstance(run["decisions"], list) and all(map(_decision, run["decisions"]))):
+        return "has decisions that are not a list of [budget spent, rank, operator] triples"
+    return None
+
+
+def _read(path: Path, spec: BenchmarkSpec | None) -> tuple[list[dict[str, Any]], str | None]:
+    """The runs of the runs file ``path`` and, where its last line is torn, its text without it (``None``: the
+    file is whole or missing).
+
+    Read as a run's log is (:func:`~autorl_gym.app.run_directory.open_log`: never through a link, a regular file
+    only, bounded). A last line without its newline (a kill mid-append) is torn: dropped with a warning. Any other
+    line must be one run (:func:`_run_problem`), one line per ``(controller, task, seed)``, with no key twice, and
+    of ``spec`` where it records a digest (:func:`spec_digest`); else one ``RunFileError`` names the file and line.
+    """
+    if not (path.exists() or path.is_symlink()):
+        return [], None
+    try:
+        with open_log(path) as f:
+            text = f.read()
+    except RunLinkError as exc:
+        raise BenchmarkDirectoryError(str(exc)) from None
+    except UnicodeDecodeError:
+        raise RunFileError(f"{str(path)!r} is not UTF-8 text: a benchmark's {path.name} holds JSON lines") from None
+    whole, _, torn = text.rpartition("\n")
+    if torn.strip():
+        logger.warning("%s: dropped its torn last line (%d characters, no newline)", path, len(torn))
+    digest = spec_digest(spec) if spec is not None else None
+    runs: list[dict[str, Any]] = []
+    first: dict[tuple[str, str, int], int] = {}
+    for number, line in enumerate(whole.split("\n") if whole else [], start=1):
+        if not line.strip():
+            continue
+        where = f"{str(path)!r} line {number}"
+        try:
+            run = json.loads(line, object_pairs_hook=_no_repeated_keys)
+        except _RepeatedKey as exc:
+            raise RunFileError(f"{where} {exc}") from None
+        except json.JSONDecodeError as exc:
+            raise RunFileError(f"{where} is not JSON ({exc.msg} at column {exc.colno})") from None
+        except (ValueError, RecursionError) as exc:  # a number of more digits than Python reads, deep nesting
+            raise RunFileError(f"{where} is not a run ({type(exc).__name__}: {shown(str(exc))})") from None
+        problem = _run_problem(run)
+        if problem:
+            raise RunFileError(f"{where} {problem}")
+        if digest is not None and run.get("spec", digest) != digest:
+            raise RunFileError(
+                f"{where} is a run of another benchmark spec (spec {shown(run['spec'])}, {spec.version}'s is "
+                f"{digest!r}); use a new directory"
+            )
+        key = _key(run)
+        if key in first:
+            raise RunFileError(f"{where} repeats the run of line {first[key]} ({shown(key)}): one line per run")
+        first[key] = number
+        runs.append(run)
+    return runs, text[: len(text) - len(torn)] if torn else None
+
+
+def read_runs(path: str | os.PathLike, spec: BenchmarkSpec | None = None) -> list[dict[str, Any]]:
+    """The runs in a benchmark directory's ``runs.jsonl`` (or that file); a torn last line is skipped.
+
+    :param spec: where given, a line recording another spec's digest is refused.
+    :raises RunFileError: the file is not a regular file, is too large, or has a line that is not one run (bad
+        JSON, a key twice, a missing field, a seed that is not an integer, a score that is not finite, a run
+        repeated), in one line naming the file and line.
+    :raises BenchmarkDirectoryError: the file is a symbolic link.
+    """
     path = Path(path)
     path = path / RUNS_FILE if path.is_dir() else path
-    runs = []
-    if path.is_file():
-        for line in path.read_text().splitlines():
-            try:
-                runs.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return runs
+    return _read(path, spec)[0]
 
 
 def _seed_list(seeds: Sequence[int]) -> str:
@@ -385,17 +550,30 @@ def scope(
     return chosen_tasks, chosen_seeds
 
 
-def _open(out: str | os.PathLike, spec: BenchmarkSpec) -> Path:
-    """``out``, made and holding ``spec.json``; ``ValueError`` where it holds runs of another spec."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+def _open(out: Path, spec: BenchmarkSpec) -> list[dict[str, Any]]:
+    """The runs of ``spec`` in the (locked) directory ``out``, which holds ``spec.json`` after; a torn last line of
+    ``runs.jsonl`` is cut off (rewritten atomically) before anything is appended.
+
+    :raises ValueError: ``out`` holds runs of another spec (its ``spec.json``, or the spec digest of a line), or a
+        file that cannot be read (:func:`read_runs`; ``spec.json`` is read the same bounded way).
+    """
     spec_path = out / SPEC_FILE
-    if spec_path.is_file():
-        if json.loads(spec_path.read_text()) != spec.as_dict():
+    if spec_path.exists() or spec_path.is_symlink():
+        try:
+            with open_log(spec_path) as f:
+                recorded = json.loads(f.read())
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise RunFileError(
+                f"{str(spec_path)!r} is not a spec ({type(exc).__name__}); use a new directory"
+            ) from None
+        if recorded != spec.as_dict():
             raise ValueError(f"{out} holds runs of another benchmark spec ({spec_path}); use a new directory")
-    else:
-        spec_path.write_text(json.dumps(spec.as_dict(), indent=2))
-    return out
+    runs, whole = _read(out / RUNS_FILE, spec)
+    if whole is not None:
+        atomic_write(out / RUNS_FILE, lambda f: f.write(whole.encode("utf-8")))
+    if not spec_path.exists():
+        atomic_write(spec_path, lambda f: f.write(json.dumps(spec.as_dict(), indent=2).encode("utf-8")))
+    return runs
 
 
 def run_benchmark(
@@ -412,14 +590,20 @@ def run_benchmark(
     """Run every (controller, task of ``split``, seed) not yet in ``out/runs.jsonl``; returns all runs there.
 
     Each finished run is appended to ``runs.jsonl`` at once, so an interrupted benchmark resumes where it
-    stopped. The random-policy returns of the tasks are stored as runs of controller ``"random"``.
+    stopped (a torn last line, a kill mid-append, is cut off and its run made again). Every line records the
+    digest of ``spec`` (:func:`spec_digest`): the runs of another spec are refused, ``spec.json`` or not; a line
+    without one (written by hand) counts as a run of the spec it is read with. The random-policy returns of the
+    tasks are stored as runs of controller ``"random"``. One process at a time: ``out`` is locked as a run
+    directory is, and a second process is refused at once (it does not wait).
 
     :param controllers: names, or ``{name: name or factory}``; a factory must be picklable with ``workers > 1``.
     :param workers: processes (each run uses one torch thread).
     :param tasks: only these tasks of the split (:func:`scope`).
     :param seeds: only these seeds of the spec.
     :param progress: a progress bar and time estimates on stderr.
-    :raises ValueError: ``out`` holds runs of another spec, or a bad split, task or seed.
+    :raises ValueError: ``out`` holds runs of another spec, or a bad split, task or seed; a file of ``out`` that
+        cannot be used (:func:`read_runs`; a ``BenchmarkDirectoryError`` where one is a symbolic link or another
+        process holds ``out``).
     """
     if workers < 1:
         raise ValueError(f"invalid workers={workers!r}: must be >= 1")
@@ -427,8 +611,23 @@ def run_benchmark(
     if not table:
         raise ValueError("no controllers to run")
     tasks, seeds = scope(spec, split, tasks, seeds)
-    out = _open(out, spec)
-    done = {_key(r) for r in read_runs(out)}
+    out = Path(out)
+    with _locked(out):
+        return _run_all(table, out, spec, tasks, seeds, workers, learned, progress)
+
+
+def _run_all(
+    table: Mapping[str, str | ControllerFactory],
+    out: Path,
+    spec: BenchmarkSpec,
+    tasks: Sequence[str],
+    seeds: Sequence[int],
+    workers: int,
+    learned: str | None,
+    progress: bool,
+) -> list[dict[str, Any]]:
+    """:func:`run_benchmark` in the locked directory ``out``."""
+    done = {_key(r) for r in _open(out, spec)}
     jobs: list[tuple[Any, ...]] = [("random", task, 0) for task in tasks if ("random", task, 0) not in done]
     for name, controller in table.items():
         for task in tasks:
@@ -437,7 +636,7 @@ def run_benchmark(
                     jobs.append((name, task, seed, controller))
     if jobs:
         _run_jobs(jobs, out / RUNS_FILE, spec, workers, learned, progress)
-    return read_runs(out)
+    return read_runs(out, spec)
 
 
 def _run_pairs(
@@ -450,12 +649,13 @@ def _run_pairs(
     learned: str | None,
     progress: bool,
 ) -> list[dict[str, Any]]:
-    """Run ``controller`` on the ``(task, seed)`` pairs not yet in ``out``; returns all runs there."""
-    done = {_key(r) for r in read_runs(out)}
+    """Run ``controller`` on the ``(task, seed)`` pairs not yet in the locked directory ``out``; returns all runs
+    there."""
+    done = {_key(r) for r in _open(out, spec)}
     jobs = [(name, task, int(seed), controller) for task, seed in pairs if (name, task, int(seed)) not in done]
     if jobs:
         _run_jobs(jobs, out / RUNS_FILE, spec, workers, learned, progress)
-    return read_runs(out)
+    return read_runs(out, spec)
 
 
 def _job(job: tuple[Any, ...], spec: BenchmarkSpec, learned: str | None) -> dict[str, Any]:
@@ -532,11 +732,18 @@ def _run_jobs(jobs, path: Path, spec: BenchmarkSpec, workers: int, learned: str 
                 "measured again after the first run"
             )
     timed = False
+    digest = spec_digest(spec)
 
     def write(run: dict[str, Any]) -> None:
         nonlocal timed
-        with path.open("a") as f:
-            f.write(json.dumps(run) + "\n")
+        problem = _run_problem(run)
+        if problem:  # a run whose every validation failed (its task raised): never a line that poisons the scores
+            raise ValueError(
+                f"the run of {run.get('controller')!r} on {run.get('task')} with seed {run.get('seed')} {problem} "
+                "(its validations failed): it is not recorded"
+            )
+        with _append(path) as f:  # never through a link
+            f.write(json.dumps({**run, "spec": digest}) + "\n")
         bar.update(1)
         bar.set_postfix_str(f"{run['controller']} {run['task']} seed {run['seed']}: {run['final']:.1f}")
         if not timed and "seconds" in run:
@@ -898,6 +1105,15 @@ def interval_figure(report: Report):
     return fig
 
 
+def _save_figure(fig: Any, path: Path, **kwargs: Any) -> None:
+    """``fig`` as the PNG ``path`` (120 dpi), written atomically: a linked ``path`` is refused in one line, never
+    written through."""
+    _refuse_links(path)
+    image = io.BytesIO()
+    fig.savefig(image, format="png", dpi=120, **kwargs)
+    atomic_write(path, lambda f: f.write(image.getvalue()))
+
+
 def plot_report(
     report: Report, runs: Iterable[Mapping[str, Any]], out: str | os.PathLike, reps: int = 500
 ) -> list[Path]:
@@ -921,7 +1137,7 @@ def plot_report(
     if shown:
         fig = interval_figure(report)
         written.append(out / "iqm.png")
-        fig.savefig(written[-1], bbox_inches="tight", dpi=120)
+        _save_figure(fig, written[-1], bbox_inches="tight")
         plt.close(fig)
 
         taus = np.linspace(-0.5, 1.5, 81)
@@ -942,7 +1158,7 @@ def plot_report(
         np.atleast_1d(axes)[0].legend(handles, labels, loc="lower left", fontsize="small")
         fig.tight_layout()
         written.append(out / "performance_profiles.png")
-        fig.savefig(written[-1], dpi=120)
+        _save_figure(fig, written[-1])
         plt.close(fig)
 
     runs = list(runs)
@@ -976,15 +1192,12 @@ def plot_report(
         fig.suptitle(f"{name}: operator chosen, {', '.join(report.tasks)}")
         fig.tight_layout()
         written.append(out / f"operators_{name}.png")
-        fig.savefig(written[-1], dpi=120)
+        _save_figure(fig, written[-1])
         plt.close(fig)
     return written
 
 
 # --------------------------------------------------------------------------------------------- one call
-REPORT_FILE = "report.md"
-
-
 def _differences(checks: Sequence[Mapping[str, Any]]) -> str:
     return "; ".join(
         f"{c['task']} seed {c['seed']}: final {c['final_here']:.1f} here, {c['final_packaged']:.1f} packaged, "
@@ -1022,8 +1235,8 @@ def benchmark(
     which was done (:attr:`Report.baselines`).
 
     :returns: the report and the paths written.
-    :raises ValueError: a bad split, task, seed, ``workers`` or ``check_runs`` (before any run), or ``out``
-        holding runs of another spec.
+    :raises ValueError: a bad split, task, seed, ``workers`` or ``check_runs`` (before any run), ``out``
+        holding runs of another spec, or a file of ``out`` that cannot be used (:func:`run_benchmark`).
     """
     require_bench_extra(plots)  # before hours of runs, not after them
     table = dict(controllers) if isinstance(controllers, Mapping) else {c: c for c in controllers}
@@ -1036,87 +1249,87 @@ def benchmark(
     if check_runs < 0:
         raise ValueError(f"invalid check_runs={check_runs!r}: must be >= 0")
     tasks, seeds = scope(spec, split, tasks, seeds)
-    data = _reference_file(spec) if use_reference else None
-    packaged = [
-        r
-        for r in (data or {}).get("runs", [])
-        if r["controller"] != "random" and r["task"] in tasks and r["seed"] in seeds
-    ]
-    covered = {_key(r) for r in packaged} >= {("uniform", t, s) for t in tasks for s in seeds}
-    local_only = "Baselines: uniform SEARL and the random policy ran on this machine"
-    baselines: dict[str, Any] = {"random": "here", "uniform": "here", "reference": None}
-    extra: list[dict[str, Any]] = []
-    if not use_reference:
-        baselines["summary"] = f"{local_only} (packaged runs not used)."
-    elif not packaged or not covered:
-        baselines["summary"] = f"{local_only}: no packaged runs of {spec.version} cover these tasks and seeds."
-    elif check_runs == 0:
-        baselines["summary"] = f"{local_only}: the packaged {spec.version} runs were not spot-checked (check_runs=0)."
-    else:
-        pairs = spot_pairs(tasks, seeds, check_runs)
-        if progress:
-            print(
-                f"spot check: {_runs(len(pairs))} of uniform packaged with {spec.version} run again here",
-                file=sys.stderr,
-            )
-        here = {
-            _key(r): r
-            for r in _run_pairs("uniform", "uniform", pairs, _open(out, spec), spec, workers, learned, progress)
-        }
-        twins = {_key(r): r for r in packaged}
-        checks = [compare_run(here[("uniform", t, s)], twins[("uniform", t, s)]) for t, s in pairs]
-        reproduced = all(c["matched"] for c in checks)
-        others = sorted({r["controller"] for r in packaged} - set(table) - {"uniform"})
-        used = (["uniform"] if "uniform" not in table else []) + others if reproduced else []
-        baselines["reference"] = {
-            "version": spec.version,
-            "packaged_at_commit": data.get("packaged_at_commit"),
-            "spot_check": checks,
-            "reproduced": reproduced,
-            "used": used,
-            "left_out": [] if reproduced else others,
-        }
-        checked = ", ".join(f"{t} seed {s}" for t, s in pairs)
-        if reproduced:
-            baselines["uniform"] = "here" if "uniform" in table else "packaged"
-            extra = [r for r in packaged if r["controller"] in used]
+    out = Path(out)
+    with _locked(out):
+        data = _reference_file(spec) if use_reference else None
+        packaged = [
+            r
+            for r in (data or {}).get("runs", [])
+            if r["controller"] != "random" and r["task"] in tasks and r["seed"] in seeds
+        ]
+        covered = {_key(r) for r in packaged} >= {("uniform", t, s) for t in tasks for s in seeds}
+        local_only = "Baselines: uniform SEARL and the random policy ran on this machine"
+        baselines: dict[str, Any] = {"random": "here", "uniform": "here", "reference": None}
+        extra: list[dict[str, Any]] = []
+        if not use_reference:
+            baselines["summary"] = f"{local_only} (packaged runs not used)."
+        elif not packaged or not covered:
+            baselines["summary"] = f"{local_only}: no packaged runs of {spec.version} cover these tasks and seeds."
+        elif check_runs == 0:
             baselines["summary"] = (
-                f"Baselines: the {len(pairs)} packaged uniform runs run again here ({checked}) reproduced exactly "
-                f"(final, anytime, curve and decisions at the packaged precision), so the packaged {spec.version} "
-                f"runs of {', '.join(used) or 'no other controller'} are used (packaged at commit "
-                f"{data.get('packaged_at_commit', '?')}); the random policy ran on this machine."
+                f"{local_only}: the packaged {spec.version} runs were not spot-checked (check_runs=0)."
             )
         else:
-            baselines["summary"] = (
-                f"Baselines: packaged uniform runs do not reproduce on this machine ({_differences(checks)}). "
-                f"Uniform SEARL ran here on every task and seed, and the packaged runs of "
-                f"{', '.join(others) or 'no other controller'} are left out (made on another machine, they would be "
-                "paired with these by their start populations only); the random policy ran on this machine."
-            )
-    run_here = dict(table) if baselines["uniform"] == "packaged" else {"uniform": "uniform", **table}
-    runs = run_benchmark(run_here, out, spec, split, workers, learned, progress, tasks, seeds)
-    mine = {_key(r) for r in runs}
-    runs += [r for r in extra if _key(r) not in mine]
-    names = list(dict.fromkeys([*table, *(r["controller"] for r in extra)]))
-    report = aggregate(runs, names, tasks, seeds, reps=reps)
-    report.baselines = baselines
-    out = Path(out)
-    final = (
-        f"the best validated agent's mean return on {spec.final_episodes} fresh noise-free episodes"
-        if spec.final_episodes
-        else "the best validated return"
-    )
-    header = (
-        f"# Controller benchmark {spec.version}, {split} tasks\n\n"
-        f"Tasks: {', '.join(tasks)}; seeds {_seed_list(seeds)}; settings {dict(spec.settings)}; final: {final}.\n\n"
-    )
-    written = [out / REPORT_FILE, out / "report.json"]
-    written[0].write_text(header + report.markdown())
-    record = {"spec": spec.as_dict(), "split": split, **report.to_json()}
-    written[1].write_text(json.dumps(record, indent=2))
-    if plots:
-        written += plot_report(report, runs, out / "plots", reps=min(reps, 500))
-    return report, written
+            pairs = spot_pairs(tasks, seeds, check_runs)
+            if progress:
+                print(
+                    f"spot check: {_runs(len(pairs))} of uniform packaged with {spec.version} run again here",
+                    file=sys.stderr,
+                )
+            here = {_key(r): r for r in _run_pairs("uniform", "uniform", pairs, out, spec, workers, learned, progress)}
+            twins = {_key(r): r for r in packaged}
+            checks = [compare_run(here[("uniform", t, s)], twins[("uniform", t, s)]) for t, s in pairs]
+            reproduced = all(c["matched"] for c in checks)
+            others = sorted({r["controller"] for r in packaged} - set(table) - {"uniform"})
+            used = (["uniform"] if "uniform" not in table else []) + others if reproduced else []
+            baselines["reference"] = {
+                "version": spec.version,
+                "packaged_at_commit": data.get("packaged_at_commit"),
+                "spot_check": checks,
+                "reproduced": reproduced,
+                "used": used,
+                "left_out": [] if reproduced else others,
+            }
+            checked = ", ".join(f"{t} seed {s}" for t, s in pairs)
+            if reproduced:
+                baselines["uniform"] = "here" if "uniform" in table else "packaged"
+                extra = [r for r in packaged if r["controller"] in used]
+                baselines["summary"] = (
+                    f"Baselines: the {len(pairs)} packaged uniform runs run again here ({checked}) reproduced exactly "
+                    f"(final, anytime, curve and decisions at the packaged precision), so the packaged {spec.version} "
+                    f"runs of {', '.join(used) or 'no other controller'} are used (packaged at commit "
+                    f"{data.get('packaged_at_commit', '?')}); the random policy ran on this machine."
+                )
+            else:
+                baselines["summary"] = (
+                    f"Baselines: packaged uniform runs do not reproduce on this machine ({_differences(checks)}). "
+                    f"Uniform SEARL ran here on every task and seed, and the packaged runs of "
+                    f"{', '.join(others) or 'no other controller'} are left out (made on another machine, they would "
+                    "be paired with these by their start populations only); the random policy ran on this machine."
+                )
+        run_here = dict(table) if baselines["uniform"] == "packaged" else {"uniform": "uniform", **table}
+        runs = _run_all(run_here, out, spec, tasks, seeds, workers, learned, progress)
+        mine = {_key(r) for r in runs}
+        runs += [r for r in extra if _key(r) not in mine]
+        names = list(dict.fromkeys([*table, *(r["controller"] for r in extra)]))
+        report = aggregate(runs, names, tasks, seeds, reps=reps)
+        report.baselines = baselines
+        final = (
+            f"the best validated agent's mean return on {spec.final_episodes} fresh noise-free episodes"
+            if spec.final_episodes
+            else "the best validated return"
+        )
+        header = (
+            f"# Controller benchmark {spec.version}, {split} tasks\n\n"
+            f"Tasks: {', '.join(tasks)}; seeds {_seed_list(seeds)}; settings {dict(spec.settings)}; final: {final}.\n\n"
+        )
+        written = [out / REPORT_FILE, out / "report.json"]
+        record = {"spec": spec.as_dict(), "split": split, **report.to_json()}
+        for path, text in zip(written, (header + report.markdown(), json.dumps(record, indent=2))):
+            atomic_write(path, lambda f, text=text: f.write(text.encode("utf-8")))  # replaces, never follows
+        if plots:
+            written += plot_report(report, runs, out / "plots", reps=min(reps, 500))
+        return report, written
 
 
 @contextlib.contextmanager
@@ -1192,6 +1405,7 @@ __all__ = [
     "FRESH_SEED_OFFSET",
     "REFERENCE_DIR",
     "REPRODUCED_FIELDS",
+    "BenchmarkDirectoryError",
     "BenchmarkSpec",
     "FreshEpisodeSeeds",
     "Report",
@@ -1216,6 +1430,7 @@ __all__ = [
     "run_one",
     "scope",
     "score",
+    "spec_digest",
     "spot_pairs",
     "stop_on_interrupt",
 ]
