@@ -18,7 +18,7 @@ from gymnasium import spaces
 
 from autorl_gym.algorithms import TaskSpec, resolve_run
 from autorl_gym.checkpoint import CheckpointError, ImportRefusedError, load_checkpoint, save_checkpoint
-from autorl_gym.coercion import bounded
+from autorl_gym.coercion import bounded, shown
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
 from autorl_gym.evaluation import refuse_imports
 from autorl_gym.mutation import OPERATORS
@@ -325,6 +325,21 @@ class SEARLEnv(gym.Env):
         self.last_timings = dict(result.timings)
         return self._observation(), reward, self._terminated, False, self._info(result)
 
+    def fail_step(self, error: Exception):
+        """The step tuple of a generation that raised (``error``, e.g. every member's task failed at once): the
+        meta-episode ends here (``terminated``; a step raises until :meth:`reset`), reward 0, ``info["error"]``
+        the error's text (bounded) and no ``records``. The vector env ends such a run alone."""
+        self._terminated = True
+        info = {
+            "interactions": int(self.searl.interactions),
+            "best_fitness": float(self._best),
+            "generation": int(self.searl.generation_count),
+            "records": [],
+            "selected": [],
+            "error": bounded(f"{type(error).__name__}: {error}"),
+        }
+        return self._observation(), 0.0, True, False, info
+
     # --------------------------------------------------------- checkpoints
     def save(self, path: str | os.PathLike, include_replay: bool = True, extra: dict | None = None) -> Path:
         """Write a checkpoint of the whole run to ``path`` (atomically; safe to load).
@@ -459,20 +474,23 @@ class SEARLEnv(gym.Env):
         arr = np.asarray(action)
         if arr.shape != (n,):
             raise ValueError(
-                f"invalid action shape {arr.shape} for {action!r}: must be ({n},), one operator code per slot"
+                f"invalid action shape {arr.shape} for {shown(action)}: must be ({n},), one operator code per slot"
             )
         if np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
-            raise ValueError(f"invalid action {arr.tolist()}: operator codes must be finite integers, not inf or nan")
+            raise ValueError(
+                f"invalid action {shown(arr.tolist())}: operator codes must be finite integers, not inf or nan"
+            )
         if not (
             np.issubdtype(arr.dtype, np.integer)
             or (np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr)))
         ):
-            raise ValueError(f"invalid action {action!r} of dtype {arr.dtype}: operator codes must be integers")
+            raise ValueError(f"invalid action {shown(action)} of dtype {arr.dtype}: operator codes must be integers")
         arr = arr.astype(np.int64)
         bad = arr[(arr < 0) | (arr >= self.n_ops)]
         if bad.size:
             raise ValueError(
-                f"invalid operator code(s) {bad.tolist()} in action {arr.tolist()}: each must be in 0..{self.n_ops - 1} "
+                f"invalid operator code(s) {shown(bad.tolist())} in action {shown(arr.tolist())}: each must be in "
+                f"0..{self.n_ops - 1} "
                 f"({', '.join(f'{i} {name}' for i, name in enumerate(OPERATORS))})"
             )
         return arr

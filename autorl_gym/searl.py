@@ -28,6 +28,7 @@ import torch
 
 from autorl_gym.algorithms import Algorithm, TaskSpec, resolve_run
 from autorl_gym.algorithms.learner import after_mutation
+from autorl_gym.coercion import int_in
 from autorl_gym.config import SEARLConfig
 from autorl_gym.devices import default_threads
 from autorl_gym.evaluation import make_task, without_non_finite
@@ -466,6 +467,10 @@ class SEARL:
         if not isinstance(members, list) or len(members) != n:
             raise ValueError(f"a population of {len(members)} members, the config has population_size={n}")
         for member in members:  # the code's limits and the machine's memory first, then the run's caps and task
+            for key in ("id", "parent_id"):  # every id was drawn from next_id: a count below it, never text
+                value = member[key]
+                if not (key == "parent_id" and value is None):
+                    int_in(value, 0, max(counters["next_id"] - 1, 0), f"member {key}")
             check_agent_file(member["agent"])
             check_agent_state(member["agent"], self.cfg, self.algorithm.expected_networks(), self.algorithm.name)
         self.generation_count = counters["generation"]

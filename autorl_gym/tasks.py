@@ -158,6 +158,13 @@ def check_task_spaces(task: str, env: gym.Env) -> None:
     if not isinstance(obs, gym.spaces.Box):
         env.close()
         raise ValueError(f"task {task!r} has observation space {obs}, but the MLP agents need a gymnasium.spaces.Box")
+    for what, space in (("action", act), ("observation", obs)):
+        if isinstance(space, gym.spaces.Box) and int(np.prod(space.shape)) == 0:
+            env.close()
+            raise ValueError(
+                f"task {shown(task)} has an empty {what} space (shape {tuple(space.shape)}): an agent needs at least "
+                f"one {what} value"
+            )
 
 
 __all__ = ["TaskSpec", "check_task_spaces", "is_atari", "is_pixels", "make_task"]

@@ -14,10 +14,16 @@ Gymnasium 1.x semantics: a batched ``Dict`` observation space, ``autoreset_mode`
 run terminated resets it: with its next seed and, with a ``task_pool``, its next task; that step's action for it is
 ignored), partial resets (``reset(options={"reset_mask": mask})`` resets the runs where ``mask`` is True), one
 ``info`` dict of per-run arrays (Gymnasium's ``_key`` masks included).
+
+A run whose generation cannot go on (a ``RuntimeError``: every member's task failed at once, "spent no
+interactions") ends alone: that step returns it ``terminated`` with the error in ``info["error"]`` (and no
+``records``), and the next step restarts it; the other runs' generations complete as they would have without it.
+A refused action changes nothing: every run's action is checked before any run steps.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from typing import Any
 
@@ -25,17 +31,27 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
-from autorl_gym.config import SEARLConfig
+from autorl_gym.algorithms import TaskSpec
+from autorl_gym.coercion import bounded
+from autorl_gym.config import MAX_POPULATION, SEARLConfig
 from autorl_gym.env import SEARLEnv
 from autorl_gym.executors.serial import evaluate_members, replace_task
-from autorl_gym.searl import EvaluateRequest, TrainRequest
+from autorl_gym.replay import physical_memory, transition_bytes
+from autorl_gym.searl import EvaluateRequest, TrainRequest, replay_count
 from autorl_gym.trainers.phase import member_replays
+
+logger = logging.getLogger(__name__)
+
+MAX_NUM_ENVS = MAX_POPULATION
+"""The most runs one vector env holds: the cap on ``population_size`` and ``trials`` (every run builds its own
+population, task copies and replay in this one process)."""
 
 
 class SEARLVectorEnv(VectorEnv):
     """M SEARL runs as one Gymnasium vector environment.
 
-    :param num_envs: M, the number of runs.
+    :param num_envs: M, the number of runs: 1 to :data:`MAX_NUM_ENVS`, and all their replays within this
+        machine's memory (both checked before any run is built).
     :param config: every run's settings (a ``SEARLConfig``, a dict or ``None``), with flat keyword overrides as
         :class:`~autorl_gym.env.SEARLEnv` takes them. The runs share one configuration; the in-process executor
         only (``executor="serial"``).
@@ -44,8 +60,11 @@ class SEARLVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, config: SEARLConfig | dict | None = None, **kwargs: Any) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"invalid num_envs={num_envs!r}: must be a positive integer")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or not 1 <= num_envs <= MAX_NUM_ENVS:
+            raise ValueError(
+                f"invalid num_envs={bounded(repr(num_envs), 120)}: must be a positive integer, at most "
+                f"{MAX_NUM_ENVS:,} (the cap on population_size: every run holds a population of its own)"
+            )
         kwargs.pop("max_episode_steps", None)  # Gymnasium's make_vec passes the spec's (none for a meta-episode)
         first = SEARLEnv(config, **kwargs)
         if first.config.run.executor != "serial":
@@ -54,6 +73,11 @@ class SEARLVectorEnv(VectorEnv):
                 f"invalid executor={first.config.run.executor!r} for a vector env: its runs share one process "
                 "(executor='serial')"
             )
+        try:
+            self._check_replay_memory(num_envs, first.config)
+        except ValueError:
+            first.close()
+            raise
         self.envs: list[SEARLEnv] = [first] + [SEARLEnv(first.config) for _ in range(num_envs - 1)]
         self.num_envs = num_envs
         self.single_observation_space = first.observation_space
@@ -65,6 +89,25 @@ class SEARLVectorEnv(VectorEnv):
     @property
     def config(self) -> SEARLConfig:
         return self.envs[0].config
+
+    @staticmethod
+    def _check_replay_memory(num_envs: int, config: SEARLConfig) -> None:
+        """Refuse (one ValueError) ``num_envs`` runs whose replays together would not fit in this machine's memory
+        (each run alone was checked by its ``SEARLEnv``), before any of them is built."""
+        r = config.run
+        for task in dict.fromkeys((r.task, *r.task_pool)):
+            spec = TaskSpec.probe(task)
+            per_run = (
+                replay_count(config)
+                * r.replay_capacity
+                * transition_bytes(spec.obs_shape, spec.action_dim, spec.pixels)
+            )
+            need, have = num_envs * per_run, physical_memory()
+            if need > have:
+                raise ValueError(
+                    f"invalid num_envs={num_envs}: {num_envs} runs' replays would take {need / 2**30:.1f} GiB for "
+                    f"{task} ({per_run / 2**30:.2f} GiB each), more than this machine's {have / 2**30:.1f} GiB"
+                )
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
         """Reset every run, or with ``options={"reset_mask": mask}`` only the runs where ``mask`` is True.
@@ -127,14 +170,17 @@ class SEARLVectorEnv(VectorEnv):
         stepping = [i for i in range(self.num_envs) if not self._needs_reset[i]]
         codes = {i: self.envs[i].start_step(actions[i]) for i in stepping}  # every check before anything runs
         phases = {i: self.envs[i].searl.generation_phases(codes[i]) for i in stepping}
-        results = self._run_phases(phases)
+        results, failures = self._run_phases(phases)
         observations = [None] * self.num_envs
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
         infos: dict[str, Any] = {}
         for i in stepping:
-            obs, reward, term, trunc, info = self.envs[i].finish_step(results[i])
+            if i in failures:  # this run ends alone; the others' generations completed
+                obs, reward, term, trunc, info = self.envs[i].fail_step(failures[i])
+            else:
+                obs, reward, term, trunc, info = self.envs[i].finish_step(results[i])
             observations[i], rewards[i], terminated[i], truncated[i] = obs, reward, term, trunc
             infos = self._add_info(infos, info, i)
         for i in resetting:  # NEXT_STEP autoreset: the step after its end starts the run's next meta-episode
@@ -143,22 +189,34 @@ class SEARLVectorEnv(VectorEnv):
         self._needs_reset = terminated | truncated
         return self._batch(observations), rewards, terminated, truncated, infos
 
-    def _run_phases(self, phases: dict[int, Any]) -> dict[int, Any]:
+    def _run_phases(self, phases: dict[int, Any]) -> tuple[dict[int, Any], dict[int, RuntimeError]]:
         """Drive every run's generation: each round, all pending training requests in one backend call (per task
         and number of steps), else all evaluation requests in one rollout (per task); returns each run's
-        result."""
-        pending = {i: next(gen) for i, gen in phases.items()}
+        result, and the ``RuntimeError`` of each run whose own generation raised one (it drops out; the others go
+        on). Any other exception is a fault of the code, not of a run: it propagates."""
+        pending: dict[int, Any] = {}
         results: dict[int, Any] = {}
+        failures: dict[int, RuntimeError] = {}
+
+        def advance(i: int, answer: Any = None, first: bool = False) -> None:
+            try:
+                pending[i] = next(phases[i]) if first else phases[i].send(answer)
+            except StopIteration as done:
+                results[i] = done.value
+                pending.pop(i, None)
+            except RuntimeError as exc:  # the run's own generation cannot go on (its tasks all raised): it ends alone
+                logger.warning("run %d of the vector env ends: %s", i, bounded(f"{type(exc).__name__}: {exc}"))
+                failures[i] = exc
+                pending.pop(i, None)
+
+        for i in phases:
+            advance(i, first=True)
         while pending:
             trains = {i: r for i, r in pending.items() if isinstance(r, TrainRequest)}
             answers = self._train(trains) if trains else self._evaluate(pending)
             for i, answer in answers.items():
-                try:
-                    pending[i] = phases[i].send(answer)
-                except StopIteration as done:
-                    results[i] = done.value
-                    del pending[i]
-        return results
+                advance(i, answer)
+        return results, failures
 
     def _groups(self, requests: dict[int, Any], key=lambda request: None) -> list[list[int]]:
         """The runs of ``requests`` that can run as one computation: the same task (so the same observation and

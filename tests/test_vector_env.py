@@ -186,3 +186,51 @@ def test_runs_on_different_tasks_step_together_each_as_it_would_alone():
 def test_the_ray_executor_is_refused_with_one_line():
     with pytest.raises(ValueError, match="invalid executor='ray' for a vector env"):
         SEARLVectorEnv(num_envs=2, **TINY, executor="ray")
+
+
+class RaisesAtReset(gym.Wrapper):
+    """Pendulum whose every reset raises: every member of a run on it fails, a generation spends nothing."""
+
+    def reset(self, **kwargs):
+        raise RuntimeError("the simulator is down")
+
+
+gym.register("RaisesAtResetPendulum-v0", entry_point=lambda **kw: RaisesAtReset(gym.make("Pendulum-v1", **kw)))
+
+
+def test_a_run_whose_every_task_raises_ends_alone_and_the_others_go_on():
+    """Regression: a run whose every member failed at reset raised out of every ``step`` ("spent no
+    interactions"), so the healthy runs never advanced while each failed step still trained them. Now that run
+    ends alone (terminated, its error in ``info``, restarted on the next step) and the others are the runs they
+    would be alone."""
+    venv = SEARLVectorEnv(num_envs=2, **TINY, **EXACT)
+    venv.reset(seed=SEEDS[:2])
+    venv.envs[1].reset(seed=SEEDS[1], options={"task": "RaisesAtResetPendulum-v0"})
+    actions = np.random.default_rng(3).integers(0, 5, size=(2, 2, 3))
+    obs, reward, terminated, _, info = venv.step(actions[0])
+    assert terminated.tolist() == [False, True] and reward[1] == 0.0
+    assert info["_error"].tolist() == [False, True] and "spent no interactions" in info["error"][1]
+    assert "the simulator is down" not in info["error"][1] and len(info["error"][1]) <= 303  # bounded
+    assert info["records"][1] == []
+    obs2, _, terminated2, _, info2 = venv.step(actions[1])  # run 1 restarts (its config's task), run 0 goes on
+    assert not terminated2.any() and info2["generation"][1] == 0 and venv.envs[1].task == "Pendulum-v1"
+    single = alone(SEEDS[0], actions[:, 0], **EXACT)
+    for k, (step_obs, step_info) in enumerate([(obs, info), (obs2, info2)], start=1):
+        for key, value in single[k][0].items():
+            np.testing.assert_array_equal(step_obs[key][0], value, err_msg=key)
+        assert [r["fitness"] for r in step_info["records"][0]] == single[k][3]
+    venv.close()
+
+
+def test_an_unreasonable_num_envs_is_refused_with_one_line_before_anything_is_built():
+    """Regression: ``make_vec(num_envs=10**6)`` began building a million runs. Now at most ``MAX_NUM_ENVS`` (the
+    cap on population_size) and all the runs' replays within this machine's memory, checked before any run."""
+    from autorl_gym.replay import physical_memory, transition_bytes
+    from autorl_gym.vector_env import MAX_NUM_ENVS
+
+    with pytest.raises(ValueError, match=r"invalid num_envs=1000000: must be a positive integer, at most 1,000") as e:
+        gym.make_vec("autorl_gym/SEARL-v0", num_envs=10**6, **TINY)
+    assert len(str(e.value).splitlines()) == 1 and MAX_NUM_ENVS == 1000
+    capacity = int(physical_memory() / (transition_bytes((3,), 1) * 100))  # one run's replay: 1 % of the memory
+    with pytest.raises(ValueError, match=r"invalid num_envs=1000: 1000 runs' replays would take .* GiB for Pendulum"):
+        SEARLVectorEnv(num_envs=1000, **{**TINY, "replay_capacity": capacity})

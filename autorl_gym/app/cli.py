@@ -452,6 +452,21 @@ def resume(run_dir: str, budget: int | None, verbosity: str | None, device: str 
     _report(result)
 
 
+def _refuse_links(*run_dirs: str) -> None:
+    """The read commands refuse the links ``resume`` refuses (:meth:`RunDirectory.check_links`), in each run
+    directory and in the best trial a search shows: nothing is read through a link out of a run directory (one
+    line)."""
+    from autorl_gym.app.run_directory import RunDirectory, RunLinkError
+    from autorl_gym.app.run_logs import agents_directory
+
+    try:
+        for run_dir in run_dirs:
+            RunDirectory(run_dir).check_links()
+            agents_directory(run_dir).check_links()
+    except (RunLinkError, ValueError) as exc:  # ValueError: the search's progress.csv is not a log
+        _fail(exc)
+
+
 def _agents_directory(run_dir: str):
     """The run directory whose agents a command shows: ``run_dir`` itself, or a random search's best trial (said
     in one line)."""
@@ -481,6 +496,7 @@ def plot(run_dirs: tuple[str, ...], out_dir: str | None) -> None:
     from autorl_gym.app.plots import RUNS_HYPERPARAMETERS_FILE, plot_run, plot_runs_hyperparameters
     from autorl_gym.app.run_directory import RunDirectory, RunLinkError
 
+    _refuse_links(*run_dirs)
     try:  # the default: the (first) run directory's own plots/, never through a link
         out = Path(out_dir) if out_dir is not None else RunDirectory(run_dirs[0]).own_folder("plots")
         if len(run_dirs) == 1:
@@ -505,6 +521,7 @@ def show(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
     method label, generation, hidden sizes, layers, mean units per layer, actor activation, learning rates, last
     validated return; a random search shows its best trial), then mean +- std of layers and units per (task, label).
     """
+    _refuse_links(*run_dirs)
     if len(run_dirs) > 1:
         _show_runs(run_dirs, as_json, allow_imports)
         return
@@ -648,6 +665,7 @@ def evaluate(run_dir: str, episodes: int, seed: int, agent: str, video: str | No
     from autorl_gym.checkpoint import CheckpointError
     from autorl_gym.evaluation import check_agent_fits, make_task, refuse_imports, rollout
 
+    _refuse_links(run_dir)
     rd = RunDirectory(run_dir)
     try:
         if agent == "best" and rd.best_agent.exists():
@@ -746,6 +764,7 @@ def compare(run_dirs: tuple[str, ...], out: str, target: float | None) -> None:
     """
     from autorl_gym.app.compare import CompareError, compare_runs
 
+    _refuse_links(*run_dirs)
     try:
         png, csv_path, table = compare_runs(run_dirs, out, target)
     except CompareError as exc:

@@ -127,6 +127,11 @@ def _write_csv(path: Path, fields: tuple[str, ...], rows: list[dict[str, Any]]) 
 def read_trials(run_dir: RunDirectory) -> list[dict[str, Any]]:
     """The finished trials of ``trials.csv`` (numbers as numbers, ``hidden_sizes`` as a list; a learning rate
     column of another algorithm, ``alpha_lr``, where the file has it)."""
+    return [trial for _, trial in read_trial_lines(run_dir)]
+
+
+def read_trial_lines(run_dir: RunDirectory) -> list[tuple[int, dict[str, Any]]]:
+    """:func:`read_trials` with the line of ``trials.csv`` each trial is on (for errors that name it)."""
     if not run_dir.trials_csv.exists():
         return []
     with open_log(run_dir.trials_csv) as f:
@@ -144,20 +149,25 @@ def read_trials(run_dir: RunDirectory) -> list[dict[str, Any]]:
                 parsed[key] = float(row[key]) if row[key] else math.nan
         except (KeyError, TypeError, ValueError) as exc:  # a missing column, a value that is not a number
             raise RunFileError(f"{str(run_dir.trials_csv)!r} line {line}: {shown(str(exc))}") from None
-        out.append(parsed)
+        out.append((line, parsed))
     return out
 
 
-def check_trials(run_dir: RunDirectory, finished: list[dict[str, Any]], plan: list[dict[str, Any]], cfg) -> None:
-    """Every line of ``trials.csv`` against the search's plan, as every other run file is checked: a trial of
-    the plan, once, with the plan's seed and hyperparameters, at most its share of the budget plus one
-    generation, finite returns (or none). One ``RunFileError`` names the first bad line; a phantom trial or a
-    huge return would otherwise decide which trial is "best"."""
+def check_trials(
+    run_dir: RunDirectory, finished: list[tuple[int, dict[str, Any]]], plan: list[dict[str, Any]], cfg
+) -> None:
+    """Every line of ``trials.csv`` (``finished``: :func:`read_trial_lines`) against the search's plan, as every
+    other run file is checked: a trial of the plan, once, with the plan's seed and hyperparameters, at least one
+    generation and its whole share of the budget (a trial runs until its share is spent: nothing stops one early)
+    and at most that plus one generation, a training return that is a number (``-inf``: no finite fitness in its
+    last generations; never ``nan``, which :func:`training_return` never gives), finite test returns (or none).
+    One ``RunFileError`` names the file and the first bad line; a phantom trial, a ``nan`` or a huge return
+    would otherwise decide which trial is "best"."""
     share = cfg.run.budget // cfg.experiment.trials
     limit = 2 * share + cfg.run.min_eval_steps * 10  # a trial ends with its last whole generation
     seen: set[int] = set()
-    for trial in finished:
-        where = f"{str(run_dir.trials_csv)!r}: trial {trial['trial']}"
+    for line, trial in finished:
+        where = f"{str(run_dir.trials_csv)!r} line {line}: trial {trial['trial']}"
         if not 0 <= trial["trial"] < len(plan) or trial["trial"] in seen:
             raise RunFileError(f"{where} is not one of the plan's trials 0..{len(plan) - 1}, or is there twice")
         seen.add(trial["trial"])
@@ -177,8 +187,15 @@ def check_trials(run_dir: RunDirectory, finished: list[dict[str, Any]], plan: li
         )
         if not same:
             raise RunFileError(f"{where} has other hyperparameters or another seed than the search's plan")
-        if not (0 <= trial["interactions"] <= limit and 0 <= trial["generations"] <= limit):
-            raise RunFileError(f"{where} spent {trial['interactions']:,} interactions, its share is {share:,}")
+        if not (share <= trial["interactions"] <= limit and 1 <= trial["generations"] <= limit):
+            raise RunFileError(
+                f"{where} spent {trial['interactions']:,} interactions in {trial['generations']:,} generations, its "
+                f"share is {share:,} (a finished trial spends it whole, in at least one generation)"
+            )
+        if math.isnan(trial["training_return"]):
+            raise RunFileError(
+                f"{where} has training_return nan: a finished trial's is a number (-inf: no finite fitness)"
+            )
         for key in ("training_return", "final_test_return", "best_test_return"):
             if trial[key] == math.inf or (math.isfinite(trial[key]) and abs(trial[key]) > 1e15):  # -inf: none
                 raise RunFileError(f"{where} has {key} {trial[key]!r}: not a return")
@@ -217,9 +234,9 @@ def run_random_search(
         if not resume:
             run_dir.prepare_new_run()
             cfg.to_yaml(run_dir.config)
-        rows = read_trials(run_dir)
-        check_trials(run_dir, rows, plan, cfg)
-        finished = {t["trial"]: t for t in rows}
+        lines = read_trial_lines(run_dir)
+        check_trials(run_dir, lines, plan, cfg)
+        finished = {t["trial"]: t for _, t in lines}
         for trial, trial_cfg in zip(plan, configs):
             if trial["trial"] in finished:
                 continue

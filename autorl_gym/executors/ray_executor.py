@@ -243,7 +243,13 @@ class RayExecutor:
                     )
                 else:
                     check_reachable(run.ray_address)  # Ray itself retries an unreachable address for minutes
-                    ray.init(address=run.ray_address, configure_logging=False)
+                    try:
+                        ray.init(address=run.ray_address, configure_logging=False)
+                    except (ConnectionError, ValueError) as exc:  # Ray's own message holds the address whole
+                        raise ValueError(
+                            f"cannot connect to the Ray cluster at ray_address={shown(run.ray_address)}: "
+                            f"{bounded(' '.join(str(exc).split()))}"
+                        ) from None
             self.remote_worker = ray.remote(num_cpus=1)(Worker)
             self.actors = [self._new_actor(w) for w in range(self.num_workers)]
             ray.get([actor.ping.remote() for actor in self.actors])  # fail here, not mid-run, if workers cannot start
