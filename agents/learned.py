@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,8 @@ from torch import nn
 
 from agents.base import action_nvec
 from agents.reinforce import ReturnBaseline, train_reinforce
+from autorl_gym.checkpoint import CheckpointError, NotPlainDataError, load_torch_file
+from autorl_gym.coercion import bounded, shown
 
 FORMAT = "autorl_gym.agents.LearnedMutationPolicy"
 FORMAT_VERSION = 1
@@ -43,10 +46,134 @@ def tanh_mlp(
     return hidden, out
 
 
+def tanh_mlp_shapes(n_in: int, hidden_sizes: list[int], n_out: int) -> dict[str, list[int]]:
+    """The ``state_dict`` shapes of a :func:`tanh_mlp` held as ``hidden`` and ``out``, computed (nothing built)."""
+    sizes, shapes = [n_in, *hidden_sizes], {}
+    for i, (fan_in, units) in enumerate(zip(sizes[:-1], sizes[1:])):
+        shapes[f"hidden.{i}.weight"], shapes[f"hidden.{i}.bias"] = [units, fan_in], [units]
+    shapes["out.weight"], shapes["out.bias"] = [n_out, sizes[-1]], [n_out]
+    return shapes
+
+
+METADATA_LIMIT = 16 * 2**20
+"""The largest ``policy.json`` read (bytes): its layout takes a few kB, its training record some 500 bytes a round."""
+
+
+def read_metadata(directory: Path, name: str, file_format: str, version: int) -> dict[str, Any]:
+    """A saved controller's ``policy.json``: read from a regular file only (a FIFO would block the reader,
+    ``/dev/zero`` never end), at most :data:`METADATA_LIMIT` bytes, a JSON object of ``file_format`` v``version``.
+
+    :param name: the controller's class, for the messages.
+    :raises ValueError: one line naming the file.
+    """
+    path = directory / METADATA_FILE
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO opens at once, then is refused
+    except OSError as error:
+        raise ValueError(f"{directory} does not hold a saved {name}: {error}") from None
+    with os.fdopen(fd, "rb") as f:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_size > METADATA_LIMIT:
+            why = "is not a regular file" if not stat.S_ISREG(info.st_mode) else f"is {info.st_size:,} bytes"
+            limit = f"{METADATA_LIMIT:,}"
+            raise ValueError(
+                f"{path} {why}: a saved controller's {path.name} is a regular file of at most {limit} bytes"
+            )
+        data = f.read(METADATA_LIMIT + 1)
+    try:
+        metadata = json.loads(data)
+    except (ValueError, RecursionError) as error:  # not UTF-8 or JSON, too deep, an integer of 5,000 digits
+        raise ValueError(f"{directory} does not hold a saved {name}: {path.name}: {bounded(str(error))}") from None
+    if not isinstance(metadata, dict):
+        raise ValueError(f"{path} holds a JSON {type(metadata).__name__}, not the object a saved {name} writes")
+    if metadata.get("format") != file_format or metadata.get("version") != version:
+        raise ValueError(f"{path} is not a {file_format} v{version} file")
+    return metadata
+
+
+def read_weights(directory: Path) -> dict[str, torch.Tensor]:
+    """A saved controller's ``policy.pt``, read as every torch file is
+    (:func:`~autorl_gym.checkpoint.load_torch_file`: no code runs, nothing unbounded is built): a mapping of names
+    to finite tensors (a controller of NaN weights cannot act).
+
+    :raises ValueError: one line naming the file.
+    """
+    path = directory / WEIGHTS_FILE
+    try:
+        state = load_torch_file(path, "controller weights file")
+    except NotPlainDataError as error:
+        raise ValueError(f"{path} is not a tensor-only file: {error}") from None
+    except CheckpointError as error:
+        raise ValueError(str(error)) from None
+    if not isinstance(state, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()
+    ):
+        raise ValueError(f"{path} is not a controller's weights: a mapping of names to tensors")
+    for key, value in state.items():
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise ValueError(f"{path} holds non-finite weights ({shown(key)}): a controller that cannot act")
+    return state
+
+
+def count(metadata: dict[str, Any], key: str, path: Path) -> int:
+    """``metadata[key]``: an integer >= 1 (one ``ValueError`` naming the file otherwise)."""
+    value = metadata.get(key, ...)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        found = "is missing" if value is ... else f"is {shown(value)}"
+        raise ValueError(f"{path}: {key} {found}: must be an integer >= 1")
+    return value
+
+
+def sizes(metadata: dict[str, Any], key: str, path: Path) -> list[int]:
+    """``metadata[key]``: a non-empty list of integers >= 1 (one ``ValueError`` naming the file otherwise)."""
+    value = metadata.get(key, ...)
+    if (
+        not isinstance(value, list)
+        or not value
+        or not all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in value)
+    ):
+        found = "is missing" if value is ... else f"is {shown(value)}"
+        raise ValueError(f"{path}: {key} {found}: must be a list of integers >= 1")
+    return value
+
+
+def check_shapes(state: dict[str, torch.Tensor], declared: dict[str, list[int]], directory: Path) -> None:
+    """The saved tensors' shapes against those the metadata declares, before anything is built: a ``policy.json``
+    declaring a network larger than its ``policy.pt`` holds is one ``ValueError`` naming the first mismatch."""
+    got = {k: list(v.shape) for k, v in state.items()}
+    if got != declared:
+        key = ([k for k in declared if got.get(k) != declared[k]] or [k for k in got if k not in declared])[0]
+        if key not in got:
+            what = f"{METADATA_FILE} declares a weight {shown(key)} of {shown(declared[key])} that it lacks"
+        else:
+            what = f"weight {shown(key)} is {shown(got[key])}, {METADATA_FILE} declares {shown(declared.get(key))}"
+        raise ValueError(f"{directory / WEIGHTS_FILE} does not fit its {METADATA_FILE}: {what}")
+
+
 def tanh_mlp_forward(hidden: nn.ModuleList, out: nn.Linear, x: torch.Tensor) -> torch.Tensor:
     for layer in hidden:
         x = torch.tanh(layer(x))
     return out(x)
+
+
+def _keys_fit(obs_keys: Any, obs_dim: int) -> bool:
+    """Whether ``obs_keys`` are ``[key, shape]`` pairs (shapes of up to 4 sizes) of ``obs_dim`` values in all."""
+
+    def pair(item: Any) -> bool:
+        if not isinstance(item, list) or len(item) != 2 or not isinstance(item[0], str):
+            return False
+        shape = item[1]
+        return (
+            isinstance(shape, list)
+            and len(shape) <= 4
+            and all(isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= obs_dim for n in shape)
+        )
+
+    return (
+        isinstance(obs_keys, list)
+        and all(map(pair, obs_keys))
+        and sum(math.prod(shape) for _, shape in obs_keys) == obs_dim
+    )
 
 
 class PolicyNetwork(nn.Module):
@@ -222,40 +349,49 @@ class LearnedMutationPolicy:
     def load(
         cls, directory: str | os.PathLike, greedy: bool | None = None, seed: int | None = None
     ) -> LearnedMutationPolicy:
-        """Rebuild a policy written by :meth:`save`; weights are read with ``torch.load(weights_only=True)``.
+        """Rebuild a policy written by :meth:`save`. Both files are checked before anything is built
+        (:func:`read_metadata`, :func:`read_weights`: bounded, regular files, no code run), and the sizes
+        ``policy.json`` declares (``n_slots``, ``n_ops``, hidden sizes, ``obs_keys``) against ``policy.pt``'s own
+        tensors.
 
         :param greedy: override the saved acting mode.
         :param seed: seed of the loaded policy's generators (sampled actions).
-        :raises ValueError: the files are missing or not a saved policy.
+        :raises ValueError: one line naming the file: missing, not a saved policy, malformed, or not fitting.
         """
         directory = Path(directory)
-        try:
-            metadata = json.loads((directory / METADATA_FILE).read_text())
-            state = torch.load(directory / WEIGHTS_FILE, map_location="cpu", weights_only=True)
-        except (OSError, json.JSONDecodeError) as error:
-            raise ValueError(f"{directory} does not hold a saved LearnedMutationPolicy: {error}") from error
-        if metadata.get("format") != FORMAT or metadata.get("version") != FORMAT_VERSION:
-            raise ValueError(f"{directory / METADATA_FILE} is not a {FORMAT} v{FORMAT_VERSION} file")
-        if not isinstance(state, dict) or not {"obs_low", "obs_high"} <= set(state):
+        metadata = read_metadata(directory, cls.__name__, FORMAT, FORMAT_VERSION)
+        state = read_weights(directory)
+        meta = directory / METADATA_FILE
+        n_slots, n_ops = count(metadata, "n_slots", meta), count(metadata, "n_ops", meta)
+        hidden = sizes(metadata, "hidden_sizes", meta)
+        if not {"obs_low", "obs_high"} <= set(state) or state["obs_low"].ndim != 1:
             raise ValueError(f"{directory / WEIGHTS_FILE} is not the state_dict of a LearnedMutationPolicy")
+        obs_dim = state["obs_low"].numel()
+        declared = {"obs_low": [obs_dim], "obs_high": [obs_dim], **tanh_mlp_shapes(obs_dim, hidden, n_slots * n_ops)}
+        check_shapes(state, declared, directory)
+        if metadata.get("obs_dim", obs_dim) != obs_dim:
+            raise ValueError(f"{meta}: obs_dim {shown(metadata['obs_dim'])}, its {WEIGHTS_FILE} reads {obs_dim}")
         low, high = state["obs_low"].numpy(), state["obs_high"].numpy()
-        flat = spaces.Box(low=low, high=high, dtype=np.float32)
-        observation_space: spaces.Space = flat
-        if metadata["obs_keys"] is not None:
+        observation_space: spaces.Space = spaces.Box(low=low, high=high, dtype=np.float32)
+        obs_keys = metadata.get("obs_keys")
+        if obs_keys is not None:
+            if not _keys_fit(obs_keys, obs_dim):
+                raise ValueError(
+                    f"{meta}: obs_keys {shown(obs_keys)}: must be [key, shape] pairs of {obs_dim} values in all"
+                )
             parts, start = {}, 0
-            for key, shape in metadata["obs_keys"]:
-                size = int(np.prod(shape))
-                part = slice(start, start + size)
+            for key, shape in obs_keys:
+                part = slice(start, start + math.prod(shape))
                 parts[key] = spaces.Box(low=low[part].reshape(shape), high=high[part].reshape(shape), dtype=np.float32)
-                start += size
+                start = part.stop
             observation_space = spaces.Dict(parts)
-        action_space = spaces.MultiDiscrete([metadata["n_ops"]] * metadata["n_slots"])
-        saved_greedy = bool(metadata["greedy"])
-        policy = cls(
-            observation_space, action_space, metadata["hidden_sizes"], saved_greedy if greedy is None else greedy, seed
-        )
+        saved_greedy, episodes = metadata.get("greedy"), metadata.get("trained_episodes", 0)
+        if not isinstance(saved_greedy, bool) or isinstance(episodes, bool) or not isinstance(episodes, int):
+            raise ValueError(f"{meta}: greedy {shown(saved_greedy)} or trained_episodes {shown(episodes)} malformed")
+        action_space = spaces.MultiDiscrete([n_ops] * n_slots)
+        policy = cls(observation_space, action_space, hidden, saved_greedy if greedy is None else greedy, seed)
         policy.net.load_state_dict(state)
-        policy.trained_episodes = int(metadata.get("trained_episodes", 0))
+        policy.trained_episodes = episodes
         return policy
 
     def __repr__(self) -> str:

@@ -14,8 +14,8 @@ meta-episodes of one task in lockstep on :class:`~autorl_gym.vector_env.SEARLVec
 from __future__ import annotations
 
 import json
+import math
 import os
-import pickle
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -27,8 +27,18 @@ from gymnasium import spaces
 from torch import nn
 
 from agents.base import action_nvec
-from agents.learned import tanh_mlp, tanh_mlp_forward
+from agents.learned import (
+    check_shapes,
+    count,
+    read_metadata,
+    read_weights,
+    sizes,
+    tanh_mlp,
+    tanh_mlp_forward,
+    tanh_mlp_shapes,
+)
 from agents.pbt import copied_slots
+from autorl_gym.coercion import shown
 
 FORMAT = "autorl_gym.agents.SlotPolicy"
 FORMAT_VERSION = 1
@@ -89,6 +99,37 @@ def layout_difference(theirs: list[tuple[str, list[int]]], ours: list[tuple[str,
     if only_env or only_policy:
         parts[-1] += " (another algorithm)"
     return "; ".join(parts) or "the same features in another order"
+
+
+SAVED_EXTRAS = (("greedy", None), ("trained_episodes", 0), ("training", {}))
+"""What ``policy.json`` records beyond the network (and its default where absent)."""
+
+
+def checked_layout(layout: Any, path: Path) -> list[dict[str, Any]]:
+    """A saved policy's slot features, checked before anything is sized from them: each a key, whether it is
+    per run, a shape (up to 4 sizes) and as many finite bounds as the shape holds (so the shapes are bounded by the
+    file); one ``ValueError`` naming ``path`` and the first bad entry."""
+    if not isinstance(layout, list) or not layout:
+        raise ValueError(
+            f"{path}: layout {'is missing' if layout is None else shown(layout)}: must be a list of features"
+        )
+    for item in layout:
+        ok = isinstance(item, dict) and isinstance(item.get("key"), str) and isinstance(item.get("per_run"), bool)
+        shape = item.get("shape") if ok else None
+        ok = ok and isinstance(shape, list) and len(shape) <= 4
+        ok = ok and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)
+        for side in ("low", "high"):
+            bounds = item.get(side) if ok else None
+            ok = ok and isinstance(bounds, list) and len(bounds) == math.prod(shape)
+            ok = ok and all(
+                isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) for b in bounds
+            )
+        if not ok:
+            raise ValueError(
+                f"{path}: layout entry {shown(item)}: must hold a key, per_run, a shape and finite low and high bounds "
+                f"of that shape"
+            )
+    return layout
 
 
 def layout_features(layout: list[dict[str, Any]]) -> int:
@@ -232,37 +273,30 @@ class SlotPolicy:
 
     @classmethod
     def load(cls, directory: str | os.PathLike, greedy: bool | None = None, seed: int | None = None) -> SlotPolicy:
-        """Rebuild a policy written by :meth:`save` (weights read with ``torch.load(weights_only=True)``).
+        """Rebuild a policy written by :meth:`save`. Both files are checked before anything is built
+        (:func:`~agents.learned.read_metadata`, :func:`~agents.learned.read_weights`: bounded, regular files, no code
+        run), and the sizes ``policy.json`` declares (layout, hidden sizes, ``n_ops``) against ``policy.pt``'s own
+        tensors.
 
-        :raises ValueError: the files are missing or not a saved SlotPolicy.
+        :raises ValueError: one line naming the file: missing, not a saved SlotPolicy, malformed, or not fitting.
         """
         directory = Path(directory)
-        try:
-            metadata = json.loads((directory / METADATA_FILE).read_text())
-            state = torch.load(directory / WEIGHTS_FILE, map_location="cpu", weights_only=True)
-        except (OSError, json.JSONDecodeError) as error:
-            raise ValueError(f"{directory} does not hold a saved SlotPolicy: {error}") from error
-        except (pickle.UnpicklingError, RuntimeError) as error:  # torch's own text runs to many lines
-            raise ValueError(
-                f"{directory / WEIGHTS_FILE} is not a tensor-only file ({type(error).__name__}): refused unread"
-            ) from error
-        if metadata.get("format") != FORMAT or metadata.get("version") != FORMAT_VERSION:
-            raise ValueError(f"{directory / METADATA_FILE} is not a {FORMAT} v{FORMAT_VERSION} file")
-        action_space = spaces.MultiDiscrete([int(metadata["n_ops"])])
-        policy = cls(
-            spaces.Dict(),
-            action_space,
-            metadata["hidden_sizes"],
-            bool(metadata["greedy"]) if greedy is None else greedy,
-            seed,
-            layout=metadata["layout"],
-        )
-        try:
-            policy.net.load_state_dict(state)
-        except (RuntimeError, TypeError, AttributeError) as error:
-            raise ValueError(f"{directory / WEIGHTS_FILE} does not fit its policy.json: {error}") from error
-        policy.trained_episodes = int(metadata.get("trained_episodes", 0))
-        policy.training = dict(metadata.get("training", {}))
+        metadata = read_metadata(directory, cls.__name__, FORMAT, FORMAT_VERSION)
+        state = read_weights(directory)
+        meta = directory / METADATA_FILE
+        n_ops, hidden = count(metadata, "n_ops", meta), sizes(metadata, "hidden_sizes", meta)
+        layout = checked_layout(metadata.get("layout"), meta)
+        check_shapes(state, tanh_mlp_shapes(layout_features(layout), hidden, n_ops), directory)
+        saved_greedy, episodes, training = (metadata.get(k, d) for k, d in SAVED_EXTRAS)
+        if not isinstance(saved_greedy, bool) or isinstance(episodes, bool) or not isinstance(episodes, int):
+            raise ValueError(f"{meta}: greedy {shown(saved_greedy)} or trained_episodes {shown(episodes)} malformed")
+        if not isinstance(training, dict):
+            raise ValueError(f"{meta}: training is a {type(training).__name__}, not a mapping")
+        action_space = spaces.MultiDiscrete([n_ops])
+        policy = cls(spaces.Dict(), action_space, hidden, saved_greedy if greedy is None else greedy, seed, layout)
+        policy.net.load_state_dict(state)
+        policy.trained_episodes = episodes
+        policy.training = training
         return policy
 
     def __repr__(self) -> str:
@@ -270,11 +304,13 @@ class SlotPolicy:
 
 
 def is_saved_slot_policy(directory: str | os.PathLike) -> bool:
-    """Whether ``directory`` holds a :class:`SlotPolicy` (rather than another saved controller)."""
+    """Whether ``directory`` holds a :class:`SlotPolicy` (rather than another saved controller); a ``policy.json``
+    that cannot be read is left to the loader that says why."""
     try:
-        return json.loads((Path(directory) / METADATA_FILE).read_text()).get("format") == FORMAT
-    except (OSError, json.JSONDecodeError, AttributeError):
+        read_metadata(Path(directory), "SlotPolicy", FORMAT, FORMAT_VERSION)
+    except ValueError:
         return False
+    return True
 
 
 # -------------------------------------------------------------------------------------------- training

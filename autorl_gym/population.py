@@ -70,7 +70,10 @@ class Individual:
 
     @classmethod
     def from_state(cls, state: dict[str, Any], device: str = "cpu") -> Individual:
+        """A member of a checkpoint (checked by :func:`check_agent_file` and :func:`check_agent_state`), its saved
+        weights compared with the shapes its architecture declares before its networks are built."""
         fields = {k: v for k, v in state.items() if k != "agent"}
+        check_saved_weights(state["agent"])
         return cls(agent=agent_from_state(state["agent"], device), **fields)
 
     def hyperparameters(self) -> dict[str, Any]:
@@ -181,3 +184,34 @@ def check_agent_file(agent: Any) -> None:
     need, have = 4 * params, physical_memory()
     if need > have // 2:
         raise ValueError(f"the agent's networks need {need / 2**30:.1f} GiB, more than half this machine's memory")
+
+
+def check_saved_weights(agent: dict[str, Any]) -> None:
+    """Every network's saved weights (of an agent :func:`check_agent_file` passed) against the shapes its saved
+    architecture declares, before anything is built: each network is made on torch's ``meta`` device (shapes, no
+    memory), so that an architecture larger than the file's own tensors (a few kB declaring gigabytes) is one
+    ``ValueError`` naming the network and the weight, not a network built to be refused."""
+    import torch
+
+    from autorl_gym.cnn import EvolvableCNN
+    from autorl_gym.networks import EvolvableMLP
+
+    weights = agent.get("weights")
+    if not isinstance(weights, dict):
+        raise ValueError("the agent's weights are not a mapping of its networks")
+    declared = {name: (EvolvableMLP, arch) for name, arch in agent["arch"].items()}
+    if agent.get("pixels") is not None:
+        declared["torso"] = (EvolvableCNN, {"activation": agent.get("activation", "relu"), **agent["pixels"]})
+    for name, (network, arch) in declared.items():
+        with torch.device("meta"):
+            shapes = {k: list(v.shape) for k, v in network(**arch).state_dict().items()}
+        saved = weights.get(name)
+        if not isinstance(saved, dict) or not all(isinstance(v, torch.Tensor) for v in saved.values()):
+            raise ValueError(f"the {name} weights are not a mapping of tensors")
+        got = {k: list(v.shape) for k, v in saved.items()}
+        if got != shapes:
+            key = ([k for k in shapes if got.get(k) != shapes[k]] or [k for k in got if k not in shapes])[0]
+            raise ValueError(
+                f"{name} weights: size mismatch for {shown(key)}: {shown(got.get(key))} saved, "
+                f"{shown(shapes.get(key))} declared by its architecture"
+            )

@@ -86,7 +86,8 @@ class TrainedAgent:
 
 def load_agent(path: str | os.PathLike, device: str = "cpu", seed: int | None = None) -> TrainedAgent:
     """Load the best validated agent of a run: ``path`` is its run directory (its ``best_agent.pt``) or an
-    agent file itself. The file is checked before anything is built; a bad one is one ``CheckpointError``.
+    agent file itself. The file is checked before anything is built, and its weights must be finite (an agent of
+    NaN weights cannot act); a bad one is one ``CheckpointError``.
 
     :param path: a run directory of ``autorl-gym run`` (or of ``examples/run_searl.py``), or a ``best_agent.pt``.
     :param device: the torch device the agent acts on.

@@ -40,10 +40,10 @@ import numpy as np
 
 from autorl_gym.algorithms import agent_from_state
 from autorl_gym.checkpoint import CheckpointError, atomic_write, load_checkpoint, save_checkpoint
-from autorl_gym.coercion import bounded, shown
+from autorl_gym.coercion import bounded, int_in, shown
 from autorl_gym.env import SEARLEnv
 from autorl_gym.executors.ray_executor import RAY_TEMP_DIR
-from autorl_gym.population import check_agent_file
+from autorl_gym.population import check_agent_file, check_saved_weights
 
 try:
     import fcntl
@@ -118,7 +118,8 @@ def load_best_agent(path: str | Path) -> tuple[Any, dict[str, Any]]:
     """The agent of a ``best_agent.pt`` and its metadata (task, generation, test return...).
 
     Checked as a checkpoint is, before anything is built (:func:`~autorl_gym.population.check_agent_file`: kind,
-    networks, sizes against the code's limits, memory); any fault is one ``CheckpointError`` naming the file."""
+    networks, sizes against the code's limits and against its own weights' shapes, memory), and its weights must be
+    finite (the validated elite's were); any fault is one ``CheckpointError`` naming the file."""
     data = load_checkpoint(path)
     if data.get("kind") != BEST_AGENT_FORMAT:
         raise CheckpointError(f"{str(path)!r} is not an autorl-gym best-agent file")
@@ -128,13 +129,29 @@ def load_best_agent(path: str | Path) -> tuple[Any, dict[str, Any]]:
             raise KeyError(f"missing {missing}")
         if not isinstance(data["task"], str):
             raise TypeError(f"task {shown(data['task'])} is not a Gymnasium id")
+        for key in ("generation", "interactions", "member_id"):  # printed by show and evaluate: a count, not text
+            int_in(data[key], 0, 2**63 - 1, key)
+        if isinstance(data["test_return"], bool) or not isinstance(data["test_return"], (int, float)):
+            raise TypeError(f"test_return {shown(data['test_return'])} is not a number")
         check_agent_file(data["agent"])
+        check_saved_weights(data["agent"])
+        weights = data["agent"]["weights"]
+        bad = [f"{n}.{k}" for n in weights for k, w in weights[n].items() if not _finite(w)]
+        if bad:
+            raise ValueError(f"weight {shown(bad[0])} is not finite: an agent of such weights cannot act")
         agent = agent_from_state(data["agent"])
     except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
         raise CheckpointError(
             f"best-agent file {str(path)!r} is malformed: {bounded(' '.join(f'{type(exc).__name__}: {exc}'.split()))}"
         ) from None
     return agent, {k: v for k, v in data.items() if k != "agent"}
+
+
+def _finite(tensor: Any) -> bool:
+    """Whether a saved weight holds finite values only (not a tensor at all: left to the agent's checks)."""
+    import torch
+
+    return not isinstance(tensor, torch.Tensor) or not tensor.is_floating_point() or bool(torch.isfinite(tensor).all())
 
 
 LINEAGE_KEYS: dict[str, tuple[type, ...]] = {
@@ -289,9 +306,8 @@ class RunDirectory:
     def check_links(self) -> None:
         """Refuse (one ``RunLinkError``) a run directory in which any entry a run reads or writes is a symbolic
         link: nothing in a run directory is followed out of it (a ``.lock`` linked to a user's file would be
-        truncated, a linked ``plots/`` written elsewhere). The files are also opened without following links."""
-        if self.path.is_symlink():
-            return  # the directory itself may be reached through a link the user made; its entries may not
+        truncated, a linked ``plots/`` written elsewhere). The files are also opened without following links. The
+        directory itself may be reached through a link the user made; its entries are checked all the same."""
         names = (*self.OWN_FILES, ".lock")
         inner = [self.checkpoints / p.name for p in _entries(self.checkpoints)] + [
             self.trials / p.name for p in _entries(self.trials)

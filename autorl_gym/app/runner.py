@@ -38,7 +38,7 @@ from autorl_gym.app.run_directory import (  # noqa: F401 - re-exported: the run 
     save_best_agent,
 )
 from autorl_gym.checkpoint import CheckpointError, ImportRefusedError
-from autorl_gym.coercion import rounded
+from autorl_gym.coercion import bounded, rounded, shown
 from autorl_gym.config import SEARLConfig
 from autorl_gym.elite import EliteValidator
 from autorl_gym.env import SEARLEnv
@@ -65,20 +65,71 @@ def load_controller_state(policy: Any, state: Any) -> None:
         policy.load_state_dict(state)
 
 
-def load_latest(run_dir: RunDirectory, allow_imports: bool = False, **overrides: Any) -> tuple[SEARLEnv, Path]:
+def load_latest(
+    run_dir: RunDirectory,
+    allow_imports: bool = False,
+    check: Callable[[SEARLEnv], Any] | None = None,
+    **overrides: Any,
+) -> tuple[SEARLEnv, Path]:
     """The newest checkpoint of ``run_dir`` that loads; damaged ones are skipped with a warning. ``allow_imports``:
-    a ``module:Env`` task id in it may import its module (``SEARLEnv.load``; only for a run you trust)."""
+    a ``module:Env`` task id in it may import its module (``SEARLEnv.load``; only for a run you trust). ``check``:
+    called with each loaded env; a ``CheckpointError`` it raises skips that checkpoint as damaged (a resume's
+    :func:`check_resumable`)."""
     errors = []
     for path in run_dir.checkpoint_files():
         try:
-            return SEARLEnv.load(path, allow_imports=allow_imports, **overrides), path
+            env = SEARLEnv.load(path, allow_imports=allow_imports, **overrides)
         except ImportRefusedError:  # not damage: every checkpoint of the run names the same task
             raise
         except CheckpointError as exc:
             logger.warning("skipping checkpoint %s: %s", path, exc)
             errors.append(f"{path.name}: {exc}")
+            continue
+        try:
+            if check is not None:
+                check(env)
+            return env, path
+        except CheckpointError as exc:
+            env.close()
+            exc = CheckpointError(f"checkpoint {str(path)!r} is malformed: {exc}")
+            logger.warning("skipping checkpoint %s: %s", path, exc)
+            errors.append(f"{path.name}: {exc}")
+        except BaseException:
+            env.close()
+            raise
     detail = "; ".join(errors) if errors else "there are none"
     raise CheckpointError(f"no usable checkpoint in {str(run_dir.checkpoints)!r}: {detail}")
+
+
+def check_resumable(env: SEARLEnv) -> dict[str, Any]:
+    """What a resume reads of a checkpoint's ``extra`` (the run's record of its generation), checked: its ``info``
+    names the generation and interactions the run itself is at, with that generation's records and selection, and
+    the wall time, best validated return and controller state are of their kinds. One ``CheckpointError`` (which
+    :func:`load_latest` takes as damage: the previous checkpoint is used) naming the first bad entry."""
+    extra = env.checkpoint_extra
+    info = extra.get("info") if isinstance(extra, dict) else None
+    searl = env.searl
+    if not isinstance(info, dict) or searl is None:
+        raise CheckpointError(f"its extra {shown(extra, 80)} holds no record of the run's generation ('info')")
+    at = {"generation": searl.generation_count, "interactions": searl.interactions}
+    for key, value in at.items():
+        if info.get(key) != value or isinstance(info.get(key), bool):
+            raise CheckpointError(f"its info {key} {shown(info.get(key), 80)} is not the run's own ({value})")
+    records, selected = info.get("records"), info.get("selected")
+    if not isinstance(records, list) or not all(
+        isinstance(r, dict) and isinstance(r.get("fitness"), (int, float)) and not isinstance(r.get("fitness"), bool)
+        for r in records
+    ):
+        raise CheckpointError(f"its info records {shown(records, 80)} are not the generation's member records")
+    if not isinstance(selected, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in selected):
+        raise CheckpointError(f"its info selected {shown(selected, 80)} is not a list of slots")
+    for key in ("wall_time", "best_test_return"):
+        value = extra.get(key, 0.0)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+            raise CheckpointError(f"its {key} {shown(value, 80)} is not a number")
+    if not isinstance(extra.get("controller"), (dict, type(None))):
+        raise CheckpointError(f"its controller state {shown(extra.get('controller'), 80)} is not a mapping")
+    return extra
 
 
 def run_experiment(
@@ -164,10 +215,22 @@ def _run(
     start = time.perf_counter()
     if resume:
         run_dir.remove_temporary_files()
-        env, path = load_latest(run_dir, allow_imports, **resume_overrides)
-        extra = env.checkpoint_extra or {}
-        policy = make_controller(exp, env)
-        load_controller_state(policy, extra.get("controller"))
+        restored: dict[str, Any] = {}
+
+        def resumable(env: SEARLEnv) -> None:  # a damaged extra or controller state: the previous checkpoint
+            extra = check_resumable(env)
+            policy = make_controller(exp, env)
+            try:
+                load_controller_state(policy, extra.get("controller"))
+            except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
+                raise CheckpointError(
+                    f"its state of the {exp.controller!r} controller does not load: {type(exc).__name__}: "
+                    f"{bounded(str(exc), 200)}"
+                ) from None
+            restored.update(extra=extra, policy=policy)
+
+        env, path = load_latest(run_dir, allow_imports, resumable, **resume_overrides)
+        extra, policy = restored["extra"], restored["policy"]
         obs, info = env.current_observation(), extra["info"]
         run_dir.truncate_logs(info["generation"])
         wall_offset = float(extra.get("wall_time", 0.0))
