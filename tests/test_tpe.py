@@ -17,7 +17,7 @@ from autorl_gym.algorithms import TaskSpec, resolve_algorithm
 from autorl_gym.app import tpe
 from autorl_gym.app.cli import main
 from autorl_gym.app.compare import run_label
-from autorl_gym.app.run_directory import RunDirectory
+from autorl_gym.app.run_directory import LOG_LIMITS, RunDirectory
 from autorl_gym.app.runner import run_experiment
 from autorl_gym.config import SEARLConfig
 
@@ -364,6 +364,9 @@ def damage(kind):
         elif kind == "a directory":
             path.unlink()
             path.mkdir()
+        elif kind == "too large":  # a sparse file: its size, not its bytes, is what is refused
+            with open(path, "r+b") as f:
+                f.truncate(LOG_LIMITS["study.db"] + 1)
         elif kind == "another database":
             path.unlink()
             with sqlite3.connect(path) as db:
@@ -380,6 +383,7 @@ def damage(kind):
         ("random pages", "cannot be read as an Optuna study (DatabaseError"),
         ("a text file", "is not an SQLite database"),
         ("a directory", "is not a regular file"),
+        ("too large", f"is {LOG_LIMITS['study.db'] + 1:,} bytes: a TPE search's study.db is at most"),
         ("another database", "cannot be read as an Optuna study (OperationalError: no such table"),
     ],
 )

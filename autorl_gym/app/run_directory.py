@@ -195,9 +195,15 @@ class RunFileError(ValueError):
     grows (read whole, it would take memory without bound)."""
 
 
-LOG_LIMITS: dict[str, int] = {"progress.csv": 64 * 2**20, "lineage.jsonl": 256 * 2**20, "trials.csv": 16 * 2**20}
+LOG_LIMITS: dict[str, int] = {
+    "progress.csv": 64 * 2**20,
+    "lineage.jsonl": 256 * 2**20,
+    "trials.csv": 16 * 2**20,
+    "study.db": 64 * 2**20,
+}
 """The largest log of each kind read (bytes): a progress row is some 300 bytes (64 MiB: 200,000 generations), a
-lineage record some 700 (256 MiB: 380,000 member-generations), a trial line some 250."""
+lineage record some 700 (256 MiB: 380,000 member-generations), a trial line some 250, a TPE trial in its study some
+kB (Optuna reads a whole study into memory)."""
 
 
 def _link_error(path: Path, target: str | None = None) -> RunLinkError:

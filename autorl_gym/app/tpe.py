@@ -40,7 +40,7 @@ from autorl_gym.app.random_search import (
     trial_fields,
     write_best_trial,
 )
-from autorl_gym.app.run_directory import RunDirectory, RunFileError, RunResult
+from autorl_gym.app.run_directory import LOG_LIMITS, RunDirectory, RunFileError, RunResult
 from autorl_gym.coercion import bounded, rounded, shown
 from autorl_gym.config import SEARLConfig
 from autorl_gym.search_space import other_learning_rates, suggest_cnn, suggest_hyperparameters
@@ -111,6 +111,10 @@ def _has_study_file(path: Path) -> bool:
         raise RunFileError(f"{str(path)!r} is not a regular file: a TPE search's {STUDY} is its Optuna study (SQLite)")
     if info.st_size == 0:
         return False
+    if info.st_size > LOG_LIMITS[STUDY]:  # Optuna reads the whole study into memory, several times its size
+        raise RunFileError(
+            f"{str(path)!r} is {info.st_size:,} bytes: a TPE search's {STUDY} is at most {LOG_LIMITS[STUDY]:,} bytes"
+        )
     with open(path, "rb") as f:
         head = f.read(len(SQLITE_HEADER))
     if head != SQLITE_HEADER:
