@@ -479,8 +479,10 @@ def test_a_run_that_cannot_make_progress_stops_with_one_error(tmp_path):
 
 def test_one_process_per_run_directory(tmp_path):
     run = tmp_path / "run"
+    # a budget the first process cannot finish before the second tries (it is killed below): 2,800 interactions
+    # ran out in about a second on a fast CPU, and a finished run's lock is free while its process still exits
     proc = subprocess.Popen(
-        [sys.executable, "-m", "autorl_gym", "run", *CLI_ARGS, "--out", str(run)],
+        [sys.executable, "-m", "autorl_gym", "run", *CLI_ARGS, "--budget", "400000", "--out", str(run)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
