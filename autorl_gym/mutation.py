@@ -36,7 +36,8 @@ def mutate_noop(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) 
 
 def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
     """Perturb a subset of the ACTOR's weight matrices (ERL, Khadka & Tumer 2018, Algorithm 3); for DQN, of every
-    stream's (``agent.gaussian_networks``; a noisy layer's means, not its noise scales).
+    stream's (``agent.gaussian_networks``; a noisy layer's means, not its noise scales). A SAC actor's output layer
+    holds the mean and the ``log_std`` rows: the entries fall on both (docs/algorithms.md, SAC).
 
     As the original code: ``k`` of the ``L`` weight matrices (not biases, not LayerNorm),
     ``k`` uniform in ``1..L``, are picked without replacement. In each, ``c`` distinct entries are

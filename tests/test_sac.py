@@ -14,6 +14,7 @@ import autorl_gym
 from autorl_gym import SEARLEnv
 from autorl_gym.algorithms import get_algorithm
 from autorl_gym.algorithms.sac import (
+    FusedSACTrainer,
     SACAgent,
     SequentialSACTrainer,
     StackedSACTrainer,
@@ -22,7 +23,8 @@ from autorl_gym.algorithms.sac import (
 )
 from autorl_gym.app.runner import run_experiment
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from autorl_gym.config import SACConfig, SEARLConfig
+from autorl_gym.config import MutationConfig, SACConfig, SEARLConfig
+from autorl_gym.mutation import mutate_gaussian
 from autorl_gym.replay import ReplayMemory
 from autorl_gym.searl import SEARL
 
@@ -115,12 +117,110 @@ def test_the_stacked_backend_equals_the_reference():
         assert g.value_loss == pytest.approx(w.value_loss, rel=1e-4) and g.steps == w.steps == 25
 
 
+def assert_trained_alike(got_agents, want_agents, got, want, steps):
+    for s, r, g, w in zip(got_agents, want_agents, got, want):
+        for name in ("actor", "critic_1", "critic_2"):
+            for p, q in zip(s.networks[name].parameters(), r.networks[name].parameters()):
+                torch.testing.assert_close(p, q, atol=2e-5, rtol=1e-4)
+        assert float(s.log_alpha) == pytest.approx(float(r.log_alpha), abs=1e-6)
+        assert g.value_loss == pytest.approx(w.value_loss, rel=1e-4)
+        assert g.actor_loss == pytest.approx(w.actor_loss, rel=1e-4, abs=1e-5)
+        assert g.steps == w.steps == steps and not g.diverged
+
+
+@pytest.mark.parametrize("layer_norm", [True, False])
+def test_the_fused_backend_equals_the_reference(layer_norm):
+    """Mixed widths (padding), every activation, two depths in one stack each and one member alone at its depth
+    (a stack of one), against the reference member by member."""
+    cfg = SACConfig(sac_batch_size=16)
+    memory = replay()
+    make = [dict(hidden=(16,), activation="relu", actor_lr=1e-3, critic_lr=2e-3, alpha_lr=3e-4),
+            dict(hidden=(24,), activation="tanh", actor_lr=5e-4, critic_lr=1e-3, alpha_lr=1e-3),
+            dict(hidden=(16,), activation="elu", actor_lr=2e-3, critic_lr=5e-4, alpha_lr=2e-4, log_alpha=-1.0),
+            dict(hidden=(16, 8), activation="elu", actor_lr=1e-3, critic_lr=1e-3, alpha_lr=5e-4),
+            dict(hidden=(8, 16), activation="relu", actor_lr=2e-3, critic_lr=2e-3, alpha_lr=1e-4),
+            dict(hidden=(8, 8, 8), activation="tanh", actor_lr=1e-3, critic_lr=1e-3, alpha_lr=3e-4)]  # fmt: skip
+    reference = [agent(i, layer_norm=layer_norm, **k) for i, k in enumerate(make)]
+    fused = [agent(i, layer_norm=layer_norm, **k) for i, k in enumerate(make)]
+    seeds = [1, 2, 3, 4, 5, 6]
+    trainer = FusedSACTrainer(cfg, max_padding=None)
+    assert sorted(len(c) for c in trainer.chunks(fused)) == [1, 2, 3]
+    got = trainer.train(fused, memory, 25, seeds)
+    want = SequentialSACTrainer(cfg).train(reference, memory, 25, seeds)
+    assert_trained_alike(fused, reference, got, want, 25)
+
+
+def test_the_fused_backend_equals_the_reference_where_the_log_std_clamp_and_a_q_tie_bite():
+    """The clamp passes no gradient outside [-20, 2] and the smaller Q takes the actor's gradient, half each on a
+    tie, as autograd: pushed there by hand (log_std biases past both bounds, critic 2 a copy of critic 1)."""
+    cfg = SACConfig(sac_batch_size=16)
+    memory = replay()
+
+    def pushed(seed: int) -> SACAgent:
+        a = agent(seed, hidden=(16,))
+        with torch.no_grad():
+            a.actor.out.bias[2:] = torch.tensor([5.0, -25.0])  # the log_std of action 0 above 2, of action 1 below -20
+        a.critic_2.load_state_dict(a.critic_1.state_dict())
+        return a
+
+    reference, fused = [pushed(0), pushed(1)], [pushed(0), pushed(1)]
+    got = FusedSACTrainer(cfg).train(fused, memory, 10, [1, 2])
+    want = SequentialSACTrainer(cfg).train(reference, memory, 10, [1, 2])
+    assert_trained_alike(fused, reference, got, want, 10)
+    assert torch.equal(fused[0].actor.out.bias[2:], torch.tensor([5.0, -25.0]))  # no gradient reached them
+
+
+def test_the_stacked_update_is_unchanged_without_a_retained_graph(monkeypatch):
+    """The stacked update gives the same bits as when it kept every autograd graph (``retain_graph=True``, as its
+    critic step did): no later gradient reads a freed graph."""
+    cfg = SACConfig(sac_batch_size=16)
+    memory = replay()
+    grad = torch.autograd.grad
+    results = []
+    for retain in (False, True):
+        if retain:  # every torch.autograd.grad call of the update keeps its graph
+            monkeypatch.setattr(torch.autograd, "grad", lambda *a, **k: grad(*a, **{**k, "retain_graph": True}))
+        agents = [agent(i, hidden=(16,)) for i in range(3)]
+        stats = StackedSACTrainer(cfg, max_width=None).train(agents, memory, 20, [1, 2, 3])
+        results.append((agents, stats))
+    (plain, plain_stats), (retained, retained_stats) = results
+    assert plain_stats == retained_stats
+    for p, q in zip(plain, retained):
+        assert torch.equal(p.log_alpha, q.log_alpha)
+        for name in ("actor", "critic_1", "critic_2"):
+            assert all(torch.equal(x, y) for x, y in zip(p.networks[name].parameters(), q.networks[name].parameters()))
+
+
+def test_the_gaussian_operator_perturbs_the_actors_mean_and_log_std_rows_alone():
+    """The actor's output layer holds the mean rows, then the log_std rows: the operator's entries fall on both
+    (docs/algorithms.md, SAC), never on a bias, a LayerNorm or a critic."""
+    rows_hit = set()
+    for seed in range(40):
+        a = agent(seed, hidden=(16,))
+        before = copy_state(a)
+        mutate_gaussian(a, np.random.default_rng(seed), MutationConfig())
+        after = copy_state(a)
+        changed = {name for name in before if not torch.equal(before[name], after[name])}
+        assert changed and all(name.startswith("actor.") and name.endswith("weight") for name in changed)
+        assert not any(".norms." in name for name in changed)
+        out_changed = (before["actor.out.weight"] != after["actor.out.weight"]).any(dim=1)
+        rows_hit.update(int(r) for r in torch.nonzero(out_changed).flatten())
+    assert rows_hit == {0, 1, 2, 3}  # both mean rows (actions 0, 1) and both log_std rows
+
+
+def copy_state(a: SACAgent) -> dict[str, torch.Tensor]:
+    return {f"{net}.{k}": v.clone() for net, module in a.networks.items() for k, v in module.state_dict().items()}
+
+
 def test_auto_keeps_td3_for_box_actions_and_sac_needs_them():
     assert SEARLEnv(task="Pendulum-v1", population_size=2).config.run.algorithm == "td3"
     with pytest.raises(ValueError, match="invalid algorithm='sac' for task 'CartPole-v1': SAC needs a continuous"):
         SEARLEnv(task="CartPole-v1", algorithm="sac", population_size=2)
-    assert SEARLEnv(**TINY_SAC).trainer_backend == "stacked"
+    assert SEARLEnv(**TINY_SAC).trainer_backend == "fused"  # on the CPU, for a population and for one agent
+    assert get_algorithm("sac").resolve_trainer("auto", "cpu", 1, False, keep_learner=False) == "fused"
     assert SEARLEnv(**{**TINY_SAC, "reset_learner": False}).trainer_backend == "sequential"
+    with pytest.raises(ValueError, match="invalid trainer='fused' with reset_learner=False"):
+        SEARLEnv(**{**TINY_SAC, "reset_learner": False, "trainer": "fused"})
 
 
 def test_the_operators_act_on_sac_members_as_on_td3s():
@@ -207,3 +307,25 @@ def test_the_ray_executor_gives_the_serial_sac_run():
     finally:
         if ray.is_initialized():
             ray.shutdown()
+
+
+def test_the_sb3_comparison_scores_this_packages_final_elite_as_sb3s_final_model(tmp_path, monkeypatch):
+    """benchmarks/sac_vs_sb3.py compares like with like: the score of a run of this package is its final elite's
+    (the last checkpoint's slot 0, as SB3's final model), and ``best_agent.pt``'s stands beside it."""
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "benchmarks"))
+    import sac_vs_sb3
+
+    from autorl_gym.app.run_directory import RunDirectory
+    from autorl_gym.app.runner import load_latest
+    from autorl_gym.trained import TrainedAgent
+
+    monkeypatch.setattr(sac_vs_sb3, "EPISODES", 2)
+    final, best, saved = sac_vs_sb3.ours_return("Pendulum-v1", 4000, 1, "searl", 2, tmp_path / "run")
+    env, _ = load_latest(RunDirectory(tmp_path / "run"))
+    elite = TrainedAgent(env.searl.population[0].agent, {"task": "Pendulum-v1"})
+    assert final == sac_vs_sb3.mean_return(elite, "Pendulum-v1", 1)
+    assert best == sac_vs_sb3.mean_return(autorl_gym.load_agent(tmp_path / "run"), "Pendulum-v1", 1)
+    assert final != best and saved < env.searl.interactions  # this run's best validated agent is an earlier one
+    env.close()

@@ -1,5 +1,5 @@
 """SAC (Haarnoja et al., 2018, "Soft Actor-Critic Algorithms and Applications") as SEARL's third inner algorithm:
-the registry's ``"sac"``, in one module (the agent, its update, its two trainer backends and its
+the registry's ``"sac"``, in one module (the agent, its update, its three trainer backends and its
 :class:`~autorl_gym.algorithms.base.Algorithm`), as a new algorithm is meant to be added. It is longer than the
 other modules for that reason.
 
@@ -23,15 +23,17 @@ import numpy as np
 import torch
 from torch import nn
 
+import autorl_gym.trainers.kernels as kernels
 from autorl_gym.algorithms.learner import phase_learner
 from autorl_gym.algorithms.td3 import ADAM_KWARGS, TD3Agent, critic_input
 from autorl_gym.algorithms.td3_algorithm import ActorCritic
 from autorl_gym.config import SACConfig
+from autorl_gym.devices import check_device
 from autorl_gym.replay import ReplayMemory
 from autorl_gym.stacking import StackedMLP
-from autorl_gym.tasks import TaskSpec
-from autorl_gym.trainers import Trainer, with_precision
+from autorl_gym.trainers import Trainer, fused_available, with_precision
 from autorl_gym.trainers.base import GroupedTrainer
+from autorl_gym.trainers.fused import FlatAdam, FlatStack
 from autorl_gym.trainers.phase import (
     Replays,
     TrainStats,
@@ -295,7 +297,7 @@ def train_sac_stacked(agents: Sequence[SACAgent], replay: Replays, steps: int, c
             log_alpha, batch, noise, scale, bias, cfg, target_entropy
         )
         alpha_opt.step(torch.autograd.grad(alpha_loss.sum(), [log_alpha]))
-        critic_opt.step(torch.autograd.grad(critic_losses.sum(), critic.params, retain_graph=True))
+        critic_opt.step(torch.autograd.grad(critic_losses.sum(), critic.params))
         critic_sum.add_(critic_losses.detach())
         pi_in = critic_input(batch["obs"], squashed_pi * scale + bias).repeat(2, 1, 1)
         q_pi = critic.forward(critic.params, pi_in).squeeze(-1)
@@ -324,19 +326,147 @@ class StackedSACTrainer(GroupedTrainer):
         return train_sac_stacked(agents, replay, steps, self.cfg, seeds)
 
 
+def _squashed_sample_grad(out, eps, squashed, d_squashed, d_log_prob):
+    """The gradient at the actor's output ``out`` of a loss that reads :func:`squashed_sample`'s ``squashed``
+    (gradient ``d_squashed``, ``(M, B, A)``) and its log-probability (gradient ``d_log_prob``, ``(M, B, 1)``), as
+    autograd takes it (the clamp passes the gradient on its closed range)."""
+    mean, log_std = out.chunk(2, dim=-1)
+    # d/ds of -log(1 - s^2 + eps) is 2 s / (1 - s^2 + eps); then through the tanh.
+    d_u = (d_squashed + d_log_prob * (2.0 * squashed) / (1.0 - squashed.square() + SQUASH_EPS)) * (
+        1.0 - squashed.square()
+    )
+    inside = (log_std >= LOG_STD_MIN) & (log_std <= LOG_STD_MAX)
+    d_log_std = (d_u * eps * log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() - d_log_prob) * inside
+    return torch.cat([d_u, d_log_std], dim=-1)
+
+
+@torch.no_grad()
+def train_sac_fused(agents: Sequence[SACAgent], replay: Replays, steps: int, cfg: SACConfig, seeds) -> list:
+    """One training phase for same-depth CPU ``agents`` at once, with hand-written gradients and the C kernels of
+    :mod:`autorl_gym.trainers.fused` (TD3's); the numbers of :func:`train_sac` per member, up to float rounding.
+
+    The step of :func:`sac_update` for every member: the entropy coefficient, the twin critics (their loss's gradient
+    through the saved forward), then the actor through both updated critics' input gradients (the smaller Q takes the
+    gradient, half each on a tie, as ``torch.min``), the targets last.
+    """
+    m, first = len(agents), agents[0]
+    if any(a.device.type != "cpu" for a in agents):
+        raise ValueError("train_sac_fused runs on the CPU only; use trainer='stacked' for other devices")
+    scale, bias = first.action_scale, first.action_bias
+    obs_dim, act_dim, batch_size = first.actor.in_dim, first.act_dim, cfg.batch_size
+    target_entropy = -act_dim if cfg.target_entropy is None else cfg.target_entropy
+    actor = FlatStack([a.actor for a in agents])
+    critic = FlatStack([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
+    critic_target = critic.flat.clone()
+    critic_target_params = critic.views(critic_target)
+    actor_opt = FlatAdam(actor, actor.flat, torch.tensor([a.actor_lr for a in agents]))
+    critic_lr = torch.tensor([a.critic_lr for a in agents])
+    critic_opt = FlatAdam(critic, critic.flat, torch.cat([critic_lr, critic_lr]))
+    actor_grads, critic_grads = actor.views(actor_opt.grad), critic.views(critic_opt.grad)
+    log_alpha = torch.stack([a.log_alpha.detach() for a in agents]).clone()
+    alpha_opt = BatchedAdam([log_alpha], torch.tensor([a.alpha_lr for a in agents]))
+    critic_sum, actor_sum = torch.zeros(m), torch.zeros(m)
+    for _, batch, noise in stacked_draws(replay, seeds, steps, batch_size, 2 * act_dim, first.device):
+        obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
+        next_obs, terminated = batch["next_obs"], batch["terminated"]
+        eps_pi, eps_next = noise.chunk(2, dim=-1)
+
+        # The entropy coefficient: d/d log_alpha of -mean(log_alpha (log_prob + target)).
+        out, actor_cache = actor.forward(actor.params, obs, save=True)
+        squashed_pi, log_prob = squashed_sample(out, eps_pi)
+        alpha = log_alpha.exp()[:, None]
+        alpha_opt.step([-(log_prob + target_entropy).mean(-1)])
+
+        # The soft double-Q target.
+        next_squashed, next_log_prob = squashed_sample(actor.forward(actor.params, next_obs), eps_next)
+        next_in = critic_input(next_obs, next_squashed * scale + bias)
+        next_q = critic.forward(critic_target_params, torch.cat([next_in, next_in])).squeeze(-1)
+        target_q = rewards + cfg.sac_gamma * (1.0 - terminated) * (
+            torch.minimum(next_q[:m], next_q[m:]) - alpha * next_log_prob
+        )
+
+        # Twin-Q regression: half the sum of the two mean squared errors.
+        q_in = critic_input(obs, actions)
+        q, cache = critic.forward(critic.params, torch.cat([q_in, q_in]), save=True)
+        diff = q.squeeze(-1) - torch.cat([target_q, target_q])
+        losses = diff.square().mean(1)
+        critic.backward(critic.params, cache, (diff / batch_size).unsqueeze(-1), critic_grads)
+        critic_opt.step()
+        critic_sum += 0.5 * (losses[:m] + losses[m:])
+
+        # The actor: mean(alpha log_prob - min(Q1, Q2)) through the updated critics (their weights fixed).
+        pi_in = critic_input(obs, squashed_pi * scale + bias)
+        q_pi, pi_cache = critic.forward(critic.params, torch.cat([pi_in, pi_in]), save=True)
+        q1, q2 = q_pi[:m], q_pi[m:]
+        share = torch.where(q1 == q2, 0.5, 1.0) * (-1.0 / batch_size)
+        d_q = torch.cat([share * (q1 <= q2), share * (q2 <= q1)])
+        actor_sum += (alpha * log_prob - torch.minimum(q1, q2).squeeze(-1)).mean(-1)
+        d_in = critic.backward(critic.params, pi_cache, d_q, None, input_grad=True)[..., obs_dim:]
+        d_squashed = (d_in[:m] + d_in[m:]) * scale
+        d_out = _squashed_sample_grad(out, eps_pi, squashed_pi, d_squashed, (alpha / batch_size)[..., None])
+        actor.backward(actor.params, actor_cache, d_out, actor_grads)
+        actor_opt.step()
+        critic_target.lerp_(critic.flat, cfg.sac_tau)
+
+    actor.write_back([a.actor for a in agents])
+    critic.write_back([a.critic_1 for a in agents] + [a.critic_2 for a in agents])
+    for agent, value in zip(agents, log_alpha):
+        agent.log_alpha = value.clone()
+        agent.learner = None
+    return phase_stats(agents, steps, critic_sum, actor_sum, steps)
+
+
+class FusedSACTrainer(GroupedTrainer):
+    """``trainer="fused"``: :func:`train_sac_fused`, the members of one depth in one update with hand-written
+    gradients and TD3's C kernels (CPU only; what ``"auto"`` picks there).
+
+    Building it builds (or loads) the kernels, so a missing compiler is one clear RuntimeError now. As TD3's fused
+    trainer: one stack per depth, split by width where padding would waste much, and a member alone at its depth
+    trains as a stack of one (faster than the reference's autograd: docs/speed.md, SAC training).
+    """
+
+    name = "fused"
+    reference = staticmethod(train_sac)
+    AUTO_CHUNK_FLOATS = None
+    AUTO_MAX_WIDTH = None
+    AUTO_MAX_PADDING = 1.25
+    STACK_LONE_MEMBERS = True
+
+    def __init__(self, cfg: SACConfig, **options) -> None:
+        """``options``: :class:`~autorl_gym.trainers.base.GroupedTrainer`'s ``chunk_floats``, ``max_width``,
+        ``max_padding``."""
+        kernels.load_kernels()
+        super().__init__(cfg, **options)
+
+    def train_chunk(self, agents: Sequence[SACAgent], replay: Replays, steps: int, seeds: Sequence[int]):
+        return train_sac_fused(agents, replay, steps, self.cfg, seeds)
+
+
 class SAC(ActorCritic):
     """SAC members for continuous actions (``algorithm="sac"``; ``"auto"`` keeps TD3, the paper's choice)."""
 
     name = "sac"
     auto = False
-    backends = ("sequential", "stacked")
+    backends = ("sequential", "stacked", "fused")
     learning_rates = SACAgent.LEARNING_RATES
     actor_outputs = 2  # a mean and a log-std per action dimension
 
     @classmethod
     def auto_trainer(cls, device, population_size: int, pixels: bool) -> str:
-        """The stacked update from 2 members on (a population), the reference for one agent alone."""
+        """``"fused"`` on a CPU where the kernels build (for one agent alone too: docs/speed.md, SAC training); else
+        the stacked update from 2 members on, the reference for one agent alone."""
+        if check_device(device).type == "cpu" and fused_available():
+            return "fused"
         return "stacked" if population_size >= 2 else "sequential"
+
+    @classmethod
+    def check_backend(cls, name: str, device) -> str:
+        """``"fused"`` needs a CPU and its kernels (one clear error otherwise)."""
+        if name == "fused":
+            if check_device(device).type != "cpu":
+                raise ValueError(f"invalid trainer='fused' for device={str(device)!r}: its kernels run on the CPU only")
+            kernels.load_kernels()  # one clear RuntimeError (no compiler, failed build) now, not mid-run
+        return name
 
     @classmethod
     def default_exploration(cls) -> float:
@@ -354,14 +484,6 @@ class SAC(ActorCritic):
         actor, critic = agent["arch"]["actor"], agent["arch"]["critic_1"]
         if actor["out_dim"] % 2 or critic["in_dim"] - actor["out_dim"] // 2 != actor["in_dim"]:
             raise ValueError("the SAC actor's outputs do not match its critics' action inputs")
-
-    def __init__(self, cfg, spec: TaskSpec) -> None:
-        super().__init__(cfg, spec)
-        if cfg.run.replay_capacity < cfg.sac.sac_batch_size:
-            raise ValueError(
-                f"invalid replay_capacity={cfg.run.replay_capacity}: must be >= sac_batch_size "
-                f"({cfg.sac.sac_batch_size})"
-            )
 
     @property
     def exploration(self) -> float:
@@ -394,6 +516,8 @@ class SAC(ActorCritic):
         run = self.cfg.run
         if run.trainer == "stacked":
             trainer = StackedSACTrainer(self.cfg.sac)
+        elif run.trainer == "fused":
+            trainer = FusedSACTrainer(self.cfg.sac)
         else:
             trainer = SequentialSACTrainer(self.cfg.sac, keep_learner=not run.reset_learner)
         return with_precision(trainer, run.device, run.tf32)
@@ -401,4 +525,14 @@ class SAC(ActorCritic):
 
 ALGORITHM = SAC
 
-__all__ = ["SAC", "SACAgent", "SACLearner", "StackedSACTrainer", "SequentialSACTrainer", "sac_update", "train_sac"]
+__all__ = [
+    "SAC",
+    "FusedSACTrainer",
+    "SACAgent",
+    "SACLearner",
+    "SequentialSACTrainer",
+    "StackedSACTrainer",
+    "sac_update",
+    "train_sac",
+    "train_sac_fused",
+]

@@ -27,6 +27,10 @@ the tests that hold each backend to the reference fail:
 * TD3 fused: the hand-written gradients in :mod:`~autorl_gym.trainers.fused` and the C kernels in
   ``kernels.c`` behind their checked boundary (:mod:`~autorl_gym.trainers.kernels`), checked by
   ``tests/test_fused.py::test_backward_matches_autograd`` and ``test_stacked_phases_match_sequential``;
+* SAC stacked and fused: :func:`~autorl_gym.algorithms.sac.train_sac_stacked` (autograd) and
+  :func:`~autorl_gym.algorithms.sac.train_sac_fused` (hand-written gradients, the TD3 fused trainer's kernels),
+  checked by ``tests/test_sac.py::test_the_stacked_backend_equals_the_reference`` and
+  ``test_the_fused_backend_equals_the_reference``;
 * DQN stacked: :mod:`~autorl_gym.trainers.dqn_stacked`, checked by
   ``tests/test_dqn_stacked.py::test_stacked_phase_equals_the_reference_for_every_rainbow_switch``;
 * a CUDA-graph capture (:mod:`~autorl_gym.trainers.graphs`) replays the stacked update as it is, checked by
