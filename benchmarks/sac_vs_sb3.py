@@ -1,11 +1,13 @@
 """SAC at equal interactions: SEARL-SAC (a population), one SAC agent of this package, and Stable-Baselines3's SAC.
 
-For each seed, each method spends ``--budget`` environment interactions on ``--task``; the result is the
-noise-free return of its final agent on the seed's ``EPISODES`` evaluation episodes, the same episodes for every
-method (SB3: its final model, deterministic; this package: the run's best validated agent, ``best_agent.pt``,
-through ``TrainedAgent.predict``). Beside it: this package's last validated elite (the run's own validation
-episodes) and the interactions spent when ``best_agent.pt`` was saved. Printed: one row per method and seed, then
-the median and the range over seeds.
+For each seed, each method spends ``--budget`` environment interactions on ``--task``; the score is the
+noise-free return of the agent it ends with, on the seed's ``EPISODES`` evaluation episodes, the same episodes for
+every method, through ``predict(obs, deterministic=True)``: SB3's final model, and this package's final elite (the
+last checkpoint's slot 0: the member the last selection ranked first; ``single``: its one agent). Like with like:
+neither is picked by extra evaluations. Beside it, not compared: this package's ``best_agent.pt`` (the best of its
+periodic noise-free validations, which SB3's default loop has no counterpart of) on the same episodes, and the
+interactions spent when it was saved. Printed: one row per method and seed, then the median and the range over
+seeds of the final agents' scores.
 
 - ``sb3``: ``stable_baselines3.SAC("MlpPolicy", env)`` with every default (``pip install stable-baselines3``).
 - ``single``: ``--method single --algorithm sac`` with SB3's network and rates (``[256, 256]``, no LayerNorm,
@@ -32,9 +34,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from autorl_gym.app.runner import run_experiment
+from autorl_gym.app.run_directory import RunDirectory
+from autorl_gym.app.runner import load_latest, run_experiment
 from autorl_gym.config import SEARLConfig
-from autorl_gym.trained import load_agent
+from autorl_gym.trained import TrainedAgent, load_agent
 
 SB3_NET = dict(hidden_sizes=[256, 256], layer_norm=False, actor_lr=3e-4, critic_lr=3e-4)
 """``single``'s network and rates: SB3's SAC defaults."""
@@ -83,8 +86,8 @@ def sb3_return(task: str, budget: int, seed: int) -> float:
 
 
 def ours_return(task: str, budget: int, seed: int, method: str, population: int, out: Path) -> tuple[float, float, int]:
-    """(the best validated agent's return on the evaluation episodes, the last validated elite's return in the
-    run's own validation, the interactions spent when the best validated agent was saved)."""
+    """(the final elite's return on the evaluation episodes, ``best_agent.pt``'s return on the same episodes, the
+    interactions spent when ``best_agent.pt`` was saved)."""
     settings = dict(task=task, algorithm="sac", budget=budget, seed=seed, out=str(out), verbosity="quiet",
                     torch_threads=1)  # fmt: skip
     if method in VARIANTS:
@@ -92,8 +95,13 @@ def ours_return(task: str, budget: int, seed: int, method: str, population: int,
     else:
         settings.update(population_size=population)
     result = run_experiment(SEARLConfig.from_kwargs(**settings))
+    env, _ = load_latest(RunDirectory(out))
+    if env.searl.interactions != result.interactions:
+        raise RuntimeError(f"the newest checkpoint of {out} is not the run's end")
+    final = TrainedAgent(env.searl.population[0].agent, {"task": task})
+    env.close()
     best = load_agent(out)
-    return mean_return(best, task, seed), float(result.elite_test_return), int(best.info["interactions"])
+    return mean_return(final, task, seed), mean_return(best, task, seed), int(best.info["interactions"])
 
 
 def main() -> None:
@@ -107,22 +115,24 @@ def main() -> None:
     torch.set_num_threads(1)  # SB3 uses torch's default (every core) otherwise
     finals: dict[str, list[float]] = {m: [] for m in args.methods}
     print(f"{args.task}, {args.budget:,} interactions per method and seed")
-    print(f"| method | seed | final return ({EPISODES} episodes) | last validated elite | best saved at | wall s |")
+    print(f"| method | seed | final agent ({EPISODES} episodes) | best_agent.pt (same episodes, not compared) "
+          "| best saved at | wall s |")  # fmt: skip
     print("|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
             for method in args.methods:
                 start = time.perf_counter()
                 if method == "sb3":
-                    final, last, saved = sb3_return(args.task, args.budget, seed), float("nan"), args.budget
+                    final, best, saved = sb3_return(args.task, args.budget, seed), float("nan"), args.budget
                 else:
                     out = Path(tmp) / f"{method}-{seed}"
-                    final, last, saved = ours_return(args.task, args.budget, seed, method, args.population_size, out)
+                    final, best, saved = ours_return(args.task, args.budget, seed, method, args.population_size, out)
                 finals[method].append(final)
                 wall = time.perf_counter() - start
-                print(f"| {method} | {seed} | {final:.1f} | {last:.1f} | {saved:,} | {wall:.0f} |", flush=True)
+                best_text = "-" if np.isnan(best) else f"{best:.1f}"
+                print(f"| {method} | {seed} | {final:.1f} | {best_text} | {saved:,} | {wall:.0f} |", flush=True)
     print()
-    print("| method | median final return | range over seeds |")
+    print("| method | median final agent | range over seeds |")
     print("|---|---|---|")
     for method, values in finals.items():
         print(f"| {method} | {statistics.median(values):.1f} | {min(values):.1f} .. {max(values):.1f} |")
