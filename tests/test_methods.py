@@ -501,6 +501,23 @@ def test_make_controller_passes_the_operator_subset_to_pbt():
     assert set(np.concatenate([policy(None, {"selected": [0, 0, 0, 0]}) for _ in range(10)]).tolist()) == {0, 4}
 
 
+def tiny_random_search(tmp_path) -> tuple[RunDirectory, list[dict[str, str]]]:
+    """A finished 2-trial random search in ``tmp_path / "rs"`` and the rows of its trials.csv."""
+    args = [*CLI_TINY, "--method", "random-search", "--trials", "2", "--budget", "1200", "--max-units", "16",
+            "--max-layers", "2", "--hidden-sizes", "8"]  # fmt: skip
+    assert invoke("run", *args, "--out", tmp_path / "rs").exit_code == 0
+    run_dir = RunDirectory(tmp_path / "rs")
+    with open(run_dir.trials_csv, newline="") as f:
+        return run_dir, list(csv.DictReader(f))
+
+
+def write_trials(run_dir: RunDirectory, rows: list[dict[str, str]]) -> None:
+    with open(run_dir.trials_csv, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 @pytest.mark.parametrize(
     "edit, needle",
     [
@@ -517,17 +534,9 @@ def test_make_controller_passes_the_operator_subset_to_pbt():
 def test_trials_csv_is_checked_against_the_plan(tmp_path, edit, needle):
     """Regression: missing columns gave a traceback; huge numbers and a phantom trial index were accepted and
     changed which trial is "best". Now trials.csv is checked like every run file: one line naming the fault."""
-    args = [*CLI_TINY, "--method", "random-search", "--trials", "2", "--budget", "1200", "--max-units", "16",
-            "--max-layers", "2", "--hidden-sizes", "8"]  # fmt: skip
-    assert invoke("run", *args, "--out", tmp_path / "rs").exit_code == 0
-    run_dir = RunDirectory(tmp_path / "rs")
-    with open(run_dir.trials_csv, newline="") as f:
-        rows = list(csv.DictReader(f))
+    run_dir, rows = tiny_random_search(tmp_path)
     edit(rows)
-    with open(run_dir.trials_csv, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_trials(run_dir, rows)
     result = invoke("resume", tmp_path / "rs", "--verbosity", "quiet")
     assert result.exit_code != 0 and needle in result.output and len(result.output.strip().splitlines()) == 1
 
@@ -536,12 +545,7 @@ def test_trials_csv_with_a_nan_return_or_less_than_a_share_is_refused_naming_its
     """Regression: a ``nan`` training_return was accepted (it ranks last, so it changed the winning trial) and so
     were interactions below a trial's share, which a trial never stops at (it runs until its share is spent).
     Now each is refused on resume with one line naming trials.csv and the line; the file as written resumes."""
-    args = [*CLI_TINY, "--method", "random-search", "--trials", "2", "--budget", "1200", "--max-units", "16",
-            "--max-layers", "2", "--hidden-sizes", "8"]  # fmt: skip
-    assert invoke("run", *args, "--out", tmp_path / "rs").exit_code == 0
-    run_dir = RunDirectory(tmp_path / "rs")
-    with open(run_dir.trials_csv, newline="") as f:
-        rows = list(csv.DictReader(f))
+    run_dir, rows = tiny_random_search(tmp_path)
     assert all(int(r["interactions"]) >= 600 for r in rows)  # every trial spent its share (1200 / 2) whole
     edits = [
         ({"training_return": "nan"}, "line 2: trial 0 has training_return nan"),
@@ -549,15 +553,9 @@ def test_trials_csv_with_a_nan_return_or_less_than_a_share_is_refused_naming_its
         ({"generations": "0"}, "line 2: trial 0 spent"),
     ]
     for edit, needle in edits:
-        with open(run_dir.trials_csv, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows([{**rows[0], **edit}, rows[1]])
+        write_trials(run_dir, [{**rows[0], **edit}, rows[1]])
         result = invoke("resume", tmp_path / "rs", "--verbosity", "quiet")
         assert result.exit_code != 0 and needle in result.output, result.output
         assert "trials.csv" in result.output and len(result.output.strip().splitlines()) == 1
-    with open(run_dir.trials_csv, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_trials(run_dir, rows)
     assert invoke("resume", tmp_path / "rs", "--verbosity", "quiet").exit_code == 0
