@@ -60,7 +60,7 @@ def update_flops(hidden: list[int], obs_dim: int = OBS_DIM, act_dim: int = ACT_D
     def backward_weights(dims):
         return forward(dims) + forward(dims[1:])
 
-    return 2 * forward(actor) + backward_weights(actor) + 2 * (forward(critic) * 3 + backward_weights(critic))
+    return 2 * forward(actor) + backward_weights(actor) + 2 * (forward(critic) * 4 + backward_weights(critic))
 
 
 def make_replay(rng: np.random.Generator) -> ReplayMemory:
