@@ -180,8 +180,10 @@ class SEARLEnv(gym.Env):
         super().__init__()
         self.config = SEARLConfig.from_kwargs(config, **kwargs)
         resolved = {}
+        self.task_specs: dict[str, TaskSpec] = {}
+        """What each task of the run (its ``task`` and ``task_pool``) is, probed once here."""
         for task in (self.config.run.task, *self.config.run.task_pool):
-            spec = TaskSpec.probe(task)  # fail now, clearly, on a bad task or a replay that cannot fit
+            spec = self.task_specs[task] = TaskSpec.probe(task)  # fail now, clearly, on a bad task or replay
             algorithm, trainer = resolve_run(self.config, spec)
             resolved[task] = (algorithm.name, spec.pixels)
             check_replay_memory(
@@ -330,14 +332,7 @@ class SEARLEnv(gym.Env):
         meta-episode ends here (``terminated``; a step raises until :meth:`reset`), reward 0, ``info["error"]``
         the error's text (bounded) and no ``records``. The vector env ends such a run alone."""
         self._terminated = True
-        info = {
-            "interactions": int(self.searl.interactions),
-            "best_fitness": float(self._best),
-            "generation": int(self.searl.generation_count),
-            "records": [],
-            "selected": [],
-            "error": bounded(f"{type(error).__name__}: {error}"),
-        }
+        info = {**self._info(GenerationResult([], [], 0)), "error": bounded(f"{type(error).__name__}: {error}")}
         return self._observation(), 0.0, True, False, info
 
     # --------------------------------------------------------- checkpoints

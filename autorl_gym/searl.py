@@ -104,6 +104,11 @@ def fitness_summary(records: list[dict[str, Any]]) -> tuple[float, float, float]
     return best, float(np.mean(finite)), float(np.median(finite))
 
 
+
+class GenerationStalled(RuntimeError):
+    """A generation in which no member could act (every one diverged, raised or has non-finite weights): the run
+    cannot make progress. A ``RuntimeError``; the vector env ends that run alone on it."""
+
 class SEARL:
     """Population, shared replay, tasks and RNGs of one SEARL run.
 
@@ -557,7 +562,7 @@ class SEARL:
         self.algorithm.after_evaluation(self.reward_range, self.generation_count + 1)
         if frames == 0:  # no member acted: nothing can change any more
             raised = len(self.eval_errors)
-            raise RuntimeError(
+            raise GenerationStalled(
                 f"generation {self.generation_count + 1} spent no interactions: no member could be evaluated "
                 f"({len(diverged)} diverged in training, {raised} tasks raised at once, the other "
                 f"{len(self.population) - len(diverged) - raised} have non-finite weights); "

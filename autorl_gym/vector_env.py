@@ -15,10 +15,10 @@ run terminated resets it: with its next seed and, with a ``task_pool``, its next
 ignored), partial resets (``reset(options={"reset_mask": mask})`` resets the runs where ``mask`` is True), one
 ``info`` dict of per-run arrays (Gymnasium's ``_key`` masks included).
 
-A run whose generation cannot go on (a ``RuntimeError``: every member's task failed at once, "spent no
-interactions") ends alone: that step returns it ``terminated`` with the error in ``info["error"]`` (and no
-``records``), and the next step restarts it; the other runs' generations complete as they would have without it.
-A refused action changes nothing: every run's action is checked before any run steps.
+A run whose generation cannot go on (a :class:`~autorl_gym.searl.GenerationStalled`: every member's task failed
+at once, "spent no interactions") ends alone: that step returns it ``terminated`` with the error in
+``info["error"]`` (and no ``records``), and the next step restarts it; the other runs' generations complete as
+they would have without it. A refused action changes nothing: every run's action is checked before any run steps.
 """
 
 from __future__ import annotations
@@ -31,13 +31,12 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
-from autorl_gym.algorithms import TaskSpec
 from autorl_gym.coercion import bounded
 from autorl_gym.config import MAX_POPULATION, SEARLConfig
 from autorl_gym.env import SEARLEnv
 from autorl_gym.executors.serial import evaluate_members, replace_task
 from autorl_gym.replay import physical_memory, transition_bytes
-from autorl_gym.searl import EvaluateRequest, TrainRequest, replay_count
+from autorl_gym.searl import EvaluateRequest, GenerationStalled, TrainRequest, replay_count
 from autorl_gym.trainers.phase import member_replays
 
 logger = logging.getLogger(__name__)
@@ -74,7 +73,7 @@ class SEARLVectorEnv(VectorEnv):
                 "(executor='serial')"
             )
         try:
-            self._check_replay_memory(num_envs, first.config)
+            self._check_replay_memory(num_envs, first)
         except ValueError:
             first.close()
             raise
@@ -91,12 +90,13 @@ class SEARLVectorEnv(VectorEnv):
         return self.envs[0].config
 
     @staticmethod
-    def _check_replay_memory(num_envs: int, config: SEARLConfig) -> None:
+    def _check_replay_memory(num_envs: int, first: SEARLEnv) -> None:
         """Refuse (one ValueError) ``num_envs`` runs whose replays together would not fit in this machine's memory
-        (each run alone was checked by its ``SEARLEnv``), before any of them is built."""
+        (each run alone was checked by its ``SEARLEnv``: ``first``, whose probed tasks are used), before any of the
+        others is built."""
+        config = first.config
         r = config.run
-        for task in dict.fromkeys((r.task, *r.task_pool)):
-            spec = TaskSpec.probe(task)
+        for task, spec in first.task_specs.items():
             per_run = (
                 replay_count(config)
                 * r.replay_capacity
@@ -189,14 +189,15 @@ class SEARLVectorEnv(VectorEnv):
         self._needs_reset = terminated | truncated
         return self._batch(observations), rewards, terminated, truncated, infos
 
-    def _run_phases(self, phases: dict[int, Any]) -> tuple[dict[int, Any], dict[int, RuntimeError]]:
+    def _run_phases(self, phases: dict[int, Any]) -> tuple[dict[int, Any], dict[int, GenerationStalled]]:
         """Drive every run's generation: each round, all pending training requests in one backend call (per task
         and number of steps), else all evaluation requests in one rollout (per task); returns each run's
-        result, and the ``RuntimeError`` of each run whose own generation raised one (it drops out; the others go
-        on). Any other exception is a fault of the code, not of a run: it propagates."""
+        result, and the :class:`~autorl_gym.searl.GenerationStalled` of each run whose own generation could not go
+        on (it drops out; the others go on). Any other exception is a fault of the code, not of a run: it
+        propagates."""
         pending: dict[int, Any] = {}
         results: dict[int, Any] = {}
-        failures: dict[int, RuntimeError] = {}
+        failures: dict[int, GenerationStalled] = {}
 
         def advance(i: int, answer: Any = None, first: bool = False) -> None:
             try:
@@ -204,7 +205,7 @@ class SEARLVectorEnv(VectorEnv):
             except StopIteration as done:
                 results[i] = done.value
                 pending.pop(i, None)
-            except RuntimeError as exc:  # the run's own generation cannot go on (its tasks all raised): it ends alone
+            except GenerationStalled as exc:  # the run's own generation cannot go on (its tasks all raised): it ends
                 logger.warning("run %d of the vector env ends: %s", i, bounded(f"{type(exc).__name__}: {exc}"))
                 failures[i] = exc
                 pending.pop(i, None)
