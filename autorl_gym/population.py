@@ -70,10 +70,9 @@ class Individual:
 
     @classmethod
     def from_state(cls, state: dict[str, Any], device: str = "cpu") -> Individual:
-        """A member of a checkpoint (checked by :func:`check_agent_file` and :func:`check_agent_state`), its saved
-        weights compared with the shapes its architecture declares before its networks are built."""
+        """A member of a checkpoint (checked by :func:`check_agent_file`, :func:`check_agent_state` and
+        :func:`check_saved_weights`)."""
         fields = {k: v for k, v in state.items() if k != "agent"}
-        check_saved_weights(state["agent"])
         return cls(agent=agent_from_state(state["agent"], device), **fields)
 
     def hyperparameters(self) -> dict[str, Any]:

@@ -35,7 +35,7 @@ from autorl_gym.evaluation import make_task, without_non_finite
 from autorl_gym.executors import Executor, make_executor
 from autorl_gym.mutation import OPERATORS, mutate
 from autorl_gym.networks import mlp_parameter_count
-from autorl_gym.population import Individual, check_agent_file, check_agent_state
+from autorl_gym.population import Individual, check_agent_file, check_agent_state, check_saved_weights
 from autorl_gym.replay import ReplayMemory, check_replay_memory, physical_memory
 from autorl_gym.search_space import PBT_SPACE, sample_hyperparameters
 from autorl_gym.selection import tournament_select, truncation_select
@@ -104,10 +104,10 @@ def fitness_summary(records: list[dict[str, Any]]) -> tuple[float, float, float]
     return best, float(np.mean(finite)), float(np.median(finite))
 
 
-
 class GenerationStalled(RuntimeError):
     """A generation in which no member could act (every one diverged, raised or has non-finite weights): the run
     cannot make progress. A ``RuntimeError``; the vector env ends that run alone on it."""
+
 
 class SEARL:
     """Population, shared replay, tasks and RNGs of one SEARL run.
@@ -478,6 +478,7 @@ class SEARL:
                     int_in(value, 0, max(counters["next_id"] - 1, 0), f"member {key}")
             check_agent_file(member["agent"])
             check_agent_state(member["agent"], self.cfg, self.algorithm.expected_networks(), self.algorithm.name)
+            check_saved_weights(member["agent"])  # its weights against its architecture, still before any is built
         self.generation_count = counters["generation"]
         self.interactions = counters["interactions"]
         self.next_id = counters["next_id"]
