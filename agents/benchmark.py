@@ -228,14 +228,14 @@ class FreshEpisodeSeeds(gym.Wrapper):
 def final_return(agent: Any, task: str, episodes: int, seed: int) -> float:
     """Mean return of ``agent`` on ``episodes`` fresh noise-free episodes of ``task`` (a run's ``final`` from
     ``controllers-v3`` on), seeded from ``seed``; NaN for no agent or a task that raised."""
-    from autorl_gym.evaluation import noise_free_returns
+    from autorl_gym.evaluation import noise_free_return
     from autorl_gym.tasks import make_task
 
     if agent is None:
         return math.nan
     env = FreshEpisodeSeeds(make_task(task))
     try:
-        return float(np.mean(noise_free_returns(agent, env, episodes, np.random.default_rng(seed))))
+        return noise_free_return(agent, env, episodes, np.random.default_rng(seed))
     finally:
         env.close()
 
@@ -550,6 +550,16 @@ def scope(
     return chosen_tasks, chosen_seeds
 
 
+def read_spec(path: Path) -> Any:
+    """A benchmark directory's ``spec.json``, read as a run's log is (:func:`open_log`: never through a link, a
+    regular file of bounded size); one ``RunFileError`` where it is not JSON."""
+    try:
+        with open_log(path) as f:
+            return json.loads(f.read())
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise RunFileError(f"{str(path)!r} is not a spec ({type(exc).__name__}); use a new directory") from None
+
+
 def _open(out: Path, spec: BenchmarkSpec) -> list[dict[str, Any]]:
     """The runs of ``spec`` in the (locked) directory ``out``, which holds ``spec.json`` after; a torn last line of
     ``runs.jsonl`` is cut off (rewritten atomically) before anything is appended.
@@ -559,14 +569,7 @@ def _open(out: Path, spec: BenchmarkSpec) -> list[dict[str, Any]]:
     """
     spec_path = out / SPEC_FILE
     if spec_path.exists() or spec_path.is_symlink():
-        try:
-            with open_log(spec_path) as f:
-                recorded = json.loads(f.read())
-        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-            raise RunFileError(
-                f"{str(spec_path)!r} is not a spec ({type(exc).__name__}); use a new directory"
-            ) from None
-        if recorded != spec.as_dict():
+        if read_spec(spec_path) != spec.as_dict():
             raise ValueError(f"{out} holds runs of another benchmark spec ({spec_path}); use a new directory")
     runs, whole = _read(out / RUNS_FILE, spec)
     if whole is not None:
@@ -627,16 +630,9 @@ def _run_all(
     progress: bool,
 ) -> list[dict[str, Any]]:
     """:func:`run_benchmark` in the locked directory ``out``."""
-    done = {_key(r) for r in _open(out, spec)}
-    jobs: list[tuple[Any, ...]] = [("random", task, 0) for task in tasks if ("random", task, 0) not in done]
-    for name, controller in table.items():
-        for task in tasks:
-            for seed in seeds:
-                if (name, task, seed) not in done:
-                    jobs.append((name, task, seed, controller))
-    if jobs:
-        _run_jobs(jobs, out / RUNS_FILE, spec, workers, learned, progress)
-    return read_runs(out, spec)
+    jobs: list[tuple[Any, ...]] = [("random", task, 0) for task in tasks]
+    jobs += [(name, task, seed, controller) for name, controller in table.items() for task in tasks for seed in seeds]
+    return _run_missing(jobs, out, spec, workers, learned, progress)
 
 
 def _run_pairs(
@@ -651,10 +647,26 @@ def _run_pairs(
 ) -> list[dict[str, Any]]:
     """Run ``controller`` on the ``(task, seed)`` pairs not yet in the locked directory ``out``; returns all runs
     there."""
-    done = {_key(r) for r in _open(out, spec)}
-    jobs = [(name, task, int(seed), controller) for task, seed in pairs if (name, task, int(seed)) not in done]
-    if jobs:
-        _run_jobs(jobs, out / RUNS_FILE, spec, workers, learned, progress)
+    jobs = [(name, task, int(seed), controller) for task, seed in pairs]
+    return _run_missing(jobs, out, spec, workers, learned, progress)
+
+
+def _run_missing(
+    jobs: Sequence[tuple[Any, ...]],
+    out: Path,
+    spec: BenchmarkSpec,
+    workers: int,
+    learned: str | None,
+    progress: bool,
+) -> list[dict[str, Any]]:
+    """Run the ``jobs`` (``(controller name, task, seed, ...)``) whose run is not yet in the locked directory
+    ``out``; returns all runs there."""
+    runs = _open(out, spec)
+    done = {_key(r) for r in runs}
+    missing = [job for job in jobs if tuple(job[:3]) not in done]
+    if not missing:
+        return runs
+    _run_jobs(missing, out / RUNS_FILE, spec, workers, learned, progress)
     return read_runs(out, spec)
 
 
@@ -737,10 +749,16 @@ def _run_jobs(jobs, path: Path, spec: BenchmarkSpec, workers: int, learned: str 
     def write(run: dict[str, Any]) -> None:
         nonlocal timed
         problem = _run_problem(run)
-        if problem:  # a run whose every validation failed (its task raised): never a line that poisons the scores
+        if problem:  # its task raised in every validation or in the final episodes: never a line that poisons
+            validated = run.get("best_validated")
+            cause = (
+                "its final episodes failed"
+                if isinstance(validated, float) and math.isfinite(validated)
+                else ("its validations failed")
+            )
             raise ValueError(
                 f"the run of {run.get('controller')!r} on {run.get('task')} with seed {run.get('seed')} {problem} "
-                "(its validations failed): it is not recorded"
+                f"({cause}): it is not recorded"
             )
         with _append(path) as f:  # never through a link
             f.write(json.dumps({**run, "spec": digest}) + "\n")
@@ -1082,13 +1100,13 @@ def interval_figure(report: Report):
     matplotlib.use("Agg")
     from rliable import plot_utils
 
-    shown = [m for m in METRICS if report.aggregates.get(m)]
-    points = {c: np.array([report.aggregates[m][c]["iqm"] for m in shown]) for c in report.controllers}
-    intervals = {c: np.array([report.aggregates[m][c]["iqm_ci"] for m in shown]).T for c in report.controllers}
+    scored = [m for m in METRICS if report.aggregates.get(m)]
+    points = {c: np.array([report.aggregates[m][c]["iqm"] for m in scored]) for c in report.controllers}
+    intervals = {c: np.array([report.aggregates[m][c]["iqm_ci"] for m in scored]).T for c in report.controllers}
     fig, axes = plot_utils.plot_interval_estimates(
         points,
         intervals,
-        metric_names=[f"IQM {m}" for m in shown],
+        metric_names=[f"IQM {m}" for m in scored],
         algorithms=report.controllers,
         subfigure_width=4.0,
         row_height=max(0.37, 1.5 / len(report.controllers)),
@@ -1133,16 +1151,16 @@ def plot_report(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    shown = [m for m in METRICS if report.aggregates.get(m)]
-    if shown:
+    scored = [m for m in METRICS if report.aggregates.get(m)]
+    if scored:
         fig = interval_figure(report)
         written.append(out / "iqm.png")
         _save_figure(fig, written[-1], bbox_inches="tight")
         plt.close(fig)
 
         taus = np.linspace(-0.5, 1.5, 81)
-        fig, axes = plt.subplots(1, len(shown), figsize=(5 * len(shown), 3.5))
-        for ax, metric in zip(np.atleast_1d(axes), shown):
+        fig, axes = plt.subplots(1, len(scored), figsize=(5 * len(scored), 3.5))
+        for ax, metric in zip(np.atleast_1d(axes), scored):
             profiles = {c: rly.score_distributions(x, taus) for c, x in report.scores[metric].items()}
             cis = {
                 c: bootstrap_interval(lambda y: rly.score_distributions(y, taus), [x], reps, seed=0)
@@ -1154,7 +1172,7 @@ def plot_report(
         handles, labels = np.atleast_1d(axes)[0].get_legend_handles_labels()
         if not handles:  # rliable's lines carry no labels: name them in its colour order
             handles = [plt.Line2D([], [], color=line.get_color()) for line in np.atleast_1d(axes)[0].get_lines()]
-            labels = list(report.scores[shown[0]])
+            labels = list(report.scores[scored[0]])
         np.atleast_1d(axes)[0].legend(handles, labels, loc="lower left", fontsize="small")
         fig.tight_layout()
         written.append(out / "performance_profiles.png")
@@ -1425,6 +1443,7 @@ __all__ = [
     "plot_report",
     "random_return",
     "read_runs",
+    "read_spec",
     "reference_runs",
     "run_benchmark",
     "run_one",

@@ -20,7 +20,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from agents.benchmark import BENCHMARKS, REFERENCE_DIR, SPEC_FILE, compact_run, read_runs, score_matrix
+from agents.benchmark import BENCHMARKS, REFERENCE_DIR, SPEC_FILE, compact_run, read_runs, read_spec, score_matrix
 from agents.experiments import PACKAGED_LEARNED
 from agents.slot_policy import WEIGHTS_FILE
 
@@ -31,11 +31,11 @@ def main() -> None:
     parser.add_argument("--out", default=str(REFERENCE_DIR))
     parser.add_argument("--learned", default=str(PACKAGED_LEARNED), help="the controller the learned rows ran")
     args = parser.parse_args()
-    spec = json.loads((Path(args.bench) / SPEC_FILE).read_text())
+    spec = read_spec(Path(args.bench) / SPEC_FILE)
     versioned = BENCHMARKS.get(spec.get("version"))
     if versioned is None or spec != versioned.as_dict():
         raise SystemExit(f"{args.bench} holds runs of another spec than those of {', '.join(BENCHMARKS)}")
-    runs = read_runs(args.bench)
+    runs = read_runs(args.bench, versioned)
     names = sorted({r["controller"] for r in runs} - {"random"})
     for name in names:  # every controller complete, or a clear error
         score_matrix(runs, name, versioned.test_tasks, versioned.seeds, "final")
