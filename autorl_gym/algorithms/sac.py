@@ -23,7 +23,6 @@ import numpy as np
 import torch
 from torch import nn
 
-import autorl_gym.trainers.kernels as kernels
 from autorl_gym.algorithms.learner import phase_learner
 from autorl_gym.algorithms.td3 import ADAM_KWARGS, TD3Agent, critic_input
 from autorl_gym.algorithms.td3_algorithm import ActorCritic
@@ -31,9 +30,9 @@ from autorl_gym.config import SACConfig
 from autorl_gym.devices import check_device
 from autorl_gym.replay import ReplayMemory
 from autorl_gym.stacking import StackedMLP
-from autorl_gym.trainers import Trainer, fused_available, with_precision
+from autorl_gym.trainers import Trainer, fused_available, resolve_trainer, with_precision
 from autorl_gym.trainers.base import GroupedTrainer
-from autorl_gym.trainers.fused import FlatAdam, FlatStack
+from autorl_gym.trainers.fused import FlatAdam, FlatStack, FusedTrainer
 from autorl_gym.trainers.phase import (
     Replays,
     TrainStats,
@@ -416,27 +415,14 @@ def train_sac_fused(agents: Sequence[SACAgent], replay: Replays, steps: int, cfg
     return phase_stats(agents, steps, critic_sum, actor_sum, steps)
 
 
-class FusedSACTrainer(GroupedTrainer):
+class FusedSACTrainer(FusedTrainer):
     """``trainer="fused"``: :func:`train_sac_fused`, the members of one depth in one update with hand-written
-    gradients and TD3's C kernels (CPU only; what ``"auto"`` picks there).
-
-    Building it builds (or loads) the kernels, so a missing compiler is one clear RuntimeError now. As TD3's fused
-    trainer: one stack per depth, split by width where padding would waste much, and a member alone at its depth
+    gradients and TD3's C kernels (CPU only; what ``"auto"`` picks there). Laid out as TD3's fused trainer (its
+    class): one stack per depth, split by width where padding would waste much, and a member alone at its depth
     trains as a stack of one (faster than the reference's autograd: docs/speed.md, SAC training).
     """
 
-    name = "fused"
     reference = staticmethod(train_sac)
-    AUTO_CHUNK_FLOATS = None
-    AUTO_MAX_WIDTH = None
-    AUTO_MAX_PADDING = 1.25
-    STACK_LONE_MEMBERS = True
-
-    def __init__(self, cfg: SACConfig, **options) -> None:
-        """``options``: :class:`~autorl_gym.trainers.base.GroupedTrainer`'s ``chunk_floats``, ``max_width``,
-        ``max_padding``."""
-        kernels.load_kernels()
-        super().__init__(cfg, **options)
 
     def train_chunk(self, agents: Sequence[SACAgent], replay: Replays, steps: int, seeds: Sequence[int]):
         return train_sac_fused(agents, replay, steps, self.cfg, seeds)
@@ -461,12 +447,8 @@ class SAC(ActorCritic):
 
     @classmethod
     def check_backend(cls, name: str, device) -> str:
-        """``"fused"`` needs a CPU and its kernels (one clear error otherwise)."""
-        if name == "fused":
-            if check_device(device).type != "cpu":
-                raise ValueError(f"invalid trainer='fused' for device={str(device)!r}: its kernels run on the CPU only")
-            kernels.load_kernels()  # one clear RuntimeError (no compiler, failed build) now, not mid-run
-        return name
+        """``"fused"`` needs a CPU and its kernels: TD3's check (one clear error otherwise)."""
+        return resolve_trainer(name, device)
 
     @classmethod
     def default_exploration(cls) -> float:
