@@ -51,9 +51,20 @@ def int_in(value: Any, low: int, high: int, what: str) -> int:
     return value
 
 
+def closest(value: Any, names: Any) -> str | None:
+    """The name in ``names`` closest to ``value`` (difflib, as a "did you mean"), or ``None``."""
+    close = difflib.get_close_matches(str(value), [str(n) for n in names], n=1, cutoff=0.5)
+    return close[0] if close else None
+
+
+def did_you_mean(value: Any, names: Any) -> str:
+    """``"; did you mean 'x'?"`` for the name in ``names`` closest to ``value``, else ``""``."""
+    close = closest(value, names)
+    return f"; did you mean {close!r}?" if close else ""
+
+
 def suggest(key: str, valid: Any) -> str:
-    close = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
-    return f"; did you mean {close[0]!r}?" if close else f"; valid names: {', '.join(sorted(valid))}"
+    return did_you_mean(key, valid) or f"; valid names: {', '.join(sorted(valid))}"
 
 
 def coerce(klass: type, name: str, value: Any) -> Any:

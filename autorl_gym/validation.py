@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import importlib.util
 import math
 from typing import TYPE_CHECKING
@@ -33,7 +32,7 @@ from autorl_gym.choices import (
     VERBOSITIES,
     renamed,
 )
-from autorl_gym.coercion import check
+from autorl_gym.coercion import check, closest
 
 if TYPE_CHECKING:
     from autorl_gym.config import SEARLConfig
@@ -171,8 +170,8 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(e.test_every >= 1, "test_every", e.test_every, ">= 1")
     ops_ok = len(e.operators) > 0 and len(set(e.operators)) == len(e.operators) and set(e.operators) <= set(OPERATORS)
     unknown = [str(o) for o in e.operators if o not in OPERATORS]
-    close = difflib.get_close_matches(unknown[0], OPERATORS, n=1, cutoff=0.5) if unknown else []
-    hint = f"; {unknown[0]!r} is not one" + (f": did you mean {close[0]!r}?" if close else "") if unknown else ""
+    close = closest(unknown[0], OPERATORS) if unknown else None
+    hint = f"; {unknown[0]!r} is not one" + (f": did you mean {close!r}?" if close else "") if unknown else ""
     check(ops_ok, "operators", list(e.operators), f"a non-empty subset of {list(OPERATORS)}, each once{hint}")
     check(e.verbosity in VERBOSITIES, "verbosity", e.verbosity, f"one of {VERBOSITIES}")
     for flag, module, extra in (("tensorboard", "tensorboard", "tensorboard"), ("wandb", "wandb", "wandb")):

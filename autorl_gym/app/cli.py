@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import difflib
 import json
 import logging
 import os
@@ -29,7 +28,7 @@ import numpy as np
 
 from autorl_gym import __version__
 from autorl_gym import choices as allowed
-from autorl_gym.coercion import rounded
+from autorl_gym.coercion import did_you_mean, rounded
 from autorl_gym.config import ALGORITHM_MODULES, SECTIONS, SEARLConfig
 
 
@@ -62,12 +61,6 @@ def config_fields() -> list[tuple[str, str, Any, Any, str]]:
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
             out.append((section, f.name, hints[f.name], default, docs.get(f.name, "")))
     return out
-
-
-def did_you_mean(value: Any, names: Any) -> str:
-    """``"; did you mean 'x'?"`` for the name in ``names`` closest to ``value`` (difflib), else ``""``."""
-    close = difflib.get_close_matches(str(value), [str(n) for n in names], n=1, cutoff=0.5)
-    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def _name_choices() -> dict[str, tuple[str, ...]]:
