@@ -772,22 +772,12 @@ def compare(run_dirs: tuple[str, ...], out: str, target: float | None) -> None:
 BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "learned")
 
 
-class _BenchmarkVersion(click.Choice):
-    """The versions of ``agents.benchmark.BENCHMARKS``, read when first needed (importing ``agents`` as the CLI
-    starts would slow every command)."""
+def _benchmark_versions() -> tuple[str, ...]:
+    """The versions of ``agents.benchmark.BENCHMARKS`` (``agents`` is imported as the CLI starts, for
+    ``--controller``'s choices, already)."""
+    from agents.benchmark import BENCHMARKS
 
-    def __init__(self) -> None:
-        super().__init__(())
-
-    @property
-    def choices(self) -> tuple[str, ...]:
-        from agents.benchmark import BENCHMARKS
-
-        return tuple(BENCHMARKS)
-
-    @choices.setter
-    def choices(self, value: Any) -> None:  # click.Choice.__init__ sets it; the getter reads the versions instead
-        pass
+    return tuple(BENCHMARKS)
 
 
 def _bench_table(names: tuple[str, ...], allow_imports: bool) -> dict[str, Any]:
@@ -843,7 +833,7 @@ def _bench_table(names: tuple[str, ...], allow_imports: bool) -> dict[str, Any]:
 @click.option(
     "--benchmark",
     "version",
-    type=_BenchmarkVersion(),
+    type=click.Choice(_benchmark_versions()),
     default=None,
     help="The benchmark version: its tasks, settings and seeds (default: the current one, agents.benchmark.BENCHMARK).",
 )
