@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from paper_scale import update_flops  # noqa: E402
-from trainer_speed import ACT_DIM, OBS_DIM, first_call_s, make_agents, make_replay, matmul_gflops  # noqa: E402
+from trainer_speed import ACT_DIM, OBS_DIM, make_agents, make_replay, matmul_gflops, member_updates_per_s  # noqa: E402
 
 from autorl_gym.config import TD3Config  # noqa: E402
 from autorl_gym.trainers.fused import FusedTrainer  # noqa: E402
@@ -164,20 +164,13 @@ def device_matmul_gflops(device: torch.device, size: int, repeats: int) -> float
 
 
 def update_rate(trainer, agents, replay, steps: int, repeats: int, device: torch.device) -> float:
-    """Median member-updates/s of ``repeats`` phases of ``steps`` updates (after a warm-up phase) on ``device``.
+    """Median member-updates/s of ``repeats`` phases of ``steps`` updates (after a warm-up phase) on ``device``
+    (:func:`trainer_speed.member_updates_per_s` on copies moved there).
 
     A phase ends by reading its losses back, so its wall time includes all its device work (and, with CUDA graphs,
     each phase's capture, as in a run).
     """
-    agents = [a.clone().to(device) for a in agents]
-    first_call_s(trainer, agents, replay)
-    rates = []
-    for r in range(repeats):
-        batch = [a.clone() for a in agents]
-        t0 = time.perf_counter()
-        trainer.train(batch, replay, steps, [100 * r + i for i in range(len(agents))])
-        rates.append(len(agents) * steps / (time.perf_counter() - t0))
-    return statistics.median(rates)
+    return member_updates_per_s(trainer, [a.clone().to(device) for a in agents], replay, steps, repeats)
 
 
 def time_updates(

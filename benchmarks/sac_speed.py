@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 import torch
-from trainer_speed import matmul_gflops
+from trainer_speed import first_call_s, matmul_gflops, timed_rate
 
 from autorl_gym import SEARLEnv
 from autorl_gym.algorithms.sac import FusedSACTrainer, SACAgent, SequentialSACTrainer, StackedSACTrainer
@@ -77,14 +77,6 @@ def make_agents(hidden: list[list[int]]) -> list[SACAgent]:
     return [SACAgent(OBS_DIM, low, high, h, generator=g) for h in hidden]
 
 
-def phase_rate(trainer, agents, replay, steps: int, r: int) -> float:
-    """Member-updates/s of one phase of ``steps`` updates on copies of ``agents`` (seeds of repeat ``r``)."""
-    copies = [a.clone() for a in agents]
-    t0 = time.perf_counter()
-    trainer.train(copies, replay, steps, [100 * r + i for i in range(len(agents))])
-    return len(agents) * steps / (time.perf_counter() - t0)
-
-
 def phases(args) -> None:
     cfg = SACConfig()
     replay = make_replay(np.random.default_rng(0))
@@ -97,13 +89,13 @@ def phases(args) -> None:
     for shape, hidden in SHAPES.items():
         agents = make_agents(hidden)
         for trainer in trainers.values():
-            trainer.train([a.clone() for a in agents], replay, 5, list(range(len(agents))))  # warm-up
+            first_call_s(trainer, agents, replay)  # warm-up
         rates: dict[str, list[float]] = {name: [] for name in trainers}
         peaks = []
         for r in range(args.repeats):
             peaks.append(matmul_gflops(1))
             for name, trainer in trainers.items():
-                rates[name].append(phase_rate(trainer, agents, replay, args.steps, r))
+                rates[name].append(timed_rate(trainer, agents, replay, args.steps, r))
         med = {name: statistics.median(v) for name, v in rates.items()}
         peak = statistics.median(peaks)
         flops = sum(update_flops(h) for h in hidden) / len(hidden)
