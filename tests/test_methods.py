@@ -336,10 +336,8 @@ def test_random_search_draws_every_learning_rate_searls_operator_mutates(tmp_pat
     # a trials.csv of before (no alpha_lr column) is read, and a SAC search of before is not resumed silently
     with open(run_dir.trials_csv, newline="") as f:
         old = [{k: v for k, v in row.items() if k != "alpha_lr"} for row in csv.DictReader(f)]
-    with open(run_dir.trials_csv, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
-        writer.writeheader()
-        writer.writerows(old)
+    assert list(old[0]) == list(TRIAL_FIELDS)
+    write_trials(run_dir, old)
     assert [t["trial"] for t in read_trials(run_dir)] == [0, 1]
     result = invoke("resume", out, "--verbosity", "quiet")
     assert result.exit_code != 0 and "trial 0 has no alpha_lr" in result.output

@@ -89,9 +89,9 @@ def trial_config(cfg: SEARLConfig, trial: dict[str, Any], out: Path, budget: int
     data["run"]["budget"] = budget if budget is not None else cfg.run.budget // cfg.experiment.trials
     names = ("hidden_sizes", "activation", "actor_lr", "critic_lr", "cnn_channels", "cnn_kernels", "cnn_strides")
     data["population"].update({k: trial[k] for k in names if k in trial})
+    sections = SEARLConfig.field_sections()
     for name in other_rates_of(trial):
-        section = next(s for s in data.values() if isinstance(s, dict) and name in s)
-        section[name] = trial[name]
+        data[sections[name]][name] = trial[name]
     return SEARLConfig.from_dict(data)
 
 
@@ -153,6 +153,18 @@ def read_trial_lines(run_dir: RunDirectory) -> list[tuple[int, dict[str, Any]]]:
     return out
 
 
+def trial_limit(cfg: SEARLConfig) -> int:
+    """The most interactions (and generations) a finished trial of a search of ``cfg`` can record: a trial ends with
+    its last whole generation, so up to twice its share plus ten first evaluations (random search and TPE)."""
+    return 2 * (cfg.run.budget // cfg.experiment.trials) + cfg.run.min_eval_steps * 10
+
+
+def is_return(value: float) -> bool:
+    """Whether a trial's recorded return can be one: a number of at most 1e15, ``-inf`` (no finite fitness) or
+    ``nan`` (none)."""
+    return math.isnan(value) or value == -math.inf or abs(value) <= 1e15
+
+
 def check_trials(
     run_dir: RunDirectory, finished: list[tuple[int, dict[str, Any]]], plan: list[dict[str, Any]], cfg
 ) -> None:
@@ -164,7 +176,7 @@ def check_trials(
     One ``RunFileError`` names the file and the first bad line; a phantom trial, a ``nan`` or a huge return
     would otherwise decide which trial is "best"."""
     share = cfg.run.budget // cfg.experiment.trials
-    limit = 2 * share + cfg.run.min_eval_steps * 10  # a trial ends with its last whole generation
+    limit = trial_limit(cfg)
     seen: set[int] = set()
     for line, trial in finished:
         where = f"{str(run_dir.trials_csv)!r} line {line}: trial {trial['trial']}"
@@ -197,7 +209,7 @@ def check_trials(
                 f"{where} has training_return nan: a finished trial's is a number (-inf: no finite fitness)"
             )
         for key in ("training_return", "final_test_return", "best_test_return"):
-            if trial[key] == math.inf or (math.isfinite(trial[key]) and abs(trial[key]) > 1e15):  # -inf: none
+            if not is_return(trial[key]):
                 raise RunFileError(f"{where} has {key} {trial[key]!r}: not a return")
 
 

@@ -35,9 +35,11 @@ from autorl_gym.algorithms import TaskSpec, resolve_algorithm
 from autorl_gym.app.random_search import (
     TRIAL_FIELDS,
     _write_csv,
+    is_return,
     training_return,
     trial_config,
     trial_fields,
+    trial_limit,
     write_best_trial,
 )
 from autorl_gym.app.run_directory import LOG_LIMITS, RunDirectory, RunFileError, RunResult
@@ -216,7 +218,7 @@ def _check_study(study, cfg: SEARLConfig, path: Path, algorithm, pixels: bool) -
     if study.direction != optuna.study.StudyDirection.MAXIMIZE:
         raise RunFileError(f"{where} minimises: a TPE search maximises its trials' training return")
     share = cfg.run.budget // cfg.experiment.trials
-    limit = 2 * share + cfg.run.min_eval_steps * 10  # a trial ends with its last whole generation
+    limit = trial_limit(cfg)
     states = optuna.trial.TrialState
     trials = study.trials
     spent = 0
@@ -265,8 +267,7 @@ def _count(value: Any, low: int, high: int, what: str) -> int:
 
 
 def _return(value: Any, what: str) -> None:
-    ok = isinstance(value, float) and (math.isnan(value) or value == -math.inf or abs(value) <= 1e15)
-    if not ok:
+    if not (isinstance(value, float) and is_return(value)):
         raise RunFileError(f"{what} {shown(value)}: not a return")
 
 
