@@ -17,7 +17,7 @@ from torch import nn
 from agents.base import action_nvec
 from agents.reinforce import ReturnBaseline, train_reinforce
 from autorl_gym.checkpoint import CheckpointError, NotPlainDataError, load_torch_file
-from autorl_gym.coercion import bounded, shown
+from autorl_gym.coercion import bounded, first_mismatch, shown
 
 FORMAT = "autorl_gym.agents.LearnedMutationPolicy"
 FORMAT_VERSION = 1
@@ -141,8 +141,8 @@ def check_shapes(state: dict[str, torch.Tensor], declared: dict[str, list[int]],
     """The saved tensors' shapes against those the metadata declares, before anything is built: a ``policy.json``
     declaring a network larger than its ``policy.pt`` holds is one ``ValueError`` naming the first mismatch."""
     got = {k: list(v.shape) for k, v in state.items()}
-    if got != declared:
-        key = ([k for k in declared if got.get(k) != declared[k]] or [k for k in got if k not in declared])[0]
+    key = first_mismatch(got, declared)
+    if key is not None:
         if key not in got:
             what = f"{METADATA_FILE} declares a weight {shown(key)} of {shown(declared[key])} that it lacks"
         else:

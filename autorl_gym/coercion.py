@@ -39,6 +39,14 @@ def rounded(value: Any, digits: int = 3) -> Any:
     return value
 
 
+def first_mismatch(got: dict[str, Any], declared: dict[str, Any]) -> str | None:
+    """The first key whose value in ``got`` (saved shapes) differs from ``declared`` (in ``declared``'s order, then
+    the keys only ``got`` has), or ``None`` where the two are equal."""
+    if got == declared:
+        return None
+    return ([k for k in declared if got.get(k) != declared[k]] or [k for k in got if k not in declared])[0]
+
+
 def check(ok: bool, name: str, value: Any, allowed: str) -> None:
     if not ok:
         raise ValueError(f"invalid {name}={shown(value)}: must be {allowed}")

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from autorl_gym.algorithms import Agent, agent_from_state, get_algorithm, kind_of
-from autorl_gym.coercion import int_in, shown
+from autorl_gym.coercion import first_mismatch, int_in, shown
 from autorl_gym.config import ACTIVATIONS, ALGORITHM_MODULES, MAX_DIM, MAX_LAYERS, MAX_UNITS, SEARLConfig
 from autorl_gym.networks import mlp_parameter_count
 
@@ -208,8 +208,8 @@ def check_saved_weights(agent: dict[str, Any]) -> None:
         if not isinstance(saved, dict) or not all(isinstance(v, torch.Tensor) for v in saved.values()):
             raise ValueError(f"the {name} weights are not a mapping of tensors")
         got = {k: list(v.shape) for k, v in saved.items()}
-        if got != shapes:
-            key = ([k for k in shapes if got.get(k) != shapes[k]] or [k for k in got if k not in shapes])[0]
+        key = first_mismatch(got, shapes)
+        if key is not None:
             raise ValueError(
                 f"{name} weights: size mismatch for {shown(key)}: {shown(got.get(key))} saved, "
                 f"{shown(shapes.get(key))} declared by its architecture"
