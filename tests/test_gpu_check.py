@@ -1,4 +1,4 @@
-"""benchmarks/gpu_check.py, the GPU path's one prepared check: its refusal without a GPU and its parts, on the CPU."""
+"""benchmarks/speed/gpu_check.py, the GPU path's one prepared check: its refusal without a GPU and its parts (CPU)."""
 
 import os
 import subprocess
@@ -11,12 +11,12 @@ import torch
 from autorl_gym.trainers import kernels
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "benchmarks" / "gpu_check.py"
+SCRIPT = ROOT / "benchmarks" / "speed" / "gpu_check.py"
 
 
 @pytest.fixture
 def gpu_check(monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks" / "speed"))
     import gpu_check
 
     return gpu_check

@@ -310,11 +310,11 @@ def test_the_ray_executor_gives_the_serial_sac_run():
 
 
 def test_the_sb3_comparison_scores_this_packages_final_elite_as_sb3s_final_model(tmp_path, monkeypatch):
-    """benchmarks/sac_vs_sb3.py compares like with like: the score of a run of this package is its final elite's
-    (the last checkpoint's slot 0, as SB3's final model), and ``best_agent.pt``'s stands beside it."""
+    """benchmarks/reproduction/sac_vs_sb3.py compares like with like: the score of a run of this package is its final
+    elite's (the last checkpoint's slot 0, as SB3's final model), and ``best_agent.pt``'s stands beside it."""
     from pathlib import Path
 
-    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "benchmarks"))
+    monkeypatch.syspath_prepend(str(Path(__file__).parents[1] / "benchmarks" / "reproduction"))
     import sac_vs_sb3
 
     from autorl_gym.app.run_directory import RunDirectory

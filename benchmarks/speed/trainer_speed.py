@@ -9,10 +9,10 @@ FP32 matmul GFLOP/s, for the sequential reference, the stacked autograd update
 steps/s of 20 members, lockstep vs member by member. A plain CleanRL-style TD3 update is timed too, as the
 reference point for "a TD3 update on this machine".
 
-    python benchmarks/trainer_speed.py              # full table (~20 min on 2 cores)
-    python benchmarks/trainer_speed.py --quick      # N=20, [128] mixed widths, 1 thread
-    python benchmarks/trainer_speed.py --interleaved --threads 1 2 --repeats 7   # backends in turn, N=20
-    python benchmarks/trainer_speed.py --lone       # one member alone at its depth: reference vs a fused stack of 1
+    python benchmarks/speed/trainer_speed.py              # full table (~20 min on 2 cores)
+    python benchmarks/speed/trainer_speed.py --quick      # N=20, [128] mixed widths, 1 thread
+    python benchmarks/speed/trainer_speed.py --interleaved --threads 1 2 --repeats 7   # backends in turn, N=20
+    python benchmarks/speed/trainer_speed.py --lone       # one member alone: reference vs a fused stack of 1
 """
 
 from __future__ import annotations

@@ -8,8 +8,8 @@ Uniform SEARL runs here too: a score's baselines are made on the machine that co
 the validation task and then found better than uniform on the benchmark's seeds should stay better here; this is
 the check.
 
-    python benchmarks/fresh_seeds.py --out /tmp/fresh learned                   # the packaged learned controller
-    python benchmarks/fresh_seeds.py --out /tmp/fresh --first 70 --seeds 10 pbt mine=DIR
+    python benchmarks/controllers/fresh_seeds.py --out /tmp/fresh learned   # the packaged learned controller
+    python benchmarks/controllers/fresh_seeds.py --out /tmp/fresh --first 70 --seeds 10 pbt mine=DIR
 
 Not part of CI.
 """

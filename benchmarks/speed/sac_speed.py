@@ -12,7 +12,7 @@ turn in each of ``--repeats`` rounds, medians):
   operators), SAC with the stacked and with the fused trainer, and TD3 (its ``auto``: fused): wall seconds and
   training seconds per 1,000 interactions.
 
-    python benchmarks/sac_speed.py --repeats 5 --budget 8000
+    python benchmarks/speed/sac_speed.py --repeats 5 --budget 8000
 """
 
 from __future__ import annotations

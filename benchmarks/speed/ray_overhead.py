@@ -12,9 +12,9 @@ generation, read inside the actor (``psutil`` if installed, else ``/proc/self/st
 also returns its ``os.getpid()``. Torch threads are the config's (serially torch's default, all cores; 1 per worker)
 unless ``--torch-threads`` sets them for both: ``--torch-threads 1`` compares one thread against one per worker.
 
-    python benchmarks/ray_overhead.py                                   # HalfCheetah-v5, N=20, 3 generations
-    python benchmarks/ray_overhead.py --repeats 3 --num-workers 2       # interleaved repeats
-    python benchmarks/ray_overhead.py --population-size 4 --generations 1 --task Pendulum-v1   # a quick check
+    python benchmarks/speed/ray_overhead.py                                   # HalfCheetah-v5, N=20, 3 generations
+    python benchmarks/speed/ray_overhead.py --repeats 3 --num-workers 2       # interleaved repeats
+    python benchmarks/speed/ray_overhead.py --population-size 4 --generations 1 --task Pendulum-v1   # a quick check
 """
 
 from __future__ import annotations

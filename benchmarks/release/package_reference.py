@@ -1,7 +1,7 @@
 """Package a controller benchmark's runs as the reference scores shipped with ``agents`` (``agents/reference``).
 
     autorl-gym bench-controllers --out bench --workers 2   # noop uniform bandit pbt learned, at the current version
-    python benchmarks/package_reference.py bench           # -> agents/reference/<version>.json
+    python benchmarks/release/package_reference.py bench           # -> agents/reference/<version>.json
 
 Only complete runs of a versioned spec (``agents.benchmark.BENCHMARKS``) are kept (every seed of every test task
 per controller); floats are rounded as ``agents.benchmark.compact_run`` does (what the report prints and more), so
@@ -45,7 +45,7 @@ def main() -> None:
         "controllers": names,
         "made_with": [
             f"autorl-gym bench-controllers --benchmark {versioned.version} --out BENCH --workers 2",
-            "python benchmarks/package_reference.py BENCH",
+            "python benchmarks/release/package_reference.py BENCH",
         ],
         "packaged_at_commit": commit,
         "learned": {

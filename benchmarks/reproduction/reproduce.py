@@ -2,7 +2,7 @@
 the no-shared-replay ablation, several seeds per task, the fair-evaluation plots and the headline ratios; and on
 CartPole-v1, SEARL-DQN against a single DQN agent.
 
-    python benchmarks/reproduce.py --out runs/reproduce --tasks Pendulum-v1 --seeds 0 1 2 --jobs 2
+    python benchmarks/reproduction/reproduce.py --out runs/reproduce --tasks Pendulum-v1 --seeds 0 1 2 --jobs 2
 
 Each (task, method, seed) is one ``autorl-gym run`` (1 torch thread; ``--jobs`` of them at a time, so the result
 never depends on how many share the machine); a finished run is not run again and an interrupted one is resumed.
@@ -38,7 +38,7 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from autorl_gym.app.run_directory import RunDirectory  # noqa: E402

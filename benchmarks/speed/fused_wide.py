@@ -8,10 +8,10 @@ Three measurements on the wide mix of ``paper_scale.py`` (N=20, 1-3 layers of 25
 - ``--bmm``: ``torch.bmm`` alone at the update's shapes (batch 100): forward, weight-gradient and input-gradient
   products, as shares of the peak;
 - ``--phase``: one 60-update fused phase and nothing else, for a profiler:
-  ``perf record -e cpu-clock python benchmarks/fused_wide.py --phase; perf report --sort dso,sym``.
+  ``perf record -e cpu-clock python benchmarks/speed/fused_wide.py --phase; perf report --sort dso,sym``.
 
-    python benchmarks/fused_wide.py --threads 1 --repeats 5
-    python benchmarks/fused_wide.py --bmm --threads 1
+    python benchmarks/speed/fused_wide.py --threads 1 --repeats 5
+    python benchmarks/speed/fused_wide.py --bmm --threads 1
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from paper_scale import PAPER_N, build, update_flops, wide_mix  # noqa: E402
 from trainer_speed import make_replay, matmul_gflops, timed_rate  # noqa: E402

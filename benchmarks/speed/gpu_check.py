@@ -16,8 +16,8 @@ number of updates or interactions, never by a time (``--quick``: fewer of each, 
 
 Without a CUDA GPU it prints one line and exits with status 2, before any work.
 
-    python benchmarks/gpu_check.py                      # the full check, table in gpu_check.md
-    python benchmarks/gpu_check.py --quick --out q.md   # a smoke run
+    python benchmarks/speed/gpu_check.py                      # the full check, table in gpu_check.md
+    python benchmarks/speed/gpu_check.py --quick --out q.md   # a smoke run
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from paper_scale import update_flops  # noqa: E402
 from trainer_speed import ACT_DIM, OBS_DIM, make_agents, make_replay, matmul_gflops, member_updates_per_s  # noqa: E402
@@ -46,7 +46,7 @@ from autorl_gym.trainers.fused import FusedTrainer  # noqa: E402
 from autorl_gym.trainers.sequential import SequentialTrainer  # noqa: E402
 from autorl_gym.trainers.stacked import StackedTrainer  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 REFUSAL = "gpu_check: no CUDA GPU here (torch.cuda.is_available() is False); run it on a machine with one"
 
 SHAPES = {
@@ -258,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         "torch": torch.__version__,
         "CUDA": str(torch.version.cuda),
         "CPU": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads",
-        "command": "python benchmarks/gpu_check.py" + (" --quick" if args.quick else ""),
+        "command": "python benchmarks/speed/gpu_check.py" + (" --quick" if args.quick else ""),
         "date": time.strftime("%Y-%m-%d", time.gmtime()),
     }
     rows: list[tuple[str, ...]] = []

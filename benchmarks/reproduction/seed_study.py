@@ -18,10 +18,10 @@ one); an interrupted one is resumed. Runs go one after another (``--jobs`` in pa
 not the time, is the point, and it does not depend on how many runs share the machine.
 
     # first evaluation: random actions (the original) or the untrained actors with noise
-    python benchmarks/seed_study.py --out runs/warmup --task Pendulum-v1 --budget 20000 --seeds 0 1 2 3 4 \
+    python benchmarks/reproduction/seed_study.py --out runs/warmup --task Pendulum-v1 --budget 20000 --seeds 0 1 2 3 4 \
         --variant "random=--random-warmup" --variant "actors=--no-random-warmup"
     # the collapse command, before and after
-    python benchmarks/seed_study.py --out runs/collapse_after --budget 80000 --seeds 0 1 2 3 4 5 6 7 8 9
+    python benchmarks/reproduction/seed_study.py --out runs/collapse_after --budget 80000 --seeds 0 1 2 3 4 5 6 7 8 9
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 # Runs inside the checkout under test (only API that every version has: SEARLEnv.load, population, replay, rollout).
 MEASURE = r"""

@@ -6,7 +6,7 @@ difference to uniform, paired by seed). A stateless controller can do no better 
 operators; the ablations probe how far from uniform that mixture lies: one far above uniform shows a controller
 something to learn.
 
-    python benchmarks/operator_ablation.py --out /tmp/ablation --split validation --seeds 30
+    python benchmarks/controllers/operator_ablation.py --out /tmp/ablation --split validation --seeds 30
 
 Seeds ``--first`` .. ``--first + --seeds - 1`` (default 0 ..). ``--split test`` is an analysis only, never a way
 to choose a controller: with every ablation on the test tasks it measures how much a controller that knew each

@@ -6,7 +6,7 @@ runs, ``--generations`` meta-steps after a reset, (a) one ``gym.make_vec(..., nu
 of the vector env's step time in training (the backend's calls), evaluation (the rollouts) and the rest
 (mutation, selection, bookkeeping: Python) is measured by timing those calls.
 
-    python benchmarks/vector_env.py --sizes 1 8 32 64
+    python benchmarks/speed/vector_env.py --sizes 1 8 32 64
 
 ``--full``: whole meta-episodes at the controller benchmark's preset (``agents.benchmark.BENCHMARK``: 4 members
 of [32] that grow as mutations make them, 20,000 interactions, about 23 generations), the uniform controller
@@ -15,7 +15,7 @@ time is process CPU time (so a machine shared with other work does not inflate i
 wall time of a quiet core), and training's useful matmul FLOPs (``paper_scale.update_flops`` of every member's
 shape and steps) are given per CPU second and as a share of the FP32 matmul peak measured in the same run.
 
-    python benchmarks/vector_env.py --full --sizes 8 32 --task Pendulum-v1
+    python benchmarks/speed/vector_env.py --full --sizes 8 32 --task Pendulum-v1
 """
 
 from __future__ import annotations

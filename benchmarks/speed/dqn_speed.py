@@ -6,8 +6,8 @@ noisy, C51 with 51 atoms, double Q, batch 128) for N members of the start networ
 threads 1 and 2, backends interleaved (median of ``--repeats`` rounds), next to the FP32 matmul peak measured in
 the same run and the share of it the update's matmuls reach.
 
-    python benchmarks/dqn_speed.py --threads 1 2 --members 4 10 20 --repeats 5
-    python benchmarks/dqn_speed.py --lineage runs/reproduce2/CartPole-v1/searl/seed_0 --points 5
+    python benchmarks/speed/dqn_speed.py --threads 1 2 --members 4 10 20 --repeats 5
+    python benchmarks/speed/dqn_speed.py --lineage runs/reproduce2/CartPole-v1/searl/seed_0 --points 5
 
 With ``--lineage DIR``, the populations of a real SEARL-DQN run (``DIR/lineage.jsonl``) at ``--points`` generations
 evenly spaced along it are timed instead (tiled to ``--members``).

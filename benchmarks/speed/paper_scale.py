@@ -19,8 +19,8 @@ With a trajectory it then projects the training time of the paper's HalfCheetah 
 about 100 generations of 20 x 1,000 steps, each training 20 x 10,000 = 200,000 member-updates; generation k of
 the paper's run takes the architectures of the trajectory at the same fraction of its run (members tiled to 20).
 
-    python benchmarks/paper_scale.py --threads 1 2
-    python benchmarks/paper_scale.py --lineage runs/cheetah --points 5 --threads 1 2
+    python benchmarks/speed/paper_scale.py --threads 1 2
+    python benchmarks/speed/paper_scale.py --lineage runs/cheetah --points 5 --threads 1 2
 
 With a trajectory it also times one generation's evaluation at each point on ``--eval-task`` (HalfCheetah-v5: 20
 members x 1,000 lockstep steps with noise, then 10 noise-free validation episodes of the elite) and prints its share
@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from trainer_speed import ACT_DIM, OBS_DIM, make_replay, matmul_gflops, timed_rate  # noqa: E402
 

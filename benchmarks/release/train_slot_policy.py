@@ -8,9 +8,9 @@ and then 8 more with ``--resume``. Its ``policy.json`` holds both commands as th
 has the first), which asked for 40 and 24 rounds and were stopped; a round draws its run seeds when it starts, so
 asking for the rounds done is the same:
 
-    python benchmarks/train_slot_policy.py --out DIR --rounds 16 --num-envs 8 --lr 1e-3 --epochs 4 --credit run \
-        --init pbt
-    python benchmarks/train_slot_policy.py --out DIR --resume DIR --rounds 8 --num-envs 8 --lr 1e-3 --epochs 4 \
+    python benchmarks/release/train_slot_policy.py --out DIR --rounds 16 --num-envs 8 --lr 1e-3 --epochs 4 \
+        --credit run --init pbt
+    python benchmarks/release/train_slot_policy.py --out DIR --resume DIR --rounds 8 --num-envs 8 --lr 1e-3 --epochs 4 \
         --credit run --seed 1
 
 Not part of CI.
@@ -106,7 +106,7 @@ def main() -> None:
         entry["round"] = len(history)
         history.append(entry)
         policy.training = {
-            "command": " ".join(["python", "benchmarks/train_slot_policy.py", *map(shlex.quote, sys.argv[1:])]),
+            "command": " ".join(["python", "benchmarks/release/train_slot_policy.py", *map(shlex.quote, sys.argv[1:])]),
             "benchmark": BENCHMARK.version,
             "tasks": list(BENCHMARK.train_tasks),
             "settings": settings,

@@ -3,12 +3,12 @@
 For each setting (task, population, start hidden sizes), a SEARL run is started and stepped for ``--generations``
 generations at each thread count, thread counts interleaved over ``--repeats`` rounds; printed: the median wall
 time per generation, its training share, the achieved training GFLOP/s (matmul FLOPs of the TD3 updates, counted as
-``benchmarks/paper_scale.py`` counts them, at the members' sizes after the generations, the shapes the run
+``benchmarks/speed/paper_scale.py`` counts them, at the members' sizes after the generations, the shapes the run
 reached) and that as a share of the FP32 matmul peak measured at the same thread count in the same round.
 
-    python benchmarks/threads.py                       # the table in benchmarks/README.md (an idle machine)
-    python benchmarks/threads.py --busy 1              # the same with one other process busy on a core
-    python benchmarks/threads.py --repeats 1 --generations 2   # a quick look
+    python benchmarks/speed/threads.py                       # the table on docs/speed.md, Threads (an idle machine)
+    python benchmarks/speed/threads.py --busy 1              # the same with one other process busy on a core
+    python benchmarks/speed/threads.py --repeats 1 --generations 2   # a quick look
 """
 
 from __future__ import annotations

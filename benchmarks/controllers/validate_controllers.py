@@ -4,7 +4,7 @@ Each candidate (a saved controller's directory) and uniform SEARL run the valida
 (``agents.benchmark.BENCHMARK.validation_tasks``) at the benchmark's settings on seeds 0 .. ``--seeds`` - 1; the
 report is the benchmark's (normalised scores, rliable IQM and CIs against uniform).
 
-    python benchmarks/validate_controllers.py --out /tmp/validation --seeds 5 pbt mine=DIR_A other=DIR_B
+    python benchmarks/controllers/validate_controllers.py --out /tmp/validation --seeds 5 pbt mine=DIR_A other=DIR_B
 
 Not part of CI.
 """

@@ -20,7 +20,7 @@ seeds of the final agents' scores.
 
 Every method runs on one torch thread, so that two of these scripts can share the 2-core machine.
 
-    python benchmarks/sac_vs_sb3.py --task Pendulum-v1 --budget 12000 --seeds 0 1 2
+    python benchmarks/reproduction/sac_vs_sb3.py --task Pendulum-v1 --budget 12000 --seeds 0 1 2
 """
 
 from __future__ import annotations
