@@ -171,7 +171,11 @@ class SEARLEnv(gym.Env):
 
     ## Version History
 
-    * v0: SEARL with TD3, five operators, Dict observation.
+    * v0: SEARL with TD3, five operators, Dict observation. Extended since without a new id: the
+      ``saturation`` row (2026-12-15); Rainbow-style DQN populations, whose ``lr`` key replaces
+      ``actor_lr`` and ``critic_lr``, and on pixels the ``cnn_*`` keys (2026-12-15); SAC populations,
+      whose observation adds ``alpha_lr`` (2026-12-24). A TD3 run's keys, shapes and bounds are those of
+      2026-12-15.
     """
 
     metadata = {"render_modes": []}
