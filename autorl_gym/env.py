@@ -172,10 +172,10 @@ class SEARLEnv(gym.Env):
     ## Version History
 
     * v0: SEARL with TD3, five operators, Dict observation. Extended since without a new id: the
-      ``saturation`` row (2026-12-15); Rainbow-style DQN populations, whose ``lr`` key replaces
-      ``actor_lr`` and ``critic_lr``, and on pixels the ``cnn_*`` keys (2026-12-15); SAC populations,
-      whose observation adds ``alpha_lr`` (2026-12-24). A TD3 run's keys, shapes and bounds are those of
-      2026-12-15.
+      ``saturation`` row (2026-12-15); Rainbow-style DQN populations (2026-12-15), whose one ``lr`` key
+      replaces ``actor_lr`` and ``critic_lr`` (2026-12-16), and on pixels the ``cnn_*`` keys (2026-12-15);
+      SAC populations, whose observation adds ``alpha_lr`` (2026-12-24). A TD3 run's observation has had
+      the same keys since the ``saturation`` row.
     """
 
     metadata = {"render_modes": []}
