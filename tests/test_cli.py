@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from autorl_gym.app.cli import config_reference, main
+from autorl_gym.app.cli import main
+from autorl_gym.app.options import config_reference
 from autorl_gym.app.runner import RunDirectory
 from autorl_gym.config import SEARLConfig
 
@@ -264,7 +265,7 @@ def _help_sections(text: str) -> dict[str, str]:
 
 
 def test_run_help_is_short_and_help_all_lists_every_setting():
-    from autorl_gym.app.cli import HELP_GROUPS
+    from autorl_gym.app.options import HELP_GROUPS
 
     short = invoke("run", "--help").output
     assert len(short.splitlines()) <= 80, len(short.splitlines())
@@ -278,7 +279,7 @@ def test_run_help_is_short_and_help_all_lists_every_setting():
 
 
 def test_every_config_field_is_settable_on_the_command_line():
-    from autorl_gym.app.cli import config_fields
+    from autorl_gym.app.options import config_fields
 
     args = []
     for _, name, hint, default, _ in config_fields():

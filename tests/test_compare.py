@@ -16,18 +16,17 @@ from autorl_gym.app.cli import main
 from autorl_gym.app.compare import (
     CSV_COLUMNS,
     aggregate,
-    architecture_summary,
     curves_of,
     first_crossing,
     format_summary,
     group_runs,
     load_run,
     load_runs,
-    run_label,
     summary_rows,
-    with_algorithms,
 )
+from autorl_gym.app.elite_table import architecture_summary
 from autorl_gym.app.run_directory import CSV_FIELDS, RunDirectory
+from autorl_gym.app.run_labels import run_label, with_algorithms
 from autorl_gym.app.run_logs import agents_directory
 from autorl_gym.config import SEARLConfig
 

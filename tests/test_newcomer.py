@@ -16,7 +16,8 @@ from tiny import TINY_DQN, tiny
 
 import autorl_gym
 from autorl_gym.app import runner
-from autorl_gym.app.cli import HELP_GROUPS, main
+from autorl_gym.app.cli import main
+from autorl_gym.app.options import HELP_GROUPS
 from autorl_gym.app.runner import RecentRate, RunProgress
 from autorl_gym.config import SEARLConfig
 

@@ -16,8 +16,8 @@ from tiny import tiny
 from autorl_gym.algorithms import TaskSpec, resolve_algorithm
 from autorl_gym.app import tpe
 from autorl_gym.app.cli import main
-from autorl_gym.app.compare import run_label
 from autorl_gym.app.run_directory import LOG_LIMITS, RunDirectory
+from autorl_gym.app.run_labels import run_label
 from autorl_gym.app.runner import run_experiment
 from autorl_gym.config import SEARLConfig
 

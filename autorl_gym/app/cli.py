@@ -2,10 +2,8 @@
 
 Every config field is an option of ``run`` (``population_size`` ->
 ``--population-size``), generated from the dataclasses in
-:mod:`autorl_gym.config`, so the CLI never falls out of step with them.
+:mod:`autorl_gym.config` by :mod:`autorl_gym.app.options`, so the CLI never falls out of step with them.
 ``run --help`` lists the common ones and names the other headings; ``run --help-all`` lists every one.
-
-Every command is in this one file (longer than most); each is short, and the options are generated.
 """
 
 from __future__ import annotations
@@ -17,7 +15,6 @@ import logging
 import os
 import re
 import sys
-import typing
 from collections.abc import MutableMapping
 from pathlib import Path
 from typing import Any
@@ -27,267 +24,9 @@ import cloup
 import numpy as np
 
 from autorl_gym import __version__
-from autorl_gym import choices as allowed
-from autorl_gym.coercion import did_you_mean, rounded
-from autorl_gym.config import ALGORITHM_MODULES, SECTIONS, SEARLConfig
-
-
-def _field_help(klass: type) -> dict[str, str]:
-    """Field docstrings (the string literal after each field) from the class source."""
-    import ast
-    import inspect
-
-    tree = ast.parse(inspect.getsource(klass))
-    body = tree.body[0].body  # type: ignore[attr-defined]
-    docs = {}
-    for node, nxt in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
-            docs[node.target.id] = " ".join(str(nxt.value.value).split())  # type: ignore[union-attr]
-    return docs
-
-
-def plain_text(doc: str) -> str:
-    """A field docstring for a terminal: reST literals (````x````) and roles (``:mod:`x```) as plain text."""
-    return re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", doc).replace("``", "")
-
-
-def config_fields() -> list[tuple[str, str, Any, Any, str]]:
-    """``(section, name, annotation, default, help)`` for every config field."""
-    out = []
-    for section, klass in SECTIONS.items():
-        hints = typing.get_type_hints(klass)
-        docs = _field_help(klass)
-        for f in dataclasses.fields(klass):
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-            out.append((section, f.name, hints[f.name], default, docs.get(f.name, "")))
-    return out
-
-
-def _name_choices() -> dict[str, tuple[str, ...]]:
-    """The settings that take one of a fixed set of names, and the names (``--help`` lists them)."""
-    from agents.experiments import CONTROLLERS  # the application layer builds the controllers (runner.py)
-
-    return {
-        "algorithm": allowed.ALGORITHMS,
-        "trainer": allowed.TRAINERS,
-        "evaluator": allowed.EVALUATORS,
-        "executor": allowed.EXECUTORS,
-        "reward": allowed.REWARDS,
-        "train_frames": allowed.TRAIN_FRAMES,
-        "activation": allowed.ACTIVATIONS,
-        "init_hyperparameters": allowed.INIT_HYPERPARAMETERS,
-        "selection": allowed.SELECTIONS,
-        "new_layer_init": allowed.NEW_LAYER_INITS,
-        "method": allowed.METHODS,
-        "controller": CONTROLLERS,
-        "operators": allowed.OPERATORS,
-        "verbosity": allowed.VERBOSITIES,
-    }
-
-
-class _NameChoice(click.Choice):
-    """One of ``choices``; a bad value is one line naming it, the allowed ones and the closest match (and the new
-    name of a renamed value), worded as the config's own check words it."""
-
-    def __init__(self, setting: str, choices: tuple[str, ...]) -> None:
-        super().__init__(choices)
-        self.setting = setting
-
-    def convert(self, value, param, ctx):
-        if value in self.choices:
-            return value
-        message = allowed.renamed(self.setting, value, self.choices)
-        if (self.setting, value) not in allowed.RENAMED_VALUES:
-            message += did_you_mean(value, self.choices)
-        raise click.UsageError(message, ctx)
-
-
-class _ListType(click.ParamType):
-    """A comma-separated list, e.g. ``400,300``; with ``choices``, each item one of them."""
-
-    name = "LIST"
-
-    def __init__(self, item: type, setting: str = "", choices: tuple[str, ...] | None = None) -> None:
-        self.item = item
-        self.setting = setting
-        self.choices = choices
-
-    def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
-        return f"[{'|'.join(self.choices)}],..." if self.choices is not None else self.name
-
-    def convert(self, value, param, ctx):
-        if isinstance(value, (list, tuple)):
-            items = tuple(value)
-        else:
-            text = str(value).strip()
-            if text in ("", "[]"):
-                return ()
-            try:
-                items = tuple(self.item(v.strip()) for v in text.strip("[]").split(","))
-            except ValueError:
-                self.fail(f"{value!r} is not a comma-separated list of {self.item.__name__}", param, ctx)
-        for item in items:
-            if self.choices is not None and item not in self.choices:
-                raise click.UsageError(
-                    f"invalid {self.setting}={value!r}: {item!r} is not one of {list(self.choices)}"
-                    f"{did_you_mean(item, self.choices)}",
-                    ctx,
-                )
-        return items
-
-
-NONE = "__none__"  # an explicit "none" on the command line, told apart from "option not given"
-
-
-class _OptionalNumber(click.ParamType):
-    """An int or a float (``kind``), or ``none``."""
-
-    def __init__(self, kind: type) -> None:
-        self.kind = kind
-        self.name = f"{'INT' if kind is int else 'FLOAT'}|none"
-
-    def convert(self, value, param, ctx):
-        if str(value).lower() in ("none", "null", NONE):
-            return NONE
-        try:
-            return self.kind(value)
-        except ValueError:
-            what = "an integer" if self.kind is int else "a number"
-            self.fail(f"{value!r} is not {what} or 'none'", param, ctx)
-
-
-class _OptionalStr(click.ParamType):
-    name = "TEXT|none"
-
-    def convert(self, value, param, ctx):
-        return NONE if str(value).lower() in ("none", "null", NONE) else str(value)
-
-
-def _option_for(name: str, hint: Any, default: Any, doc: str, choices: dict[str, tuple[str, ...]]):
-    flag = "--" + name.replace("_", "-")
-    help_text = f"{plain_text(doc)} [default: {default!r}]"
-    origin = typing.get_origin(hint)
-    if hint is bool:
-        return cloup.option(f"{flag}/--no-{flag[2:]}", name, default=None, help=help_text)
-    if origin is tuple:
-        kind = _ListType(typing.get_args(hint)[0], name, choices.get(name))
-        return cloup.option(flag, name, type=kind, default=None, help=help_text)
-    if origin is not None:  # Optional[...]
-        inner = [a for a in typing.get_args(hint) if a is not type(None)][0]
-        kind = _OptionalNumber(inner) if inner in (int, float) else _OptionalStr()
-        return cloup.option(flag, name, type=kind, default=None, help=help_text)
-    if name in choices:
-        return cloup.option(flag, name, type=_NameChoice(name, choices[name]), default=None, help=help_text)
-    kind = {int: click.INT, float: click.FLOAT, str: click.STRING}[hint]
-    return cloup.option(flag, name, type=kind, default=None, help=help_text)
-
-
-COMMON = ("task", "budget", "method", "population_size", "hidden_sizes", "out", "seed", "controller", "device")
-"""The settings most runs change: the first group of ``run --help``, the one shown without ``--help-all``."""
-METHOD = ("trials", "operators", "controller_path")
-"""The method's and the controller's own settings (beside ``method`` and ``controller``, which are common)."""
-META_ENV = ("task_pool", "reward", "fitness_history")
-"""What the meta-environment draws its task from, observes and rewards (the controller's view of a run)."""
-EXECUTION = (
-    "trainer", "evaluator", "executor", "num_workers", "ray_address", "torch_threads", "cuda_graphs", "tf32",
-    "keep_freed_memory",
-)  # fmt: skip
-HELP_GROUPS: tuple[tuple[str, str], ...] = (
-    ("Run", "common"),
-    ("Method and controller", "method"),
-    ("Population", "population"),
-    ("Evaluation and training", "run"),
-    ("Mutation", "mutation"),
-    *((name.upper(), name) for name in ALGORITHM_MODULES if name in SECTIONS),  # each algorithm's own section
-    ("Meta-environment: task pool, observation, reward", "meta_env"),
-    ("Execution", "execution"),
-    ("Logging, validation and checkpoints", "experiment"),
-)
-"""The headings of ``run --help-all`` (and ``config --help-all``), in order, and which settings each holds: the
-common ones, the method's, the meta-environment's, the execution ones, else the settings of a config section."""
-
-
-def help_group(section: str, name: str) -> str:
-    """The ``HELP_GROUPS`` key a setting is listed under."""
-    for key, names in (("common", COMMON), ("method", METHOD), ("meta_env", META_ENV), ("execution", EXECUTION)):
-        if name in names:
-            return key
-    return section
-
-
-HELP_ALL = "autorl_gym.help_all"
-"""The ``ctx.meta`` key that tells a :class:`_FoldedHelpCommand` to list every option group."""
-
-
-class _FoldedHelpCommand(cloup.Command):
-    """A command whose ``--help`` lists its first option group (the common settings) and only names the others,
-    with how many settings each holds; ``--help-all`` lists every one."""
-
-    def format_params(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
-        if ctx.meta.get(HELP_ALL):
-            super().format_params(ctx, formatter)
-            return
-        folded = [group for group in self.option_groups[1:] if not group.hidden]
-        for group in folded:
-            group.hidden = True
-        try:
-            super().format_params(ctx, formatter)
-        finally:
-            for group in folded:
-                group.hidden = False
-        with formatter.section("More settings (each an option; --help-all lists them)"):
-            formatter.write_text(", ".join(f"{group.title} ({len(group)})" for group in folded) + ".")
-
-
-def _print_help_all(ctx: click.Context, param: click.Parameter, value: bool) -> None:
-    if not value or ctx.resilient_parsing:
-        return
-    ctx.meta[HELP_ALL] = True
-    click.echo(ctx.get_help(), color=ctx.color)
-    ctx.exit()
-
-
-def _config_options(func):
-    fields = config_fields()
-    choices = _name_choices()
-    for title, key in reversed(HELP_GROUPS):
-        chosen = [f for f in fields if help_group(f[0], f[1]) == key]
-        if key == "common":  # in the order of COMMON
-            chosen.sort(key=lambda f: COMMON.index(f[1]))
-        func = cloup.option_group(title, *[_option_for(*f[1:], choices) for f in chosen])(func)
-    return click.option(
-        "--help-all",
-        is_flag=True,
-        expose_value=False,
-        is_eager=True,
-        callback=_print_help_all,
-        help="Show every setting, under its heading, and exit.",
-    )(func)
-
-
-def _type_name(hint: Any) -> str:
-    origin = typing.get_origin(hint)
-    if origin is tuple:
-        return f"list of {typing.get_args(hint)[0].__name__}"
-    if origin is not None:
-        inner = [a for a in typing.get_args(hint) if a is not type(None)][0]
-        return f"{inner.__name__} or null"
-    return hint.__name__
-
-
-def config_reference() -> str:
-    """The configuration reference as Markdown, generated from the dataclasses (docs/configuration.md embeds it)."""
-    lines = []
-    current = None
-    for section, name, hint, default, doc in config_fields():
-        if section != current:
-            current = section
-            klass = SECTIONS[section]
-            lines += ["", f"**`{section}`** ({klass.__name__}): {klass.__doc__.strip()}", ""]
-            lines += ["| field | type | default | meaning |", "|---|---|---|---|"]
-        shown = list(default) if isinstance(default, tuple) else default
-        lines.append(f"| `{name}` | {_type_name(hint)} | `{json.dumps(shown)}` | {doc.replace('|', '/')} |")
-    return "\n".join(lines).strip() + "\n"
+from autorl_gym.app.options import NONE, FoldedHelpCommand, config_options, config_reference
+from autorl_gym.coercion import rounded
+from autorl_gym.config import SEARLConfig
 
 
 class OnceFilter(logging.Filter):
@@ -342,14 +81,14 @@ def main() -> None:
     """autorl-gym: SEARL as a Gymnasium meta-environment. Start with `autorl-gym run --help`."""
 
 
-@main.command(cls=_FoldedHelpCommand)
+@main.command(cls=FoldedHelpCommand)
 @cloup.option(
     "--config",
     "config_file",
     type=click.Path(exists=True, dir_okay=False),
     help="YAML config file; options override it.",
 )
-@_config_options
+@config_options
 def run(config_file: str | None, **overrides: Any) -> None:
     """Run SEARL until the interaction budget is spent, in a run directory (--out; by default a new one under
     runs/, named after the task, the method and the time). Without --config, --budget must be given: the default
@@ -608,7 +347,8 @@ def learning_rates_text(hyperparameters: dict[str, Any]) -> str:
 
 def _show_runs(run_dirs: tuple[str, ...], as_json: bool, allow_imports: bool) -> None:
     """The several-runs view of ``show``: a table of the final elites and a summary per (task, label)."""
-    from autorl_gym.app.compare import CompareError, elite_architectures, format_elite_table
+    from autorl_gym.app.compare import CompareError
+    from autorl_gym.app.elite_table import elite_architectures, format_elite_table
 
     try:
         rows = elite_architectures(run_dirs, allow_imports)
@@ -773,9 +513,9 @@ BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "learned")
 
 
 def _benchmark_versions() -> tuple[str, ...]:
-    """The versions of ``agents.benchmark.BENCHMARKS`` (``agents`` is imported as the CLI starts, for
-    ``--controller``'s choices, already)."""
-    from agents.benchmark import BENCHMARKS
+    """The versions of ``autorl_gym.app.benchmark.BENCHMARKS`` (``agents``, which it imports, is imported as the CLI
+    starts, for ``--controller``'s choices, already)."""
+    from autorl_gym.app.benchmark import BENCHMARKS
 
     return tuple(BENCHMARKS)
 
@@ -784,7 +524,7 @@ def _bench_table(names: tuple[str, ...], allow_imports: bool) -> dict[str, Any]:
     """``{name: controller name or factory}``: a name of ``agents.CONTROLLERS``, or ``module:factory`` (imported
     only with ``--allow-imports``; named by its attribute); one ``BadParameter`` otherwise."""
     from agents import CONTROLLERS
-    from agents.benchmark import load_factory
+    from autorl_gym.app.benchmark import load_factory
 
     unknown = [c for c in names if ":" not in c and c not in CONTROLLERS]
     if unknown:
@@ -835,7 +575,8 @@ def _bench_table(names: tuple[str, ...], allow_imports: bool) -> dict[str, Any]:
     "version",
     type=click.Choice(_benchmark_versions()),
     default=None,
-    help="The benchmark version: its tasks, settings and seeds (default: the current one, agents.benchmark.BENCHMARK).",
+    help="The benchmark version: its tasks, settings and seeds (default: the current one, "
+    "autorl_gym.app.benchmark.BENCHMARK).",
 )
 @click.option("--seeds", type=click.IntRange(min=1), help="Only the first N seeds (a smaller, unversioned benchmark).")
 @click.option("--budget", type=click.IntRange(min=1), help="Interactions per run (a smaller, unversioned benchmark).")
@@ -890,7 +631,7 @@ def bench_controllers(
 
     Example: autorl-gym bench-controllers uniform bandit --out bench --workers 2
     """
-    from agents.benchmark import BENCHMARK, BENCHMARKS, benchmark, stop_on_interrupt
+    from autorl_gym.app.benchmark import BENCHMARK, BENCHMARKS, benchmark, stop_on_interrupt
 
     names = controllers or BENCH_DEFAULT
     table = _bench_table(names, allow_imports)
@@ -917,12 +658,12 @@ def bench_controllers(
         click.echo(str(path))
 
 
-@main.command(cls=_FoldedHelpCommand)
+@main.command(cls=FoldedHelpCommand)
 @click.option("--reference", is_flag=True, help="Print the Markdown reference of every field instead.")
 @click.option(
     "--config", "config_file", type=click.Path(exists=True, dir_okay=False), help="Start from this YAML file."
 )
-@_config_options
+@config_options
 def config(reference: bool, config_file: str | None, **overrides: Any) -> None:
     """Print a complete YAML config (defaults + overrides) to start a config file from."""
     if reference:

@@ -2,11 +2,12 @@
 
 ``autorl-gym compare DIR... --out FILE.png`` reads every run directory's ``config.yaml`` and
 ``progress.csv`` and groups the runs into lines by (task, label). The label is the method plus every
-setting that differs from that method's preset (:func:`run_label`, e.g. ``searl shared_replay=False``,
-``random-search trials=20``); run bookkeeping (seed, out, budget, validation schedule...,
-:data:`IGNORED_FIELDS`) never splits a line, so the seeds of one configuration form one line. Where the runs of
-one task used different algorithms (TD3 and SAC on a ``Box`` task), the labels of that task name the algorithm
-too (``searl algorithm=sac``, :func:`group_runs`), so that runs of different algorithms never share a line.
+setting that differs from that method's preset (:func:`~autorl_gym.app.run_labels.run_label`, e.g.
+``searl shared_replay=False``, ``random-search trials=20``); run bookkeeping (seed, out, budget, validation
+schedule..., :data:`~autorl_gym.app.run_labels.IGNORED_FIELDS`) never splits a line, so the seeds of one
+configuration form one line. Where the runs of one task used different algorithms (TD3 and SAC on a ``Box``
+task), the labels of that task name the algorithm too (``searl algorithm=sac``, :func:`group_runs`), so that runs
+of different algorithms never share a line.
 
 Every method's ``progress.csv`` is read the same way: ``interactions`` is everything the whole method
 spent so far (for random search the top-level file is already the best trial's curve against all trials'
@@ -18,16 +19,12 @@ x outside a run's curve that run does not count (the CSV's ``runs``).
 
 The computation (:func:`load_runs`, :func:`group_runs`, :func:`aggregate`, :func:`first_crossing`,
 :func:`write_csv`, :func:`summary_rows`) needs no matplotlib; :func:`draw_comparison` draws the figure.
-
-Reading the runs, labelling and grouping them, the curves, the figure and the tables are in this one
-file (longer than most): the fair comparison is one procedure.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
-import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -37,41 +34,11 @@ from typing import Any
 import numpy as np
 
 from autorl_gym.app.run_directory import RunDirectory
-from autorl_gym.config import SECTIONS, SEARLConfig
+from autorl_gym.app.run_labels import run_label, with_algorithms
+from autorl_gym.config import SEARLConfig
 
 GRID_POINTS = 200
 """Points of the common log-spaced interaction grid of each line."""
-
-IGNORED_FIELDS: frozenset[str] = frozenset(
-    {
-        "seed",
-        "out",
-        "verbosity",
-        "torch_threads",
-        "trainer",
-        "algorithm",  # recorded resolved, so it would always differ from "auto": labelled by group_runs instead
-        "evaluator",
-        "device",
-        "cuda_graphs",
-        "tf32",
-        "executor",
-        "num_workers",
-        "ray_address",
-        "keep_freed_memory",
-        "checkpoint_every",
-        "keep_checkpoints",
-        "save_replay",
-        "tensorboard",
-        "test_every",
-        "test_episodes",
-        "budget",
-        "controller_path",
-    }
-)
-"""Run bookkeeping: settings that do not change what is learned, so they never appear in a label."""
-
-RANDOM_SEARCH_SAMPLED: frozenset[str] = frozenset({"hidden_sizes", "activation", "actor_lr", "critic_lr", "alpha_lr"})
-"""What each random-search trial draws from the search space, so the search's own values never reach a trial."""
 
 CSV_COLUMNS = ("task", "label", "interactions", "mean", "std", "min", "max", "runs")
 """Columns of the CSV written next to the figure, one row per line and grid point."""
@@ -145,39 +112,6 @@ class Curve:
     """Runs counted at each grid point."""
 
 
-def _text(value: Any) -> str:
-    if isinstance(value, (tuple, list)):
-        return ",".join(map(str, value)) if value else "[]"
-    return str(value)
-
-
-def _flat(cfg: SEARLConfig) -> dict[str, Any]:
-    """Every field of ``cfg`` by its flat name."""
-    return {k: v for section in SECTIONS for k, v in dataclasses.asdict(getattr(cfg, section)).items()}
-
-
-def run_label(cfg: SEARLConfig) -> str:
-    """The method plus every setting that differs from the method's preset on the same task.
-
-    The reference is ``SEARLConfig.from_kwargs(task=cfg.run.task, method=cfg.experiment.method)``; fields of
-    :data:`IGNORED_FIELDS`, ``task`` and ``method`` are left out, and so is ``trials`` except for random search,
-    where it is always shown (and the settings every trial draws for itself, :data:`RANDOM_SEARCH_SAMPLED`, are
-    left out). Fields come in config order, e.g. ``searl operators=noop,architecture,hyperparameter``.
-    """
-    method = cfg.experiment.method
-    reference = _flat(SEARLConfig.from_kwargs(task=cfg.run.task, method=method))
-    values = _flat(cfg)
-    parts = [method]
-    skipped = IGNORED_FIELDS | {"task", "method", "trials"}
-    if method in ("random-search", "tpe"):
-        parts.append(f"trials={cfg.experiment.trials}")
-        skipped |= RANDOM_SEARCH_SAMPLED
-    for name in cfg.field_sections():
-        if name not in skipped and values[name] != reference[name]:
-            parts.append(f"{name}={_text(values[name])}")
-    return " ".join(parts)
-
-
 def load_run(path: str | Path) -> ComparedRun:
     """Read one run directory's config and fair-evaluation curve.
 
@@ -217,7 +151,7 @@ def load_runs(paths: Iterable[str | Path]) -> list[ComparedRun]:
 
 def group_runs(runs: Iterable[ComparedRun]) -> dict[tuple[str, str], list[ComparedRun]]:
     """Runs by (task, label), in order of first appearance; where one task's runs used different algorithms,
-    by (task, label with the algorithm) (:func:`with_algorithms`)."""
+    by (task, label with the algorithm) (:func:`~autorl_gym.app.run_labels.with_algorithms`)."""
     runs = list(runs)
     labels = with_algorithms([(r.task, r.label, r.algorithm) for r in runs])
     groups: dict[tuple[str, str], list[ComparedRun]] = {}
@@ -225,40 +159,6 @@ def group_runs(runs: Iterable[ComparedRun]) -> dict[tuple[str, str], list[Compar
         run = run if label == run.label else dataclasses.replace(run, label=label)
         groups.setdefault((run.task, run.label), []).append(run)
     return groups
-
-
-def with_algorithms(runs: Sequence[tuple[str, str, str]]) -> list[str]:
-    """The label of each ``(task, label, algorithm)``: as it is, or, where the runs of its task used more than one
-    algorithm, with ``algorithm=name`` after the method (``searl algorithm=sac shared_replay=False``). ``"auto"``
-    (what a random search or TPE records) counts as what the task's action space picks."""
-    used: dict[str, set[str]] = {}
-    for task, _, algorithm in runs:
-        used.setdefault(task, set()).add(algorithm)
-    resolved = {  # a task's action space is probed only where "auto" meets another name
-        task: {name: _auto_algorithm(task) if name == "auto" and len(names) > 1 else name for name in names}
-        for task, names in used.items()
-    }
-    mixed = {task for task, names in resolved.items() if len(set(names.values())) > 1}
-    out = []
-    for task, label, algorithm in runs:
-        if task in mixed:
-            method, _, rest = label.partition(" ")
-            label = " ".join([method, f"algorithm={resolved[task][algorithm]}", rest]).rstrip()
-        out.append(label)
-    return out
-
-
-@functools.cache
-def _auto_algorithm(task: str) -> str:
-    """What ``algorithm="auto"`` runs on ``task`` (its action space decides); ``"auto"`` where the task cannot be
-    made here."""
-    from autorl_gym.algorithms import algorithm_for
-    from autorl_gym.tasks import TaskSpec
-
-    try:
-        return algorithm_for(TaskSpec.probe(task).action_space) or "auto"
-    except ValueError:
-        return "auto"
 
 
 def common_grid(runs: Sequence[ComparedRun], points: int = GRID_POINTS) -> np.ndarray:
@@ -356,7 +256,7 @@ def format_summary(rows: list[dict[str, Any]], target: float | None = None) -> s
             at = r["reaches_target_at"]
             line.append("not reached" if at is None else f"{at:,.0f}")
         table.append(line)
-    return _columns(table, {2, 4, 5})
+    return text_table(table, {2, 4, 5})
 
 
 def compare_runs(
@@ -438,90 +338,12 @@ def draw_comparison(curves: Sequence[Curve], path: str | Path) -> Path:
     return save(fig, Path(path))
 
 
-# ---- the final elites of several runs (``autorl-gym show DIR DIR...``, paper table 4) ------------------------------
+def text_table(table: list[list[str]], numeric: set[int]) -> str:
+    """Rows of cells as aligned text columns, two spaces apart.
 
-
-def elite_architectures(paths: Iterable[str | Path], allow_imports: bool = False) -> list[dict[str, Any]]:
-    """One row per run directory: its final elite (the newest checkpoint's slot 0) and last validated return.
-
-    A random search shows its best trial's elite (:func:`~autorl_gym.app.run_logs.agents_directory`);
-    ``interactions`` and ``elite_test_return`` come from the run's own ``progress.csv`` (the fair curve). Labels
-    name the algorithm where one task's runs used several (:func:`with_algorithms`).
-
-    :raises CompareError: no ``config.yaml`` or no usable checkpoint.
+    :param table: the rows, the header first, each the same number of cells.
+    :param numeric: the indices of the columns aligned right (numbers); the others are aligned left.
     """
-    from autorl_gym.app.run_logs import agents_directory
-    from autorl_gym.app.runner import load_latest
-    from autorl_gym.checkpoint import CheckpointError
-
-    rows = []
-    for path in paths:
-        rd = RunDirectory(path)
-        where = f"run directory {str(rd.path)!r}"
-        if not rd.config.is_file():
-            raise CompareError(f"{where} has no config.yaml (not a run directory)")
-        try:
-            cfg = SEARLConfig.from_yaml(str(rd.config))
-            env, checkpoint = load_latest(agents_directory(rd), allow_imports)
-        except (CheckpointError, TypeError, ValueError) as exc:
-            raise CompareError(f"{where}: {exc}") from exc
-        elite = env.searl.population[0]
-        hp = elite.hyperparameters()
-        generation = env.searl.generation_count
-        env.close()
-        progress = rd.read_progress() if rd.progress.is_file() else []
-        tested = [r["elite_test_return"] for r in progress if math.isfinite(r.get("elite_test_return", math.nan))]
-        sizes = [int(n) for n in hp["hidden_sizes"]]
-        rows.append(
-            {
-                "run": str(rd.path),
-                "name": rd.path.name,
-                "task": cfg.run.task,
-                "label": run_label(cfg),
-                "algorithm": cfg.run.algorithm,
-                "checkpoint": str(checkpoint),
-                "generation": generation,
-                "interactions": int(progress[-1]["interactions"]) if progress else None,
-                "hidden_sizes": sizes,
-                "layers": len(sizes),
-                "mean_units": float(np.mean(sizes)),
-                # the policy's: TD3's actor; DQN's networks share one activation (a torso's is "cnn")
-                "activation": hp["activation"].get("actor", next(iter(hp["activation"].values()), None)),
-                "activations": hp["activation"],
-                "learning_rates": {k: float(v) for k, v in hp.items() if k == "lr" or k.endswith("_lr")},
-                "elite_test_return": float(tested[-1]) if tested else None,
-            }
-        )
-    for row, label in zip(rows, with_algorithms([(r["task"], r["label"], r["algorithm"]) for r in rows])):
-        row["label"] = label
-    return rows
-
-
-def architecture_summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (task, label) of :func:`elite_architectures` rows: runs, and mean and std (``ddof=0``) over the runs of
-    the elites' layers and mean units per layer."""
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for row in rows:
-        groups.setdefault((row["task"], row["label"]), []).append(row)
-    out = []
-    for (task, label), members in groups.items():
-        layers = [r["layers"] for r in members]
-        units = [r["mean_units"] for r in members]
-        out.append(
-            {
-                "task": task,
-                "label": label,
-                "runs": len(members),
-                "layers_mean": float(np.mean(layers)),
-                "layers_std": float(np.std(layers)),
-                "units_mean": float(np.mean(units)),
-                "units_std": float(np.std(units)),
-            }
-        )
-    return out
-
-
-def _columns(table: list[list[str]], numeric: set[int]) -> str:
     widths = [max(len(row[i]) for row in table) for i in range(len(table[0]))]
     return "\n".join(
         "  ".join(
@@ -529,34 +351,3 @@ def _columns(table: list[list[str]], numeric: set[int]) -> str:
         ).rstrip()
         for row in table
     )
-
-
-def format_elite_table(rows: list[dict[str, Any]]) -> str:
-    """:func:`elite_architectures` rows and their :func:`architecture_summary` as text."""
-    header = ["run", "task", "method", "gen", "hidden sizes", "layers", "mean units", "activation"]
-    header += ["learning rates", "test return"]
-    table = [header]
-    for r in rows:
-        test = r["elite_test_return"]
-        table.append(
-            [
-                r["name"],
-                r["task"],
-                r["label"],
-                str(r["generation"]),
-                ",".join(map(str, r["hidden_sizes"])),
-                str(r["layers"]),
-                f"{r['mean_units']:.1f}",
-                str(r["activation"]),
-                " ".join(f"{k}={v:.3g}" for k, v in r["learning_rates"].items()),
-                "-" if test is None else f"{test:.2f}",
-            ]
-        )
-    lines = [_columns(table, {3, 5, 6, 9}), "", "per task and method (mean +- std over runs):"]
-    for s in architecture_summary(rows):
-        lines.append(
-            f"  {s['task']}  {s['label']}: {s['runs']} run{'s' if s['runs'] != 1 else ''}, "
-            f"layers {s['layers_mean']:.2f} +- {s['layers_std']:.2f}, "
-            f"units per layer {s['units_mean']:.1f} +- {s['units_std']:.1f}"
-        )
-    return "\n".join(lines)

@@ -17,8 +17,6 @@ Non-finite fitness (a diverged member's ``nan`` or ``-inf``) is left out of
 every curve. matplotlib is the optional extra ``plot``; it is imported only
 here, and figures are drawn on the Agg canvas without ``pyplot``, so plotting
 never switches the caller's matplotlib backend.
-
-Every figure of a run is in this one file (longer than most): they share their data, colours and axes.
 """
 
 from __future__ import annotations
@@ -89,7 +87,7 @@ def plot_runs_hyperparameters(run_dirs: list[str | Path | RunDirectory], path: s
     """Plot the hyperparameter schedules of every member of every run in one figure (paper figures 4 and 8).
 
     Four panels over interactions: actor lr and critic lr (log scale), hidden layers and total hidden units;
-    one colour per run (legend: directory name and method label, see :func:`autorl_gym.app.compare.run_label`),
+    one colour per run (legend: directory name and method label, see :func:`autorl_gym.app.run_labels.run_label`),
     one thin line per population slot. The x-axis is everything each method spent: a random search shows its best
     trial's agent against all trials' interactions, as its ``progress.csv``.
 
@@ -115,7 +113,7 @@ def plot_runs_hyperparameters(run_dirs: list[str | Path | RunDirectory], path: s
 
 def _method_label(rd: RunDirectory) -> str | None:
     """The run's method label, or None if its config cannot be read (that only costs the legend)."""
-    from autorl_gym.app.compare import run_label
+    from autorl_gym.app.run_labels import run_label
     from autorl_gym.config import SEARLConfig
 
     try:
