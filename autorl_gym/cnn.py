@@ -25,8 +25,8 @@ small (the function is then nearly kept after ``add_channels``, not after the ot
 
 The caller scales the input: ``forward`` takes float frames already divided by 255.
 
-The torso, its five mutations and the checks of its shapes live together in this one file (longer than most):
-a mutation and the check of what it may make must not drift apart.
+The torso's five mutations and the checks of its shapes live together: a mutation and the check of what it may
+make must not drift apart.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ layer over this class; a script can drive it directly::
     while searl.interactions < searl.cfg.run.budget:
         searl.generation(rng.integers(0, 5, size=4))
 
-The loop is in this one file (longer than most), each phase a method, to read as the paper's pseudocode.
+Each phase of the loop is a method, to read as the paper's pseudocode.
 """
 
 from __future__ import annotations
