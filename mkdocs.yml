@@ -1,8 +1,6 @@
 site_name: autorl-gym
 site_description: SEARL (Sample-Efficient Automated Deep RL) as a Gymnasium meta-environment
 docs_dir: docs
-exclude_docs: |
-  hooks.py
 
 theme:
   name: material
@@ -14,18 +12,15 @@ nav:
   - Overview: index.md
   - The meta-environment: meta-environment.md
   - Controllers: controllers.md
-  - TD3, Rainbow-DQN and the deviations: algorithms.md
+  - TD3, SAC, Rainbow-DQN and the deviations: algorithms.md
   - Methods, ablations, the fair protocol: methods.md
   - Scaling out on Ray: ray.md
   - Outputs of a run: outputs.md
   - Reliability: reliability.md
   - Speed: speed.md
   - Configuration reference: configuration.md
-  - Benchmarks: benchmarks.md
+  - Developer guide: developer.md
   - API reference: api.md
-
-hooks:
-  - docs/hooks.py
 
 plugins:
   - search
