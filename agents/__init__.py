@@ -1,4 +1,4 @@
-"""Controllers that act on the SEARL meta-environment (mutation policies).
+"""Controllers that act on the SEARL meta-environment (mutation policies), and their training.
 
 Every controller is called as ``policy(observation, info) -> action`` (see
 :class:`MutationPolicy`) and draws any randomness from its own seeded generator.
@@ -8,29 +8,37 @@ Every controller is called as ``policy(observation, info) -> action`` (see
 * :class:`FixedOperatorPolicy` - one operator everywhere (``"noop"``: a plain TD3 population with shared replay);
 * :class:`BanditMutationPolicy` - adaptive operator selection (UCB1 or softmax) credited with offspring fitness gains;
 * :class:`SlotPolicy` - the learned controller: one network shared by every slot, trained on the vector env
-  (:func:`train_slot_policy`); ``make_controller("learned", env)`` loads the packaged one;
-* :class:`LearnedMutationPolicy` - an MLP over the whole flattened observation, trained with REINFORCE.
+  (:func:`train_slot_policy`); ``make_controller("learned", env)`` loads the packaged one (:func:`load_learned`);
+* :class:`LearnedMutationPolicy` - the older learned controller, an MLP over the whole flattened observation,
+  trained with REINFORCE (:func:`train_learned_controller`).
 
-:mod:`agents.presets` holds cheap meta-episode settings and the train/held-out task split;
-:mod:`agents.experiments` builds controllers by name, runs meta-episodes and trains a learned controller;
-:mod:`agents.benchmark` is the controller benchmark (fixed tasks and seeds, rliable aggregates).
+One module each: :mod:`agents.base` (the protocol), :mod:`agents.uniform`, :mod:`agents.pbt`, :mod:`agents.fixed`,
+:mod:`agents.bandit`, :mod:`agents.slot_policy`, :mod:`agents.flat_policy`; :mod:`agents.learned` is what
+``controller="learned"`` loads; :mod:`agents.factory` builds controllers by name; :mod:`agents.episode` runs one
+meta-episode; :mod:`agents.presets` holds cheap meta-episode settings and the train/held-out task split;
+:mod:`agents.training` trains the learned controllers. The controller benchmark is part of the application layer,
+:mod:`autorl_gym.app.benchmark` (``autorl-gym bench-controllers``). This package imports only :mod:`autorl_gym`'s
+public names.
 """
 
 from agents.bandit import BanditMutationPolicy
 from agents.base import MutationPolicy
-from agents.experiments import CONTROLLERS, make_controller, run_meta_episode, train_learned_controller, trained_tasks
+from agents.episode import run_meta_episode
+from agents.factory import CONTROLLERS, make_controller
 from agents.fixed import FixedOperatorPolicy
-from agents.learned import LearnedMutationPolicy
+from agents.flat_policy import LearnedMutationPolicy
+from agents.learned import PACKAGED_LEARNED, load_learned
 from agents.pbt import PBTExplorePolicy
 from agents.presets import CHEAP_META_EPISODE, HELD_OUT_TASKS, TRAIN_TASKS
-from agents.reinforce import train_reinforce
-from agents.slot_policy import SlotPolicy, train_slot_policy
+from agents.slot_policy import SlotPolicy
+from agents.training import train_learned_controller, train_reinforce, train_slot_policy, trained_tasks
 from agents.uniform import UniformMutationPolicy
 
 __all__ = [
     "CHEAP_META_EPISODE",
     "CONTROLLERS",
     "HELD_OUT_TASKS",
+    "PACKAGED_LEARNED",
     "TRAIN_TASKS",
     "BanditMutationPolicy",
     "FixedOperatorPolicy",
@@ -39,6 +47,7 @@ __all__ = [
     "PBTExplorePolicy",
     "SlotPolicy",
     "UniformMutationPolicy",
+    "load_learned",
     "make_controller",
     "run_meta_episode",
     "train_learned_controller",

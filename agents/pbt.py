@@ -9,8 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.base import action_nvec
-from autorl_gym import OPERATOR_CODES, OPERATORS
-from autorl_gym.config import EXPLORE_OPERATORS
+from autorl_gym import EXPLORE_OPERATORS, OPERATOR_CODES, OPERATORS
 
 
 def copied_slots(selected: Sequence[int]) -> np.ndarray:

@@ -10,28 +10,40 @@
 
 from gymnasium.envs.registration import register, registry
 
+from autorl_gym.checkpoint import CheckpointError, NotPlainDataError, load_torch_file
+from autorl_gym.choices import EXPLORE_OPERATORS
+from autorl_gym.coercion import bounded, first_mismatch, shown
 from autorl_gym.config import MutationConfig, PopulationConfig, RunConfig, SEARLConfig, TD3Config
 from autorl_gym.env import SEARLEnv
 from autorl_gym.mutation import OPERATOR_CODES, OPERATORS
 from autorl_gym.parallel_env import SEARLParallelEnv
 from autorl_gym.searl import SEARL
 from autorl_gym.trained import TrainedAgent, load_agent
+from autorl_gym.vector_env import SEARLVectorEnv
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "EXPLORE_OPERATORS",
     "OPERATORS",
     "OPERATOR_CODES",
+    "CheckpointError",
     "MutationConfig",
+    "NotPlainDataError",
     "PopulationConfig",
     "RunConfig",
     "SEARL",
     "SEARLConfig",
     "SEARLEnv",
     "SEARLParallelEnv",
+    "SEARLVectorEnv",
     "TD3Config",
     "TrainedAgent",
+    "bounded",
+    "first_mismatch",
     "load_agent",
+    "load_torch_file",
+    "shown",
 ]
 
 if "autorl_gym/SEARL-v0" not in registry:

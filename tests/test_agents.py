@@ -27,7 +27,7 @@ from agents import (
     trained_tasks,
 )
 from agents.bandit import offspring_gain
-from agents.reinforce import ReturnBaseline, returns_to_go
+from agents.training.reinforce import ReturnBaseline, returns_to_go
 from autorl_gym import OPERATOR_CODES, OPERATORS, SEARLEnv
 
 

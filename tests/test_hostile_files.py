@@ -23,9 +23,7 @@ import pytest
 import torch
 import yaml
 
-from agents import SlotPolicy
-from agents.experiments import load_learned
-from agents.learned import LearnedMutationPolicy
+from agents import LearnedMutationPolicy, SlotPolicy, load_learned
 from autorl_gym import SEARLEnv, load_agent
 from autorl_gym.app.runner import RunDirectory, check_resumable, load_best_agent, load_latest
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, load_torch_file, save_checkpoint

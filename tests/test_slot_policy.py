@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from agents import SlotPolicy, make_controller, train_slot_policy
-from agents.experiments import PACKAGED_LEARNED
-from agents.slot_policy import (
-    copy_flags,
+from agents import PACKAGED_LEARNED, SlotPolicy, make_controller, train_slot_policy
+from agents.slot_policy import copy_flags
+from agents.training.slot_policy import (
     imitate,
     lineage_credit,
     pbt_targets,

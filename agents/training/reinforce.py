@@ -1,4 +1,4 @@
-"""REINFORCE with a baseline, across meta-episodes, for :class:`agents.learned.LearnedMutationPolicy`.
+"""REINFORCE with a baseline, across meta-episodes, for :class:`agents.flat_policy.LearnedMutationPolicy`.
 
 One meta-episode is one SEARL run (``reset`` to termination). The policy's
 log-probability of a step's action is the sum over slots of each slot's
@@ -22,7 +22,7 @@ from gymnasium import spaces
 from gymnasium.wrappers import FlattenObservation
 
 if TYPE_CHECKING:
-    from agents.learned import LearnedMutationPolicy
+    from agents.flat_policy import LearnedMutationPolicy
 
 
 class ReturnBaseline:

@@ -1,0 +1,58 @@
+"""Controllers by name: :data:`CONTROLLERS` and :func:`make_controller` (what ``ExperimentConfig.controller``
+and ``autorl-gym bench-controllers`` name)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from agents.bandit import BanditMutationPolicy
+from agents.fixed import FixedOperatorPolicy
+from agents.learned import load_learned
+from agents.pbt import PBTExplorePolicy
+from agents.uniform import UniformMutationPolicy
+from autorl_gym import OPERATORS
+
+CONTROLLERS: tuple[str, ...] = ("uniform", "pbt", "bandit", "bandit-softmax", "bandit-slot", "learned", *OPERATORS)
+"""Names :func:`make_controller` knows; an operator name means :class:`FixedOperatorPolicy` (``"noop"``...)."""
+
+
+def make_controller(
+    name: str, env: Any, seed: int | None = None, learned: str | None = None, operators: Sequence[str] | None = None
+) -> Callable:
+    """A fresh controller by name, for ``env``'s spaces.
+
+    :param name: ``"uniform"`` (SEARL), ``"pbt"`` (modified PBT's explore: only selection's copies mutate),
+        ``"bandit"`` (UCB1, shared statistics), ``"bandit-softmax"``,
+        ``"bandit-slot"`` (UCB1 per slot), ``"learned"`` (the packaged controller, or the one saved in
+        ``learned``), or an operator name
+        (``"noop"``: a plain TD3 population with shared replay).
+    :param env: the meta-env the controller will act on.
+    :param seed: the controller's seed.
+    :param learned: directory of a saved :class:`~agents.slot_policy.SlotPolicy` or :class:`LearnedMutationPolicy`
+        (for ``"learned"``; ``None``: the packaged one, :data:`PACKAGED_LEARNED`).
+    :param operators: the operators ``"uniform"`` (an ablation) or ``"pbt"`` (explore) draws from; ``None`` or all
+        five for the others.
+    :raises ValueError: an unknown name, a saved controller that does not fit ``env``, or an operator subset for a
+        controller other than ``"uniform"``.
+    """
+    space = env.action_space
+    if name == "uniform":
+        return UniformMutationPolicy(space, seed=seed, operators=operators)
+    if name == "pbt":
+        return PBTExplorePolicy(space, seed=seed, operators=operators)
+    if operators is not None and set(operators) != set(OPERATORS):
+        raise ValueError(
+            f"operators={list(operators)!r} restricts the 'uniform' and 'pbt' controllers only, not {name!r}"
+        )
+    if name == "bandit":
+        return BanditMutationPolicy(space, method="ucb", seed=seed)
+    if name == "bandit-softmax":
+        return BanditMutationPolicy(space, method="softmax", seed=seed)
+    if name == "bandit-slot":
+        return BanditMutationPolicy(space, method="ucb", per_slot=True, seed=seed)
+    if name == "learned":
+        return load_learned(env, learned, seed)
+    if name in OPERATORS:
+        return FixedOperatorPolicy(space, name)
+    raise ValueError(f"unknown controller {name!r}: must be one of {CONTROLLERS}")
