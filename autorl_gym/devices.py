@@ -42,7 +42,7 @@ def default_threads() -> int:
     """The torch threads a run uses where ``torch_threads`` is not set: the free cores when the first run of this
     process starts (:func:`free_cores`; chosen once, so that a run's own load never lowers its next reset's), never
     more than torch's own default. A busy machine gets one thread: an oversubscribed core makes small networks'
-    updates many times slower (measured in benchmarks/README.md)."""
+    updates many times slower (measured: docs/speed.md, "Threads")."""
     threads = min(free_cores(), torch.get_num_threads())
     logger.info("torch_threads=None: %d thread(s) (free cores at the start)", threads)
     return threads

@@ -94,7 +94,7 @@ class NoisyLinear(nn.Linear):
     """Inputs of at most this many rows (acting: one observation) skip forming the noisy weight matrix: ``x @
     weight.T + ((x * eps_in) @ weight_sigma.T) * eps_out``, the same map (equal up to float rounding) at two
     matrix-vector products instead of three passes over ``in x out`` weights (much faster for an Atari head's
-    first layer; benchmarks/README.md). Larger batches (training) form the matrix: one matmul instead of two."""
+    first layer). Larger batches (training) form the matrix: one matmul instead of two."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.noise_on:

@@ -163,7 +163,7 @@ class ReplayMemory:
 
     def gather(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """Transitions at ``idx`` (any shape of integer indices)."""
-        # np.take copies whole rows, faster than fancy indexing (benchmarks/README.md).
+        # np.take copies whole rows, faster than fancy indexing.
         return {name: np.take(getattr(self, name), idx, axis=0) for name in self.fields}
 
 
