@@ -322,7 +322,7 @@ def test_agent_state_round_trip_keeps_caps_past_the_defaults(hidden, caps):
 @pytest.mark.parametrize("backend", ["sequential", "stacked", "fused"])
 def test_preactivation_penalty_gives_a_saturated_actor_its_gradient_back(backend):
     """Past |x| ~ 9 float32 tanh is exactly flat: a saturated actor gets a zero gradient and Adam never moves it
-    (measured: docs/algorithms.md, "Results behind the deviations": such members stay collapsed). The penalty pulls it back."""
+    (docs/algorithms.md, "Results behind the deviations": such members stay collapsed). The penalty pulls it back."""
     from autorl_gym.trainers import make_trainer
 
     replay = filled_replay()
