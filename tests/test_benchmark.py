@@ -15,8 +15,10 @@ import pytest
 from click.testing import CliRunner
 from gymnasium.spaces import MultiDiscrete
 
-import agents.benchmark as bench
-from agents.benchmark import (
+from agents import PACKAGED_LEARNED
+from agents.saved import WEIGHTS_FILE
+from autorl_gym import SEARLEnv
+from autorl_gym.app.benchmark import (
     BENCHMARK,
     BENCHMARKS,
     FRESH_SEED_OFFSET,
@@ -34,12 +36,11 @@ from agents.benchmark import (
     reference_runs,
     run_benchmark,
     run_one,
+    runner,
     score,
     stop_on_interrupt,
 )
-from agents.experiments import PACKAGED_LEARNED
-from agents.slot_policy import WEIGHTS_FILE
-from autorl_gym import SEARLEnv
+from autorl_gym.app.benchmark import reference as packaged
 from autorl_gym.app.cli import main
 from tests.tiny import tiny
 
@@ -336,7 +337,7 @@ def package(runs, directory, spec=TINY_SPEC):
 
 def test_packaged_runs_are_used_only_where_a_spot_check_reproduces_them_here(tmp_path, monkeypatch):
     made = run_benchmark(["uniform", "noop"], tmp_path / "made", TINY_SPEC, progress=False)
-    monkeypatch.setattr(bench, "REFERENCE_DIR", tmp_path / "reference")
+    monkeypatch.setattr(packaged, "REFERENCE_DIR", tmp_path / "reference")
     package(made, tmp_path / "reference")
     same = tmp_path / "same"
     report, _ = benchmark(
@@ -407,7 +408,7 @@ def test_ctrl_c_in_score_stops_with_one_line_keeping_the_finished_runs(tmp_path,
             raise KeyboardInterrupt
         return run_one(*args, **kwargs)
 
-    monkeypatch.setattr(bench, "run_one", interrupted_second)
+    monkeypatch.setattr(runner, "run_one", interrupted_second)
     with pytest.raises(SystemExit) as stop:
         score(GrowWhileYoung, out=tmp_path, spec=TINY_SPEC, progress=False)
     assert stop.value.code == 130

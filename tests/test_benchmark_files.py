@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from agents.benchmark import BenchmarkDirectoryError, benchmark, read_runs, run_benchmark, spec_digest
+from autorl_gym.app.benchmark import BenchmarkDirectoryError, benchmark, read_runs, run_benchmark, spec_digest
 from autorl_gym.app.cli import main
 from autorl_gym.app.run_directory import RunFileError
 from tests.test_benchmark import TINY_SPEC
@@ -158,7 +158,7 @@ def test_a_second_process_on_one_benchmark_directory_is_refused_in_one_line(tmp_
     """Regression: two processes on one --out both ran the same jobs and appended them twice."""
     out = tmp_path / "bench"
     code = (
-        "from agents.benchmark import run_benchmark; from tests.test_benchmark import TINY_SPEC; "
+        "from autorl_gym.app.benchmark import run_benchmark; from tests.test_benchmark import TINY_SPEC; "
         "from tests.test_benchmark_files import SlowToStart; "
         f"run_benchmark({{'slow': SlowToStart}}, {str(out)!r}, TINY_SPEC, progress=False)"
     )
@@ -243,12 +243,12 @@ def test_a_runs_file_larger_than_a_log_is_refused_before_it_is_read(tmp_path):
 def test_a_run_whose_score_is_not_finite_is_never_recorded(tmp_path, monkeypatch):
     """A run whose every validation failed (its task raised) stops the benchmark with one line, not a line in
     runs.jsonl that every later read refuses."""
-    import agents.benchmark as bench
+    from autorl_gym.app.benchmark import runner
 
     def failed(*args, **kwargs):
         return {"controller": "uniform", "task": "Pendulum-v1", "seed": 0, "final": float("-inf"), "anytime": 0.0}
 
-    monkeypatch.setattr(bench, "run_one", failed)
+    monkeypatch.setattr(runner, "run_one", failed)
     with pytest.raises(ValueError, match="the run of 'uniform' on Pendulum-v1 with seed 0 has final -inf: not a"):
         run_benchmark(["uniform"], tmp_path, TINY_SPEC, progress=False)
     assert [r["controller"] for r in read_runs(tmp_path)] == ["random"]
