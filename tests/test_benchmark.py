@@ -329,7 +329,8 @@ def test_without_the_bench_extra_the_command_stops_before_any_run(tmp_path, monk
 
 
 def package(runs, directory, spec=TINY_SPEC):
-    """Write ``runs`` as ``spec``'s packaged reference in ``directory`` (as benchmarks/release/package_reference.py does)."""
+    """Write ``runs`` as ``spec``'s packaged reference in ``directory`` (as the release script
+    benchmarks/release/package_reference.py does)."""
     directory.mkdir(exist_ok=True)
     data = {"spec": spec.as_dict(), "packaged_at_commit": "abc1234", "runs": [compact_run(r) for r in runs]}
     (directory / f"{spec.version}.json").write_text(json.dumps(data))
