@@ -5,16 +5,105 @@ models are used::
 
     agent = autorl_gym.load_agent("runs/pendulum")        # a run directory, or its best_agent.pt
     action, _ = agent.predict(observation, deterministic=True)
+
+The file that holds a run's best validated agent, ``best_agent.pt``, is written and read here too
+(:func:`save_best_agent`, :func:`load_best_agent`): the core reads it without the application layer.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+
+from autorl_gym.algorithms import agent_from_state
+from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from autorl_gym.coercion import bounded, int_in, shown
+from autorl_gym.population import check_agent_file, check_saved_weights
+
+if TYPE_CHECKING:
+    from autorl_gym.env import SEARLEnv
+
+BEST_AGENT = "best_agent.pt"
+"""The file of a run directory that holds its best validated agent."""
+
+BEST_AGENT_FORMAT = "autorl-gym best agent"
+
+
+def save_best_agent(path: Path, env: SEARLEnv, member, generation: int, interactions: int, returns) -> None:
+    """The validated agent as its own file (atomic, plain data): its weights and shape, and how it was validated.
+
+    :param path: the file to write (``best_agent.pt``).
+    :param env: the run (its task is recorded).
+    :param member: the validated member.
+    :param generation: the generation it was validated in.
+    :param interactions: the interactions spent by then.
+    :param returns: its noise-free validation returns.
+    """
+    save_checkpoint(
+        path,
+        {
+            "kind": BEST_AGENT_FORMAT,
+            "task": env.task,
+            "generation": generation,
+            "interactions": interactions,
+            "member_id": member.id,
+            "test_return": float(np.mean(returns)),
+            "test_std": float(np.std(returns)),
+            "test_episodes": len(returns),
+            "hyperparameters": member.hyperparameters(),
+            "agent": {**member.agent.state(), "learner": None},  # to act, not to train on: no targets or Adam
+        },
+    )
+
+
+BEST_AGENT_FIELDS = ("task", "generation", "interactions", "member_id", "test_return", "agent")
+
+
+def load_best_agent(path: str | Path) -> tuple[Any, dict[str, Any]]:
+    """The agent of a ``best_agent.pt`` and its metadata (task, generation, test return...).
+
+    Checked as a checkpoint is, before anything is built (:func:`~autorl_gym.population.check_agent_file`: kind,
+    networks, sizes against the code's limits and against its own weights' shapes, memory), and its weights must be
+    finite (the validated elite's were); any fault is one ``CheckpointError`` naming the file.
+
+    :param path: a ``best_agent.pt``.
+    :return: the agent and the file's metadata (everything but the agent).
+    :raises CheckpointError: not a best-agent file, or a malformed one.
+    """
+    data = load_checkpoint(path)
+    if data.get("kind") != BEST_AGENT_FORMAT:
+        raise CheckpointError(f"{str(path)!r} is not an autorl-gym best-agent file")
+    try:
+        missing = [k for k in BEST_AGENT_FIELDS if k not in data]
+        if missing:
+            raise KeyError(f"missing {missing}")
+        if not isinstance(data["task"], str):
+            raise TypeError(f"task {shown(data['task'])} is not a Gymnasium id")
+        for key in ("generation", "interactions", "member_id"):  # printed by show and evaluate: a count, not text
+            int_in(data[key], 0, 2**63 - 1, key)
+        if isinstance(data["test_return"], bool) or not isinstance(data["test_return"], (int, float)):
+            raise TypeError(f"test_return {shown(data['test_return'])} is not a number")
+        check_agent_file(data["agent"])
+        check_saved_weights(data["agent"])
+        weights = data["agent"]["weights"]
+        bad = [f"{n}.{k}" for n in weights for k, w in weights[n].items() if not _finite(w)]
+        if bad:
+            raise ValueError(f"weight {shown(bad[0])} is not finite: an agent of such weights cannot act")
+        agent = agent_from_state(data["agent"])
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
+        raise CheckpointError(
+            f"best-agent file {str(path)!r} is malformed: {bounded(' '.join(f'{type(exc).__name__}: {exc}'.split()))}"
+        ) from None
+    return agent, {k: v for k, v in data.items() if k != "agent"}
+
+
+def _finite(tensor: Any) -> bool:
+    """Whether a saved weight holds finite values only (not a tensor at all: left to the agent's checks)."""
+    return not isinstance(tensor, torch.Tensor) or not tensor.is_floating_point() or bool(torch.isfinite(tensor).all())
 
 
 class TrainedAgent:
@@ -93,9 +182,6 @@ def load_agent(path: str | os.PathLike, device: str = "cpu", seed: int | None = 
     :param device: the torch device the agent acts on.
     :param seed: seeds the exploration of ``predict`` (its default, ``deterministic=False``).
     """
-    from autorl_gym.app.run_directory import BEST_AGENT, load_best_agent
-    from autorl_gym.checkpoint import CheckpointError
-
     path = Path(path)
     if path.is_dir():
         if not (path / BEST_AGENT).is_file():
@@ -105,4 +191,4 @@ def load_agent(path: str | os.PathLike, device: str = "cpu", seed: int | None = 
     return TrainedAgent(agent.to(device), info, seed=seed)
 
 
-__all__ = ["TrainedAgent", "load_agent"]
+__all__ = ["BEST_AGENT", "TrainedAgent", "load_agent", "load_best_agent", "save_best_agent"]

@@ -145,3 +145,59 @@ def test_a_checkpoint_with_a_renamed_value_is_one_error_naming_the_new_name(tmp_
     save_checkpoint(tmp_path / "old.pt", {k: v for k, v in data.items() if k not in ("format", "version")})
     with pytest.raises(CheckpointError, match=needle):
         SEARLEnv.load(tmp_path / "old.pt")
+
+
+def imports_of(name: str, path: Path) -> list[tuple[str, str | None, int]]:
+    """Every import of module ``name`` (``TYPE_CHECKING`` blocks and function bodies too) as ``(module, name
+    imported from it or None, line)``, relative imports resolved."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found += [(alias.name, None, node.lineno) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+                base = ".".join(package[: len(package) - node.level + 1] + ([node.module] if node.module else []))
+            found += [(base, alias.name, node.lineno) for alias in node.names]
+    return found
+
+
+def within(module: str, *packages: str) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in packages)
+
+
+APPLICATION = ("autorl_gym.app", "autorl_gym.__main__")
+"""The application layer (``python -m autorl_gym`` is the command line's entry point): it may import the core's
+internals and the controllers."""
+
+
+def test_agents_import_only_the_public_names_of_autorl_gym():
+    """The controllers use the library as a third party would: ``from autorl_gym import X`` of a name in
+    ``autorl_gym.__all__``, never a submodule."""
+    import autorl_gym
+
+    public = set(autorl_gym.__all__)
+    found = []
+    for name, path in modules().items():
+        if not within(name, "agents"):
+            continue
+        for module, imported_name, line in imports_of(name, path):
+            private = within(module, "autorl_gym") and (module != "autorl_gym" or imported_name not in public)
+            if private:
+                found.append(f"{path.relative_to(ROOT)}:{line} {module}{'.' + imported_name if imported_name else ''}")
+    assert not found, f"agents reaches past autorl_gym's public names: {found}"
+
+
+def test_the_core_imports_neither_the_application_layer_nor_the_controllers():
+    """Every module of ``autorl_gym`` outside :data:`APPLICATION` works without ``autorl_gym.app`` and ``agents``
+    (at module level, inside a function or for type checking)."""
+    found = []
+    for name, path in modules().items():
+        if within(name, "agents", *APPLICATION):
+            continue
+        for module, imported_name, line in imports_of(name, path):
+            target = f"{module}.{imported_name}" if imported_name else module
+            if within(module, "agents", "autorl_gym.app") or within(target, "autorl_gym.app"):
+                found.append(f"{path.relative_to(ROOT)}:{line} {target}")
+    assert not found, f"the core imports the application layer or agents: {found}"

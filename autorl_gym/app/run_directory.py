@@ -36,14 +36,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from autorl_gym.algorithms import agent_from_state
-from autorl_gym.checkpoint import CheckpointError, atomic_write, load_checkpoint, save_checkpoint
-from autorl_gym.coercion import bounded, int_in, shown
-from autorl_gym.env import SEARLEnv
+from autorl_gym.checkpoint import atomic_write
+from autorl_gym.coercion import shown
 from autorl_gym.executors.ray_executor import RAY_TEMP_DIR
-from autorl_gym.population import check_agent_file, check_saved_weights
+from autorl_gym.trained import (  # noqa: F401 - re-exported: the best agent file is read in the core
+    BEST_AGENT,
+    BEST_AGENT_FORMAT,
+    load_best_agent,
+    save_best_agent,
+)
 
 try:
     import fcntl
@@ -71,7 +72,6 @@ CSV_FIELDS = (
     "trainer",
 )
 
-BEST_AGENT = "best_agent.pt"
 RUNS = "runs"
 """Where ``autorl-gym run`` makes a run directory when none is given (``--out``), under the working directory."""
 
@@ -87,71 +87,6 @@ def default_run_directory(cfg, root: str | os.PathLike = RUNS) -> Path:
         n += 1
         path = base.with_name(f"{base.name}-{n}")
     return path
-
-
-BEST_AGENT_FORMAT = "autorl-gym best agent"
-
-
-def save_best_agent(path: Path, env: SEARLEnv, member, generation: int, interactions: int, returns) -> None:
-    """The validated agent as its own file (atomic, plain data): its weights and shape, and how it was validated."""
-    save_checkpoint(
-        path,
-        {
-            "kind": BEST_AGENT_FORMAT,
-            "task": env.task,
-            "generation": generation,
-            "interactions": interactions,
-            "member_id": member.id,
-            "test_return": float(np.mean(returns)),
-            "test_std": float(np.std(returns)),
-            "test_episodes": len(returns),
-            "hyperparameters": member.hyperparameters(),
-            "agent": {**member.agent.state(), "learner": None},  # to act, not to train on: no targets or Adam
-        },
-    )
-
-
-BEST_AGENT_FIELDS = ("task", "generation", "interactions", "member_id", "test_return", "agent")
-
-
-def load_best_agent(path: str | Path) -> tuple[Any, dict[str, Any]]:
-    """The agent of a ``best_agent.pt`` and its metadata (task, generation, test return...).
-
-    Checked as a checkpoint is, before anything is built (:func:`~autorl_gym.population.check_agent_file`: kind,
-    networks, sizes against the code's limits and against its own weights' shapes, memory), and its weights must be
-    finite (the validated elite's were); any fault is one ``CheckpointError`` naming the file."""
-    data = load_checkpoint(path)
-    if data.get("kind") != BEST_AGENT_FORMAT:
-        raise CheckpointError(f"{str(path)!r} is not an autorl-gym best-agent file")
-    try:
-        missing = [k for k in BEST_AGENT_FIELDS if k not in data]
-        if missing:
-            raise KeyError(f"missing {missing}")
-        if not isinstance(data["task"], str):
-            raise TypeError(f"task {shown(data['task'])} is not a Gymnasium id")
-        for key in ("generation", "interactions", "member_id"):  # printed by show and evaluate: a count, not text
-            int_in(data[key], 0, 2**63 - 1, key)
-        if isinstance(data["test_return"], bool) or not isinstance(data["test_return"], (int, float)):
-            raise TypeError(f"test_return {shown(data['test_return'])} is not a number")
-        check_agent_file(data["agent"])
-        check_saved_weights(data["agent"])
-        weights = data["agent"]["weights"]
-        bad = [f"{n}.{k}" for n in weights for k, w in weights[n].items() if not _finite(w)]
-        if bad:
-            raise ValueError(f"weight {shown(bad[0])} is not finite: an agent of such weights cannot act")
-        agent = agent_from_state(data["agent"])
-    except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
-        raise CheckpointError(
-            f"best-agent file {str(path)!r} is malformed: {bounded(' '.join(f'{type(exc).__name__}: {exc}'.split()))}"
-        ) from None
-    return agent, {k: v for k, v in data.items() if k != "agent"}
-
-
-def _finite(tensor: Any) -> bool:
-    """Whether a saved weight holds finite values only (not a tensor at all: left to the agent's checks)."""
-    import torch
-
-    return not isinstance(tensor, torch.Tensor) or not tensor.is_floating_point() or bool(torch.isfinite(tensor).all())
 
 
 LINEAGE_KEYS: dict[str, tuple[type, ...]] = {
