@@ -13,15 +13,6 @@ OPERATORS: tuple[str, ...] = ("noop", "gaussian", "activation", "architecture", 
 REWARDS: tuple[str, ...] = ("improvement", "best", "mean_improvement")
 TRAINERS: tuple[str, ...] = ("auto", "sequential", "stacked", "fused")
 """The values of ``RunConfig.trainer``: ``"auto"`` and every backend an algorithm may offer."""
-ALGORITHM_MODULES: dict[str, str] = {
-    "td3": "autorl_gym.algorithms.td3_algorithm",
-    "dqn": "autorl_gym.algorithms.dqn_algorithm",
-    "sac": "autorl_gym.algorithms.sac",
-}
-"""The algorithm registry: each name of ``RunConfig.algorithm`` and the module whose ``ALGORITHM`` implements it
-(:class:`autorl_gym.algorithms.base.Algorithm`). In this order ``"auto"`` tries them on a task's action space. A new
-algorithm is one module and one entry here."""
-ALGORITHMS: tuple[str, ...] = ("auto", *ALGORITHM_MODULES)
 EVALUATORS: tuple[str, ...] = ("lockstep", "sequential")
 EXECUTORS: tuple[str, ...] = ("serial", "ray")
 """The values of ``RunConfig.executor``."""

@@ -1,12 +1,12 @@
 """Typed settings for a SEARL run, one dataclass per concern.
 
-``SEARLConfig`` groups six sections:
+``SEARLConfig`` holds the core sections and one section per registered algorithm:
 
 * :class:`RunConfig` - the task, the interaction budget and the loop's schedule;
 * :class:`PopulationConfig` - population size, selection and the start individual;
 * :class:`MutationConfig` - the mutation operators and their constants;
-* :class:`TD3Config` - the inner off-policy algorithm for continuous actions;
-* :class:`DQNConfig` - the inner algorithm for discrete actions (Rainbow-style DQN);
+* each algorithm's own settings (``td3``, ``dqn``, ``sac``, ``ddpg``: the ``settings`` class of its
+  :class:`~autorl_gym.algorithms.base.Algorithm`, defined in its folder under :mod:`autorl_gym.algorithms`);
 * :class:`ExperimentConfig` - seed, controller and run directory of a whole run (CLI).
 
 Every field name is unique across the sections, so a flat keyword
@@ -14,22 +14,19 @@ Every field name is unique across the sections, so a flat keyword
 exactly one field. Defaults are the paper's TD3 configuration (appendix F).
 All validation lives in :meth:`SEARLConfig.validate`, so every bad value gets
 one clear ``ValueError``/``TypeError`` naming the field, the value and what is
-allowed.
-
-Every setting and its docstring is in this one file (longer than most): the configuration reference and
-the CLI's options are generated from it.
+allowed. The configuration reference and the CLI's options are generated from these classes and their field
+docstrings.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from autorl_gym.choices import (  # noqa: F401 - re-exported: the configuration's names and bounds
     ACTIVATIONS,
-    ALGORITHM_MODULES,
-    ALGORITHMS,
     EVALUATORS,
     EXECUTORS,
     EXPLORE_OPERATORS,
@@ -242,110 +239,6 @@ class MutationConfig:
 
 
 @dataclass
-class TD3Config:
-    """TD3 (Fujimoto et al. 2018) as configured in the paper's appendix F."""
-
-    gamma: float = 0.99
-    """Discount factor."""
-    tau: float = 0.005
-    """Polyak factor of the soft target update."""
-    policy_noise: float = 0.2
-    """Std of the target policy smoothing noise (relative to half the action range)."""
-    noise_clip: float = 0.5
-    """Clip of the target policy smoothing noise (relative to half the action range)."""
-    policy_delay: int = 2
-    """The actor and the targets are updated every ``policy_delay`` critic updates."""
-    batch_size: int = 100
-    """Transitions per gradient step, sampled uniformly from the shared replay."""
-    preactivation_penalty: float = 0.01
-    """Actor loss + this x mean(pre-tanh output^2) (not in the original code): in float32 tanh is exactly flat past
-    |x| ~ 9, so an actor pushed there (e.g. by an activation mutation) has no gradient left and never learns back;
-    the penalty's gradient does not vanish there (benchmarks/README.md). 0 turns it off."""
-    grad_clip: float = 100.0
-    """Every gradient element is clamped to +- this before each Adam step (actor and critics, as the original code's
-    100); 0 turns it off."""
-
-
-@dataclass
-class DQNConfig:
-    """Rainbow-style DQN (Hessel et al. 2018) without prioritised replay (the paper's choice: the replay is
-    shared), for tasks with a ``Discrete`` action space. Each part can be switched off."""
-
-    n_step: int = 3
-    """n-step returns: each stored transition carries the discounted reward of up to n steps of its episode."""
-    double_q: bool = True
-    """Double Q-learning: the next action is chosen by the online network and valued by the target."""
-    dueling: bool = True
-    """Separate value and advantage streams (each an evolvable MLP of the member's hidden sizes)."""
-    noisy: bool = True
-    """Factorised Gaussian noisy linear layers (NoisyNet) in every layer: exploration without epsilon."""
-    noisy_std: float = 0.5
-    """sigma_0 of the noisy layers' init (sigma = sigma_0 / sqrt(fan_in))."""
-    distributional: bool = True
-    """C51: a categorical return distribution on a fixed support of evenly spaced atoms in [v_min, v_max] (how
-    many: ``atoms``)."""
-    atoms: int = 51
-    """Atoms of the C51 support."""
-    v_min: float | None = None
-    """Lowest atom of the C51 support; ``None`` (with ``v_max``): chosen from the task (:func:`c51_support`)."""
-    v_max: float | None = None
-    """Highest atom of the C51 support; ``None`` (with ``v_min``): chosen from the task. Where rewards are clipped
-    (``reward_clip``, Atari) it is Rainbow's and the original code's [-10, 10]; where they are not, the support is
-    the discounted return the task's rewards can reach: the per-step rewards seen in the start evaluation (every
-    member's, counted as interactions like any other) times ``sum_{k < H} dqn_gamma^k`` for the task's time limit
-    ``H``. On CartPole (reward 1, ``H`` 500) that is [0, 99.3]; a fixed [-10, 10] there puts every state more than
-    ~11 steps from failure at the top atom for every action."""
-    reward_clip: float | None = None
-    """Each reward is clipped to ``[-reward_clip, reward_clip]`` before it goes into the replay (the DQN convention on
-    Atari, and the original code's ``ClipRewardEnv``: the C51 support of +-10 assumes it). ``None``: 1 on Atari tasks,
-    off elsewhere; 0: off. Fitness and every reported return are the game's own, unclipped score."""
-    epsilon: float = 0.0
-    """Epsilon-greedy probability while collecting experience (on top of the noisy layers; with ``noisy=false``
-    it must be > 0, e.g. 0.05)."""
-    dqn_gamma: float = 0.99
-    """Discount factor of DQN."""
-    dqn_batch_size: int = 128
-    """Transitions per DQN gradient step (the original code's 128)."""
-    dqn_tau: float = 0.005
-    """Polyak factor of the soft target update after every DQN step."""
-    dqn_grad_clip: float = 10.0
-    """Global gradient-norm clip of each DQN step (0: off)."""
-    dqn_new_node_choices: tuple[int, ...] = (8, 16, 32)
-    """Nodes the architecture operator adds to a DQN member's hidden layer (the paper's appendix I; TD3 members use
-    ``new_node_choices``)."""
-
-    @property
-    def batch_size(self) -> int:
-        """``dqn_batch_size`` (under the name every algorithm's section has)."""
-        return self.dqn_batch_size
-
-
-@dataclass
-class SACConfig:
-    """SAC's settings (``algorithm="sac"``; Haarnoja et al., 2018, v2): Stable-Baselines3's defaults. Its members'
-    architecture, activation and start actor and critic learning rates are the population's."""
-
-    sac_batch_size: int = 256
-    """Transitions per SAC gradient step."""
-    sac_gamma: float = 0.99
-    """Discount factor of SAC's targets."""
-    sac_tau: float = 0.005
-    """Polyak factor of SAC's target critics, every update."""
-    alpha_lr: float = 3e-4
-    """Start Adam learning rate of the entropy coefficient (``log_alpha``; the hyperparameter operator may change
-    it, as the actor's and the critics')."""
-    init_alpha: float = 1.0
-    """The entropy coefficient ``alpha`` a new member starts with (tuned from there towards the target entropy)."""
-    target_entropy: float | None = None
-    """The entropy the coefficient is tuned towards; ``None``: ``-|A|``, minus the action dimensions."""
-
-    @property
-    def batch_size(self) -> int:
-        """``sac_batch_size`` (under the name the grouped trainers read)."""
-        return self.sac_batch_size
-
-
-@dataclass
 class ExperimentConfig:
     """How a whole run is driven and recorded (used by ``autorl-gym run``; the meta-env ignores it)."""
 
@@ -404,28 +297,75 @@ def method_preset(method: Any) -> dict[str, Any]:
     return dict(METHOD_PRESETS[method])
 
 
-SECTIONS: dict[str, type] = {
+CORE_SECTIONS: dict[str, type] = {
     "run": RunConfig,
     "population": PopulationConfig,
     "mutation": MutationConfig,
-    "td3": TD3Config,
-    "dqn": DQNConfig,
-    "sac": SACConfig,
-    "experiment": ExperimentConfig,
 }
+"""The sections every run has; each registered algorithm with settings adds its own after them (``td3``,
+``dqn``, ...: :class:`Sections`), and ``experiment`` comes last."""
+
+
+class Sections(Mapping):
+    """Section name -> its settings class, read from the algorithm registry each time (an algorithm registered
+    later adds its section): :data:`CORE_SECTIONS`, each registered algorithm's ``settings`` under its name, then
+    ``experiment``."""
+
+    def _current(self) -> dict[str, type]:
+        from autorl_gym.registry import get_algorithm, registered
+
+        algorithms = {name: get_algorithm(name).settings for name in registered()}
+        own = {name: settings for name, settings in algorithms.items() if settings is not None}
+        return {**CORE_SECTIONS, **own, "experiment": ExperimentConfig}
+
+    def __getitem__(self, name: str) -> type:
+        return self._current()[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._current())
+
+    def __len__(self) -> int:
+        return len(self._current())
+
+
+SECTIONS: Mapping[str, type] = Sections()
+"""Every section of a :class:`SEARLConfig`, in the order its YAML and the CLI's help list them."""
+
+
+def algorithm_sections() -> dict[str, Any]:
+    """A default instance of every registered algorithm's settings, by algorithm name."""
+    return {name: klass() for name, klass in SECTIONS.items() if name not in (*CORE_SECTIONS, "experiment")}
 
 
 @dataclass
 class SEARLConfig:
-    """All settings of one SEARL run."""
+    """All settings of one SEARL run: the core sections as attributes (``cfg.run``, ``cfg.population``,
+    ``cfg.mutation``, ``cfg.experiment``) and each registered algorithm's section under its name (``cfg.td3``,
+    ``cfg.dqn``, ``cfg.sac``, ``cfg.ddpg``; kept in :attr:`algorithm_sections`)."""
 
     run: RunConfig = field(default_factory=RunConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
     mutation: MutationConfig = field(default_factory=MutationConfig)
-    td3: TD3Config = field(default_factory=TD3Config)
-    dqn: DQNConfig = field(default_factory=DQNConfig)
-    sac: SACConfig = field(default_factory=SACConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
+    algorithm_sections: dict[str, Any] = field(default_factory=algorithm_sections, repr=False)
+    """Algorithm name -> its settings (an instance of the algorithm's ``settings`` class)."""
+
+    def __getattr__(self, name: str) -> Any:
+        sections = self.__dict__.get("algorithm_sections")  # not self.algorithm_sections: unpickling has none yet
+        if sections is not None and name in sections:
+            return sections[name]
+        raise AttributeError(f"{type(self).__name__!r} has no section {name!r}")
+
+    def section(self, name: str) -> Any:
+        """The section called ``name`` (a core one or an algorithm's); one ``KeyError`` otherwise."""
+        if name in ("run", "population", "mutation", "experiment"):
+            return getattr(self, name)
+        sections = self.algorithm_sections
+        if name not in sections:  # registered after this config was made: its defaults
+            if name not in SECTIONS:
+                raise KeyError(name)
+            sections[name] = SECTIONS[name]()
+        return sections[name]
 
     # ------------------------------------------------------------------ build
     @classmethod
@@ -456,7 +396,7 @@ class SEARLConfig:
         for key, value in kwargs.items():
             if key not in sections:
                 raise TypeError(f"unknown setting {key!r}{suggest(key, sections)}")
-            setattr(getattr(cfg, sections[key]), key, coerce(SECTIONS[sections[key]], key, value))
+            setattr(cfg.section(sections[key]), key, coerce(SECTIONS[sections[key]], key, value))
         cfg.validate()
         return cfg
 
@@ -472,7 +412,7 @@ class SEARLConfig:
             sections = cls.field_sections()
             for key, value in method_preset(method).items():
                 if key not in given:
-                    setattr(getattr(cfg, sections[key]), key, value)
+                    setattr(cfg.section(sections[key]), key, value)
         for section, values in data.items():
             if section not in SECTIONS:
                 raise TypeError(f"unknown config section {section!r}{suggest(section, SECTIONS)}")
@@ -483,7 +423,7 @@ class SEARLConfig:
             for key, value in values.items():
                 if key not in names:
                     raise TypeError(f"unknown setting {section}.{key}{suggest(key, names)}")
-                setattr(getattr(cfg, section), key, coerce(klass, key, value))
+                setattr(cfg.section(section), key, coerce(klass, key, value))
         cfg.validate()
         return cfg
 
@@ -493,7 +433,7 @@ class SEARLConfig:
         def plain(v: Any) -> Any:
             return list(v) if isinstance(v, tuple) else v
 
-        return {s: {k: plain(v) for k, v in dataclasses.asdict(getattr(self, s)).items()} for s in SECTIONS}
+        return {s: {k: plain(v) for k, v in dataclasses.asdict(self.section(s)).items()} for s in SECTIONS}
 
     def to_yaml(self, path: str | None = None) -> str:
         """The config as YAML text (written to ``path`` if given); :meth:`from_yaml` reads it back exactly."""

@@ -10,7 +10,6 @@ import numpy as np
 import torch
 
 from autorl_gym.algorithms.base import Agent
-from autorl_gym.algorithms.td3 import add_exploration_noise
 from autorl_gym.coercion import shown
 from autorl_gym.stacking import StackedMLP
 from autorl_gym.tasks import TaskSpec, is_pixels, make_task
@@ -237,7 +236,8 @@ def rollout_lockstep(
 
     Each member draws from its own generator in the same order as
     :func:`rollout`, so the results equal a member-by-member evaluation up to
-    float rounding in the actor's forward pass.
+    float rounding in the policy network's forward pass. Only for algorithms with ``lockstep``: their agents'
+    ``act`` is ``act_from_output(policy_net(obs), ...)``.
     """
     episodes = [_Episode(env, rng, min_steps, 1) for env, rng in zip(envs, rngs)]
     groups: dict[int, list[int]] = {}
@@ -246,7 +246,7 @@ def rollout_lockstep(
     stacks = {}
     if not random_actions:
         stacks = {
-            depth: StackedMLP([agents[i].actor for i in members], agents[members[0]].device)
+            depth: StackedMLP([agents[i].policy_net for i in members], agents[members[0]].device)
             for depth, members in groups.items()
         }
     while any(e.active for e in episodes):
@@ -262,12 +262,10 @@ def rollout_lockstep(
             agent = agents[live[0]]
             obs = torch.as_tensor(np.stack([episodes[i].obs for i in members]), device=agent.device)[:, None, :]
             with torch.no_grad():
-                raw = stacks[depth].forward(stacks[depth].params, obs)[:, 0, :] * agent.action_scale + agent.action_bias
-            raw = raw.cpu().numpy()
+                out = stacks[depth].forward(stacks[depth].params, obs)[:, 0, :]
             for row, i in enumerate(members):
                 if episodes[i].active:
-                    e = episodes[i]
-                    actions[i] = add_exploration_noise(raw[row][None], noise, e.rng, e.low, e.high)[0]
+                    actions[i] = agents[i].act_from_output(out[row : row + 1], noise, episodes[i].rng)[0]
         for i, action in actions.items():
             episodes[i].step(action)
     return [e.result() for e in episodes]
@@ -287,7 +285,6 @@ def noise_free_return(agent: Agent, env: gym.Env, episodes: int, rng: np.random.
 
 __all__ = [
     "Rollout",
-    "add_exploration_noise",
     "make_task",
     "noise_free_return",
     "noise_free_returns",

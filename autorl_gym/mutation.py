@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.td3 import TD3Agent
+from autorl_gym.algorithms.base import Agent
 from autorl_gym.config import ACTIVATIONS, OPERATORS, MutationConfig
 
 OPERATOR_CODES: dict[str, int] = {name: code for code, name in enumerate(OPERATORS)}
@@ -29,12 +29,12 @@ def _torch_generator(rng: np.random.Generator) -> torch.Generator:
     return torch.Generator().manual_seed(int(rng.integers(2**62)))
 
 
-def mutate_noop(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+def mutate_noop(agent: Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
     """Change nothing: the member just trains longer with its current settings."""
     return _record("noop")
 
 
-def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+def mutate_gaussian(agent: Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
     """Perturb a subset of the ACTOR's weight matrices (ERL, Khadka & Tumer 2018, Algorithm 3); for DQN, of every
     stream's (``agent.gaussian_networks``; a noisy layer's means, not its noise scales). A SAC actor's output layer
     holds the mean and the ``log_std`` rows: the entries fall on both (docs/algorithms.md, SAC).
@@ -72,7 +72,7 @@ def mutate_gaussian(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConf
     return _record("gaussian", matrices=chosen, entries=entries)
 
 
-def mutate_activation(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+def mutate_activation(agent: Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
     """Switch to a different activation: each TD3 network (actor, critic_1, critic_2) draws its own; a DQN agent
     draws one for its whole Q-function (every stream and a pixel agent's torso: ``SHARED_ACTIVATION``), as the
     original code."""
@@ -104,7 +104,7 @@ first, as the original code falls back to adding channels."""
 
 
 def _grow_head(
-    agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig, want_layer: bool | None = None
+    agent: Agent, rng: np.random.Generator, cfg: MutationConfig, want_layer: bool | None = None
 ) -> dict[str, Any]:
     """Grow every MLP of ``agent`` alike: a new layer where ``want_layer`` (``None``: drawn with
     ``new_layer_prob``) or where no layer has room, else more nodes (or a new layer at the layer cap);
@@ -128,13 +128,13 @@ def _grow_head(
     return {"change": "add_nodes", "layer": layer, "nodes": nodes}
 
 
-def _pixel_change(agent: TD3Agent, change: str, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+def _pixel_change(agent: Agent, change: str, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
     if change.startswith("cnn_"):
         return agent.mutate_torso(rng, change.removeprefix("cnn_"))
     return _grow_head(agent, rng, cfg, want_layer=change == "add_layer")
 
 
-def mutate_architecture(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+def mutate_architecture(agent: Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
     """Grow actor and critics the same way: a new layer (p=``new_layer_prob``) or more nodes; a pixel DQN draws
     from :data:`PIXEL_ARCHITECTURE_CHANGES` (its convolutional torso or its MLP head, see
     ``DQNAgent.mutate_torso``).
@@ -160,7 +160,7 @@ def mutate_architecture(agent: TD3Agent, rng: np.random.Generator, cfg: Mutation
     return _record("architecture", change="none", reason="at every cap of the torso and the head", refused=refused)
 
 
-def mutate_hyperparameter(agent: TD3Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+def mutate_hyperparameter(agent: Agent, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
     """Multiply the actor or the critic learning rate (50/50; DQN: its one rate) by 0.8 or 1.2, clipped to
     [lr_min, lr_max]."""
     names = agent.LEARNING_RATES  # TD3: actor or critic; DQN: its one Q-network rate
@@ -172,7 +172,7 @@ def mutate_hyperparameter(agent: TD3Agent, rng: np.random.Generator, cfg: Mutati
     return _record("hyperparameter", name=name, factor=factor, old=old, new=new)
 
 
-MUTATIONS: tuple[Callable[[TD3Agent, np.random.Generator, MutationConfig], dict[str, Any]], ...] = (
+MUTATIONS: tuple[Callable[[Agent, np.random.Generator, MutationConfig], dict[str, Any]], ...] = (
     mutate_noop,
     mutate_gaussian,
     mutate_activation,
@@ -181,7 +181,7 @@ MUTATIONS: tuple[Callable[[TD3Agent, np.random.Generator, MutationConfig], dict[
 )
 
 
-def mutate(agent: TD3Agent, code: int, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
+def mutate(agent: Agent, code: int, rng: np.random.Generator, cfg: MutationConfig) -> dict[str, Any]:
     """Apply the operator with action value ``code`` to ``agent`` in place and return its record."""
     if not 0 <= int(code) < len(MUTATIONS):
         raise ValueError(f"invalid operator code {code!r}: must be 0..{len(MUTATIONS) - 1} ({', '.join(OPERATORS)})")

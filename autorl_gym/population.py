@@ -7,8 +7,9 @@ from typing import Any
 
 from autorl_gym.algorithms import Agent, agent_from_state, get_algorithm, kind_of
 from autorl_gym.coercion import first_mismatch, int_in, shown
-from autorl_gym.config import ACTIVATIONS, ALGORITHM_MODULES, MAX_DIM, MAX_LAYERS, MAX_UNITS, SEARLConfig
+from autorl_gym.config import ACTIVATIONS, MAX_DIM, MAX_LAYERS, MAX_UNITS, SEARLConfig
 from autorl_gym.networks import mlp_parameter_count
+from autorl_gym.registry import registered
 
 
 @dataclass
@@ -125,8 +126,8 @@ def check_agent_file(agent: Any) -> None:
     if not isinstance(agent, dict):
         raise ValueError(f"the agent is a {type(agent).__name__}, not a mapping")
     kind = kind_of(agent)
-    if kind not in ALGORITHM_MODULES:
-        raise ValueError(f"agent kind {shown(kind)}: must be one of {sorted(ALGORITHM_MODULES)}")
+    if kind not in registered():
+        raise ValueError(f"agent kind {shown(kind)}: must be one of {sorted(registered())}")
     algorithm = get_algorithm(kind)
     arch = agent.get("arch")
     if not isinstance(arch, dict) or frozenset(arch) not in algorithm.agent_networks:

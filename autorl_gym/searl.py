@@ -270,7 +270,11 @@ class SEARL:
         raised; its task copy is replaced. An episode in which an observation,
         action or reward was not finite is left out of the replay and of the
         fitness (:func:`~autorl_gym.evaluation.without_non_finite`; a warning
-        names the member). Returns the environment steps taken.
+        names the member).
+
+        :param random_actions: act uniformly at random instead of by the policies (the random warm-up).
+        :param skip: slots not to run (their fitness ``-inf``).
+        :return: the environment steps taken.
         """
         return self._drive(self._evaluate(random_actions, skip))
 
@@ -354,7 +358,11 @@ class SEARL:
         return [int(i) for i in chosen]
 
     def mutate(self, operator_codes: Sequence[int]) -> list[dict[str, Any]]:
-        """Apply operator ``operator_codes[slot]`` to each slot; returns one record per slot."""
+        """Apply operator ``operator_codes[slot]`` to each slot.
+
+        :param operator_codes: one operator code (0-4) per slot.
+        :return: one mutation record per slot.
+        """
         records = []
         for slot, (member, code) in enumerate(zip(self.population, operator_codes)):
             if slot == 0 and not self.cfg.population.mutate_elite:
@@ -370,7 +378,10 @@ class SEARL:
 
     def train_steps(self, frames: int) -> int:
         """Gradient steps per member: ``max(min_train_steps, train_fraction * F)``, where F is ``frames`` (the
-        population's, ``train_frames="population"``) or a member's share ``frames / N`` (``"member"``)."""
+        population's, ``train_frames="population"``) or a member's share ``frames / N`` (``"member"``).
+
+        :param frames: the environment steps of the previous evaluation, all members together.
+        """
         run = self.cfg.run
         if run.train_frames == "member":
             frames = frames / len(self.population)
@@ -380,7 +391,11 @@ class SEARL:
         """Train every member for ``steps`` updates from its replay (the shared one; per-member seeds).
 
         A member whose replay is still empty (every transition it could learn from was non-finite) skips the
-        phase: 0 steps, losses ``nan``, not diverged; its age does not grow."""
+        phase: 0 steps, losses ``nan``, not diverged; its age does not grow.
+
+        :param steps: updates per member (:meth:`train_steps`).
+        :return: one training summary per slot.
+        """
         return self._drive(self._train(steps))
 
     def _train(self, steps: int):
@@ -413,10 +428,10 @@ class SEARL:
 
     @torch.no_grad()
     def measure_saturation(self) -> None:
-        """Each member's actor saturation: the fraction of up to ``SATURATION_STATES`` replay states (evenly
-        spaced, so no RNG is drawn) whose action lies within 1 % of the bounds (``|tanh| > 0.98``). A saturated
-        tanh has next to no gradient, so an actor at 1 cannot learn its way back. DQN has no bounded actor: its
-        members' saturation stays 0."""
+        """Each member's policy saturation, where the algorithm ``measures_saturation`` (a tanh ``policy_net``):
+        the fraction of up to ``SATURATION_STATES`` replay states (evenly spaced, so no RNG is drawn) whose action
+        lies within 1 % of the bounds (``|tanh| > 0.98``). A saturated tanh has next to no gradient, so an actor at
+        1 cannot learn its way back. Elsewhere (SAC, DQN) the members' saturation stays 0."""
         if not self.algorithm.measures_saturation:
             return
         for member, replay in zip(self.population, self.replays):
@@ -425,7 +440,7 @@ class SEARL:
                 continue
             idx = np.linspace(0, size - 1, min(size, self.SATURATION_STATES)).astype(np.int64)
             states = torch.as_tensor(replay.observations(idx), device=self.cfg.run.device)
-            member.saturation = float((member.agent.actor(states).abs() > 0.98).float().mean())
+            member.saturation = float((member.agent.policy_net(states).abs() > 0.98).float().mean())
 
     # ---------------------------------------------------------- checkpoints
     RNG_NAMES = ("init_rng", "eval_rng", "select_rng", "mutate_rng", "train_rng")
@@ -438,6 +453,8 @@ class SEARL:
         the start of every training phase. The inner tasks have no state to
         save either: every episode starts from ``reset(seed=...)`` with a seed
         from the evaluation RNG, and evaluations always end with an episode.
+
+        :param include_replay: whether to include the replay's filled part (``None`` in its place otherwise).
         """
         replay = None
         if include_replay:  # one state, or (shared_replay=False) one per slot
@@ -461,7 +478,10 @@ class SEARL:
         """Restore a state written by :meth:`state` into a run built with the same config.
 
         Every count and shape is checked against this run's config (caps, population size) and the
-        task's spaces before anything is allocated: a ``ValueError`` names the first bad value.
+        task's spaces before anything is allocated.
+
+        :param state: what :meth:`state` returned (or a checkpoint's copy of it).
+        :raises ValueError: a count or shape that does not fit this run (the first bad value named).
         """
         counters = {k: int(state[k]) for k in ("generation", "interactions", "next_id", "last_frames")}
         bad = {k: v for k, v in counters.items() if v < 0}
@@ -477,7 +497,7 @@ class SEARL:
                 if not (key == "parent_id" and value is None):
                     int_in(value, 0, max(counters["next_id"] - 1, 0), f"member {key}")
             check_agent_file(member["agent"])
-            check_agent_state(member["agent"], self.cfg, self.algorithm.expected_networks(), self.algorithm.name)
+            check_agent_state(member["agent"], self.cfg, self.algorithm.networks(), self.algorithm.name)
             check_saved_weights(member["agent"])  # its weights against its architecture, still before any is built
         self.generation_count = counters["generation"]
         self.interactions = counters["interactions"]
@@ -528,14 +548,22 @@ class SEARL:
         return GenerationResult(records=records, selected=selected, frames=frames, timings=timings)
 
     def generation(self, operator_codes: Sequence[int]) -> GenerationResult:
-        """mutate (per ``operator_codes``) -> train -> evaluate -> select."""
+        """mutate (per ``operator_codes``) -> train -> evaluate -> select.
+
+        :param operator_codes: one operator code (0-4) per slot.
+        :raises RuntimeError: before :meth:`start`.
+        :raises ValueError: not one integer code in range per slot.
+        """
         return self._drive(self.generation_phases(operator_codes))
 
     def generation_phases(self, operator_codes: Sequence[int]):
         """:meth:`generation` as a generator of its two heavy phases: it yields a :class:`TrainRequest` (where a
         member can train) and an :class:`EvaluateRequest`, takes each one's results back by ``send``, and returns
         the :class:`GenerationResult`. :meth:`generation` runs the requests on this run's executor; the vectorised
-        meta-environment runs many runs' requests together (:mod:`autorl_gym.vector_env`)."""
+        meta-environment runs many runs' requests together (:mod:`autorl_gym.vector_env`).
+
+        :param operator_codes: as for :meth:`generation`.
+        """
         if not self.started:
             raise RuntimeError("call SEARL.start() before SEARL.generation()")
         n = len(self.population)

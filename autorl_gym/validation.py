@@ -2,22 +2,16 @@
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.util
-import math
 from typing import TYPE_CHECKING
 
 from autorl_gym.choices import (
     ACTIVATIONS,
-    ALGORITHMS,
     EVALUATORS,
     EXECUTORS,
     INIT_HYPERPARAMETERS,
-    MAX_ATOMS,
-    MAX_BATCH,
     MAX_FITNESS_HISTORY,
     MAX_LAYERS,
-    MAX_N_STEP,
     MAX_POPULATION,
     MAX_THREADS,
     MAX_UNITS,
@@ -33,6 +27,7 @@ from autorl_gym.choices import (
     renamed,
 )
 from autorl_gym.coercion import check, closest
+from autorl_gym.registry import algorithm_names, get_algorithm
 
 if TYPE_CHECKING:
     from autorl_gym.config import SEARLConfig
@@ -40,7 +35,7 @@ if TYPE_CHECKING:
 
 def validate_config(cfg: SEARLConfig) -> None:
     """Check every range of ``cfg``; raise one ``ValueError`` naming the first bad field and its value."""
-    r, p, m, t = cfg.run, cfg.population, cfg.mutation, cfg.td3
+    r, p, m = cfg.run, cfg.population, cfg.mutation
     check(isinstance(r.task, str) and r.task != "", "task", r.task, "a non-empty Gymnasium id")
     check(r.budget > 0, "budget", r.budget, "a positive number of interactions")
     check(r.min_eval_steps >= 1, "min_eval_steps", r.min_eval_steps, ">= 1")
@@ -69,33 +64,8 @@ def validate_config(cfg: SEARLConfig) -> None:
         check_layers(p.cnn_channels, p.cnn_kernels, p.cnn_strides, p.max_conv_layers, p.max_channels)
     except ValueError as exc:  # name the config fields
         raise ValueError(f"{exc} (the pixel torso's cnn_channels, cnn_kernels, cnn_strides, max_conv_layers)") from None
-    sac = cfg.sac
-    check(1 <= sac.sac_batch_size <= MAX_BATCH, "sac_batch_size", sac.sac_batch_size, f"1 to {MAX_BATCH:,}")
-    check(0 <= sac.sac_gamma <= 1, "sac_gamma", sac.sac_gamma, "in [0, 1]")
-    check(0 < sac.sac_tau <= 1, "sac_tau", sac.sac_tau, "in (0, 1]")
-    check(sac.alpha_lr > 0, "alpha_lr", sac.alpha_lr, "> 0")
-    check(sac.init_alpha > 0 and math.isfinite(sac.init_alpha), "init_alpha", sac.init_alpha, "a finite number > 0")
-    te = sac.target_entropy
-    check(te is None or math.isfinite(te), "target_entropy", te, "None (-|A|) or a finite number")
-    d = cfg.dqn
-    check(r.algorithm in ALGORITHMS, "algorithm", r.algorithm, f"one of {ALGORITHMS}")
-    check(1 <= d.n_step <= MAX_N_STEP, "n_step", d.n_step, f"1 to {MAX_N_STEP:,}")
-    check(d.noisy_std > 0, "noisy_std", d.noisy_std, "> 0")
-    check(2 <= d.atoms <= MAX_ATOMS, "atoms", d.atoms, f"2 to {MAX_ATOMS:,}")
-    both = f"set together with v_max ({d.v_max}), or both None (chosen from the task)"
-    check((d.v_min is None) == (d.v_max is None), "v_min", d.v_min, both)
-    check(d.v_min is None or d.v_min < d.v_max, "v_min", d.v_min, f"< v_max ({d.v_max})")
-    check(0 <= d.epsilon <= 1, "epsilon", d.epsilon, "a probability in [0, 1]")
-    check(d.reward_clip is None or d.reward_clip >= 0, "reward_clip", d.reward_clip, ">= 0 (0: off) or None (auto)")
-    check(d.noisy or d.epsilon > 0, "epsilon", d.epsilon, "> 0 when noisy=false (nothing else would explore)")
-    check(0 <= d.dqn_gamma <= 1, "dqn_gamma", d.dqn_gamma, "in [0, 1]")
-    check(1 <= d.dqn_batch_size <= MAX_BATCH, "dqn_batch_size", d.dqn_batch_size, f"1 to {MAX_BATCH:,}")
-    check(0 < d.dqn_tau <= 1, "dqn_tau", d.dqn_tau, "in (0, 1]")
-    check(d.dqn_grad_clip >= 0, "dqn_grad_clip", d.dqn_grad_clip, ">= 0 (0: no clip)")
-    choices = d.dqn_new_node_choices
-    check(
-        len(choices) > 0 and all(n >= 1 for n in choices), "dqn_new_node_choices", choices, "a non-empty list of >= 1"
-    )
+    names = algorithm_names()
+    check(r.algorithm in names, "algorithm", r.algorithm, f"one of {names}")
     e = cfg.experiment
     check(e.method in METHODS, "method", e.method, f"one of {list(METHODS)}")
     alone = e.method in ("single", "random-search", "tpe")  # one agent trained alone, with fixed hyperparameters
@@ -147,16 +117,11 @@ def validate_config(cfg: SEARLConfig) -> None:
     check(m.super_mutation_std >= 0, "super_mutation_std", m.super_mutation_std, ">= 0")
     check(m.weight_clip > 0, "weight_clip", m.weight_clip, "> 0")
     check(len(m.lr_factors) > 0 and all(f > 0 for f in m.lr_factors), "lr_factors", m.lr_factors, "positive factors")
-    check(0 <= t.gamma <= 1, "gamma", t.gamma, "in [0, 1]")
-    check(0 < t.tau <= 1, "tau", t.tau, "in (0, 1]")
-    check(t.policy_noise >= 0, "policy_noise", t.policy_noise, ">= 0")
-    check(t.noise_clip >= 0, "noise_clip", t.noise_clip, ">= 0")
-    check(t.policy_delay >= 1, "policy_delay", t.policy_delay, ">= 1")
-    check(1 <= t.batch_size <= MAX_BATCH, "batch_size", t.batch_size, f"1 to {MAX_BATCH:,}")
-    check(t.preactivation_penalty >= 0, "preactivation_penalty", t.preactivation_penalty, ">= 0")
-    check(t.grad_clip >= 0, "grad_clip", t.grad_clip, ">= 0 (0: no clamp)")
+    for section in cfg.algorithm_sections.values():  # each algorithm's own ranges
+        if hasattr(section, "validate"):
+            section.validate()
     if r.algorithm != "auto":  # "auto" is checked where the task's action space resolves it (resolve_run)
-        check_algorithm_settings(cfg, r.algorithm)
+        get_algorithm(r.algorithm).check_settings(cfg)
     check(
         p.init_hyperparameters in INIT_HYPERPARAMETERS,
         "init_hyperparameters",
@@ -197,20 +162,6 @@ def validate_config(cfg: SEARLConfig) -> None:
             r.budget,
             budget_rule(f"at least population_size x min_eval_steps = {min_generation}"),
         )
-
-
-def check_algorithm_settings(cfg: SEARLConfig, algorithm: str) -> None:
-    """One ``ValueError`` where a setting of ``algorithm``'s own section (a registered name, not ``"auto"``) does not
-    fit the run: ``replay_capacity`` below its batch size, or a learning rate of its own (SAC's ``alpha_lr``) outside
-    ``[lr_min, lr_max]``, the bounds its observation shows. The one check of :meth:`SEARLConfig.validate` (a named
-    algorithm) and of :func:`autorl_gym.algorithms.resolve_run` (the one ``"auto"`` picks)."""
-    section, m = getattr(cfg, algorithm), cfg.mutation
-    batch = section.batch_size
-    capacity = cfg.run.replay_capacity
-    check(capacity >= batch, "replay_capacity", capacity, f">= the batch size of {algorithm.upper()} ({batch})")
-    for name in (f.name for f in dataclasses.fields(section) if f.name.endswith("_lr")):
-        lr = getattr(section, name)
-        check(m.lr_min <= lr <= m.lr_max, name, lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
 
 
 def budget_rule(first_evaluation: str) -> str:

@@ -7,7 +7,8 @@ import json
 import pytest
 
 from autorl_gym import SEARLEnv
-from autorl_gym.config import MutationConfig, PopulationConfig, RunConfig, SEARLConfig, TD3Config
+from autorl_gym.algorithms.td3 import TD3Config
+from autorl_gym.config import MutationConfig, PopulationConfig, RunConfig, SEARLConfig
 
 
 def test_defaults_match_the_paper():

@@ -12,17 +12,18 @@ import torch
 from torch import nn
 
 from autorl_gym.algorithms.dqn import (
-    SETTINGS,
     DQNAgent,
+    DQNConfig,
     DQNLearner,
     categorical_projection,
     dqn_update,
     n_step_transitions,
 )
-from autorl_gym.config import DQNConfig, SEARLConfig
+from autorl_gym.algorithms.dqn.agent import SETTINGS
+from autorl_gym.algorithms.dqn.sequential import DQNTrainer, train_dqn
+from autorl_gym.config import SEARLConfig
 from autorl_gym.networks import EvolvableMLP, NoisyLinear
 from autorl_gym.replay import ReplayMemory
-from autorl_gym.trainers.dqn import DQNTrainer, train_dqn
 
 OBS_DIM, N_ACTIONS = 4, 3
 CFG = DQNConfig()
@@ -152,7 +153,7 @@ def test_n_step_with_n_1_gives_the_transitions_back_and_long_n_the_episode_retur
 
 def test_store_clips_the_rewards_of_the_replay_only():
     from autorl_gym.algorithms import TaskSpec
-    from autorl_gym.algorithms.dqn_algorithm import DQN
+    from autorl_gym.algorithms.dqn import DQN
     from autorl_gym.evaluation import Rollout
 
     spec = TaskSpec.probe("CartPole-v1")

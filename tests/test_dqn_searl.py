@@ -219,7 +219,7 @@ def test_cartpole_gets_a_support_its_returns_fit_and_explicit_ones_are_kept(capl
     than ~11 steps from failure was clamped at v_max for every action. Now the start evaluation's rewards choose
     [0, 99.3] for every member, before anything trains; explicit bounds, and clipped rewards, are kept."""
     env = SEARLEnv(**TINY_DQN)
-    with caplog.at_level("INFO", logger="autorl_gym.algorithms.dqn_algorithm"):
+    with caplog.at_level("INFO", logger="autorl_gym.algorithms.dqn"):
         env.reset(seed=0)
     assert "C51 support [0, 99.34]" in caplog.text
     for member in env.searl.population:
@@ -243,7 +243,7 @@ def test_rewards_past_the_chosen_support_are_warned_about_once(caplog):
     env.reset(seed=0)
     searl = env.searl
     searl.algorithm.c51_range = (0.0, 10.0)  # as if the start evaluation had seen rewards of at most ~0.1
-    with caplog.at_level("WARNING", logger="autorl_gym.algorithms.dqn_algorithm"):
+    with caplog.at_level("WARNING", logger="autorl_gym.algorithms.dqn"):
         env.step(np.zeros(TINY_DQN["population_size"], dtype=np.int64))
         env.step(np.zeros(TINY_DQN["population_size"], dtype=np.int64))
     assert caplog.text.count("reach past the C51 support [0, 10]") == 1

@@ -10,12 +10,12 @@ import pytest
 import torch
 
 from autorl_gym.algorithms import get_algorithm
-from autorl_gym.algorithms.dqn import DQNAgent
-from autorl_gym.config import DQNConfig, SEARLConfig
+from autorl_gym.algorithms.dqn import DQNAgent, DQNConfig
+from autorl_gym.algorithms.dqn.sequential import train_dqn
+from autorl_gym.algorithms.dqn.stacked import StackedDQNTrainer, train_dqn_stacked
+from autorl_gym.config import SEARLConfig
 from autorl_gym.replay import ReplayMemory
 from autorl_gym.searl import SEARL
-from autorl_gym.trainers.dqn import train_dqn
-from autorl_gym.trainers.dqn_stacked import StackedDQNTrainer, train_dqn_stacked
 
 OBS, ACTIONS = 4, 3
 MEMBERS = [([16], "relu"), ([24], "tanh"), ([16], "relu"), ([20], "elu")]  # mixed widths and activations

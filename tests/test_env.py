@@ -525,7 +525,7 @@ def test_budget_of_exactly_one_generation_is_refused_by_validation_with_the_rese
 
 @pytest.mark.parametrize("trainer", ["auto", "sequential", "stacked"])
 def test_trainer_backend_is_resolved_once_and_recorded(trainer, tmp_path):
-    from autorl_gym.trainers import BACKENDS, fused_available
+    from autorl_gym.algorithms.td3 import BACKENDS, fused_available
 
     env = make_env(trainer=trainer)
     expected = ("fused" if fused_available() else "stacked") if trainer == "auto" else trainer

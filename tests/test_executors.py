@@ -12,13 +12,13 @@ import pytest
 import torch
 from tiny import tiny
 
+from autorl_gym.algorithms.td3 import make_trainer
 from autorl_gym.app.run_directory import RunDirectory
 from autorl_gym.config import RAY_MISSING, SEARLConfig
 from autorl_gym.evaluation import make_task, rollout, rollout_lockstep
 from autorl_gym.executors.ray_executor import MAX_SOCKET_PATH, RAY_TEMP_DIR, SOCKET_TAIL, ray_temp_dir
 from autorl_gym.executors.serial import SerialExecutor
 from autorl_gym.searl import SEARL
-from autorl_gym.trainers import make_trainer
 
 SMALL = tiny(population_size=4, trainer="sequential")
 

@@ -10,16 +10,15 @@ import pytest
 import torch
 from tiny import agents_from_specs, make_replay, max_weight_diff
 
-import autorl_gym.trainers as trainers
-from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.config import TD3Config
+import autorl_gym.algorithms.td3.backends as trainers
+from autorl_gym.algorithms.td3 import TD3Agent, TD3Config, fused, kernels, make_trainer
+from autorl_gym.algorithms.td3.fused import FlatAdam, FlatStack, FusedTrainer, train_td3_fused
+from autorl_gym.algorithms.td3.kernels import load_kernels
+from autorl_gym.algorithms.td3.sequential import SequentialTrainer, train_td3
+from autorl_gym.algorithms.td3.stacked import StackedTrainer, train_td3_stacked
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.stacking import LN_EPS
-from autorl_gym.trainers import fused, kernels, make_trainer, phase
-from autorl_gym.trainers.fused import FlatAdam, FlatStack, FusedTrainer, train_td3_fused
-from autorl_gym.trainers.kernels import load_kernels
-from autorl_gym.trainers.sequential import SequentialTrainer, train_td3
-from autorl_gym.trainers.stacked import StackedTrainer, train_td3_stacked
+from autorl_gym.trainers import phase
 
 pytestmark = pytest.mark.skipif(kernels.find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
 

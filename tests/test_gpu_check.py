@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from autorl_gym.trainers import kernels
+from autorl_gym.algorithms.td3 import kernels
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "speed" / "gpu_check.py"

@@ -16,11 +16,10 @@ import pytest
 import torch
 from tiny import agents_from_specs, make_replay, max_weight_diff
 
+import autorl_gym.algorithms.td3.stacked as stacked_module
 import autorl_gym.trainers.graphs as graphs
-import autorl_gym.trainers.stacked as stacked_module
-from autorl_gym.config import TD3Config
-from autorl_gym.trainers import make_trainer
-from autorl_gym.trainers.stacked import StackedTrainer
+from autorl_gym.algorithms.td3 import TD3Config, make_trainer
+from autorl_gym.algorithms.td3.stacked import StackedTrainer
 
 SPECS = [
     ([32], "relu", "tanh", 1e-3, 2e-3),

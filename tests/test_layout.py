@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from autorl_gym.config import ALGORITHM_MODULES, SEARLConfig
+from autorl_gym.config import SEARLConfig
 from autorl_gym.env import SEARLEnv
+from autorl_gym.registry import registered
 from autorl_gym.searl import SEARL
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,12 +77,38 @@ def test_no_module_imports_itself_through_others():
     assert not circles, f"import circles: {sorted({' -> '.join(c + [c[0]]) for c in circles})[:5]}"
 
 
-ALGORITHM_HOMES = ("autorl_gym/algorithms/", "autorl_gym/config.py", "autorl_gym/choices.py")
+ALGORITHM_HOMES = ("autorl_gym/algorithms/", "autorl_gym/registry.py", "autorl_gym/config.py", "autorl_gym/choices.py")
 """Where an algorithm's name may be written: its modules and the registry (with the configuration's sections)."""
 
 
+def algorithm_folders() -> set[str]:
+    return {p.name for p in (ROOT / "autorl_gym" / "algorithms").iterdir() if (p / "__init__.py").exists()}
+
+
+def test_no_module_outside_an_algorithms_folder_imports_it():
+    """The core (and agents, the app) reach an algorithm only through the registry and the protocol; another
+    algorithm may build on one (SAC, DDPG on TD3), through its package's public names only, never its modules."""
+    known = modules()
+    folders = algorithm_folders()
+    assert {"td3", "dqn", "sac", "ddpg"} <= folders
+    found = []
+    for name, path in known.items():
+        parts = name.split(".")
+        own = parts[2] if parts[:2] == ["autorl_gym", "algorithms"] and len(parts) > 2 else None
+        for target in imported(name, path, known):
+            tparts = target.split(".")
+            if tparts[:2] != ["autorl_gym", "algorithms"] or len(tparts) < 3 or tparts[2] not in folders:
+                continue
+            if tparts[2] == own:
+                continue
+            if own in folders and len(tparts) == 3:  # another algorithm's package: its public names
+                continue
+            found.append(f"{name} imports {target}")
+    assert not found, found
+
+
 def test_no_algorithm_is_branched_on_outside_its_modules_and_the_registry():
-    names = set(ALGORITHM_MODULES)
+    names = set(registered())
     found = []
     for path in modules().values():
         relative = path.relative_to(ROOT).as_posix()

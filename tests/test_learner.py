@@ -10,11 +10,10 @@ from tiny import TINY_META_EPISODE, agents_from_specs, make_replay, max_weight_d
 from autorl_gym import SEARLEnv
 from autorl_gym.algorithms import agent_from_state
 from autorl_gym.algorithms.learner import after_mutation, load_learner_state
-from autorl_gym.algorithms.td3 import td3_update
+from autorl_gym.algorithms.td3 import TD3Config, make_trainer, td3_update
 from autorl_gym.checkpoint import CheckpointError
-from autorl_gym.config import SEARLConfig, TD3Config
+from autorl_gym.config import SEARLConfig
 from autorl_gym.mutation import mutate
-from autorl_gym.trainers import make_trainer
 from autorl_gym.trainers.phase import batch_to_torch, phase_draws
 
 SPEC = [([16], "relu", "relu", 1e-3, 2e-3)]

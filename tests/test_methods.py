@@ -18,6 +18,7 @@ from tiny import agents_from_specs, max_weight_diff, tiny
 from agents import PBTExplorePolicy, make_controller
 from agents.pbt import copied_slots
 from autorl_gym import SEARLEnv
+from autorl_gym.algorithms.td3 import make_trainer
 from autorl_gym.app.cli import main
 from autorl_gym.app.random_search import read_trials, trial_plan
 from autorl_gym.app.runner import RunDirectory
@@ -34,7 +35,6 @@ from autorl_gym.search_space import (
 )
 from autorl_gym.searl import SEARL
 from autorl_gym.selection import truncation_select
-from autorl_gym.trainers import make_trainer
 from autorl_gym.trainers.phase import stacked_draws
 
 TINY = tiny(population_size=4, budget=3000)

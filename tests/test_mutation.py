@@ -382,8 +382,8 @@ def test_searl_training_phase_uses_mutated_learning_rates(trainer):
     """End to end through SEARL.mutate -> SEARL.train, for any trainer backend: each member ends up
     exactly where the reference train_td3 takes it with the MUTATED learning rate (and measurably
     elsewhere than with the old one)."""
+    from autorl_gym.algorithms.td3.sequential import train_td3
     from autorl_gym.searl import SEARL
-    from autorl_gym.trainers.sequential import train_td3
 
     class Recorder:
         def __init__(self, inner):

@@ -16,6 +16,7 @@ from autorl_gym.algorithms import get_algorithm
 from autorl_gym.algorithms.sac import (
     FusedSACTrainer,
     SACAgent,
+    SACConfig,
     SequentialSACTrainer,
     StackedSACTrainer,
     sac_update,
@@ -23,7 +24,7 @@ from autorl_gym.algorithms.sac import (
 )
 from autorl_gym.app.runner import run_experiment
 from autorl_gym.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from autorl_gym.config import MutationConfig, SACConfig, SEARLConfig
+from autorl_gym.config import MutationConfig, SEARLConfig
 from autorl_gym.mutation import mutate_gaussian
 from autorl_gym.replay import ReplayMemory
 from autorl_gym.searl import SEARL
@@ -283,10 +284,11 @@ def test_every_method_runs_sac_and_keeps_an_agent_that_predicts(tmp_path, method
     assert action.shape == (1,) and -2 <= action[0] <= 2
 
 
-def test_sac_is_one_module_and_one_registry_entry():
-    from autorl_gym.config import ALGORITHM_MODULES
+def test_sac_is_one_folder_and_one_registry_entry():
+    from autorl_gym.algorithms.sac import SAC
+    from autorl_gym.registry import registered
 
-    assert ALGORITHM_MODULES["sac"] == "autorl_gym.algorithms.sac"
+    assert "sac" in registered() and get_algorithm("sac") is SAC
     assert get_algorithm("sac").name == "sac" and not get_algorithm("sac").auto
 
 

@@ -10,17 +10,17 @@ import pytest
 import torch
 from tiny import HIGH, LOW, agents_from_specs, make_replay, max_weight_diff
 
+import autorl_gym.algorithms.td3.backends as trainers
 import autorl_gym.searl as searl_module
-import autorl_gym.trainers as trainers
-from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.config import SEARLConfig, TD3Config
+from autorl_gym.algorithms.td3 import TD3Agent, TD3Config, fused_available, kernels, make_trainer
+from autorl_gym.algorithms.td3.fused import FusedTrainer
+from autorl_gym.algorithms.td3.sequential import SequentialTrainer
+from autorl_gym.algorithms.td3.stacked import BatchedAdam, StackedTrainer
+from autorl_gym.config import SEARLConfig
 from autorl_gym.networks import EvolvableMLP
 from autorl_gym.stacking import LN_EPS, StackedMLP, masked_layer_norm
-from autorl_gym.trainers import fused_available, kernels, make_trainer, phase
+from autorl_gym.trainers import phase
 from autorl_gym.trainers.base import keep_freed_memory
-from autorl_gym.trainers.fused import FusedTrainer
-from autorl_gym.trainers.sequential import SequentialTrainer
-from autorl_gym.trainers.stacked import BatchedAdam, StackedTrainer
 
 NEEDS_CXX = pytest.mark.skipif(kernels.find_cxx_compiler() is None, reason="the fused kernels need a C++ compiler")
 STACKED_BACKENDS = ["stacked", pytest.param("fused", marks=NEEDS_CXX)]

@@ -9,11 +9,10 @@ import pytest
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.td3 import TD3Agent, TD3Learner, td3_update
-from autorl_gym.config import TD3Config
+from autorl_gym.algorithms.td3 import TD3Agent, TD3Config, TD3Learner, td3_update
+from autorl_gym.algorithms.td3.sequential import train_td3
 from autorl_gym.replay import ReplayMemory
 from autorl_gym.trainers.phase import batch_to_torch
-from autorl_gym.trainers.sequential import train_td3
 
 OBS_DIM = 3
 LOW, HIGH = np.array([-1.0, 0.0]), np.array([3.0, 2.0])  # asymmetric bounds
@@ -323,7 +322,7 @@ def test_agent_state_round_trip_keeps_caps_past_the_defaults(hidden, caps):
 def test_preactivation_penalty_gives_a_saturated_actor_its_gradient_back(backend):
     """Past |x| ~ 9 float32 tanh is exactly flat: a saturated actor gets a zero gradient and Adam never moves it
     (docs/algorithms.md, "Results behind the deviations": such members stay collapsed). The penalty pulls it back."""
-    from autorl_gym.trainers import make_trainer
+    from autorl_gym.algorithms.td3 import make_trainer
 
     replay = filled_replay()
     moved = {}

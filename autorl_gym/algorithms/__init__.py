@@ -1,37 +1,26 @@
-"""Inner off-policy algorithms that SEARL tunes, found in one registry: TD3 for continuous actions, Rainbow-style
-DQN for discrete ones.
+"""Inner off-policy algorithms that SEARL tunes, one folder each: TD3 (the paper's, continuous actions), SAC and
+DDPG (continuous), Rainbow-style DQN (discrete).
 
-The registry is ``ALGORITHM_MODULES`` in :mod:`autorl_gym.config` (name -> the module whose ``ALGORITHM`` is an
-:class:`~autorl_gym.algorithms.base.Algorithm`); :mod:`autorl_gym.algorithms.base` says what a new algorithm must
-provide. Everything outside the algorithm modules works through :func:`get_algorithm` and the
-:class:`~autorl_gym.algorithms.base.Agent` protocol.
+Each is registered by one :func:`~autorl_gym.registry.register_algorithm` call (:mod:`autorl_gym.registry`);
+:mod:`autorl_gym.algorithms.base` says what a new algorithm must provide, and what every algorithm shares lives
+beside it (:mod:`~autorl_gym.algorithms.learner`). Everything outside the algorithms' folders works through
+:func:`get_algorithm` and the :class:`~autorl_gym.algorithms.base.Agent` protocol, never an algorithm's modules.
 """
 
 from __future__ import annotations
 
-import functools
-import importlib
 from typing import Any
 
 import gymnasium as gym
 
 from autorl_gym.algorithms.base import Agent, Algorithm, TaskSpec
-from autorl_gym.config import ALGORITHM_MODULES, ALGORITHMS
-from autorl_gym.validation import check_algorithm_settings
-
-
-@functools.cache
-def get_algorithm(name: str) -> type[Algorithm]:
-    """The algorithm registered as ``name`` (one ``ValueError`` naming the registered ones otherwise)."""
-    if name not in ALGORITHM_MODULES:
-        raise ValueError(f"invalid algorithm={name!r}: must be one of {ALGORITHMS}")
-    return importlib.import_module(ALGORITHM_MODULES[name]).ALGORITHM
+from autorl_gym.registry import get_algorithm, registered
 
 
 def algorithm_for(space: gym.Space) -> str | None:
     """The algorithm ``"auto"`` picks for a task's action space (the first in the registry that handles it), or
     None."""
-    for name in ALGORITHM_MODULES:
+    for name in registered():
         algorithm = get_algorithm(name)
         if algorithm.auto and algorithm.handles(space):
             return name
@@ -61,7 +50,7 @@ def resolve_run(cfg, spec: TaskSpec) -> tuple[type[Algorithm], str]:
     of :class:`~autorl_gym.searl.SEARL` and :class:`~autorl_gym.env.SEARLEnv` (``"auto"`` resolved once)."""
     run = cfg.run
     algorithm = resolve_algorithm(run.algorithm, spec.task, spec.action_space)
-    check_algorithm_settings(cfg, algorithm.name)  # a named algorithm's were checked by validate; auto's are known here
+    algorithm.check_settings(cfg)  # a named algorithm's were checked by validate; auto's are known here
     algorithm.check_task(spec)
     trainer = algorithm.resolve_trainer(
         run.trainer, run.device, cfg.population.population_size, spec.pixels, keep_learner=not run.reset_learner

@@ -1,21 +1,23 @@
 """The seam between SEARL and its inner algorithms: what a task is, what an agent offers, what an algorithm provides.
 
 SEARL itself (:class:`~autorl_gym.searl.SEARL`) never asks which algorithm runs: it probes the task once
-(:class:`TaskSpec`), looks the algorithm up in the registry (``ALGORITHM_MODULES`` in :mod:`autorl_gym.config`,
-:func:`autorl_gym.algorithms.get_algorithm`) and from then on calls the run's :class:`Algorithm` object. A new
-algorithm is one module that defines ``ALGORITHM`` (a subclass of :class:`Algorithm`) and one registry entry. It
-must provide:
+(:class:`TaskSpec`), looks the algorithm up in the registry (:func:`autorl_gym.registry.get_algorithm`) and from
+then on calls the run's :class:`Algorithm` object and the :class:`Agent` protocol. A new algorithm is one folder
+(or module) that defines an :class:`Algorithm` subclass, and one :func:`~autorl_gym.registry.register_algorithm`
+call (``examples/custom_algorithm.py`` is the guide). It must provide:
 
-* an agent class meeting :class:`Agent` (networks the operators grow and re-activate, learning rates the
-  hyperparameter operator changes, ``act``, ``clone``, ``state``/``from_state``, ``make_learner``);
-* the class attributes of :class:`Algorithm` (its name, the action spaces it handles, the networks a saved agent
-  holds, its trainer backends) and the methods below that raise ``NotImplementedError``;
+* an agent class meeting :class:`Agent` (its ``KIND`` is the registered name; networks the operators grow and
+  re-activate, learning rates the hyperparameter operator changes, ``act``, ``clone``, ``state``/``from_state``,
+  ``make_learner``);
+* the class attributes of :class:`Algorithm` without a default (``agent_class``, ``space_description``) and the
+  methods below that raise ``NotImplementedError``; its networks are declared once, by :meth:`Algorithm.networks`;
 * at least a reference trainer backend (``"sequential"``) meeting :class:`autorl_gym.trainers.Trainer`, every other
-  backend equal to it in a test.
+  backend equal to it in a test (``tests/test_algorithm_contract.py`` runs the contract over every registered one).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
@@ -23,11 +25,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from autorl_gym.config import SEARLConfig
+from autorl_gym.coercion import check
 from autorl_gym.devices import check_device
 from autorl_gym.tasks import TaskSpec
 
 if TYPE_CHECKING:
+    from autorl_gym.config import SEARLConfig
     from autorl_gym.evaluation import Rollout
     from autorl_gym.networks import EvolvableMLP
     from autorl_gym.replay import ReplayMemory
@@ -49,11 +52,11 @@ class Agent(Protocol):
     """What every inner agent offers the rest of SEARL (TD3's and DQN's agents do)."""
 
     KIND: ClassVar[str]
-    """The registry name of its algorithm (a saved agent's ``kind``)."""
+    """The registry name of its algorithm (a saved agent's ``kind``; :attr:`Algorithm.name` is read from it)."""
     SHARED_ACTIVATION: ClassVar[bool]
     """One new activation for all networks (the activation operator), or one each."""
     LEARNING_RATES: ClassVar[tuple[str, ...]]
-    """The learning-rate attributes the hyperparameter operator may change."""
+    """The learning-rate attributes the hyperparameter operator may change (:attr:`Algorithm.learning_rates`)."""
     device: torch.device
     learner: Any
     """The target networks and optimisers of a training phase (:mod:`~autorl_gym.algorithms.learner`)."""
@@ -65,7 +68,8 @@ class Agent(Protocol):
 
     @property
     def policy_net(self) -> EvolvableMLP:
-        """The network whose sizes the architecture operator reads."""
+        """The network whose sizes the architecture operator reads (and, with ``lockstep``, the one a lockstep
+        evaluation stacks; with ``measures_saturation``, the tanh network whose saturation is measured)."""
         ...
 
     @property
@@ -78,6 +82,11 @@ class Agent(Protocol):
 
     def act(self, obs: np.ndarray, noise: float | None, rng: np.random.Generator) -> np.ndarray:
         """Actions for a batch of observations; ``noise=None``: noise-free."""
+        ...
+
+    def act_from_output(self, output: torch.Tensor, noise: float | None, rng: np.random.Generator) -> np.ndarray:
+        """Only where the algorithm has ``lockstep``: :meth:`act` given ``policy_net``'s output for the batch (the
+        lockstep evaluation stacks many members' policy networks into one pass)."""
         ...
 
     def clone(self) -> Agent: ...
@@ -108,8 +117,16 @@ class Algorithm:
     (``algorithm(cfg, spec)``), it makes the run's agents, replays and trainer, and says how they are evaluated,
     stored, checked and restored. The class attributes and class methods describe the algorithm without a run."""
 
+    agent_class: ClassVar[type]
+    """Its agent class (meeting :class:`Agent`). Its ``KIND`` is this algorithm's :attr:`name`, its
+    ``LEARNING_RATES`` this algorithm's :attr:`learning_rates`: both are read from it, never declared twice."""
     name: ClassVar[str]
-    """Its name in ``RunConfig.algorithm`` and in a saved agent's ``kind``."""
+    """Its name in ``RunConfig.algorithm`` and in a saved agent's ``kind`` (``agent_class.KIND``)."""
+    learning_rates: ClassVar[tuple[str, ...]]
+    """The learning rates its agents hold (``agent_class.LEARNING_RATES``; checked against ``lr_min``/``lr_max``)."""
+    settings: ClassVar[type | None] = None
+    """Its settings dataclass, the configuration's section named after it (``cfg.td3``; ``None``: it has none).
+    Field names must differ from every other section's; a ``validate()`` method checks their ranges."""
     space_description: ClassVar[str]
     """The action spaces it handles, in words (for errors)."""
     auto: ClassVar[bool] = True
@@ -117,19 +134,24 @@ class Algorithm:
     backends: ClassVar[tuple[str, ...]] = ("sequential",)
     """Its trainer backends; ``"sequential"`` is the reference."""
     agent_networks: ClassVar[tuple[frozenset[str], ...]]
-    """The sets of networks a saved agent of this kind may hold."""
-    learning_rates: ClassVar[tuple[str, ...]]
-    """The learning rates a saved agent holds (checked against ``lr_min``/``lr_max``)."""
+    """The sets of network names a saved agent of this kind may hold (the keys :meth:`networks` may have)."""
     lockstep: ClassVar[bool] = False
     """Whether its members may be evaluated in lockstep (``evaluator="lockstep"``: one stacked actor pass)."""
     pixels: ClassVar[bool] = False
     """Whether its agents can read frame stacks (a convolutional torso)."""
     measures_saturation: ClassVar[bool] = False
-    """Whether its agents have a bounded (tanh) actor whose saturation the observation reports."""
+    """Whether its agents have a bounded (tanh) policy network whose saturation the observation reports."""
     random_search_space: ClassVar[Any]
     """The :class:`~autorl_gym.search_space.SearchSpace` random search draws its trials from (the paper's)."""
     cnn_search_space: ClassVar[Any] = None
     """With ``pixels``: the :class:`~autorl_gym.search_space.CNNSearchSpace` of a trial's torso."""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        agent = cls.__dict__.get("agent_class")
+        if agent is not None:  # the name and the rates are the agent's
+            cls.name = agent.KIND
+            cls.learning_rates = tuple(agent.LEARNING_RATES)
 
     # ------------------------------------------------------------ without a run
     @classmethod
@@ -180,7 +202,23 @@ class Algorithm:
 
     @classmethod
     def agent_from_state(cls, state: dict[str, Any], device: str | torch.device = "cpu") -> Agent:
-        raise NotImplementedError
+        """Rebuild one of its agents from the agent's ``state()`` (checked before: :mod:`autorl_gym.population`)."""
+        return cls.agent_class.from_state(state, device)
+
+    @classmethod
+    def check_settings(cls, cfg: SEARLConfig) -> None:
+        """One ``ValueError`` where a setting of its own section does not fit the run: ``replay_capacity`` below its
+        batch size, or a learning rate of its own (a field ending in ``_lr``, as SAC's ``alpha_lr``) outside
+        ``[lr_min, lr_max]``, the bounds its observation shows. Called by :meth:`SEARLConfig.validate` for a named
+        algorithm, and by :func:`autorl_gym.algorithms.resolve_run` for the one ``"auto"`` picks."""
+        if cls.settings is None:
+            return
+        section, m = cfg.section(cls.name), cfg.mutation
+        batch, capacity = section.batch_size, cfg.run.replay_capacity
+        check(capacity >= batch, "replay_capacity", capacity, f">= the batch size of {cls.name.upper()} ({batch})")
+        for name in (f.name for f in dataclasses.fields(section) if f.name.endswith("_lr")):
+            lr = getattr(section, name)
+            check(m.lr_min <= lr <= m.lr_max, name, lr, f"within [lr_min, lr_max] = [{m.lr_min}, {m.lr_max}]")
 
     @classmethod
     def check_saved_agent(cls, agent: dict[str, Any]) -> None:
@@ -217,14 +255,32 @@ class Algorithm:
         """The run's trainer: ``cfg.run.trainer`` (already resolved) of this algorithm."""
         raise NotImplementedError
 
-    def network_widths(self, hidden: Sequence[int]) -> tuple[list[list[int]], bool, int]:
-        """For the memory estimate before anything is built: each start network's widths (inputs, hidden sizes,
-        outputs), whether its layers are noisy, and the batch size of its updates."""
+    def networks(self) -> dict[str, tuple[int | None, int]]:
+        """Its agents' networks for this task, declared once: name -> (inputs, outputs) (``None`` inputs: they
+        read a torso's evolving features, :meth:`torso_features` at the start). Saved agents are checked against
+        it; the memory estimate and the stacked trainers' cost model are read from it."""
         raise NotImplementedError
 
-    def expected_networks(self) -> dict[str, tuple[int | None, int]]:
-        """Each network's (inputs, outputs) for this task (``None`` inputs: they read a torso's evolving features)."""
+    def torso_features(self) -> int:
+        """The features a start member's torso gives its networks (with ``pixels``)."""
         raise NotImplementedError
+
+    @property
+    def batch_size(self) -> int:
+        """Transitions per gradient step: its section's ``batch_size``."""
+        return self.cfg.section(self.name).batch_size
+
+    @property
+    def noisy_layers(self) -> bool:
+        """Whether its networks' layers are noisy (each holds noise buffers: the memory estimate)."""
+        return False
+
+    def network_widths(self, hidden: Sequence[int]) -> tuple[list[list[int]], bool, int]:
+        """For the memory estimate before anything is built: each start network's widths (inputs, hidden sizes,
+        outputs), whether its layers are noisy, and the batch size of its updates (all read from :meth:`networks`
+        and the settings)."""
+        widths = [[self.torso_features() if i is None else i, *hidden, o] for i, o in self.networks().values()]
+        return widths, self.noisy_layers, self.batch_size
 
     def store(self, replay: ReplayMemory, result: Rollout) -> None:
         """A rollout's transitions into ``replay``."""

@@ -17,6 +17,10 @@ from typing import Any
 
 import torch
 
+ADAM_KWARGS = {"fused": True}
+"""Every algorithm's Adam: the fused kernel does the whole step in one call; on small networks the default per-tensor
+loop costs more than the matmuls."""
+
 KEEPS_LEARNER: frozenset[str] = frozenset({"noop", "hyperparameter"})
 """The operators after which a kept learner stays valid: nothing changed, or only a learning rate (which the kept
 optimiser takes over)."""

@@ -20,7 +20,8 @@ import cloup
 
 from autorl_gym import choices as allowed
 from autorl_gym.coercion import did_you_mean
-from autorl_gym.config import ALGORITHM_MODULES, SECTIONS
+from autorl_gym.config import SECTIONS
+from autorl_gym.registry import algorithm_names, registered
 
 
 def _field_help(klass: type) -> dict[str, str]:
@@ -62,7 +63,7 @@ def _name_choices() -> dict[str, tuple[str, ...]]:
     from agents import CONTROLLERS  # the application layer builds the controllers (runner.py)
 
     return {
-        "algorithm": allowed.ALGORITHMS,
+        "algorithm": algorithm_names(),
         "trainer": allowed.TRAINERS,
         "evaluator": allowed.EVALUATORS,
         "executor": allowed.EXECUTORS,
@@ -192,7 +193,7 @@ HELP_GROUPS: tuple[tuple[str, str], ...] = (
     ("Population", "population"),
     ("Evaluation and training", "run"),
     ("Mutation", "mutation"),
-    *((name.upper(), name) for name in ALGORITHM_MODULES if name in SECTIONS),  # each algorithm's own section
+    *((name.upper(), name) for name in registered() if name in SECTIONS),  # each algorithm's own section
     ("Meta-environment: task pool, observation, reward", "meta_env"),
     ("Execution", "execution"),
     ("Logging, validation and checkpoints", "experiment"),

@@ -1,4 +1,5 @@
-"""What the two stacked backends share: grouping members into stacks, and the allocator setting they measured."""
+"""What every algorithm's stacked backends share: grouping members into stacks, and the allocator setting they
+measured."""
 
 from __future__ import annotations
 
@@ -7,12 +8,10 @@ import logging
 import math
 import sys
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
-from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.config import TD3Config
 from autorl_gym.trainers.phase import Replays, TrainStats, member_replays
-from autorl_gym.trainers.sequential import train_td3
 
 logger = logging.getLogger(__name__)
 
@@ -31,17 +30,40 @@ MIN_WASTE_FLOPS = 30e6
 update at a CPU's matmul rate; benchmarks/README.md)."""
 
 
-def _padded_and_useful_flops(agents: Sequence[TD3Agent], batch: int) -> tuple[float, float]:
+def _padded_and_useful_flops(agents: Sequence[Any], batch: int) -> tuple[float, float]:
     """Matmul FLOPs of one update of these same-depth agents stacked (padded to the widest) and alone (their own
-    widths): forward and two backward matmuls of the actor and both critics, ``6 x batch x in x out`` a layer."""
+    widths): forward and two backward matmuls of every network, ``6 x batch x in x out`` a layer."""
     first = agents[0]
-    nets = [(first.actor.in_dim, first.actor.out_dim), (first.critic_1.in_dim, 1), (first.critic_1.in_dim, 1)]
+    nets = [(net.in_dim, net.out_dim) for net in first.networks.values()]
 
     def work(hidden: Sequence[int]) -> float:
         return sum(6 * batch * sum(a * b for a, b in zip([i, *hidden], [*hidden, o])) for i, o in nets)
 
     widest = [max(a.hidden_sizes[l] for a in agents) for l in range(len(first.hidden_sizes))]
     return len(agents) * work(widest), sum(work(a.hidden_sizes) for a in agents)
+
+
+class SequentialTrainer:
+    """A reference backend (``trainer="sequential"``): one member's phase (:attr:`phase`, the algorithm's reference)
+    after another, each from its own replay (or the shared one).
+
+    :param cfg: the algorithm's settings.
+    :param keep_learner: keep each member's target networks and optimisers between phases
+        (``RunConfig.reset_learner=False``).
+    """
+
+    name = "sequential"
+    phase: Callable[..., TrainStats]
+    """One member's phase, ``(agent, replay, steps, cfg, seed, keep)`` (a ``staticmethod``)."""
+
+    def __init__(self, cfg: Any, keep_learner: bool = False) -> None:
+        self.cfg = cfg
+        self.keep_learner = keep_learner
+
+    def train(self, agents: Sequence[Any], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
+        replays = member_replays(replay, len(agents))
+        keep = self.keep_learner
+        return [self.phase(a, r, steps, self.cfg, seed, keep) for a, r, seed in zip(agents, replays, seeds)]
 
 
 class GroupedTrainer:
@@ -51,7 +73,7 @@ class GroupedTrainer:
     Subclasses implement :meth:`train_chunk` (a list of same-depth agents at once) and set
     ``AUTO_CHUNK_FLOATS`` / ``AUTO_MAX_WIDTH``, the measured defaults of ``"auto"``.
 
-    :param cfg: TD3 settings.
+    :param cfg: the algorithm's settings (its ``batch_size`` sizes the chunks).
     :param chunk_floats: cap on ``2 x members x batch x widest layer`` (the twin-critic stack's
         activation size) per chunk; ``None``: one stack per depth; ``"auto"``: the backend's default on the
         CPU, one stack per depth on a GPU.
@@ -64,8 +86,9 @@ class GroupedTrainer:
     """
 
     name = "grouped"
-    reference = staticmethod(train_td3)
-    """The phase of a member that trains alone (the reference update)."""
+    reference: Callable[..., TrainStats]
+    """The phase of a member that trains alone: the algorithm's reference, ``(agent, replay, steps, cfg, seed)``
+    (a ``staticmethod``)."""
     AUTO_CHUNK_FLOATS: int | None = None
     AUTO_MAX_WIDTH: int | None = None
     AUTO_MAX_PADDING: float | None = None
@@ -74,7 +97,7 @@ class GroupedTrainer:
 
     def __init__(
         self,
-        cfg: TD3Config,
+        cfg: Any,
         chunk_floats: int | None | str = "auto",
         max_width: int | None | str = "auto",
         max_padding: float | None | str = "auto",
@@ -89,7 +112,7 @@ class GroupedTrainer:
         self.chunk_floats_on_gpu = None if chunk_floats == "auto" else self.chunk_floats  # measured on the CPU only
         self.max_width = _limit("max_width", max_width, self.AUTO_MAX_WIDTH)
 
-    def chunks(self, agents: Sequence[TD3Agent]) -> list[list[int]]:
+    def chunks(self, agents: Sequence[Any]) -> list[list[int]]:
         """Member indices trained together: same depth, at most ``chunk_floats`` of critic activations.
 
         Members wider than ``max_width`` train alone (with the reference
@@ -109,7 +132,7 @@ class GroupedTrainer:
                 chunks += self._cap(agents, members)
         return chunks
 
-    def split_padding(self, agents: Sequence[TD3Agent], members: list[int]) -> list[list[int]]:
+    def split_padding(self, agents: Sequence[Any], members: list[int]) -> list[list[int]]:
         """Same-depth ``members`` in stacks of similar widths where padding would waste much arithmetic.
 
         A stack pads every member to its widest layers. Members sorted by their total units join the current
@@ -131,7 +154,7 @@ class GroupedTrainer:
                 current = trial
         return [*stacks, current]
 
-    def _cap(self, agents: Sequence[TD3Agent], members: list[int]) -> list[list[int]]:
+    def _cap(self, agents: Sequence[Any], members: list[int]) -> list[list[int]]:
         """``members`` in chunks of at most ``chunk_floats`` twin-critic activations (balanced)."""
         cap = self.chunk_floats if agents[members[0]].device.type == "cpu" else self.chunk_floats_on_gpu
         if cap is None:
@@ -142,12 +165,10 @@ class GroupedTrainer:
         per = math.ceil(len(members) / n_chunks)  # balanced chunks
         return [members[k : k + per] for k in range(0, len(members), per)]
 
-    def train_chunk(
-        self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]
-    ) -> list[TrainStats]:
+    def train_chunk(self, agents: Sequence[Any], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
         raise NotImplementedError
 
-    def train(self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
+    def train(self, agents: Sequence[Any], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
         stats: list[TrainStats | None] = [None] * len(agents)
         replays = member_replays(replay, len(agents))
         for members in self.chunks(agents):

@@ -9,7 +9,7 @@ launch. :class:`GraphedSteps` does that for a training phase:
   inputs only from its arguments and changes state only in place (parameters,
   Adam moments, the step count, loss sums): no Python value that changes from
   step to step may enter it, since a graph bakes in what Python computed at
-  capture (this is why :class:`~autorl_gym.trainers.stacked.BatchedAdam` keeps
+  capture (this is why :class:`~autorl_gym.algorithms.td3.stacked.BatchedAdam` keeps
   its step count in a tensor when graphs run);
 - the first ``WARMUP`` updates of each kind (critic only, critic + actor) run
   eagerly on a side stream, as PyTorch asks before a capture; they are real

@@ -29,11 +29,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from trainer_speed import matmul_gflops, timed_rate  # noqa: E402
 
-from autorl_gym.algorithms.dqn import DQNAgent  # noqa: E402
-from autorl_gym.config import DQNConfig  # noqa: E402
+from autorl_gym.algorithms.dqn import (
+    DQNAgent,  # noqa: E402
+    DQNConfig,  # noqa: E402
+)
+from autorl_gym.algorithms.dqn.sequential import DQNTrainer  # noqa: E402
+from autorl_gym.algorithms.dqn.stacked import StackedDQNTrainer  # noqa: E402
 from autorl_gym.replay import ReplayMemory  # noqa: E402
-from autorl_gym.trainers.dqn import DQNTrainer  # noqa: E402
-from autorl_gym.trainers.dqn_stacked import StackedDQNTrainer  # noqa: E402
 
 OBS, ACTIONS = 4, 2  # CartPole-v1
 ACTIVATIONS = ("relu", "elu", "tanh")

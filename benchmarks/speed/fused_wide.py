@@ -31,8 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from paper_scale import PAPER_N, build, update_flops, wide_mix  # noqa: E402
 from trainer_speed import make_replay, matmul_gflops, timed_rate  # noqa: E402
 
-from autorl_gym.config import TD3Config  # noqa: E402
-from autorl_gym.trainers.fused import FusedTrainer  # noqa: E402
+from autorl_gym.algorithms.td3 import TD3Config  # noqa: E402
+from autorl_gym.algorithms.td3.fused import FusedTrainer  # noqa: E402
 
 
 def rate(fn, flops: float, repeats: int = 15) -> float:

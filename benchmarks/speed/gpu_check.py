@@ -41,10 +41,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from paper_scale import update_flops  # noqa: E402
 from trainer_speed import ACT_DIM, OBS_DIM, make_agents, make_replay, matmul_gflops, member_updates_per_s  # noqa: E402
 
-from autorl_gym.config import TD3Config  # noqa: E402
-from autorl_gym.trainers.fused import FusedTrainer  # noqa: E402
-from autorl_gym.trainers.sequential import SequentialTrainer  # noqa: E402
-from autorl_gym.trainers.stacked import StackedTrainer  # noqa: E402
+from autorl_gym.algorithms.td3 import TD3Config  # noqa: E402
+from autorl_gym.algorithms.td3.fused import FusedTrainer  # noqa: E402
+from autorl_gym.algorithms.td3.sequential import SequentialTrainer  # noqa: E402
+from autorl_gym.algorithms.td3.stacked import StackedTrainer  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 REFUSAL = "gpu_check: no CUDA GPU here (torch.cuda.is_available() is False); run it on a machine with one"

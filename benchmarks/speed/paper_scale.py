@@ -44,10 +44,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from trainer_speed import ACT_DIM, OBS_DIM, make_replay, matmul_gflops, timed_rate  # noqa: E402
 
-from autorl_gym.algorithms.td3 import TD3Agent  # noqa: E402
-from autorl_gym.config import ACTIVATIONS, TD3Config  # noqa: E402
+from autorl_gym.algorithms.td3 import (
+    TD3Agent,  # noqa: E402
+    TD3Config,  # noqa: E402
+    make_trainer,  # noqa: E402
+)
+from autorl_gym.config import ACTIVATIONS  # noqa: E402
 from autorl_gym.evaluation import make_task, noise_free_returns, rollout_lockstep  # noqa: E402
-from autorl_gym.trainers import make_trainer  # noqa: E402
 
 BATCH = TD3Config().batch_size
 POLICY_DELAY = TD3Config().policy_delay

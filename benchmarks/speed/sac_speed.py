@@ -26,8 +26,7 @@ import torch
 from trainer_speed import first_call_s, matmul_gflops, timed_rate
 
 from autorl_gym import SEARLEnv
-from autorl_gym.algorithms.sac import FusedSACTrainer, SACAgent, SequentialSACTrainer, StackedSACTrainer
-from autorl_gym.config import SACConfig
+from autorl_gym.algorithms.sac import FusedSACTrainer, SACAgent, SACConfig, SequentialSACTrainer, StackedSACTrainer
 from autorl_gym.replay import ReplayMemory
 
 OBS_DIM, ACT_DIM = 3, 1  # Pendulum-v1

@@ -27,13 +27,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.config import TD3Config
+from autorl_gym.algorithms.td3 import TD3Agent, TD3Config
+from autorl_gym.algorithms.td3.fused import FusedTrainer
+from autorl_gym.algorithms.td3.sequential import SequentialTrainer
+from autorl_gym.algorithms.td3.stacked import StackedTrainer
 from autorl_gym.evaluation import make_task, rollout, rollout_lockstep
 from autorl_gym.replay import ReplayMemory
-from autorl_gym.trainers.fused import FusedTrainer
-from autorl_gym.trainers.sequential import SequentialTrainer
-from autorl_gym.trainers.stacked import StackedTrainer
 
 OBS_DIM, ACT_DIM = 17, 6  # HalfCheetah-sized transitions
 

@@ -8,7 +8,7 @@ of the vector env's step time in training (the backend's calls), evaluation (the
 
     python benchmarks/speed/vector_env.py --sizes 1 8 32 64
 
-``--full``: whole meta-episodes at the controller benchmark's preset (``agents.benchmark.BENCHMARK``: 4 members
+``--full``: whole meta-episodes at the controller benchmark's preset (``autorl_gym.app.benchmark.BENCHMARK``: 4 members
 of [32] that grow as mutations make them, 20,000 interactions, about 23 generations), the uniform controller
 (SEARL), M runs as one vector env against the same M runs one after another, on the shapes real runs reach. The
 time is process CPU time (so a machine shared with other work does not inflate it; with one thread it is the
@@ -32,10 +32,10 @@ import torch
 
 import autorl_gym  # noqa: F401
 from agents import CHEAP_META_EPISODE
-from agents.benchmark import BENCHMARK
 from autorl_gym import SEARLEnv
 from autorl_gym import vector_env as vector_module
-from autorl_gym.config import TD3Config
+from autorl_gym.algorithms.td3 import TD3Config
+from autorl_gym.app.benchmark import BENCHMARK
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from paper_scale import update_flops  # noqa: E402

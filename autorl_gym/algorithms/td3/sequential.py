@@ -3,15 +3,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import torch
 
 from autorl_gym.algorithms.learner import phase_learner
-from autorl_gym.algorithms.td3 import TD3Agent, td3_update
-from autorl_gym.config import TD3Config
+from autorl_gym.algorithms.td3.agent import TD3Agent, td3_update
+from autorl_gym.algorithms.td3.settings import TD3Config
 from autorl_gym.replay import ReplayMemory
-from autorl_gym.trainers.phase import Replays, TrainStats, batch_to_torch, member_replays, phase_draws, phase_stats
+from autorl_gym.trainers.base import SequentialTrainer as ReferenceBackend
+from autorl_gym.trainers.phase import TrainStats, batch_to_torch, phase_draws, phase_stats
 
 
 def train_td3(
@@ -41,19 +40,7 @@ def train_td3(
     return phase_stats([agent], steps, critic_sum[None], actor_sum[None], actor_updates)[0]
 
 
-class SequentialTrainer:
-    """The reference backend (``trainer="sequential"``): one member's phase (``phase``, :func:`train_td3`) after
-    another, each from its own replay (or the shared one)."""
+class SequentialTrainer(ReferenceBackend):
+    """TD3's reference backend (``trainer="sequential"``): :func:`train_td3` for each member in turn."""
 
-    name = "sequential"
     phase = staticmethod(train_td3)
-
-    def __init__(self, cfg: TD3Config, keep_learner: bool = False) -> None:
-        self.cfg = cfg
-        self.keep_learner = keep_learner
-        """Keep each member's target networks and optimisers between phases (``RunConfig.reset_learner=False``)."""
-
-    def train(self, agents: Sequence[TD3Agent], replay: Replays, steps: int, seeds: Sequence[int]) -> list[TrainStats]:
-        replays = member_replays(replay, len(agents))
-        keep = self.keep_learner
-        return [self.phase(a, r, steps, self.cfg, seed, keep) for a, r, seed in zip(agents, replays, seeds)]

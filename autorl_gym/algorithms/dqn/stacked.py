@@ -4,14 +4,14 @@ Each Q-network of the members (``value`` and ``advantage``, or ``q``) is one
 :class:`~autorl_gym.stacking.StackedMLP` (weights stacked along a member axis,
 widths zero-padded with masks, activations in contiguous segments); the noisy
 layers' scales ``sigma`` are stacked and padded alike. Every member keeps its
-own batches (the indices :func:`~autorl_gym.trainers.dqn.train_dqn` draws from
+own batches (the indices :func:`~autorl_gym.algorithms.dqn.sequential.train_dqn` draws from
 its seed), its own NoisyNet noise (drawn from its own ``torch.Generator`` in the
 reference's order: online networks, then target networks, one ``randn`` call per
 network), its learning rate and its gradient-norm clip, so a member computes
 what the reference computes, up to float rounding (tested). The loss, the
 double-Q target and the C51 projection are those of
 :func:`~autorl_gym.algorithms.dqn.dqn_update`, on a leading member axis,
-differentiated by autograd; Adam is :class:`~autorl_gym.trainers.stacked.BatchedAdam`.
+differentiated by autograd; Adam is :class:`~autorl_gym.algorithms.td3.stacked.BatchedAdam`.
 
 Pixel members (a convolutional torso) are not stacked: they train with the reference.
 """
@@ -23,14 +23,14 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.dqn import DQNAgent, categorical_projection
-from autorl_gym.config import DQNConfig
+from autorl_gym.algorithms.dqn.agent import DQNAgent, categorical_projection
+from autorl_gym.algorithms.dqn.sequential import train_dqn
+from autorl_gym.algorithms.dqn.settings import DQNConfig
 from autorl_gym.networks import _draw_device, _scale_noise
 from autorl_gym.stacking import StackedMLP
 from autorl_gym.trainers.base import GroupedTrainer
-from autorl_gym.trainers.dqn import train_dqn
+from autorl_gym.trainers.optim import BatchedAdam
 from autorl_gym.trainers.phase import Replays, TrainStats, phase_stats, stacked_draws
-from autorl_gym.trainers.stacked import BatchedAdam
 
 
 class NoisyStack:

@@ -1,14 +1,14 @@
 """Rainbow-style DQN as SEARL's inner algorithm for discrete actions: the registry's ``"dqn"``.
 
-The agent, n-step transitions, the C51 support and the update are :mod:`autorl_gym.algorithms.dqn`; its trainer
-backends :mod:`autorl_gym.trainers.dqn` (the reference) and :mod:`autorl_gym.trainers.dqn_stacked`.
+The agent, n-step transitions, the C51 support and the update are :mod:`~autorl_gym.algorithms.dqn.agent`; its
+trainer backends :mod:`~autorl_gym.algorithms.dqn.sequential` (the reference) and
+:mod:`~autorl_gym.algorithms.dqn.stacked`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -16,9 +16,18 @@ import numpy as np
 import torch
 
 from autorl_gym.algorithms.base import Algorithm, TaskSpec
-from autorl_gym.algorithms.dqn import CLIPPED_SUPPORT, DQNAgent, c51_support, discounted_horizon, n_step_transitions
+from autorl_gym.algorithms.dqn.agent import (
+    CLIPPED_SUPPORT,
+    DQNAgent,
+    c51_support,
+    discounted_horizon,
+    n_step_transitions,
+)
+from autorl_gym.algorithms.dqn.sequential import DQNTrainer
+from autorl_gym.algorithms.dqn.settings import DQNConfig
+from autorl_gym.algorithms.dqn.stacked import StackedDQNTrainer
 from autorl_gym.coercion import int_in, shown
-from autorl_gym.config import MAX_ATOMS, MAX_DIM, DQNConfig
+from autorl_gym.config import MAX_ATOMS, MAX_DIM
 from autorl_gym.replay import FrameReplay, ReplayMemory
 from autorl_gym.search_space import DQN_CNN_SPACE, DQN_RANDOM_SEARCH_SPACE
 from autorl_gym.trainers import Trainer, with_precision
@@ -33,11 +42,11 @@ reference: the measurement behind it is in benchmarks/README.md (``benchmarks/dq
 class DQN(Algorithm):
     """Rainbow-style DQN members (dueling, noisy, distributional C51, n-step; a CNN torso on frame stacks)."""
 
-    name = "dqn"
+    agent_class = DQNAgent
+    settings = DQNConfig
     space_description = "a gymnasium.spaces.Discrete"
     backends = ("sequential", "stacked")
     agent_networks = (frozenset({"value", "advantage"}), frozenset({"q"}))
-    learning_rates = DQNAgent.LEARNING_RATES
     pixels = True
     random_search_space = DQN_RANDOM_SEARCH_SPACE  # the appendix-I space
     cnn_search_space = DQN_CNN_SPACE
@@ -55,10 +64,6 @@ class DQN(Algorithm):
     @classmethod
     def default_exploration(cls) -> float:
         return DQNConfig().epsilon
-
-    @classmethod
-    def agent_from_state(cls, state: dict[str, Any], device: str | torch.device = "cpu") -> DQNAgent:
-        return DQNAgent.from_state(state, device)
 
     @classmethod
     def check_saved_agent(cls, agent: dict[str, Any]) -> None:
@@ -159,9 +164,6 @@ class DQN(Algorithm):
         return ReplayMemory(capacity, self.spec.obs_shape, (), discrete=True)  # integer actions, n-step
 
     def make_trainer(self) -> Trainer:
-        from autorl_gym.trainers.dqn import DQNTrainer
-        from autorl_gym.trainers.dqn_stacked import StackedDQNTrainer
-
         run = self.cfg.run
         if run.trainer == "stacked":
             trainer = StackedDQNTrainer(self.cfg.dqn)
@@ -169,18 +171,17 @@ class DQN(Algorithm):
             trainer = DQNTrainer(self.cfg.dqn, keep_learner=not run.reset_learner)
         return with_precision(trainer, run.device, run.tf32)
 
-    def network_widths(self, hidden: Sequence[int]) -> tuple[list[list[int]], bool, int]:
-        p, d = self.cfg.population, self.cfg.dqn
-        width = d.atoms if d.distributional else 1
-        features = self.spec.obs_dim
-        if self.spec.pixels:
-            from autorl_gym.cnn import torso_features
+    def torso_features(self) -> int:
+        from autorl_gym.cnn import torso_features
 
-            features = torso_features(self.spec.obs_shape[1:], p.cnn_channels, p.cnn_kernels, p.cnn_strides)
-        outputs = [self.n_actions * width] + ([width] if d.dueling else [])
-        return [[features, *hidden, out] for out in outputs], d.noisy, d.dqn_batch_size
+        p = self.cfg.population
+        return torso_features(self.spec.obs_shape[1:], p.cnn_channels, p.cnn_kernels, p.cnn_strides)
 
-    def expected_networks(self) -> dict[str, tuple[int | None, int]]:
+    @property
+    def noisy_layers(self) -> bool:
+        return self.cfg.dqn.noisy
+
+    def networks(self) -> dict[str, tuple[int | None, int]]:
         d = self.cfg.dqn
         atoms = d.atoms if d.distributional else 1
         inputs = None if self.spec.pixels else self.spec.obs_dim
@@ -232,6 +233,3 @@ class DQN(Algorithm):
         if population:
             first = population[0].agent
             self.c51_range = (first.v_min, first.v_max)
-
-
-ALGORITHM = DQN

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import torch
 
-from autorl_gym.algorithms.dqn import DQNAgent, dqn_update
+from autorl_gym.algorithms.dqn.agent import DQNAgent, dqn_update
+from autorl_gym.algorithms.dqn.settings import DQNConfig
 from autorl_gym.algorithms.learner import phase_learner
-from autorl_gym.config import DQNConfig
 from autorl_gym.replay import ReplayMemory
+from autorl_gym.trainers.base import SequentialTrainer
 from autorl_gym.trainers.phase import DRAW_BLOCK, TrainStats, batch_to_torch
-from autorl_gym.trainers.sequential import SequentialTrainer
 
 
 def train_dqn(
@@ -26,7 +26,7 @@ def train_dqn(
     and ``torch.Generator().manual_seed(seed)`` the NoisyNet noise of every
     update. ``replay.gather`` must give ``obs, actions, rewards, next_obs,
     terminated, discounts``. The agent is left noise-free. ``keep``: continue with the agent's kept target networks
-    and optimiser (see :func:`~autorl_gym.trainers.sequential.train_td3`).
+    and optimiser (see :func:`~autorl_gym.algorithms.td3.sequential.train_td3`).
     """
     learner = phase_learner(agent, keep)
     rng = np.random.default_rng(seed)
@@ -51,6 +51,3 @@ class DQNTrainer(SequentialTrainer):
     """The reference DQN backend (``trainer="sequential"``): :func:`train_dqn` for each member in turn."""
 
     phase = staticmethod(train_dqn)
-
-    def __init__(self, cfg: DQNConfig, keep_learner: bool = False) -> None:
-        super().__init__(cfg, keep_learner)

@@ -5,11 +5,11 @@ A :class:`DQNAgent` is one Q-function of evolvable MLPs and its learning rate;
 each part of Rainbow except prioritised replay can be switched off: dueling
 streams, NoisyNet layers, the C51 categorical return distribution; n-step
 returns are prepared in the replay by :func:`n_step_transitions` and double
-Q-learning is a setting of the update (:class:`~autorl_gym.config.DQNConfig`).
+Q-learning is a setting of the update (:class:`~autorl_gym.algorithms.dqn.settings.DQNConfig`).
 :class:`DQNLearner` is the state of one SEARL training phase (target networks
 re-created from the current networks, a fresh Adam optimiser: the architecture
 may have changed since the last phase), and :func:`dqn_update` is one gradient
-step, top to bottom. The phase loop lives in :mod:`autorl_gym.trainers.dqn`.
+step, top to bottom. The phase loop lives in :mod:`autorl_gym.algorithms.dqn.sequential`.
 
 The whole Rainbow-style agent and its update are in this one file (longer than most), to be read top to
 bottom as the reference the stacked backend is tested against.
@@ -24,10 +24,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.learner import learner_state, restore_networks
-from autorl_gym.algorithms.td3 import ADAM_KWARGS
+from autorl_gym.algorithms.dqn.settings import DQNConfig
+from autorl_gym.algorithms.learner import ADAM_KWARGS, learner_state, restore_networks
 from autorl_gym.cnn import EvolvableCNN, adapt_linear_input
-from autorl_gym.config import DQNConfig
 from autorl_gym.networks import EvolvableMLP
 
 SETTINGS: tuple[str, ...] = (

@@ -1,6 +1,6 @@
 """Fused population training: the batched TD3 update with hand-written gradients and C kernels.
 
-:mod:`autorl_gym.trainers.stacked` stacks the members and lets autograd differentiate the
+:mod:`autorl_gym.algorithms.td3.stacked` stacks the members and lets autograd differentiate the
 stacked losses. That is exact, but on a CPU most of a step then goes to the many
 passes over the activations (the masked LayerNorm alone is a dozen tensor ops
 forward and backward) and to per-op overhead. Here the same update is written
@@ -16,9 +16,9 @@ out by hand:
   rate per element (so per member);
 - no autograd graph is built.
 
-The numbers are those of the reference :func:`~autorl_gym.trainers.sequential.train_td3`
+The numbers are those of the reference :func:`~autorl_gym.algorithms.td3.sequential.train_td3`
 up to float rounding (tested within 1e-5, like the autograd update). Every kernel call goes
-through the checks of :mod:`autorl_gym.trainers.kernels`, which also builds and caches the
+through the checks of :mod:`autorl_gym.algorithms.td3.kernels`, which also builds and caches the
 library (once per machine). Their loops run on torch's OpenMP threads
 (``torch.set_num_threads``).
 """
@@ -30,9 +30,10 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-import autorl_gym.trainers.kernels as kernels
-from autorl_gym.algorithms.td3 import TD3Agent
-from autorl_gym.config import TD3Config
+import autorl_gym.algorithms.td3.kernels as kernels
+from autorl_gym.algorithms.td3.agent import TD3Agent
+from autorl_gym.algorithms.td3.sequential import train_td3
+from autorl_gym.algorithms.td3.settings import TD3Config
 from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.stacking import LN_EPS
 from autorl_gym.trainers.base import GroupedTrainer
@@ -323,6 +324,7 @@ class FusedTrainer(GroupedTrainer):
     one too: the fused update of one member is faster than the reference's autograd (benchmarks/README.md).
     """
 
+    reference = staticmethod(train_td3)
     name = "fused"
     AUTO_CHUNK_FLOATS = None
     AUTO_MAX_WIDTH = None

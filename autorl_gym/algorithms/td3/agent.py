@@ -1,29 +1,31 @@
 """TD3 (Fujimoto et al., 2018), the inner off-policy algorithm of SEARL: the readable reference.
 
-A :class:`TD3Agent` is one actor and two critics, each an
+A :class:`TD3Agent` is one actor and ``n_critics`` critics (TD3's two; DDPG's one), each an
 :class:`~autorl_gym.networks.EvolvableMLP`, plus the agent's own learning
 rates. :class:`TD3Learner` is the state of one SEARL training phase (target
 networks re-created from the current networks, fresh Adam optimisers: the
 architecture may have changed since the last phase), and :func:`td3_update`
-is one gradient step, top to bottom. The phase loop and the faster stacked
-backends live in :mod:`autorl_gym.trainers`.
+is one gradient step, top to bottom. The phase loop is :mod:`~autorl_gym.algorithms.td3.sequential`; the faster
+backends are :mod:`~autorl_gym.algorithms.td3.stacked` and :mod:`~autorl_gym.algorithms.td3.fused`.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
+import operator
 
 import numpy as np
 import torch
 from torch import nn
 
-from autorl_gym.algorithms.learner import learner_state, restore_networks
-from autorl_gym.config import TD3Config
+from autorl_gym.algorithms.learner import ADAM_KWARGS, learner_state, restore_networks
+from autorl_gym.algorithms.td3.settings import TD3Config
 from autorl_gym.networks import EvolvableMLP
 
 
 class TD3Agent:
-    """Actor + twin critics + learning rates of one population member.
+    """Actor + ``n_critics`` critics (TD3's twins by default) + learning rates of one population member.
 
     The actor ends in tanh, scaled to the task's action bounds ``[low, high]``.
     Critics take ``concat(obs, action)`` with the action in the task's units.
@@ -44,6 +46,7 @@ class TD3Agent:
         generator: torch.Generator | None = None,
         device: str | torch.device = "cpu",
         critic_output_scale: float | None = 0.1,
+        n_critics: int = 2,
     ) -> None:
         low = np.asarray(action_low, dtype=np.float32)
         high = np.asarray(action_high, dtype=np.float32)
@@ -53,11 +56,12 @@ class TD3Agent:
             obs_dim, self.ACTOR_OUTPUTS * act_dim, hidden_sizes, output_activation=self.ACTOR_OUTPUT_ACTIVATION,
             generator=generator, **net,
         )  # fmt: skip
-        self.critic_1 = EvolvableMLP(obs_dim + act_dim, 1, hidden_sizes, generator=generator, **net)
-        self.critic_2 = EvolvableMLP(obs_dim + act_dim, 1, hidden_sizes, generator=generator, **net)
+        self.n_critics = int(n_critics)
+        for name in critic_names(n_critics):
+            setattr(self, name, EvolvableMLP(obs_dim + act_dim, 1, hidden_sizes, generator=generator, **net))
         if critic_output_scale is not None:
             with torch.no_grad():  # small initial Q-values, as the original code ("output_vanish")
-                for critic in (self.critic_1, self.critic_2):
+                for critic in self.critics:
                     critic.out.weight.mul_(critic_output_scale)
                     critic.out.bias.mul_(critic_output_scale)
         self.actor_lr = float(actor_lr)
@@ -89,8 +93,13 @@ class TD3Agent:
 
     # ------------------------------------------------------------ structure
     @property
+    def critics(self) -> list[EvolvableMLP]:
+        """Its critics, ``critic_1`` to ``critic_<n>``."""
+        return [getattr(self, name) for name in critic_names(self.n_critics)]
+
+    @property
     def networks(self) -> dict[str, EvolvableMLP]:
-        return {"actor": self.actor, "critic_1": self.critic_1, "critic_2": self.critic_2}
+        return {"actor": self.actor, **{f"critic_{i + 1}": net for i, net in enumerate(self.critics)}}
 
     @property
     def policy_net(self) -> EvolvableMLP:
@@ -144,9 +153,10 @@ class TD3Agent:
             critic_lr=state["critic_lr"],
             max_layers=actor["max_layers"],
             max_units=actor["max_units"],
+            n_critics=len(arch) - 1,
             **cls.saved_settings(state),
         )
-        return restore_networks(agent, state, ("actor", "critic_1", "critic_2"), device)
+        return restore_networks(agent, state, tuple(arch), device)
 
     @classmethod
     def saved_settings(cls, state: dict) -> dict:
@@ -178,7 +188,13 @@ class TD3Agent:
         """Actions for a batch of observations, with Gaussian noise of std ``noise`` x half the range, clipped
         (``None`` or 0: noise-free)."""
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
-        action = self.policy(obs_t).cpu().numpy()
+        return self.act_from_output(self.actor(obs_t), noise, rng)
+
+    @torch.no_grad()
+    def act_from_output(self, output: torch.Tensor, noise: float | None, rng: np.random.Generator) -> np.ndarray:
+        """:meth:`act` given the actor's output for the batch (a lockstep evaluation computes it for many members
+        in one stacked pass)."""
+        action = (output * self.action_scale + self.action_bias).cpu().numpy()
         low, high = self.action_low.cpu().numpy(), self.action_high.cpu().numpy()
         return add_exploration_noise(action, noise or 0.0, rng, low, high)
 
@@ -194,9 +210,9 @@ def critic_input(obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     return torch.cat([obs, action], dim=-1)
 
 
-# The fused Adam kernel does the whole step in one call; on small networks the
-# default per-tensor loop costs more than the matmuls.
-ADAM_KWARGS = {"fused": True}
+def critic_names(n_critics: int) -> tuple[str, ...]:
+    """``critic_1`` to ``critic_<n_critics>``: the names of an actor-critic agent's critics."""
+    return tuple(f"critic_{i + 1}" for i in range(n_critics))
 
 
 class TD3Learner:
@@ -206,14 +222,15 @@ class TD3Learner:
     def __init__(self, agent: TD3Agent) -> None:
         self.agent = agent
         self.actor_target = copy.deepcopy(agent.actor).requires_grad_(False)
-        self.critic_1_target = copy.deepcopy(agent.critic_1).requires_grad_(False)
-        self.critic_2_target = copy.deepcopy(agent.critic_2).requires_grad_(False)
+        self.critic_targets = [copy.deepcopy(critic).requires_grad_(False) for critic in agent.critics]
+        for name, target in zip(critic_names(agent.n_critics), self.critic_targets):
+            setattr(self, f"{name}_target", target)  # critic_1_target, ...
         self.actor_params = list(agent.actor.parameters())
-        self.critic_params = list(agent.critic_1.parameters()) + list(agent.critic_2.parameters())
+        self.critic_params = [p for critic in agent.critics for p in critic.parameters()]
         self.actor_optimizer = torch.optim.Adam(self.actor_params, lr=agent.actor_lr, **ADAM_KWARGS)
         self.critic_optimizer = torch.optim.Adam(self.critic_params, lr=agent.critic_lr, **ADAM_KWARGS)
-        self.online = [agent.actor, agent.critic_1, agent.critic_2]
-        self.targets = [self.actor_target, self.critic_1_target, self.critic_2_target]
+        self.online = [agent.actor, *agent.critics]
+        self.targets = [self.actor_target, *self.critic_targets]
         self.online_params = [p for net in self.online for p in net.parameters()]
         self.target_params = [p for net in self.targets for p in net.parameters()]
 
@@ -243,20 +260,19 @@ def td3_update(
     obs, actions, rewards = batch["obs"], batch["actions"], batch["rewards"]
     next_obs, terminated = batch["next_obs"], batch["terminated"]
 
-    # Target: clipped double-Q with target policy smoothing.
+    # Target: clipped double-Q (the least of the critics' targets) with target policy smoothing.
     with torch.no_grad():
         noise = (noise * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip) * agent.action_scale
         next_actions = learner.actor_target(next_obs) * agent.action_scale + agent.action_bias
         next_actions = (next_actions + noise).clamp(agent.action_low, agent.action_high)
         next_in = critic_input(next_obs, next_actions)
-        next_q = torch.min(learner.critic_1_target(next_in), learner.critic_2_target(next_in)).squeeze(-1)
+        next_q = functools.reduce(torch.min, [target(next_in) for target in learner.critic_targets]).squeeze(-1)
         target_q = rewards + cfg.gamma * (1.0 - terminated) * next_q
 
-    # Twin-Q regression.
+    # Twin-Q regression (every critic on the same target).
     q_in = critic_input(obs, actions)
-    q1 = agent.critic_1(q_in).squeeze(-1)
-    q2 = agent.critic_2(q_in).squeeze(-1)
-    critic_loss = nn.functional.mse_loss(q1, target_q) + nn.functional.mse_loss(q2, target_q)
+    losses = [nn.functional.mse_loss(critic(q_in).squeeze(-1), target_q) for critic in agent.critics]
+    critic_loss = functools.reduce(operator.add, losses)
     learner.critic_optimizer.zero_grad()
     critic_loss.backward()
     if cfg.grad_clip > 0:
