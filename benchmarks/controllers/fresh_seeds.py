@@ -25,7 +25,7 @@ from validate_controllers import (  # this script's folder is on the path
     seed_range,
 )
 
-from agents.benchmark import BENCHMARK
+from autorl_gym.app.benchmark import BENCHMARK
 
 
 def main() -> None:

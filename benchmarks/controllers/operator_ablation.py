@@ -1,7 +1,7 @@
 """Which operators matter: uniform SEARL against uniform SEARL without one operator, at the benchmark's settings.
 
 Each ablation ``without-<operator>`` draws every slot's operator uniformly from the other four
-(``agents.benchmark.UniformOver``); the report is the benchmark's (normalised scores, rliable IQM and CIs of the
+(``autorl_gym.app.benchmark.UniformOver``); the report is the benchmark's (normalised scores, rliable IQM and CIs of the
 difference to uniform, paired by seed). A stateless controller can do no better than the best fixed mixture of
 operators; the ablations probe how far from uniform that mixture lies: one far above uniform shows a controller
 something to learn.
@@ -19,8 +19,8 @@ import argparse
 
 from validate_controllers import derived_spec, run_and_report, seed_range  # this script's folder is on the path
 
-from agents.benchmark import UniformOver
 from autorl_gym import OPERATORS
+from autorl_gym.app.benchmark import UniformOver
 
 
 def ablations(removed: list[str]) -> dict[str, UniformOver]:

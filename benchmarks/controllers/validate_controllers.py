@@ -1,7 +1,7 @@
 """Choose between learned controllers on the benchmark's validation tasks (never on its test tasks).
 
 Each candidate (a saved controller's directory) and uniform SEARL run the validation tasks
-(``agents.benchmark.BENCHMARK.validation_tasks``) at the benchmark's settings on seeds 0 .. ``--seeds`` - 1; the
+(``autorl_gym.app.benchmark.BENCHMARK.validation_tasks``) at the benchmark's settings on seeds 0 .. ``--seeds`` - 1; the
 report is the benchmark's (normalised scores, rliable IQM and CIs against uniform).
 
     python benchmarks/controllers/validate_controllers.py --out /tmp/validation --seeds 5 pbt mine=DIR_A other=DIR_B
@@ -15,7 +15,7 @@ import argparse
 import dataclasses
 from collections.abc import Sequence
 
-from agents.benchmark import BENCHMARK, BenchmarkSpec, SavedController, benchmark
+from autorl_gym.app.benchmark import BENCHMARK, BenchmarkSpec, SavedController, benchmark
 
 
 def parse_candidates(names: list[str]) -> dict:

@@ -1,12 +1,13 @@
-"""Package a controller benchmark's runs as the reference scores shipped with ``agents`` (``agents/reference``).
+"""Package a controller benchmark's runs as the reference scores shipped with ``autorl_gym.app.benchmark``
+(its ``data/``).
 
     autorl-gym bench-controllers --out bench --workers 2   # noop uniform bandit pbt learned, at the current version
-    python benchmarks/release/package_reference.py bench           # -> agents/reference/<version>.json
+    python benchmarks/release/package_reference.py bench           # -> autorl_gym/app/benchmark/data/<version>.json
 
-Only complete runs of a versioned spec (``agents.benchmark.BENCHMARKS``) are kept (every seed of every test task
-per controller); floats are rounded as ``agents.benchmark.compact_run`` does (what the report prints and more), so
-the file stays small, and a spot check on another machine compares its runs at that precision. A reference holds
-on the machine that made it (and one whose CPU and library give the same numbers): elsewhere the spot check fails
+Only complete runs of a versioned spec (``autorl_gym.app.benchmark.BENCHMARKS``) are kept (every seed of every test
+task per controller); floats are rounded as ``autorl_gym.app.benchmark.compact_run`` does (what the report prints and
+more), so the file stays small, and a spot check on another machine compares its runs at that precision. A reference
+holds on the machine that made it (and one whose CPU and library give the same numbers): elsewhere the spot check fails
 and the baselines run there. The ``learned`` rows must come from the packaged controller (``--learned`` names
 another one's directory); the file records which, by the SHA-256 of its weights, and a test checks that it is the
 packaged one.
@@ -20,9 +21,17 @@ import json
 import subprocess
 from pathlib import Path
 
-from agents.benchmark import BENCHMARKS, REFERENCE_DIR, SPEC_FILE, compact_run, read_runs, read_spec, score_matrix
-from agents.experiments import PACKAGED_LEARNED
-from agents.slot_policy import WEIGHTS_FILE
+from agents import PACKAGED_LEARNED
+from agents.saved import WEIGHTS_FILE
+from autorl_gym.app.benchmark import (
+    BENCHMARKS,
+    REFERENCE_DIR,
+    SPEC_FILE,
+    compact_run,
+    read_runs,
+    read_spec,
+    score_matrix,
+)
 
 
 def main() -> None:

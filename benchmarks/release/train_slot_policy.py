@@ -1,7 +1,7 @@
 """Train the learned controller (a ``SlotPolicy``) on the controller benchmark's train tasks.
 
 Rounds of ``--num-envs`` meta-episodes of one train task each (the task cycling), run in lockstep on the vector
-env, at the benchmark's settings (``agents.benchmark.BENCHMARK``). The policy is saved after every round into
+env, at the benchmark's settings (``autorl_gym.app.benchmark.BENCHMARK``). The policy is saved after every round into
 ``--out`` (so it can be stopped at any time), with this command, its settings and the per-round history in
 ``policy.json``. The packaged controller (``agents/trained/slot-policy-v2``) was made by this script, 16 rounds
 and then 8 more with ``--resume``. Its ``policy.json`` holds both commands as they ran (``training.start.resumed``
@@ -25,10 +25,10 @@ import time
 
 import torch
 
-from agents import UniformMutationPolicy
-from agents.benchmark import BENCHMARK
-from agents.slot_policy import SlotPolicy, imitate, pbt_targets, train_slot_policy
+from agents import SlotPolicy, UniformMutationPolicy
+from agents.training import imitate, pbt_targets, train_slot_policy
 from autorl_gym import SEARLEnv
+from autorl_gym.app.benchmark import BENCHMARK
 
 
 def clone_pbt(policy: SlotPolicy, settings: dict, generations: int, seed: int) -> dict:
