@@ -13,15 +13,15 @@
     .lock              held (flock) by the one process running in the directory
     .ray/              the files of the Ray instance an ``executor="ray"`` run started, while it runs
 
-Every file of a run directory, how it is opened without following links and how it is read bounded live
-in this one file (longer than most), so that no file of a run is read or written another way.
+Every file of a run is read and written here, and opened through :mod:`autorl_gym.app.run_files` (never through a
+symbolic link; a log only when it is a regular file of a bounded size), so that no file of a run is read or written
+another way.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
-import errno
 import io
 import json
 import logging
@@ -29,15 +29,23 @@ import math
 import os
 import re
 import socket
-import stat
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from autorl_gym.app.run_files import (  # noqa: F401 - re-exported: what a run directory's reads raise and bound
+    LOG_LIMITS,
+    RunFileError,
+    RunLinkError,
+    _append,
+    _entries,
+    _open_own,
+    _refuse_link,
+    open_log,
+)
 from autorl_gym.checkpoint import atomic_write
-from autorl_gym.coercion import shown
 from autorl_gym.executors.ray_executor import RAY_TEMP_DIR
 from autorl_gym.trained import (  # noqa: F401 - re-exported: the best agent file is read in the core
     BEST_AGENT,
@@ -78,7 +86,11 @@ RUNS = "runs"
 
 def default_run_directory(cfg, root: str | os.PathLike = RUNS) -> Path:
     """A new run directory's path for ``cfg``: ``root/<task>-<method>-<date>-<time>`` (``-2``, ``-3``... where
-    that exists), so that runs never collide. Nothing is made: the run makes it once its config is checked."""
+    that exists), so that runs never collide. Nothing is made: the run makes it once its config is checked.
+
+    :param cfg: the run's config (its task and method name the directory).
+    :param root: the folder the directory goes in.
+    """
     task = re.sub(r"[^A-Za-z0-9._-]+", "_", cfg.run.task)[:80]
     stamp = time.strftime("%Y%m%d-%H%M%S")
     base = Path(root) / f"{task}-{cfg.experiment.method}-{stamp}"
@@ -121,75 +133,11 @@ class RunResult:
     """Whether it stopped before its budget because ``on_generation`` asked (a pruned trial)."""
 
 
-class RunLinkError(RuntimeError):
-    """An entry of a run directory is a symbolic link: a run never follows one out of its directory."""
-
-
-class RunFileError(ValueError):
-    """A log of a run directory that cannot be read as one: not a regular file, or larger than a log of its kind
-    grows (read whole, it would take memory without bound)."""
-
-
-LOG_LIMITS: dict[str, int] = {
-    "progress.csv": 64 * 2**20,
-    "lineage.jsonl": 256 * 2**20,
-    "trials.csv": 16 * 2**20,
-    "study.db": 64 * 2**20,
-}
-"""The largest log of each kind read (bytes): a progress row is some 300 bytes (64 MiB: 200,000 generations), a
-lineage record some 700 (256 MiB: 380,000 member-generations), a trial line some 250, a TPE trial in its study some
-kB (Optuna reads a whole study into memory)."""
-
-
-def _link_error(path: Path, target: str | None = None) -> RunLinkError:
-    to = f" (to {shown(target)})" if target is not None else ""
-    return RunLinkError(
-        f"{str(path)!r} is a symbolic link{to}: nothing in a run directory is followed out of it; remove the link"
-    )
-
-
-def _refuse_link(path: Path) -> None:
-    """One ``RunLinkError`` where ``path`` is a symbolic link (naming its target)."""
-    if path.is_symlink():
-        raise _link_error(path, os.readlink(path))
-
-
-def _open_own(path: Path, flags: int) -> int:
-    """``os.open(path, flags)`` never through a symbolic link: one ``RunLinkError`` where ``path`` is one."""
-    try:
-        return os.open(path, flags | os.O_NOFOLLOW, 0o644)
-    except OSError as exc:
-        if exc.errno != errno.ELOOP:
-            raise
-        raise _link_error(path) from None
-
-
-def open_log(path: Path):
-    """A run's log opened for reading: never through a symbolic link, a regular file only (a FIFO would block,
-    ``/dev/zero`` never end), at most :data:`LOG_LIMITS` bytes. One ``RunFileError`` (or ``RunLinkError``)."""
-    fd = _open_own(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO opens at once, then is refused
-    info = os.fstat(fd)
-    limit = LOG_LIMITS.get(path.name, max(LOG_LIMITS.values()))
-    if not stat.S_ISREG(info.st_mode) or info.st_size > limit:
-        os.close(fd)
-        why = "is not a regular file" if not stat.S_ISREG(info.st_mode) else f"is {info.st_size:,} bytes"
-        raise RunFileError(f"{str(path)!r} {why}: a run's {path.name} is a regular file of at most {limit:,} bytes")
-    return os.fdopen(fd, encoding="utf-8", newline="")
-
-
-def _entries(folder: Path) -> list[Path]:
-    return list(folder.iterdir()) if folder.is_dir() and not folder.is_symlink() else []
-
-
-def _append(path: Path, newline: str | None = None):
-    """``path`` opened for appending text, created if missing, never through a symbolic link (one
-    ``RunLinkError``: a dangling link would otherwise create its target)."""
-    fd = _open_own(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
-    return os.fdopen(fd, "a", encoding="utf-8", newline=newline)
-
-
 class RunDirectory:
-    """The files of one run directory (see the module docstring)."""
+    """The files of one run directory (see the module docstring).
+
+    :param path: the directory (made only by :meth:`locked`).
+    """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -202,6 +150,10 @@ class RunDirectory:
         self.trials_csv = self.path / "trials.csv"
 
     def checkpoint_path(self, generation: int) -> Path:
+        """The checkpoint file of ``generation`` (``checkpoints/gen_000012.pt``).
+
+        :param generation: the generation the checkpoint ends.
+        """
         return self.checkpoints / f"gen_{generation:06d}.pt"
 
     def checkpoint_files(self) -> list[Path]:
@@ -209,7 +161,10 @@ class RunDirectory:
         return sorted(self.checkpoints.glob("gen_*.pt"), reverse=True)
 
     def trial(self, index: int) -> RunDirectory:
-        """The run directory of random-search trial ``index``."""
+        """The run directory of random-search trial ``index``.
+
+        :param index: the trial's index, from 0.
+        """
         return RunDirectory(self.trials / f"trial_{index:03d}")
 
     def has_run(self) -> bool:
@@ -257,7 +212,11 @@ class RunDirectory:
             _refuse_link(entry)
 
     def own_folder(self, name: str) -> Path:
-        """The run directory's folder ``name`` (``plots``, ``tensorboard``), made if missing; refused if a link."""
+        """The run directory's folder ``name`` (``plots``, ``tensorboard``), made if missing; refused if a link.
+
+        :param name: the folder's name.
+        :raises RunLinkError: the folder is a symbolic link.
+        """
         folder = self.path / name
         _refuse_link(folder)
         folder.mkdir(parents=True, exist_ok=True)
@@ -310,10 +269,18 @@ class RunDirectory:
             os.close(fd)  # releases the lock
 
     def prune(self, keep: int) -> None:
+        """Delete all but the newest checkpoints.
+
+        :param keep: how many to keep (``keep_checkpoints``).
+        """
         for old in self.checkpoint_files()[keep:]:
             old.unlink(missing_ok=True)
 
     def append_progress(self, row: dict[str, Any]) -> None:
+        """Append one generation's row to ``progress.csv`` (with the header where the file is new).
+
+        :param row: a value for each of :data:`CSV_FIELDS`.
+        """
         new = not self.progress.exists()
         with _append(self.progress, newline="") as f:
             writer = csv.DictWriter(f, fieldnames=CSV_FIELDS)
@@ -322,6 +289,11 @@ class RunDirectory:
             writer.writerow(row)
 
     def append_lineage(self, generation: int, records: list[dict[str, Any]]) -> None:
+        """Append one line per member to ``lineage.jsonl``.
+
+        :param generation: the generation the records are of (written into each line).
+        :param records: one record per member (``slot``, ``id``, ``parent_id``, ``operator``, ``fitness``...).
+        """
         with _append(self.lineage) as f:
             for record in records:
                 f.write(json.dumps({"generation": generation, **record}, allow_nan=True) + "\n")
@@ -331,6 +303,8 @@ class RunDirectory:
 
         Each file is rewritten atomically (temporary file, fsync, rename): a kill during the rewrite
         leaves the old file whole. Torn lines (a short write) are dropped with a warning.
+
+        :param generation: the last generation to keep (the checkpoint's).
         """
         if self.progress.exists():
             rows = [r for r in self._progress_rows() if int(r["generation"]) <= generation]
