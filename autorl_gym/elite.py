@@ -58,11 +58,22 @@ class EliteValidator:
         self.best_generation: int | None = None
 
     def due(self, generation: int, finished: bool) -> bool:
+        """Whether ``generation`` is validated: every ``every``-th one and the last, where episodes are run at all.
+
+        :param generation: the generation just done.
+        :param finished: whether it is the run's last (its budget spent).
+        """
         return self.env is not None and (generation % self.every == 0 or finished)
 
     def __call__(self, elite: Any, generation: int, finished: bool = False) -> Validation | None:
-        """Validate ``elite`` (an :class:`~autorl_gym.population.Individual`) where ``generation`` is due, else
-        ``None``."""
+        """Validate ``elite`` where ``generation`` is due (:meth:`due`), else ``None``.
+
+        :param elite: the population's elite (an :class:`~autorl_gym.population.Individual`); a copy of its agent
+            is kept where it beats :attr:`best_return`.
+        :param generation: the generation just done (its episodes' seeds derive from it).
+        :param finished: whether it is the run's last.
+        :return: the validation's returns and whether it improved on the best, or ``None`` (not due).
+        """
         if not self.due(generation, finished):
             return None
         rng = np.random.default_rng([self.seed, generation])
@@ -75,6 +86,7 @@ class EliteValidator:
         return result
 
     def close(self) -> None:
+        """Close the validator's copy of the task."""
         if self.env is not None:
             self.env.close()
 

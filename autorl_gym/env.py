@@ -35,13 +35,19 @@ GENERATION_CLIP = 1e6
 
 
 def symlog(x: np.ndarray) -> np.ndarray:
-    """``sign(x) * log(1 + |x|)``: a task-scale-free squashing of returns."""
+    """``sign(x) * log(1 + |x|)``: a task-scale-free squashing of returns.
+
+    :param x: returns (any shape).
+    """
     return np.sign(x) * np.log1p(np.abs(x))
 
 
 def activation_ids(agent) -> list[int]:
     """The activation id of each of an agent's networks, 3 of them: TD3's actor and critics; DQN's value and
-    advantage (or its one Q network) repeated to fill the row."""
+    advantage (or its one Q network) repeated to fill the row.
+
+    :param agent: a member's agent (its ``networks``).
+    """
     ids = [ACTIVATION_IDS[net.activation] for net in agent.networks.values()]
     return (ids + [ids[-1]] * 3)[:3]
 
@@ -181,6 +187,13 @@ class SEARLEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, config: SEARLConfig | dict | None = None, **kwargs: Any) -> None:
+        """Check the config and probe every task of the run (a bad task or replay size fails here, clearly).
+
+        :param config: a :class:`~autorl_gym.config.SEARLConfig`, a nested dict or ``None`` for the defaults.
+        :param kwargs: flat config fields (``task=``, ``budget=``...), each overriding ``config``.
+        :raises TypeError: an unknown setting or a value of the wrong type.
+        :raises ValueError: a value out of range, or a task or replay that cannot run.
+        """
         super().__init__()
         self.config = SEARLConfig.from_kwargs(config, **kwargs)
         resolved = {}
@@ -258,6 +271,13 @@ class SEARLEnv(gym.Env):
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start a new meta-episode: a fresh population, evaluated once and selected (see Starting State).
+
+        :param seed: seeds ``self.np_random``, from which every RNG of the run is spawned.
+        :param options: ``{"task": id}`` runs this meta-episode on ``id``; no other option exists.
+        :return: the observation and the info of the start population.
+        :raises ValueError: an unknown option, or a budget the start evaluation alone spends.
+        """
         super().reset(seed=seed)
         options = dict(options or {})
         unknown = set(options) - {"task"}
@@ -311,11 +331,22 @@ class SEARLEnv(gym.Env):
         return self.searl.cfg.run.task if self.searl is not None else self.config.run.task
 
     def step(self, action):
+        """Run one SEARL generation: mutate every slot with its operator, train, evaluate, select.
+
+        :param action: one operator code (0-4, see Action Space) per population slot.
+        :return: ``(observation, reward, terminated, truncated, info)``.
+        :raises RuntimeError: before :meth:`reset`, or after the meta-episode terminated.
+        :raises ValueError: an action outside the action space.
+        """
         codes = self.start_step(action)
         return self.finish_step(self.searl.generation(codes))
 
     def start_step(self, action) -> np.ndarray:
-        """The first half of :meth:`step`: the checks, and ``action`` as one operator code per slot."""
+        """The first half of :meth:`step`: the checks, and ``action`` as one operator code per slot.
+
+        :param action: as :meth:`step` takes it.
+        :return: the operator codes, one per slot.
+        """
         if self.searl is None:
             raise RuntimeError("call reset() before step()")
         if self._terminated:
@@ -323,7 +354,11 @@ class SEARLEnv(gym.Env):
         return self._check_action(action)
 
     def finish_step(self, result: GenerationResult):
-        """The second half of :meth:`step`: the generation's ``result`` as Gymnasium's step tuple."""
+        """The second half of :meth:`step`: the generation's ``result`` as Gymnasium's step tuple.
+
+        :param result: what :meth:`SEARL.generation <autorl_gym.searl.SEARL.generation>` returned for the codes of
+            :meth:`start_step`.
+        """
         best, mean = self._best_and_mean(result)
         reward = self._reward(best, mean)
         self._best, self._mean = best, mean
@@ -334,7 +369,10 @@ class SEARLEnv(gym.Env):
     def fail_step(self, error: Exception):
         """The step tuple of a generation that raised (``error``, e.g. every member's task failed at once): the
         meta-episode ends here (``terminated``; a step raises until :meth:`reset`), reward 0, ``info["error"]``
-        the error's text (bounded) and no ``records``. The vector env ends such a run alone."""
+        the error's text (bounded) and no ``records``. The vector env ends such a run alone.
+
+        :param error: what the generation raised.
+        """
         self._terminated = True
         info = {**self._info(GenerationResult([], [], 0)), "error": bounded(f"{type(error).__name__}: {error}")}
         return self._observation(), 0.0, True, False, info
@@ -350,6 +388,12 @@ class SEARLEnv(gym.Env):
         filled part of the shared replay. ``extra`` (plain data, e.g. a
         controller's state) is stored alongside and comes back as
         ``env.checkpoint_extra`` after :meth:`load`.
+
+        :param path: the checkpoint file to write.
+        :param include_replay: whether to store the replay's filled part (without it a resumed run starts with an
+            empty replay).
+        :param extra: plain data stored beside the run.
+        :return: the written path.
         """
         payload = {
             "config": self.config.to_dict(),
@@ -390,6 +434,9 @@ class SEARLEnv(gym.Env):
         and shape is checked against the checkpoint's config and the task before anything
         is allocated.
 
+        :param path: a checkpoint written by :meth:`save`.
+        :param allow_imports: let a ``module:Env`` task id of the checkpoint import its module.
+        :param overrides: settings of :attr:`RESUMABLE_OVERRIDES` to change for the rest of the run.
         :raises CheckpointError: the file is missing, corrupted, unsafe, malformed or not a checkpoint.
         :raises ValueError: an override that would change the run, or is itself invalid.
         """

@@ -75,6 +75,12 @@ class SEARLParallelEnv(ParallelEnv):
     metadata = {"name": "searl_parallel_v0", "render_modes": []}
 
     def __init__(self, config: SEARLConfig | dict | None = None, shared_reward: bool = False, **kwargs: Any) -> None:
+        """Build the ``SEARLEnv`` inside and the spaces of every slot.
+
+        :param config: as for ``SEARLEnv``: a :class:`~autorl_gym.config.SEARLConfig`, a nested dict or ``None``.
+        :param shared_reward: give every agent the ``SEARLEnv`` reward instead of its own offspring's gain.
+        :param kwargs: flat config fields, as for ``SEARLEnv``.
+        """
         super().__init__()
         self.env = SEARLEnv(config, **kwargs)
         self.shared_reward = bool(shared_reward)
@@ -108,12 +114,28 @@ class SEARLParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ API
     def observation_space(self, agent: str) -> spaces.Dict:
+        """The observation space of one agent (the same object every call).
+
+        :param agent: a name of ``possible_agents`` (``"slot_0"``...).
+        :raises KeyError: an unknown agent.
+        """
         return self._observation_spaces[self._check_agent(agent)]
 
     def action_space(self, agent: str) -> spaces.Discrete:
+        """The action space of one agent: ``Discrete(5)``, the operator codes.
+
+        :param agent: a name of ``possible_agents`` (``"slot_0"``...).
+        :raises KeyError: an unknown agent.
+        """
         return self._action_spaces[self._check_agent(agent)]
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start a new meta-episode, as ``SEARLEnv.reset``; every agent is live again.
+
+        :param seed: as for ``SEARLEnv.reset``.
+        :param options: ``{"task": id}`` as for ``SEARLEnv.reset``; other keys are ignored with a warning.
+        :return: the observations and the infos, by agent.
+        """
         options = dict(options or {})
         unknown = sorted(set(options) - {"task"})
         if unknown:
@@ -125,6 +147,13 @@ class SEARLParallelEnv(ParallelEnv):
         return self._agent_observations(obs), self._agent_infos(info)
 
     def step(self, actions: dict[str, Any]):
+        """Run one SEARL generation with each agent's operator for its slot.
+
+        :param actions: one operator code for every live agent, by agent name.
+        :return: observations, rewards, terminations, truncations and infos, by agent.
+        :raises RuntimeError: no live agents (before :meth:`reset`, or after the meta-episode ended).
+        :raises ValueError: a live agent without an action, an unknown agent, or an action that is not one code.
+        """
         if not self.agents:
             raise RuntimeError("no live agents: call reset() (the meta-episode is over or was never started)")
         missing = [a for a in self.agents if a not in actions]
@@ -157,6 +186,7 @@ class SEARLParallelEnv(ParallelEnv):
         return spaces.flatten(self.env.observation_space, self._observation)
 
     def close(self) -> None:
+        """Close the ``SEARLEnv`` inside (its tasks and workers)."""
         self.env.close()
 
     # -------------------------------------------------------------- helpers

@@ -15,12 +15,18 @@ ATARI_FRAME_SKIP, ATARI_SCREEN, ATARI_STACK = 4, 84, 4
 
 
 def is_pixels(space: gym.Space) -> bool:
-    """Whether observations are stacks of frames ``(C, H, W)`` uint8 (for a CNN torso), not a vector."""
+    """Whether observations are stacks of frames ``(C, H, W)`` uint8 (for a CNN torso), not a vector.
+
+    :param space: a task's observation space.
+    """
     return isinstance(space, gym.spaces.Box) and len(space.shape) == 3 and space.dtype == np.uint8
 
 
 def is_atari(task: str) -> bool:
-    """Whether ``task`` is an Atari id (``ALE/...``), made with the standard preprocessing."""
+    """Whether ``task`` is an Atari id (``ALE/...``), made with the standard preprocessing.
+
+    :param task: a Gymnasium id.
+    """
     return task.startswith("ALE/")
 
 
@@ -41,6 +47,11 @@ class TaskSpec:
 
     @classmethod
     def from_env(cls, task: str, env: gym.Env) -> TaskSpec:
+        """What a run needs to know of ``env``, a copy of ``task``.
+
+        :param task: the Gymnasium id ``env`` was made from.
+        :param env: a made copy of the task (left open).
+        """
         obs_space = env.observation_space
         pixels = is_pixels(obs_space)
         obs_dim = int(np.prod(obs_space.shape))
@@ -56,7 +67,11 @@ class TaskSpec:
 
     @classmethod
     def probe(cls, task: str) -> TaskSpec:
-        """Make one copy of ``task`` (one clear error for a bad id or space), read it, close it."""
+        """Make one copy of ``task`` (one clear error for a bad id or space), read it, close it.
+
+        :param task: a Gymnasium id (an Atari one with the ``atari`` extra).
+        :raises ValueError: an unknown or unavailable id, or a space no algorithm handles (:func:`make_task`).
+        """
         env = make_task(task)
         try:
             return cls.from_env(task, env)
@@ -83,7 +98,11 @@ def make_task(task: str, render_mode: str | None = None) -> gym.Env:
     An Atari id (``ALE/Pong-v5``; the ``atari`` extra: ale-py ships the ROMs) gets Gymnasium's standard
     preprocessing: the base game without its own frame skip, ``AtariPreprocessing`` (frame skip 4 with max
     pooling, up to 30 no-op starts, grayscale, 84x84) and ``FrameStackObservation`` of 4: observations are
-    ``(4, 84, 84)`` uint8 stacks. ``render_mode`` is Gymnasium's (``"rgb_array"`` to record a video).
+    ``(4, 84, 84)`` uint8 stacks.
+
+    :param task: a Gymnasium id.
+    :param render_mode: Gymnasium's (``"rgb_array"`` to record a video); ``None``: the task does not render.
+    :raises ValueError: an unknown or unavailable id (a missing extra named), or a space no algorithm handles.
     """
     try:
         if is_atari(task):
@@ -142,7 +161,13 @@ def _make_atari(task: str, render_mode: str | None = None) -> gym.Env:
 
 
 def check_task_spaces(task: str, env: gym.Env) -> None:
-    """TD3 needs a bounded ``Box`` action space, DQN a ``Discrete`` one; both a ``Box`` observation space."""
+    """TD3 needs a bounded ``Box`` action space, DQN a ``Discrete`` one; both a ``Box`` observation space.
+
+    :param task: the id ``env`` was made from (named in the error).
+    :param env: a made copy of the task; closed where its spaces are refused.
+    :raises ValueError: an action space neither ``Box`` nor ``Discrete``, an unbounded ``Box``, an observation
+        space that is not a ``Box``, or an empty space.
+    """
     act, obs = env.action_space, env.observation_space
     if isinstance(act, gym.spaces.Discrete):
         pass

@@ -54,6 +54,9 @@ class SEARLVectorEnv(VectorEnv):
     :param config: every run's settings (a ``SEARLConfig``, a dict or ``None``), with flat keyword overrides as
         :class:`~autorl_gym.env.SEARLEnv` takes them. The runs share one configuration; the in-process executor
         only (``executor="serial"``).
+    :param kwargs: flat config fields overriding ``config`` (``task=``, ``budget=``...), as ``SEARLEnv`` takes them.
+    :raises ValueError: a bad ``num_envs``, an executor other than ``"serial"``, or replays beyond this machine's
+        memory.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -160,6 +163,13 @@ class SEARLVectorEnv(VectorEnv):
         return seeds
 
     def step(self, actions):
+        """One generation of every run; a run that terminated on the previous step is reset instead (its action
+        ignored).
+
+        :param actions: the operator codes, shape ``(num_envs, population_size)``.
+        :return: batched observations, and per-run arrays of rewards, terminations and truncations, and the info.
+        :raises ValueError: actions of another shape, or a refused action of any run (no run steps then).
+        """
         actions = np.asarray(actions)
         if actions.shape != (self.num_envs, *self.single_action_space.shape):
             raise ValueError(
@@ -271,6 +281,10 @@ class SEARLVectorEnv(VectorEnv):
         return concatenate(self.single_observation_space, observations, out)
 
     def close_extras(self, **kwargs: Any) -> None:
+        """Close every run's ``SEARLEnv`` (Gymnasium's ``close()`` calls this).
+
+        :param kwargs: what Gymnasium's ``close`` passes on (unused).
+        """
         for env in self.envs:
             env.close()
 

@@ -88,7 +88,10 @@ class ComparedRun:
 
     def values(self, xs: Sequence[float] | np.ndarray) -> np.ndarray:
         """The step function at ``xs``: the latest validated return at interactions <= x; ``nan`` before the first
-        validated row and after the last row."""
+        validated row and after the last row.
+
+        :param xs: interactions at which to read the curve.
+        """
         xs = np.asarray(xs, dtype=float)
         vx, vy = self.interactions[self.validated], self.returns[self.validated]
         index = np.searchsorted(vx, xs, side="right") - 1
@@ -115,6 +118,7 @@ class Curve:
 def load_run(path: str | Path) -> ComparedRun:
     """Read one run directory's config and fair-evaluation curve.
 
+    :param path: a run directory.
     :raises CompareError: no ``config.yaml`` or ``progress.csv``, an unreadable config, or no validated row.
     """
     rd = RunDirectory(path)
@@ -139,7 +143,11 @@ def load_run(path: str | Path) -> ComparedRun:
 
 
 def load_runs(paths: Iterable[str | Path]) -> list[ComparedRun]:
-    """:func:`load_run` of every path (a path given twice counts once)."""
+    """:func:`load_run` of every path (a path given twice counts once).
+
+    :param paths: run directories.
+    :raises CompareError: as :func:`load_run`.
+    """
     seen, runs = set(), []
     for path in paths:
         key = Path(path).resolve()
@@ -151,7 +159,10 @@ def load_runs(paths: Iterable[str | Path]) -> list[ComparedRun]:
 
 def group_runs(runs: Iterable[ComparedRun]) -> dict[tuple[str, str], list[ComparedRun]]:
     """Runs by (task, label), in order of first appearance; where one task's runs used different algorithms,
-    by (task, label with the algorithm) (:func:`~autorl_gym.app.run_labels.with_algorithms`)."""
+    by (task, label with the algorithm) (:func:`~autorl_gym.app.run_labels.with_algorithms`).
+
+    :param runs: the runs, as :func:`load_runs` reads them.
+    """
     runs = list(runs)
     labels = with_algorithms([(r.task, r.label, r.algorithm) for r in runs])
     groups: dict[tuple[str, str], list[ComparedRun]] = {}
@@ -163,7 +174,11 @@ def group_runs(runs: Iterable[ComparedRun]) -> dict[tuple[str, str], list[Compar
 
 def common_grid(runs: Sequence[ComparedRun], points: int = GRID_POINTS) -> np.ndarray:
     """``points`` log-spaced interactions from the earliest first validated row to the latest last row
-    (both ends exact; one point if they are equal)."""
+    (both ends exact; one point if they are equal).
+
+    :param runs: the runs of one line (at least one).
+    :param points: how many grid points.
+    """
     low, high = min(r.first_x for r in runs), max(r.last_x for r in runs)
     if high <= low:
         return np.array([low])
@@ -173,7 +188,11 @@ def common_grid(runs: Sequence[ComparedRun], points: int = GRID_POINTS) -> np.nd
 
 
 def aggregate(runs: Sequence[ComparedRun], points: int = GRID_POINTS) -> Curve:
-    """Mean, std (``ddof=0``), min, max and number of counted runs of the runs' step functions on their grid."""
+    """Mean, std (``ddof=0``), min, max and number of counted runs of the runs' step functions on their grid.
+
+    :param runs: the runs of one (task, label), at least one.
+    :param points: points of their grid (:func:`common_grid`).
+    """
     grid = common_grid(runs, points)
     values = np.array([r.values(grid) for r in runs])  # runs x grid, nan where a run does not count
     count = np.isfinite(values).sum(axis=0)
@@ -189,18 +208,31 @@ def aggregate(runs: Sequence[ComparedRun], points: int = GRID_POINTS) -> Curve:
 
 
 def curves_of(runs: Iterable[ComparedRun], points: int = GRID_POINTS) -> list[Curve]:
-    """One :class:`Curve` per (task, label) group."""
+    """One :class:`Curve` per (task, label) group.
+
+    :param runs: the runs, as :func:`load_runs` reads them.
+    :param points: points of each line's grid.
+    """
     return [aggregate(group, points) for group in group_runs(runs).values()]
 
 
 def first_crossing(curve: Curve, target: float) -> float | None:
-    """The smallest grid x where the mean reaches ``target`` (``mean >= target``); None if it never does."""
+    """The smallest grid x where the mean reaches ``target`` (``mean >= target``); None if it never does.
+
+    :param curve: one line.
+    :param target: the return to reach.
+    """
     reached = np.flatnonzero(np.isfinite(curve.mean) & (curve.mean >= target))
     return float(curve.grid[reached[0]]) if reached.size else None
 
 
 def write_csv(curves: Iterable[Curve], path: str | Path) -> Path:
-    """The data behind the figure (:data:`CSV_COLUMNS`); an x where no run counts has empty statistics."""
+    """The data behind the figure (:data:`CSV_COLUMNS`); an x where no run counts has empty statistics.
+
+    :param curves: the lines.
+    :param path: the CSV to write (its folder is made if missing).
+    :return: ``path``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
 
@@ -219,7 +251,11 @@ def write_csv(curves: Iterable[Curve], path: str | Path) -> Path:
 
 def summary_rows(curves: Iterable[Curve], target: float | None = None) -> list[dict[str, Any]]:
     """Per line: runs, the final validated returns' median, min and max, the last interactions and (with a
-    ``target``) the interactions at which the mean first reaches it (``None``: not reached)."""
+    ``target``) the interactions at which the mean first reaches it (``None``: not reached).
+
+    :param curves: the lines.
+    :param target: a return to report the first crossing of (``None``: none).
+    """
     rows = []
     for c in curves:
         finals = [r.final_return for r in c.runs]
@@ -239,7 +275,11 @@ def summary_rows(curves: Iterable[Curve], target: float | None = None) -> list[d
 
 
 def format_summary(rows: list[dict[str, Any]], target: float | None = None) -> str:
-    """:func:`summary_rows` as a text table."""
+    """:func:`summary_rows` as a text table.
+
+    :param rows: :func:`summary_rows`.
+    :param target: the ``target`` the rows were made with (adds its column).
+    """
     header = ["task", "label", "runs", "final elite test return: median [min..max]", "interactions"]
     if target is not None:
         header.append(f"mean reaches {target:g} at")
@@ -264,6 +304,10 @@ def compare_runs(
 ) -> tuple[Path, Path, str]:
     """Load, group and aggregate the runs; write the figure (``out``, a .png) and its CSV (same stem).
 
+    :param paths: run directories.
+    :param out: the figure to write (.png).
+    :param target: also report where each line's mean first reaches this return.
+    :param points: points of each line's grid.
     :return: the PNG path, the CSV path and the summary table (text).
     :raises CompareError: a run directory that cannot be compared, or ``out`` not a .png.
     :raises ImportError: matplotlib is not installed (checked before anything is written).
@@ -282,7 +326,13 @@ def compare_runs(
 
 def draw_comparison(curves: Sequence[Curve], path: str | Path) -> Path:
     """Draw the fair-evaluation figure: one subplot per task, x = interactions (log), per line every seed's curve
-    dashed, the mean solid and mean +- std shaded; one colour per label, the same in every subplot."""
+    dashed, the mean solid and mean +- std shaded; one colour per label, the same in every subplot.
+
+    :param curves: the lines, as :func:`curves_of` makes them.
+    :param path: the PNG to write.
+    :return: ``path``.
+    :raises ImportError: matplotlib is not installed.
+    """
     from autorl_gym.app.plot_style import DPI, interaction_axis, load_matplotlib, save
 
     load_matplotlib()

@@ -27,6 +27,8 @@ def elite_architectures(paths: Iterable[str | Path], allow_imports: bool = False
     ``interactions`` and ``elite_test_return`` come from the run's own ``progress.csv`` (the fair curve). Labels
     name the algorithm where one task's runs used several (:func:`with_algorithms`).
 
+    :param paths: run directories.
+    :param allow_imports: let a ``module:Env`` task of a run's checkpoint import its module (only for runs you trust).
     :raises CompareError: no ``config.yaml`` or no usable checkpoint.
     """
     from autorl_gym.app.run_logs import agents_directory
@@ -78,7 +80,10 @@ def elite_architectures(paths: Iterable[str | Path], allow_imports: bool = False
 
 def architecture_summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (task, label) of :func:`elite_architectures` rows: runs, and mean and std (``ddof=0``) over the runs of
-    the elites' layers and mean units per layer."""
+    the elites' layers and mean units per layer.
+
+    :param rows: :func:`elite_architectures` rows.
+    """
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for row in rows:
         groups.setdefault((row["task"], row["label"]), []).append(row)
@@ -101,7 +106,10 @@ def architecture_summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def format_elite_table(rows: list[dict[str, Any]]) -> str:
-    """:func:`elite_architectures` rows and their :func:`architecture_summary` as text."""
+    """:func:`elite_architectures` rows and their :func:`architecture_summary` as text.
+
+    :param rows: :func:`elite_architectures` rows.
+    """
     header = ["run", "task", "method", "gen", "hidden sizes", "layers", "mean units", "activation"]
     header += ["learning rates", "test return"]
     table = [header]

@@ -240,7 +240,10 @@ its one) and their axis labels."""
 
 
 def learning_rates(*lineages: list[dict[str, Any]]) -> list[str]:
-    """The learning rates the records of these runs hold, in :data:`LEARNING_RATE_LABELS` order."""
+    """The learning rates the records of these runs hold, in :data:`LEARNING_RATE_LABELS` order.
+
+    :param lineages: the ``lineage.jsonl`` records of each run (their first record is read).
+    """
     present = {key for lineage in lineages for record in lineage[:1] for key in record}
     return [key for key in LEARNING_RATE_LABELS if key in present] or ["actor_lr", "critic_lr"]
 

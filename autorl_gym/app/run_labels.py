@@ -65,6 +65,8 @@ def run_label(cfg: SEARLConfig) -> str:
     :data:`IGNORED_FIELDS`, ``task`` and ``method`` are left out, and so is ``trials`` except for random search,
     where it is always shown (and the settings every trial draws for itself, :data:`RANDOM_SEARCH_SAMPLED`, are
     left out). Fields come in config order, e.g. ``searl operators=noop,architecture,hyperparameter``.
+
+    :param cfg: a run's config (as its ``config.yaml`` records it).
     """
     method = cfg.experiment.method
     reference = _flat(SEARLConfig.from_kwargs(task=cfg.run.task, method=method))
@@ -83,7 +85,11 @@ def run_label(cfg: SEARLConfig) -> str:
 def with_algorithms(runs: Sequence[tuple[str, str, str]]) -> list[str]:
     """The label of each ``(task, label, algorithm)``: as it is, or, where the runs of its task used more than one
     algorithm, with ``algorithm=name`` after the method (``searl algorithm=sac shared_replay=False``). ``"auto"``
-    (what a random search or TPE records) counts as what the task's action space picks."""
+    (what a random search or TPE records) counts as what the task's action space picks.
+
+    :param runs: ``(task, label, algorithm)`` of every run, labelled by :func:`run_label`.
+    :return: the labels, in the order of ``runs``.
+    """
     used: dict[str, set[str]] = {}
     for task, _, algorithm in runs:
         used.setdefault(task, set()).add(algorithm)

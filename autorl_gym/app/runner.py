@@ -49,18 +49,30 @@ logger = logging.getLogger(__name__)
 
 
 def make_controller(exp, env: SEARLEnv):
-    """The controller ``exp`` (an ``ExperimentConfig``) names, built by :func:`agents.make_controller`."""
+    """The controller ``exp`` (an ``ExperimentConfig``) names, built by :func:`agents.make_controller`.
+
+    :param exp: the run's ``ExperimentConfig`` (``controller``, ``seed``, ``controller_path``, ``operators``).
+    :param env: the meta-environment the controller steps.
+    """
     from agents import make_controller as build  # the application layer; autorl_gym's parts never need agents
 
     return build(exp.controller, env, seed=exp.seed, learned=exp.controller_path, operators=exp.operators)
 
 
 def controller_state(policy: Any) -> Any:
-    """A controller's ``state_dict()`` (plain data), or None for a stateless one."""
+    """A controller's ``state_dict()`` (plain data), or None for a stateless one.
+
+    :param policy: a controller.
+    """
     return policy.state_dict() if hasattr(policy, "state_dict") else None
 
 
 def load_controller_state(policy: Any, state: Any) -> None:
+    """Give a controller back the state :func:`controller_state` read (nothing for a stateless one).
+
+    :param policy: a controller.
+    :param state: what :func:`controller_state` returned (``None``: nothing to load).
+    """
     if state is not None and hasattr(policy, "load_state_dict"):
         policy.load_state_dict(state)
 
@@ -74,7 +86,17 @@ def load_latest(
     """The newest checkpoint of ``run_dir`` that loads; damaged ones are skipped with a warning. ``allow_imports``:
     a ``module:Env`` task id in it may import its module (``SEARLEnv.load``; only for a run you trust). ``check``:
     called with each loaded env; a ``CheckpointError`` it raises skips that checkpoint as damaged (a resume's
-    :func:`check_resumable`)."""
+    :func:`check_resumable`).
+
+    :param run_dir: the run directory.
+    :param allow_imports: let a ``module:Env`` task id of a checkpoint import its module.
+    :param check: called with each loaded env; a ``CheckpointError`` from it skips that checkpoint.
+    :param overrides: settings of :attr:`SEARLEnv.RESUMABLE_OVERRIDES <autorl_gym.env.SEARLEnv.RESUMABLE_OVERRIDES>` to
+        change.
+    :return: the env and the checkpoint it was loaded from.
+    :raises CheckpointError: no checkpoint loads.
+    :raises ImportRefusedError: the run's task would import a module and ``allow_imports`` is off.
+    """
     errors = []
     for path in run_dir.checkpoint_files():
         try:
@@ -105,7 +127,11 @@ def check_resumable(env: SEARLEnv) -> dict[str, Any]:
     """What a resume reads of a checkpoint's ``extra`` (the run's record of its generation), checked: its ``info``
     names the generation and interactions the run itself is at, with that generation's records and selection, and
     the wall time, best validated return and controller state are of their kinds. One ``CheckpointError`` (which
-    :func:`load_latest` takes as damage: the previous checkpoint is used) naming the first bad entry."""
+    :func:`load_latest` takes as damage: the previous checkpoint is used) naming the first bad entry.
+
+    :param env: a run loaded from a checkpoint (:meth:`SEARLEnv.load <autorl_gym.env.SEARLEnv.load>`).
+    :return: the checkpoint's ``extra``.
+    """
     extra = env.checkpoint_extra
     info = extra.get("info") if isinstance(extra, dict) else None
     searl = env.searl
@@ -375,7 +401,10 @@ class RecentRate:
         self.since = clock()
 
     def generation_done(self, interactions: int) -> None:
-        """A generation ended now, having spent ``interactions`` (0: nothing to time, e.g. the start population)."""
+        """A generation ended now, having spent ``interactions`` (0: nothing to time, e.g. the start population).
+
+        :param interactions: what the generation spent.
+        """
         now = self.clock()
         if interactions > 0:
             self.recent = (*self.recent, (interactions, now - self.since))[-self.window :]
@@ -411,7 +440,14 @@ class _RecentRateBar(tqdm):
 class RunProgress:
     """The progress bar of a run: interactions against the budget (100 % at the end, also where the last generation
     overshoots it), and, every second, the phase the run is in and how long it has taken, so that a long training
-    phase is seen to move."""
+    phase is seen to move.
+
+    :param budget: the run's interaction budget (the bar's total).
+    :param initial: the interactions already spent (a resumed run's).
+    :param desc: the bar's label.
+    :param disable: show no bar (and start no ticking thread).
+    :param clock: seconds, monotonic (``time.perf_counter``; a test passes its own).
+    """
 
     TICK_S = 1.0
 
@@ -437,12 +473,22 @@ class RunProgress:
         return self.bar.n
 
     def on_phase(self, phase: str) -> None:
-        """SEARL entered ``phase`` (``"mutate"``, ``"train"``, ``"evaluate"``, ``"select"``)."""
+        """SEARL entered ``phase`` (``"mutate"``, ``"train"``, ``"evaluate"``, ``"select"``).
+
+        :param phase: the phase's name.
+        """
         with self.lock:
             self.phase = (phase, time.perf_counter())
             self._show()
 
     def advance(self, interactions: int, generation: int, best: float, test: float) -> None:
+        """A generation ended: move the bar to ``interactions`` and show its summary.
+
+        :param interactions: the run's interactions now.
+        :param generation: the generation just done.
+        :param best: its best fitness.
+        :param test: its elite's validated return (``nan``: not validated).
+        """
         with self.lock:
             if interactions > self.bar.total:  # the last generation overshot: the bar ends at 100 %, not without one
                 self.bar.total = interactions
