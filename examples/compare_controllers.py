@@ -8,7 +8,7 @@ the fair-evaluation curves (best fitness against all interactions spent) to
 ``--plot`` if matplotlib is installed (``pip install matplotlib``). The
 learned controller is the packaged one, or the one saved in ``--learned DIR``;
 if nothing is there, a small REINFORCE controller is trained into it first on
-``agents.TRAIN_TASKS`` (see ``examples/train_controller.py`` for a longer run).
+``agents.TRAIN_TASKS``, at ``--budget`` (see ``examples/train_controller.py`` for a longer run).
 """
 
 from __future__ import annotations
@@ -67,7 +67,9 @@ def main() -> None:
 
     if "learned" in args.controllers and args.learned and not (Path(args.learned) / "policy.json").is_file():
         print(f"no controller in {args.learned}: training one for {args.train_episodes} meta-episodes ...", flush=True)
-        train_learned_controller(args.learned, episodes=args.train_episodes)
+        train_learned_controller(
+            args.learned, episodes=args.train_episodes, settings={**CHEAP_META_EPISODE, "budget": args.budget}
+        )
 
     results = []
     for task in args.tasks:
