@@ -12,7 +12,7 @@ nav:
   - Overview: index.md
   - The meta-environment: meta-environment.md
   - Controllers: controllers.md
-  - TD3, SAC, Rainbow-DQN and the deviations: algorithms.md
+  - TD3, SAC, DDPG, Rainbow-DQN and the deviations: algorithms.md
   - Methods, ablations, the fair protocol: methods.md
   - Scaling out on Ray: ray.md
   - Outputs of a run: outputs.md
