@@ -106,11 +106,11 @@ class RunConfig:
     another), ``"stacked"`` (members of one depth in one autograd computation; the GPU path) or ``"fused"`` (the
     stacked update with hand-written gradients and C kernels; CPU only, built once per machine). Same results up
     to float rounding. For DQN, ``"stacked"`` stacks same-depth MLP members and ``"auto"`` picks it from 20 members on
-    (pixel members and smaller populations: ``"sequential"``; measured in benchmarks/README.md); ``"fused"`` is
+    (pixel members and smaller populations: ``"sequential"``; measured: docs/speed.md, "DQN training"); ``"fused"`` is
     refused."""
     keep_freed_memory: bool = False
     """Ask glibc's allocator (process-wide) to keep freed blocks for reuse: a ``stacked`` training phase spends a large
-    share of its time in page faults without it (benchmarks/README.md)."""
+    share of its time in page faults without it (docs/speed.md, "Memory allocator")."""
     evaluator: str = "lockstep"
     """Evaluation backend: ``"lockstep"`` (members step their tasks in lockstep, one stacked actor pass per step,
     where the algorithm allows it: TD3) or ``"sequential"`` (member by member)."""
@@ -130,7 +130,7 @@ class RunConfig:
     torch_threads: int | None = None
     """``torch.set_num_threads`` when a run starts (process-wide). ``None``: the cores the machine's load leaves free
     when the process's first run starts, at most torch's default (one on a busy machine, where more threads make
-    small networks many times slower; measured in benchmarks/README.md)."""
+    small networks many times slower; measured: docs/speed.md, "Threads")."""
     executor: str = "serial"
     """Where the evaluation and training phases run: ``"serial"`` (in this process) or ``"ray"`` (a fixed pool of
     ``num_workers`` Ray actors, each holding the slots ``slot % num_workers`` with their own task copies and a mirror

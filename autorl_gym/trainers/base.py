@@ -27,7 +27,7 @@ def _limit(name: str, value, auto: int | None) -> int | None:
 
 MIN_WASTE_FLOPS = 30e6
 """Padding waste per update below which a stack is not split by width (about what one more stack's calls cost per
-update at a CPU's matmul rate; benchmarks/README.md)."""
+update at a CPU's matmul rate; docs/speed.md, "What a paper-scale run costs")."""
 
 
 def _padded_and_useful_flops(agents: Sequence[Any], batch: int) -> tuple[float, float]:
@@ -117,7 +117,8 @@ class GroupedTrainer:
 
         Members wider than ``max_width`` train alone (with the reference
         update, or as a stack of one where ``STACK_LONE_MEMBERS``): their matmuls
-        are large enough that stacking no longer pays on a CPU (see benchmarks/README.md).
+        are large enough that stacking no longer pays on a CPU (docs/speed.md, "Results: the fused update against
+        the reference").
         """
         groups: dict[int, list[int]] = defaultdict(list)
         chunks = []
@@ -189,7 +190,7 @@ def keep_freed_memory() -> bool:
     The stacked updates allocate many tensors of 0.1-10 MB per step. By default
     glibc serves each from fresh pages (``mmap``) and gives them back on free, so
     every step pays page faults, a large share of a phase's time
-    (measured in benchmarks/README.md). It
+    (measured: docs/speed.md, "Memory allocator"). It
     changes the allocator of the whole process, so it is opt-in
     (``RunConfig.keep_freed_memory``). Only on glibc Linux; returns whether the
     settings were applied.

@@ -20,7 +20,7 @@ launch. :class:`GraphedSteps` does that for a training phase:
 
 Why CUDA graphs and not ``torch.compile``: a population's shapes change every
 generation (the architecture operator), so a compiled update would recompile
-every generation (benchmarks/README.md has what that cost on the CPU), while a
+every generation (docs/speed.md, "On a GPU", has what that cost on the CPU), while a
 capture costs one eager update.
 
 Where graphs cannot run (a CPU device, or a capture that fails) the phase runs

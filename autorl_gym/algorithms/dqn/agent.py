@@ -11,7 +11,7 @@ re-created from the current networks, a fresh Adam optimiser: the architecture
 may have changed since the last phase), and :func:`dqn_update` is one gradient
 step, top to bottom. The phase loop lives in :mod:`autorl_gym.algorithms.dqn.sequential`.
 
-The whole Rainbow-style agent and its update are in this one file (longer than most), to be read top to
+The whole Rainbow-style agent and its update are in this one file, to be read top to
 bottom as the reference the stacked backend is tested against.
 """
 

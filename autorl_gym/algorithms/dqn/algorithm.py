@@ -36,7 +36,7 @@ logger = logging.getLogger(__name__)
 
 STACK_MIN_MEMBERS = 20
 """``trainer="auto"`` stacks DQN members (``"stacked"``) from this population size on, else trains them with the
-reference: the measurement behind it is in benchmarks/README.md (``benchmarks/dqn_speed.py``)."""
+reference: the measurement behind it is docs/speed.md, "DQN training" (``benchmarks/speed/dqn_speed.py``)."""
 
 
 class DQN(Algorithm):

@@ -46,7 +46,7 @@ class FlatStack:
     Per hidden layer ``W^T (M, in, out), b (M, out)`` (+ ``gain, shift (M, out)`` with
     LayerNorm), then the output layer's ``W (M, out, in), b``. Hidden weights are kept
     transposed because the ``bmm`` s of the forward and of the weight gradient are
-    faster that way (benchmarks/README.md); :meth:`block` hides the layout. Members
+    faster that way (docs/speed.md, "Training backends"); :meth:`block` hides the layout. Members
     stay in the caller's order; each has its own width (``counts``) and activation (``acts``). A padded
     unit's weights, bias, gain and shift are zero, its output is written as zero,
     and its gradients are exactly zero, so Adam leaves it at zero.
@@ -320,8 +320,9 @@ class FusedTrainer(GroupedTrainer):
 
     Building it builds (or loads) the kernels, so a missing compiler or a failed build is one
     clear RuntimeError now instead of mid-run. ``"auto"``: one stack per depth and wide members
-    stacked too (the faster layout in benchmarks/README.md). A member alone at its depth trains as a stack of
-    one too: the fused update of one member is faster than the reference's autograd (benchmarks/README.md).
+    stacked too (the faster layout: docs/speed.md, "Training backends"). A member alone at its depth trains as a
+    stack of one too: the fused update of one member is faster than the reference's autograd (docs/speed.md, "A
+    member alone at its depth").
     """
 
     reference = staticmethod(train_td3)

@@ -81,7 +81,7 @@ static inline bool with_small_k(int64_t K, F f) {
 // Vectors of the target's widest registers (GCC/clang vector extensions): 16 floats with AVX-512,
 // 8 with AVX, 4 otherwise. A vector wider than the registers is not split cleanly: with AVX2 a
 // 16-float accumulator lived on the stack and its lane sum went through integer registers, which
-// made the LayerNorm kernels several times slower (benchmarks/README.md, "Vector width on AVX2").
+// made the LayerNorm kernels several times slower (docs/speed.md, "Training backends").
 #if defined(__AVX512F__)
 #define LANES 16
 #elif defined(__AVX__)

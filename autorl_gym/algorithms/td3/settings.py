@@ -27,7 +27,8 @@ class TD3Config:
     preactivation_penalty: float = 0.01
     """Actor loss + this x mean(pre-tanh output^2) (not in the original code): in float32 tanh is exactly flat past
     |x| ~ 9, so an actor pushed there (e.g. by an activation mutation) has no gradient left and never learns back;
-    the penalty's gradient does not vanish there (benchmarks/README.md). 0 turns it off."""
+    the penalty's gradient does not vanish there (docs/algorithms.md, "Results behind the deviations"). 0 turns it
+    off."""
     grad_clip: float = 100.0
     """Every gradient element is clamped to +- this before each Adam step (actor and critics, as the original code's
     100); 0 turns it off."""

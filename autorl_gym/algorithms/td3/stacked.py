@@ -13,7 +13,7 @@ The TD3 losses and the Adam step are pure functions of tensors
 differentiated by autograd. This is the readable stacked implementation and
 the one for GPUs; on the CPU the fused backend
 (:mod:`autorl_gym.algorithms.td3.fused`) runs the same update with hand-written
-gradients and C kernels, several times faster (benchmarks/README.md).
+gradients and C kernels, several times faster (docs/speed.md, "Training backends").
 """
 
 from __future__ import annotations
@@ -166,8 +166,9 @@ def train_td3_stacked(
 class StackedTrainer(GroupedTrainer):
     """``trainer="stacked"``: members of one depth in one stacked update, differentiated by autograd (the GPU path).
 
-    ``"auto"`` chunk cap: ``2**19`` floats on the CPU (``trainer_speed.py --chunks``, benchmarks/README.md); none
-    on a GPU. ``"auto"`` max width: 256 on the CPU, where wider members are compute-bound and train alone.
+    ``"auto"`` chunk cap: ``2**19`` floats on the CPU (``benchmarks/speed/trainer_speed.py --chunks``,
+    docs/speed.md); none on a GPU. ``"auto"`` max width: 256 on the CPU, where wider members are compute-bound and
+    train alone.
 
     :param cuda_graphs: on a CUDA device, replay each update as a captured CUDA graph (same numbers; eager, with
         one log line, where it cannot run).
