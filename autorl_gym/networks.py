@@ -57,7 +57,7 @@ class NoisyLinear(nn.Linear):
     ``state_dict`` holds ``weight``, ``bias``, ``weight_sigma``, ``bias_sigma``.
 
     The stacked and fused trainer backends (:mod:`autorl_gym.stacking`,
-    :mod:`autorl_gym.trainers.fused`) copy only ``weight`` and ``bias``: they do
+    :mod:`autorl_gym.algorithms.td3.fused`) copy only ``weight`` and ``bias``: they do
     NOT support noisy networks (they would silently train the noise-free means).
 
     :param noisy_std: ``sigma_0`` of the factorised init.

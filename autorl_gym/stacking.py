@@ -9,7 +9,7 @@ LayerNorm statistics are taken over real units only, and a padded weight
 receives a zero gradient, so Adam leaves it at exactly zero.
 
 The lockstep evaluator (:mod:`autorl_gym.evaluation`) runs the members' actors
-through it, and the stacked trainer (:mod:`autorl_gym.trainers.stacked`)
+through it, and the stacked trainer (:mod:`autorl_gym.algorithms.td3.stacked`)
 differentiates it with autograd.
 """
 
