@@ -54,3 +54,41 @@ class MutationPolicy(Protocol):
     """
 
     def __call__(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray: ...
+
+
+class DrawnArguments:
+    """An operator-only controller on a meta-env with argument actions (``argument_actions=True``): each slot's
+    operator is the controller's, its argument bin 0 (SEARL's random draw), so the run is the one the controller
+    makes without argument actions. State, ``reset`` and everything else are the wrapped controller's.
+
+    :param policy: a controller built for one operator code per slot.
+    """
+
+    def __init__(self, policy: Any) -> None:
+        self.policy = policy
+
+    def __call__(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
+        codes = np.asarray(self.policy(observation, info), dtype=np.int64).reshape(-1)
+        return np.stack([codes, np.zeros_like(codes)], axis=-1).reshape(-1)
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "policy":  # not set yet (unpickling)
+            raise AttributeError(name)
+        return getattr(self.policy, name)
+
+
+class OperatorView:
+    """A meta-env seen by an operator-only controller: its observation and info as they are, its action space one
+    operator code per slot (``env.operator_space``); every other attribute is the env's.
+
+    :param env: a ``SEARLEnv`` (or its vector or wrapped form) with ``argument_actions=True``.
+    """
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+        self.action_space = env.operator_space
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)

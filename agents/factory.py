@@ -7,6 +7,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from agents.bandit import BanditMutationPolicy
+from agents.base import DrawnArguments, OperatorView
 from agents.fixed import FixedOperatorPolicy
 from agents.learned import load_learned
 from agents.pbt import PBTExplorePolicy
@@ -36,6 +37,15 @@ def make_controller(
     :raises ValueError: an unknown name, a saved controller that does not fit ``env``, or an operator subset for a
         controller other than ``"uniform"``.
     """
+    if getattr(env, "argument_bins", None) is not None and env.action_space.shape != env.operator_space.shape:
+        # argument actions: an operator-only controller names the operators and SEARL draws every argument
+        return DrawnArguments(_operator_controller(name, OperatorView(env), seed, learned, operators))
+    return _operator_controller(name, env, seed, learned, operators)
+
+
+def _operator_controller(
+    name: str, env: Any, seed: int | None, learned: str | None, operators: Sequence[str] | None
+) -> Callable:
     space = env.action_space
     if name == "uniform":
         return UniformMutationPolicy(space, seed=seed, operators=operators)

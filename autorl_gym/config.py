@@ -119,6 +119,11 @@ class RunConfig:
     (change of the mean fitness)."""
     fitness_history: int = 4
     """How many past fitness values of each slot's lineage the observation shows."""
+    argument_actions: bool = False
+    """The meta-env's action names each slot's operator and its argument: ``MultiDiscrete([5, A] * N)``, slot ``i``
+    being ``(action[2i], action[2i + 1])``; argument bin 0 keeps SEARL's random draw, bin ``b >= 1`` names the
+    operator's argument ``(b - 1) % n`` (which rate and factor, layer or how many nodes, which activation, the
+    gaussian strength: the env's manual). Off: one operator code per slot, SEARL's argument always drawn."""
     device: str = "cpu"
     """Torch device for networks and training (``"cpu"``, ``"cuda"``, ``"cuda:1"``...)."""
     cuda_graphs: bool = True

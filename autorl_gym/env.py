@@ -21,7 +21,7 @@ from autorl_gym.checkpoint import CheckpointError, ImportRefusedError, load_chec
 from autorl_gym.coercion import bounded, shown
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
 from autorl_gym.evaluation import refuse_imports
-from autorl_gym.mutation import OPERATORS
+from autorl_gym.mutation import OPERATORS, operator_arguments
 from autorl_gym.networks import ACTIVATION_IDS
 from autorl_gym.replay import check_replay_memory
 from autorl_gym.searl import SEARL, GenerationResult, fitness_summary, replay_count
@@ -96,6 +96,29 @@ class SEARLEnv(gym.Env):
     ``hyperparameter`` operator picks one of three rates (``actor_lr``, ``critic_lr``,
     ``alpha_lr``: the entropy coefficient's), each with probability 1/3. DQN members'
     operators act on the Q-function, and ``hyperparameter`` changes its one rate ``lr``.
+
+    **Argument actions** (``argument_actions=True``; off by default, so the space above is
+    unchanged): ``MultiDiscrete([5, A] * population_size)``, slot ``i`` being
+    ``(action[2i], action[2i + 1])``, an operator code and an argument bin. Bin 0 keeps
+    SEARL's random draw (so SEARL, and any operator-only controller, run exactly as above);
+    bin ``b >= 1`` names entry ``(b - 1) % n`` of the operator's arguments
+    (``env.arguments``), wrapping around past the last, so that every action of the space
+    means something:
+
+    | operator         | arguments, in bin order (TD3's defaults)                                          |
+    |------------------|-----------------------------------------------------------------------------------|
+    | `noop`           | none (the bin is ignored)                                                         |
+    | `gaussian`       | strength x0.25, x0.5, x1, x2, x4 of both noise stds (the matrices and entries are still drawn) |
+    | `activation`     | relu, elu, tanh: every network (a pixel agent's torso too) switches to it          |
+    | `architecture`   | a new layer; or +16, +32, +64 nodes (``new_node_choices``; DQN's +8/16/32) in a layer with room, drawn |
+    | `hyperparameter` | (rate, factor) for each learning rate and each of ``lr_factors``: actor x0.8, actor x1.2, critic x0.8, critic x1.2 (SAC: and ``alpha_lr``; DQN: ``lr``) |
+
+    ``A`` is one more than the most arguments an operator has (TD3 6, SAC 7, DQN 6). A flat
+    ``MultiDiscrete`` suits a hand-written controller (``env.arguments`` names each bin) and
+    Stable-Baselines3's PPO, whose ``MultiDiscrete`` policy takes a flat ``nvec`` (one
+    categorical head per entry); a nested space would need a wrapper for both. A named argument
+    is applied as it is, and its record says so (``"chosen": true``). ``env.operator_space``
+    is the operator-only space an operator-only controller is built on.
 
     ## Observation Space
 
@@ -182,6 +205,8 @@ class SEARLEnv(gym.Env):
       replaces ``actor_lr`` and ``critic_lr`` (2026-12-16), and on pixels the ``cnn_*`` keys (2026-12-15);
       SAC populations, whose observation adds ``alpha_lr`` (2026-12-24). A TD3 run's observation has had
       the same keys since the ``saturation`` row.
+      Argument actions (``argument_actions=True``, 2026-12-24), off by default: the default action
+      space is unchanged.
     """
 
     metadata = {"render_modes": []}
@@ -228,7 +253,19 @@ class SEARLEnv(gym.Env):
         p, m, r = self.config.population, self.config.mutation, self.config.run
         n, layers, history = p.population_size, p.max_layers, r.fitness_history
         self.n_ops = len(OPERATORS)
-        self.action_space = spaces.MultiDiscrete([self.n_ops] * n)
+        self.arguments: dict[str, tuple] = operator_arguments(
+            algorithm.learning_rates, algorithm(self.config, spec).mutation_cfg
+        )
+        """Each operator's arguments an argument action names, in bin order (bin ``b >= 1``: entry ``(b - 1) % n``)."""
+        self.argument_bins = 1 + max(len(values) for values in self.arguments.values())
+        """How many values an action's argument takes with ``argument_actions`` (bin 0: SEARL's draw)."""
+        self.operator_space = spaces.MultiDiscrete([self.n_ops] * n)
+        """One operator code per slot: the action space without ``argument_actions`` (what an operator-only
+        controller names; its arguments are then SEARL's draws)."""
+        if r.argument_actions:
+            self.action_space = spaces.MultiDiscrete([self.n_ops, self.argument_bins] * n)
+        else:
+            self.action_space = self.operator_space
 
         def box(low: float, high: float, shape: tuple[int, ...]) -> spaces.Box:
             return spaces.Box(low=np.float32(low), high=np.float32(high), shape=shape, dtype=np.float32)
@@ -517,10 +554,12 @@ class SEARLEnv(gym.Env):
     # -------------------------------------------------------------- helpers
     def _check_action(self, action) -> np.ndarray:
         n = self.config.population.population_size
+        pairs = self.config.run.argument_actions
         arr = np.asarray(action)
-        if arr.shape != (n,):
+        if arr.shape != self.action_space.shape:
+            what = "an operator code and an argument bin per slot" if pairs else "one operator code per slot"
             raise ValueError(
-                f"invalid action shape {arr.shape} for {shown(action)}: must be ({n},), one operator code per slot"
+                f"invalid action shape {arr.shape} for {shown(action)}: must be {self.action_space.shape}, {what}"
             )
         if np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
             raise ValueError(
@@ -532,14 +571,24 @@ class SEARLEnv(gym.Env):
         ):
             raise ValueError(f"invalid action {shown(action)} of dtype {arr.dtype}: operator codes must be integers")
         arr = arr.astype(np.int64)
-        bad = arr[(arr < 0) | (arr >= self.n_ops)]
+        codes = arr[0::2] if pairs else arr
+        bad = codes[(codes < 0) | (codes >= self.n_ops)]
         if bad.size:
             raise ValueError(
                 f"invalid operator code(s) {shown(bad.tolist())} in action {shown(arr.tolist())}: each must be in "
                 f"0..{self.n_ops - 1} "
                 f"({', '.join(f'{i} {name}' for i, name in enumerate(OPERATORS))})"
             )
-        return arr
+        if not pairs:
+            return arr
+        bins = arr[1::2]
+        bad = bins[(bins < 0) | (bins >= self.argument_bins)]
+        if bad.size:
+            raise ValueError(
+                f"invalid argument bin(s) {shown(bad.tolist())} in action {shown(arr.tolist())}: each must be in "
+                f"0..{self.argument_bins - 1} (0: SEARL's random draw)"
+            )
+        return arr.reshape(n, 2)
 
     @staticmethod
     def _best_and_mean(result: GenerationResult) -> tuple[float, float]:

@@ -86,11 +86,15 @@ class SEARLParallelEnv(ParallelEnv):
         self.shared_reward = bool(shared_reward)
         self.render_mode = None
         inner = self.env.observation_space
-        self.n_slots = int(len(self.env.action_space.nvec))
+        self.n_slots = self.env.config.population.population_size
+        pairs = self.env.config.run.argument_actions
         self.slot_keys = tuple(k for k, s in inner.spaces.items() if k not in GLOBAL_KEYS)
         self.possible_agents = [f"slot_{i}" for i in range(self.n_slots)]
         self.agents: list[str] = []
-        self._action_spaces = {agent: spaces.Discrete(self.env.n_ops) for agent in self.possible_agents}
+        one = (
+            spaces.MultiDiscrete([self.env.n_ops, self.env.argument_bins]) if pairs else spaces.Discrete(self.env.n_ops)
+        )
+        self._action_spaces = {agent: one for agent in self.possible_agents}
         self._observation_spaces = {agent: self._agent_space() for agent in self.possible_agents}
         self.state_space = spaces.flatten_space(inner)
         self.last_info: dict[str, Any] = {}
@@ -121,8 +125,9 @@ class SEARLParallelEnv(ParallelEnv):
         """
         return self._observation_spaces[self._check_agent(agent)]
 
-    def action_space(self, agent: str) -> spaces.Discrete:
-        """The action space of one agent: ``Discrete(5)``, the operator codes.
+    def action_space(self, agent: str) -> spaces.Discrete | spaces.MultiDiscrete:
+        """The action space of one agent: ``Discrete(5)``, the operator codes (with ``argument_actions``:
+        ``MultiDiscrete([5, A])``, an operator code and its argument bin).
 
         :param agent: a name of ``possible_agents`` (``"slot_0"``...).
         :raises KeyError: an unknown agent.
@@ -149,7 +154,8 @@ class SEARLParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         """Run one SEARL generation with each agent's operator for its slot.
 
-        :param actions: one operator code for every live agent, by agent name.
+        :param actions: one operator code for every live agent, by agent name (with ``argument_actions``: a code
+            and an argument bin each).
         :return: observations, rewards, terminations, truncations and infos, by agent.
         :raises RuntimeError: no live agents (before :meth:`reset`, or after the meta-episode ended).
         :raises ValueError: a live agent without an action, an unknown agent, or an action that is not one code.
@@ -161,11 +167,13 @@ class SEARLParallelEnv(ParallelEnv):
         if missing or extra:
             raise ValueError(f"actions must name every live agent exactly: missing {missing}, unknown {extra}")
         codes = []
+        size = 2 if self.env.config.run.argument_actions else 1
         for agent in self.possible_agents:
             value = np.asarray(actions[agent])
-            if value.size != 1:
-                raise ValueError(f"action of {agent} must be one operator code, got {actions[agent]!r}")
-            codes.append(value.reshape(()).item())
+            if value.size != size:
+                what = "an operator code and an argument bin" if size == 2 else "one operator code"
+                raise ValueError(f"action of {agent} must be {what}, got {actions[agent]!r}")
+            codes.extend(value.reshape(-1).tolist())
         obs, reward, terminated, truncated, info = self.env.step(np.array(codes))
         self._observation, self.last_info = obs, info
         if self.shared_reward:

@@ -360,16 +360,18 @@ class SEARL:
     def mutate(self, operator_codes: Sequence[int]) -> list[dict[str, Any]]:
         """Apply operator ``operator_codes[slot]`` to each slot.
 
-        :param operator_codes: one operator code (0-4) per slot.
+        :param operator_codes: one operator code (0-4) per slot, or one ``(code, argument bin)`` pair per slot
+            (:func:`autorl_gym.mutation.mutate`'s ``choice``; 0 draws the argument as SEARL does).
         :return: one mutation record per slot.
         """
         records = []
-        for slot, (member, code) in enumerate(zip(self.population, operator_codes)):
+        for slot, (member, action) in enumerate(zip(self.population, operator_codes)):
+            code, choice = (int(action[0]), int(action[1])) if np.ndim(action) else (int(action), 0)
             if slot == 0 and not self.cfg.population.mutate_elite:
                 record = mutate(member.agent, 0, self.mutate_rng, self.mutation_cfg)
                 record["argument"] = {"reason": "elite is not mutated (mutate_elite=False)"}
             else:
-                record = mutate(member.agent, int(code), self.mutate_rng, self.mutation_cfg)
+                record = mutate(member.agent, code, self.mutate_rng, self.mutation_cfg, choice)
             after_mutation(member.agent, record["operator"])  # a kept learner outlives no change to the networks
             member.last_operator = record["code"]
             member.last_mutation = record
@@ -550,9 +552,10 @@ class SEARL:
     def generation(self, operator_codes: Sequence[int]) -> GenerationResult:
         """mutate (per ``operator_codes``) -> train -> evaluate -> select.
 
-        :param operator_codes: one operator code (0-4) per slot.
+        :param operator_codes: one operator code (0-4) per slot, or one ``(code, argument bin)`` pair per slot
+            (shape ``(N, 2)``: the meta-environment's argument actions, :meth:`mutate`).
         :raises RuntimeError: before :meth:`start`.
-        :raises ValueError: not one integer code in range per slot.
+        :raises ValueError: not one integer code in range per slot (and a bin >= 0).
         """
         return self._drive(self.generation_phases(operator_codes))
 
@@ -568,10 +571,16 @@ class SEARL:
             raise RuntimeError("call SEARL.start() before SEARL.generation()")
         n = len(self.population)
         codes = np.asarray(operator_codes)
-        if codes.shape != (n,) or not np.issubdtype(codes.dtype, np.integer):
-            raise ValueError(f"invalid operator codes {operator_codes!r}: must be {n} integers, one per slot")
-        if codes.min() < 0 or codes.max() >= len(OPERATORS):
+        if codes.shape not in ((n,), (n, 2)) or not np.issubdtype(codes.dtype, np.integer):
+            raise ValueError(
+                f"invalid operator codes {operator_codes!r}: must be {n} integers, one per slot (or {n} pairs of "
+                "an operator code and an argument bin)"
+            )
+        ops = codes if codes.ndim == 1 else codes[:, 0]
+        if ops.min() < 0 or ops.max() >= len(OPERATORS):
             raise ValueError(f"invalid operator codes {codes.tolist()}: each must be in 0..{len(OPERATORS) - 1}")
+        if codes.ndim == 2 and codes[:, 1].min() < 0:
+            raise ValueError(f"invalid argument bins {codes[:, 1].tolist()}: each must be >= 0 (0: SEARL's draw)")
         parent_fitness = [m.fitness for m in self.population]
         before = [m.hyperparameters() for m in self.population]
         t0 = time.perf_counter()

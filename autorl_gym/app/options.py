@@ -181,8 +181,9 @@ COMMON = ("task", "budget", "method", "population_size", "hidden_sizes", "out", 
 """The settings most runs change: the first group of ``run --help``, the one shown without ``--help-all``."""
 METHOD = ("trials", "operators", "controller_path")
 """The method's and the controller's own settings (beside ``method`` and ``controller``, which are common)."""
-META_ENV = ("task_pool", "reward", "fitness_history")
-"""What the meta-environment draws its task from, observes and rewards (the controller's view of a run)."""
+META_ENV = ("task_pool", "reward", "fitness_history", "argument_actions")
+"""What the meta-environment draws its task from, observes, rewards and takes as actions (the controller's view
+of a run)."""
 EXECUTION = (
     "trainer", "evaluator", "executor", "num_workers", "ray_address", "torch_threads", "cuda_graphs", "tf32",
     "keep_freed_memory",
