@@ -5,6 +5,8 @@ Every controller is called as ``policy(observation, info) -> action`` (see
 
 * :class:`UniformMutationPolicy` - SEARL's default, a uniform-random operator per slot;
 * :class:`PBTExplorePolicy` - modified PBT's explore: the copies that selection made mutate, the rest do not;
+* :class:`PB2Policy` - PB2's explore: the copies take the learning-rate change a time-varying GP bandit chooses
+  (needs ``argument_actions=True``);
 * :class:`FixedOperatorPolicy` - one operator everywhere (``"noop"``: a plain TD3 population with shared replay);
 * :class:`BanditMutationPolicy` - adaptive operator selection (UCB1 or softmax) credited with offspring fitness gains;
 * :class:`SlotPolicy` - the learned controller: one network shared by every slot, trained on the vector env
@@ -12,22 +14,23 @@ Every controller is called as ``policy(observation, info) -> action`` (see
 * :class:`LearnedMutationPolicy` - the older learned controller, an MLP over the whole flattened observation,
   trained with REINFORCE (:func:`train_learned_controller`).
 
-One module each: :mod:`agents.base` (the protocol), :mod:`agents.uniform`, :mod:`agents.pbt`, :mod:`agents.fixed`,
-:mod:`agents.bandit`, :mod:`agents.slot_policy`, :mod:`agents.flat_policy`; :mod:`agents.learned` is what
-``controller="learned"`` loads; :mod:`agents.factory` builds controllers by name; :mod:`agents.episode` runs one
-meta-episode; :mod:`agents.presets` holds cheap meta-episode settings and the train/held-out task split;
-:mod:`agents.training` trains the learned controllers. The controller benchmark is part of the application layer,
-:mod:`autorl_gym.app.benchmark` (``autorl-gym bench-controllers``). This package imports only :mod:`autorl_gym`'s
-public names.
+One module each: :mod:`agents.base` (the protocol), :mod:`agents.uniform`, :mod:`agents.pbt`, :mod:`agents.pb2`,
+:mod:`agents.fixed`, :mod:`agents.bandit`, :mod:`agents.slot_policy`, :mod:`agents.flat_policy`;
+:mod:`agents.learned` is what ``controller="learned"`` loads; :mod:`agents.factory` builds controllers by name;
+:mod:`agents.episode` runs one meta-episode; :mod:`agents.presets` holds cheap meta-episode settings and the
+train/held-out task split; :mod:`agents.training` trains the learned controllers. The controller benchmark is part
+of the application layer, :mod:`autorl_gym.app.benchmark` (``autorl-gym bench-controllers``). This package imports
+only :mod:`autorl_gym`'s public names.
 """
 
 from agents.bandit import BanditMutationPolicy
 from agents.base import MutationPolicy
 from agents.episode import run_meta_episode
-from agents.factory import CONTROLLERS, make_controller
+from agents.factory import ARGUMENT_CONTROLLERS, CONTROLLERS, make_controller
 from agents.fixed import FixedOperatorPolicy
 from agents.flat_policy import LearnedMutationPolicy
 from agents.learned import PACKAGED_LEARNED, load_learned
+from agents.pb2 import PB2Policy
 from agents.pbt import PBTExplorePolicy
 from agents.presets import CHEAP_META_EPISODE, HELD_OUT_TASKS, TRAIN_TASKS
 from agents.slot_policy import SlotPolicy
@@ -36,6 +39,7 @@ from agents.uniform import UniformMutationPolicy
 
 __all__ = [
     "CHEAP_META_EPISODE",
+    "ARGUMENT_CONTROLLERS",
     "CONTROLLERS",
     "HELD_OUT_TASKS",
     "PACKAGED_LEARNED",
@@ -44,6 +48,7 @@ __all__ = [
     "FixedOperatorPolicy",
     "LearnedMutationPolicy",
     "MutationPolicy",
+    "PB2Policy",
     "PBTExplorePolicy",
     "SlotPolicy",
     "UniformMutationPolicy",

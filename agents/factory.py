@@ -10,12 +10,17 @@ from agents.bandit import BanditMutationPolicy
 from agents.base import DrawnArguments, OperatorView
 from agents.fixed import FixedOperatorPolicy
 from agents.learned import load_learned
+from agents.pb2 import PB2Policy
 from agents.pbt import PBTExplorePolicy
 from agents.uniform import UniformMutationPolicy
 from autorl_gym import OPERATORS
 
-CONTROLLERS: tuple[str, ...] = ("uniform", "pbt", "bandit", "bandit-softmax", "bandit-slot", "learned", *OPERATORS)
+CONTROLLERS: tuple[str, ...] = (
+    "uniform", "pbt", "pb2", "bandit", "bandit-softmax", "bandit-slot", "learned", *OPERATORS,
+)  # fmt: skip
 """Names :func:`make_controller` knows; an operator name means :class:`FixedOperatorPolicy` (``"noop"``...)."""
+ARGUMENT_CONTROLLERS: tuple[str, ...] = ("pb2",)
+"""The controllers that name operators' arguments: they need the meta-env's ``argument_actions=True``."""
 
 
 def make_controller(
@@ -24,6 +29,7 @@ def make_controller(
     """A fresh controller by name, for ``env``'s spaces.
 
     :param name: ``"uniform"`` (SEARL), ``"pbt"`` (modified PBT's explore: only selection's copies mutate),
+        ``"pb2"`` (PB2's explore: the copies' learning-rate change chosen by a GP bandit; needs argument actions),
         ``"bandit"`` (UCB1, shared statistics), ``"bandit-softmax"``,
         ``"bandit-slot"`` (UCB1 per slot), ``"learned"`` (the packaged controller, or the one saved in
         ``learned``), or an operator name
@@ -37,6 +43,12 @@ def make_controller(
     :raises ValueError: an unknown name, a saved controller that does not fit ``env``, or an operator subset for a
         controller other than ``"uniform"``.
     """
+    if name == "pb2":
+        if operators is not None and set(operators) != set(OPERATORS):
+            raise ValueError(
+                f"operators={list(operators)!r} restricts the 'uniform' and 'pbt' controllers only, not 'pb2'"
+            )
+        return PB2Policy(env, seed=seed)
     if getattr(env, "argument_bins", None) is not None and env.action_space.shape != env.operator_space.shape:
         # argument actions: an operator-only controller names the operators and SEARL draws every argument
         return DrawnArguments(_operator_controller(name, OperatorView(env), seed, learned, operators))

@@ -59,6 +59,22 @@ def make_controller(exp, env: SEARLEnv):
     return build(exp.controller, env, seed=exp.seed, learned=exp.controller_path, operators=exp.operators)
 
 
+def check_controller_fits(cfg) -> None:
+    """One ``ValueError`` before anything is written where the controller cannot act on the run's meta-env: one
+    that names operators' arguments (``agents.ARGUMENT_CONTROLLERS``: ``pb2``) without ``argument_actions``.
+
+    :param cfg: the run's config.
+    """
+    from agents import ARGUMENT_CONTROLLERS
+
+    name = cfg.experiment.controller
+    if name in ARGUMENT_CONTROLLERS and not cfg.run.argument_actions:
+        raise ValueError(
+            f"controller={name!r} chooses the hyperparameter operator's argument: the meta-env needs "
+            "argument_actions=True (CLI: --argument-actions)"
+        )
+
+
 def controller_state(policy: Any) -> Any:
     """A controller's ``state_dict()`` (plain data), or None for a stateless one.
 
@@ -185,6 +201,7 @@ def run_experiment(
     exp = cfg.experiment
     if resume:
         refuse_imports([cfg.run.task, *cfg.run.task_pool], "the run's config", allow_imports)
+    check_controller_fits(cfg)
     if exp.method == "random-search":  # trials of single agents, each a run of its own
         from autorl_gym.app.random_search import run_random_search
 

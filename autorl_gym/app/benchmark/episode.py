@@ -11,7 +11,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents import make_controller
+from agents import ARGUMENT_CONTROLLERS, make_controller
 from autorl_gym.app.benchmark.controllers import ControllerFactory
 from autorl_gym.app.benchmark.spec import BENCHMARK, BenchmarkSpec
 
@@ -88,7 +88,8 @@ def run_one(
 
     start = time.perf_counter()
     name = controller if isinstance(controller, str) else getattr(controller, "__name__", type(controller).__name__)
-    env = SEARLEnv(**{**spec.settings, "task": task})
+    arguments = {"argument_actions": True} if controller in ARGUMENT_CONTROLLERS else {}  # pb2 names its arguments
+    env = SEARLEnv(**{**spec.settings, "task": task, **arguments})
     validator = EliteValidator(task, spec.validation_episodes, seed, every=spec.validate_every)
     try:
         if isinstance(controller, str):
@@ -110,7 +111,8 @@ def run_one(
         while not done:
             action = np.asarray(policy(obs, info)).reshape(-1)
             spent = float(obs["budget_spent"][0])
-            decisions += [[spent, float(rank), int(code)] for rank, code in zip(obs["fitness_rank"], action)]
+            codes = action[0::2] if arguments else action  # each slot's operator
+            decisions += [[spent, float(rank), int(code)] for rank, code in zip(obs["fitness_rank"], codes)]
             obs, _, terminated, truncated, info = env.step(action)
             done = bool(terminated or truncated)
             validate(done)

@@ -1,0 +1,119 @@
+"""``controller="pb2"``: PB2's explore step (a time-varying GP bandit chooses the copies' learning-rate change)."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+pytest.importorskip("sklearn")
+
+from agents import make_controller  # noqa: E402
+from agents.pb2 import PB2Policy, TimeVaryingRBF  # noqa: E402
+from autorl_gym import OPERATOR_CODES, SEARLEnv  # noqa: E402
+from autorl_gym.app.cli import main  # noqa: E402
+from tests.tiny import TINY_META_EPISODE  # noqa: E402
+
+HP = OPERATOR_CODES["hyperparameter"]
+
+
+def test_the_kernel_decays_with_time_and_its_gradient_is_the_numerical_one():
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.integers(0, 5, 8), rng.random((8, 2))]).astype(float)
+    kernel = TimeVaryingRBF(length_scale=0.4, epsilon=0.2)
+    K, grad = kernel(X, eval_gradient=True)
+    assert np.allclose(K, K.T) and np.all(np.linalg.eigvalsh(K) > -1e-10) and np.allclose(np.diag(K), 1.0)
+    same_x = np.array([[0.0, 0.5, 0.5], [4.0, 0.5, 0.5]])
+    assert kernel(same_x)[0, 1] == pytest.approx(0.8**2)  # (1 - eps)^(|dt| / 2) with dt = 4
+    theta, h = kernel.theta, 1e-6
+    for i in range(len(theta)):
+        up, down = theta.copy(), theta.copy()
+        up[i] += h
+        down[i] -= h
+        numeric = (kernel.clone_with_theta(up)(X) - kernel.clone_with_theta(down)(X)) / (2 * h)
+        np.testing.assert_allclose(grad[..., i], numeric, atol=1e-6)
+
+
+def env(**overrides) -> SEARLEnv:
+    return SEARLEnv(**{**TINY_META_EPISODE, "population_size": 4, **overrides})
+
+
+def test_it_needs_argument_actions():
+    with pytest.raises(ValueError, match="needs argument_actions=True"):
+        PB2Policy(env())
+
+
+def records(t_points, rng):
+    """Offspring records of a synthetic task where a higher actor rate always gains: gain = 100 * log10(actor_lr)."""
+    out = []
+    for _ in range(t_points):
+        actor, critic = 10 ** rng.uniform(-4.5, -2.5), 10 ** rng.uniform(-4.5, -2.5)
+        out.append({"parent_fitness": 0.0, "fitness": 100 * np.log10(actor), "actor_lr": actor, "critic_lr": critic})
+    return out
+
+
+def test_copies_take_the_change_the_evidence_points_to_and_the_rest_noop():
+    e = env(argument_actions=True)
+    policy = PB2Policy(e, seed=0)
+    rng = np.random.default_rng(1)
+    obs = {"actor_lr": np.full(4, -3.0), "critic_lr": np.full(4, -3.0)}
+    for _ in range(4):  # four generations of evidence
+        action = policy(obs, {"records": records(4, rng), "selected": [0, 0, 1, 1]})
+    pairs = action.reshape(-1, 2)
+    assert pairs[0].tolist() == [0, 0] and pairs[2].tolist() == [0, 0]  # first copies continue
+    assert pairs[1, 0] == HP and pairs[3, 0] == HP
+    assert e.arguments["hyperparameter"][pairs[1, 1] - 1] == ("actor_lr", 1.2)  # the UCB's choice: raise it
+    e.close()
+
+
+def test_before_enough_points_a_copy_draws_its_argument():
+    e = env(argument_actions=True)
+    policy = PB2Policy(e, seed=0)
+    action = policy({"actor_lr": np.full(4, -3.0), "critic_lr": np.full(4, -3.0)}, {"selected": [0, 0, 0, 1]})
+    pairs = action.reshape(-1, 2)
+    assert pairs[:, 0].tolist() == [0, HP, HP, 0] and all(1 <= b <= 4 for b in pairs[1:3, 1])
+    e.close()
+
+
+def test_it_is_seeded_checkpointed_and_picklable():
+    e = env(argument_actions=True)
+    rng = np.random.default_rng(2)
+    batches = [records(4, rng) for _ in range(6)]
+    obs = {"actor_lr": np.full(4, -3.0), "critic_lr": np.full(4, -3.3)}
+
+    def play(policy, start=0):
+        return [policy(obs, {"records": b, "selected": [0, 0, 1, 1]}).tolist() for b in batches[start:]]
+
+    a, b = PB2Policy(e, seed=5), PB2Policy(e, seed=5)
+    assert play(a) == play(b)
+    first = PB2Policy(e, seed=5)
+    for batch in batches[:3]:
+        first(obs, {"records": batch, "selected": [0, 0, 1, 1]})
+    again = pickle.loads(pickle.dumps(first))
+    restored = PB2Policy(e, seed=99)
+    restored.load_state_dict(first.state_dict())
+    assert play(first, 3) == play(again, 3) == play(restored, 3) == play(PB2Policy(e, seed=5))[3:]
+    e.close()
+
+
+def test_a_pb2_run_through_the_cli_resumes_exactly(tmp_path):
+    args = ["--task", "Pendulum-v1", "--population-size", "4", "--hidden-sizes", "8", "--min-eval-steps", "50"]
+    args += ["--train-fraction", "0.05", "--min-train-steps", "10", "--torch-threads", "1", "--verbosity", "quiet"]
+    args += ["--test-episodes", "0", "--controller", "pb2", "--argument-actions", "--seed", "3"]
+    straight = CliRunner().invoke(main, ["run", *args, "--budget", "4000", "--out", str(tmp_path / "a")])
+    assert straight.exit_code == 0, straight.output
+    split = CliRunner().invoke(main, ["run", *args, "--budget", "2000", "--out", str(tmp_path / "b")])
+    assert split.exit_code == 0, split.output
+    resumed = CliRunner().invoke(main, ["resume", str(tmp_path / "b"), "--budget", "4000"])
+    assert resumed.exit_code == 0, resumed.output
+    lineage = (tmp_path / "a" / "lineage.jsonl").read_text()
+    assert lineage == (tmp_path / "b" / "lineage.jsonl").read_text()
+    assert '"chosen": true' in lineage  # PB2 chose arguments
+
+
+def test_the_factory_builds_it_only_on_an_argument_env():
+    assert isinstance(make_controller("pb2", env(argument_actions=True), seed=0), PB2Policy)
+    with pytest.raises(ValueError, match="argument_actions=True"):
+        make_controller("pb2", env(), seed=0)
