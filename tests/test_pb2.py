@@ -117,3 +117,39 @@ def test_the_factory_builds_it_only_on_an_argument_env():
     assert isinstance(make_controller("pb2", env(argument_actions=True), seed=0), PB2Policy)
     with pytest.raises(ValueError, match="argument_actions=True"):
         make_controller("pb2", env(), seed=0)
+
+
+def test_a_benchmark_run_of_pb2_names_its_arguments(tmp_path):
+    from autorl_gym.app.benchmark import run_benchmark
+    from tests.test_benchmark import TINY_SPEC
+
+    runs = [r for r in run_benchmark(["pb2"], tmp_path, TINY_SPEC, progress=False) if r["controller"] == "pb2"]
+    assert runs and all(r["generations"] >= 1 for r in runs)
+    codes = {int(d[2]) for r in runs for d in r["decisions"]}
+    assert codes <= {OPERATOR_CODES["noop"], HP}  # one operator per slot in the decisions, not the bins
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_a_pb2_run_on_ray_workers_is_the_serial_run(tmp_path):
+    pytest.importorskip("ray")
+    from autorl_gym.app.runner import run_experiment
+    from autorl_gym.config import SEARLConfig
+
+    lineages = []
+    for executor in ("serial", "ray"):
+        cfg = SEARLConfig.from_kwargs(
+            **{**TINY_META_EPISODE, "population_size": 4, "budget": 2500},
+            controller="pb2",
+            argument_actions=True,
+            executor=executor,
+            num_workers=2,
+            trainer="sequential",
+            evaluator="sequential",
+            test_episodes=0,
+            verbosity="quiet",
+            out=str(tmp_path / executor),
+        )
+        run_experiment(cfg)
+        lineages.append((tmp_path / executor / "lineage.jsonl").read_text())
+    assert lineages[0] == lineages[1]
