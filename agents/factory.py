@@ -38,17 +38,14 @@ def make_controller(
     :param seed: the controller's seed.
     :param learned: directory of a saved :class:`~agents.slot_policy.SlotPolicy` or :class:`LearnedMutationPolicy`
         (for ``"learned"``; ``None``: the packaged one, :data:`PACKAGED_LEARNED`).
-    :param operators: the operators ``"uniform"`` (an ablation) or ``"pbt"`` (explore) draws from; ``None`` or all
-        five for the others.
+    :param operators: the operators ``"uniform"`` (an ablation), ``"pbt"`` or ``"pb2"`` (explore) draws from;
+        ``None`` or all five for the others (and ``"pb2"``'s default, :class:`PB2Policy`'s).
     :raises ValueError: an unknown name, a saved controller that does not fit ``env``, or an operator subset for a
-        controller other than ``"uniform"``.
+        controller other than ``"uniform"``, ``"pbt"`` and ``"pb2"``.
     """
-    if name == "pb2":
-        if operators is not None and set(operators) != set(OPERATORS):
-            raise ValueError(
-                f"operators={list(operators)!r} restricts the 'uniform' and 'pbt' controllers only, not 'pb2'"
-            )
-        return PB2Policy(env, seed=seed)
+    if name == "pb2":  # all five (a run's default setting) is PB2's own default, as for the others
+        everything = operators is None or set(operators) == set(OPERATORS)
+        return PB2Policy(env, seed=seed, operators=None if everything else operators)
     if getattr(env, "argument_bins", None) is not None and env.action_space.shape != env.operator_space.shape:
         # argument actions: an operator-only controller names the operators and SEARL draws every argument
         return DrawnArguments(_operator_controller(name, OperatorView(env), seed, learned, operators))

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from agents.pbt import copied_slots
-from autorl_gym import OPERATOR_CODES
+from autorl_gym import OPERATOR_CODES, OPERATORS
 
 try:  # the pb2 extra; the kernel class needs the base class at import time
     from sklearn.gaussian_process.kernels import Hyperparameter, Kernel
@@ -89,7 +90,9 @@ class TimeVaryingRBF(Kernel):
 
 class PB2Policy:
     """``controller="pb2"``: each slot that selection just filled with a copy gets the hyperparameter operator with
-    the argument (rate and factor) that maximises PB2's GP-UCB; every other slot gets ``noop``, as in PBT.
+    the argument (rate and factor) that maximises PB2's GP-UCB; every other slot gets ``noop``, as in PBT. With
+    more ``operators``, each copy draws its operator uniformly from them, as PBT's explore does, and the GP
+    chooses the argument of the copies that drew ``hyperparameter`` (the others' argument is SEARL's draw).
 
     Data: after each generation, every offspring gives one point, ``(generation, its log10 learning rates) ->
     fitness - parent fitness``. The GP (:class:`TimeVaryingRBF` times a constant, plus white noise; the inputs
@@ -107,10 +110,18 @@ class PB2Policy:
     :param window: how many of the newest points the GP is fitted on (its cost grows with the cube of it).
     :param min_points: the points needed before the GP chooses.
     :param delta: GP-UCB's confidence parameter.
+    :param operators: what a copy's operator is drawn from, ``hyperparameter`` among them; ``None``:
+        ``("hyperparameter",)``.
     """
 
     def __init__(
-        self, env: Any, seed: int | None = None, window: int = 120, min_points: int = 6, delta: float = 0.1
+        self,
+        env: Any,
+        seed: int | None = None,
+        window: int = 120,
+        min_points: int = 6,
+        delta: float = 0.1,
+        operators: Sequence[str] | None = None,
     ) -> None:
         try:
             import sklearn  # noqa: F401
@@ -126,6 +137,13 @@ class PB2Policy:
             raise ValueError(
                 f"invalid window={window}, min_points={min_points}, delta={delta}: need >= 2, >= 2, (0, 1)"
             )
+        names = ("hyperparameter",) if operators is None else tuple(operators)
+        if "hyperparameter" not in names or not set(names) <= set(OPERATORS):
+            raise ValueError(
+                f"invalid operators={list(names)!r}: a subset of {list(OPERATORS)} with 'hyperparameter' in it "
+                "(the operator whose argument PB2 chooses)"
+            )
+        self.codes = np.array(sorted({OPERATOR_CODES[name] for name in names}))
         self.n = cfg.population.population_size
         self.rates = tuple(env.learning_rates)
         self.candidates = tuple(env.arguments["hyperparameter"])  # (rate, factor), bin = index + 1
@@ -162,11 +180,16 @@ class PB2Policy:
         if len(copies) != self.n:
             raise ValueError(f"info['selected'] has {len(copies)} slots, the population {self.n}")
         action = np.zeros((self.n, 2), dtype=np.int64)  # noop, bin 0
-        slots = [int(s) for s in np.flatnonzero(copies)]
+        if len(self.codes) > 1:  # PBT's explore: each copy's operator drawn (one draw per slot, always)
+            drawn = self.codes[self.rng.integers(0, len(self.codes), size=self.n)]
+            action[:, 0] = np.where(copies, drawn, OPERATOR_CODES["noop"])
+        else:
+            action[copies, 0] = OPERATOR_CODES["hyperparameter"]
+        slots = [int(s) for s in np.flatnonzero(action[:, 0] == OPERATOR_CODES["hyperparameter"])]
         if slots:
             current = np.stack([np.asarray(observation[rate], dtype=np.float64) for rate in self.rates], axis=-1)
             for slot, choice in zip(slots, self._choose([current[s] for s in slots])):
-                action[slot] = (OPERATOR_CODES["hyperparameter"], choice + 1)
+                action[slot, 1] = choice + 1
         return action.reshape(-1)
 
     def _observe(self, info: dict[str, Any]) -> None:

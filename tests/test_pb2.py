@@ -68,6 +68,31 @@ def test_copies_take_the_change_the_evidence_points_to_and_the_rest_noop():
     e.close()
 
 
+def test_with_explore_operators_a_copy_draws_its_operator_and_the_gp_names_only_the_hyperparameter_bin():
+    e = env(argument_actions=True, population_size=8)
+    policy = PB2Policy(e, seed=0, operators=("activation", "architecture", "hyperparameter"))
+    rng = np.random.default_rng(1)
+    obs = {"actor_lr": np.full(8, -3.0), "critic_lr": np.full(8, -3.0)}
+    seen, codes = [], set()
+    for _ in range(12):
+        pairs = policy(obs, {"records": records(8, rng), "selected": [0, 0, 0, 0, 1, 1, 1, 1]}).reshape(-1, 2)
+        assert pairs[[0, 4]].tolist() == [[0, 0], [0, 0]]  # first copies continue
+        copies = pairs[[1, 2, 3, 5, 6, 7]]
+        assert set(copies[:, 0]) <= {OPERATOR_CODES[o] for o in ("activation", "architecture", "hyperparameter")}
+        assert np.all(copies[copies[:, 0] != HP, 1] == 0)  # SEARL draws the others' argument
+        seen += [e.arguments["hyperparameter"][b - 1] for b in copies[copies[:, 0] == HP, 1]]
+        codes |= set(copies[:, 0].tolist())
+    assert len(codes) == 3 and seen[-1] == ("actor_lr", 1.2)  # each drawn; the GP raises the rate that gains
+    with pytest.raises(ValueError, match="'hyperparameter' in it"):
+        PB2Policy(e, operators=("activation",))
+    # all five, a run's default setting, is PB2's own default: the copies take the hyperparameter operator
+    default = make_controller(
+        "pb2", e, seed=0, operators=("noop", "gaussian", "activation", "architecture", "hyperparameter")
+    )
+    assert default.codes.tolist() == [HP]
+    e.close()
+
+
 def test_before_enough_points_a_copy_draws_its_argument():
     e = env(argument_actions=True)
     policy = PB2Policy(e, seed=0)
@@ -119,14 +144,18 @@ def test_the_factory_builds_it_only_on_an_argument_env():
         make_controller("pb2", env(), seed=0)
 
 
-def test_a_benchmark_run_of_pb2_names_its_arguments(tmp_path):
-    from autorl_gym.app.benchmark import run_benchmark
+def test_a_benchmark_runs_pb2_and_a_pb2_factory_on_argument_envs(tmp_path):
+    from autorl_gym import EXPLORE_OPERATORS
+    from autorl_gym.app.benchmark import PB2Over, run_benchmark
     from tests.test_benchmark import TINY_SPEC
 
-    runs = [r for r in run_benchmark(["pb2"], tmp_path, TINY_SPEC, progress=False) if r["controller"] == "pb2"]
-    assert runs and all(r["generations"] >= 1 for r in runs)
-    codes = {int(d[2]) for r in runs for d in r["decisions"]}
-    assert codes <= {OPERATOR_CODES["noop"], HP}  # one operator per slot in the decisions, not the bins
+    candidates = {"pb2": "pb2", "pb2-explore": PB2Over(EXPLORE_OPERATORS)}  # the factory pickles for the workers
+    runs = run_benchmark(candidates, tmp_path, TINY_SPEC, workers=2, progress=False)
+    for name, allowed in (("pb2", {"noop", "hyperparameter"}), ("pb2-explore", {"noop", *EXPLORE_OPERATORS})):
+        mine = [r for r in runs if r["controller"] == name]
+        assert mine and all(r["generations"] >= 1 for r in mine)
+        codes = {int(d[2]) for r in mine for d in r["decisions"]}  # one operator per slot, not the bins
+        assert codes <= {OPERATOR_CODES[o] for o in allowed}
 
 
 @pytest.mark.ray

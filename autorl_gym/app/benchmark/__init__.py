@@ -37,7 +37,7 @@ The package, one module per concern:
 
 * :mod:`~autorl_gym.app.benchmark.spec` - what a version fixes (:class:`BenchmarkSpec`) and the versions;
 * :mod:`~autorl_gym.app.benchmark.controllers` - controller factories (:class:`SavedController`,
-  :class:`UniformOver`, :func:`load_factory`);
+  :class:`UniformOver`, :class:`PB2Over`, :func:`load_factory`);
 * :mod:`~autorl_gym.app.benchmark.episode` - one run (:func:`run_one`) and a task's random-policy return;
 * :mod:`~autorl_gym.app.benchmark.runs` - a benchmark directory's files (:func:`read_runs`);
 * :mod:`~autorl_gym.app.benchmark.runner` - running the missing runs, in a process pool (:func:`run_benchmark`);
@@ -47,7 +47,13 @@ The package, one module per concern:
 * :mod:`~autorl_gym.app.benchmark.scoring` - the one call: :func:`benchmark` and :func:`score`.
 """
 
-from autorl_gym.app.benchmark.controllers import ControllerFactory, SavedController, UniformOver, load_factory
+from autorl_gym.app.benchmark.controllers import (
+    ControllerFactory,
+    PB2Over,
+    SavedController,
+    UniformOver,
+    load_factory,
+)
 from autorl_gym.app.benchmark.episode import (
     FRESH_SEED_OFFSET,
     FreshEpisodeSeeds,
@@ -114,6 +120,7 @@ __all__ = [
     "Report",
     "SavedController",
     "UniformOver",
+    "PB2Over",
     "aggregate",
     "anytime_score",
     "benchmark",

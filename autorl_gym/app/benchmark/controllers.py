@@ -10,7 +10,8 @@ from typing import Any
 from agents import load_learned, make_controller
 
 ControllerFactory = Callable[[Any, int], Callable]
-"""``factory(env, seed) -> controller``: how :func:`run_one` builds a controller that is not a name."""
+"""``factory(env, seed) -> controller``: how :func:`run_one` builds a controller that is not a name. A factory
+whose ``argument_actions`` attribute is true gets a meta-env with argument actions."""
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,18 @@ class UniformOver:
 
     def __call__(self, env: Any, seed: int) -> Callable:
         return make_controller("uniform", env, seed=seed, operators=self.operators)
+
+
+@dataclass(frozen=True)
+class PB2Over:
+    """``factory(env, seed)`` for PB2 whose copies draw their operator from ``operators`` (PBT's explore with the
+    GP's hyperparameter argument; picklable: for ``workers > 1``)."""
+
+    operators: tuple[str, ...]
+    argument_actions = True
+
+    def __call__(self, env: Any, seed: int) -> Callable:
+        return make_controller("pb2", env, seed=seed, operators=self.operators)
 
 
 def load_factory(target: str) -> ControllerFactory:

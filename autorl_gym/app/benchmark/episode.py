@@ -88,7 +88,11 @@ def run_one(
 
     start = time.perf_counter()
     name = controller if isinstance(controller, str) else getattr(controller, "__name__", type(controller).__name__)
-    arguments = {"argument_actions": True} if controller in ARGUMENT_CONTROLLERS else {}  # pb2 names its arguments
+    if isinstance(controller, str):
+        named = controller in ARGUMENT_CONTROLLERS
+    else:
+        named = bool(getattr(controller, "argument_actions", False))
+    arguments = {"argument_actions": True} if named else {}  # pb2 names its arguments
     env = SEARLEnv(**{**spec.settings, "task": task, **arguments})
     validator = EliteValidator(task, spec.validation_episodes, seed, every=spec.validate_every)
     try:
