@@ -92,7 +92,9 @@ class PB2Policy:
     """``controller="pb2"``: each slot that selection just filled with a copy gets the hyperparameter operator with
     the argument (rate and factor) that maximises PB2's GP-UCB; every other slot gets ``noop``, as in PBT. With
     more ``operators``, each copy draws its operator uniformly from them, as PBT's explore does, and the GP
-    chooses the argument of the copies that drew ``hyperparameter`` (the others' argument is SEARL's draw).
+    chooses the argument of the copies that drew ``hyperparameter`` (the others' argument is SEARL's draw). With
+    ``every_slot``, every slot draws its operator so, as SEARL's uniform controller does (all five operators: SEARL
+    whose learning-rate changes the GP chooses).
 
     Data: after each generation, every offspring gives one point, ``(generation, its log10 learning rates) ->
     fitness - parent fitness``. The GP (:class:`TimeVaryingRBF` times a constant, plus white noise; the inputs
@@ -112,6 +114,7 @@ class PB2Policy:
     :param delta: GP-UCB's confidence parameter.
     :param operators: what a copy's operator is drawn from, ``hyperparameter`` among them; ``None``:
         ``("hyperparameter",)``.
+    :param every_slot: every slot draws its operator, not only the copies.
     """
 
     def __init__(
@@ -122,6 +125,7 @@ class PB2Policy:
         min_points: int = 6,
         delta: float = 0.1,
         operators: Sequence[str] | None = None,
+        every_slot: bool = False,
     ) -> None:
         try:
             import sklearn  # noqa: F401
@@ -144,6 +148,7 @@ class PB2Policy:
                 "(the operator whose argument PB2 chooses)"
             )
         self.codes = np.array(sorted({OPERATOR_CODES[name] for name in names}))
+        self.every_slot = bool(every_slot)
         self.n = cfg.population.population_size
         self.rates = tuple(env.learning_rates)
         self.candidates = tuple(env.arguments["hyperparameter"])  # (rate, factor), bin = index + 1
@@ -179,6 +184,8 @@ class PB2Policy:
         copies = copied_slots(info.get("selected", [*range(self.n)]))
         if len(copies) != self.n:
             raise ValueError(f"info['selected'] has {len(copies)} slots, the population {self.n}")
+        if self.every_slot:
+            copies[:] = True
         action = np.zeros((self.n, 2), dtype=np.int64)  # noop, bin 0
         if len(self.codes) > 1:  # PBT's explore: each copy's operator drawn (one draw per slot, always)
             drawn = self.codes[self.rng.integers(0, len(self.codes), size=self.n)]

@@ -93,6 +93,21 @@ def test_with_explore_operators_a_copy_draws_its_operator_and_the_gp_names_only_
     e.close()
 
 
+def test_on_every_slot_it_is_uniform_searl_whose_learning_rate_changes_the_gp_chooses():
+    from autorl_gym import OPERATORS
+
+    e = env(argument_actions=True, population_size=8)
+    policy = PB2Policy(e, seed=0, operators=OPERATORS, every_slot=True)
+    obs = {"actor_lr": np.full(8, -3.0), "critic_lr": np.full(8, -3.0)}
+    rng = np.random.default_rng(3)
+    pairs = np.concatenate(
+        [policy(obs, {"records": records(8, rng), "selected": [*range(8)]}).reshape(-1, 2) for _ in range(20)]
+    )
+    assert set(pairs[:, 0].tolist()) == set(range(5))  # no copies, yet every slot draws among all five
+    assert np.all(pairs[pairs[:, 0] != HP, 1] == 0) and np.all(pairs[pairs[:, 0] == HP, 1] >= 1)
+    e.close()
+
+
 def test_before_enough_points_a_copy_draws_its_argument():
     e = env(argument_actions=True)
     policy = PB2Policy(e, seed=0)

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from agents import load_learned, make_controller
+from agents import PB2Policy, load_learned, make_controller
 
 ControllerFactory = Callable[[Any, int], Callable]
 """``factory(env, seed) -> controller``: how :func:`run_one` builds a controller that is not a name. A factory
@@ -37,14 +37,16 @@ class UniformOver:
 
 @dataclass(frozen=True)
 class PB2Over:
-    """``factory(env, seed)`` for PB2 whose copies draw their operator from ``operators`` (PBT's explore with the
-    GP's hyperparameter argument; picklable: for ``workers > 1``)."""
+    """``factory(env, seed)`` for PB2 whose copies (or, with ``every_slot``, all slots) draw their operator from
+    ``operators``, the GP choosing the hyperparameter operator's argument (:class:`agents.PB2Policy`; picklable:
+    for ``workers > 1``)."""
 
     operators: tuple[str, ...]
+    every_slot: bool = False
     argument_actions = True
 
     def __call__(self, env: Any, seed: int) -> Callable:
-        return make_controller("pb2", env, seed=seed, operators=self.operators)
+        return PB2Policy(env, seed=seed, operators=self.operators, every_slot=self.every_slot)
 
 
 def load_factory(target: str) -> ControllerFactory:
