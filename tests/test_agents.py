@@ -14,6 +14,7 @@ from gymnasium.wrappers import FlattenObservation
 from tiny import TINY_META_EPISODE as TINY
 
 from agents import (
+    ARGUMENT_CONTROLLERS,
     CONTROLLERS,
     BanditMutationPolicy,
     FixedOperatorPolicy,
@@ -326,10 +327,13 @@ def test_make_controller_builds_every_named_controller(tmp_path):
         tmp_path / "ctrl", tasks=["Pendulum-v1"], episodes=1, settings=settings, policy_hidden_sizes=(8,)
     )
     assert trained_tasks(tmp_path / "ctrl") == ["Pendulum-v1"] and trained_tasks(tmp_path) is None
+    named = SEARLEnv(**TINY, argument_actions=True)  # every controller acts on it; pb2 only on it
     obs = env.observation_space.sample()
     for name in CONTROLLERS:
-        policy = make_controller(name, env, seed=0, learned=str(tmp_path / "ctrl"))
-        assert env.action_space.contains(np.asarray(policy(obs, {"records": []}))), name
+        for e in (env, named) if name not in ARGUMENT_CONTROLLERS else (named,):
+            policy = make_controller(name, e, seed=0, learned=str(tmp_path / "ctrl"))
+            assert e.action_space.contains(np.asarray(policy(obs, {"records": []}))), name
+    named.close()
     assert isinstance(make_controller("noop", env), FixedOperatorPolicy)
     with pytest.raises(ValueError, match="unknown controller"):
         make_controller("random-search", env)

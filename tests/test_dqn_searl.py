@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from gymnasium.utils.env_checker import check_env
 from tiny import TINY_DQN, max_weight_diff
 
-from agents import CONTROLLERS, LearnedMutationPolicy, make_controller
+from agents import ARGUMENT_CONTROLLERS, CONTROLLERS, LearnedMutationPolicy, make_controller
 from autorl_gym import SEARLEnv
 from autorl_gym.algorithms.dqn import CLIPPED_SUPPORT, c51_support
 from autorl_gym.app.cli import main
@@ -54,7 +54,7 @@ def test_check_env_passes_on_a_dqn_searl():
 
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_every_shipped_controller_runs_on_a_dqn_population(name, tmp_path):
-    env = SEARLEnv(**{**TINY_DQN, "budget": 900})
+    env = SEARLEnv(**{**TINY_DQN, "budget": 900, "argument_actions": name in ARGUMENT_CONTROLLERS})  # pb2 needs it
     learned = None
     if name == "learned":  # a controller of this env's spaces, saved (untrained: acting is what is tested)
         LearnedMutationPolicy(env.observation_space, env.action_space, hidden_sizes=(8,), seed=0).save(tmp_path / "c")
