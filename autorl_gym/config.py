@@ -260,11 +260,13 @@ class ExperimentConfig:
     seed: int = 0
     """Seed of the run: the meta-env's ``reset(seed=...)`` and the controller's generator."""
     controller: str = "uniform"
-    """Mutation controller, a name of ``agents.CONTROLLERS``: ``"uniform"`` (SEARL), the bandits, ``"learned"`` (the
-    packaged learned controller, or a saved one: ``controller_path``), or an operator name for every slot."""
+    """Mutation controller, a name of ``agents.CONTROLLERS``: ``"uniform"`` (SEARL), ``"pbt"`` (PBT's explore),
+    ``"pb2"`` (PB2's explore; needs ``argument_actions``), the bandits, ``"learned"`` (the packaged learned
+    controller, or a saved one: ``controller_path``), or an operator name for every slot."""
     operators: tuple[str, ...] = OPERATORS
     """The operators the ``uniform`` controller draws from: all five is SEARL; a subset is an ablation (e.g. ``noop,
-    architecture,hyperparameter``: no gaussian and no activation mutations). For ``pbt``, what explore draws from."""
+    architecture,hyperparameter``: no gaussian and no activation mutations). For ``pbt`` and ``pb2``, what explore
+    draws from (for ``pb2``, all five is its default: the copies take ``hyperparameter``)."""
     controller_path: str | None = None
     """Directory of a saved learned controller (``SlotPolicy`` or ``LearnedMutationPolicy``) for
     ``controller="learned"``; ``None``: the packaged one."""
