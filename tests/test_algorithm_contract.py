@@ -183,8 +183,14 @@ def test_a_run_resumes_exactly(algorithm, tmp_path):
         np.testing.assert_array_equal(obs[key], again[key], err_msg=key)
     for m, n in zip(straight.searl.population, resumed.searl.population):
         assert all(torch.equal(v, weights(n.agent)[k]) for k, v in weights(m.agent).items())
+        assert settings_of(m.agent) == settings_of(n.agent)  # learning rates, SAC's log_alpha...
     straight.close()
     resumed.close()
+
+
+def settings_of(agent) -> dict:
+    """An agent's saved state but its tensors: architecture, learning rates, an algorithm's own values."""
+    return {k: v for k, v in agent.state().items() if k not in ("weights", "learner")}
 
 
 def test_a_saved_runs_agent_loads_and_predicts(algorithm, tmp_path):

@@ -239,24 +239,6 @@ def test_the_operators_act_on_sac_members_as_on_td3s():
     searl.close()
 
 
-def test_exact_resume_of_a_sac_run(tmp_path):
-    actions = np.random.default_rng(0).integers(0, 5, size=(3, 3))
-    straight = SEARLEnv(**TINY_SAC)
-    straight.reset(seed=1)
-    straight.step(actions[0])
-    path = straight.save(tmp_path / "ck.pt")
-    for a in actions[1:]:
-        obs, *_ = straight.step(a)
-    resumed = SEARLEnv.load(path)
-    for a in actions[1:]:
-        again, *_ = resumed.step(a)
-    for key in obs:
-        np.testing.assert_array_equal(obs[key], again[key])
-    for m, n in zip(straight.searl.population, resumed.searl.population):
-        assert float(m.agent.log_alpha) == float(n.agent.log_alpha)
-        assert all(torch.equal(p, q) for p, q in zip(m.agent.actor.parameters(), n.agent.actor.parameters()))
-
-
 def test_a_sac_checkpoint_with_a_bad_entropy_coefficient_is_refused(tmp_path):
     env = SEARLEnv(**TINY_SAC)
     env.reset(seed=0)
