@@ -5,8 +5,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import torch
-
 import autorl_gym.algorithms.td3 as td3
 from autorl_gym.algorithms.sac.agent import SACAgent
 from autorl_gym.algorithms.sac.settings import SACConfig
@@ -55,24 +53,9 @@ class SAC(ActorCritic):
     def exploration(self) -> float:
         return 1.0  # evaluation samples the policy (exploration_noise is TD3's)
 
-    def new_agent(self, start: dict[str, Any], generator: torch.Generator) -> SACAgent:
-        p, s = self.cfg.population, self.cfg.sac
-        return SACAgent(
-            self.spec.obs_dim,
-            self.action_low,
-            self.action_high,
-            start["hidden_sizes"],
-            activation=start["activation"],
-            layer_norm=p.layer_norm,
-            actor_lr=start["actor_lr"],
-            critic_lr=start["critic_lr"],
-            alpha_lr=start.get("alpha_lr", s.alpha_lr),
-            log_alpha=math.log(s.init_alpha),
-            max_layers=p.max_layers,
-            max_units=p.max_units,
-            generator=generator,
-            device=self.cfg.run.device,
-        )
+    def agent_settings(self, start: dict[str, Any]) -> dict[str, Any]:
+        s = self.cfg.sac
+        return {"alpha_lr": start.get("alpha_lr", s.alpha_lr), "log_alpha": math.log(s.init_alpha)}
 
     def make_trainer(self) -> Trainer:
         run = self.cfg.run

@@ -68,6 +68,31 @@ class ActorCritic(Algorithm):
         critic = (obs + act, 1)
         return {"actor": (obs, self.actor_outputs * act), **{name: critic for name in critic_names(self.n_critics)}}
 
+    def new_agent(self, start: dict[str, Any], generator: torch.Generator) -> Any:
+        """A start member: ``start``'s architecture and learning rates, the population's settings, and the
+        algorithm's own (:meth:`agent_settings`)."""
+        p = self.cfg.population
+        return self.agent_class(
+            self.spec.obs_dim,
+            self.action_low,
+            self.action_high,
+            start["hidden_sizes"],
+            activation=start["activation"],
+            layer_norm=p.layer_norm,
+            actor_lr=start["actor_lr"],
+            critic_lr=start["critic_lr"],
+            max_layers=p.max_layers,
+            max_units=p.max_units,
+            generator=generator,
+            device=self.cfg.run.device,
+            n_critics=self.n_critics,
+            **self.agent_settings(start),
+        )
+
+    def agent_settings(self, start: dict[str, Any]) -> dict[str, Any]:
+        """Keyword arguments of :attr:`agent_class` beyond those every actor-critic agent takes."""
+        return {}
+
 
 class TD3(ActorCritic):
     """TD3 (Fujimoto et al., 2018) members: an actor and twin critics each."""
@@ -105,24 +130,8 @@ class TD3(ActorCritic):
         """The settings its update reads (TD3's section; DDPG's, as TD3's without its two changes)."""
         return self.cfg.td3
 
-    def new_agent(self, start: dict[str, Any], generator: torch.Generator) -> TD3Agent:
-        p = self.cfg.population
-        return self.agent_class(
-            self.spec.obs_dim,
-            self.action_low,
-            self.action_high,
-            start["hidden_sizes"],
-            activation=start["activation"],
-            layer_norm=p.layer_norm,
-            actor_lr=start["actor_lr"],
-            critic_lr=start["critic_lr"],
-            max_layers=p.max_layers,
-            max_units=p.max_units,
-            generator=generator,
-            device=self.cfg.run.device,
-            critic_output_scale=p.critic_output_scale,
-            n_critics=self.n_critics,
-        )
+    def agent_settings(self, start: dict[str, Any]) -> dict[str, Any]:
+        return {"critic_output_scale": self.cfg.population.critic_output_scale}
 
     def make_trainer(self) -> Trainer:
         run = self.cfg.run
