@@ -37,13 +37,18 @@ def main() -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--split", choices=("validation", "train", "test"), default="validation")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
-    parser.add_argument("--first", type=int, default=0, help="the first seed")
-    parser.add_argument("--seeds", type=int, default=30, help="how many seeds")
+    parser.add_argument("--first", type=int, default=None, help="the first seed (default 0; not with --split test)")
+    parser.add_argument("--seeds", type=int, default=None, help="how many seeds (default 30; not with --split test)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    if args.split == "test":  # the benchmark itself (its seeds; --first and --seeds do not apply)
+    if args.split == "test":  # the benchmark itself, its own seeds
+        if args.first is not None or args.seeds is not None:
+            seeds = f"{BENCHMARK.seeds[0]}-{BENCHMARK.seeds[-1]}"
+            parser.error(f"--split test runs the benchmark's seeds {seeds}: no --first or --seeds")
         spec = BENCHMARK
     else:  # the spec of validate_controllers.py and operator_ablation.py: uniform's runs shared
+        args.first = 0 if args.first is None else args.first
+        args.seeds = 30 if args.seeds is None else args.seeds
         spec = derived_spec(args.split, seed_range(parser, args))
     candidates = {name: VARIANTS[name] for name in args.variants}
     print(run_and_report(candidates, args.out, spec, args.split, args.workers))
