@@ -190,7 +190,7 @@ class PB2Policy:
         if len(self.codes) > 1:  # PBT's explore: each copy's operator drawn (one draw per slot, always)
             drawn = self.codes[self.rng.integers(0, len(self.codes), size=self.n)]
             action[:, 0] = np.where(copies, drawn, OPERATOR_CODES["noop"])
-        else:
+        else:  # hyperparameter alone: nothing to draw, and the generator is left to the GP's choices
             action[copies, 0] = OPERATOR_CODES["hyperparameter"]
         slots = [int(s) for s in np.flatnonzero(action[:, 0] == OPERATOR_CODES["hyperparameter"])]
         if slots:
