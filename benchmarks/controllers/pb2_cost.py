@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,7 +26,7 @@ from autorl_gym import SEARLEnv
 from autorl_gym.app.benchmark import BENCHMARK
 
 
-def timed_run(task: str, seed: int, window: int, budget: int | None = None) -> dict[str, float]:
+def timed_run(task: str, seed: int, window: int, budget: int | None = None) -> dict[str, Any]:
     """One meta-episode: PB2's seconds and the env's seconds per generation, and the GP's last data size."""
     settings = {**BENCHMARK.settings, **({"budget": budget} if budget else {})}
     env = SEARLEnv(**{**settings, "task": task, "argument_actions": True})
