@@ -447,6 +447,68 @@ def test_kernels_refuse_an_activation_id_outside_the_table_and_a_bad_unit_count(
         call_forward(args)
 
 
+def test_a_bound_kernel_call_checks_once_and_computes_what_the_direct_call_does():
+    """``bind=True`` checks the arguments at once (a bad one: the same ValueError, at binding) and returns a call
+    that, run after its inputs changed, gives bit for bit what a direct call on the new inputs gives; a value only
+    C checks (an activation id written into the bound tensor later) is still refused at the call."""
+    args = forward_args()
+    call = kernels.ln_act_forward(
+        args["h"], args["bias"], args["gain"], args["shift"], args["counts"], args["acts"], True, LN_EPS, args["y"],
+        bind=True,
+    )  # fmt: skip
+    assert isinstance(call, kernels.BoundKernel)
+    args["h"].copy_(torch.randn(M, B, W, generator=torch.Generator().manual_seed(3)))
+    call()
+    direct = dict(args, y=torch.empty(M, B, W))
+    call_forward(direct)
+    assert torch.equal(args["y"], direct["y"])
+    args["acts"][1] = 7
+    with pytest.raises(ValueError, match="refused its input: an activation id"):
+        call()
+    spoiled = forward_args()
+    spoiled["bias"] = torch.zeros(M, W + 1)
+    with pytest.raises(ValueError, match="kernel argument bias\\b"):
+        kernels.ln_act_forward(
+            spoiled["h"], spoiled["bias"], spoiled["gain"], spoiled["shift"], spoiled["counts"], spoiled["acts"],
+            True, LN_EPS, spoiled["y"], bind=True,
+        )  # fmt: skip
+
+
+def test_a_bound_adam_step_takes_the_bias_corrections_per_call():
+    g = torch.Generator().manual_seed(5)
+    buffers = [torch.randn(10, generator=g) for _ in range(2)] + [
+        torch.zeros(10),
+        torch.zeros(10),
+        torch.full((10,), 0.1),
+    ]
+    twins = [t.clone() for t in buffers]
+    step = kernels.adam_step(*buffers, 0.9, 0.999, None, None, 1e-8, 0.0, bind=True)
+    for k in (1, 2):
+        bc1, bc2_sqrt = 1 - 0.9**k, (1 - 0.999**k) ** 0.5
+        step(bc1, bc2_sqrt)
+        kernels.adam_step(*twins, 0.9, 0.999, bc1, bc2_sqrt, 1e-8, 0.0)
+    assert all(torch.equal(a, b) for a, b in zip(buffers, twins))
+
+
+def test_flat_stack_reuses_its_buffers_but_never_a_returned_output():
+    """A forward of the same parameters on the same rows reuses the first one's buffers (the plan), so what it
+    saved is overwritten; the returned output is a tensor of its own. A backward given other parameters than its
+    forward's is refused."""
+    nets = [EvolvableMLP(3, 1, [8], "relu", output_activation=None) for _ in range(2)]
+    stack = FlatStack(nets)
+    g = torch.Generator().manual_seed(1)
+    x1, x2 = torch.randn(2, 5, 3, generator=g), torch.randn(2, 5, 3, generator=g)
+    out1, cache1 = stack.forward(stack.params, x1, save=True)
+    kept = out1.clone()
+    out2, cache2 = stack.forward(stack.params, x2, save=True)
+    assert cache1[0][1] is cache2[0][1]  # the same buffer for h
+    assert torch.equal(out1, kept) and not torch.equal(out1, out2)
+    assert torch.allclose(out2[0], nets[0](x2[0]), atol=1e-5)
+    other = stack.views(stack.flat.clone())
+    with pytest.raises(ValueError, match="other parameters"):
+        stack.backward(other, cache2, torch.ones(2, 5, 1), None)
+
+
 # ------------------------------------------------------------------ LayerNorm precision
 def ln_tolerance(mean: float, std: float) -> float:
     """1e-3, or 4 float32 ulps of ``mean`` in units of ``std`` where that is larger (3.1e-3 at 100/0.01, where

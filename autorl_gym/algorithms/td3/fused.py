@@ -26,6 +26,7 @@ library (once per machine). Their loops run on torch's OpenMP threads
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -38,6 +39,37 @@ from autorl_gym.networks import ACTIVATION_IDS, EvolvableMLP
 from autorl_gym.stacking import LN_EPS
 from autorl_gym.trainers.base import GroupedTrainer
 from autorl_gym.trainers.phase import Replays, TrainStats, phase_stats, stacked_draws
+
+
+class _Layer(NamedTuple):
+    """One hidden layer of a forward plan: its parameters, its buffers and its bound kernel call."""
+
+    weight: torch.Tensor
+    bias: torch.Tensor
+    gain: torch.Tensor
+    shift: torch.Tensor
+    h: torch.Tensor
+    y: torch.Tensor | None
+    mean: torch.Tensor | None
+    rstd: torch.Tensor | None
+    call: kernels.BoundKernel
+
+
+class _ForwardPlan(NamedTuple):
+    params: Sequence[torch.Tensor]
+    layers: list[_Layer]
+    out: torch.Tensor
+
+
+class _BackwardPlan(NamedTuple):
+    layers: list  # per layer: (weight, weight gradient or None, dh, input gradient buffer or None, bound call)
+    d_head: torch.Tensor
+
+
+class _Cache(list):
+    """What :meth:`FlatStack.forward` saves for the backward, and the plan whose buffers hold it."""
+
+    plan: _ForwardPlan
 
 
 class FlatStack:
@@ -87,6 +119,8 @@ class FlatStack:
         self.acts = torch.tensor([ACTIVATION_IDS[net.activation] for net in nets], dtype=torch.int32)
         empty = torch.zeros(m, 1)
         self._no_norm = [empty.expand(m, w).contiguous() for w in self.widths]  # gain/shift stand-ins without LayerNorm
+        self._forward_plans: dict[tuple, _ForwardPlan] = {}
+        self._backward_plans: dict[tuple, _BackwardPlan] = {}
 
     def _member_tensors(self, net: EvolvableMLP) -> list[torch.Tensor]:
         out = []
@@ -126,38 +160,89 @@ class FlatStack:
             return weight, bias, params[k + 2], params[k + 3]
         return weight, bias, None, None
 
-    def forward(self, params: Sequence[torch.Tensor], x: torch.Tensor, save: bool = False):
-        """``x`` ``(m', B, in)`` -> ``(m', B, out)`` for the first ``m'`` members (``params`` sliced to them by
-        the caller).
-
-        Each hidden layer is one ``bmm`` and one kernel call; the last kernel
-        call also applies the (small) output layer. With ``save``, also returns
-        what :meth:`backward` needs.
-        """
-        m, batch = x.shape[0], x.shape[1]
+    def _forward_plan(self, params: Sequence[torch.Tensor], m: int, batch: int, save: bool) -> _ForwardPlan:
+        """The buffers and checked kernel calls of a forward of ``params`` on ``(m, batch, in)``, made at the first
+        such call of the phase and reused by every later one."""
+        key = (params[0].data_ptr(), m, batch, save)
+        plan = self._forward_plans.get(key)
+        if plan is not None:
+            return plan
         head_w, head_b, _, _ = self._layer(params, self.depth)
         out = torch.empty(m, batch, head_w.shape[1])
-        cache = []
+        layers = []
         for l in range(self.depth):
             weight, bias, gain, shift = self._layer(params, l)
-            h = torch.bmm(x, weight)  # the kernel adds the bias
+            h = torch.empty(m, batch, self.widths[l])  # the bmm's output, without the bias (the kernel adds it)
             last = l == self.depth - 1
             y = None if last else torch.empty_like(h)  # the last hidden output is not kept: the backward recomputes it
             mean = torch.empty(m, batch) if save and self.layer_norm else None
             rstd = torch.empty(m, batch) if save and self.layer_norm else None
             if gain is None:
                 gain = shift = self._no_norm[l][:m]
-            kernels.ln_act_forward(
+            call = kernels.ln_act_forward(
                 h, bias, gain, shift, self.counts[l][:m], self.acts[:m], self.layer_norm, LN_EPS, y, mean, rstd,
-                head_w if last else None, head_b if last else None, out if last else None,
+                head_w if last else None, head_b if last else None, out if last else None, bind=True,
             )  # fmt: skip
-            cache.append((x, h, y, mean, rstd))  # h without the bias
-            x = y
-        cache.append(out)  # before the output tanh: the pre-activation penalty needs it
-        if self.output_tanh:
-            out = torch.tanh(out)
+            layers.append(_Layer(weight, bias, gain, shift, h, y, mean, rstd, call))
+        plan = self._forward_plans[key] = _ForwardPlan(params, layers, out)
+        return plan
+
+    def forward(self, params: Sequence[torch.Tensor], x: torch.Tensor, save: bool = False):
+        """``x`` ``(m', B, in)`` -> ``(m', B, out)`` for the first ``m'`` members (``params`` sliced to them by
+        the caller).
+
+        Each hidden layer is one ``bmm`` and one kernel call; the last kernel
+        call also applies the (small) output layer. With ``save``, also returns
+        what :meth:`backward` needs. The output is a new tensor; the saved
+        tensors are this stack's buffers for a forward of ``params`` on ``m'`` x ``B`` rows (with or without
+        ``save``), which the next such forward overwrites: back-propagate before calling it again.
+        """
+        plan = self._forward_plan(params, x.shape[0], x.shape[1], save)
+        cache = _Cache()
+        cache.plan = plan
+        for layer in plan.layers:
+            torch.bmm(x, layer.weight, out=layer.h)
+            layer.call()
+            cache.append((x, layer.h, layer.y, layer.mean, layer.rstd))  # h without the bias
+            x = layer.y
+        cache.append(plan.out)  # before the output tanh: the pre-activation penalty needs it
+        out = torch.tanh(plan.out) if self.output_tanh else plan.out.clone()
         cache.append(out)
         return (out, cache) if save else out
+
+    def _backward_plan(
+        self, forward: _ForwardPlan, grads: Sequence[torch.Tensor] | None, input_grad: bool
+    ) -> _BackwardPlan:
+        """The buffers and checked kernel calls of a backward through ``forward``'s buffers into ``grads``."""
+        key = (id(forward), None if grads is None else grads[0].data_ptr(), input_grad)
+        plan = self._backward_plans.get(key)
+        if plan is not None:
+            return plan
+        params, m, batch = forward.params, forward.out.shape[0], forward.out.shape[1]
+        head_w = self._layer(params, self.depth)[0]
+        g_head_w = g_head_b = None
+        if grads is not None:
+            g_head_w, g_head_b, _, _ = self._layer(grads, self.depth)
+        d_head = torch.empty_like(forward.out)
+        layers: list = [None] * self.depth
+        d = None  # the gradient at the layer's output: the input gradient of the layer above
+        for l in reversed(range(self.depth)):
+            layer = forward.layers[l]
+            g_weight = g_bias = g_gain = g_shift = None
+            if grads is not None:
+                g_weight, g_bias, g_gain, g_shift = self._layer(grads, l)
+            last = l == self.depth - 1
+            dh = torch.empty_like(layer.h)
+            call = kernels.ln_act_backward(
+                d, layer.y, layer.h, layer.bias, layer.mean, layer.rstd, layer.gain, layer.shift,
+                self.counts[l][:m], self.acts[:m], self.layer_norm, dh, g_gain, g_shift, g_bias,
+                d_head if last else None, head_w if last else None, g_head_w if last else None,
+                g_head_b if last else None, bind=True,
+            )  # fmt: skip
+            d = torch.empty(m, batch, layer.weight.shape[1]) if l > 0 or input_grad else None
+            layers[l] = (layer.weight, g_weight, dh, d, call)
+        plan = self._backward_plans[key] = _BackwardPlan(layers, d_head)
+        return plan
 
     def backward(
         self,
@@ -172,41 +257,26 @@ class FlatStack:
 
         Writes the parameter gradients into ``grads`` (views in the layout of
         ``params``; ``None``: not needed) and returns the input gradient if
-        ``input_grad``. ``d_pre``: a gradient added before the output tanh (the
-        pre-activation penalty's).
+        ``input_grad`` (one of this stack's buffers, overwritten by the next such backward). ``d_pre``: a
+        gradient added before the output tanh (the pre-activation penalty's).
         """
+        if cache.plan.params is not params:
+            raise ValueError("backward got other parameters than the forward that saved its cache")
+        plan = self._backward_plan(cache.plan, grads, input_grad)
         out = cache[-1]
         if self.output_tanh:
             d_out = d_out * (1 - out * out)
         if d_pre is not None:
             d_out = d_out + d_pre
-        d_out = d_out.contiguous()
-        m = d_out.shape[0]
-        head_w = self._layer(params, self.depth)[0]
-        g_head_w = g_head_b = None
-        if grads is not None:
-            g_head_w, g_head_b, _, _ = self._layer(grads, self.depth)
-        d = None
+        plan.d_head.copy_(d_out)
         for l in reversed(range(self.depth)):
-            x, h, y, mean, rstd = cache[l]
-            weight, bias, gain, shift = self._layer(params, l)
-            g_weight = g_bias = g_gain = g_shift = None
-            if grads is not None:
-                g_weight, g_bias, g_gain, g_shift = self._layer(grads, l)
-            if gain is None:
-                gain = shift = self._no_norm[l][:m]
-            last = l == self.depth - 1
-            dh = torch.empty_like(h)
-            kernels.ln_act_backward(
-                d, y, h, bias, mean, rstd, gain, shift, self.counts[l][:m], self.acts[:m], self.layer_norm, dh,
-                g_gain, g_shift, g_bias, d_out if last else None, head_w if last else None,
-                g_head_w if last else None, g_head_b if last else None,
-            )  # fmt: skip
-            if grads is not None:
-                torch.bmm(x.transpose(1, 2), dh, out=g_weight)
-            if l > 0 or input_grad:
-                d = torch.bmm(dh, weight.transpose(1, 2))
-        return d if input_grad else None
+            weight, g_weight, dh, d, call = plan.layers[l]
+            call()
+            if g_weight is not None:
+                torch.bmm(cache[l][0].transpose(1, 2), dh, out=g_weight)
+            if d is not None:
+                torch.bmm(dh, weight.transpose(1, 2), out=d)
+        return plan.layers[0][3] if input_grad else None
 
     @torch.no_grad()
     def write_back(self, nets: Sequence[EvolvableMLP]) -> None:
@@ -231,16 +301,17 @@ class FlatAdam:
         self.eps = eps
         self.clip = clip
         self.step_count = 0
+        self._step = kernels.adam_step(
+            self.params, self.grad, self.exp_avg, self.exp_avg_sq, self.lr,
+            self.beta1, self.beta2, None, None, self.eps, self.clip, bind=True,
+        )  # fmt: skip
 
     def step(self) -> None:
         """One step from ``self.grad``."""
         self.step_count += 1
         bc1 = 1 - self.beta1**self.step_count
         bc2_sqrt = (1 - self.beta2**self.step_count) ** 0.5
-        kernels.adam_step(
-            self.params, self.grad, self.exp_avg, self.exp_avg_sq, self.lr,
-            self.beta1, self.beta2, bc1, bc2_sqrt, self.eps, self.clip,
-        )  # fmt: skip
+        self._step(bc1, bc2_sqrt)
 
 
 @torch.no_grad()

@@ -541,8 +541,9 @@ int ln_act_backward(const float* dy, const float* y, const float* h, const float
 // p -= lr / bc1 * m / (sqrt(v) / bc2_sqrt + eps). 1 - beta1 and 1 - beta2 come from the
 // caller (computed in double, as torch does: 1 - 0.999f is not 0.001f).
 // clip > 0: each gradient element is first clamped to [-clip, clip] (NaN stays NaN, as torch.clamp).
+// bc1 and bc2_sqrt, which change with every step, come last.
 int adam_step(float* p, const float* grad, float* m, float* v, const float* lr, int64_t n, float beta2,
-              float one_minus_beta1, float one_minus_beta2, float bc1, float bc2_sqrt, float eps, float clip) {
+              float one_minus_beta1, float one_minus_beta2, float eps, float clip, float bc1, float bc2_sqrt) {
     const int clamp = clip > 0;
 #pragma omp parallel for simd schedule(static) if (n >= PARALLEL_MIN)
     for (int64_t i = 0; i < n; ++i) {

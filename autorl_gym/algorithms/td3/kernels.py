@@ -145,6 +145,35 @@ def _raise_on(code: int, kernel: str) -> None:
         raise ValueError(f"fused kernel {kernel} refused its input: {_ERRORS.get(code, f'error code {code}')}")
 
 
+class BoundKernel:
+    """One kernel call whose arguments were checked once: calling it runs the kernel on the same tensors again.
+
+    A training phase calls each kernel at each update on the same buffers; checking and converting some twenty
+    arguments per call costs more than the kernel itself at a small network's shapes. The bound call keeps its
+    tensors alive, so its pointers stay valid; what the tensors hold may change between calls (it is read then).
+    ``tail``: arguments that change per call, appended at each call (:func:`adam_step`'s step-dependent scalars).
+    """
+
+    def __init__(self, name: str, args: list, tensors: tuple) -> None:
+        self.name = name
+        self._fn = getattr(load_kernels(), name)
+        self._args = tuple(args)
+        self._tensors = tensors  # keeps the buffers behind the pointers alive
+
+    def __call__(self, *tail) -> None:
+        code = self._fn(*self._args, *tail)
+        if code != 0:
+            _raise_on(code, self.name)
+
+
+def _run(name: str, args: list, tensors: tuple, bind: bool) -> BoundKernel | None:
+    """Runs kernel ``name`` on checked ``args`` now, or (``bind``) returns it as a :class:`BoundKernel`."""
+    if bind:
+        return BoundKernel(name, args, tensors)
+    _raise_on(getattr(load_kernels(), name)(*args), name)
+    return None
+
+
 def ln_act_forward(
     h: torch.Tensor,
     bias: torch.Tensor,
@@ -160,14 +189,16 @@ def ln_act_forward(
     head_w: torch.Tensor | None = None,
     head_b: torch.Tensor | None = None,
     head_out: torch.Tensor | None = None,
-) -> None:
+    bind: bool = False,
+) -> BoundKernel | None:
     """Per row: ``y = act(LayerNorm(h + bias) * gain + shift)`` over each member's ``counts[m]`` real units
     (``kernels.c`` documents it). ``h`` ``(M, B, W)``; ``bias``, ``gain``, ``shift`` ``(M, W)``; ``counts``,
     ``acts`` int32 ``(M,)``; ``mean``, ``rstd`` ``(M, B)``; head: ``head_w`` ``(M, K, W)``, ``head_b`` ``(M, K)``,
-    ``head_out`` ``(M, B, K)`` (all three or none)."""
+    ``head_out`` ``(M, B, K)`` (all three or none). ``bind``: check now and return the call as a
+    :class:`BoundKernel` instead of running it."""
     m, b, w = h.shape if h.dim() == 3 else (-1, -1, -1)
     k = head_w.shape[1] if head_w is not None and head_w.dim() == 3 else 0
-    code = load_kernels().ln_act_forward(
+    args = [
         _ptr("h", h, (m, b, w)),
         _ptr("bias", bias, (m, w)),
         _ptr("gain", gain, (m, w)),
@@ -186,8 +217,9 @@ def ln_act_forward(
         _ptr("head_b", head_b, _opt(head_w, (m, k))),
         k,
         _ptr("head_out", head_out, _opt(head_w, (m, b, k))),
-    )
-    _raise_on(code, "ln_act_forward")
+    ]
+    tensors = (h, bias, gain, shift, counts, acts, y, mean, rstd, head_w, head_b, head_out)
+    return _run("ln_act_forward", args, tensors, bind)
 
 
 def ln_act_backward(
@@ -210,13 +242,15 @@ def ln_act_backward(
     head_w: torch.Tensor | None = None,
     g_head_w: torch.Tensor | None = None,
     g_head_b: torch.Tensor | None = None,
-) -> None:
+    bind: bool = False,
+) -> BoundKernel | None:
     """``dh`` ``(M, B, W)`` from ``dy`` (or, with a head, from ``d_head`` ``(M, B, K)`` through ``head_w``), and the
-    gain, shift, bias and head gradients where given (``kernels.c`` documents it); shapes as :func:`ln_act_forward`."""
+    gain, shift, bias and head gradients where given (``kernels.c`` documents it); shapes and ``bind`` as
+    :func:`ln_act_forward`."""
     m, b, w = h.shape if h.dim() == 3 else (-1, -1, -1)
     k = head_w.shape[1] if head_w is not None and head_w.dim() == 3 else 0
     stats = (m, b) if layer_norm else None
-    code = load_kernels().ln_act_backward(
+    args = [
         _ptr("dy", dy, None if d_head is not None else (m, b, w)),
         _ptr("y", y, _opt(y, (m, b, w))),
         _ptr("h", h, (m, b, w)),
@@ -240,8 +274,9 @@ def ln_act_backward(
         k,
         _ptr("g_head_w", g_head_w, _opt(g_head_w, (m, k, w))),
         _ptr("g_head_b", g_head_b, _opt(g_head_w, (m, k))),
-    )
-    _raise_on(code, "ln_act_backward")
+    ]
+    tensors = (dy, y, h, bias, mean, rstd, gain, shift, counts, acts, dh, dgain, dshift, dbias, d_head, head_w)
+    return _run("ln_act_backward", args, tensors + (g_head_w, g_head_b), bind)
 
 
 def adam_step(
@@ -252,15 +287,17 @@ def adam_step(
     lr: torch.Tensor,
     beta1: float,
     beta2: float,
-    bc1: float,
-    bc2_sqrt: float,
+    bc1: float | None,
+    bc2_sqrt: float | None,
     eps: float,
     clip: float,
-) -> None:
+    bind: bool = False,
+) -> BoundKernel | None:
     """One Adam step over flat buffers ``(n,)`` with a learning rate per element; gradients first clamped to
-    ``+-clip`` when ``clip > 0``. ``1 - beta`` is computed here in double, as torch does."""
+    ``+-clip`` when ``clip > 0``. ``1 - beta`` is computed here in double, as torch does. ``bind``: the checked
+    call without the bias corrections, which each call then passes (``call(bc1, bc2_sqrt)``)."""
     n = (params.numel(),)
-    code = load_kernels().adam_step(
+    args = [
         _ptr("params", params, n),
         _ptr("grad", grad, n),
         _ptr("exp_avg", exp_avg, n),
@@ -270,9 +307,9 @@ def adam_step(
         beta2,
         1 - beta1,
         1 - beta2,
-        bc1,
-        bc2_sqrt,
         eps,
         clip,
-    )
-    _raise_on(code, "adam_step")
+    ]
+    if bind:
+        return BoundKernel("adam_step", args, (params, grad, exp_avg, exp_avg_sq, lr))
+    return _run("adam_step", [*args, bc1, bc2_sqrt], (), bind=False)
