@@ -35,6 +35,7 @@ from autorl_gym.search_space import (
 )
 from autorl_gym.searl import SEARL
 from autorl_gym.selection import truncation_select
+from autorl_gym.trainers import phase
 from autorl_gym.trainers.phase import stacked_draws
 
 TINY = tiny(population_size=4, budget=3000)
@@ -118,6 +119,29 @@ def test_stacked_draws_sample_each_member_from_its_own_replay():
     for _, batch, _ in stacked_draws(replays, [0, 1, 2], 7, 16, 2, torch.device("cpu")):
         for member, value in enumerate([1.0, 2.0, 3.0]):
             assert (batch["obs"][member] == value).all() and (batch["next_obs"][member] == value).all()
+
+
+def test_stacked_draws_give_the_same_batches_however_many_updates_one_gather_copies(monkeypatch):
+    """A shared replay's batches are gathered several updates at a time, within GATHER_BYTES: the same batches,
+    update by update, as one gather per update (a cap smaller than one update's observations)."""
+    rng = np.random.default_rng(0)
+    replay = ReplayMemory(500, (3,), (2,))
+    replay.add(rng.normal(size=(400, 3)), rng.uniform(-1, 1, (400, 2)), rng.normal(size=400),
+               rng.normal(size=(400, 3)), np.zeros(400))  # fmt: skip
+
+    def draws():
+        return [
+            (k, {n: v.clone() for n, v in b.items()}) for k, b, _ in stacked_draws(replay, [0, 1], 150, 8, 2, "cpu")
+        ]
+
+    assert phase.updates_per_gather(replay, 16) == phase.DRAW_BLOCK
+    blocked = draws()
+    monkeypatch.setattr(phase, "GATHER_BYTES", 1)
+    assert phase.updates_per_gather(replay, 16) == 1
+    single = draws()
+    assert [k for k, _ in blocked] == list(range(150)) == [k for k, _ in single]
+    for (_, a), (_, b) in zip(blocked, single):
+        assert a.keys() == b.keys() and all(torch.equal(a[n], b[n]) for n in a)
 
 
 @pytest.mark.parametrize("backend", ["stacked", "fused"])

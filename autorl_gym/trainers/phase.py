@@ -87,6 +87,17 @@ def phase_draws(
         yield start, replay.sample_indices((n, batch_size), rng), noise
 
 
+GATHER_BYTES = 4 * 2**20  # the observations that one gather of a stacked phase may copy at most
+
+
+def updates_per_gather(replay: ReplayMemory, rows: int) -> int:
+    """How many updates' batches (of ``rows`` transitions each) one gather copies: a few calls for a block of
+    small transitions instead of one per update, one per update where an update's observations near
+    :data:`GATHER_BYTES` (pixels, large populations)."""
+    obs_bytes = 2 * int(np.prod(replay.obs_shape)) * replay.obs_dtype.itemsize  # obs and next_obs
+    return max(1, min(DRAW_BLOCK, GATHER_BYTES // max(1, rows * obs_bytes)))
+
+
 def stacked_draws(
     replay: Replays, seeds, steps: int, batch_size: int, action_dim: int, device: torch.device
 ) -> Iterator[tuple[int, dict[str, torch.Tensor], torch.Tensor]]:
@@ -99,14 +110,17 @@ def stacked_draws(
     replays = member_replays(replay, len(seeds))
     shared = all(r is replays[0] for r in replays)
     draws = [phase_draws(r, s, steps, batch_size, action_dim, device) for r, s in zip(replays, seeds)]
+    per_gather = updates_per_gather(replays[0], len(seeds) * batch_size)
     for blocks in zip(*draws):  # one block of updates, every member's draws
         start = blocks[0][0]
         indices = np.stack([idx for _, idx, _ in blocks], axis=1)  # (n, M, B)
         noises = torch.stack([noise for _, _, noise in blocks], dim=1)  # (n, M, B, act)
         for k in range(len(indices)):
-            if shared:  # one gather of every member's rows
-                batch = replays[0].gather(indices[k])
+            if shared:  # one gather of every member's rows, for several updates at a time
+                if k % per_gather == 0:
+                    gathered = batch_to_torch(replays[0].gather(indices[k : k + per_gather]), device)
+                batch = {name: values[k % per_gather] for name, values in gathered.items()}
             else:
                 rows = [r.gather(idx) for r, idx in zip(replays, indices[k])]
-                batch = {name: np.stack([row[name] for row in rows]) for name in rows[0]}
-            yield start + k, batch_to_torch(batch, device), noises[k]
+                batch = batch_to_torch({name: np.stack([row[name] for row in rows]) for name in rows[0]}, device)
+            yield start + k, batch, noises[k]
