@@ -13,6 +13,7 @@ reference point for "a TD3 update on this machine".
     python benchmarks/speed/trainer_speed.py --quick      # N=20, [128] mixed widths, 1 thread
     python benchmarks/speed/trainer_speed.py --interleaved --threads 1 2 --repeats 7   # backends in turn, N=20
     python benchmarks/speed/trainer_speed.py --lone       # one member alone: reference vs a fused stack of 1
+    python benchmarks/speed/trainer_speed.py --preset --repeats 5   # the controller preset's update vs its bmms
 """
 
 from __future__ import annotations
@@ -55,23 +56,25 @@ def architectures(n: int) -> dict[str, tuple[list[list[int]], list[str]]]:
     }
 
 
-def make_replay(rng: np.random.Generator) -> ReplayMemory:
-    replay = ReplayMemory(20_000, (OBS_DIM,), (ACT_DIM,))
+def make_replay(rng: np.random.Generator, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> ReplayMemory:
+    replay = ReplayMemory(20_000, (obs_dim,), (act_dim,))
     n = 20_000
     replay.add(
-        rng.normal(size=(n, OBS_DIM)),
-        rng.uniform(-1, 1, (n, ACT_DIM)),
+        rng.normal(size=(n, obs_dim)),
+        rng.uniform(-1, 1, (n, act_dim)),
         rng.normal(size=n),
-        rng.normal(size=(n, OBS_DIM)),
+        rng.normal(size=(n, obs_dim)),
         (rng.random(n) < 0.01).astype(np.float32),
     )
     return replay
 
 
-def make_agents(hidden: list[list[int]], activations: list[str], seed: int = 0) -> list[TD3Agent]:
+def make_agents(
+    hidden: list[list[int]], activations: list[str], seed: int = 0, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM
+) -> list[TD3Agent]:
     g = torch.Generator().manual_seed(seed)
-    low, high = -np.ones(ACT_DIM, np.float32), np.ones(ACT_DIM, np.float32)
-    return [TD3Agent(OBS_DIM, low, high, h, activation=a, generator=g) for h, a in zip(hidden, activations)]
+    low, high = -np.ones(act_dim, np.float32), np.ones(act_dim, np.float32)
+    return [TD3Agent(obs_dim, low, high, h, activation=a, generator=g) for h, a in zip(hidden, activations)]
 
 
 def first_call_s(trainer, agents, replay) -> float:
@@ -260,6 +263,83 @@ def compare_lone(args) -> None:
         print(f"| {hidden} | {ref:,.0f} | {shares[0]:.1f} % | {fus:,.0f} | {shares[1]:.1f} % | {fus / ref:.2f}x |")
 
 
+PRESET_SHAPES = {
+    "[32] (the start)": [[32]] * 4,
+    "[128]": [[128]] * 4,
+    "[224]": [[224]] * 4,
+    "[144, 144]": [[144, 144]] * 4,
+    "[176, 160, 176]": [[176, 160, 176]] * 4,
+    "3 layers, mixed widths": [[144, 208, 176], [208, 208, 176], [144, 160, 176], [144, 208, 176]],
+}
+"""The controller preset's 4 TD3 members on Pendulum-v1, at the start and at shapes its meta-episodes grow to (the
+last generations of seeds 0-7 of ``vector_env.py --full``)."""
+
+
+def recorded_bmms(trainer, agents, replay) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]]:
+    """The ``torch.bmm`` calls of a 2-update phase (one critic and one actor step), as ``(a, b, out)`` with the
+    operands' own layouts (transposed views stay transposed)."""
+    calls, bmm = [], torch.bmm
+
+    def record(a, b, out=None):
+        calls.append((a.clone().as_strided(a.shape, a.stride()), b.clone().as_strided(b.shape, b.stride()), out))
+        return bmm(a, b, out=out) if out is not None else bmm(a, b)
+
+    torch.bmm = record
+    try:
+        trainer.train([a.clone() for a in agents], replay, 2, list(range(len(agents))))
+    finally:
+        torch.bmm = bmm
+    return [(a, b, None if out is None else torch.empty_like(out)) for a, b, out in calls]
+
+
+def bmm_seconds(calls, repeats: int) -> float:
+    """CPU seconds of the recorded ``bmm`` s run alone, one after another, per update (median of ``repeats``)."""
+    times = []
+    for _ in range(repeats + 1):
+        t0 = time.process_time()
+        for _ in range(20):
+            for a, b, out in calls:
+                torch.bmm(a, b, out=out) if out is not None else torch.bmm(a, b)
+        times.append((time.process_time() - t0) / 20 / 2)
+    return statistics.median(times[1:])
+
+
+def compare_preset(args) -> None:
+    """The fused update of the controller preset's 4 members (Pendulum-v1: 3-d observations, 1-d actions), one
+    thread, at :data:`PRESET_SHAPES`: ms per update, useful matmul GFLOP/s (``paper_scale.update_flops``) as a share
+    of the FP32 peak, and the update's own ``bmm`` s timed alone (the same calls and layouts): their rate, their
+    share of the update's time and the update's useful rate as a share of theirs."""
+    from paper_scale import update_flops
+
+    torch.set_num_threads(1)
+    obs_dim, act_dim = 3, 1
+    replay = make_replay(np.random.default_rng(0), obs_dim, act_dim)
+    cfg = TD3Config()
+    peak = matmul_gflops(7, clock=time.process_time)
+    print(f"FP32 matmul peak {peak:.1f} GFLOP/s per CPU second (1024x1024, 1 thread)\n")
+    print("| members | ms per update | useful GFLOP/s | of peak | its bmms alone: GFLOP/s | bmm share of the update "
+          "| update rate / bmm rate |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for name, hidden in PRESET_SHAPES.items():
+        agents = make_agents(hidden, ["relu"] * len(hidden), obs_dim=obs_dim, act_dim=act_dim)
+        trainer = FusedTrainer(cfg)
+        first_call_s(trainer, agents, replay)
+        steps, times = args.batched_steps, []
+        for r in range(args.repeats):
+            batch = [a.clone() for a in agents]
+            t0 = time.process_time()
+            trainer.train(batch, replay, steps, [100 * r + i for i in range(len(agents))])
+            times.append((time.process_time() - t0) / steps)
+        update = statistics.median(times)
+        useful = sum(update_flops(h, obs_dim, act_dim, cfg.batch_size) for h in hidden)
+        calls = recorded_bmms(trainer, agents, replay)
+        bmm_flops = sum(2 * a.shape[0] * a.shape[1] * a.shape[2] * b.shape[2] for a, b, _ in calls) / 2
+        alone = bmm_seconds(calls, args.repeats)
+        rate, bmm_rate = useful / update / 1e9, bmm_flops / alone / 1e9
+        print(f"| {name} | {1e3 * update:.2f} | {rate:.1f} | {100 * rate / peak:.0f} % | {bmm_rate:.1f} "
+              f"| {100 * alone / update:.0f} % | {100 * rate / bmm_rate:.0f} % |", flush=True)  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=3)
@@ -282,7 +362,15 @@ def main() -> None:
     parser.add_argument(
         "--lone", action="store_true", help="only one member alone: the reference against a fused stack of one"
     )
+    parser.add_argument(
+        "--preset",
+        action="store_true",
+        help="only the controller preset's fused update (4 members, Pendulum-v1) at its start and grown shapes",
+    )
     args = parser.parse_args()
+    if args.preset:
+        compare_preset(args)
+        return
     if args.lone:
         compare_lone(args)
         return
