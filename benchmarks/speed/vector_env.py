@@ -343,21 +343,16 @@ def same_results(a: dict, b: dict) -> int:
 
 def per_seed(label: str, row: dict, way: str) -> str:
     """The CPU seconds of every run (one at a time) or vector env, mean over rounds: the heavy tail."""
-    if way == "serial":
-        seeds = sorted({r["seed"] for r in row["runs"]})
-        cells = []
-        for s in seeds:
-            runs = [r for r in row["runs"] if r["seed"] == s]
-            cpu = statistics.mean(r["cpu"] for r in runs)
-            cells.append(f"{s}: {cpu:.1f} s, {runs[0]['generations']} gen, {'/'.join(sorted(row['fingerprints'][s]))}")
-        return f"<!-- {label}, per seed: " + "; ".join(cells) + " -->"
-    firsts = sorted({r["first_seed"] for r in row["runs"]})
+    key = "seed" if way == "serial" else "first_seed"
     cells = []
-    for f in firsts:
-        envs = [r for r in row["runs"] if r["first_seed"] == f]
-        cpu = statistics.mean(r["cpu"] for r in envs)
-        cells.append(f"seeds {f}-{f + envs[0]['runs'] - 1}: {cpu:.1f} s, median width {envs[0]['width']:.0f}")
-    return f"<!-- {label}, per vector env: " + "; ".join(cells) + " -->"
+    for k in sorted({r[key] for r in row["runs"]}):
+        runs = [r for r in row["runs"] if r[key] == k]
+        cpu = statistics.mean(r["cpu"] for r in runs)
+        if way == "serial":
+            cells.append(f"{k}: {cpu:.1f} s, {runs[0]['generations']} gen, {'/'.join(sorted(row['fingerprints'][k]))}")
+        else:
+            cells.append(f"seeds {k}-{k + runs[0]['runs'] - 1}: {cpu:.1f} s, median width {runs[0]['width']:.0f}")
+    return f"<!-- {label}, {'per seed' if way == 'serial' else 'per vector env'}: " + "; ".join(cells) + " -->"
 
 
 def shape_gflops(rows: int, width: int, members: int, repeats: int = 7) -> float:
