@@ -61,8 +61,18 @@ class _ForwardPlan(NamedTuple):
     out: torch.Tensor
 
 
+class _BackwardLayer(NamedTuple):
+    """One hidden layer of a backward plan: the weight, where its gradient goes, the buffers and the kernel call."""
+
+    weight: torch.Tensor
+    g_weight: torch.Tensor | None  # None: no parameter gradients wanted
+    dh: torch.Tensor
+    d: torch.Tensor | None  # the input gradient (None at the first layer unless the caller wants it)
+    call: kernels.BoundKernel
+
+
 class _BackwardPlan(NamedTuple):
-    layers: list  # per layer: (weight, weight gradient or None, dh, input gradient buffer or None, bound call)
+    layers: list[_BackwardLayer]
     d_head: torch.Tensor
 
 
@@ -224,7 +234,7 @@ class FlatStack:
         if grads is not None:
             g_head_w, g_head_b, _, _ = self._layer(grads, self.depth)
         d_head = torch.empty_like(forward.out)
-        layers: list = [None] * self.depth
+        layers: list = [None] * self.depth  # filled from the top layer down
         d = None  # the gradient at the layer's output: the input gradient of the layer above
         for l in reversed(range(self.depth)):
             layer = forward.layers[l]
@@ -240,7 +250,7 @@ class FlatStack:
                 g_head_b if last else None, bind=True,
             )  # fmt: skip
             d = torch.empty(m, batch, layer.weight.shape[1]) if l > 0 or input_grad else None
-            layers[l] = (layer.weight, g_weight, dh, d, call)
+            layers[l] = _BackwardLayer(layer.weight, g_weight, dh, d, call)
         plan = self._backward_plans[key] = _BackwardPlan(layers, d_head)
         return plan
 
@@ -270,13 +280,13 @@ class FlatStack:
             d_out = d_out + d_pre
         plan.d_head.copy_(d_out)
         for l in reversed(range(self.depth)):
-            weight, g_weight, dh, d, call = plan.layers[l]
-            call()
-            if g_weight is not None:
-                torch.bmm(cache[l][0].transpose(1, 2), dh, out=g_weight)
-            if d is not None:
-                torch.bmm(dh, weight.transpose(1, 2), out=d)
-        return plan.layers[0][3] if input_grad else None
+            layer = plan.layers[l]
+            layer.call()
+            if layer.g_weight is not None:
+                torch.bmm(cache[l][0].transpose(1, 2), layer.dh, out=layer.g_weight)
+            if layer.d is not None:
+                torch.bmm(layer.dh, layer.weight.transpose(1, 2), out=layer.d)
+        return plan.layers[0].d if input_grad else None
 
     @torch.no_grad()
     def write_back(self, nets: Sequence[EvolvableMLP]) -> None:

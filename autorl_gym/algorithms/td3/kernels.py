@@ -146,7 +146,8 @@ def _raise_on(code: int, kernel: str) -> None:
 
 
 class BoundKernel:
-    """One kernel call whose arguments were checked once: calling it runs the kernel on the same tensors again.
+    """One kernel call whose arguments were checked once: calling it runs the kernel on the same tensors again
+    (the checked functions below run theirs once, or with ``bind=True`` return it).
 
     A training phase calls each kernel at each update on the same buffers; checking and converting some twenty
     arguments per call costs more than the kernel itself at a small network's shapes. The bound call keeps its
@@ -161,17 +162,7 @@ class BoundKernel:
         self._tensors = tensors  # keeps the buffers behind the pointers alive
 
     def __call__(self, *tail) -> None:
-        code = self._fn(*self._args, *tail)
-        if code != 0:
-            _raise_on(code, self.name)
-
-
-def _run(name: str, args: list, tensors: tuple, bind: bool) -> BoundKernel | None:
-    """Runs kernel ``name`` on checked ``args`` now, or (``bind``) returns it as a :class:`BoundKernel`."""
-    if bind:
-        return BoundKernel(name, args, tensors)
-    _raise_on(getattr(load_kernels(), name)(*args), name)
-    return None
+        _raise_on(self._fn(*self._args, *tail), self.name)
 
 
 def ln_act_forward(
@@ -219,7 +210,8 @@ def ln_act_forward(
         _ptr("head_out", head_out, _opt(head_w, (m, b, k))),
     ]
     tensors = (h, bias, gain, shift, counts, acts, y, mean, rstd, head_w, head_b, head_out)
-    return _run("ln_act_forward", args, tensors, bind)
+    call = BoundKernel("ln_act_forward", args, tensors)
+    return call if bind else call()
 
 
 def ln_act_backward(
@@ -275,8 +267,10 @@ def ln_act_backward(
         _ptr("g_head_w", g_head_w, _opt(g_head_w, (m, k, w))),
         _ptr("g_head_b", g_head_b, _opt(g_head_w, (m, k))),
     ]
-    tensors = (dy, y, h, bias, mean, rstd, gain, shift, counts, acts, dh, dgain, dshift, dbias, d_head, head_w)
-    return _run("ln_act_backward", args, tensors + (g_head_w, g_head_b), bind)
+    tensors = (dy, y, h, bias, mean, rstd, gain, shift, counts, acts, dh, dgain, dshift, dbias, d_head, head_w,
+               g_head_w, g_head_b)  # fmt: skip
+    call = BoundKernel("ln_act_backward", args, tensors)
+    return call if bind else call()
 
 
 def adam_step(
@@ -310,6 +304,5 @@ def adam_step(
         eps,
         clip,
     ]
-    if bind:
-        return BoundKernel("adam_step", args, (params, grad, exp_avg, exp_avg_sq, lr))
-    return _run("adam_step", [*args, bc1, bc2_sqrt], (), bind=False)
+    call = BoundKernel("adam_step", args, (params, grad, exp_avg, exp_avg_sq, lr))
+    return call if bind else call(bc1, bc2_sqrt)
