@@ -71,17 +71,17 @@ SETTINGS = {**CHEAP_META_EPISODE, "task": "Pendulum-v1", "budget": 10**7}
 
 
 class Timed:
-    """Wraps a function, adding its wall time to ``total``."""
+    """Wraps a function, adding the time it took by ``clock`` (wall time; or ``time.process_time``) to ``total``."""
 
-    def __init__(self, fn):
-        self.fn, self.total = fn, 0.0
+    def __init__(self, fn, clock=time.perf_counter):
+        self.fn, self.clock, self.total = fn, clock, 0.0
 
     def __call__(self, *args, **kwargs):
-        start = time.perf_counter()
+        start = self.clock()
         try:
             return self.fn(*args, **kwargs)
         finally:
-            self.total += time.perf_counter() - start
+            self.total += self.clock() - start
 
 
 def vector_rate(m: int, generations: int, seed: int) -> tuple[float, float, float]:
@@ -120,20 +120,6 @@ def serial_rate(m: int, generations: int, seed: int) -> float:
     return m * generations / wall
 
 
-class CpuTimed:
-    """Wraps a function, adding the process CPU time it took to ``cpu``."""
-
-    def __init__(self, fn) -> None:
-        self.fn, self.cpu = fn, 0.0
-
-    def __call__(self, *args, **kwargs):
-        start = time.process_time()
-        try:
-            return self.fn(*args, **kwargs)
-        finally:
-            self.cpu += time.process_time() - start
-
-
 class TrainingCount:
     """The process CPU time of every patched trainer's ``train`` and the useful matmul FLOPs of the updates it
     ran (each member's shape at the time, times the phase's steps)."""
@@ -166,13 +152,13 @@ class TrainingCount:
         return train
 
 
-def count_evaluation() -> CpuTimed | None:
+def count_evaluation() -> Timed | None:
     """``evaluate_members`` timed where the serial executor and the vector env call it (``None`` where a code
     has none: its evaluation share is not known)."""
     fn = getattr(serial_executor, "evaluate_members", None)
     if fn is None:
         return None
-    timed = CpuTimed(fn)
+    timed = Timed(fn, clock=time.process_time)
     for module in (serial_executor, vector_module):
         if getattr(module, "evaluate_members", None) is fn:
             module.evaluate_members = timed
@@ -192,7 +178,7 @@ def fitness_bytes(env) -> bytes:
     return np.asarray(env.searl.fitness, dtype=np.float64).tobytes()
 
 
-def serial_run(seed: int, task: str, evaluation: CpuTimed | None) -> dict:
+def serial_run(seed: int, task: str, evaluation: Timed | None) -> dict:
     """One whole meta-episode (seed ``seed``) in one ``SEARLEnv``."""
     settings = {**BENCHMARK.settings, "task": task}
     env = SEARLEnv(**settings)
@@ -203,7 +189,7 @@ def serial_run(seed: int, task: str, evaluation: CpuTimed | None) -> dict:
     rng = action_stream(seed)
     digest = hashlib.sha256(fitness_bytes(env))
     generations, done = 0, False
-    eval_start, start = evaluation.cpu if evaluation else 0.0, time.process_time()
+    eval_start, start = evaluation.total if evaluation else 0.0, time.process_time()
     while not done:
         _, _, terminated, truncated, _ = env.step(rng.integers(0, 5, size=settings["population_size"]))
         digest.update(fitness_bytes(env))
@@ -212,11 +198,11 @@ def serial_run(seed: int, task: str, evaluation: CpuTimed | None) -> dict:
     cpu = time.process_time() - start
     env.close()
     return {"seed": seed, "generations": generations, "cpu": cpu, "train_cpu": training.cpu,
-            "eval_cpu": evaluation.cpu - eval_start if evaluation else None, "flops": training.flops,
+            "eval_cpu": evaluation.total - eval_start if evaluation else None, "flops": training.flops,
             "fingerprint": digest.hexdigest()[:12]}  # fmt: skip
 
 
-def vector_runs(m: int, first_seed: int, task: str, evaluation: CpuTimed | None) -> dict:
+def vector_runs(m: int, first_seed: int, task: str, evaluation: Timed | None) -> dict:
     """The meta-episodes of seeds ``first_seed .. first_seed + m - 1`` as one vector env: useful run-generations
     (those of a run's first meta-episode; a run that ends early is restarted and stepped along, which counts as
     time but not as generations)."""
@@ -229,7 +215,7 @@ def vector_runs(m: int, first_seed: int, task: str, evaluation: CpuTimed | None)
     rngs = [action_stream(first_seed + i) for i in range(m)]
     digests = [hashlib.sha256(fitness_bytes(env)) for env in venv.envs]
     finished, generations = np.zeros(m, dtype=bool), 0
-    eval_start, start = evaluation.cpu if evaluation else 0.0, time.process_time()
+    eval_start, start = evaluation.total if evaluation else 0.0, time.process_time()
     while not finished.all():
         actions = np.stack([rng.integers(0, 5, size=settings["population_size"]) for rng in rngs])
         _, _, terminated, truncated, _ = venv.step(actions)
@@ -241,7 +227,7 @@ def vector_runs(m: int, first_seed: int, task: str, evaluation: CpuTimed | None)
     cpu = time.process_time() - start
     venv.close()
     return {"first_seed": first_seed, "runs": m, "generations": generations, "cpu": cpu,
-            "train_cpu": training.cpu, "eval_cpu": evaluation.cpu - eval_start if evaluation else None,
+            "train_cpu": training.cpu, "eval_cpu": evaluation.total - eval_start if evaluation else None,
             "flops": training.flops, "width": statistics.median(training.widths),
             "fingerprints": [d.hexdigest()[:12] for d in digests]}  # fmt: skip
 
