@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from tiny import tiny
 
 import autorl_gym
 from autorl_gym import SEARLEnv
@@ -45,17 +46,7 @@ def settings(name: str, **overrides) -> dict:
     section = get_algorithm(name).settings
     fields = [f.name for f in dataclasses.fields(section)] if section is not None else []
     small_batch = {f: 16 for f in fields if f.endswith("batch_size")}  # its own batch size, made small
-    base = dict(
-        task=task_of(name),
-        algorithm=name,
-        population_size=2,
-        hidden_sizes=[8],
-        min_eval_steps=50,
-        budget=1000,
-        train_fraction=0.05,
-        min_train_steps=10,
-        torch_threads=1,
-    )
+    base = tiny(task=task_of(name), algorithm=name, population_size=2, budget=1000, min_train_steps=10)
     return {**base, **small_batch, **overrides}
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from tiny import tiny
 
 import autorl_gym
 from autorl_gym.algorithms import get_algorithm
@@ -21,18 +22,7 @@ from autorl_gym.app.runner import run_experiment
 from autorl_gym.config import SEARLConfig
 from autorl_gym.tasks import TaskSpec
 
-TINY_DDPG = dict(
-    task="Pendulum-v1",
-    algorithm="ddpg",
-    population_size=2,
-    hidden_sizes=[8],
-    min_eval_steps=50,
-    budget=1500,
-    train_fraction=0.05,
-    min_train_steps=10,
-    ddpg_batch_size=16,
-    torch_threads=1,
-)
+TINY_DDPG = tiny(algorithm="ddpg", population_size=2, budget=1500, min_train_steps=10, ddpg_batch_size=16)
 
 
 def test_ddpg_is_one_folder_and_one_registry_entry():

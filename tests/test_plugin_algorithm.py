@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny import tiny
 
 import autorl_gym
 from autorl_gym import SEARLEnv, register_algorithm
@@ -34,18 +35,7 @@ def plugin(monkeypatch):
     sys.modules.pop("custom_algorithm", None)
 
 
-TINY = dict(
-    task="Pendulum-v1",
-    algorithm=NAME,
-    population_size=2,
-    hidden_sizes=[8],
-    min_eval_steps=50,
-    budget=1500,
-    train_fraction=0.05,
-    min_train_steps=10,
-    triple_batch_size=16,
-    torch_threads=1,
-)
+TINY = tiny(algorithm=NAME, population_size=2, budget=1500, min_train_steps=10, triple_batch_size=16)
 
 
 def test_a_registered_algorithm_runs_through_searlenv(plugin):
