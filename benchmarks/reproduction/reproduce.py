@@ -46,33 +46,28 @@ from autorl_gym.app.run_directory import RunDirectory  # noqa: E402
 ATARI = ["--budget", "24000", "--dqn-batch-size", "32", "--min-train-steps", "50", "--actor-lr", "1e-4",
          "--replay-capacity", "24000", "--test-episodes", "3"]  # fmt: skip
 
+
+def continuous_methods(searl_budget: int) -> dict[str, list[str]]:
+    """The six methods' options on a continuous task where SEARL gets ``searl_budget`` interactions: the single agent
+    half of it, random search, TPE and PBT twice it (the rule of :data:`TASKS`)."""
+    half, twice = str(searl_budget // 2), str(2 * searl_budget)
+    return {
+        "searl": ["--method", "searl", "--population-size", "4", "--budget", str(searl_budget)],
+        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget",
+                             str(searl_budget)],
+        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", half, "--test-every", "2"],
+        "random-search": ["--method", "random-search", "--trials", "4", "--budget", twice, "--test-every", "2"],
+        "tpe": ["--method", "tpe", "--trials", "4", "--budget", twice, "--test-every", "2"],
+        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", twice],
+    }  # fmt: skip
+
+
 # Per task: each method's options. SEARL and its ablation use the paper's loop at a CPU population size; random
 # search trains `trials` agents alone; PBT the same population without sharing.
 TASKS: dict[str, dict[str, list[str]]] = {
-    "Pendulum-v1": {
-        "searl": ["--method", "searl", "--population-size", "4", "--budget", "12000"],
-        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "12000"],
-        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "6000", "--test-every", "2"],
-        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "24000", "--test-every", "2"],
-        "tpe": ["--method", "tpe", "--trials", "4", "--budget", "24000", "--test-every", "2"],
-        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "24000"],
-    },
-    "InvertedDoublePendulum-v5": {
-        "searl": ["--method", "searl", "--population-size", "4", "--budget", "12000"],
-        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "12000"],
-        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "6000", "--test-every", "2"],
-        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "24000", "--test-every", "2"],
-        "tpe": ["--method", "tpe", "--trials", "4", "--budget", "24000", "--test-every", "2"],
-        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "24000"],
-    },
-    "HalfCheetah-v5": {
-        "searl": ["--method", "searl", "--population-size", "4", "--budget", "30000"],
-        "no-shared-replay": ["--method", "searl", "--no-shared-replay", "--population-size", "4", "--budget", "30000"],
-        "single": ["--method", "single", "--hidden-sizes", "400,300", "--budget", "15000", "--test-every", "2"],
-        "random-search": ["--method", "random-search", "--trials", "4", "--budget", "60000", "--test-every", "2"],
-        "tpe": ["--method", "tpe", "--trials", "4", "--budget", "60000", "--test-every", "2"],
-        "pbt": ["--method", "pbt", "--population-size", "4", "--budget", "60000"],
-    },
+    "Pendulum-v1": continuous_methods(12_000),
+    "InvertedDoublePendulum-v5": continuous_methods(12_000),
+    "HalfCheetah-v5": continuous_methods(30_000),
     # Discrete actions: SEARL-DQN against one DQN agent of the same code (the paper's DQN defaults for both).
     "CartPole-v1": {
         "searl": ["--method", "searl", "--population-size", "4", "--budget", "15000"],
