@@ -86,6 +86,8 @@ def mutate_gaussian(
     ever).
     """
     strength = 1.0 if argument is None else float(argument)
+    # x 1.0 is exact: without an argument these are SEARL's stds, and its arithmetic is unchanged
+    super_std, regular_std = strength * cfg.super_mutation_std, strength * cfg.gaussian_std
     matrices = [layer.weight for net in agent.gaussian_networks for layer in (*net.hidden, net.out)]
     how_many = int(rng.integers(1, len(matrices) + 1))
     chosen = sorted(int(k) for k in rng.choice(len(matrices), size=how_many, replace=False))
@@ -102,14 +104,9 @@ def mutate_gaussian(
             super_mut = kind < cfg.super_mutation_prob
             reset = (~super_mut) & (kind < cfg.super_mutation_prob + cfg.reset_prob)
             regular = ~(super_mut | reset)
-            if argument is None:  # SEARL's own arithmetic, exactly
-                w = np.where(super_mut, w + normal * cfg.super_mutation_std * np.abs(w), w)
-                w = np.where(reset, normal, w)
-                w = np.where(regular, w + normal * cfg.gaussian_std * np.abs(w), w)
-            else:
-                w = np.where(super_mut, w + normal * (strength * cfg.super_mutation_std) * np.abs(w), w)
-                w = np.where(reset, normal, w)
-                w = np.where(regular, w + normal * (strength * cfg.gaussian_std) * np.abs(w), w)
+            w = np.where(super_mut, w + normal * super_std * np.abs(w), w)
+            w = np.where(reset, normal, w)
+            w = np.where(regular, w + normal * regular_std * np.abs(w), w)
             flat[idx] = np.clip(w, -cfg.weight_clip, cfg.weight_clip)
             weight.copy_(torch.from_numpy(flat.reshape(weight.shape)).to(weight.device, weight.dtype))
             entries += count
