@@ -21,7 +21,7 @@ from autorl_gym.checkpoint import CheckpointError, ImportRefusedError, load_chec
 from autorl_gym.coercion import bounded, shown
 from autorl_gym.config import ACTIVATIONS, SEARLConfig
 from autorl_gym.evaluation import refuse_imports
-from autorl_gym.mutation import OPERATORS, operator_arguments
+from autorl_gym.mutation import OPERATORS, argument_bins, operator_arguments
 from autorl_gym.networks import ACTIVATION_IDS
 from autorl_gym.replay import check_replay_memory
 from autorl_gym.searl import SEARL, GenerationResult, fitness_summary, replay_count
@@ -257,7 +257,7 @@ class SEARLEnv(gym.Env):
             algorithm.learning_rates, algorithm(self.config, spec).mutation_cfg
         )
         """Each operator's arguments an argument action names, in bin order (bin ``b >= 1``: entry ``(b - 1) % n``)."""
-        self.argument_bins = 1 + max(len(values) for values in self.arguments.values())
+        self.argument_bins = argument_bins(self.arguments)
         """How many values an action's argument takes with ``argument_actions`` (bin 0: SEARL's draw)."""
         self.operator_space = spaces.MultiDiscrete([self.n_ops] * n)
         """One operator code per slot: the action space without ``argument_actions`` (what an operator-only

@@ -58,10 +58,13 @@ def operator_arguments(learning_rates: tuple[str, ...], cfg: MutationConfig) -> 
     }
 
 
-def argument_bins(learning_rates: tuple[str, ...], cfg: MutationConfig) -> int:
+def argument_bins(arguments: dict[str, tuple[Any, ...]]) -> int:
     """How many values an action's argument takes: bin 0 (SEARL's draw) and one per argument of the operator that
-    has the most (:func:`operator_arguments`)."""
-    return 1 + max(len(values) for values in operator_arguments(learning_rates, cfg).values())
+    has the most.
+
+    :param arguments: each operator's arguments (:func:`operator_arguments`).
+    """
+    return 1 + max(len(values) for values in arguments.values())
 
 
 def mutate_noop(agent: Agent, rng: np.random.Generator, cfg: MutationConfig, argument: Any = None) -> dict[str, Any]:
