@@ -29,7 +29,7 @@ from agents.episode import run_meta_episode
 from agents.factory import ARGUMENT_CONTROLLERS, CONTROLLERS, make_controller
 from agents.fixed import FixedOperatorPolicy
 from agents.flat_policy import LearnedMutationPolicy
-from agents.learned import PACKAGED_LEARNED, load_learned
+from agents.learned import PACKAGED_LEARNED, learned_names_arguments, load_learned
 from agents.pb2 import PB2Policy
 from agents.pbt import PBTExplorePolicy
 from agents.presets import CHEAP_META_EPISODE, HELD_OUT_TASKS, TRAIN_TASKS
@@ -52,6 +52,7 @@ __all__ = [
     "PBTExplorePolicy",
     "SlotPolicy",
     "UniformMutationPolicy",
+    "learned_names_arguments",
     "load_learned",
     "make_controller",
     "run_meta_episode",

@@ -46,6 +46,9 @@ def make_controller(
     if name == "pb2":  # all five (a run's default setting) is PB2's own default, as for the others
         everything = operators is None or set(operators) == set(OPERATORS)
         return PB2Policy(env, seed=seed, operators=None if everything else operators)
+    if name == "learned":  # a saved controller that names arguments acts as it is; one that does not, through SEARL's
+        _no_operators(name, operators)
+        return load_learned(env, learned, seed)
     if getattr(env, "argument_bins", None) is not None and env.action_space.shape != env.operator_space.shape:
         # argument actions: an operator-only controller names the operators and SEARL draws every argument
         return DrawnArguments(_operator_controller(name, OperatorView(env), seed, learned, operators))
@@ -60,18 +63,21 @@ def _operator_controller(
         return UniformMutationPolicy(space, seed=seed, operators=operators)
     if name == "pbt":
         return PBTExplorePolicy(space, seed=seed, operators=operators)
-    if operators is not None and set(operators) != set(OPERATORS):
-        raise ValueError(
-            f"operators={list(operators)!r} restricts the 'uniform' and 'pbt' controllers only, not {name!r}"
-        )
+    _no_operators(name, operators)
     if name == "bandit":
         return BanditMutationPolicy(space, method="ucb", seed=seed)
     if name == "bandit-softmax":
         return BanditMutationPolicy(space, method="softmax", seed=seed)
     if name == "bandit-slot":
         return BanditMutationPolicy(space, method="ucb", per_slot=True, seed=seed)
-    if name == "learned":
-        return load_learned(env, learned, seed)
     if name in OPERATORS:
         return FixedOperatorPolicy(space, name)
     raise ValueError(f"unknown controller {name!r}: must be one of {CONTROLLERS}")
+
+
+def _no_operators(name: str, operators: Sequence[str] | None) -> None:
+    """Refuse an operator subset for a controller that does not draw from one."""
+    if operators is not None and set(operators) != set(OPERATORS):
+        raise ValueError(
+            f"operators={list(operators)!r} restricts the 'uniform', 'pbt' and 'pb2' controllers only, not {name!r}"
+        )

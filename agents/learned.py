@@ -8,8 +8,9 @@ import os
 from pathlib import Path
 from typing import Any
 
+from agents.base import DrawnArguments, OperatorView
 from agents.flat_policy import LearnedMutationPolicy
-from agents.slot_policy import SlotPolicy, is_saved_slot_policy
+from agents.slot_policy import SlotPolicy, is_saved_slot_policy, names_arguments, saved_names_arguments
 
 PACKAGED_LEARNED = Path(__file__).parent / "trained" / "slot-policy-v2"
 """The learned controller shipped with the package (a :class:`~agents.slot_policy.SlotPolicy` trained on TD3
@@ -18,7 +19,10 @@ earlier ``slot-policy-v1`` is kept in ``benchmarks/controllers/`` of the reposit
 
 
 def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int | None = None) -> Any:
-    """The saved controller in ``directory`` (``None``: the packaged one), checked against ``env``'s spaces.
+    """The saved controller in ``directory`` (``None``: the packaged one), checked against ``env``'s spaces. On a
+    meta-env with argument actions, a controller that names operators only acts through
+    :class:`~agents.base.DrawnArguments` (SEARL draws every argument, as without argument actions); one that names
+    arguments (a :class:`SlotPolicy` trained with them) needs argument actions.
 
     :raises ValueError: the directory holds no saved controller, or it does not fit ``env``.
     """
@@ -27,8 +31,9 @@ def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int
         policy: Any = SlotPolicy.load(path, seed=seed)
     else:
         policy = LearnedMutationPolicy.load(path, seed=seed)
+    operators_only = getattr(policy, "arguments", None) is None and names_arguments(env)
     try:
-        policy.check_env(env)
+        policy.check_env(OperatorView(env) if operators_only else env)
     except ValueError as error:
         if directory is not None:
             raise
@@ -36,4 +41,10 @@ def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int
             f"the packaged learned controller does not fit this meta-env: {error}; train one for it "
             "(agents.train_slot_policy) and pass its directory (controller_path)"
         ) from None
-    return policy
+    return DrawnArguments(policy) if operators_only else policy
+
+
+def learned_names_arguments(directory: str | os.PathLike | None = None) -> bool:
+    """Whether the saved controller in ``directory`` (``None``: the packaged one) names the operators' arguments, so
+    that it needs a meta-env with ``argument_actions=True``."""
+    return saved_names_arguments(PACKAGED_LEARNED if directory is None else directory)

@@ -3,7 +3,9 @@
 :class:`SlotPolicy` scores the five operators for each slot from that slot's row of the observation (its fitness
 history, rank, learning rates, architecture, activations, age, last operator, saturation), the run's progress
 (budget spent, replay fill) and whether selection just made the slot an extra copy. The same weights serve every
-slot, so one controller acts on a population of any size and learns from every slot's decisions at once. It is
+slot, so one controller acts on a population of any size and learns from every slot's decisions at once. Built on
+a meta-env with argument actions (``argument_actions=True``) it also names each operator's argument: a second head
+scores the arguments of every operator, and a slot's decision is an operator and one of its arguments. It is
 trained on the vectorised meta-environment (:func:`agents.training.slot_policy.train_slot_policy`).
 """
 
@@ -25,7 +27,7 @@ from agents.base import action_nvec
 from agents.networks import tanh_mlp, tanh_mlp_forward, tanh_mlp_shapes
 from agents.pbt import copied_slots
 from agents.saved import METADATA_FILE, WEIGHTS_FILE, check_shapes, count, read_metadata, read_weights, sizes
-from autorl_gym import shown
+from autorl_gym import OPERATORS, shown
 
 FORMAT = "autorl_gym.agents.SlotPolicy"
 
@@ -94,6 +96,38 @@ def layout_difference(theirs: list[tuple[str, list[int]]], ours: list[tuple[str,
     return "; ".join(parts) or "the same features in another order"
 
 
+MAX_ARGUMENTS = 64
+"""The most arguments a saved policy may declare for one operator (the meta-env's have at most 6)."""
+
+
+def plain_arguments(arguments: Any) -> dict[str, list[Any]]:
+    """An env's ``arguments`` (:func:`autorl_gym.mutation.operator_arguments`) as JSON holds them (tuples as lists),
+    the form a policy keeps, saves and compares."""
+    return json.loads(json.dumps({str(op): list(values) for op, values in dict(arguments).items()}))
+
+
+def names_arguments(env: Any) -> bool:
+    """Whether ``env``'s actions name an argument per slot (``argument_actions=True``): its action space is not its
+    operator-only ``operator_space``."""
+    operator_space = getattr(env, "operator_space", None)
+    return operator_space is not None and env.action_space.shape != operator_space.shape
+
+
+def checked_arguments(arguments: Any, path: Path) -> dict[str, list[Any]] | None:
+    """A saved policy's ``arguments`` (``None``: an operator-only policy), checked: one list per operator, in the
+    operators' order, each at most :data:`MAX_ARGUMENTS` long; one ``ValueError`` naming ``path`` otherwise."""
+    if arguments is None:
+        return None
+    ok = isinstance(arguments, dict) and list(arguments) == list(OPERATORS)
+    ok = ok and all(isinstance(v, list) and len(v) <= MAX_ARGUMENTS for v in arguments.values())
+    if not ok:
+        raise ValueError(
+            f"{path}: arguments {shown(arguments)}: must map each operator {list(OPERATORS)}, in that order, to a list "
+            f"of at most {MAX_ARGUMENTS} arguments"
+        )
+    return arguments
+
+
 SAVED_EXTRAS = (("greedy", None), ("trained_episodes", 0), ("training", {}))
 """What ``policy.json`` records beyond the network (and its default where absent)."""
 
@@ -141,11 +175,12 @@ def copy_flags(info: dict[str, Any] | None, batch_shape: tuple[int, ...]) -> np.
 
 
 class SlotNetwork(nn.Module):
-    """Slot features ``(..., features)`` -> operator logits ``(..., n_ops)``; starts near uniform."""
+    """Slot features ``(..., features)`` -> ``(..., n_out)`` scores (the operators' logits, then those of each
+    operator's arguments); starts near uniform."""
 
-    def __init__(self, n_features: int, n_ops: int, hidden_sizes: tuple[int, ...], generator: torch.Generator):
+    def __init__(self, n_features: int, n_out: int, hidden_sizes: tuple[int, ...], generator: torch.Generator):
         super().__init__()
-        self.hidden, self.out = tanh_mlp(n_features, hidden_sizes, n_ops, generator)
+        self.hidden, self.out = tanh_mlp(n_features, hidden_sizes, n_out, generator)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         return tanh_mlp_forward(self.hidden, self.out, features)
@@ -161,11 +196,18 @@ class SlotPolicy:
     population size whose observation has the same per-slot keys and shapes (``max_layers``,
     ``fitness_history``, the algorithm's learning-rate keys).
 
+    With ``arguments`` (a meta-env's ``env.arguments``, whose actions then name them: ``argument_actions=True``)
+    the network also scores each operator's arguments, and a slot's decision is ``(operator, bin)``: the operator
+    from the operator head, then bin ``b = 1 + k`` for argument ``k`` drawn from that operator's own head (``noop``,
+    which has none, gets bin 0). The probability of a decision is ``p(operator) p(argument | operator)``; untrained,
+    both are near uniform. Such a policy acts only on meta-envs whose operators have the same arguments.
+
     :param observation_space: a meta-env's ``Dict`` observation space (one run's, not a vector env's batch).
     :param action_space: its ``MultiDiscrete`` action space (for the operator count).
     :param hidden_sizes: the shared network's hidden layers (tanh).
-    :param greedy: act with each slot's most probable operator instead of sampling.
+    :param greedy: act with each slot's most probable operator (and argument) instead of sampling.
     :param seed: seeds the policy's torch generator (weights, sampled actions) and numpy generator (training).
+    :param arguments: each operator's arguments (``env.arguments``) to name; ``None``: operators only.
     """
 
     def __init__(
@@ -176,17 +218,27 @@ class SlotPolicy:
         greedy: bool = False,
         seed: int | None = None,
         layout: list[dict[str, Any]] | None = None,
+        arguments: dict[str, Any] | None = None,
     ) -> None:
-        nvec = action_nvec(action_space, same_operators=True)
+        nvec = action_nvec(action_space)
         if not hidden_sizes or any(int(h) < 1 for h in hidden_sizes):
             raise ValueError(f"hidden_sizes must be one or more positive sizes, got {hidden_sizes!r}")
+        self.arguments = None if arguments is None else plain_arguments(arguments)
+        if self.arguments is None:
+            action_nvec(action_space, same_operators=True)
+            self.n_ops = int(nvec[0])
+        else:
+            if list(self.arguments) != list(OPERATORS):
+                raise ValueError(f"arguments must name every operator {list(OPERATORS)}, got {list(self.arguments)}")
+            self.n_ops = len(OPERATORS)
         self.layout = layout if layout is not None else observation_layout(observation_space)
-        self.n_ops = int(nvec[0])
+        self.argument_counts = [len(v) for v in self.arguments.values()] if self.arguments else []
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
         self.greedy = greedy
         self.rng = np.random.default_rng(seed)
         self.generator = torch.Generator().manual_seed(int(self.rng.integers(2**62)))
-        self.net = SlotNetwork(layout_features(self.layout), self.n_ops, self.hidden_sizes, self.generator)
+        n_out = self.n_ops + sum(self.argument_counts)
+        self.net = SlotNetwork(layout_features(self.layout), n_out, self.hidden_sizes, self.generator)
         self.trained_episodes = 0
         self.training: dict[str, Any] = {}
 
@@ -215,29 +267,105 @@ class SlotPolicy:
     def logits(self, observation: dict[str, np.ndarray], info: dict[str, Any] | None = None) -> torch.Tensor:
         """Operator logits ``(..., n_slots, n_ops)`` (no gradient)."""
         with torch.no_grad():
-            return self.net(self.features(observation, info))
+            return self.net(self.features(observation, info))[..., : self.n_ops]
 
     def act(
         self, observation: dict[str, np.ndarray], info: dict[str, Any] | None = None, greedy: bool | None = None
     ) -> np.ndarray:
-        """One operator code per slot (a batch of observations gives ``(M, n_slots)``)."""
-        return self.choose(self.logits(observation, info), greedy)
+        """The env's action: one operator code per slot, or with arguments ``(operator, bin)`` pairs, flat (a batch of
+        observations gives ``(M, n_slots)`` or ``(M, 2 n_slots)``)."""
+        with torch.no_grad():
+            scores = self.net(self.features(observation, info))
+        return self.env_action(self.choose(scores, greedy))
 
-    def choose(self, logits: torch.Tensor, greedy: bool | None = None) -> np.ndarray:
-        """Operator codes from logits ``(..., n_slots, n_ops)``: sampled from the policy's generator, or the most
-        probable where ``greedy``."""
-        if self.greedy if greedy is None else greedy:
-            return logits.argmax(dim=-1).numpy().astype(np.int64)
-        probs = torch.softmax(logits, dim=-1).reshape(-1, self.n_ops)
-        codes = torch.multinomial(probs, 1, generator=self.generator).reshape(logits.shape[:-1])
-        return codes.numpy().astype(np.int64)
+    def _argument_logits(self, scores: torch.Tensor) -> list[torch.Tensor | None]:
+        """Each operator's argument logits ``(..., count)`` from the network's scores (``None``: no arguments)."""
+        out, start = [], self.n_ops
+        for n in self.argument_counts:
+            out.append(scores[..., start : start + n] if n else None)
+            start += n
+        return out
+
+    def choose(self, scores: torch.Tensor, greedy: bool | None = None) -> np.ndarray:
+        """Decisions from the network's scores ``(..., n_slots, n_out)``: operator codes ``(..., n_slots)``, or with
+        arguments ``(..., n_slots, 2)`` (operator, bin); sampled from the policy's generator (the operators, then
+        each operator's arguments, so the draws do not depend on which operators came out), or the most probable
+        where ``greedy``."""
+        greedy = self.greedy if greedy is None else greedy
+        batch = scores.shape[:-1]
+
+        def pick(logits: torch.Tensor) -> torch.Tensor:
+            if greedy:
+                return logits.argmax(dim=-1)
+            probs = torch.softmax(logits, dim=-1).reshape(-1, logits.shape[-1])
+            return torch.multinomial(probs, 1, generator=self.generator).reshape(batch)
+
+        codes = pick(scores[..., : self.n_ops])
+        if self.arguments is None:
+            return codes.numpy().astype(np.int64)
+        bins = torch.zeros_like(codes)
+        for op, logits in enumerate(self._argument_logits(scores)):
+            if logits is not None:
+                bins = torch.where(codes == op, 1 + pick(logits), bins)
+        return torch.stack([codes, bins], dim=-1).numpy().astype(np.int64)
+
+    def env_action(self, decisions: np.ndarray) -> np.ndarray:
+        """The env's action from :meth:`choose`'s decisions: the codes as they are, or ``(operator, bin)`` pairs
+        flattened to ``(..., 2 n_slots)``."""
+        if self.arguments is None:
+            return decisions
+        return decisions.reshape(*decisions.shape[:-2], -1)
+
+    def operator_log_probs(self, scores: torch.Tensor) -> torch.Tensor:
+        """``log p(operator)`` ``(..., n_ops)`` from the network's scores."""
+        return torch.log_softmax(scores[..., : self.n_ops], dim=-1)
+
+    def log_prob(self, scores: torch.Tensor, decisions: torch.Tensor) -> torch.Tensor:
+        """The log-probability ``(D,)`` of decisions ``(D,)`` (codes) or ``(D, 2)`` (operator, bin) under scores
+        ``(D, n_out)``: ``log p(operator) + log p(argument | operator)``."""
+        codes = decisions if self.arguments is None else decisions[:, 0]
+        out = self.operator_log_probs(scores).gather(-1, codes[:, None]).squeeze(-1)
+        for op, logits in enumerate(self._argument_logits(scores)):
+            if logits is None:
+                continue
+            mine = codes == op
+            index = (decisions[:, 1] - 1).clamp(0, logits.shape[-1] - 1)
+            chosen = torch.log_softmax(logits, -1).gather(-1, index[:, None]).squeeze(-1)
+            out = out + torch.where(mine, chosen, torch.zeros_like(chosen))
+        return out
+
+    def entropy(self, scores: torch.Tensor) -> torch.Tensor:
+        """The mean entropy of one decision: ``H(operator) + sum_k p(k) H(argument | k)``."""
+        log_p = self.operator_log_probs(scores)
+        total = -(log_p.exp() * log_p).sum(-1)
+        for op, logits in enumerate(self._argument_logits(scores)):
+            if logits is not None:
+                log_q = torch.log_softmax(logits, -1)
+                total = total - log_p[..., op].exp() * (log_q.exp() * log_q).sum(-1)
+        return total.mean()
 
     def __call__(self, observation: dict[str, np.ndarray], info: dict[str, Any]) -> np.ndarray:
         return self.act(observation, info)
 
     def check_env(self, env: Any) -> None:
-        """Raise ``ValueError`` unless ``env``'s spaces fit: its slot features and operator count."""
+        """Raise ``ValueError`` unless ``env``'s spaces fit: its slot features and operator count, and for a policy
+        that names arguments, argument actions with the same arguments."""
         nvec = action_nvec(env.action_space)
+        if self.arguments is not None:
+            if not names_arguments(env):
+                raise ValueError(
+                    "this SlotPolicy names the operators' arguments: the meta-env needs argument_actions=True "
+                    "(CLI: --argument-actions)"
+                )
+            theirs = plain_arguments(env.arguments)
+            if theirs != self.arguments:
+                differ = [op for op in OPERATORS if theirs.get(op) != self.arguments.get(op)]
+                raise ValueError(
+                    f"the meta-env's arguments differ from the policy's for {', '.join(differ)}: "
+                    f"{shown({op: theirs.get(op) for op in differ})} here, "
+                    f"{shown({op: self.arguments.get(op) for op in differ})} in the policy"
+                )
+            nvec = nvec[0::2]
         if np.any(nvec != self.n_ops):
             raise ValueError(f"env action space {env.action_space} does not offer the policy's {self.n_ops} operators")
         theirs = [(i["key"], i["shape"]) for i in observation_layout(env.observation_space)]
@@ -258,6 +386,7 @@ class SlotPolicy:
             "layout": self.layout,
             "hidden_sizes": list(self.hidden_sizes),
             "greedy": self.greedy,
+            **({"arguments": self.arguments} if self.arguments is not None else {}),
             "trained_episodes": self.trained_episodes,
             "training": self.training,
         }
@@ -279,21 +408,40 @@ class SlotPolicy:
         meta = directory / METADATA_FILE
         n_ops, hidden = count(metadata, "n_ops", meta), sizes(metadata, "hidden_sizes", meta)
         layout = checked_layout(metadata.get("layout"), meta)
-        check_shapes(state, tanh_mlp_shapes(layout_features(layout), hidden, n_ops), directory)
+        arguments = checked_arguments(metadata.get("arguments"), meta)
+        n_out = n_ops + (sum(len(v) for v in arguments.values()) if arguments else 0)
+        check_shapes(state, tanh_mlp_shapes(layout_features(layout), hidden, n_out), directory)
         saved_greedy, episodes, training = (metadata.get(k, d) for k, d in SAVED_EXTRAS)
         if not isinstance(saved_greedy, bool) or isinstance(episodes, bool) or not isinstance(episodes, int):
             raise ValueError(f"{meta}: greedy {shown(saved_greedy)} or trained_episodes {shown(episodes)} malformed")
         if not isinstance(training, dict):
             raise ValueError(f"{meta}: training is a {type(training).__name__}, not a mapping")
+        if arguments is not None and n_ops != len(OPERATORS):
+            raise ValueError(f"{meta}: n_ops is {n_ops}, but arguments are given for {len(OPERATORS)} operators")
         action_space = spaces.MultiDiscrete([n_ops])
-        policy = cls(spaces.Dict(), action_space, hidden, saved_greedy if greedy is None else greedy, seed, layout)
+        chosen_greedy = saved_greedy if greedy is None else greedy
+        policy = cls(spaces.Dict(), action_space, hidden, chosen_greedy, seed, layout, arguments)
         policy.net.load_state_dict(state)
         policy.trained_episodes = episodes
         policy.training = training
         return policy
 
     def __repr__(self) -> str:
-        return f"SlotPolicy(hidden_sizes={self.hidden_sizes}, greedy={self.greedy}, episodes={self.trained_episodes})"
+        named = ", arguments=True" if self.arguments is not None else ""
+        return (
+            f"SlotPolicy(hidden_sizes={self.hidden_sizes}, greedy={self.greedy}{named}, "
+            f"episodes={self.trained_episodes})"
+        )
+
+
+def saved_names_arguments(directory: str | os.PathLike) -> bool:
+    """Whether the :class:`SlotPolicy` saved in ``directory`` names the operators' arguments (so it runs on a
+    meta-env with argument actions); False for anything else (a file that cannot be read is left to the loader)."""
+    try:
+        metadata = read_metadata(Path(directory), "SlotPolicy", FORMAT, FORMAT_VERSION)
+    except ValueError:
+        return False
+    return metadata.get("arguments") is not None
 
 
 def is_saved_slot_policy(directory: str | os.PathLike) -> bool:
@@ -312,5 +460,7 @@ __all__ = [
     "copy_flags",
     "is_saved_slot_policy",
     "layout_difference",
+    "names_arguments",
     "observation_layout",
+    "saved_names_arguments",
 ]

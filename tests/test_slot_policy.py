@@ -220,3 +220,150 @@ def test_the_packaged_learned_controller_loads_without_a_path_and_records_its_tr
         make_controller("learned", dqn)
     env.close()
     dqn.close()
+
+
+ARGUMENT_SETTINGS = {**SETTINGS, "argument_actions": True}
+
+
+def argument_policy(env, seed=0, hidden_sizes=(16,)):
+    return SlotPolicy(env.observation_space, env.action_space, hidden_sizes, seed=seed, arguments=env.arguments)
+
+
+def test_a_policy_that_names_arguments_starts_near_uniform_and_its_actions_apply_the_named_arguments():
+    env = SEARLEnv(**ARGUMENT_SETTINGS)
+    policy = argument_policy(env)
+    assert policy.argument_counts == [0, 5, 3, 4, 4] and "arguments=True" in repr(policy)
+    obs, info = env.reset(seed=0)
+    scores = policy.net(policy.features(obs, info))
+    assert scores.shape == (3, 5 + 16)
+    torch.testing.assert_close(torch.softmax(policy.logits(obs), -1), torch.full((3, 5), 0.2), atol=0.02, rtol=0)
+    # untrained: log p(operator) + log p(argument | operator) is near -log 5 - log(count); the entropy near its max
+    decisions = torch.tensor([[0, 0], [1, 5], [4, 2]])
+    expected = -np.log(5) - np.log([1, 5, 4])
+    np.testing.assert_allclose(policy.log_prob(scores, decisions).detach().numpy(), expected, atol=0.05)
+    most = np.log(5) + np.mean([0, *np.log([5, 3, 4, 4])])
+    assert abs(float(policy.entropy(scores.detach())) - most) < 0.01
+    for _ in range(3):
+        decisions = policy.choose(policy.net(policy.features(obs, info)))
+        action = policy(obs, info)
+        assert decisions.shape == (3, 2) and action.shape == (6,) and env.action_space.contains(action)
+        obs, _, terminated, _, info = env.step(action)
+        pairs = action.reshape(3, 2)
+        for record in info["records"]:
+            code, bin_ = pairs[record["slot"]]
+            if code == 0:
+                assert bin_ == 0 and record["operator"] == "noop"
+                continue
+            assert 1 <= bin_ <= policy.argument_counts[code] and record["argument"]["chosen"] is True
+            named = env.arguments[record["operator"]][bin_ - 1]
+            if record["operator"] == "hyperparameter":
+                assert (record["argument"]["name"], record["argument"]["factor"]) == named
+            elif record["operator"] == "gaussian":
+                assert record["argument"]["strength"] == named
+        if terminated:
+            break
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}  # a vector env's batch of two runs
+    assert policy.act(batch).shape == (2, 6)
+    env.close()
+
+
+def test_greedy_arguments_and_the_update_moves_probability_to_the_better_argument():
+    env = SEARLEnv(**ARGUMENT_SETTINGS)
+    policy = argument_policy(env)
+    obs, info = env.reset(seed=0)
+    features = policy.features(obs, info).repeat(4, 1)  # 12 decisions: hyperparameter with bins 1..4, 3 each
+    decisions = torch.tensor([[4, 1 + k % 4] for k in range(12)])
+    advantages = torch.where(decisions[:, 1] == 3, 1.0, -1.0 / 3)  # bin 3 (critic x0.8) paid
+    before = torch.softmax(policy.net(features)[:, 5 + 5 + 3 + 4 :], -1)[:, 2].detach()
+    optimizer = torch.optim.Adam(policy.net.parameters(), lr=1e-2)
+    policy_update(policy, optimizer, features, decisions, advantages, epochs=10, clip=0.2, entropy_coef=0.0)
+    after = torch.softmax(policy.net(features)[:, 5 + 5 + 3 + 4 :], -1)[:, 2].detach()
+    assert torch.all(after > before + 0.05)
+    greedy = policy.choose(policy.net(features), greedy=True)
+    assert np.all(greedy[greedy[:, 0] == 4, 1] == 3) and np.all(greedy[greedy[:, 0] == 0, 1] == 0)
+    env.close()
+
+
+def test_a_policy_that_names_arguments_saves_loads_and_fits_only_the_same_arguments(tmp_path):
+    env = SEARLEnv(**ARGUMENT_SETTINGS)
+    policy = argument_policy(env)
+    policy.save(tmp_path / "p")
+    loaded = SlotPolicy.load(tmp_path / "p", seed=1)
+    obs, info = env.reset(seed=2)
+    assert loaded.arguments == policy.arguments and loaded.argument_counts == policy.argument_counts
+    torch.testing.assert_close(loaded.net(loaded.features(obs)), policy.net(policy.features(obs)))
+    assert isinstance(make_controller("learned", env, seed=0, learned=str(tmp_path / "p")), SlotPolicy)
+    operators_only = SEARLEnv(**SETTINGS)
+    with pytest.raises(ValueError, match="needs argument_actions=True"):
+        make_controller("learned", operators_only, learned=str(tmp_path / "p"))
+    fewer = SEARLEnv(**{**ARGUMENT_SETTINGS, "new_node_choices": (16, 32)})  # architecture: 3 arguments, not 4
+    with pytest.raises(ValueError, match="arguments differ from the policy's for architecture"):
+        make_controller("learned", fewer, learned=str(tmp_path / "p"))
+    meta = json.loads((tmp_path / "p" / "policy.json").read_text())
+    bad = {**meta, "arguments": {"noop": [], "gaussian": [1.0]}}
+    (tmp_path / "p" / "policy.json").write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="must map each operator"):
+        SlotPolicy.load(tmp_path / "p")
+    grown = {**meta, "arguments": {**meta["arguments"], "gaussian": [1.0] * 9}}  # more than policy.pt was made for
+    (tmp_path / "p" / "policy.json").write_text(json.dumps(grown))
+    with pytest.raises(ValueError, match=r"'out.weight' is \[21, 16\], policy.json declares \[25, 16\]"):
+        SlotPolicy.load(tmp_path / "p")
+    for e in (env, operators_only, fewer):
+        e.close()
+
+
+def test_an_operator_only_learned_controller_on_argument_actions_leaves_every_argument_to_searl(tmp_path):
+    operators_only = SEARLEnv(**SETTINGS)
+    SlotPolicy(operators_only.observation_space, operators_only.action_space, (8,), seed=0).save(tmp_path / "p")
+    env = SEARLEnv(**ARGUMENT_SETTINGS)
+    policy = make_controller("learned", env, seed=0, learned=str(tmp_path / "p"))
+    obs, info = env.reset(seed=0)
+    action = policy(obs, info)
+    assert env.action_space.contains(action) and np.all(action[1::2] == 0)
+    plain = make_controller("learned", operators_only, seed=0, learned=str(tmp_path / "p"))
+    plain_obs, plain_info = operators_only.reset(seed=0)
+    np.testing.assert_array_equal(action[0::2], plain(plain_obs, plain_info))  # the same operators as without
+    env.close()
+    operators_only.close()
+
+
+def test_training_with_argument_actions_records_each_operators_argument_shares():
+    env = SEARLEnv(**ARGUMENT_SETTINGS)
+    policy = argument_policy(env, hidden_sizes=(8,))
+    obs, _ = env.reset(seed=0)
+    before = policy.net(policy.features(obs)).detach().clone()
+    (entry,) = train_slot_policy(policy, ["Pendulum-v1"], 1, ARGUMENT_SETTINGS, num_envs=2, epochs=2, credit="run")
+    assert set(entry["argument_shares"]) == {"gaussian", "activation", "architecture", "hyperparameter"}
+    for name, shares in entry["argument_shares"].items():
+        assert not shares or abs(sum(shares) - 1) < 1e-9, name
+    assert not torch.equal(policy.net(policy.features(obs)).detach(), before)
+    with pytest.raises(ValueError, match="needs argument_actions=True"):
+        train_slot_policy(policy, ["Pendulum-v1"], 1, SETTINGS, num_envs=2)
+    env.close()
+
+
+def test_a_saved_policy_that_names_arguments_runs_through_the_cli_and_the_benchmark(tmp_path):
+    from click.testing import CliRunner
+
+    from autorl_gym.app.benchmark import SavedController, run_benchmark
+    from autorl_gym.app.cli import main
+    from tests.test_benchmark import TINY_SPEC
+
+    env = SEARLEnv(**{**TINY_SPEC.settings, "task": TINY_SPEC.test_tasks[0], "argument_actions": True})
+    argument_policy(env, hidden_sizes=(8,)).save(tmp_path / "p")
+    env.close()
+    args = ["run", "--task", "Pendulum-v1", "--population-size", "2", "--hidden-sizes", "8", "--min-eval-steps", "50"]
+    args += ["--budget", "1500", "--train-fraction", "0.05", "--min-train-steps", "10", "--torch-threads", "1"]
+    args += ["--verbosity", "quiet", "--test-episodes", "0", "--controller", "learned"]
+    args += ["--controller-path", str(tmp_path / "p")]
+    refused = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "no")])
+    assert refused.exit_code != 0 and "needs argument_actions=True" in refused.output
+    assert not (tmp_path / "no").exists()
+    ran = CliRunner().invoke(main, [*args, "--argument-actions", "--out", str(tmp_path / "yes")])
+    assert ran.exit_code == 0, ran.output
+    assert '"chosen": true' in (tmp_path / "yes" / "lineage.jsonl").read_text()
+    factory = SavedController(str(tmp_path / "p"))
+    assert factory.argument_actions and not SavedController(str(PACKAGED_LEARNED)).argument_actions
+    runs = run_benchmark({"mine": factory}, tmp_path / "bench", TINY_SPEC, workers=1, progress=False)
+    mine = [r for r in runs if r["controller"] == "mine"]
+    assert mine and all(0 <= d[2] < 5 for r in mine for d in r["decisions"])  # one operator per slot, not bins

@@ -141,15 +141,16 @@ def policy_update(
     clip: float,
     entropy_coef: float,
 ) -> float:
-    """``epochs`` Adam steps on PPO's clipped surrogate of one batch of decisions; returns the last entropy."""
+    """``epochs`` Adam steps on PPO's clipped surrogate of one batch of decisions (operator codes ``(D,)``, or
+    ``(D, 2)`` operator and argument bin: :meth:`SlotPolicy.log_prob`); returns the last entropy."""
     with torch.no_grad():
-        old = torch.log_softmax(policy.net(features), -1).gather(-1, actions[:, None]).squeeze(-1)
+        old = policy.log_prob(policy.net(features), actions)
     entropy = torch.zeros(())
     for _ in range(epochs):
-        log_probs = torch.log_softmax(policy.net(features), -1)
-        ratio = torch.exp(log_probs.gather(-1, actions[:, None]).squeeze(-1) - old)
+        scores = policy.net(features)
+        ratio = torch.exp(policy.log_prob(scores, actions) - old)
         surrogate = torch.min(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages)
-        entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+        entropy = policy.entropy(scores)
         loss = -surrogate.mean() - entropy_coef * entropy
         optimizer.zero_grad()
         loss.backward()
@@ -172,11 +173,11 @@ def imitate(
     policy: SlotPolicy, features: torch.Tensor, targets: torch.Tensor, steps: int = 300, lr: float = 3e-3
 ) -> float:
     """Fit the policy's operator distribution to ``targets`` ``(D, n_ops)`` on ``features`` ``(D, F)``
-    (cross-entropy, Adam, full batch); returns the last loss."""
+    (cross-entropy, Adam, full batch; an argument head is left as it is); returns the last loss."""
     optimizer = torch.optim.Adam(policy.net.parameters(), lr=lr)
     loss = torch.zeros(())
     for _ in range(steps):
-        loss = -(targets * torch.log_softmax(policy.net(features), -1)).sum(-1).mean()
+        loss = -(targets * policy.operator_log_probs(policy.net(features))).sum(-1).mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -212,7 +213,8 @@ def train_slot_policy(
     :param settings: the ``SEARLEnv`` keyword arguments of every run (task aside).
     :param credit: ``"lineage"`` (:func:`round_batch`) or ``"run"`` (:func:`run_batch`; ``num_envs`` even).
     :returns: one dict per round: ``round``, ``task``, ``seeds``, ``final_best`` (per run), ``generations``,
-        ``operator_shares``, ``entropy`` and ``seconds``.
+        ``operator_shares``, ``entropy`` and ``seconds``; for a policy that names arguments (``settings`` must then
+        have ``argument_actions=True``), ``argument_shares`` (:func:`argument_shares`).
     """
     if rounds < 1 or num_envs < 1 or epochs < 1:
         raise ValueError(f"rounds ({rounds}), num_envs ({num_envs}) and epochs ({epochs}) must be >= 1")
@@ -230,7 +232,7 @@ def train_slot_policy(
             task = tasks[round_index % len(tasks)]
             if task not in envs:
                 envs[task] = SEARLVectorEnv(num_envs, **{**settings, "task": task})
-                policy.check_env(_SingleView(envs[task]))
+                policy.check_env(envs[task].envs[0])
             env = envs[task]
             twins = 2 if credit == "run" else 1  # the run credit: each seed twice, side by side
             seeds = [int(s) for s in np.repeat(policy.rng.integers(2**31 - 1, size=num_envs // twins), twins)]
@@ -242,7 +244,7 @@ def train_slot_policy(
                 features = policy.features(obs, info)
                 with torch.no_grad():
                     actions = policy.choose(policy.net(features), greedy=False)
-                obs, _, terminated, truncated, info = env.step(actions)
+                obs, _, terminated, truncated, info = env.step(policy.env_action(actions))
                 fitness = np.stack([_fitness(info["records"][i], actions.shape[1]) for i in range(num_envs)])
                 selected = np.stack([np.asarray(info["selected"][i], dtype=np.int64) for i in range(num_envs)])
                 steps.append((features, actions, fitness, selected, active.copy()))
@@ -256,7 +258,8 @@ def train_slot_policy(
             update = (epochs, clip, entropy_coef)
             entropy = policy_update(policy, optimizer, feature_batch, action_batch, advantage, *update)
             policy.trained_episodes += num_envs
-            shares = np.bincount(action_batch.numpy(), minlength=policy.n_ops) / len(action_batch)
+            decisions = action_batch.numpy().reshape(len(action_batch), -1)
+            shares = np.bincount(decisions[:, 0], minlength=policy.n_ops) / len(decisions)
             entry = {
                 "round": round_index,
                 "task": task,
@@ -267,6 +270,8 @@ def train_slot_policy(
                 "entropy": entropy,
                 "seconds": time.perf_counter() - start,
             }
+            if policy.arguments is not None:
+                entry["argument_shares"] = argument_shares(policy, decisions)
             history.append(entry)
             if callback is not None:
                 callback(entry)
@@ -276,15 +281,19 @@ def train_slot_policy(
     return history
 
 
-class _SingleView:
-    """One run's spaces of a vector env (for :meth:`SlotPolicy.check_env`)."""
-
-    def __init__(self, env: Any) -> None:
-        self.observation_space = env.single_observation_space
-        self.action_space = env.single_action_space
+def argument_shares(policy: SlotPolicy, decisions: np.ndarray) -> dict[str, list[float]]:
+    """For each operator with arguments, the share of its decisions ``(D, 2)`` that named each argument (empty
+    where the operator was not chosen)."""
+    shares = {}
+    for op, (name, values) in enumerate(policy.arguments.items()):
+        if values:
+            bins = decisions[decisions[:, 0] == op, 1]
+            shares[name] = (np.bincount(bins - 1, minlength=len(values)) / len(bins)).tolist() if len(bins) else []
+    return shares
 
 
 __all__ = [
+    "argument_shares",
     "imitate",
     "lineage_credit",
     "pbt_targets",

@@ -61,17 +61,25 @@ def make_controller(exp, env: SEARLEnv):
 
 def check_controller_fits(cfg) -> None:
     """One ``ValueError`` before anything is written where the controller cannot act on the run's meta-env: one
-    that names operators' arguments (``agents.ARGUMENT_CONTROLLERS``: ``pb2``) without ``argument_actions``.
+    that names operators' arguments (``agents.ARGUMENT_CONTROLLERS``: ``pb2``; a saved learned controller trained with
+    them) without ``argument_actions``.
 
     :param cfg: the run's config.
     """
-    from agents import ARGUMENT_CONTROLLERS
+    from agents import ARGUMENT_CONTROLLERS, learned_names_arguments
 
     name = cfg.experiment.controller
-    if name in ARGUMENT_CONTROLLERS and not cfg.run.argument_actions:
+    if cfg.run.argument_actions:
+        return
+    if name in ARGUMENT_CONTROLLERS:
         raise ValueError(
             f"controller={name!r} chooses the hyperparameter operator's argument: the meta-env needs "
             "argument_actions=True (CLI: --argument-actions)"
+        )
+    if name == "learned" and learned_names_arguments(cfg.experiment.controller_path):
+        raise ValueError(
+            f"the learned controller {cfg.experiment.controller_path or 'packaged'!s} names the operators' arguments: "
+            "the meta-env needs argument_actions=True (CLI: --argument-actions)"
         )
 
 

@@ -25,7 +25,7 @@ import time
 
 import torch
 
-from agents import SlotPolicy, UniformMutationPolicy
+from agents import SlotPolicy, make_controller
 from agents.training import imitate, pbt_targets, train_slot_policy
 from autorl_gym import SEARLEnv
 from autorl_gym.app.benchmark import BENCHMARK
@@ -37,7 +37,7 @@ def clone_pbt(policy: SlotPolicy, settings: dict, generations: int, seed: int) -
     features = []
     for k, task in enumerate(BENCHMARK.train_tasks):
         env = SEARLEnv(**{**settings, "task": task})
-        controller = UniformMutationPolicy(env.action_space, seed=seed + k)
+        controller = make_controller("uniform", env, seed=seed + k)  # with argument actions: SEARL's draws
         obs, info = env.reset(seed=seed + k)
         for _ in range(generations):
             features.append(policy.features(obs, info))
@@ -73,6 +73,11 @@ def main() -> None:
     )
     parser.add_argument("--init-generations", type=int, default=10, help="generations per train task to clone on")
     parser.add_argument(
+        "--argument-actions",
+        action="store_true",
+        help="train on meta-envs with argument actions: the policy names each operator's argument too",
+    )
+    parser.add_argument(
         "--resume",
         metavar="DIR",
         help="continue a policy this script saved for --rounds more rounds (its history kept; a fresh optimiser, and "
@@ -81,10 +86,14 @@ def main() -> None:
     args = parser.parse_args()
 
     settings = dict(BENCHMARK.settings)
+    if args.argument_actions:
+        settings["argument_actions"] = True
     history: list[dict] = []
     earlier_seconds = 0.0
     if args.resume:
         policy = SlotPolicy.load(args.resume, seed=args.seed)
+        if (policy.arguments is not None) != args.argument_actions:
+            parser.error(f"--resume {args.resume}: give --argument-actions exactly where the saved policy names them")
         history = list(policy.training.get("history", []))
         earlier_seconds = float(policy.training.get("seconds", 0.0))
         start = dict(policy.training.get("start", {}))
@@ -94,7 +103,10 @@ def main() -> None:
         init = {**start, "resumed": resumed}
     else:
         probe = SEARLEnv(**{**settings, "task": BENCHMARK.train_tasks[0]})
-        policy = SlotPolicy(probe.observation_space, probe.action_space, args.hidden_sizes, seed=args.seed)
+        arguments = probe.arguments if args.argument_actions else None
+        policy = SlotPolicy(
+            probe.observation_space, probe.action_space, args.hidden_sizes, seed=args.seed, arguments=arguments
+        )
         probe.close()
         init = {"init": args.init}
         if args.init == "pbt":

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from agents import PB2Policy, load_learned, make_controller
+from agents import PB2Policy, learned_names_arguments, load_learned, make_controller
 
 ControllerFactory = Callable[[Any, int], Callable]
 """``factory(env, seed) -> controller``: how :func:`run_one` builds a controller that is not a name. A factory
@@ -19,6 +19,11 @@ class SavedController:
     """``factory(env, seed)`` for a saved learned controller's directory (picklable: for ``workers > 1``)."""
 
     directory: str
+
+    @property
+    def argument_actions(self) -> bool:
+        """Whether the saved controller names arguments (then its runs' meta-env has argument actions)."""
+        return learned_names_arguments(self.directory)
 
     def __call__(self, env: Any, seed: int) -> Callable:
         return load_learned(env, self.directory, seed)
