@@ -12,7 +12,9 @@ Every controller is called as ``policy(observation, info) -> action`` (see
 * :class:`SlotPolicy` - the learned controller: one network shared by every slot, trained on the vector env
   (:func:`train_slot_policy`); ``make_controller("learned", env)`` loads the packaged one (:func:`load_learned`);
 * :class:`LearnedMutationPolicy` - the older learned controller, an MLP over the whole flattened observation,
-  trained with REINFORCE (:func:`train_learned_controller`).
+  trained with REINFORCE (:func:`train_learned_controller`);
+* :class:`SB3Policy` - the policy of a Stable-Baselines3 PPO model trained on the vector env through its SB3 adapter
+  (:mod:`agents.sb3`, the ``sb3`` extra).
 
 One module each: :mod:`agents.base` (the protocol), :mod:`agents.uniform`, :mod:`agents.pbt`, :mod:`agents.pb2`,
 :mod:`agents.fixed`, :mod:`agents.bandit`, :mod:`agents.slot_policy`, :mod:`agents.flat_policy`;
@@ -33,6 +35,7 @@ from agents.learned import PACKAGED_LEARNED, learned_names_arguments, load_learn
 from agents.pb2 import PB2Policy
 from agents.pbt import PBTExplorePolicy
 from agents.presets import CHEAP_META_EPISODE, HELD_OUT_TASKS, TRAIN_TASKS
+from agents.sb3 import SB3Policy
 from agents.slot_policy import SlotPolicy
 from agents.training import train_learned_controller, train_reinforce, train_slot_policy, trained_tasks
 from agents.uniform import UniformMutationPolicy
@@ -50,6 +53,7 @@ __all__ = [
     "MutationPolicy",
     "PB2Policy",
     "PBTExplorePolicy",
+    "SB3Policy",
     "SlotPolicy",
     "UniformMutationPolicy",
     "learned_names_arguments",

@@ -1,6 +1,6 @@
 """What ``controller="learned"`` loads: the packaged :class:`~agents.slot_policy.SlotPolicy`, or the saved
-controller of a directory (a ``SlotPolicy`` or a :class:`~agents.flat_policy.LearnedMutationPolicy`), checked
-against the meta-env it will act on."""
+controller of a directory (a ``SlotPolicy``, a :class:`~agents.flat_policy.LearnedMutationPolicy` or an
+:class:`~agents.sb3.SB3Policy`), checked against the meta-env it will act on."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from typing import Any
 
 from agents.base import DrawnArguments, OperatorView
 from agents.flat_policy import LearnedMutationPolicy
+from agents.sb3 import SB3Policy, saved_sb3_policy
 from agents.slot_policy import SlotPolicy, is_saved_slot_policy, names_arguments, saved_names_arguments
 
 PACKAGED_LEARNED = Path(__file__).parent / "trained" / "slot-policy-v2"
@@ -29,9 +30,11 @@ def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int
     path = PACKAGED_LEARNED if directory is None else Path(directory)
     if is_saved_slot_policy(path):
         policy: Any = SlotPolicy.load(path, seed=seed)
+    elif saved_sb3_policy(path) is not None:
+        policy = SB3Policy.load(path, seed=seed)  # needs the sb3 extra
     else:
         policy = LearnedMutationPolicy.load(path, seed=seed)
-    operators_only = getattr(policy, "arguments", None) is None and names_arguments(env)
+    operators_only = not getattr(policy, "argument_actions", False) and names_arguments(env)
     try:
         policy.check_env(OperatorView(env) if operators_only else env)
     except ValueError as error:
@@ -47,4 +50,6 @@ def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int
 def learned_names_arguments(directory: str | os.PathLike | None = None) -> bool:
     """Whether the saved controller in ``directory`` (``None``: the packaged one) names the operators' arguments, so
     that it needs a meta-env with ``argument_actions=True``."""
-    return saved_names_arguments(PACKAGED_LEARNED if directory is None else directory)
+    path = PACKAGED_LEARNED if directory is None else directory
+    sb3 = saved_sb3_policy(path)
+    return sb3.get("argument_actions") is True if sb3 is not None else saved_names_arguments(path)

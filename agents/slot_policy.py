@@ -242,6 +242,11 @@ class SlotPolicy:
         self.trained_episodes = 0
         self.training: dict[str, Any] = {}
 
+    @property
+    def argument_actions(self) -> bool:
+        """Whether it names the operators' arguments (it then needs a meta-env with ``argument_actions=True``)."""
+        return self.arguments is not None
+
     # ---------------------------------------------------------------- acting
     def features(self, observation: dict[str, np.ndarray], info: dict[str, Any] | None = None) -> torch.Tensor:
         """``(..., n_slots, features)`` for one observation or a vector env's batch of them (and its info)."""

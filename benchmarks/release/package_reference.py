@@ -4,9 +4,10 @@
     autorl-gym bench-controllers --out bench --workers 2   # noop uniform bandit pbt learned, at the current version
     python benchmarks/release/package_reference.py bench           # -> autorl_gym/app/benchmark/data/<version>.json
 
-Only complete runs of a versioned spec (``autorl_gym.app.benchmark.BENCHMARKS``) are kept (every seed of every test
-task per controller); floats are rounded as ``autorl_gym.app.benchmark.compact_run`` does (what the report prints and
-more), so the file stays small, and a spot check on another machine compares its runs at that precision. A reference
+Only complete runs of a versioned spec (``autorl_gym.app.benchmark.BENCHMARKS``) by shipped controllers
+(``agents.CONTROLLERS``; a benchmark factory's variant scored beside them is left out) are kept (every seed of every
+test task per controller); floats are rounded as ``autorl_gym.app.benchmark.compact_run`` does (what the report prints
+and more), so the file stays small, and a spot check on another machine compares its runs at that precision. A reference
 holds on the machine that made it (and one whose CPU and library give the same numbers): elsewhere the spot check fails
 and the baselines run there. The ``learned`` rows must come from the packaged controller (``--learned`` names
 another one's directory); the file records which, by the SHA-256 of its weights, and a test checks that it is the
@@ -21,7 +22,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from agents import PACKAGED_LEARNED
+from agents import CONTROLLERS, PACKAGED_LEARNED
 from agents.saved import WEIGHTS_FILE
 from autorl_gym.app.benchmark import (
     BENCHMARKS,
@@ -45,6 +46,10 @@ def main() -> None:
     if versioned is None or spec != versioned.as_dict():
         raise SystemExit(f"{args.bench} holds runs of another spec than those of {', '.join(BENCHMARKS)}")
     runs = read_runs(args.bench, versioned)
+    others = sorted({r["controller"] for r in runs} - {"random", *CONTROLLERS})
+    if others:  # variants scored beside them (benchmark factories): not what a name builds, so not a reference
+        print(f"left out, not shipped controllers: {', '.join(others)}")
+        runs = [r for r in runs if r["controller"] not in others]
     names = sorted({r["controller"] for r in runs} - {"random"})
     for name in names:  # every controller complete, or a clear error
         score_matrix(runs, name, versioned.test_tasks, versioned.seeds, "final")
