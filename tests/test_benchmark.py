@@ -15,7 +15,7 @@ import pytest
 from click.testing import CliRunner
 from gymnasium.spaces import MultiDiscrete
 
-from agents import PACKAGED_LEARNED
+from agents import CONTROLLERS, PACKAGED_LEARNED
 from agents.saved import WEIGHTS_FILE
 from autorl_gym import SEARLEnv
 from autorl_gym.app.benchmark import (
@@ -272,6 +272,9 @@ def test_the_packaged_reference_covers_every_shipped_controller_at_each_version(
     runs = reference_runs(spec)
     names = {r["controller"] for r in runs}
     assert {"noop", "uniform", "bandit", "pbt", "learned", "random"} <= names
+    assert names <= {*CONTROLLERS, "random"}  # shipped controllers only, not a benchmark factory's variant
+    if spec is BENCHMARK:  # the current version's reference holds PB2 too
+        assert "pb2" in names
     report = aggregate(runs, sorted(names - {"random"}), spec.test_tasks, spec.seeds, reps=200)
     assert set(report.aggregates["final"]) == names - {"random"}
     assert reference_runs(dataclasses.replace(spec, seeds=(0,))) == []  # another spec: not comparable
@@ -285,7 +288,7 @@ def test_the_current_version_scores_fresh_episodes_on_seeds_no_shipped_controlle
     assert dataclasses.replace(v2, version="controllers-v1", seeds=tuple(range(10))) == BENCHMARKS["controllers-v1"]
     # the versions of the first definition keep the spec files written before final_episodes existed
     assert "final_episodes" not in v2.as_dict() and BENCHMARK.as_dict()["final_episodes"] == 10
-    assert [s.version for s in PACKAGED] == ["controllers-v1", "controllers-v2"]  # none for v3 yet: baselines run here
+    assert [s.version for s in PACKAGED] == ["controllers-v1", "controllers-v2", "controllers-v3"]
     option = next(p for p in main.commands["bench-controllers"].params if p.name == "version")
     assert list(option.type.choices) == list(BENCHMARKS) and option.default is None  # None: BENCHMARK's version
 

@@ -1,7 +1,7 @@
 """Package a controller benchmark's runs as the reference scores shipped with ``autorl_gym.app.benchmark``
 (its ``data/``).
 
-    autorl-gym bench-controllers --out bench --workers 2   # noop uniform bandit pbt learned, at the current version
+    autorl-gym bench-controllers --out bench --workers 2   # noop uniform bandit pbt pb2 learned, at the current version
     python benchmarks/release/package_reference.py bench           # -> autorl_gym/app/benchmark/data/<version>.json
 
 Only complete runs of a versioned spec (``autorl_gym.app.benchmark.BENCHMARKS``) by shipped controllers
