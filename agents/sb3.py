@@ -1,11 +1,11 @@
 """Stable-Baselines3 on the meta-environment: a ``VecEnv`` adapter for the vector env, and a controller of a PPO
 policy trained on it (the ``sb3`` extra: ``pip install 'autorl-gym[sb3]'``).
 
-:class:`SB3VecEnv` presents a :class:`~autorl_gym.vector_env.SEARLVectorEnv` as Stable-Baselines3's ``VecEnv``: each
-run's ``Dict`` observation flattened (``gymnasium.spaces.flatten``) and rescaled to [-1, 1] by the observation
-space's bounds (all finite), its ``MultiDiscrete`` action space as it is (with ``argument_actions=True`` a flat
-``[5, A] * N``: SB3's ``MultiCategorical`` gives the operator and the argument bin of each slot one categorical head
-each), and SB3's own autoreset: a run that ends is reset in the same step, its last observation in
+:func:`make_sb3_vec_env` presents a :class:`~autorl_gym.vector_env.SEARLVectorEnv` as Stable-Baselines3's
+``VecEnv``: each run's ``Dict`` observation flattened (``gymnasium.spaces.flatten``) and rescaled to [-1, 1] by the
+observation space's bounds (all finite), its ``MultiDiscrete`` action space as it is (with ``argument_actions=True`` a
+flat ``[5, A] * N``: SB3's ``MultiCategorical`` gives the operator and the argument bin of each slot one categorical
+head each), and SB3's own autoreset: a run that ends is reset in the same step, its last observation in
 ``info["terminal_observation"]`` (the vector env itself resets on the next step, Gymnasium 1.x's ``NEXT_STEP``).
 
 :class:`SB3Policy` acts with the policy network of a PPO model trained on such an env (a flat MLP over the whole
@@ -16,6 +16,7 @@ generator.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Sequence
@@ -72,34 +73,23 @@ def flatten_batch(observation_space: spaces.Dict, batch: dict[str, np.ndarray]) 
     return np.stack([spaces.flatten(observation_space, {k: v[i] for k, v in batch.items()}) for i in range(runs)])
 
 
-def _vec_env_base() -> type:
-    return _require_sb3().common.vec_env.VecEnv
-
-
 def make_sb3_vec_env(env: Any) -> Any:
-    """``env`` (a :class:`~autorl_gym.vector_env.SEARLVectorEnv`) as a Stable-Baselines3 ``VecEnv``
-    (:class:`SB3VecEnv`)."""
-    return SB3VecEnv.build(env)
-
-
-class SB3VecEnv:
-    """A :class:`~autorl_gym.vector_env.SEARLVectorEnv` as Stable-Baselines3's ``VecEnv`` (built by :meth:`build`,
-    a subclass of SB3's own class made at first use so that importing this module needs no SB3).
+    """``env``, a :class:`~autorl_gym.vector_env.SEARLVectorEnv`, as a Stable-Baselines3 ``VecEnv`` (an instance of
+    ``SB3VecEnv``, a subclass of SB3's ``VecEnv`` made at first use, so that importing this module needs no SB3).
 
     Observations are flat rows rescaled to [-1, 1] (:func:`rescale`); rewards the meta-env's; ``dones`` where a run
     terminated or was truncated, that run then reset at once (``seed=None``: its next seed from its own generator),
     its last observation in ``infos[i]["terminal_observation"]``. ``infos[i]`` also holds the run's ``task`` and
-    ``best_fitness``. ``seed(s)`` seeds the next ``reset`` (run ``i``: ``s + i``), as SB3's envs do.
+    ``best_fitness``. ``seed(s)`` seeds the next ``reset`` (run ``i``: ``s + i``), as SB3's envs do; ``get_attr``,
+    ``set_attr`` and ``env_method`` reach each run's ``SEARLEnv``.
     """
+    return _vec_env_class()(env)
 
-    _classes: dict[type, type] = {}
 
-    @classmethod
-    def build(cls, env: Any) -> Any:
-        base = _vec_env_base()
-        if base not in cls._classes:
-            cls._classes[base] = type("SB3VecEnv", (_SB3VecEnvMixin, base), {"__doc__": cls.__doc__})
-        return cls._classes[base](env)
+@functools.cache
+def _vec_env_class() -> type:
+    base = _require_sb3().common.vec_env.VecEnv
+    return type("SB3VecEnv", (_SB3VecEnvMixin, base), {"__doc__": make_sb3_vec_env.__doc__})
 
 
 class _SB3VecEnvMixin:
@@ -173,7 +163,7 @@ def ppo_policy_kwargs(net_arch: Sequence[int] = (64, 64)) -> dict[str, Any]:
 
 class SB3Policy:
     """A controller acting with a Stable-Baselines3 PPO model's policy network on the flat, rescaled observation
-    (:class:`SB3VecEnv`'s); each entry of the action sampled from its categorical head with the controller's own
+    (:func:`make_sb3_vec_env`'s); each entry of the action sampled from its categorical head with the controller's own
     generator (``greedy``: the most probable).
 
     Built from a trained model (:meth:`from_model`) or a saved directory (:meth:`load`). It acts on meta-envs with
@@ -336,4 +326,4 @@ def saved_sb3_policy(directory: str | os.PathLike) -> dict[str, Any] | None:
         return None
 
 
-__all__ = ["SB3Policy", "SB3VecEnv", "flat_bounds", "saved_sb3_policy", "make_sb3_vec_env", "ppo_policy_kwargs"]
+__all__ = ["SB3Policy", "flat_bounds", "saved_sb3_policy", "make_sb3_vec_env", "ppo_policy_kwargs"]
