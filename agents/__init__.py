@@ -28,7 +28,7 @@ only :mod:`autorl_gym`'s public names.
 from agents.bandit import BanditMutationPolicy
 from agents.base import MutationPolicy
 from agents.episode import run_meta_episode
-from agents.factory import ARGUMENT_CONTROLLERS, CONTROLLERS, make_controller
+from agents.factory import ARGUMENT_CONTROLLERS, CONTROLLERS, make_controller, needs_argument_actions
 from agents.fixed import FixedOperatorPolicy
 from agents.flat_policy import LearnedMutationPolicy
 from agents.learned import PACKAGED_LEARNED, learned_names_arguments, load_learned
@@ -59,6 +59,7 @@ __all__ = [
     "learned_names_arguments",
     "load_learned",
     "make_controller",
+    "needs_argument_actions",
     "run_meta_episode",
     "train_learned_controller",
     "trained_tasks",

@@ -23,6 +23,13 @@ def action_nvec(action_space: Any, same_operators: bool = False) -> np.ndarray:
     return nvec
 
 
+def names_arguments(env: Any) -> bool:
+    """Whether ``env``'s actions name an argument per slot (``argument_actions=True``): its action space is not its
+    operator-only ``operator_space``."""
+    operator_space = getattr(env, "operator_space", None)
+    return operator_space is not None and env.action_space.shape != operator_space.shape
+
+
 @runtime_checkable
 class MutationPolicy(Protocol):
     """A controller: called with the meta-observation and info, it returns the action.

@@ -7,9 +7,9 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from agents.bandit import BanditMutationPolicy
-from agents.base import DrawnArguments, OperatorView
+from agents.base import DrawnArguments, OperatorView, names_arguments
 from agents.fixed import FixedOperatorPolicy
-from agents.learned import load_learned
+from agents.learned import learned_names_arguments, load_learned
 from agents.pb2 import PB2Policy
 from agents.pbt import PBTExplorePolicy
 from agents.uniform import UniformMutationPolicy
@@ -21,6 +21,13 @@ CONTROLLERS: tuple[str, ...] = (
 """Names :func:`make_controller` knows; an operator name means :class:`FixedOperatorPolicy` (``"noop"``...)."""
 ARGUMENT_CONTROLLERS: tuple[str, ...] = ("pb2",)
 """The controllers that name operators' arguments: they need the meta-env's ``argument_actions=True``."""
+
+
+def needs_argument_actions(name: str, learned: str | None = None) -> bool:
+    """Whether controller ``name`` names operators' arguments, so that it needs a meta-env with
+    ``argument_actions=True``: one of :data:`ARGUMENT_CONTROLLERS`, or ``"learned"`` where the saved controller
+    (``learned``; ``None``: the packaged one) was trained with them."""
+    return name in ARGUMENT_CONTROLLERS or (name == "learned" and learned_names_arguments(learned))
 
 
 def make_controller(
@@ -49,7 +56,7 @@ def make_controller(
     if name == "learned":  # a saved controller that names arguments acts as it is; one that does not, through SEARL's
         _no_operators(name, operators)
         return load_learned(env, learned, seed)
-    if getattr(env, "argument_bins", None) is not None and env.action_space.shape != env.operator_space.shape:
+    if names_arguments(env):
         # argument actions: an operator-only controller names the operators and SEARL draws every argument
         return DrawnArguments(_operator_controller(name, OperatorView(env), seed, learned, operators))
     return _operator_controller(name, env, seed, learned, operators)

@@ -8,10 +8,10 @@ import os
 from pathlib import Path
 from typing import Any
 
-from agents.base import DrawnArguments, OperatorView
+from agents.base import DrawnArguments, OperatorView, names_arguments
 from agents.flat_policy import LearnedMutationPolicy
 from agents.sb3 import SB3Policy, saved_sb3_policy
-from agents.slot_policy import SlotPolicy, is_saved_slot_policy, names_arguments, saved_names_arguments
+from agents.slot_policy import SlotPolicy, saved_slot_policy
 
 PACKAGED_LEARNED = Path(__file__).parent / "trained" / "slot-policy-v2"
 """The learned controller shipped with the package (a :class:`~agents.slot_policy.SlotPolicy` trained on TD3
@@ -28,7 +28,7 @@ def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int
     :raises ValueError: the directory holds no saved controller, or it does not fit ``env``.
     """
     path = PACKAGED_LEARNED if directory is None else Path(directory)
-    if is_saved_slot_policy(path):
+    if saved_slot_policy(path) is not None:
         policy: Any = SlotPolicy.load(path, seed=seed)
     elif saved_sb3_policy(path) is not None:
         policy = SB3Policy.load(path, seed=seed)  # needs the sb3 extra
@@ -51,5 +51,7 @@ def learned_names_arguments(directory: str | os.PathLike | None = None) -> bool:
     """Whether the saved controller in ``directory`` (``None``: the packaged one) names the operators' arguments, so
     that it needs a meta-env with ``argument_actions=True``."""
     path = PACKAGED_LEARNED if directory is None else directory
-    sb3 = saved_sb3_policy(path)
-    return sb3.get("argument_actions") is True if sb3 is not None else saved_names_arguments(path)
+    slot, sb3 = saved_slot_policy(path), saved_sb3_policy(path)
+    if slot is not None:
+        return slot.get("arguments") is not None
+    return sb3 is not None and sb3.get("argument_actions") is True

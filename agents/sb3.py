@@ -27,9 +27,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from agents.base import action_nvec
+from agents.base import action_nvec, names_arguments
 from agents.saved import METADATA_FILE, WEIGHTS_FILE, check_shapes, read_metadata, read_weights, sizes
-from agents.slot_policy import names_arguments
 
 SB3_MISSING = "Stable-Baselines3 is needed here: pip install 'autorl-gym[sb3]'"
 
@@ -105,8 +104,7 @@ class _SB3VecEnvMixin:
         return rescale(flatten_batch(self.single_space, batch), self.low, self.high)
 
     def reset(self) -> np.ndarray:
-        seeds = [None if s is None else int(s) for s in self._seeds]
-        obs, _ = self.venv.reset(seed=None if all(s is None for s in seeds) else seeds)
+        obs, _ = self.venv.reset(seed=list(self._seeds))  # None: the run draws its next seed
         self._reset_seeds()
         self._reset_options()
         return self._flat(obs)
@@ -151,14 +149,10 @@ class _SB3VecEnvMixin:
         return [False for _ in self._get_indices(indices)]
 
 
-def _policy_kwargs(net_arch: Sequence[int]) -> dict[str, Any]:
-    return {"net_arch": {"pi": list(net_arch), "vf": list(net_arch)}, "activation_fn": torch.nn.Tanh}
-
-
 def ppo_policy_kwargs(net_arch: Sequence[int] = (64, 64)) -> dict[str, Any]:
-    """The ``policy_kwargs`` of a PPO model an :class:`SB3Policy` can be made from: tanh MLPs of ``net_arch`` for
-    the policy and the value function, apart."""
-    return _policy_kwargs(net_arch)
+    """The ``policy_kwargs`` of a PPO model an :class:`SB3Policy` can be made from (and :meth:`SB3Policy.load`
+    rebuilds): tanh MLPs of ``net_arch`` for the policy and the value function, apart."""
+    return {"net_arch": {"pi": list(net_arch), "vf": list(net_arch)}, "activation_fn": torch.nn.Tanh}
 
 
 class SB3Policy:
@@ -241,8 +235,8 @@ class SB3Policy:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         torch.save(self.policy.state_dict(), directory / WEIGHTS_FILE)
-        space = {k: {"shape": list(s.shape), "low": s.low.tolist(), "high": s.high.tolist()} for k, s in
-                 self.observation_space.spaces.items()}  # fmt: skip
+        boxes = self.observation_space.spaces.items()
+        space = {k: {"shape": list(s.shape), "low": s.low.tolist(), "high": s.high.tolist()} for k, s in boxes}
         metadata = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
@@ -279,16 +273,18 @@ class SB3Policy:
         low, high = flat_bounds(observation_space)
         if low.size > 2**16:
             raise ValueError(f"{meta}: an observation of {low.size:,} entries: more than any meta-env has")
-        box = spaces.Box(-1.0, 1.0, shape=low.shape, dtype=np.float32)
-        policy = ActorCriticPolicy(box, spaces.MultiDiscrete(nvec), lambda _: 0.0, **_policy_kwargs(net_arch))
-        check_shapes(state, {k: list(v.shape) for k, v in policy.state_dict().items()}, directory)
-        policy.load_state_dict(state)
         saved_greedy, named = metadata.get("greedy", False), metadata.get("argument_actions", False)
         if not isinstance(saved_greedy, bool) or not isinstance(named, bool):
             raise ValueError(f"{meta}: greedy {saved_greedy!r} or argument_actions {named!r}: must be true or false")
-        out = cls(policy, observation_space, net_arch, named, saved_greedy if greedy is None else greedy, seed)
         training = metadata.get("training", {})
-        out.training = training if isinstance(training, dict) else {}
+        if not isinstance(training, dict):
+            raise ValueError(f"{meta}: training is a {type(training).__name__}, not a mapping")
+        box = spaces.Box(-1.0, 1.0, shape=low.shape, dtype=np.float32)
+        policy = ActorCriticPolicy(box, spaces.MultiDiscrete(nvec), lambda _: 0.0, **ppo_policy_kwargs(net_arch))
+        check_shapes(state, {k: list(v.shape) for k, v in policy.state_dict().items()}, directory)
+        policy.load_state_dict(state)
+        out = cls(policy, observation_space, net_arch, named, saved_greedy if greedy is None else greedy, seed)
+        out.training = training
         return out
 
     def __repr__(self) -> str:

@@ -23,7 +23,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from agents.base import action_nvec
+from agents.base import action_nvec, names_arguments
 from agents.networks import tanh_mlp, tanh_mlp_forward, tanh_mlp_shapes
 from agents.pbt import copied_slots
 from agents.saved import METADATA_FILE, WEIGHTS_FILE, check_shapes, count, read_metadata, read_weights, sizes
@@ -104,13 +104,6 @@ def plain_arguments(arguments: Any) -> dict[str, list[Any]]:
     """An env's ``arguments`` (:func:`autorl_gym.mutation.operator_arguments`) as JSON holds them (tuples as lists),
     the form a policy keeps, saves and compares."""
     return json.loads(json.dumps({str(op): list(values) for op, values in dict(arguments).items()}))
-
-
-def names_arguments(env: Any) -> bool:
-    """Whether ``env``'s actions name an argument per slot (``argument_actions=True``): its action space is not its
-    operator-only ``operator_space``."""
-    operator_space = getattr(env, "operator_space", None)
-    return operator_space is not None and env.action_space.shape != operator_space.shape
 
 
 def checked_arguments(arguments: Any, path: Path) -> dict[str, list[Any]] | None:
@@ -220,17 +213,13 @@ class SlotPolicy:
         layout: list[dict[str, Any]] | None = None,
         arguments: dict[str, Any] | None = None,
     ) -> None:
-        nvec = action_nvec(action_space)
+        nvec = action_nvec(action_space, same_operators=arguments is None)  # with arguments: [ops, bins] pairs
         if not hidden_sizes or any(int(h) < 1 for h in hidden_sizes):
             raise ValueError(f"hidden_sizes must be one or more positive sizes, got {hidden_sizes!r}")
         self.arguments = None if arguments is None else plain_arguments(arguments)
-        if self.arguments is None:
-            action_nvec(action_space, same_operators=True)
-            self.n_ops = int(nvec[0])
-        else:
-            if list(self.arguments) != list(OPERATORS):
-                raise ValueError(f"arguments must name every operator {list(OPERATORS)}, got {list(self.arguments)}")
-            self.n_ops = len(OPERATORS)
+        if self.arguments is not None and list(self.arguments) != list(OPERATORS):
+            raise ValueError(f"arguments must name every operator {list(OPERATORS)}, got {list(self.arguments)}")
+        self.n_ops = int(nvec[0])
         self.layout = layout if layout is not None else observation_layout(observation_space)
         self.argument_counts = [len(v) for v in self.arguments.values()] if self.arguments else []
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
@@ -439,33 +428,20 @@ class SlotPolicy:
         )
 
 
-def saved_names_arguments(directory: str | os.PathLike) -> bool:
-    """Whether the :class:`SlotPolicy` saved in ``directory`` names the operators' arguments (so it runs on a
-    meta-env with argument actions); False for anything else (a file that cannot be read is left to the loader)."""
+def saved_slot_policy(directory: str | os.PathLike) -> dict[str, Any] | None:
+    """The ``policy.json`` of the :class:`SlotPolicy` saved in ``directory``, or ``None`` where it holds another saved
+    controller or none (a ``policy.json`` that cannot be read is left to the loader that says why)."""
     try:
-        metadata = read_metadata(Path(directory), "SlotPolicy", FORMAT, FORMAT_VERSION)
+        return read_metadata(Path(directory), "SlotPolicy", FORMAT, FORMAT_VERSION)
     except ValueError:
-        return False
-    return metadata.get("arguments") is not None
-
-
-def is_saved_slot_policy(directory: str | os.PathLike) -> bool:
-    """Whether ``directory`` holds a :class:`SlotPolicy` (rather than another saved controller); a ``policy.json``
-    that cannot be read is left to the loader that says why."""
-    try:
-        read_metadata(Path(directory), "SlotPolicy", FORMAT, FORMAT_VERSION)
-    except ValueError:
-        return False
-    return True
+        return None
 
 
 __all__ = [
     "SlotPolicy",
     "checked_layout",
     "copy_flags",
-    "is_saved_slot_policy",
     "layout_difference",
-    "names_arguments",
     "observation_layout",
-    "saved_names_arguments",
+    "saved_slot_policy",
 ]

@@ -66,21 +66,20 @@ def check_controller_fits(cfg) -> None:
 
     :param cfg: the run's config.
     """
-    from agents import ARGUMENT_CONTROLLERS, learned_names_arguments
+    from agents import ARGUMENT_CONTROLLERS, needs_argument_actions
 
     name = cfg.experiment.controller
-    if cfg.run.argument_actions:
+    if cfg.run.argument_actions or not needs_argument_actions(name, cfg.experiment.controller_path):
         return
     if name in ARGUMENT_CONTROLLERS:
         raise ValueError(
             f"controller={name!r} chooses the hyperparameter operator's argument: the meta-env needs "
             "argument_actions=True (CLI: --argument-actions)"
         )
-    if name == "learned" and learned_names_arguments(cfg.experiment.controller_path):
-        raise ValueError(
-            f"the learned controller {cfg.experiment.controller_path or 'packaged'!s} names the operators' arguments: "
-            "the meta-env needs argument_actions=True (CLI: --argument-actions)"
-        )
+    raise ValueError(
+        f"the learned controller {cfg.experiment.controller_path or 'packaged'!s} names the operators' arguments: "
+        "the meta-env needs argument_actions=True (CLI: --argument-actions)"
+    )
 
 
 def controller_state(policy: Any) -> Any:

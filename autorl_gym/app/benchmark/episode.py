@@ -11,7 +11,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents import ARGUMENT_CONTROLLERS, learned_names_arguments, make_controller
+from agents import make_controller, needs_argument_actions
 from autorl_gym.app.benchmark.controllers import ControllerFactory
 from autorl_gym.app.benchmark.spec import BENCHMARK, BenchmarkSpec
 
@@ -89,7 +89,7 @@ def run_one(
     start = time.perf_counter()
     name = controller if isinstance(controller, str) else getattr(controller, "__name__", type(controller).__name__)
     if isinstance(controller, str):
-        named = controller in ARGUMENT_CONTROLLERS or (controller == "learned" and learned_names_arguments(learned))
+        named = needs_argument_actions(controller, learned)
     else:
         named = bool(getattr(controller, "argument_actions", False))
     arguments = {"argument_actions": True} if named else {}  # pb2 (and a learned controller may) names arguments
