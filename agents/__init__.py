@@ -14,7 +14,8 @@ Every controller is called as ``policy(observation, info) -> action`` (see
 * :class:`LearnedMutationPolicy` - the older learned controller, an MLP over the whole flattened observation,
   trained with REINFORCE (:func:`train_learned_controller`);
 * :class:`SB3Policy` - the policy of a Stable-Baselines3 PPO model trained on the vector env through its SB3 adapter
-  (:mod:`agents.sb3`, the ``sb3`` extra).
+  (:mod:`agents.sb3`, the ``sb3`` extra); ``make_controller("ppo", env)`` loads the packaged one, which names every
+  operator's argument (:func:`load_ppo`; needs ``argument_actions=True``).
 
 One module each: :mod:`agents.base` (the protocol), :mod:`agents.uniform`, :mod:`agents.pbt`, :mod:`agents.pb2`,
 :mod:`agents.fixed`, :mod:`agents.bandit`, :mod:`agents.slot_policy`, :mod:`agents.flat_policy`;
@@ -28,10 +29,16 @@ only :mod:`autorl_gym`'s public names.
 from agents.bandit import BanditMutationPolicy
 from agents.base import MutationPolicy
 from agents.episode import run_meta_episode
-from agents.factory import ARGUMENT_CONTROLLERS, CONTROLLERS, make_controller, needs_argument_actions
+from agents.factory import (
+    ARGUMENT_CONTROLLERS,
+    CONTROLLERS,
+    make_controller,
+    needs_argument_actions,
+    require_controller_extra,
+)
 from agents.fixed import FixedOperatorPolicy
 from agents.flat_policy import LearnedMutationPolicy
-from agents.learned import PACKAGED_LEARNED, learned_names_arguments, load_learned
+from agents.learned import PACKAGED_LEARNED, PACKAGED_PPO, learned_names_arguments, load_learned, load_ppo
 from agents.pb2 import PB2Policy
 from agents.pbt import PBTExplorePolicy
 from agents.presets import CHEAP_META_EPISODE, HELD_OUT_TASKS, TRAIN_TASKS
@@ -46,6 +53,7 @@ __all__ = [
     "CONTROLLERS",
     "HELD_OUT_TASKS",
     "PACKAGED_LEARNED",
+    "PACKAGED_PPO",
     "TRAIN_TASKS",
     "BanditMutationPolicy",
     "FixedOperatorPolicy",
@@ -58,8 +66,10 @@ __all__ = [
     "UniformMutationPolicy",
     "learned_names_arguments",
     "load_learned",
+    "load_ppo",
     "make_controller",
     "needs_argument_actions",
+    "require_controller_extra",
     "run_meta_episode",
     "train_learned_controller",
     "trained_tasks",

@@ -99,3 +99,10 @@ class OperatorView:
         if name == "env":
             raise AttributeError(name)
         return getattr(self.env, name)
+
+
+def argument_actions_needed(name: str) -> str:
+    """The one-line error for controller ``name`` of :data:`agents.ARGUMENT_CONTROLLERS` on a meta-env without argument
+    actions."""
+    what = "the hyperparameter operator's argument" if name == "pb2" else "every operator's argument"
+    return f"controller={name!r} chooses {what}: the meta-env needs argument_actions=True (CLI: --argument-actions)"

@@ -3,23 +3,25 @@ and ``autorl-gym bench-controllers`` name)."""
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from agents.bandit import BanditMutationPolicy
-from agents.base import DrawnArguments, OperatorView, names_arguments
+from agents.base import DrawnArguments, OperatorView, argument_actions_needed, names_arguments
 from agents.fixed import FixedOperatorPolicy
-from agents.learned import learned_names_arguments, load_learned
-from agents.pb2 import PB2Policy
+from agents.learned import PACKAGED_LEARNED, learned_names_arguments, load_learned, load_ppo
+from agents.pb2 import SKLEARN_MISSING, PB2Policy
 from agents.pbt import PBTExplorePolicy
+from agents.sb3 import SB3_MISSING, saved_sb3_policy
 from agents.uniform import UniformMutationPolicy
 from autorl_gym import OPERATORS
 
 CONTROLLERS: tuple[str, ...] = (
-    "uniform", "pbt", "pb2", "bandit", "bandit-softmax", "bandit-slot", "learned", *OPERATORS,
+    "uniform", "pbt", "pb2", "bandit", "bandit-softmax", "bandit-slot", "learned", "ppo", *OPERATORS,
 )  # fmt: skip
 """Names :func:`make_controller` knows; an operator name means :class:`FixedOperatorPolicy` (``"noop"``...)."""
-ARGUMENT_CONTROLLERS: tuple[str, ...] = ("pb2",)
+ARGUMENT_CONTROLLERS: tuple[str, ...] = ("pb2", "ppo")
 """The controllers that name operators' arguments: they need the meta-env's ``argument_actions=True``."""
 
 
@@ -28,6 +30,18 @@ def needs_argument_actions(name: str, learned: str | None = None) -> bool:
     ``argument_actions=True``: one of :data:`ARGUMENT_CONTROLLERS`, or ``"learned"`` where the saved controller
     (``learned``; ``None``: the packaged one) was trained with them."""
     return name in ARGUMENT_CONTROLLERS or (name == "learned" and learned_names_arguments(learned))
+
+
+def require_controller_extra(name: str, learned: str | None = None) -> None:
+    """One ``ImportError`` naming the extra to install where controller ``name`` needs a library that is missing:
+    ``"pb2"`` scikit-learn (the ``pb2`` extra); ``"ppo"``, or ``"learned"`` with a saved SB3 policy (``learned``),
+    Stable-Baselines3 (the ``sb3`` extra). Checked before any run starts, not in its first generation."""
+    if name == "pb2" and importlib.util.find_spec("sklearn") is None:
+        raise ImportError(SKLEARN_MISSING)
+    saved = PACKAGED_LEARNED if learned is None else learned
+    sb3 = name == "ppo" or (name == "learned" and saved_sb3_policy(saved) is not None)
+    if sb3 and importlib.util.find_spec("stable_baselines3") is None:
+        raise ImportError(SB3_MISSING)
 
 
 def make_controller(
@@ -39,7 +53,8 @@ def make_controller(
         ``"pb2"`` (PB2's explore: the copies' learning-rate change chosen by a GP bandit; needs argument actions),
         ``"bandit"`` (UCB1, shared statistics), ``"bandit-softmax"``,
         ``"bandit-slot"`` (UCB1 per slot), ``"learned"`` (the packaged controller, or the one saved in
-        ``learned``), or an operator name
+        ``learned``), ``"ppo"`` (the packaged Stable-Baselines3 PPO policy, :data:`~agents.learned.PACKAGED_PPO`:
+        names every operator's argument, needs argument actions and the ``sb3`` extra), or an operator name
         (``"noop"``: a plain TD3 population with shared replay).
     :param env: the meta-env the controller will act on.
     :param seed: the controller's seed.
@@ -53,6 +68,11 @@ def make_controller(
     if name == "pb2":  # all five (a run's default setting) is PB2's own default, as for the others
         everything = operators is None or set(operators) == set(OPERATORS)
         return PB2Policy(env, seed=seed, operators=None if everything else operators)
+    if name == "ppo":
+        _no_operators(name, operators)
+        if not names_arguments(env):
+            raise ValueError(argument_actions_needed(name))
+        return load_ppo(env, seed)
     if name == "learned":  # a saved controller that names arguments acts as it is; one that does not, through SEARL's
         _no_operators(name, operators)
         return load_learned(env, learned, seed)

@@ -1,6 +1,7 @@
 """What ``controller="learned"`` loads: the packaged :class:`~agents.slot_policy.SlotPolicy`, or the saved
 controller of a directory (a ``SlotPolicy``, a :class:`~agents.flat_policy.LearnedMutationPolicy` or an
-:class:`~agents.sb3.SB3Policy`), checked against the meta-env it will act on."""
+:class:`~agents.sb3.SB3Policy`), checked against the meta-env it will act on; and what ``controller="ppo"`` loads,
+the packaged :class:`~agents.sb3.SB3Policy`."""
 
 from __future__ import annotations
 
@@ -18,6 +19,12 @@ PACKAGED_LEARNED = Path(__file__).parent / "trained" / "slot-policy-v2"
 populations with the run-outcome credit; its training commands and settings are in its ``policy.json``). The
 earlier ``slot-policy-v1`` is kept in ``benchmarks/controllers/`` of the repository."""
 
+PACKAGED_PPO = Path(__file__).parent / "trained" / "ppo-v1"
+"""What ``controller="ppo"`` loads: an :class:`~agents.sb3.SB3Policy`, Stable-Baselines3's PPO trained on the vector
+env with argument actions (``benchmarks/release/train_sb3_ppo.py``; its command and settings are in its
+``policy.json``). It acts on TD3 populations of 4 (the controller benchmark's) with ``argument_actions=True``, and
+needs the ``sb3`` extra."""
+
 
 def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int | None = None) -> Any:
     """The saved controller in ``directory`` (``None``: the packaged one), checked against ``env``'s spaces. On a
@@ -27,7 +34,20 @@ def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int
 
     :raises ValueError: the directory holds no saved controller, or it does not fit ``env``.
     """
-    path = PACKAGED_LEARNED if directory is None else Path(directory)
+    return _checked(env, PACKAGED_LEARNED if directory is None else Path(directory), seed, directory is None)
+
+
+def load_ppo(env: Any, seed: int | None = None) -> Any:
+    """The packaged PPO controller (:data:`PACKAGED_PPO`), checked against ``env``'s spaces: it names every
+    operator's argument, so ``env`` needs ``argument_actions=True``.
+
+    :raises ImportError: Stable-Baselines3 is not installed (the ``sb3`` extra).
+    :raises ValueError: it does not fit ``env``.
+    """
+    return _checked(env, PACKAGED_PPO, seed, True, "ppo")
+
+
+def _checked(env: Any, path: Path, seed: int | None, packaged: bool, name: str = "learned") -> Any:
     if saved_slot_policy(path) is not None:
         policy: Any = SlotPolicy.load(path, seed=seed)
     elif saved_sb3_policy(path) is not None:
@@ -38,13 +58,17 @@ def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int
     try:
         policy.check_env(OperatorView(env) if operators_only else env)
     except ValueError as error:
-        if directory is not None:
+        if not packaged:
             raise
         raise ValueError(
-            f"the packaged learned controller does not fit this meta-env: {error}; train one for it "
-            "(agents.train_slot_policy) and pass its directory (controller_path)"
+            f"the packaged {name} controller does not fit this meta-env: {error}; train one for it "
+            f"({TRAINERS[name]}) and pass its directory (controller='learned', controller_path)"
         ) from None
     return DrawnArguments(policy) if operators_only else policy
+
+
+TRAINERS = {"learned": "agents.train_slot_policy", "ppo": "benchmarks/release/train_sb3_ppo.py"}
+"""What trains a controller of each packaged kind (named where a packaged one does not fit)."""
 
 
 def learned_names_arguments(directory: str | os.PathLike | None = None) -> bool:

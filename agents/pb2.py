@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.base import argument_actions_needed
 from agents.pbt import copied_slots
 from autorl_gym import OPERATOR_CODES, OPERATORS
 
@@ -133,10 +134,7 @@ class PB2Policy:
             raise ImportError(SKLEARN_MISSING) from None
         cfg = env.config
         if not cfg.run.argument_actions:
-            raise ValueError(
-                "controller='pb2' chooses the hyperparameter operator's argument: the meta-env needs "
-                "argument_actions=True (CLI: --argument-actions)"
-            )
+            raise ValueError(argument_actions_needed("pb2"))
         if window < 2 or min_points < 2 or not 0 < delta < 1:
             raise ValueError(
                 f"invalid window={window}, min_points={min_points}, delta={delta}: need >= 2, >= 2, (0, 1)"

@@ -262,13 +262,14 @@ class ExperimentConfig:
     controller: str = "uniform"
     """Mutation controller, a name of ``agents.CONTROLLERS``: ``"uniform"`` (SEARL), ``"pbt"`` (PBT's explore),
     ``"pb2"`` (PB2's explore; needs ``argument_actions``), the bandits, ``"learned"`` (the packaged learned
-    controller, or a saved one: ``controller_path``), or an operator name for every slot."""
+    controller, or a saved one: ``controller_path``), ``"ppo"`` (the packaged Stable-Baselines3 PPO controller: every
+    operator's argument; needs ``argument_actions`` and the ``sb3`` extra), or an operator name for every slot."""
     operators: tuple[str, ...] = OPERATORS
     """The operators the ``uniform`` controller draws from: all five is SEARL; a subset is an ablation (e.g. ``noop,
     architecture,hyperparameter``: no gaussian and no activation mutations). For ``pbt`` and ``pb2``, what explore
     draws from (for ``pb2``, all five is its default: the copies take ``hyperparameter``)."""
     controller_path: str | None = None
-    """Directory of a saved learned controller (``SlotPolicy`` or ``LearnedMutationPolicy``) for
+    """Directory of a saved learned controller (``SlotPolicy``, ``SB3Policy`` or ``LearnedMutationPolicy``) for
     ``controller="learned"``; ``None``: the packaged one."""
     out: str | None = None
     """Run directory (config, CSV, lineage, checkpoints, the best agent). ``autorl-gym run`` without one makes a new

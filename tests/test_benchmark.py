@@ -15,7 +15,7 @@ import pytest
 from click.testing import CliRunner
 from gymnasium.spaces import MultiDiscrete
 
-from agents import CONTROLLERS, PACKAGED_LEARNED
+from agents import CONTROLLERS, PACKAGED_LEARNED, PACKAGED_PPO
 from agents.saved import WEIGHTS_FILE
 from autorl_gym import SEARLEnv
 from autorl_gym.app.benchmark import (
@@ -273,8 +273,8 @@ def test_the_packaged_reference_covers_every_shipped_controller_at_each_version(
     names = {r["controller"] for r in runs}
     assert {"noop", "uniform", "bandit", "pbt", "learned", "random"} <= names
     assert names <= {*CONTROLLERS, "random"}  # shipped controllers only, not a benchmark factory's variant
-    if spec is BENCHMARK:  # the current version's reference holds PB2 too
-        assert "pb2" in names
+    if spec is BENCHMARK:  # the current version's reference holds PB2 and PPO too
+        assert {"pb2", "ppo"} <= names
     report = aggregate(runs, sorted(names - {"random"}), spec.test_tasks, spec.seeds, reps=200)
     assert set(report.aggregates["final"]) == names - {"random"}
     assert reference_runs(dataclasses.replace(spec, seeds=(0,))) == []  # another spec: not comparable
@@ -299,6 +299,9 @@ def test_the_reference_learned_rows_are_the_packaged_controllers(spec):
     reference = json.loads((REFERENCE_DIR / f"{spec.version}.json").read_text())
     weights = hashlib.sha256((PACKAGED_LEARNED / WEIGHTS_FILE).read_bytes()).hexdigest()
     assert reference["learned"] == {"name": PACKAGED_LEARNED.name, "sha256": weights}
+    if "ppo" in reference["controllers"]:  # so are its ppo rows
+        weights = hashlib.sha256((PACKAGED_PPO / WEIGHTS_FILE).read_bytes()).hexdigest()
+        assert reference["ppo"] == {"name": PACKAGED_PPO.name, "sha256": weights}
 
 
 def test_the_bench_command_runs_scores_plots_and_resumes(tmp_path):

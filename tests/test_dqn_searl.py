@@ -59,6 +59,10 @@ def test_every_shipped_controller_runs_on_a_dqn_population(name, tmp_path):
     if name == "learned":  # a controller of this env's spaces, saved (untrained: acting is what is tested)
         LearnedMutationPolicy(env.observation_space, env.action_space, hidden_sizes=(8,), seed=0).save(tmp_path / "c")
         learned = str(tmp_path / "c")
+    if name == "ppo":  # the packaged PPO policy acts on 4-member TD3 populations only: one line says so
+        with pytest.raises(ValueError, match="the packaged ppo controller does not fit this meta-env"):
+            make_controller(name, env, seed=0)
+        return
     policy = make_controller(name, env, seed=0, learned=learned)
     obs, info = env.reset(seed=1)
     for _ in range(2):

@@ -107,3 +107,72 @@ def test_a_saved_sb3_policy_is_checked_before_anything_is_built(tmp_path):
         SB3Policy.load(tmp_path / "p")
     venv.close()
     env.close()
+
+
+def benchmark_env(**overrides) -> SEARLEnv:
+    """A meta-env of the benchmark's settings (TD3 populations of 4), the shape the packaged PPO was trained on."""
+    from autorl_gym.app.benchmark import BENCHMARK
+
+    return SEARLEnv(**{**BENCHMARK.settings, "task": "Pendulum-v1", "min_eval_steps": 20, **overrides})
+
+
+def test_the_packaged_ppo_controller_names_arguments_and_refuses_an_env_it_was_not_trained_for():
+    from agents import ARGUMENT_CONTROLLERS, CONTROLLERS, PACKAGED_PPO, load_ppo, needs_argument_actions
+
+    assert "ppo" in CONTROLLERS and "ppo" in ARGUMENT_CONTROLLERS and needs_argument_actions("ppo")
+    env = benchmark_env(argument_actions=True)
+    obs, info = env.reset(seed=0)
+    policy = make_controller("ppo", env, seed=4)
+    assert isinstance(policy, SB3Policy) and policy.argument_actions and not policy.greedy
+    saved = SB3Policy.load(PACKAGED_PPO, seed=4)
+    for mine, theirs in zip(policy.logits(obs), saved.logits(obs)):
+        torch.testing.assert_close(mine, theirs)
+    draws = [policy(obs, info) for _ in range(3)]
+    assert all(env.action_space.contains(a) for a in draws)
+    np.testing.assert_array_equal([load_ppo(env, seed=4)(obs, info) for _ in range(1)], draws[:1])  # seeded
+    env.step(draws[0])  # a slot's (operator, argument bin) pairs are actions the env takes
+    assert policy.training["command"].startswith("python benchmarks/release/train_sb3_ppo.py")
+    env.close()
+    with pytest.raises(ValueError, match="controller='ppo' chooses every operator's argument: .*--argument-actions"):
+        make_controller("ppo", benchmark_env())
+    with pytest.raises(
+        ValueError, match=r"packaged ppo controller does not fit .*\(benchmarks/release/train_sb3_ppo.py\)"
+    ):
+        make_controller("ppo", benchmark_env(argument_actions=True, population_size=3))
+    with pytest.raises(ValueError, match="restricts the 'uniform', 'pbt' and 'pb2' controllers only, not 'ppo'"):
+        make_controller("ppo", benchmark_env(argument_actions=True), operators=["noop"])
+
+
+def test_a_ppo_run_through_the_cli_needs_argument_actions_and_then_runs(tmp_path):
+    from click.testing import CliRunner
+
+    from autorl_gym.app.cli import main
+
+    args = ["run", "--task", "Pendulum-v1", "--population-size", "4", "--hidden-sizes", "32", "--budget", "1500"]
+    args += ["--min-eval-steps", "50", "--train-fraction", "0.2", "--min-train-steps", "100", "--torch-threads", "1"]
+    args += ["--test-episodes", "0", "--verbosity", "quiet", "--controller", "ppo"]
+    refused = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "no")])
+    assert refused.exit_code != 0 and "--argument-actions" in refused.output and not (tmp_path / "no").exists()
+    ran = CliRunner().invoke(main, [*args, "--argument-actions", "--out", str(tmp_path / "yes")])
+    assert ran.exit_code == 0, ran.output
+    lineage = [json.loads(line) for line in (tmp_path / "yes" / "lineage.jsonl").read_text().splitlines()]
+    assert any(r["argument"].get("chosen") for r in lineage)  # the arguments the controller named were applied
+
+
+def test_a_missing_extra_is_one_import_error_before_any_run(tmp_path, monkeypatch):
+    import importlib.util
+
+    from agents import require_controller_extra
+    from autorl_gym.app.benchmark import benchmark
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "stable_baselines3" else real(name, *a)
+    )
+    with pytest.raises(ImportError, match=r"autorl-gym\[sb3\]"):
+        require_controller_extra("ppo")
+    require_controller_extra("learned")  # the packaged learned controller is a SlotPolicy: no SB3
+    require_controller_extra("uniform")
+    with pytest.raises(ImportError, match=r"autorl-gym\[sb3\]"):
+        benchmark(["ppo"], tmp_path / "bench", plots=False, progress=False)
+    assert not (tmp_path / "bench").exists()

@@ -509,7 +509,7 @@ def compare(run_dirs: tuple[str, ...], out: str, target: float | None) -> None:
     click.echo(str(csv_path))
 
 
-BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "pb2", "learned")
+BENCH_DEFAULT = ("noop", "uniform", "bandit", "pbt", "pb2", "learned", "ppo")
 
 
 def _benchmark_versions() -> tuple[str, ...]:
@@ -620,8 +620,8 @@ def bench_controllers(
 ) -> None:
     """Score mutation controllers on the controller benchmark (fixed tasks, settings and seeds).
 
-    CONTROLLERS are names of agents.CONTROLLERS (default: noop uniform bandit pbt pb2 learned), or module:factory for
-    a controller of your own (factory(env, seed) -> controller; with --allow-imports). Each run is one SEARL
+    CONTROLLERS are names of agents.CONTROLLERS (default: noop uniform bandit pbt pb2 learned ppo), or module:factory
+    for a controller of your own (factory(env, seed) -> controller; with --allow-imports). Each run is one SEARL
     meta-episode; its final score is its best validated agent's return on fresh episodes (controllers-v3 on),
     normalised per task (0: a random policy, 1: uniform SEARL's median), aggregated as rliable's IQM with 95 %
     bootstrap CIs; also an anytime score (area under the best-validated curve). Uniform SEARL and the random

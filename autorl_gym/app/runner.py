@@ -61,21 +61,20 @@ def make_controller(exp, env: SEARLEnv):
 
 def check_controller_fits(cfg) -> None:
     """One ``ValueError`` before anything is written where the controller cannot act on the run's meta-env: one
-    that names operators' arguments (``agents.ARGUMENT_CONTROLLERS``: ``pb2``; a saved learned controller trained with
-    them) without ``argument_actions``.
+    that names operators' arguments (``agents.ARGUMENT_CONTROLLERS``: ``pb2``, ``ppo``; a saved learned controller
+    trained with them) without ``argument_actions``; one ``ImportError`` where its extra is missing.
 
     :param cfg: the run's config.
     """
-    from agents import ARGUMENT_CONTROLLERS, needs_argument_actions
+    from agents import ARGUMENT_CONTROLLERS, needs_argument_actions, require_controller_extra
+    from agents.base import argument_actions_needed
 
     name = cfg.experiment.controller
+    require_controller_extra(name, cfg.experiment.controller_path)
     if cfg.run.argument_actions or not needs_argument_actions(name, cfg.experiment.controller_path):
         return
     if name in ARGUMENT_CONTROLLERS:
-        raise ValueError(
-            f"controller={name!r} chooses the hyperparameter operator's argument: the meta-env needs "
-            "argument_actions=True (CLI: --argument-actions)"
-        )
+        raise ValueError(argument_actions_needed(name))
     raise ValueError(
         f"the learned controller {cfg.experiment.controller_path or 'packaged'!s} names the operators' arguments: "
         "the meta-env needs argument_actions=True (CLI: --argument-actions)"

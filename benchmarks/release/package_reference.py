@@ -1,7 +1,7 @@
 """Package a controller benchmark's runs as the reference scores shipped with ``autorl_gym.app.benchmark``
 (its ``data/``).
 
-    autorl-gym bench-controllers --out bench --workers 2   # noop uniform bandit pbt pb2 learned, at the current version
+    autorl-gym bench-controllers --out bench --workers 2   # every shipped controller, at the current version
     python benchmarks/release/package_reference.py bench           # -> autorl_gym/app/benchmark/data/<version>.json
 
 Only complete runs of a versioned spec (``autorl_gym.app.benchmark.BENCHMARKS``) by shipped controllers
@@ -10,8 +10,8 @@ test task per controller); floats are rounded as ``autorl_gym.app.benchmark.comp
 and more), so the file stays small, and a spot check on another machine compares its runs at that precision. A reference
 holds on the machine that made it (and one whose CPU and library give the same numbers): elsewhere the spot check fails
 and the baselines run there. The ``learned`` rows must come from the packaged controller (``--learned`` names
-another one's directory); the file records which, by the SHA-256 of its weights, and a test checks that it is the
-packaged one.
+another one's directory), the ``ppo`` rows from the packaged PPO controller; the file records which, by the SHA-256
+of their weights, and a test checks that they are the packaged ones.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import json
 import subprocess
 from pathlib import Path
 
-from agents import CONTROLLERS, PACKAGED_LEARNED
+from agents import CONTROLLERS, PACKAGED_LEARNED, PACKAGED_PPO
 from agents.saved import WEIGHTS_FILE
 from autorl_gym.app.benchmark import (
     BENCHMARKS,
@@ -33,6 +33,11 @@ from autorl_gym.app.benchmark import (
     read_spec,
     score_matrix,
 )
+
+
+def _weights(directory: Path) -> dict[str, str]:
+    """Which saved controller made a controller's rows: its directory's name and the SHA-256 of its weights."""
+    return {"name": directory.name, "sha256": hashlib.sha256((directory / WEIGHTS_FILE).read_bytes()).hexdigest()}
 
 
 def main() -> None:
@@ -62,10 +67,8 @@ def main() -> None:
             "python benchmarks/release/package_reference.py BENCH",
         ],
         "packaged_at_commit": commit,
-        "learned": {
-            "name": Path(args.learned).name,
-            "sha256": hashlib.sha256((Path(args.learned) / WEIGHTS_FILE).read_bytes()).hexdigest(),
-        },
+        "learned": _weights(Path(args.learned)),
+        **({"ppo": _weights(PACKAGED_PPO)} if "ppo" in names else {}),
         "runs": [compact_run(r) for r in runs],
     }
     path = Path(args.out) / f"{versioned.version}.json"

@@ -10,6 +10,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from agents import require_controller_extra
 from autorl_gym.app.benchmark.controllers import ControllerFactory
 from autorl_gym.app.benchmark.figures import plot_report
 from autorl_gym.app.benchmark.reference import _reference_file, compare_run, spot_pairs
@@ -57,11 +58,15 @@ def benchmark(
     which was done (:attr:`Report.baselines`).
 
     :returns: the report and the paths written.
+    :raises ImportError: a named controller's extra is missing (before any run).
     :raises ValueError: a bad split, task, seed, ``workers`` or ``check_runs`` (before any run), ``out``
         holding runs of another spec, or a file of ``out`` that cannot be used (:func:`run_benchmark`).
     """
     require_bench_extra(plots)  # before hours of runs, not after them
     table = dict(controllers) if isinstance(controllers, Mapping) else {c: c for c in controllers}
+    for controller in table.values():  # pb2's scikit-learn, ppo's Stable-Baselines3: before any run
+        if isinstance(controller, str):
+            require_controller_extra(controller, learned)
     if not table:
         raise ValueError("no controllers to run")
     if "random" in table or table.get("uniform", "uniform") != "uniform":
