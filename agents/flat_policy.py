@@ -17,7 +17,16 @@ from torch import nn
 
 from agents.base import action_nvec
 from agents.networks import tanh_mlp, tanh_mlp_forward, tanh_mlp_shapes
-from agents.saved import METADATA_FILE, WEIGHTS_FILE, check_shapes, count, read_metadata, read_weights, sizes
+from agents.saved import (
+    METADATA_FILE,
+    WEIGHTS_FILE,
+    GeneratorState,
+    check_shapes,
+    count,
+    read_metadata,
+    read_weights,
+    sizes,
+)
 from autorl_gym import shown
 
 FORMAT = "autorl_gym.agents.LearnedMutationPolicy"
@@ -78,7 +87,7 @@ class PolicyNetwork(nn.Module):
         return tanh_mlp_forward(self.hidden, self.out, x.clamp(-5.0, 5.0)).view(-1, self.n_slots, self.n_ops)
 
 
-class LearnedMutationPolicy:
+class LearnedMutationPolicy(GeneratorState):
     """A trainable controller: MLP policy over the flattened meta-observation, a categorical per slot.
 
     It acts on the Dict observation of ``SEARLEnv`` (flattened exactly as

@@ -112,3 +112,30 @@ def check_shapes(state: dict[str, torch.Tensor], declared: dict[str, list[int]],
         else:
             what = f"weight {shown(key)} is {shown(got[key])}, {METADATA_FILE} declares {shown(declared.get(key))}"
         raise ValueError(f"{directory / WEIGHTS_FILE} does not fit its {METADATA_FILE}: {what}")
+
+
+class GeneratorState:
+    """``state_dict()`` and ``load_state_dict()`` for a learned controller that samples from ``self.generator`` (a
+    torch generator) and may hold ``self.rng`` (a numpy one): plain data, checkpointed with a run
+    (``autorl-gym run``), so that a resumed run draws what the uninterrupted one would."""
+
+    generator: torch.Generator
+
+    def state_dict(self) -> dict[str, Any]:
+        state: dict[str, Any] = {"generator": self.generator.get_state().tolist()}
+        if hasattr(self, "rng"):
+            state["rng"] = self.rng.bit_generator.state
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` gave.
+
+        :raises ValueError: ``state`` is not such a state (another controller's, or damaged).
+        """
+        saved = state.get("generator") if isinstance(state, dict) else None
+        size = self.generator.get_state().numel()
+        if not (isinstance(saved, list) and len(saved) == size and all(type(b) is int and 0 <= b < 256 for b in saved)):
+            raise ValueError(f"not a {type(self).__name__}'s state: its generator state must be {size} bytes")
+        self.generator.set_state(torch.tensor(saved, dtype=torch.uint8))
+        if hasattr(self, "rng") and "rng" in state:
+            self.rng.bit_generator.state = state["rng"]

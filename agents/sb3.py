@@ -28,7 +28,7 @@ import torch
 from gymnasium import spaces
 
 from agents.base import action_nvec, names_arguments
-from agents.saved import METADATA_FILE, WEIGHTS_FILE, check_shapes, read_metadata, read_weights, sizes
+from agents.saved import METADATA_FILE, WEIGHTS_FILE, GeneratorState, check_shapes, read_metadata, read_weights, sizes
 
 SB3_MISSING = "Stable-Baselines3 is needed here: pip install 'autorl-gym[sb3]'"
 
@@ -155,7 +155,7 @@ def ppo_policy_kwargs(net_arch: Sequence[int] = (64, 64)) -> dict[str, Any]:
     return {"net_arch": {"pi": list(net_arch), "vf": list(net_arch)}, "activation_fn": torch.nn.Tanh}
 
 
-class SB3Policy:
+class SB3Policy(GeneratorState):
     """A controller acting with a Stable-Baselines3 PPO model's policy network on the flat, rescaled observation
     (:func:`make_sb3_vec_env`'s); each entry of the action sampled from its categorical head with the controller's own
     generator (``greedy``: the most probable).

@@ -26,7 +26,16 @@ from torch import nn
 from agents.base import action_nvec, names_arguments
 from agents.networks import tanh_mlp, tanh_mlp_forward, tanh_mlp_shapes
 from agents.pbt import copied_slots
-from agents.saved import METADATA_FILE, WEIGHTS_FILE, check_shapes, count, read_metadata, read_weights, sizes
+from agents.saved import (
+    METADATA_FILE,
+    WEIGHTS_FILE,
+    GeneratorState,
+    check_shapes,
+    count,
+    read_metadata,
+    read_weights,
+    sizes,
+)
 from autorl_gym import OPERATORS, shown
 
 FORMAT = "autorl_gym.agents.SlotPolicy"
@@ -179,7 +188,7 @@ class SlotNetwork(nn.Module):
         return tanh_mlp_forward(self.hidden, self.out, features)
 
 
-class SlotPolicy:
+class SlotPolicy(GeneratorState):
     """A controller scoring each slot's operators with one network shared by all slots.
 
     Inputs are the slot's row of every per-slot observation key and the run-wide ``budget_spent`` and

@@ -8,10 +8,11 @@ import torch
 
 from agents import make_controller
 from autorl_gym import SEARLEnv, SEARLVectorEnv
-from tests.tiny import tiny
+from tests.tiny import stopped_and_resumed, tiny
 
 sb3 = pytest.importorskip("stable_baselines3")
 
+from agents import PACKAGED_PPO  # noqa: E402
 from agents.sb3 import SB3Policy, make_sb3_vec_env, ppo_policy_kwargs  # noqa: E402
 
 SETTINGS = tiny(population_size=3, budget=1500, argument_actions=True)
@@ -176,3 +177,20 @@ def test_a_missing_extra_is_one_import_error_before_any_run(tmp_path, monkeypatc
     with pytest.raises(ImportError, match=r"autorl-gym\[sb3\]"):
         benchmark(["ppo"], tmp_path / "bench", plots=False, progress=False)
     assert not (tmp_path / "bench").exists()
+
+
+def test_a_stopped_ppo_run_resumes_exactly(tmp_path):
+    settings = dict(SETTINGS, population_size=4, budget=4000, seed=3, controller="ppo")
+    resumed, straight = stopped_and_resumed(tmp_path, **settings)  # its generator's state is checkpointed too
+    assert len(straight) >= 3 and resumed == straight
+
+
+def test_a_controller_state_of_another_kind_is_refused():
+    policy = SB3Policy.load(PACKAGED_PPO, seed=0)
+    state = policy.state_dict()
+    for bad in ({"generator": state["generator"][:-1]}, {"generator": [256] * len(state["generator"])}, {"rng": 1}):
+        with pytest.raises(ValueError, match="not a SB3Policy's state: its generator state must be"):
+            policy.load_state_dict(bad)
+    other = SB3Policy.load(PACKAGED_PPO, seed=5)
+    other.load_state_dict(state)
+    assert other.generator.get_state().tolist() == policy.generator.get_state().tolist()

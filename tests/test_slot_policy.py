@@ -17,7 +17,7 @@ from agents.training.slot_policy import (
     run_batch,
 )
 from autorl_gym import SEARLEnv
-from tests.tiny import TINY_DQN, tiny
+from tests.tiny import TINY_DQN, stopped_and_resumed, tiny
 
 SETTINGS = tiny(population_size=3, budget=1500)
 
@@ -367,3 +367,9 @@ def test_a_saved_policy_that_names_arguments_runs_through_the_cli_and_the_benchm
     runs = run_benchmark({"mine": factory}, tmp_path / "bench", TINY_SPEC, workers=1, progress=False)
     mine = [r for r in runs if r["controller"] == "mine"]
     assert mine and all(0 <= d[2] < 5 for r in mine for d in r["decisions"])  # one operator per slot, not bins
+
+
+def test_a_stopped_run_of_the_packaged_learned_controller_resumes_exactly(tmp_path):
+    settings = tiny(population_size=3, budget=3000, seed=3, controller="learned")
+    resumed, straight = stopped_and_resumed(tmp_path, **settings)  # the sampling generator is checkpointed
+    assert len(straight) >= 3 and resumed == straight

@@ -103,3 +103,28 @@ def max_weight_diff(a: TD3Agent, b: TD3Agent) -> float:
         for name in a.networks
         for p, q in zip(a.networks[name].parameters(), b.networks[name].parameters())
     )
+
+
+def stopped_and_resumed(tmp_path, stop_after: int = 1, **settings) -> tuple[list[dict], list[dict]]:
+    """``progress.csv`` rows (timings left out) of a run of ``settings`` stopped after generation ``stop_after``
+    (as a crash or Ctrl-C would leave it) and resumed, and of the same run uninterrupted: equal for an exact resume,
+    the budget the same in both (a controller that reads ``budget_spent`` sees the same observations)."""
+    import csv
+
+    from autorl_gym.app.runner import run_experiment
+    from autorl_gym.config import SEARLConfig
+
+    def progress(name: str, on_generation=None) -> list[dict]:
+        cfg = SEARLConfig.from_kwargs(**settings, out=str(tmp_path / name), verbosity="quiet", test_episodes=0)
+        result = run_experiment(cfg, on_generation=on_generation)
+        if on_generation is not None:
+            assert result.stopped
+            run_experiment(cfg, resume=True)
+        with open(tmp_path / name / "progress.csv") as f:
+            return [
+                {k: v for k, v in r.items() if not k.startswith("time_") and k != "wall_time"}
+                for r in csv.DictReader(f)
+            ]
+
+    straight = progress("straight")
+    return progress("resumed", lambda row: int(row["generation"]) >= stop_after), straight
