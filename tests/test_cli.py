@@ -434,16 +434,16 @@ def test_a_file_that_is_no_agent_is_one_line_naming_it(tmp_path):
         == f"{str(notes)!r} is not an autorl-gym checkpoint or agent file: not the zip archive torch.save writes"
     )
 
-    class Prints:
+    class Evaluates:  # eval, not print: Ray, once imported by an earlier test, replaces builtins.print
         def __reduce__(self):
-            return (print, ("never printed",))
+            return (eval, ("print('never run')",))
 
     pickled = tmp_path / "pickled.pt"
-    torch.save({"agent": Prints()}, pickled)
+    torch.save({"agent": Evaluates()}, pickled)
     with pytest.raises(CheckpointError) as info:
         load_agent(pickled)
     message = str(info.value)
-    assert "\n" not in message and "Re-running" not in message and "e.g. print (" in message, message
+    assert "\n" not in message and "Re-running" not in message and "e.g. eval (" in message, message
 
 
 def test_a_verbose_runs_log_lines_are_rounded(tmp_path, caplog):
