@@ -136,9 +136,8 @@ def test_the_packaged_ppo_controller_names_arguments_and_refuses_an_env_it_was_n
     env.close()
     with pytest.raises(ValueError, match="controller='ppo' chooses every operator's argument: .*--argument-actions"):
         make_controller("ppo", benchmark_env())
-    with pytest.raises(
-        ValueError, match=r"packaged ppo controller does not fit .*\(benchmarks/release/train_sb3_ppo.py\)"
-    ):
+    fits = r"\(it acts on TD3 populations of 4, with argument actions\); train one for it \(.*train_sb3_ppo.py\)"
+    with pytest.raises(ValueError, match=r"packaged ppo controller does not fit .*" + fits):
         make_controller("ppo", benchmark_env(argument_actions=True, population_size=3))
     with pytest.raises(ValueError, match="restricts the 'uniform', 'pbt' and 'pb2' controllers only, not 'ppo'"):
         make_controller("ppo", benchmark_env(argument_actions=True), operators=["noop"])
