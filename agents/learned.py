@@ -61,7 +61,7 @@ def _checked(env: Any, path: Path, seed: int | None, packaged: bool, name: str =
         if not packaged:
             raise
         raise ValueError(
-            f"the packaged {name} controller does not fit this meta-env: {error} (it acts on {FITS[name]}); "
+            f"the packaged {name} controller does not fit this meta-env: {error}{FITS.get(name, '')}; "
             f"train one for it ({TRAINERS[name]}) and pass its directory (controller='learned', controller_path)"
         ) from None
     return DrawnArguments(policy) if operators_only else policy
@@ -70,8 +70,8 @@ def _checked(env: Any, path: Path, seed: int | None, packaged: bool, name: str =
 TRAINERS = {"learned": "agents.train_slot_policy", "ppo": "benchmarks/release/train_sb3_ppo.py"}
 """What trains a controller of each packaged kind (named where a packaged one does not fit)."""
 
-FITS = {"learned": "TD3 populations of any size", "ppo": "TD3 populations of 4, with argument actions"}
-"""What each packaged controller acts on (named where it does not fit)."""
+FITS = {"ppo": " (it acts on TD3 populations of 4, with argument actions)"}
+"""What a packaged controller of one shape acts on (said where it does not fit)."""
 
 
 def learned_names_arguments(directory: str | os.PathLike | None = None) -> bool:
