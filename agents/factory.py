@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from agents.bandit import BanditMutationPolicy
-from agents.base import DrawnArguments, OperatorView, argument_actions_needed, names_arguments
+from agents.base import DrawnArguments, OperatorView, names_arguments
 from agents.fixed import FixedOperatorPolicy
 from agents.learned import PACKAGED_LEARNED, learned_names_arguments, load_learned, load_ppo
 from agents.pb2 import SKLEARN_MISSING, PB2Policy
@@ -70,8 +70,6 @@ def make_controller(
         return PB2Policy(env, seed=seed, operators=None if everything else operators)
     if name == "ppo":
         _no_operators(name, operators)
-        if not names_arguments(env):
-            raise ValueError(argument_actions_needed(name))
         return load_ppo(env, seed)
     if name == "learned":  # a saved controller that names arguments acts as it is; one that does not, through SEARL's
         _no_operators(name, operators)

@@ -9,7 +9,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from agents.base import DrawnArguments, OperatorView, names_arguments
+from agents.base import DrawnArguments, OperatorView, argument_actions_needed, names_arguments
 from agents.flat_policy import LearnedMutationPolicy
 from agents.sb3 import SB3Policy, saved_sb3_policy
 from agents.slot_policy import SlotPolicy, saved_slot_policy
@@ -34,7 +34,9 @@ def load_learned(env: Any, directory: str | os.PathLike | None = None, seed: int
 
     :raises ValueError: the directory holds no saved controller, or it does not fit ``env``.
     """
-    return _checked(env, PACKAGED_LEARNED if directory is None else Path(directory), seed, directory is None)
+    if directory is None:
+        return _checked(env, PACKAGED_LEARNED, seed, packaged="learned")
+    return _checked(env, Path(directory), seed)
 
 
 def load_ppo(env: Any, seed: int | None = None) -> Any:
@@ -42,12 +44,16 @@ def load_ppo(env: Any, seed: int | None = None) -> Any:
     operator's argument, so ``env`` needs ``argument_actions=True``.
 
     :raises ImportError: Stable-Baselines3 is not installed (the ``sb3`` extra).
-    :raises ValueError: it does not fit ``env``.
+    :raises ValueError: ``env`` has no argument actions, or it does not fit ``env`` otherwise.
     """
-    return _checked(env, PACKAGED_PPO, seed, True, "ppo")
+    if not names_arguments(env):
+        raise ValueError(argument_actions_needed("ppo"))
+    return _checked(env, PACKAGED_PPO, seed, packaged="ppo")
 
 
-def _checked(env: Any, path: Path, seed: int | None, packaged: bool, name: str = "learned") -> Any:
+def _checked(env: Any, path: Path, seed: int | None, packaged: str | None = None) -> Any:
+    """The controller saved in ``path``, checked against ``env``; ``packaged``: the name of the packaged controller
+    it is (its refusal then says what it acts on and how to train one that fits)."""
     if saved_slot_policy(path) is not None:
         policy: Any = SlotPolicy.load(path, seed=seed)
     elif saved_sb3_policy(path) is not None:
@@ -58,11 +64,11 @@ def _checked(env: Any, path: Path, seed: int | None, packaged: bool, name: str =
     try:
         policy.check_env(OperatorView(env) if operators_only else env)
     except ValueError as error:
-        if not packaged:
+        if packaged is None:
             raise
         raise ValueError(
-            f"the packaged {name} controller does not fit this meta-env: {error}{FITS.get(name, '')}; "
-            f"train one for it ({TRAINERS[name]}) and pass its directory (controller='learned', controller_path)"
+            f"the packaged {packaged} controller does not fit this meta-env: {error}{FITS.get(packaged, '')}; "
+            f"train one for it ({TRAINERS[packaged]}) and pass its directory (controller='learned', controller_path)"
         ) from None
     return DrawnArguments(policy) if operators_only else policy
 

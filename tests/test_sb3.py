@@ -134,8 +134,11 @@ def test_the_packaged_ppo_controller_names_arguments_and_refuses_an_env_it_was_n
     env.step(draws[0])  # a slot's (operator, argument bin) pairs are actions the env takes
     assert policy.training["command"].startswith("python benchmarks/release/train_sb3_ppo.py")
     env.close()
-    with pytest.raises(ValueError, match="controller='ppo' chooses every operator's argument: .*--argument-actions"):
-        make_controller("ppo", benchmark_env())
+    for build in (lambda e: make_controller("ppo", e), load_ppo):  # the same one line, by name or loaded
+        with pytest.raises(
+            ValueError, match="controller='ppo' chooses every operator's argument: .*--argument-actions"
+        ):
+            build(benchmark_env())
     fits = r"\(it acts on TD3 populations of 4, with argument actions\); train one for it \(.*train_sb3_ppo.py\)"
     with pytest.raises(ValueError, match=r"packaged ppo controller does not fit .*" + fits):
         make_controller("ppo", benchmark_env(argument_actions=True, population_size=3))
