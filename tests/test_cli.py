@@ -15,6 +15,7 @@ from autorl_gym.app.cli import main
 from autorl_gym.app.options import config_reference
 from autorl_gym.app.runner import RunDirectory
 from autorl_gym.config import SEARLConfig
+from tests.tiny import progress_rows
 
 CONFIG_REFERENCE_PAGE = Path(__file__).resolve().parents[1] / "docs" / "configuration.md"
 TINY = [
@@ -115,14 +116,7 @@ def test_resumed_bandit_run_equals_an_uninterrupted_one(tmp_path):
     assert invoke("run", *args, "--budget", "2000", "--out", str(tmp_path / "straight")).exit_code == 0
     assert invoke("run", *args, "--budget", "1000", "--out", str(tmp_path / "split")).exit_code == 0
     assert invoke("resume", str(tmp_path / "split"), "--budget", "2000").exit_code == 0
-
-    def rows(d):
-        return [
-            {k: v for k, v in r.items() if not k.startswith("time_") and k != "wall_time"}
-            for r in csv.DictReader(open(d / "progress.csv"))
-        ]
-
-    assert rows(tmp_path / "split") == rows(tmp_path / "straight")
+    assert progress_rows(tmp_path / "split") == progress_rows(tmp_path / "straight")
 
 
 def test_run_refuses_an_existing_run_directory(run_dir):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import re
@@ -18,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from tiny import tiny
+from tiny import progress_rows, tiny
 
 import autorl_gym
 from autorl_gym import SEARLEnv
@@ -134,14 +133,6 @@ def cli(*args: str, timeout: float = 300, **kwargs) -> subprocess.CompletedProce
     return subprocess.run(
         [sys.executable, "-m", "autorl_gym", *args], capture_output=True, text=True, timeout=timeout, **kwargs
     )
-
-
-def progress_rows(run_dir: Path) -> list[dict]:
-    with open(run_dir / "progress.csv", newline="") as f:
-        return [
-            {k: v for k, v in row.items() if not k.startswith("time_") and k != "wall_time"}
-            for row in csv.DictReader(f)
-        ]
 
 
 def test_kill_9_mid_generation_then_resume_gives_the_same_run(tmp_path):

@@ -1,5 +1,7 @@
 """Settings and small helpers shared by tests."""
 
+from pathlib import Path
+
 import numpy as np
 import torch
 
@@ -105,12 +107,22 @@ def max_weight_diff(a: TD3Agent, b: TD3Agent) -> float:
     )
 
 
+def progress_rows(run_dir) -> list[dict]:
+    """A run directory's ``progress.csv`` rows, the timings (``time_*``, ``wall_time``) left out: what two runs that
+    are the same run share."""
+    import csv
+
+    with open(Path(run_dir) / "progress.csv", newline="") as f:
+        return [
+            {k: v for k, v in row.items() if not k.startswith("time_") and k != "wall_time"}
+            for row in csv.DictReader(f)
+        ]
+
+
 def stopped_and_resumed(tmp_path, stop_after: int = 1, **settings) -> tuple[list[dict], list[dict]]:
     """``progress.csv`` rows (timings left out) of a run of ``settings`` stopped after generation ``stop_after``
     (as a crash or Ctrl-C would leave it) and resumed, and of the same run uninterrupted: equal for an exact resume,
     the budget the same in both (a controller that reads ``budget_spent`` sees the same observations)."""
-    import csv
-
     from autorl_gym.app.runner import run_experiment
     from autorl_gym.config import SEARLConfig
 
@@ -120,11 +132,7 @@ def stopped_and_resumed(tmp_path, stop_after: int = 1, **settings) -> tuple[list
         if on_generation is not None:
             assert result.stopped
             run_experiment(cfg, resume=True)
-        with open(tmp_path / name / "progress.csv") as f:
-            return [
-                {k: v for k, v in r.items() if not k.startswith("time_") and k != "wall_time"}
-                for r in csv.DictReader(f)
-            ]
+        return progress_rows(tmp_path / name)
 
     straight = progress("straight")
     return progress("resumed", lambda row: int(row["generation"]) >= stop_after), straight
